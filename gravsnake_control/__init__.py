@@ -1,0 +1,1 @@
+"""gravsnake control: the robot description, model, laws, Lyapunov tools and the nodes."""

@@ -1,0 +1,505 @@
+"""The controller: the only writer of the actuator topics, so every interlock lives here.
+
+``ros2 run gravsnake controller``
+
+* Subscribes ``/joint_states`` and ``/brakes/state``.
+* Publishes ``/tilt/setpoint`` and ``/brakes/command``, answering every joint_states message
+  (stamped with that message's time) and repeating them at ``command_rate`` when joint_states
+  stop, because the drive and the fail-safe brakes treat silence as loss of command.
+* Serves ``/controller/move_link`` (gravsnake_interfaces/action/MoveLink) and
+  ``/controller/set_brakes`` (gravsnake_interfaces/action/SetBrakes: answers once
+  ``/brakes/state`` confirms).
+
+Interlocks: at most one passive joint released; no release unless the tilt is 0 and
+joint_states are fresh; the tilt setpoint never exceeds ``tilt_limit``; every brake engaged
+whenever no move runs (a released brake is a lease of ``release_timeout`` for the
+sequencer's settle/lock steps); stale joint_states, a cancel, an error or shutdown end in
+the safe state: tilt 0, brakes engaged.
+
+The law is in :mod:`gravsnake_control.law`, one move's logic in :mod:`gravsnake_control.move`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from rcl_interfaces.msg import ParameterType, SetParametersResult
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+
+from gravsnake_control import move as mv
+from gravsnake_control.description import DescriptionError, load_description
+from gravsnake_control.law import Gains
+from gravsnake_control.model import reduced_parameters
+from gravsnake_control.ros_util import (
+    BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES,
+    JOINT_STATES, LATCHED_QOS, TILT_SETPOINT, float_param, ns_to_stamp, other_param, run_node,
+    stamp_to_ns,
+)
+from gravsnake_interfaces.action import MoveLink, SetBrakes
+from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
+
+DEG = math.pi / 180.0
+GAIN_PARAMS = ("k", "k1", "k2", "tf1")
+
+
+class ControllerNode(Node):
+    """Runs the Roy-Asada law on each joint_states message of the moving joint."""
+
+    def __init__(self, **kwargs):
+        super().__init__("controller", **kwargs)
+        other_param(self, "robot_description", "prototype", ParameterType.PARAMETER_STRING,
+                    "Robot description: a name in config/ (prototype, long_arm) or a YAML path",
+                    read_only=True)
+        try:
+            self.desc = load_description(self.get_parameter("robot_description").value)
+        except DescriptionError as e:
+            raise RuntimeError(str(e)) from None
+        tilt = self.desc.links[0]
+        self._servo_reach = min(-tilt.lower, tilt.upper)
+        float_param(self, "k", 12.0, "Scale factor of law (11)/(22): |sin tilt| <= 1/k, so k bounds "
+                    "the tilt. Must be at least 1", 1.0, 1e4)
+        float_param(self, "k1", 1.2, "Stiffness gain (the virtual spring is k1/k). Must be > 0", 0.0, 100.0)
+        float_param(self, "k2", 0.2, "Damping gain, s (the virtual damper is k2/k). Must be > 0", 0.0, 100.0)
+        float_param(self, "tf1", 0.0, "Duration of the sigmoidal reference (21), s; 0 = step "
+                    "reference (law (11))", 0.0, 600.0)
+        float_param(self, "tilt_limit", 1.5 * DEG, "Largest tilt setpoint, rad (default 1.5 deg); "
+                    f"at most the servo's reach {self._servo_reach:.4f} rad", 0.0, math.pi / 2)
+        float_param(self, "position_tolerance", 0.5 * DEG, "A move has arrived within this, rad",
+                    1e-5, 0.5)
+        float_param(self, "velocity_tolerance", 0.5 * DEG, "... and below this speed, rad/s",
+                    1e-5, 1.0)
+        float_param(self, "settle_time", 0.3, "... for this long, s", 0.0, 10.0)
+        float_param(self, "rest_time", 2.0, "At rest outside the tolerance this long: the move ends "
+                    "there (reported as GOAL_TOLERANCE_VIOLATED), s", 0.1, 60.0)
+        float_param(self, "move_timeout", 120.0, "Longest move, s (0 = none)", 0.0, 3600.0)
+        float_param(self, "joint_state_timeout", 0.05, "joint_states older than this during a move "
+                    "-> tilt 0, brakes on, goal aborted, s", 0.001, 5.0)
+        float_param(self, "command_rate", 50.0, "Repeat rate of the commands when joint_states "
+                    "stop, Hz", 1.0, 1000.0, read_only=True)
+        float_param(self, "brake_timeout", 1.0, "Wait this long for /brakes/state to confirm, s",
+                    0.01, 30.0)
+        float_param(self, "release_timeout", 30.0, "A released brake with no move running is "
+                    "engaged again after this long, s", 0.1, 3600.0)
+        float_param(self, "tilt_return_rate", 0.05, "Rate at which the tilt returns to 0 after a move "
+                    "or a cancel, rad/s", 1e-3, 3.0)
+        float_param(self, "escape_angle", 8.0 * DEG, "Starts closer than this to a gravity-free "
+                    "direction (sin th ~ 0, e.g. folded) begin with an escape phase, rad", 0.0, 0.5)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._parameters_set)
+
+        # One thread (a SingleThreadedExecutor) runs every callback: no locks. The slow
+        # callbacks (the action, the brake service) are coroutines that await futures.
+        self._index = {n: i for i, n in enumerate(self.desc.joint_names)}
+        self._passive = self.desc.passive_joint_names
+        self._js_names: list[str] | None = None
+        self._js_map: list[int] | None = None
+        self._positions = [math.nan] * self.desc.n
+        self._velocities = [0.0] * self.desc.n
+        self._js_stamp = -1          # ns, from the message
+        self._js_received = None     # node clock ns at reception
+        self._brake_cmd = {j: True for j in self._passive}
+        self._brake_state: dict[str, bool] = {}
+        self._released_since = None
+        self._tilt = (0.0, 0.0, 0.0)
+        self._move: mv.LinkMove | None = None
+        self._move_done: Future | None = None
+        self._goal_handle = None
+        self._feedback_due = 0.0
+        self._brake_waiters: list[tuple[Future, int]] = []   # (future, deadline ns)
+        self._busy = False
+        self._last_publish_wall = 0.0
+
+        self._tilt_pub = self.create_publisher(TiltSetpoint, TILT_SETPOINT, CONTROL_QOS)
+        self._brake_pub = self.create_publisher(Brakes, BRAKES_COMMAND, CONTROL_QOS)
+        self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, CONTROL_QOS)
+        self.create_subscription(Brakes, BRAKES_STATE, self._on_brake_state, LATCHED_QOS)
+        self.create_timer(1.0 / self.get_parameter("command_rate").value, self._on_timer)
+        self._brake_action = ActionServer(
+            self, SetBrakes, CONTROLLER_SET_BRAKES, execute_callback=self._on_set_brakes,
+            goal_callback=lambda goal: GoalResponse.ACCEPT,
+            # A brake change cannot be taken back half-way; ask for the opposite instead.
+            cancel_callback=lambda goal_handle: CancelResponse.REJECT)
+        self._action = ActionServer(
+            self, MoveLink, CONTROLLER_MOVE, execute_callback=self._execute,
+            goal_callback=self._on_goal, cancel_callback=self._on_cancel)
+        self.get_logger().info(
+            f"controller for '{self.desc.name}' ready: k={self._p('k'):g} k1={self._p('k1'):g} "
+            f"k2={self._p('k2'):g} tf1={self._p('tf1'):g} tilt_limit={self._p('tilt_limit') / DEG:.2f} deg")
+
+    def _p(self, name):
+        return self.get_parameter(name).value
+
+    # ---------------------------------------------------------------- parameters
+    def _validate_parameters(self, params) -> SetParametersResult:
+        for p in params:
+            v = p.value
+            if p.type_ == p.Type.DOUBLE and not math.isfinite(v):
+                return SetParametersResult(successful=False,
+                                           reason=f"Parameter '{p.name}' with the value {v} must be finite")
+            if p.name == "k" and v < 1.0:
+                return SetParametersResult(successful=False, reason=(
+                    f"Parameter 'k' with the value {v} must be at least 1 (|sin tilt| <= 1/k)"))
+            if p.name in ("k1", "k2") and v <= 0.0:
+                return SetParametersResult(successful=False, reason=(
+                    f"Parameter '{p.name}' with the value {v} must be greater than 0"))
+            if p.name == "tilt_limit" and not 0.0 < v <= self._servo_reach:
+                return SetParametersResult(successful=False, reason=(
+                    f"Parameter 'tilt_limit' with the value {v} rad ({v / DEG:.2f} deg) must be in "
+                    f"(0, {self._servo_reach:.4f}] rad: the tilt servo cannot reach beyond "
+                    f"{self._servo_reach / DEG:.2f} deg"))
+        return SetParametersResult(successful=True)
+
+    def _parameters_set(self, params) -> None:
+        move = self._move
+        changed = ", ".join(f"{p.name} = {p.value:g}" for p in params if p.type_ == p.Type.DOUBLE)
+        if move is not None and move.phase != "DONE" and changed:
+            g = move.spec.gains
+            self.get_logger().info(
+                f"{changed} applies from the next move; the running move of {move.spec.joint} keeps "
+                f"k={g.k:g} k1={g.k1:g} k2={g.k2:g} tf1={g.tf1:g} and tilt_limit "
+                f"{move.spec.tilt_limit / DEG:.2f} deg")
+        elif changed:
+            self.get_logger().info(f"{changed}")
+
+    # ------------------------------------------------------------ the hot path
+    def _on_joint_states(self, msg: JointState) -> None:
+        if msg.name != self._js_names:
+            self._map_names(msg)
+        if self._js_map is None or len(msg.position) != len(msg.name):
+            return
+        pos, vel, m = msg.position, msg.velocity, self._js_map
+        has_vel = len(vel) == len(msg.name)
+        for k, i in enumerate(m):
+            if i >= 0:
+                self._positions[i] = pos[k]
+                self._velocities[i] = vel[k] if has_vel else 0.0
+        stamp = stamp_to_ns(msg.header.stamp)
+        self._js_stamp = stamp
+        self._js_received = self.get_clock().now().nanoseconds
+        move = self._move
+        if move is not None and move.phase != "DONE":
+            i = self._index[move.spec.joint]
+            x = self._positions[i]
+            v = self._velocities[i]
+            if math.isfinite(x) and math.isfinite(v):
+                out = move.update(stamp * 1e-9, x, v)
+                self._tilt = (out.theta1d, out.dtheta1d, out.ddtheta1d)
+            if move.phase == "DONE":
+                self._end_move(move)
+            elif self._goal_handle is not None and stamp * 1e-9 >= self._feedback_due:
+                self._feedback_due = stamp * 1e-9 + 0.1
+                self._publish_feedback(move)
+        self._publish(stamp)
+
+    def _map_names(self, msg: JointState) -> None:
+        self._js_names = list(msg.name)
+        missing = [n for n in self.desc.joint_names if n not in msg.name]
+        if missing:
+            self.get_logger().error(f"joint_states lacks {missing}; ignoring it",
+                                    throttle_duration_sec=2.0)
+            self._js_map = None
+            return
+        self._js_map = [self._index.get(n, -1) for n in msg.name]
+
+    def _publish(self, stamp: int) -> None:
+        """Publish the tilt setpoint and the brake command; the last interlocks apply here."""
+        limit = self._p("tilt_limit")
+        pos, vel, acc = self._tilt
+        if not (math.isfinite(pos) and math.isfinite(vel) and math.isfinite(acc)):
+            pos, vel, acc = 0.0, 0.0, 0.0
+        if abs(pos) >= limit:
+            pos, vel, acc = math.copysign(limit, pos), 0.0, 0.0
+        t = TiltSetpoint()
+        ns_to_stamp(stamp, t.header.stamp)
+        t.position, t.velocity, t.acceleration = pos, vel, acc
+        b = Brakes()
+        ns_to_stamp(stamp, b.header.stamp)
+        b.name = self._passive
+        b.engaged = [self._brake_cmd[j] for j in self._passive]
+        self._brake_pub.publish(b)
+        self._tilt_pub.publish(t)
+        self._last_publish_wall = time.monotonic()
+
+    def _on_brake_state(self, msg: Brakes) -> None:
+        self._brake_state.update(zip(msg.name, (bool(e) for e in msg.engaged)))
+        self._check_brake_waiters()
+
+    def _check_brake_waiters(self) -> None:
+        """Answer the set_brakes requests that /brakes/state now confirms or that timed out."""
+        if not self._brake_waiters:
+            return
+        now = self.get_clock().now().nanoseconds
+        confirmed = all(self._brake_state.get(j) == e for j, e in self._brake_cmd.items())
+        keep = []
+        for fut, deadline in self._brake_waiters:
+            if confirmed:
+                fut.set_result(True)
+            elif now > deadline:
+                fut.set_result(False)
+            else:
+                keep.append((fut, deadline))
+        self._brake_waiters = keep
+
+    def _on_timer(self) -> None:
+        self._check_brake_waiters()
+        now = self.get_clock().now().nanoseconds
+        stale = self._js_received is None or now - self._js_received > self._p("joint_state_timeout") * 1e9
+        move = self._move
+        if stale and move is not None and move.phase != "DONE":
+            age = "never received" if self._js_received is None else \
+                f"last {(now - self._js_received) * 1e-9:.3f} s ago"
+            self.get_logger().error(f"joint_states stale ({age}) during the move of "
+                                    f"{move.spec.joint}: tilt 0, brakes engaged, goal aborted")
+            self._safe_state()
+            move.abort(move.last + (now - self._js_received) * 1e-9, mv.STALE_JOINT_STATES,
+                       f"joint_states stopped ({age}, joint_state_timeout "
+                       f"{self._p('joint_state_timeout'):g} s)")
+            self._end_move(move)
+        elif stale and any(not e for e in self._brake_cmd.values()):
+            self.get_logger().error("joint_states stale with a brake released: engaging all brakes")
+            self._safe_state()
+        if (self._released_since is not None and (move is None or move.phase == "DONE")
+                and now - self._released_since > self._p("release_timeout") * 1e9):
+            self.get_logger().warn(f"released brake not used for {self._p('release_timeout'):g} s: "
+                                   "engaging all brakes")
+            self._safe_state()
+        # Keep the drive and the brakes hearing from us when joint_states are silent.
+        if time.monotonic() - self._last_publish_wall > 1.5 / self._p("command_rate"):
+            self._publish(max(self._js_stamp, 0))
+
+    def _safe_state(self) -> None:
+        """Tilt 0 and every brake engaged (call with the lock held)."""
+        self._tilt = (0.0, 0.0, 0.0)
+        for j in self._brake_cmd:
+            self._brake_cmd[j] = True
+        self._released_since = None
+
+    def safe_shutdown(self) -> None:
+        """On the way out: command the safe state once more while the publishers still work."""
+        move = self._move
+        if move is not None and move.phase != "DONE":
+            move.abort(move.last, mv.CANCELED, "controller shut down")
+            self._end_move(move)
+        self._safe_state()
+        self._publish(max(self._js_stamp, 0))
+
+    def _end_move(self, move: mv.LinkMove) -> None:
+        """A move reached DONE: keep its brake released only after a success (lock held)."""
+        if move.result is None or not move.result.success:
+            self._safe_state()
+        else:
+            now = self.get_clock().now().nanoseconds
+            self._released_since = now
+        if self._move_done is not None and not self._move_done.done():
+            self._move_done.set_result(True)
+
+    # ------------------------------------------------------------------ brakes
+    async def _on_set_brakes(self, goal_handle) -> SetBrakes.Result:
+        request = goal_handle.request
+        response = SetBrakes.Result()
+        ok, code, message = self._change_brakes(request)
+        if ok:
+            timeout = request.timeout or self._p("brake_timeout")
+            fut = Future()
+            self._brake_waiters.append((fut, self.get_clock().now().nanoseconds + int(timeout * 1e9)))
+            self._check_brake_waiters()
+            if await fut:
+                message = "confirmed: " + ", ".join(
+                    f"{j} {'engaged' if e else 'released'}" for j, e in self._brake_cmd.items())
+            else:
+                wanted = dict(self._brake_cmd)
+                wrong = [j for j, e in wanted.items() if self._brake_state.get(j) != e]
+                self._safe_state()
+                ok, code = False, Outcome.BRAKE_FAULT
+                message = (f"/brakes/state did not confirm within {timeout:g} s: " + ", ".join(
+                    f"{j} commanded {'engaged' if wanted[j] else 'released'} but "
+                    f"{_brake_word(self._brake_state.get(j))}" for j in wrong)
+                    + "; all brakes commanded engaged")
+        response.success = ok
+        response.outcome = Outcome(code=code, message=message)
+        response.state.name = list(self._brake_state)
+        response.state.engaged = list(self._brake_state.values())
+        (self.get_logger().info if ok else self.get_logger().error)(f"set_brakes: {message}")
+        goal_handle.succeed() if ok else goal_handle.abort()
+        return response
+
+    def _change_brakes(self, request) -> tuple[bool, int, str]:
+        if request.engage_all:
+            self._safe_state()
+            return True, Outcome.SUCCESSFUL, "engage all"
+        if len(request.name) != len(request.engaged) or not request.name:
+            return False, Outcome.INVALID_GOAL, (
+                f"give one engaged flag per joint name ({len(request.name)} names, "
+                f"{len(request.engaged)} flags), or engage_all")
+        unknown = [n for n in request.name if n not in self._brake_cmd]
+        if unknown:
+            return False, Outcome.INVALID_JOINTS, (
+                f"unknown joint(s) {unknown}; the braked joints are {self._passive}")
+        if not (request.timeout == 0 or (math.isfinite(request.timeout) and request.timeout > 0)):
+            return False, Outcome.INVALID_GOAL, f"timeout {request.timeout} must be positive or 0"
+        wanted = dict(self._brake_cmd)
+        wanted.update(zip(request.name, (bool(e) for e in request.engaged)))
+        released = [j for j, e in wanted.items() if not e]
+        newly = [j for j in released if self._brake_cmd[j]]
+        if len(released) > 1:
+            return False, Outcome.NOT_SAFE, (
+                f"at most one passive joint may be released at a time; asked for {released}")
+        if newly:
+            now = self.get_clock().now().nanoseconds
+            if self._js_received is None or now - self._js_received > self._p("joint_state_timeout") * 1e9:
+                return False, Outcome.STALE_JOINT_STATES, "joint_states are not fresh: no release"
+            if self._move is not None and self._move.phase != "DONE":
+                return False, Outcome.BUSY, f"a move of {self._move.spec.joint} is running"
+            if abs(self._tilt[0]) > 1e-9:
+                return False, Outcome.NOT_SAFE, (
+                    f"tilt setpoint is {self._tilt[0] / DEG:.3f} deg, not 0: no release")
+            self._released_since = now
+        self._brake_cmd = wanted
+        if not released:
+            self._released_since = None
+        return True, Outcome.SUCCESSFUL, ", ".join(
+            f"{j} {'engage' if e else 'release'}" for j, e in zip(request.name, request.engaged))
+
+    # ------------------------------------------------------------------ action
+    def _on_goal(self, goal: MoveLink.Goal) -> GoalResponse:
+        if self._busy:
+            self.get_logger().warn(f"rejecting MoveLink goal for {goal.joint}: busy with another goal")
+            return GoalResponse.REJECT
+        self._busy = True
+        return GoalResponse.ACCEPT
+
+    def _on_cancel(self, goal_handle) -> CancelResponse:
+        move = self._move
+        if move is not None and move.phase not in ("STOPPING", "DONE"):
+            # Brake first (it stops the link), then the tilt returns to 0 within the servo's limits.
+            self._brake_cmd[move.spec.joint] = True
+            move.stop(move.last, mv.CANCELED, f"canceled at {move.angle / DEG:.3f} deg")
+        return CancelResponse.ACCEPT
+
+    def _publish_feedback(self, move: mv.LinkMove) -> None:
+        fb = MoveLink.Feedback()
+        fb.phase = move.phase
+        fb.angle, fb.velocity = move.angle, move.velocity
+        fb.reference = move.reference if math.isfinite(move.reference) else move.spec.start
+        fb.tilt, fb.elapsed = move.tilt, move.elapsed
+        self._goal_handle.publish_feedback(fb)
+
+    async def _execute(self, goal_handle) -> MoveLink.Result:
+        goal = goal_handle.request
+        result = MoveLink.Result()
+        try:
+            spec = self._admit(goal)
+            self._move_done = Future()
+            move = mv.LinkMove(spec, t0=self._js_stamp * 1e-9)
+            move.angle = spec.start
+            self._move, self._goal_handle, self._feedback_due = move, goal_handle, 0.0
+            self._released_since = None
+            self.get_logger().info(
+                f"moving {spec.joint} {spec.start / DEG:.2f} -> {spec.target / DEG:.2f} deg "
+                f"(th {spec.th0 / DEG:.2f} -> {spec.thf / DEG:.2f} deg, A = {spec.A:.2f} s^-2) with "
+                f"k={spec.gains.k:g} k1={spec.gains.k1:g} k2={spec.gains.k2:g} tf1={spec.gains.tf1:g}")
+            await self._move_done
+            res = move.result
+            result.success = res.success
+            result.outcome = Outcome(code=res.code, message=res.message)
+            result.final_angle, result.final_error = res.final_angle, res.final_error
+            result.max_tilt, result.elapsed = res.max_tilt, res.elapsed
+            g = spec.gains
+            result.k, result.k1, result.k2, result.tf1 = g.k, g.k1, g.k2, g.tf1
+            (self.get_logger().info if res.success else self.get_logger().warn)(
+                f"move of {spec.joint}: {res.message or 'done'} (max tilt {res.max_tilt / DEG:.3f} deg, "
+                f"{res.elapsed:.2f} s)")
+            if res.code == mv.CANCELED:
+                goal_handle.canceled()
+            elif res.success:
+                goal_handle.succeed()
+            else:
+                goal_handle.abort()
+            return result
+        except mv.GoalRejected as e:
+            self.get_logger().warn(f"MoveLink goal for '{goal.joint}' refused: {e}")
+            result.success = False
+            result.outcome = Outcome(code=e.code, message=str(e))
+            i = self._index.get(goal.joint)
+            if i is not None:
+                result.final_angle = float(self._positions[i])
+                result.final_error = float(self._positions[i] - goal.target)
+            goal_handle.abort()
+            return result
+        except Exception as e:  # noqa: BLE001 - never leave a goal unanswered or the arm unsafe
+            self.get_logger().error(f"MoveLink failed: {type(e).__name__}: {e}; safe state")
+            self._safe_state()
+            result.success = False
+            result.outcome = Outcome(code=Outcome.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
+            goal_handle.abort()
+            return result
+        finally:
+            if self._move is not None and self._move.phase != "DONE":
+                self._move.abort(self._move.last, mv.INTERNAL_ERROR, "the move's goal ended")
+                self._safe_state()
+            self._move, self._goal_handle, self._busy = None, None, False
+
+    def _admit(self, goal: MoveLink.Goal) -> mv.MoveSpec:
+        """Validate a goal against the robot, the brakes and the law (lock held)."""
+        joint = goal.joint
+        if joint not in self._brake_cmd:
+            raise mv.GoalRejected(mv.INVALID_JOINTS, (
+                f"unknown joint '{joint}'; the passive joints are {self._passive}"))
+        for name in ("target", "duration", "position_tolerance", "velocity_tolerance", "timeout"):
+            v = getattr(goal, name)
+            if not math.isfinite(v) or (name != "target" and v < 0):
+                raise mv.GoalRejected(mv.INVALID_GOAL, f"goal {name} {v} must be a finite number"
+                                      + ("" if name == "target" else " >= 0"))
+        link = self.desc.links[self._index[joint]]
+        if not link.lower <= goal.target <= link.upper:
+            raise mv.GoalRejected(mv.INVALID_GOAL, (
+                f"target {goal.target / DEG:.2f} deg is outside {joint}'s limits "
+                f"[{link.lower / DEG:.2f}, {link.upper / DEG:.2f}] deg"))
+        if goal.reference not in (MoveLink.Goal.REFERENCE_STEP, MoveLink.Goal.REFERENCE_SIGMOID):
+            raise mv.GoalRejected(mv.INVALID_GOAL, f"reference {goal.reference} must be 0 (step) or 1 (sigmoid)")
+        now = self.get_clock().now().nanoseconds
+        if self._js_received is None or now - self._js_received > self._p("joint_state_timeout") * 1e9:
+            raise mv.GoalRejected(mv.STALE_JOINT_STATES, "joint_states are not arriving: cannot move")
+        released = [j for j, e in self._brake_cmd.items() if not e]
+        if released != [joint] or self._brake_state.get(joint) is not False:
+            raise mv.GoalRejected(mv.NOT_READY, (
+                f"{joint} must be the one released joint (commanded released: {released or 'none'}, "
+                f"its brake reports {'released' if self._brake_state.get(joint) is False else 'engaged'}); "
+                f"release it first with {CONTROLLER_SET_BRAKES}"))
+        q = [self._positions[self._index[j]] for j in self._passive]
+        if not all(math.isfinite(x) for x in q):
+            raise mv.GoalRejected(mv.NOT_READY, "joint positions are not known yet")
+        A, _alpha, offset = reduced_parameters(self.desc, q, joint)
+        tf1 = self._p("tf1")
+        if goal.reference == MoveLink.Goal.REFERENCE_SIGMOID:
+            tf1 = goal.duration or tf1
+            if tf1 <= 0:
+                raise mv.GoalRejected(mv.INVALID_GOAL, "sigmoid reference needs a duration > 0 "
+                                      "(goal duration or parameter tf1)")
+        elif goal.reference == MoveLink.Goal.REFERENCE_STEP:
+            tf1 = 0.0
+        gains = Gains(self._p("k"), self._p("k1"), self._p("k2"), tf1)
+        return mv.admit(
+            joint, self._positions[self._index[joint]], goal.target, A, offset, gains,
+            self._p("tilt_limit"), goal.auto_k,
+            position_tolerance=goal.position_tolerance or self._p("position_tolerance"),
+            velocity_tolerance=goal.velocity_tolerance or self._p("velocity_tolerance"),
+            settle_time=self._p("settle_time"), rest_time=self._p("rest_time"),
+            timeout=goal.timeout or self._p("move_timeout"),
+            tilt_return_rate=self._p("tilt_return_rate"), escape_angle=self._p("escape_angle"))
+
+
+def _brake_word(state) -> str:
+    return {True: "is engaged", False: "is released", None: "reports nothing"}[state]
+
+
+def main(args=None) -> int:
+    return run_node(ControllerNode, args=args, on_shutdown=lambda node: node.safe_shutdown())
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

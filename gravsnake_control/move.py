@@ -1,0 +1,288 @@
+"""One link move, as the controller runs it: admission, the law per sample, settling, stopping.
+
+Pure Python (no rclpy): the controller node feeds :meth:`LinkMove.update` with every
+joint_states sample of the moving joint and publishes the tilt setpoint it returns.
+
+Phases
+------
+ESCAPE    only when the link starts within ``escape_angle`` of a gravity-free direction
+          (th = 0 mod pi, e.g. out of the fold): law (11) has almost no authority there (its
+          acceleration goes with sin^2 th), so the tilt is held at a constant value whose sign
+          makes the link an *inverted* pendulum in the modulated field, th'' = A sin th sin
+          theta1, which leaves th = 0 (mod pi) exponentially, at the rate sqrt(A sin|theta1|).
+MOVING    law (11) (step reference) or (22) (sigmoid reference (21)).
+SETTLING  within the position and velocity tolerances; the move is done after ``settle_time``.
+STOPPING  the tilt returns to 0 at ``tilt_return_rate`` (gravity off), then DONE.
+DONE      ``result`` is set.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from gravsnake_control import law
+from gravsnake_control.law import DesiredTilt, Gains
+from gravsnake_control.lyapunov import is_certified, max_tilt_nominal, smallest_k
+
+# Outcome codes (same values as gravsnake_interfaces/msg/Outcome).
+SUCCESSFUL = 0
+INVALID_GOAL = -1
+INVALID_JOINTS = -2
+GOAL_TOLERANCE_VIOLATED = -5
+NOT_CERTIFIED = -10
+TILT_LIMIT = -11
+BUSY = -12
+STALE_JOINT_STATES = -13
+CANCELED = -14
+TIMEOUT = -15
+BRAKE_FAULT = -16
+NOT_READY = -17
+NOT_SAFE = -18
+INTERNAL_ERROR = -99
+
+
+class GoalRejected(ValueError):
+    """A goal that must not start; ``code`` is an Outcome code, the message says why."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+@dataclass(frozen=True)
+class MoveSpec:
+    """Everything a move is admitted with; it keeps these for its whole life.
+
+    Angles are joint angles (rad) except where named ``th``: ``th = angle + offset`` is the
+    law's coordinate (the composite's angle in link 1's plane, plus alpha).
+    """
+
+    joint: str
+    start: float
+    target: float
+    A: float
+    offset: float
+    gains: Gains
+    tilt_limit: float
+    position_tolerance: float
+    velocity_tolerance: float
+    settle_time: float
+    timeout: float = 0.0           # s, 0 = none
+    rest_time: float = 2.0         # s at rest outside the position tolerance: the move ends there
+    tilt_return_rate: float = 0.05  # rad/s
+    escape_angle: float = math.radians(8.0)
+    escape_tilt: float = 0.0       # rad; 0 = 0.8 tilt_limit
+
+    @property
+    def th0(self) -> float:
+        return self.start + self.offset
+
+    @property
+    def thf(self) -> float:
+        return self.target + self.offset
+
+
+@dataclass
+class MoveResult:
+    code: int
+    message: str
+    final_angle: float
+    final_error: float
+    max_tilt: float
+    elapsed: float
+
+    @property
+    def success(self) -> bool:
+        return self.code == SUCCESSFUL
+
+
+def _near_gravity_free(th: float, angle: float) -> bool:
+    return abs(math.sin(th)) < math.sin(angle)
+
+
+def admit(joint: str, start: float, target: float, A: float, offset: float, gains: Gains,
+          tilt_limit: float, auto_k: bool, **spec_kwargs) -> MoveSpec:
+    """Check a move before anything moves; return its :class:`MoveSpec` or raise GoalRejected.
+
+    Checks: finite numbers; the target not at a gravity-free direction (sin th_f ~ 0); for a
+    step reference the start certified by the paper's Lyapunov estimate and the initial tilt (20)
+    under the limit; the largest nominal tilt (reduced model) under the limit. With ``auto_k``
+    the smallest k that keeps the nominal tilt under the limit replaces ``gains.k``.
+    Starts near a gravity-free direction are not certifiable (the certificate needs
+    sin th != 0); they are admitted for the sigmoid law with an ESCAPE phase first.
+    """
+    for name, v in (("target", target), ("start", start), ("A", A), ("offset", offset)):
+        if not math.isfinite(v):
+            raise GoalRejected(INVALID_GOAL, f"{name} {v} is not a finite number")
+    try:
+        gains.validate()
+    except law.GainError as e:
+        raise GoalRejected(INVALID_GOAL, str(e)) from None
+    thf, th0 = target + offset, start + offset
+    if abs(math.sin(thf)) < math.sin(math.radians(2.0)):
+        raise GoalRejected(INVALID_GOAL, (
+            f"target {math.degrees(target):.2f} deg puts {joint} within 2 deg of a gravity-free "
+            f"direction (th = {math.degrees(thf):.2f} deg, sin th = {math.sin(thf):.3f}): gravity can "
+            f"neither move nor hold the link there"))
+    escape_angle = spec_kwargs.get("escape_angle", MoveSpec.escape_angle)
+    escape = _near_gravity_free(th0, escape_angle)
+    if escape and gains.is_step:
+        raise GoalRejected(NOT_CERTIFIED, (
+            f"{joint} starts at {math.degrees(start):.2f} deg, within {math.degrees(escape_angle):.1f} "
+            f"deg of a gravity-free direction where law (11) has no authority; use the sigmoid "
+            f"reference (which begins with an escape phase)"))
+    if not escape:
+        if auto_k:
+            found = smallest_k(th0, thf, gains.k1, gains.k2, A, 0.95 * tilt_limit, gains.tf1)
+            if not found.found:
+                raise GoalRejected(TILT_LIMIT, f"no k keeps the tilt under the limit: {found.reason}")
+            gains = Gains(max(found.k, 1.0), gains.k1, gains.k2, gains.tf1)
+        cert = is_certified(th0, 0.0, thf, gains, A)
+        if not cert.certified:
+            raise GoalRejected(NOT_CERTIFIED, f"start of {joint} is not certified: {cert.reason}")
+        tilt = max_tilt_nominal(th0, thf, gains, A)
+        if tilt > tilt_limit:
+            first = abs(math.asin(math.sin(gains.k1 * (thf - th0)) * math.sin(th0) / gains.k)) \
+                if gains.is_step else 0.0
+            raise GoalRejected(TILT_LIMIT, (
+                f"predicted largest tilt {math.degrees(tilt):.3f} deg (initial tilt (20) "
+                f"{math.degrees(first):.3f} deg) exceeds tilt_limit {math.degrees(tilt_limit):.3f} deg "
+                f"with k = {gains.k:g}; raise k (smallest that fits: ask with auto_k) or use a sigmoid"))
+    return MoveSpec(joint=joint, start=start, target=target, A=A, offset=offset, gains=gains,
+                    tilt_limit=tilt_limit, **spec_kwargs)
+
+
+@dataclass
+class LinkMove:
+    """The running move. Feed it samples; read ``phase`` and, once DONE, ``result``."""
+
+    spec: MoveSpec
+    t0: float
+    phase: str = "MOVING"
+    result: MoveResult | None = None
+    max_tilt: float = 0.0
+    angle: float = float("nan")
+    velocity: float = 0.0
+    reference: float = float("nan")
+    tilt: float = 0.0              # the last setpoint
+    _settle_since: float | None = None
+    _rest_since: float | None = None
+    _stop_from: float = 0.0
+    _stop_t: float = 0.0
+    _stop_code: int = SUCCESSFUL
+    _stop_message: str = ""
+    _ref_t0: float = 0.0
+    _ref_th0: float = 0.0
+    _ref_tf1: float = 0.0
+    _escape_sign: float = 0.0
+    last: float = 0.0
+    samples: int = field(default=0)
+
+    def __post_init__(self):
+        s = self.spec
+        self._ref_t0, self._ref_th0, self._ref_tf1 = self.t0, s.th0, s.gains.tf1
+        self.last = self.t0
+        if _near_gravity_free(s.th0, s.escape_angle):
+            self.phase = "ESCAPE"
+            # inverted pendulum: sign(th'') = sign(thf - th) needs sign(theta1) = that x sign(sin th)
+            sin_th = math.sin(s.th0) or 1e-9
+            self._escape_sign = math.copysign(1.0, (s.thf - s.th0) * sin_th)
+
+    @property
+    def elapsed(self) -> float:
+        return self.last - self.t0
+
+    def fraction_done(self) -> float:
+        s = self.spec
+        span = s.target - s.start
+        if span == 0 or not math.isfinite(self.angle):
+            return 1.0 if self.phase == "DONE" else 0.0
+        return min(max((self.angle - s.start) / span, 0.0), 1.0)
+
+    def update(self, t: float, angle: float, velocity: float) -> DesiredTilt:
+        """One sample of the moving joint (time s, angle rad, rate rad/s) -> the tilt setpoint."""
+        s = self.spec
+        self.last, self.angle, self.velocity = t, angle, velocity
+        self.samples += 1
+        if self.phase in ("STOPPING", "DONE"):
+            out = self._stopping(t)
+        elif s.timeout > 0 and t - self.t0 > s.timeout:
+            self.stop(t, TIMEOUT, f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
+            out = self._stopping(t)
+        else:
+            th, th_f = angle + s.offset, s.thf
+            if self.phase == "ESCAPE":
+                if not _near_gravity_free(th, s.escape_angle):
+                    # Hand over to the sigmoid law from here, at the goal's average speed.
+                    self.phase = "MOVING"
+                    frac = abs(th_f - th) / max(abs(s.thf - s.th0), 1e-9)
+                    self._ref_t0, self._ref_th0 = t, th
+                    self._ref_tf1 = max(s.gains.tf1 * frac, 1.0)
+                else:
+                    lim = s.escape_tilt or 0.8 * s.tilt_limit
+                    self.reference = s.start
+                    out = DesiredTilt(self._escape_sign * lim, 0.0, 0.0)
+            if self.phase != "ESCAPE":
+                ref, dref, ddref = law.sigmoid_reference(t - self._ref_t0, self._ref_th0, th_f, self._ref_tf1) \
+                    if self._ref_tf1 > 0 else (th_f, 0.0, 0.0)
+                ref, dref, ddref = float(ref), float(dref), float(ddref)
+                self.reference = ref - s.offset
+                out, _ = law.clip_desired_tilt(law.desired_tilt(th, velocity, ref, s.gains, s.A, dref, ddref),
+                                               s.tilt_limit)
+                reference_done = self._ref_tf1 == 0 or t - self._ref_t0 >= self._ref_tf1
+                at_rest = abs(velocity) <= s.velocity_tolerance and reference_done
+                inside = at_rest and abs(angle - s.target) <= s.position_tolerance
+                self._settle_since = (self._settle_since if self._settle_since is not None else t) \
+                    if inside else None
+                self._rest_since = (self._rest_since if self._rest_since is not None else t) \
+                    if at_rest else None
+                self.phase = "SETTLING" if inside else "MOVING"
+                if inside and t - self._settle_since >= s.settle_time:
+                    self.stop(t, SUCCESSFUL, f"{s.joint} settled at {math.degrees(angle):.3f} deg "
+                              f"(error {math.degrees(angle - s.target):+.3f} deg)")
+                elif at_rest and not inside and t - self._rest_since >= s.rest_time:
+                    # Stuck (Coulomb friction against a weak virtual spring): end here and say so.
+                    self.stop(t, SUCCESSFUL, "")
+                if self.phase == "STOPPING":
+                    self.tilt = out.theta1d
+                    out = self._stopping(t)
+        self.tilt = out.theta1d
+        self.max_tilt = max(self.max_tilt, abs(out.theta1d))
+        return out
+
+    def stop(self, t: float, code: int, message: str) -> None:
+        """End the move: the tilt returns to 0 from where it is; the result gets ``code``."""
+        if self.phase in ("STOPPING", "DONE"):
+            return
+        self.phase = "STOPPING"
+        self._stop_from, self._stop_t = self.tilt, t
+        self._stop_code, self._stop_message = code, message
+
+    def _stopping(self, t: float) -> DesiredTilt:
+        rate = self.spec.tilt_return_rate
+        left = abs(self._stop_from) - rate * (t - self._stop_t)
+        if left > 0:
+            return DesiredTilt(math.copysign(left, self._stop_from), -math.copysign(rate, self._stop_from), 0.0)
+        if self.phase != "DONE":
+            self.phase = "DONE"
+            s = self.spec
+            code, msg = self._stop_code, self._stop_message
+            err = self.angle - s.target
+            if code == SUCCESSFUL and abs(err) > s.position_tolerance:
+                code = GOAL_TOLERANCE_VIOLATED
+                msg = (f"{s.joint} ended at {math.degrees(self.angle):.3f} deg, "
+                       f"{math.degrees(err):+.3f} deg from the target (tolerance "
+                       f"{math.degrees(s.position_tolerance):.3f} deg)")
+            self.result = MoveResult(code, msg, self.angle, err, self.max_tilt, t - self.t0)
+        return DesiredTilt(0.0, 0.0, 0.0)
+
+    def abort(self, t: float, code: int, message: str) -> None:
+        """End the move at once (a fault: no feedback to ramp with); the tilt goes to 0 now."""
+        if self.phase == "DONE":
+            return
+        self.phase = "DONE"
+        self.tilt = 0.0
+        s = self.spec
+        self.result = MoveResult(code, message, self.angle, self.angle - s.target, self.max_tilt,
+                                 t - self.t0)

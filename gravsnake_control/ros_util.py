@@ -1,0 +1,127 @@
+"""Small pieces every gravsnake node shares: topic names, QoS, parameter declaration, main().
+
+The interface contract (topics, actions, frames, units) is documented in docs/interfaces.md.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+from typing import Callable, Sequence
+
+import rclpy
+from rclpy.signals import SignalHandlerOptions
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+JOINT_STATES = "/joint_states"
+TILT_SETPOINT = "/tilt/setpoint"
+BRAKES_COMMAND = "/brakes/command"
+BRAKES_STATE = "/brakes/state"
+CONTROLLER_MOVE = "/controller/move_link"
+CONTROLLER_SET_BRAKES = "/controller/set_brakes"
+SEQUENCER_DEPLOY_LINK = "/sequencer/deploy_link"
+SEQUENCER_DEPLOY = "/sequencer/deploy"
+
+# Control traffic: reliable, shallow (the newest sample is the one that matters).
+CONTROL_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+# Brake state: late joiners get the last known state at once.
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+def float_param(node, name: str, default: float, description: str, lo: float, hi: float,
+                *, read_only: bool = False, step: float = 0.0):
+    """Declare a double parameter with a description and a range ``ros2 param describe`` shows."""
+    desc = ParameterDescriptor(
+        name=name, type=ParameterType.PARAMETER_DOUBLE, description=description, read_only=read_only,
+        floating_point_range=[FloatingPointRange(from_value=float(lo), to_value=float(hi), step=step)],
+    )
+    return node.declare_parameter(name, float(default), desc)
+
+
+def int_param(node, name: str, default: int, description: str, lo: int, hi: int, *, read_only=False):
+    desc = ParameterDescriptor(
+        name=name, type=ParameterType.PARAMETER_INTEGER, description=description, read_only=read_only,
+        integer_range=[IntegerRange(from_value=int(lo), to_value=int(hi), step=1)],
+    )
+    return node.declare_parameter(name, int(default), desc)
+
+
+def other_param(node, name: str, default, ptype: int, description: str, *, read_only=False,
+                constraints: str = ""):
+    desc = ParameterDescriptor(name=name, type=ptype, description=description, read_only=read_only,
+                               additional_constraints=constraints)
+    return node.declare_parameter(name, default, desc)
+
+
+def finite(x: float) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def stamp_to_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int, msg_stamp) -> None:
+    msg_stamp.sec, msg_stamp.nanosec = divmod(int(ns), 1_000_000_000)
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def run_node(make_node: Callable[[], "rclpy.node.Node"], args: Sequence[str] | None = None,
+             executor: str = "events", on_shutdown: Callable | None = None,
+             run: Callable | None = None) -> int:
+    """The Jazzy main() idiom: spin until Ctrl-C or SIGTERM, then leave cleanly (no traceback).
+
+    ``run(node, executor)``, if given, replaces ``executor.spin()``.
+    ``on_shutdown(node)`` runs before the node is destroyed, while its publishers still work,
+    so a node can put the robot in its safe state on the way out.
+    """
+    # Our own signal handling: rclpy's would shut the context down before on_shutdown can
+    # publish the safe state. SIGTERM is treated as Ctrl-C.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGTERM, _raise_interrupt)
+    signal.signal(signal.SIGINT, _raise_interrupt)
+    node = None
+    code = 0
+    try:
+        node = make_node()
+        # "events": rclpy's EventsExecutor, a fraction of the default executors' overhead per
+        # callback, but no coroutine callbacks; "single": SingleThreadedExecutor, for nodes whose
+        # slow callbacks (actions, services that wait) are coroutines. Both run on one thread, so
+        # the nodes need no locks.
+        ex = EventsExecutor() if executor == "events" else SingleThreadedExecutor()
+        ex.add_node(node)
+        if run is not None:   # a node with its own loop (the simulator) serves callbacks itself
+            run(node, ex)
+        else:
+            # spin_once in a loop, not spin(): control returns to Python between callbacks, so
+            # the SIGINT/SIGTERM handlers above run promptly.
+            while rclpy.ok():
+                ex.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as e:  # noqa: BLE001 - a start-up error gets one clear line, not a traceback
+        import sys
+        print(f"[{getattr(node, 'get_name', lambda: 'gravsnake')()}] fatal: {e}", file=sys.stderr)
+        code = 1
+    finally:
+        if node is not None:
+            if on_shutdown is not None:
+                try:
+                    on_shutdown(node)
+                except Exception:  # noqa: BLE001 - shutting down: best effort
+                    pass
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code

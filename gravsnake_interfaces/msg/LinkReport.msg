@@ -1,0 +1,10 @@
+# What happened to one link during a deployment.
+string joint
+bool skipped          # already within tolerance: nothing moved
+string phase          # the phase it ended in (DONE, or where it failed)
+float64 target        # rad
+float64 final_angle   # rad
+float64 error         # final_angle - target, rad
+float64 max_tilt      # largest |tilt| during its move, rad
+float64 elapsed       # s
+Outcome outcome

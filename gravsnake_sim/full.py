@@ -1,0 +1,263 @@
+"""Full dynamics: the whole n-link arm in MuJoCo.
+
+The MJCF is generated from the robot description (:func:`mjcf_from_description`); there is
+no hand-kept second model.  Bodies are the DH frames: body ``link_i`` *is* frame i (fixed to
+link i), placed in its parent (frame i-1) at ``Tz(d) Tx(a) Rx(alpha)``, so that the hinge of
+joint i, the z axis of frame i-1, sits at ``-R^T p`` along ``R^T z`` in body coordinates.
+With that, MuJoCo's ``qpos[i-1]`` is exactly the DH ``theta_i`` of the description and the
+analytic model, and the link's ``<inertial pos fullinertia>`` are the description's
+COM and URDF inertia elements unchanged.  A fixed body ``frame_0`` carries the paper's
+frame 0 (X0 = world x, Y0 = world z, Z0 = world -y, a rotation of +90 deg about x), so the
+tilt hinge is along world -y and the passive hinges are vertical at tilt 0.
+
+Integrator: ``implicitfast`` at ``dt``.  It treats the joint damping (viscous friction)
+implicitly, is stable with the stiff friction constraints below, and, unlike RK4, lets the
+step be split (``mj_step1`` / ``mj_step2``) so that the servo law uses MuJoCo's own mass
+matrix and bias forces of the current state.
+
+Brakes and friction: each passive dof's ``dof_frictionloss`` is its holding torque while
+the brake is engaged and its Coulomb friction while released (both scaled by the faults);
+``dof_damping`` is the viscous friction.  MuJoCo's friction loss is a soft constraint that
+creeps under a load below its level; the Noslip post-solver (``noslip_iterations``,
+``noslip_tolerance`` 1e-12) removes that creep, so a joint under a torque below its friction
+level sticks (measured drift ~1e-5 deg in 10 s, see ``docs/simulator.md``) and slips at the
+friction level when the load exceeds it.
+
+Tilt servo: the computed-torque law (23) with the full model: desired tilt acceleration
+``a = theta1d'' - 2 lambda e' - lambda^2 e`` (speed-limited), and the torque that gives it
+with the locked joints' accelerations 0 and the released ones following the arm's dynamics:
+``tau1 = (H11 - H1f Hff^-1 Hf1) a + b1 - H1f Hff^-1 bf`` (f = released joints, b = MuJoCo's
+``qfrc_bias``; friction is not modelled by the drive), clipped to ``servo.max_torque``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from gravsnake_control.description import RobotDescription
+
+from .plant import Faults, Plant
+
+__all__ = ["FullDynamics", "mjcf_from_description"]
+
+NOSLIP_ITERATIONS = 20
+NOSLIP_TOLERANCE = 1e-12
+
+
+def _f(x) -> str:
+    return repr(float(x))
+
+
+def _fs(v) -> str:
+    return " ".join(_f(x) for x in v)
+
+
+def _rx(alpha: float) -> np.ndarray:
+    c, s = math.cos(alpha), math.sin(alpha)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def mjcf_from_description(desc: RobotDescription, dt: float = 1e-3) -> str:
+    """The MJCF (XML string) of the arm: bodies = DH frames, joint i angle = DH theta_i."""
+    s = [
+        f'<mujoco model="{desc.name}">',
+        '  <compiler angle="radian" autolimits="true"/>',
+        f'  <option timestep="{_f(dt)}" gravity="0 0 {_f(-desc.gravity)}" integrator="implicitfast"'
+        f' noslip_iterations="{NOSLIP_ITERATIONS}" noslip_tolerance="{NOSLIP_TOLERANCE!r}">',
+        '    <flag contact="disable"/>',
+        "  </option>",
+        "  <worldbody>",
+        f'    <body name="frame_0" quat="{_f(math.cos(math.pi / 4))} {_f(math.sin(math.pi / 4))} 0 0">',
+    ]
+    indent = "      "
+    for L in desc.links:
+        R = _rx(L.alpha)
+        p = np.array([L.a, 0.0, L.d])
+        jpos = -R.T @ p
+        axis = R.T @ np.array([0.0, 0.0, 1.0])
+        quat = (math.cos(L.alpha / 2), math.sin(L.alpha / 2), 0.0, 0.0)
+        I = L.inertia
+        s.append(f'{indent}<body name="{L.name}" pos="{_fs(p)}" quat="{_fs(quat)}">')
+        s.append(
+            f'{indent}  <inertial pos="{_fs(L.com)}" mass="{_f(L.mass)}" fullinertia="'
+            f'{_fs([I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]])}"/>'
+        )
+        s.append(
+            f'{indent}  <joint name="{L.joint}" type="hinge" pos="{_fs(jpos)}" axis="{_fs(axis)}"'
+            f' range="{_f(L.lower)} {_f(L.upper)}" damping="{_f(L.viscous)}"'
+            f' frictionloss="{_f(L.brake.holding_torque if L.passive else L.coulomb)}"/>'
+        )
+        # a site at the origin of frame i for kinematics checks and drawing
+        s.append(f'{indent}  <site name="frame_{desc.links.index(L) + 1}" size="0.01"/>')
+        indent += "  "
+    for _ in desc.links:
+        indent = indent[:-2]
+        s.append(f"{indent}</body>")
+    s += [
+        "    </body>",
+        "  </worldbody>",
+        "  <actuator>",
+        f'    <motor name="tilt" joint="{desc.tilt_joint}" ctrlrange="{_f(-desc.servo.max_torque)} '
+        f'{_f(desc.servo.max_torque)}"/>',
+        "  </actuator>",
+        "</mujoco>",
+    ]
+    return "\n".join(s) + "\n"
+
+
+class FullDynamics(Plant):
+    """The full n-link dynamics in MuJoCo behind the :class:`~gravsnake_sim.plant.Plant` interface.
+
+    Attributes
+    ----------
+    model, data : mujoco.MjModel, mujoco.MjData
+        Exposed for viewers and analysis; do not step them directly.
+    """
+
+    def __init__(self, desc: RobotDescription, dt: float = 1e-3, q0=None, seed: int = 0,
+                 faults: Faults | None = None, **kw):
+        self.model = mujoco.MjModel.from_xml_string(mjcf_from_description(desc, dt))
+        self.model.opt.timestep = dt
+        self.data = mujoco.MjData(self.model)
+        self._M = np.zeros((desc.n, desc.n))
+        self._free: list[int] = []
+        self._saturated = 0
+        self._aux = mujoco.MjData(self.model)
+        super().__init__(desc, dt, q0, seed, faults, **kw)
+
+    # ---------------------------------------------------------------- hooks
+    def _init_state(self, pos):
+        self.data.qpos[:] = pos
+        self.data.qvel[:] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    def _snapshot(self):
+        return self.data.qpos.copy()
+
+    def _tilt_state(self):
+        return float(self.data.qpos[0]), float(self.data.qvel[0])
+
+    def _on_discrete_change(self):
+        fl = self.model.dof_frictionloss
+        free = []
+        for i in range(1, self.n):
+            fl[i] = self._friction_level(i)
+            if not self._actual[self.desc.links[i].joint]:
+                free.append(i)
+        fl[0] = self._coulomb(0)
+        self._free = free
+
+    def _integrate(self, m: int) -> None:
+        mdl, d = self.model, self.data
+        qpos, qvel, ctrl, bias = d.qpos, d.qvel, d.ctrl, d.qfrc_bias
+        M = self._M
+        dt, lam, vmax, tmax = self.dt, self._lam, self._vmax, self._tau_max
+        lam2 = lam * lam
+        hist, hl = self._hist, self._hlen
+        free = self._free
+        nfree = len(free)
+        j = free[0] if nfree == 1 else -1
+        hold = self._ref_kend is not None and self._k >= self._ref_kend
+        c0, c1, c2, c3, c4, c5 = self._ref_c
+        quad = c3 == 0.0 and c4 == 0.0 and c5 == 0.0
+        lo, hi = self._tilt_lower, self._tilt_upper
+        k = self._k
+        k0 = self._ref_k0
+        step1, step2, fullM = mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_fullM
+        sat = 0
+        for _ in range(m):
+            if hold:
+                p, v, a = self._ref_hold, 0.0, 0.0
+            else:
+                tau = (k - k0) * dt
+                if quad:
+                    p = c0 + tau * (c1 + tau * c2)
+                    v = c1 + 2.0 * c2 * tau
+                    a = 2.0 * c2
+                else:
+                    p = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5))))
+                    v = c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5)))
+                    a = 2 * c2 + tau * (6 * c3 + tau * (12 * c4 + tau * 20 * c5))
+                if p > hi:
+                    p, v, a = hi, 0.0, 0.0
+                elif p < lo:
+                    p, v, a = lo, 0.0, 0.0
+            step1(mdl, d)
+            th, thd = qpos[0], qvel[0]
+            acc = a - 2.0 * lam * (thd - v) - lam2 * (th - p)
+            vn = thd + acc * dt
+            if vn > vmax:
+                acc = (vmax - thd) / dt
+            elif vn < -vmax:
+                acc = (-vmax - thd) / dt
+            fullM(mdl, d, M)
+            if nfree == 0:
+                tq = M[0, 0] * acc + bias[0]
+            elif nfree == 1:
+                r = M[0, j] / M[j, j]
+                tq = (M[0, 0] - r * M[j, 0]) * acc + bias[0] - r * bias[j]
+            else:
+                Hff = M[np.ix_(free, free)]
+                h1f = M[0, free]
+                x = np.linalg.solve(Hff, np.stack([M[free, 0], bias[free]], axis=1))
+                tq = (M[0, 0] - h1f @ x[:, 0]) * acc + bias[0] - h1f @ x[:, 1]
+            if tq > tmax:
+                tq = tmax
+                sat += 1
+            elif tq < -tmax:
+                tq = -tmax
+                sat += 1
+            ctrl[0] = tq
+            step2(mdl, d)
+            k += 1
+            hist[k % hl] = qpos
+        self._k = k
+        self._saturated = sat
+
+    def _extra_diagnostics(self):
+        if self._saturated:
+            return [f"tilt servo: torque saturated at {self._tau_max:g} N m in {self._saturated} steps of the last call"]
+        return []
+
+    # ---------------------------------------------------------------- state
+    @property
+    def positions(self) -> np.ndarray:
+        return self.data.qpos.copy()
+
+    @property
+    def velocities(self) -> np.ndarray:
+        return self.data.qvel.copy()
+
+    @property
+    def tilt_torque(self) -> float:
+        """The servo torque applied in the last step, N m."""
+        return float(self.data.ctrl[0])
+
+    def acceleration_contributions(self, joint) -> dict[str, float]:
+        """Terms of (3) for a passive joint at the current state (paper, Fig. 8c), rad/s^2.
+
+        ``theta_i'' = inertial + centrifugal + gravity`` with ``inertial = -(Hi1/Hii) theta1''``,
+        ``centrifugal = -(bias_i - G_i)/Hii`` (all velocity terms, ``fi theta1'^2`` when only
+        the tilt and joint i move) and ``gravity = -G_i/Hii``.  ``theta1''`` is the last step's.
+        """
+        i = self.desc.joint_index(joint) if isinstance(joint, str) else int(joint)
+        if not 1 <= i < self.n:
+            raise ValueError(f"{joint!r} is not a passive joint")
+        aux, mdl = self._aux, self.model
+        aux.qpos[:] = self.data.qpos
+        aux.qvel[:] = 0.0
+        mujoco.mj_forward(mdl, aux)
+        grav = float(aux.qfrc_bias[i])
+        M = np.zeros((self.n, self.n))
+        mujoco.mj_fullM(mdl, aux, M)
+        aux.qvel[:] = self.data.qvel
+        mujoco.mj_forward(mdl, aux)
+        Hii = M[i, i]
+        return {
+            "inertial": float(-M[i, 0] * self.data.qacc[0] / Hii),
+            "centrifugal": float(-(aux.qfrc_bias[i] - grav) / Hii),
+            "gravity": float(-grav / Hii),
+        }

@@ -1,0 +1,504 @@
+"""The plant interface shared by the full (MuJoCo) and the reduced simulator.
+
+A :class:`Plant` is the simulated arm together with the parts of the real machine that sit
+between a controller and the links: the tilt drive (a servo with its own command watchdog),
+the pneumatic brakes (with delays and a fail-safe watchdog) and the joint encoders (quantised
+counts, a drive-style velocity estimate, optional noise).  The subclasses only integrate the
+mechanics; everything about commands, timing, brakes and encoders lives here so that both
+plants behave the same towards the ROS node that wraps them.
+
+Timing
+------
+Time is discrete: ``t = k * dt`` with an integer step counter ``k``; there is no wall clock.
+Every delay and timeout is converted to a whole number of steps with ``ceil(delay / dt)``
+(``1e-9`` relative slack so that 0.05 s at 1 ms is 50 steps, not 51).  ``step(n)`` integrates
+in segments between internal events (brake changes, watchdog timeouts, the end of a tilt
+extrapolation); inside a segment nothing discrete changes, which keeps the inner loops lean.
+Faults (:class:`Faults`) are sampled at the start of every ``step()`` call and at every event.
+
+Tilt setpoints
+--------------
+``command_tilt(p, v, a)`` sets the desired tilt ``theta1d(t) = p + v tau + a tau^2 / 2``
+(``tau`` = time since the command) with its derivatives as feed-forward, for at most one
+command period ``h`` (the interval between the last two commands, capped at ``cmd_timeout``;
+``h = 0`` for the first command of a stream).  After ``h`` the drive holds the position
+reached, velocity and acceleration 0.  The reference is clamped to the tilt limits.
+If no command arrives for ``desc.servo.cmd_timeout`` the drive plans a quintic from the
+actual tilt and tilt rate to 0 (zero end velocity and acceleration), slow enough for half the
+drive's speed limit and a 1 rad/s^2 acceleration (a few N m on the prototype, far below the
+64 N m limit), and then holds 0 until a fresh command arrives.  The plant starts in that
+state (no command yet): it holds 0, or returns to 0 if ``q0`` had a tilt.
+
+Brakes
+------
+``True`` = engaged.  All brakes start engaged.  A commanded change takes effect
+``engage_delay`` / ``release_delay`` after the command (a command back to the current state
+cancels a pending change).  If no brake command (any mapping, also an empty one, counts as
+a keep-alive) arrives for ``cmd_timeout``, every brake is commanded engaged.  A brake listed
+in ``Faults.brake_fails_release`` / ``brake_fails_engage`` does not make that transition
+when it falls due; the command stays unfulfilled (reported by :meth:`Plant.diagnostics`)
+and the next command retries it.
+
+Encoders
+--------
+Positions are ``floor(theta / res + noise) * res`` with ``res = desc.encoder.resolution``
+(4000 counts/rev on the prototype, 0.09 deg) and ``noise`` Gaussian in counts
+(``Faults.encoder_noise``, from a fixed table drawn from ``seed``, so the noise of sample k
+does not depend on how the run was split into ``step`` calls; it repeats after 16384 steps).
+Velocities are what a drive computes: counts differenced over a window ``W`` (default 20 ms)
+and divided by ``W``, then a first-order low pass of time constant ``tau_v`` (default 20 ms;
+implemented as its impulse response truncated at 6 tau_v and renormalised).  The estimate
+lags the true velocity by about ``W/2 + tau_v`` (30 ms by default); its resolution before the
+filter is ``res / W`` (0.08 rad/s by default).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+
+from gravsnake_control.description import RobotDescription
+
+__all__ = ["Faults", "Plant", "PlantInputError", "steps_for"]
+
+_NOISE_TABLE = 1 << 14
+_RAMP_ACCEL = 1.0  # rad/s^2, return-to-zero ramp
+_NEVER = 1 << 62
+
+
+class PlantInputError(ValueError):
+    """A command or constructor argument was rejected; the plant was left unchanged."""
+
+
+@dataclass
+class Faults:
+    """Injected faults; all off by default.  Settable (and mutable) at any time.
+
+    Attributes
+    ----------
+    brake_fails_release, brake_fails_engage : set of str
+        Joints whose brake does not release / does not engage when commanded.
+    holding_scale : dict of str to float
+        Multiplies a brake's holding torque (below 1: the brake slips at a lower load).
+    encoder_noise : float
+        Standard deviation of the encoder noise, counts.
+    friction_scale : float
+        Multiplies every joint's Coulomb friction (released joints).
+    """
+
+    brake_fails_release: set[str] = field(default_factory=set)
+    brake_fails_engage: set[str] = field(default_factory=set)
+    holding_scale: dict[str, float] = field(default_factory=dict)
+    encoder_noise: float = 0.0
+    friction_scale: float = 1.0
+
+
+def steps_for(duration: float, dt: float) -> int:
+    """Whole number of steps of length ``dt`` covering ``duration`` (ceil, 1e-9 slack)."""
+    if duration <= 0:
+        return 0
+    return int(math.ceil(duration / dt - 1e-9))
+
+
+def _finite(value, what: str) -> float:
+    if isinstance(value, bool):
+        raise PlantInputError(f"{what}: {value!r} is not a number")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise PlantInputError(f"{what}: {value!r} is not a number") from None
+    if not math.isfinite(v):
+        raise PlantInputError(f"{what}: {v} is not finite")
+    return v
+
+
+def quintic_to_rest(p0: float, v0: float, duration: float) -> list[float]:
+    """Coefficients c0..c5 of the quintic from (p0, v0, acc 0) to (0, 0, 0) in ``duration``."""
+    T = duration
+    return [
+        p0,
+        v0,
+        0.0,
+        (-20.0 * p0 - 12.0 * v0 * T) / (2.0 * T**3),
+        (30.0 * p0 + 16.0 * v0 * T) / (2.0 * T**4),
+        (-12.0 * p0 - 6.0 * v0 * T) / (2.0 * T**5),
+    ]
+
+
+class Plant:
+    """Base of the simulated plants: commands, brakes, watchdogs, encoders.
+
+    Parameters
+    ----------
+    desc : RobotDescription
+    dt : float
+        Integration step, s.
+    q0 : array_like, optional
+        Initial angles: the n-1 passive angles (tilt 0) or all n joints (index 0 = tilt).
+        Default all 0.  Initial velocities are 0.
+    seed : int
+        Seed of the encoder noise.
+    faults : Faults, optional
+    velocity_window, velocity_filter : float
+        The encoder velocity estimator (see the module docstring), s.
+    """
+
+    def __init__(
+        self,
+        desc: RobotDescription,
+        dt: float = 1e-3,
+        q0=None,
+        seed: int = 0,
+        faults: Faults | None = None,
+        *,
+        velocity_window: float = 0.02,
+        velocity_filter: float = 0.02,
+    ):
+        dt = _finite(dt, "dt")
+        if dt <= 0:
+            raise PlantInputError(f"dt: {dt} must be > 0")
+        self.desc = desc
+        self.dt = dt
+        n = desc.n
+        self.n = n
+        pos = np.zeros(n)
+        if q0 is not None:
+            try:
+                q = np.asarray(q0, dtype=float).ravel()
+            except (TypeError, ValueError):
+                raise PlantInputError(f"q0: {q0!r} is not a list of numbers") from None
+            if q.shape == (n - 1,):
+                pos[1:] = q
+            elif q.shape == (n,):
+                pos[:] = q
+            else:
+                raise PlantInputError(f"q0: expected {n - 1} passive angles or {n} joint angles, got {q.size}")
+            if not np.all(np.isfinite(pos)):
+                raise PlantInputError(f"q0: {q.tolist()} is not finite")
+            for link, qi in zip(desc.links, pos):
+                if not link.lower <= qi <= link.upper:
+                    raise PlantInputError(
+                        f"q0: {link.joint} = {math.degrees(qi):.3f} deg outside its limits "
+                        f"[{math.degrees(link.lower):.3f}, {math.degrees(link.upper):.3f}] deg"
+                    )
+        self.faults = faults if faults is not None else Faults()
+        self._k = 0
+        self._timeout_steps = max(1, steps_for(desc.servo.cmd_timeout, dt))
+        self._tilt_lower = desc.links[0].lower
+        self._tilt_upper = desc.links[0].upper
+        self._vmax = desc.servo.max_speed
+        self._lam = desc.servo.bandwidth
+        self._tau_max = desc.servo.max_torque
+
+        # brakes: index in the full joint vector -> state
+        self._brake_idx = {link.joint: i for i, link in enumerate(desc.links) if link.passive}
+        self._commanded = {j: True for j in self._brake_idx}
+        self._actual = {j: True for j in self._brake_idx}
+        self._pending: dict[str, tuple[bool, int] | None] = {j: None for j in self._brake_idx}
+        self._failed: dict[str, bool] = {}  # joint -> transition that failed (target state)
+        self._engage_steps = {j: steps_for(desc.links[i].brake.engage_delay, dt) for j, i in self._brake_idx.items()}
+        self._release_steps = {j: steps_for(desc.links[i].brake.release_delay, dt) for j, i in self._brake_idx.items()}
+        self._brake_last: int | None = None  # step of the last brake command; None = timed out
+        self._brake_timed_out = True
+        self._brake_failsafe = False  # the watchdog fired on a command stream
+
+        # tilt drive: reference segment p(tau) = sum c_i tau^i from step _ref_k0 until _ref_kend
+        self._tilt_last: int | None = None
+        self._tilt_period = 0  # steps between the last two commands
+        self._tilt_timed_out = True
+        self._ref_k0 = 0
+        self._ref_c = [0.0] * 6
+        self._ref_kend: int | None = None
+        self._ref_hold = 0.0
+        self._brakes_dirty = True
+        self._fault_sig = None
+        self._stale = True
+        self._next_event = _NEVER
+
+        # encoders
+        self._res = desc.encoder.resolution
+        self._vw = max(1, int(round(velocity_window / dt)))
+        tau_v = max(float(velocity_filter), 0.0)
+        beta = dt / (tau_v + dt)
+        nf = max(1, int(math.ceil(6.0 * tau_v / dt)) + 1) if tau_v > 0 else 1
+        w = beta * (1.0 - beta) ** np.arange(nf)[::-1]  # oldest first
+        w = w / w.sum()
+        self._hlen = self._vw + nf
+        # velocity = sum_j w_j (c[k-j] - c[k-j-N]) res / (N dt), as one weight per sample
+        comb = np.zeros(self._hlen)
+        comb[self._vw:] += w
+        comb[: nf] -= w
+        comb *= self._res / (self._vw * dt)
+        self._vcomb2 = np.concatenate([comb, comb])
+        self._noise = np.random.default_rng(seed).standard_normal((_NOISE_TABLE, n))
+
+        self._init_state(pos)
+        self._hist = np.empty((self._hlen, n))
+        self._hist[:] = np.asarray(self._snapshot(), dtype=float)
+        self._harange = np.arange(self._hlen)
+        if pos[0] != 0.0:
+            self._start_return()
+        self._refresh_events()
+
+    # ---------------------------------------------------------------- subclass hooks
+    def _init_state(self, pos: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _snapshot(self):
+        """The current true positions (a fresh sequence) for the encoder history."""
+        raise NotImplementedError
+
+    def _tilt_state(self) -> tuple[float, float]:
+        raise NotImplementedError
+
+    def _on_discrete_change(self) -> None:
+        """Brake states or faults may have changed: update the mechanics."""
+        raise NotImplementedError
+
+    def _integrate(self, m: int) -> None:
+        """Advance ``m`` steps; update ``self._k``; after each step write the true positions
+        to ``self._hist[k % self._hlen]`` (the encoder history, an (hlen, n) array)."""
+        raise NotImplementedError
+
+    def _extra_diagnostics(self) -> list[str]:
+        return []
+
+    # ---------------------------------------------------------------- interface
+    @property
+    def t(self) -> float:
+        """Simulated time, s."""
+        return self._k * self.dt
+
+    @property
+    def positions(self) -> np.ndarray:
+        raise NotImplementedError
+
+    @property
+    def velocities(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def command_tilt(self, position, velocity=0.0, acceleration=0.0) -> None:
+        """Set the desired tilt (rad) with its rate and acceleration as feed-forward."""
+        p = _finite(position, "tilt position")
+        v = _finite(velocity, "tilt velocity")
+        a = _finite(acceleration, "tilt acceleration")
+        if not self._tilt_lower <= p <= self._tilt_upper:
+            raise PlantInputError(
+                f"tilt position {math.degrees(p):.4f} deg outside the limits of {self.desc.tilt_joint} "
+                f"[{math.degrees(self._tilt_lower):.4f}, {math.degrees(self._tilt_upper):.4f}] deg"
+            )
+        k = self._k
+        if self._tilt_last is not None and k > self._tilt_last:
+            self._tilt_period = k - self._tilt_last
+        if self._tilt_last is None or self._tilt_timed_out:
+            self._tilt_period = 0
+        self._tilt_last = k
+        self._tilt_timed_out = False
+        h = min(self._tilt_period, self._timeout_steps)
+        ht = h * self.dt
+        self._ref_k0 = k
+        self._ref_c = [p, v, 0.5 * a, 0.0, 0.0, 0.0]
+        self._ref_kend = k + h
+        self._ref_hold = min(max(p + v * ht + 0.5 * a * ht * ht, self._tilt_lower), self._tilt_upper)
+        # the next event can only come earlier (an early refresh is harmless)
+        nxt = k + self._timeout_steps
+        if h > 0 and k + h < nxt:
+            nxt = k + h
+        if nxt < self._next_event:
+            self._next_event = nxt
+
+    def command_brakes(self, engaged: Mapping[str, bool]) -> None:
+        """Command brakes (True = engaged) of the named passive joints; others keep their command."""
+        if not isinstance(engaged, Mapping):
+            raise PlantInputError(f"brake command must be a mapping joint -> bool, got {type(engaged).__name__}")
+        for j, v in engaged.items():
+            if j not in self._brake_idx:
+                raise PlantInputError(
+                    f"brake command: unknown brake joint {j!r}; braked joints are {', '.join(self._brake_idx)}"
+                )
+            if not isinstance(v, (bool, np.bool_)):
+                raise PlantInputError(f"brake command: {j} = {v!r} is not a bool")
+        if self._brake_timed_out:
+            # after the fail-safe every brake is commanded engaged until told otherwise
+            self._commanded = {j: True for j in self._brake_idx}
+        self._brake_timed_out = False
+        self._brake_failsafe = False
+        self._brake_last = self._k
+        nxt = self._k + self._timeout_steps
+        for j, v in engaged.items():
+            self._set_commanded(j, bool(v))
+            pend = self._pending[j]
+            if pend is not None and pend[1] < nxt:
+                nxt = pend[1]
+        if nxt < self._next_event:
+            self._next_event = nxt
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` steps of ``dt``."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 0:
+            raise PlantInputError(f"step: n = {n!r} must be a non-negative integer")
+        n = int(n)
+        sig = (tuple(sorted(self.faults.holding_scale.items())), self.faults.friction_scale)
+        if sig != self._fault_sig:  # re-sample the faults that change the mechanics
+            self._fault_sig = sig
+            self._brakes_dirty = True
+            self._stale = True
+        remaining = n
+        while remaining > 0:
+            if self._stale or self._k >= self._next_event:
+                self._refresh_events()
+            m = min(remaining, self._next_event - self._k)
+            self._integrate(m)
+            remaining -= m
+        if self._k >= self._next_event:
+            self._refresh_events()
+
+    def _refresh_events(self) -> None:
+        nxt = self._process_events()
+        self._next_event = nxt if nxt is not None else _NEVER
+        self._stale = False
+
+    def measure(self) -> tuple[np.ndarray, np.ndarray]:
+        """Encoder positions (quantised) and the drive's velocity estimates, length n."""
+        hl, k = self._hlen, self._k
+        x = self._hist * (1.0 / self._res)  # ring buffer in slot order; sample k in slot k % hl
+        std = float(self.faults.encoder_noise)
+        if std > 0:
+            ks = k - (k - self._harange) % hl  # sample number held in each slot
+            x += std * self._noise[ks % _NOISE_TABLE]
+        counts = np.floor(x)
+        r = (k + 1) % hl  # slot of the oldest sample
+        w = self._vcomb2[hl - r: 2 * hl - r]
+        newest = counts[k % hl]
+        return newest * self._res, w @ (counts - newest)
+
+    def brake_state(self) -> dict[str, bool]:
+        """Actual brake states after delays and faults, True = engaged."""
+        return dict(self._actual)
+
+    def brake_commanded(self) -> dict[str, bool]:
+        """What the brakes are currently commanded to (after the fail-safe)."""
+        return dict(self._commanded)
+
+    @property
+    def tilt_timed_out(self) -> bool:
+        """The drive has had no setpoint for cmd_timeout and returns to / holds 0."""
+        return self._tilt_timed_out
+
+    @property
+    def brakes_timed_out(self) -> bool:
+        return self._brake_timed_out
+
+    def tilt_reference(self) -> tuple[float, float, float]:
+        """The drive's current desired tilt, rate, acceleration."""
+        return self._reference(self._k)
+
+    def diagnostics(self) -> list[str]:
+        """Current problems, one sentence each (empty when all is well)."""
+        out = []
+        if self._tilt_timed_out and self._tilt_last is not None:
+            out.append(f"tilt drive: no setpoint for {self.desc.servo.cmd_timeout:g} s, returning to / holding 0")
+        if self._brake_failsafe:
+            out.append(f"brakes: no command for {self.desc.servo.cmd_timeout:g} s, all commanded engaged")
+        for j, target in self._failed.items():
+            if self._commanded[j] == target and self._actual[j] != target:
+                out.append(f"brake {j}: failed to {'engage' if target else 'release'}")
+        out.extend(self._extra_diagnostics())
+        return out
+
+    # ---------------------------------------------------------------- internals
+    def _set_commanded(self, j: str, v: bool) -> None:
+        self._commanded[j] = v
+        if v == self._actual[j]:
+            self._pending[j] = None
+            return
+        pend = self._pending[j]
+        if pend is None or pend[0] != v:
+            delay = self._engage_steps[j] if v else self._release_steps[j]
+            self._pending[j] = (v, self._k + delay)
+
+    def _reference(self, k: int) -> tuple[float, float, float]:
+        if self._ref_kend is not None and k >= self._ref_kend:
+            return self._ref_hold, 0.0, 0.0
+        tau = (k - self._ref_k0) * self.dt
+        c0, c1, c2, c3, c4, c5 = self._ref_c
+        p = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5))))
+        v = c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5)))
+        a = 2 * c2 + tau * (6 * c3 + tau * (12 * c4 + tau * 20 * c5))
+        if p > self._tilt_upper:
+            return self._tilt_upper, 0.0, 0.0
+        if p < self._tilt_lower:
+            return self._tilt_lower, 0.0, 0.0
+        return p, v, a
+
+    def _start_return(self) -> None:
+        p0, v0 = self._tilt_state()
+        ap = abs(p0)
+        T = max(0.2, 1.875 * ap / (0.5 * self._vmax), math.sqrt(5.7735 * ap / _RAMP_ACCEL), 3.0 * abs(v0) / _RAMP_ACCEL)
+        nT = steps_for(T, self.dt)
+        T = nT * self.dt
+        self._ref_k0 = self._k
+        self._ref_c = quintic_to_rest(p0, v0, T)
+        self._ref_kend = self._k + nT
+        self._ref_hold = 0.0
+
+    def _process_events(self) -> int | None:
+        """Apply everything due at the current step; return the step of the next event."""
+        k = self._k
+        changed = self._brakes_dirty
+        self._brakes_dirty = False
+        # brake watchdog
+        if not self._brake_timed_out and self._brake_last is not None and k >= self._brake_last + self._timeout_steps:
+            self._brake_timed_out = True
+            self._brake_failsafe = True
+            for j in self._brake_idx:
+                self._set_commanded(j, True)
+        # brake transitions
+        for j, pend in self._pending.items():
+            if pend is not None and pend[1] <= k:
+                target = pend[0]
+                self._pending[j] = None
+                blocked = (j in self.faults.brake_fails_release) if not target else (j in self.faults.brake_fails_engage)
+                if blocked:
+                    self._failed[j] = target
+                else:
+                    self._failed.pop(j, None)
+                    if self._actual[j] != target:
+                        self._actual[j] = target
+                        changed = True
+        # tilt watchdog
+        if not self._tilt_timed_out and self._tilt_last is not None and k >= self._tilt_last + self._timeout_steps:
+            self._tilt_timed_out = True
+            self._start_return()
+        if changed:
+            self._on_discrete_change()
+        # next event
+        nxt = []
+        for pend in self._pending.values():
+            if pend is not None:
+                nxt.append(pend[1])
+        if not self._brake_timed_out and self._brake_last is not None:
+            nxt.append(self._brake_last + self._timeout_steps)
+        if not self._tilt_timed_out and self._tilt_last is not None:
+            nxt.append(self._tilt_last + self._timeout_steps)
+        if self._ref_kend is not None and self._ref_kend > k:
+            nxt.append(self._ref_kend)
+        return min(nxt) if nxt else None
+
+    # helpers for the subclasses
+    def _holding(self, j: str) -> float:
+        link = self.desc.links[self._brake_idx[j]]
+        return link.brake.holding_torque * float(self.faults.holding_scale.get(j, 1.0))
+
+    def _coulomb(self, i: int) -> float:
+        return self.desc.links[i].coulomb * float(self.faults.friction_scale)
+
+    def _friction_level(self, i: int) -> float:
+        """Static/kinetic friction torque of joint i now: holding torque if braked, else Coulomb."""
+        j = self.desc.links[i].joint
+        if j in self._actual and self._actual[j]:
+            return self._holding(j)
+        return self._coulomb(i)

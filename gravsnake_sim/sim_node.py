@@ -1,0 +1,339 @@
+"""The simulated robot: stands in for the tilt servo, the brakes and the encoders.
+
+``ros2 run gravsnake sim --ros-args -p dynamics:=full -p mode:=fast``
+
+Publishes ``/joint_states``, ``/brakes/state``, ``/clock``, ``/diagnostics``; subscribes
+``/tilt/setpoint`` and ``/brakes/command``. The physics is in :mod:`gravsnake_sim.full`
+(MuJoCo) and :mod:`gravsnake_sim.reduced` (the paper's model (10)); this node only moves
+messages in and out and keeps time.
+
+Time
+----
+``mode: realtime``  the physics is paced by the wall clock (demos, rehearsal).
+``mode: fast``      lock-step: after each joint_states message the simulator waits until
+                    the controller has answered that very message (a tilt setpoint and a
+                    brake command stamped with its time) and only then steps on. The
+                    trajectory is therefore a function of the inputs alone, whatever the
+                    machine's load, and runs as fast as the controller answers. With no
+                    controller on the graph it paces itself at real time.
+``/clock`` is published at ``clock_rate`` (default 100 Hz, not the physics rate): rclpy
+subscribers of a 1 kHz clock spend a large part of a core on it (rclpy issue 1378), and
+the controller takes its control timing from the joint_states stamps, not from the clock.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import random
+import threading
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterType, SetParametersResult
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from gravsnake_control.description import DescriptionError, load_description
+from gravsnake_control.ros_util import (
+    BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, LATCHED_QOS, TILT_SETPOINT,
+    float_param, int_param, ns_to_stamp, other_param, run_node, stamp_to_ns,
+)
+from gravsnake_interfaces.msg import Brakes, TiltSetpoint
+from gravsnake_sim.plant import Faults, PlantInputError
+
+FAULT_PARAMS = (
+    "fault_encoder_dropout", "fault_brake_fails_release", "fault_brake_fails_engage",
+    "fault_holding_scale", "fault_joint_states_delay", "fault_joint_states_loss",
+    "fault_encoder_noise", "fault_friction_scale",
+)
+
+
+def make_plant(dynamics: str, desc, dt: float, q0, seed: int, faults: Faults):
+    """The plant for ``dynamics`` (``full`` or ``reduced``)."""
+    if dynamics == "full":
+        from gravsnake_sim.full import FullDynamics
+        return FullDynamics(desc, dt=dt, q0=q0, seed=seed, faults=faults)
+    if dynamics == "reduced":
+        from gravsnake_sim.reduced import ReducedDynamics
+        return ReducedDynamics(desc, dt=dt, q0=q0, seed=seed, faults=faults)
+    raise ValueError(f"dynamics must be 'full' or 'reduced', not '{dynamics}'")
+
+
+class SimNode(Node):
+    """ROS face of a :class:`gravsnake_sim.plant.Plant`."""
+
+    def __init__(self, **kwargs):
+        super().__init__("sim", **kwargs)
+        S, SA, B = ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_STRING_ARRAY, ParameterType.PARAMETER_BOOL
+        other_param(self, "dynamics", "full", S, "Plant model: 'full' (MuJoCo, the whole arm) or "
+                    "'reduced' (the paper's model (10) of the one released link)", read_only=True,
+                    constraints="full | reduced")
+        other_param(self, "robot_description", "prototype", S, "Robot description: a name in config/ "
+                    "(prototype, long_arm) or a path to a YAML file", read_only=True)
+        float_param(self, "physics_step", 0.001, "Physics time step, s", 1e-4, 0.01, read_only=True)
+        float_param(self, "joint_state_rate", 500.0, "Rate of /joint_states in simulated time, Hz",
+                    1.0, 2000.0, read_only=True)
+        float_param(self, "clock_rate", 100.0, "Rate of /clock in simulated time, Hz (kept low: a fast "
+                    "/clock costs every subscriber CPU)", 1.0, 1000.0, read_only=True)
+        other_param(self, "publish_clock", True, B, "Publish /clock (for nodes with use_sim_time)",
+                    read_only=True)
+        other_param(self, "initial_configuration", "folded", S, "Named configuration of the description "
+                    "to start in", read_only=True)
+        other_param(self, "initial_positions", [0.0], ParameterType.PARAMETER_DOUBLE_ARRAY,
+                    "Passive joint angles to start at, rad (overrides initial_configuration when it has "
+                    "one entry per passive joint)", read_only=True)
+        other_param(self, "mode", "realtime", S, "'realtime' (paced by the wall clock) or 'fast' "
+                    "(deterministic lock-step with the controller)", read_only=True,
+                    constraints="realtime | fast")
+        float_param(self, "lockstep_timeout", 2.0, "fast mode: wall-clock seconds to wait for the "
+                    "controller's answer before stepping on without it", 0.01, 60.0, read_only=True)
+        int_param(self, "seed", 0, "Seed of encoder noise and message loss", 0, 2**31 - 1, read_only=True)
+        # Fault injection, settable at run time.
+        other_param(self, "fault_encoder_dropout", False, B, "Stop publishing /joint_states")
+        other_param(self, "fault_brake_fails_release", [""], SA, "Joints whose brake does not release")
+        other_param(self, "fault_brake_fails_engage", [""], SA, "Joints whose brake does not engage")
+        other_param(self, "fault_holding_scale", [""], SA, "Reduced holding torque, 'joint:scale' "
+                    "entries, e.g. 'joint_3:0.05' (the brake slips above the scaled torque)")
+        float_param(self, "fault_joint_states_delay", 0.0, "Delay of /joint_states, s", 0.0, 1.0)
+        float_param(self, "fault_joint_states_loss", 0.0, "Fraction of /joint_states lost", 0.0, 1.0)
+        float_param(self, "fault_encoder_noise", 0.0, "Encoder noise, standard deviation in counts", 0.0, 100.0)
+        float_param(self, "fault_friction_scale", 1.0, "Multiplies the joints' Coulomb friction", 0.0, 10.0)
+
+        p = lambda n: self.get_parameter(n).value  # noqa: E731
+        try:
+            self.desc = load_description(p("robot_description"))
+        except DescriptionError as e:
+            raise RuntimeError(str(e)) from None
+        if p("mode") not in ("realtime", "fast"):
+            raise RuntimeError(f"parameter 'mode' must be 'realtime' or 'fast', not '{p('mode')}'")
+        q0 = np.asarray(p("initial_positions"), dtype=float)
+        if q0.shape != (self.desc.n - 1,):
+            q0 = self.desc.configuration(p("initial_configuration"))
+        self.fast = p("mode") == "fast"
+        self._dt_ns = int(round(p("physics_step") * 1e9))
+        self._steps_per_msg = max(1, int(round(1.0 / (p("joint_state_rate") * p("physics_step")))))
+        self._steps_per_clock = max(1, int(round(1.0 / (p("clock_rate") * p("physics_step")))))
+        self._lockstep_timeout = p("lockstep_timeout")
+        self._rng = random.Random(p("seed"))
+        self.faults = Faults()
+        self._dropout = False
+        self._delay_ns = 0
+        self._loss = 0.0
+        self._apply_faults({n: self.get_parameter(n).value for n in FAULT_PARAMS})
+        self.plant = make_plant(p("dynamics"), self.desc, p("physics_step"), q0, p("seed"), self.faults)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._answered_tilt = -1      # stamp (ns) of the last answer seen
+        self._answered_brakes = -1
+        self._step = 0                 # physics steps done
+        self._pending = collections.deque()   # delayed joint_states: (release_ns, msg)
+        self._last_diag: list[str] = []
+        self._last_brakes: dict[str, bool] | None = None
+        self._stop = threading.Event()
+
+        cmd_group = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_tilt, CONTROL_QOS,
+                                 callback_group=cmd_group)
+        self.create_subscription(Brakes, BRAKES_COMMAND, self._on_brakes, CONTROL_QOS,
+                                 callback_group=cmd_group)
+        self._js_pub = self.create_publisher(JointState, JOINT_STATES, CONTROL_QOS)
+        self._brake_pub = self.create_publisher(Brakes, BRAKES_STATE, LATCHED_QOS)
+        self._clock_pub = self.create_publisher(Clock, "/clock", 10) if p("publish_clock") else None
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._joint_names = self.desc.joint_names
+        self.get_logger().info(
+            f"simulating '{self.desc.name}' ({self.desc.n} links) with {p('dynamics')} dynamics, "
+            f"{p('mode')} mode, step {p('physics_step') * 1e3:.2f} ms, joint_states at "
+            f"{p('joint_state_rate'):.0f} Hz, starting at {np.degrees(q0).round(2).tolist()} deg")
+        self._publish_brakes(force=True)
+
+    # ----------------------------------------------------------------- inputs
+    def _on_tilt(self, msg: TiltSetpoint) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        now = self._step * self._dt_ns
+        # Stale: answers a state older than the drive's command timeout (or from the future).
+        if stamp > now or now - stamp > self.desc.servo.cmd_timeout * 1e9:
+            self.get_logger().warn(
+                f"ignoring a stale tilt setpoint stamped {stamp * 1e-9:.3f} s at sim time "
+                f"{now * 1e-9:.3f} s", throttle_duration_sec=1.0)
+        else:
+            try:
+                self.plant.command_tilt(msg.position, msg.velocity, msg.acceleration)
+            except PlantInputError as e:
+                self.get_logger().error(f"rejected tilt setpoint: {e}", throttle_duration_sec=1.0)
+        self._answered_tilt = max(self._answered_tilt, stamp)
+
+    def _on_brakes(self, msg: Brakes) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if len(msg.name) != len(msg.engaged):
+            self.get_logger().error(f"rejected brake command: {len(msg.name)} names but "
+                                    f"{len(msg.engaged)} engaged flags", throttle_duration_sec=1.0)
+        else:
+            try:
+                self.plant.command_brakes(dict(zip(msg.name, (bool(e) for e in msg.engaged))))
+            except PlantInputError as e:
+                self.get_logger().error(f"rejected brake command: {e}", throttle_duration_sec=1.0)
+        self._answered_brakes = max(self._answered_brakes, stamp)
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        changes = {p.name: p.value for p in params if p.name in FAULT_PARAMS}
+        if not changes:
+            return SetParametersResult(successful=True)
+        try:
+            self._apply_faults(changes)
+        except ValueError as e:
+            return SetParametersResult(successful=False, reason=str(e))
+        self.get_logger().warn(f"fault injection: {changes}")
+        return SetParametersResult(successful=True)
+
+    def _apply_faults(self, changes: dict) -> None:
+        known = set(self.desc.passive_joint_names)
+
+        def joints(values, name):
+            out = {v for v in values if v}
+            if out - known:
+                raise ValueError(f"Parameter '{name}': unknown joint(s) {sorted(out - known)}; "
+                                 f"passive joints are {sorted(known)}")
+            return out
+
+        for name, value in changes.items():
+            if name == "fault_encoder_dropout":
+                self._dropout = bool(value)
+            elif name == "fault_brake_fails_release":
+                self.faults.brake_fails_release = joints(value, name)
+            elif name == "fault_brake_fails_engage":
+                self.faults.brake_fails_engage = joints(value, name)
+            elif name == "fault_holding_scale":
+                scales = {}
+                for entry in (v for v in value if v):
+                    joint, _, scale = entry.partition(":")
+                    joints([joint], name)
+                    try:
+                        s = float(scale)
+                    except ValueError:
+                        s = float("nan")
+                    if not (math.isfinite(s) and 0.0 <= s <= 1.0):
+                        raise ValueError(f"Parameter '{name}': '{entry}' needs a scale in [0, 1]")
+                    scales[joint] = s
+                self.faults.holding_scale = scales
+            elif name == "fault_joint_states_delay":
+                self._delay_ns = int(round(value * 1e9))
+            elif name == "fault_joint_states_loss":
+                self._loss = float(value)
+            elif name == "fault_encoder_noise":
+                self.faults.encoder_noise = float(value)
+            elif name == "fault_friction_scale":
+                self.faults.friction_scale = float(value)
+
+    # ------------------------------------------------------------- the loop
+    def _peers(self) -> bool:
+        return self.count_publishers(TILT_SETPOINT) > 0
+
+    def run(self, executor) -> None:
+        """The simulation loop; ROS callbacks run in between, on this same thread.
+
+        One thread only: the physics and the message callbacks never run at the same time, so
+        no lock is needed and no executor thread competes with the physics for the GIL.
+        """
+        wall0, sim0 = time.monotonic(), 0
+        peers, peers_checked = False, -1.0
+        while not self._stop.is_set():
+            for _ in range(self._steps_per_msg):
+                self.plant.step()
+                self._step += 1
+                if self._clock_pub is not None and self._step % self._steps_per_clock == 0:
+                    c = Clock()
+                    ns_to_stamp(self._step * self._dt_ns, c.clock)
+                    self._clock_pub.publish(c)
+            now = self._step * self._dt_ns
+            sent = self._publish_joint_states(now)
+            self._publish_brakes()
+            self._publish_diagnostics()
+            if time.monotonic() - peers_checked > 0.2:   # a graph query: not every step
+                peers, peers_checked = self._peers(), time.monotonic()
+            if self.fast and sent is not None and peers:
+                deadline = time.monotonic() + self._lockstep_timeout
+                while not (self._answered_tilt >= sent and self._answered_brakes >= sent):
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        self.get_logger().warn(
+                            f"fast mode: no answer to joint_states {sent * 1e-9:.3f} s within "
+                            f"{self._lockstep_timeout:.2f} s wall; stepping on", throttle_duration_sec=5.0)
+                        peers = self._peers()
+                        break
+                    executor.spin_once(timeout_sec=left)
+                wall0, sim0 = time.monotonic(), self._step * self._dt_ns
+            else:
+                # Real time (or fast mode with nobody to wait for): pace by the wall clock,
+                # serving callbacks while waiting.
+                due = wall0 + (self._step * self._dt_ns - sim0) * 1e-9
+                executor.spin_once(timeout_sec=0.0)
+                while (left := due - time.monotonic()) > 0:
+                    executor.spin_once(timeout_sec=left)
+
+    def _publish_joint_states(self, now: int):
+        """Publish this step's joint_states (or a delayed one); returns the stamp sent or None."""
+        pos, vel = self.plant.measure()
+        msg = JointState()
+        ns_to_stamp(now, msg.header.stamp)
+        msg.name = self._joint_names
+        msg.position = [float(x) for x in pos]
+        msg.velocity = [float(x) for x in vel]
+        if self._dropout:
+            self._pending.clear()
+            return None
+        if self._loss > 0.0 and self._rng.random() < self._loss:
+            msg = None
+        if self._delay_ns > 0:
+            if msg is not None:
+                self._pending.append((now + self._delay_ns, msg))
+            msg = None
+            if self._pending and self._pending[0][0] <= now:
+                msg = self._pending.popleft()[1]
+        if msg is None:
+            return None
+        self._js_pub.publish(msg)
+        return stamp_to_ns(msg.header.stamp)
+
+    def _publish_brakes(self, force: bool = False) -> None:
+        state = self.plant.brake_state()
+        periodic = self._step % (self._steps_per_msg * 10) == 0
+        if force or periodic or state != self._last_brakes:
+            msg = Brakes()
+            ns_to_stamp(self._step * self._dt_ns, msg.header.stamp)
+            msg.name = list(state)
+            msg.engaged = [bool(v) for v in state.values()]
+            self._brake_pub.publish(msg)
+            self._last_brakes = state
+
+    def _publish_diagnostics(self) -> None:
+        problems = self.plant.diagnostics()
+        if problems == self._last_diag and self._step % 1000:
+            return
+        if problems != self._last_diag:
+            for p in problems:
+                self.get_logger().error(f"plant: {p}")
+        self._last_diag = problems
+        arr = DiagnosticArray()
+        ns_to_stamp(self._step * self._dt_ns, arr.header.stamp)
+        st = DiagnosticStatus(name="gravsnake/sim", hardware_id=self.desc.name)
+        st.level = DiagnosticStatus.ERROR if problems else DiagnosticStatus.OK
+        st.message = "; ".join(problems) if problems else "ok"
+        st.values = [KeyValue(key="sim_time", value=f"{self._step * self._dt_ns * 1e-9:.3f}")]
+        arr.status = [st]
+        self._diag_pub.publish(arr)
+
+    def stop(self) -> None:
+        self._stop.set()
+
+
+def main(args=None) -> int:
+    return run_node(SimNode, args=args, run=lambda node, executor: node.run(executor))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

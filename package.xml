@@ -1,0 +1,38 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>gravsnake</name>
+  <version>0.1.0</version>
+  <description>
+    Closed-loop deployment of a gravity-assisted underactuated snake arm inside aircraft
+    wing boxes (Roy and Asada): the controller, the deployment sequencer and a simulated
+    robot with reduced and full (MuJoCo) dynamics.
+  </description>
+  <maintainer email="dev@gravsnake.invalid">gravsnake developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <depend>rclpy</depend>
+  <depend>gravsnake_interfaces</depend>
+  <depend>sensor_msgs</depend>
+  <depend>std_msgs</depend>
+  <depend>builtin_interfaces</depend>
+  <depend>rosgraph_msgs</depend>
+  <depend>diagnostic_msgs</depend>
+  <depend>action_msgs</depend>
+  <depend>rcl_interfaces</depend>
+  <depend>ament_index_python</depend>
+
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <!-- Not in rosdep's Debian keys: installed from PyPI (requirements.lock). -->
+  <exec_depend>python3-mujoco-pip</exec_depend>
+  <exec_depend>robot_state_publisher</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,178 @@
+"""Helpers for tests that talk to real gravsnake nodes through their ROS interfaces.
+
+* :class:`NodeProcess` starts a node the way ``ros2 run gravsnake <exe>`` does (the executable
+  in ``<venv>/lib/gravsnake/``), logs to a file, and stops it with SIGINT (checking the exit
+  code and that no traceback was printed).
+* :class:`Client` is an rclpy node in the test process with an executor in a background
+  thread: subscriptions record what they hear, ``wait_for`` polls a condition with a deadline
+  (never a bare sleep), and action/service calls return their results.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+import rclpy
+from rclpy.action import ActionClient
+from rclpy.context import Context
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+PREFIX = Path(sys.prefix)
+LIB = PREFIX / "lib" / "gravsnake"
+
+
+def wait_until(predicate: Callable[[], bool], timeout: float, what: str, poll: float = 0.01):
+    """Poll ``predicate`` until it is true; fail the test naming ``what`` after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+        time.sleep(poll)
+
+
+class NodeProcess:
+    """A gravsnake executable in its own process."""
+
+    def __init__(self, executable: str, params: dict | None = None, log_dir: Path | None = None,
+                 name: str | None = None):
+        self.executable = executable
+        self.name = name or executable
+        args = [str(LIB / executable), "--ros-args"]
+        for key, value in (params or {}).items():
+            if isinstance(value, bool):
+                value = "true" if value else "false"
+            elif isinstance(value, (list, tuple)):
+                value = "[" + ",".join(repr(v) if isinstance(v, str) else str(v) for v in value) + "]"
+            args += ["-p", f"{key}:={value}"]
+        log_dir = Path(log_dir or os.environ.get("GRAVSNAKE_TEST_LOGS", "/tmp"))
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.log_path = log_dir / f"{self.name}-{os.getpid()}-{time.monotonic_ns()}.log"
+        self._log = open(self.log_path, "wb")
+        self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT,
+                                     env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+    def output(self) -> str:
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text(errors="replace")
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, sig=signal.SIGINT, timeout: float = 10.0) -> int:
+        """Stop the node; return its exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+                raise AssertionError(f"{self.name} did not stop within {timeout:g} s of {sig!r}\n"
+                                     + self.output()[-3000:])
+        self._log.close()
+        return self.proc.returncode
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+        self._log.close()
+
+
+class Client:
+    """An rclpy node in the test process, spun in a background thread."""
+
+    def __init__(self, name: str = "test_client", use_sim_time: bool = False):
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = Node(name, context=self.context,
+                         parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
+        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+        self.records: dict[str, list] = {}
+        self._lock = threading.Lock()
+
+    def _spin(self):
+        try:
+            self.executor.spin()
+        except Exception:  # noqa: BLE001 - context shut down under us at the end of a test
+            pass
+
+    def record(self, msg_type, topic: str, qos=10, keep: int = 100000):
+        """Subscribe to ``topic`` and keep (receive_time, msg) in ``self.records[topic]``."""
+        self.records[topic] = buf = []
+
+        def cb(msg):
+            with self._lock:
+                buf.append((time.monotonic(), msg))
+                if len(buf) > keep:
+                    del buf[: len(buf) - keep]
+
+        self.node.create_subscription(msg_type, topic, cb, qos)
+        return buf
+
+    def last(self, topic: str):
+        with self._lock:
+            buf = self.records.get(topic) or []
+            return buf[-1][1] if buf else None
+
+    def messages(self, topic: str) -> list:
+        with self._lock:
+            return [m for _, m in self.records.get(topic, [])]
+
+    def wait_for_future(self, future, timeout: float, what: str):
+        wait_until(future.done, timeout, what)
+        return future.result()
+
+    def call(self, srv_type, name: str, request, timeout: float = 10.0):
+        cli = self.node.create_client(srv_type, name)
+        wait_until(lambda: cli.service_is_ready(), timeout, f"service {name}")
+        return self.wait_for_future(cli.call_async(request), timeout, f"answer of {name}")
+
+    def action_client(self, action_type, name: str, timeout: float = 10.0) -> ActionClient:
+        ac = ActionClient(self.node, action_type, name)
+        wait_until(ac.server_is_ready, timeout, f"action server {name}")
+        return ac
+
+    def send_goal(self, ac: ActionClient, goal, timeout: float = 10.0, feedback: list | None = None):
+        """Send a goal; return its goal handle (``accepted`` tells if it was accepted)."""
+        cb = (lambda fb: feedback.append(fb.feedback)) if feedback is not None else None
+        return self.wait_for_future(ac.send_goal_async(goal, feedback_callback=cb), timeout,
+                                    "goal response")
+
+    def result(self, goal_handle, timeout: float):
+        """Wait for a goal's result; return (status, result)."""
+        res = self.wait_for_future(goal_handle.get_result_async(), timeout, "goal result")
+        return res.status, res.result
+
+    def set_parameters(self, node_name: str, params: dict, timeout: float = 10.0):
+        from rcl_interfaces.srv import SetParameters
+        req = SetParameters.Request()
+        req.parameters = [Parameter(k, value=v).to_parameter_msg() for k, v in params.items()]
+        return self.call(SetParameters, f"/{node_name}/set_parameters", req, timeout).results
+
+    def get_parameters(self, node_name: str, names: list[str], timeout: float = 10.0):
+        from rcl_interfaces.srv import GetParameters
+        req = GetParameters.Request(names=names)
+        return self.call(GetParameters, f"/{node_name}/get_parameters", req, timeout).values
+
+    def close(self):
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=2.0)
