@@ -242,13 +242,12 @@ class SimNode(Node):
         wall0, sim0 = time.monotonic(), 0
         peers, peers_checked = False, -1.0
         while not self._stop.is_set():
-            for _ in range(self._steps_per_msg):
-                self.plant.step()
-                self._step += 1
-                if self._clock_pub is not None and self._step % self._steps_per_clock == 0:
-                    c = Clock()
-                    ns_to_stamp(self._step * self._dt_ns, c.clock)
-                    self._clock_pub.publish(c)
+            self.plant.step(self._steps_per_msg)
+            before, self._step = self._step, self._step + self._steps_per_msg
+            if self._clock_pub is not None and before // self._steps_per_clock != self._step // self._steps_per_clock:
+                c = Clock()
+                ns_to_stamp(self._step * self._dt_ns, c.clock)
+                self._clock_pub.publish(c)
             now = self._step * self._dt_ns
             sent = self._publish_joint_states(now)
             self._publish_brakes()
