@@ -86,7 +86,7 @@ class ControllerNode(Node):
                     "engaged again after this long, s", 0.1, 3600.0)
         float_param(self, "tilt_return_rate", 0.05, "Rate at which the tilt returns to 0 after a move "
                     "or a cancel, rad/s", 1e-3, 3.0)
-        float_param(self, "escape_angle", 8.0 * DEG, "Starts closer than this to a gravity-free "
+        float_param(self, "escape_angle", 5.0 * DEG, "Starts closer than this to a gravity-free "
                     "direction (sin th ~ 0, e.g. folded) begin with an escape phase, rad", 0.0, 0.5)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
@@ -269,7 +269,9 @@ class ControllerNode(Node):
             self._safe_state()
         # Keep the drive and the brakes hearing from us when joint_states are silent.
         if time.monotonic() - self._last_publish_wall > 1.5 / self._p("command_rate"):
-            self._publish(max(self._js_stamp, 0))
+            # Stamped with the clock (simulated time under use_sim_time), so a simulator that
+            # still runs takes the command as fresh.
+            self._publish(max(self._js_stamp, now))
 
     def _safe_state(self) -> None:
         """Tilt 0 and every brake engaged (call with the lock held)."""
@@ -285,7 +287,7 @@ class ControllerNode(Node):
             move.abort(move.last, mv.CANCELED, "controller shut down")
             self._end_move(move)
         self._safe_state()
-        self._publish(max(self._js_stamp, 0))
+        self._publish(max(self._js_stamp, self.get_clock().now().nanoseconds))
 
     def _end_move(self, move: mv.LinkMove) -> None:
         """A move reached DONE: keep its brake released only after a success (lock held)."""

@@ -71,7 +71,7 @@ class MoveSpec:
     timeout: float = 0.0           # s, 0 = none
     rest_time: float = 2.0         # s at rest outside the position tolerance: the move ends there
     tilt_return_rate: float = 0.05  # rad/s
-    escape_angle: float = math.radians(8.0)
+    escape_angle: float = math.radians(5.0)
     escape_tilt: float = 0.0       # rad; 0 = 0.8 tilt_limit
 
     @property
