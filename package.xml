@@ -31,6 +31,13 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <!-- a ROS_DOMAIN_ID of its own for each test session (test/conftest.py) -->
+  <test_depend>domain_coordinator</test_depend>
+  <!-- urdf_parser_py: the URDF test parses what we generate, as robot_state_publisher would -->
+  <test_depend>urdfdom_py</test_depend>
+  <!-- test/test_workspace.py: parses this file, builds both packages with colcon -->
+  <test_depend>python3-catkin-pkg</test_depend>
+  <test_depend>python3-colcon-common-extensions</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

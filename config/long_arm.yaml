@@ -10,8 +10,10 @@
 name: long_arm
 gravity: 9.80665
 servo:
-  gear_ratio: 100.0
-  motor_torque: 0.64
+  # A 3 m arm of 21.6 kg puts up to 260 N m of gravity on the tilt axis (the prototype: 25 N m),
+  # so the longer arm has a larger drive: 2.4 N m motor behind 200:1 gives 480 N m at the output.
+  gear_ratio: 200.0
+  motor_torque: 2.4
   motor_speed_rpm: 3000.0
   bandwidth: 30.0
   cmd_timeout: 0.1

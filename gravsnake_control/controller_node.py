@@ -22,10 +22,13 @@ The law is in :mod:`gravsnake_control.law`, one move's logic in :mod:`gravsnake_
 from __future__ import annotations
 
 import math
-import time
+import signal
+
+import rclpy
 
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
@@ -91,8 +94,9 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
 
-        # One thread (a SingleThreadedExecutor) runs every callback: no locks. The slow
-        # callbacks (the action, the brake service) are coroutines that await futures.
+        # One thread (rclpy's EventsExecutor) runs every callback: no locks. The slow
+        # callbacks (the MoveLink and SetBrakes actions) are coroutines that await futures.
+        self._tilt_limit = self._p("tilt_limit")   # read on every message: cached
         self._index = {n: i for i, n in enumerate(self.desc.joint_names)}
         self._passive = self.desc.passive_joint_names
         self._js_names: list[str] | None = None
@@ -111,13 +115,16 @@ class ControllerNode(Node):
         self._feedback_due = 0.0
         self._brake_waiters: list[tuple[Future, int]] = []   # (future, deadline ns)
         self._busy = False
-        self._last_publish_wall = 0.0
+        self._published = False       # a command went out since the last timer tick
 
         self._tilt_pub = self.create_publisher(TiltSetpoint, TILT_SETPOINT, CONTROL_QOS)
         self._brake_pub = self.create_publisher(Brakes, BRAKES_COMMAND, CONTROL_QOS)
         self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, CONTROL_QOS)
         self.create_subscription(Brakes, BRAKES_STATE, self._on_brake_state, LATCHED_QOS)
-        self.create_timer(1.0 / self.get_parameter("command_rate").value, self._on_timer)
+        # The repeat timer runs on the steady clock: its rate does not depend on how often
+        # /clock ticks under use_sim_time. Ages (joint_states, brake timeouts) use the node's clock.
+        self.create_timer(1.0 / self.get_parameter("command_rate").value, self._on_timer,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._brake_action = ActionServer(
             self, SetBrakes, CONTROLLER_SET_BRAKES, execute_callback=self._on_set_brakes,
             goal_callback=lambda goal: GoalResponse.ACCEPT,
@@ -154,14 +161,19 @@ class ControllerNode(Node):
         return SetParametersResult(successful=True)
 
     def _parameters_set(self, params) -> None:
+        self._tilt_limit = self._p("tilt_limit")
         move = self._move
         changed = ", ".join(f"{p.name} = {p.value:g}" for p in params if p.type_ == p.Type.DOUBLE)
         if move is not None and move.phase != "DONE" and changed:
             g = move.spec.gains
+            note = ""
+            if any(p.name == "tilt_limit" for p in params) and self._tilt_limit < move.spec.tilt_limit:
+                note = (f"; the lower tilt_limit {self._tilt_limit / DEG:.2f} deg already bounds "
+                        "the published setpoint")
             self.get_logger().info(
                 f"{changed} applies from the next move; the running move of {move.spec.joint} keeps "
                 f"k={g.k:g} k1={g.k1:g} k2={g.k2:g} tf1={g.tf1:g} and tilt_limit "
-                f"{move.spec.tilt_limit / DEG:.2f} deg")
+                f"{move.spec.tilt_limit / DEG:.2f} deg{note}")
         elif changed:
             self.get_logger().info(f"{changed}")
 
@@ -207,7 +219,7 @@ class ControllerNode(Node):
 
     def _publish(self, stamp: int) -> None:
         """Publish the tilt setpoint and the brake command; the last interlocks apply here."""
-        limit = self._p("tilt_limit")
+        limit = self._tilt_limit
         pos, vel, acc = self._tilt
         if not (math.isfinite(pos) and math.isfinite(vel) and math.isfinite(acc)):
             pos, vel, acc = 0.0, 0.0, 0.0
@@ -222,7 +234,7 @@ class ControllerNode(Node):
         b.engaged = [self._brake_cmd[j] for j in self._passive]
         self._brake_pub.publish(b)
         self._tilt_pub.publish(t)
-        self._last_publish_wall = time.monotonic()
+        self._published = True
 
     def _on_brake_state(self, msg: Brakes) -> None:
         self._brake_state.update(zip(msg.name, (bool(e) for e in msg.engaged)))
@@ -255,23 +267,30 @@ class ControllerNode(Node):
             self.get_logger().error(f"joint_states stale ({age}) during the move of "
                                     f"{move.spec.joint}: tilt 0, brakes engaged, goal aborted")
             self._safe_state()
-            move.abort(move.last + (now - self._js_received) * 1e-9, mv.STALE_JOINT_STATES,
+            t_abort = (self._js_stamp if move.started else now) * 1e-9
+            move.abort(t_abort, mv.STALE_JOINT_STATES,
                        f"joint_states stopped ({age}, joint_state_timeout "
-                       f"{self._p('joint_state_timeout'):g} s)")
+                       f"{self._p('joint_state_timeout'):g} s) with {move.spec.joint} at "
+                       f"{move.angle / DEG:.3f} deg: tilt 0, brakes engaged")
             self._end_move(move)
+            self._published = False           # say it now, not at the next tick
         elif stale and any(not e for e in self._brake_cmd.values()):
             self.get_logger().error("joint_states stale with a brake released: engaging all brakes")
             self._safe_state()
+            self._published = False
         if (self._released_since is not None and (move is None or move.phase == "DONE")
                 and now - self._released_since > self._p("release_timeout") * 1e9):
             self.get_logger().warn(f"released brake not used for {self._p('release_timeout'):g} s: "
                                    "engaging all brakes")
             self._safe_state()
-        # Keep the drive and the brakes hearing from us when joint_states are silent.
-        if time.monotonic() - self._last_publish_wall > 1.5 / self._p("command_rate"):
+            self._published = False
+        # Keep the drive and the brakes hearing from us when joint_states are silent: a command
+        # every tick unless a joint_states message was answered since the last one.
+        if not self._published:
             # Stamped with the clock (simulated time under use_sim_time), so a simulator that
             # still runs takes the command as fresh.
             self._publish(max(self._js_stamp, now))
+        self._published = False
 
     def _safe_state(self) -> None:
         """Tilt 0 and every brake engaged (call with the lock held)."""
@@ -325,7 +344,10 @@ class ControllerNode(Node):
         response.outcome = Outcome(code=code, message=message)
         response.state.name = list(self._brake_state)
         response.state.engaged = list(self._brake_state.values())
-        (self.get_logger().info if ok else self.get_logger().error)(f"set_brakes: {message}")
+        if ok:
+            self.get_logger().info(f"set_brakes: {message}")
+        else:
+            self.get_logger().error(f"set_brakes: {message}")
         goal_handle.succeed() if ok else goal_handle.abort()
         return response
 
@@ -396,7 +418,7 @@ class ControllerNode(Node):
         try:
             spec = self._admit(goal)
             self._move_done = Future()
-            move = mv.LinkMove(spec, t0=self._js_stamp * 1e-9)
+            move = mv.LinkMove(spec)          # its time starts with the first sample it acts on
             move.angle = spec.start
             self._move, self._goal_handle, self._feedback_due = move, goal_handle, 0.0
             self._released_since = None
@@ -412,10 +434,13 @@ class ControllerNode(Node):
             result.max_tilt, result.elapsed = res.max_tilt, res.elapsed
             g = spec.gains
             result.k, result.k1, result.k2, result.tf1 = g.k, g.k1, g.k2, g.tf1
-            (self.get_logger().info if res.success else self.get_logger().warn)(
-                f"move of {spec.joint}: {res.message or 'done'} (max tilt {res.max_tilt / DEG:.3f} deg, "
-                f"{res.elapsed:.2f} s)")
-            if res.code == mv.CANCELED:
+            summary = (f"move of {spec.joint}: {res.message or 'done'} (max tilt "
+                       f"{res.max_tilt / DEG:.3f} deg, {res.elapsed:.2f} s)")
+            if res.success:
+                self.get_logger().info(summary)
+            else:
+                self.get_logger().warn(summary)
+            if res.code == mv.CANCELED and goal_handle.is_cancel_requested:
                 goal_handle.canceled()
             elif res.success:
                 goal_handle.succeed()
@@ -499,8 +524,28 @@ def _brake_word(state) -> str:
     return {True: "is engaged", False: "is released", None: "reports nothing"}[state]
 
 
+def _spin_until_signal(node: ControllerNode, executor) -> None:
+    """Spin until SIGINT or SIGTERM, which only set a flag here.
+
+    A handler that raises (KeyboardInterrupt) can fire inside a callback the EventsExecutor
+    runs from C++, which logs it as a FATAL callback exception with a traceback; a flag
+    checked between ``spin_once`` calls ends the loop cleanly instead, and ``run_node`` then
+    commands the safe state (:meth:`ControllerNode.safe_shutdown`) and destroys the node.
+    """
+    stop = []
+    handler = lambda signum, frame: stop.append(signum)  # noqa: E731
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    while not stop and rclpy.ok():
+        executor.spin_once(timeout_sec=0.05)
+    if stop:
+        node.get_logger().info(f"{signal.Signals(stop[0]).name}: safe state (tilt 0, brakes "
+                               "engaged), shutting down")
+
+
 def main(args=None) -> int:
-    return run_node(ControllerNode, args=args, on_shutdown=lambda node: node.safe_shutdown())
+    return run_node(ControllerNode, args=args, on_shutdown=lambda node: node.safe_shutdown(),
+                    run=_spin_until_signal)
 
 
 if __name__ == "__main__":

@@ -655,7 +655,10 @@ def is_certified(th0: float, dth0: float, thf: float, gains: Gains, A: float, *,
     psi0 = k1 * (thfs - th0s) - k2 * dth0
     nan = float("nan")
     common = dict(psi0=psi0, band=m, crosses_band=crosses, th0=th0s, thf=thfs, B=B)
-    if crosses:
+    # The sigmoid law (22) tracks its reference through th = +-90 deg (where gravity has the most
+    # authority); only the state at tf1 needs the certificate, checked below. The step law needs
+    # the start itself inside the target's band.
+    if crosses and gains.is_step:
         return Certificate(False, (
             f"start {math.degrees(th0):.2f} deg and target {math.degrees(thf):.2f} deg lie on "
             f"opposite sides of a band boundary th = +-90 deg (mod 180 deg); the Lyapunov "

@@ -10,10 +10,17 @@ ESCAPE    only when the link starts within ``escape_angle`` of a gravity-free di
           acceleration goes with sin^2 th), so the tilt is held at a constant value whose sign
           makes the link an *inverted* pendulum in the modulated field, th'' = A sin th sin
           theta1, which leaves th = 0 (mod pi) exponentially, at the rate sqrt(A sin|theta1|).
+          The gravity torque there is small (it goes with sin th); if Coulomb friction holds
+          the link at rest for ``rest_time`` the move ends where it is (GOAL_TOLERANCE_VIOLATED,
+          "did not leave the gravity-free direction") instead of waiting for the timeout.
 MOVING    law (11) (step reference) or (22) (sigmoid reference (21)).
 SETTLING  within the position and velocity tolerances; the move is done after ``settle_time``.
 STOPPING  the tilt returns to 0 at ``tilt_return_rate`` (gravity off), then DONE.
 DONE      ``result`` is set.
+
+Time: ``t0`` is the time of the first sample (``LinkMove(spec)`` takes it from the first
+:meth:`LinkMove.update`), so a move's elapsed time and its sigmoid reference start with the
+first joint_states sample it acts on, in the node as in :func:`gravsnake_sim.closed_loop.run_move`.
 """
 
 from __future__ import annotations
@@ -158,7 +165,7 @@ class LinkMove:
     """The running move. Feed it samples; read ``phase`` and, once DONE, ``result``."""
 
     spec: MoveSpec
-    t0: float
+    t0: float | None = None        # s; None = the time of the first sample
     phase: str = "MOVING"
     result: MoveResult | None = None
     max_tilt: float = 0.0
@@ -181,8 +188,9 @@ class LinkMove:
 
     def __post_init__(self):
         s = self.spec
-        self._ref_t0, self._ref_th0, self._ref_tf1 = self.t0, s.th0, s.gains.tf1
-        self.last = self.t0
+        self._ref_th0, self._ref_tf1 = s.th0, s.gains.tf1
+        if self.t0 is not None:
+            self._ref_t0 = self.last = self.t0
         if _near_gravity_free(s.th0, s.escape_angle):
             self.phase = "ESCAPE"
             # inverted pendulum: sign(th'') = sign(thf - th) needs sign(theta1) = that x sign(sin th)
@@ -190,8 +198,13 @@ class LinkMove:
             self._escape_sign = math.copysign(1.0, (s.thf - s.th0) * sin_th)
 
     @property
+    def started(self) -> bool:
+        """True once the move has a time origin (its first sample, or ``t0`` given)."""
+        return self.t0 is not None
+
+    @property
     def elapsed(self) -> float:
-        return self.last - self.t0
+        return self.last - self.t0 if self.t0 is not None else 0.0
 
     def fraction_done(self) -> float:
         s = self.spec
@@ -203,6 +216,8 @@ class LinkMove:
     def update(self, t: float, angle: float, velocity: float) -> DesiredTilt:
         """One sample of the moving joint (time s, angle rad, rate rad/s) -> the tilt setpoint."""
         s = self.spec
+        if self.t0 is None:
+            self.t0 = self._ref_t0 = t
         self.last, self.angle, self.velocity = t, angle, velocity
         self.samples += 1
         if self.phase in ("STOPPING", "DONE"):
@@ -219,11 +234,25 @@ class LinkMove:
                     frac = abs(th_f - th) / max(abs(s.thf - s.th0), 1e-9)
                     self._ref_t0, self._ref_th0 = t, th
                     self._ref_tf1 = max(s.gains.tf1 * frac, 1.0)
+                    self._rest_since = None
                 else:
                     lim = s.escape_tilt or 0.8 * s.tilt_limit
                     self.reference = s.start
                     out = DesiredTilt(self._escape_sign * lim, 0.0, 0.0)
-            if self.phase != "ESCAPE":
+                    at_rest = abs(velocity) <= s.velocity_tolerance
+                    self._rest_since = (self._rest_since if self._rest_since is not None else t) \
+                        if at_rest else None
+                    if at_rest and t - self._rest_since >= s.rest_time:
+                        # Friction holds the link where gravity (~ sin th) is too weak to move it.
+                        self.tilt = out.theta1d
+                        self.stop(t, GOAL_TOLERANCE_VIOLATED, (
+                            f"{s.joint} did not leave the gravity-free direction: at rest at "
+                            f"{math.degrees(angle):.3f} deg (th = {math.degrees(th):.2f} deg) for "
+                            f"{s.rest_time:g} s with the escape tilt {math.degrees(lim):.2f} deg "
+                            f"(friction holds it); ended {math.degrees(angle - s.target):+.3f} deg "
+                            f"from the target"))
+                        out = self._stopping(t)
+            if self.phase in ("MOVING", "SETTLING"):
                 ref, dref, ddref = law.sigmoid_reference(t - self._ref_t0, self._ref_th0, th_f, self._ref_tf1) \
                     if self._ref_tf1 > 0 else (th_f, 0.0, 0.0)
                 ref, dref, ddref = float(ref), float(dref), float(ddref)
@@ -284,5 +313,8 @@ class LinkMove:
         self.phase = "DONE"
         self.tilt = 0.0
         s = self.spec
+        if self.t0 is None:      # no sample yet: it ends where it started
+            self.t0 = self.last = t
+            self.angle = s.start if not math.isfinite(self.angle) else self.angle
         self.result = MoveResult(code, message, self.angle, self.angle - s.target, self.max_tilt,
                                  t - self.t0)

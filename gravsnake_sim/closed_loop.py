@@ -110,3 +110,88 @@ def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: floa
         result.final_angle = float(pos[idx])
         result.final_error = result.final_angle - target
     return result, trace
+
+
+class PlantPort:
+    """The sequencer's :class:`~gravsnake_control.sequencer.RobotPort` on a plant, without ROS.
+
+    Brake requests and moves act on the plant the way the controller would (the move runs
+    :class:`~gravsnake_control.move.LinkMove` at the joint_states rate); ``sleep`` steps the
+    plant with tilt 0. Every await completes at once, so the sequencer's coroutines run with
+    :func:`gravsnake_control.sequencer.run_sync`.
+    """
+
+    def __init__(self, plant, js_rate: float = 500.0, tilt_limit: float = math.radians(1.5),
+                 velocity_tolerance: float = math.radians(0.5), settle_time: float = 0.3,
+                 rest_time: float = 2.0):
+        self.plant = plant
+        self.n = max(1, int(round(1.0 / (js_rate * plant.dt))))
+        self.brakes = {j: True for j in plant.desc.passive_joint_names}
+        self.tilt_limit, self.velocity_tolerance = tilt_limit, velocity_tolerance
+        self.settle_time, self.rest_time = settle_time, rest_time
+        self.events: list[tuple] = []          # feedback, for tests
+        self.cancel = False
+
+    def now(self) -> float:
+        return self.plant.t
+
+    def _step(self, tilt=(0.0, 0.0, 0.0)):
+        self.plant.command_tilt(*tilt)
+        _advance(self.plant, self.n, self.brakes)
+
+    def snapshot(self):
+        from gravsnake_control.sequencer import Snapshot
+        pos, vel = self.plant.measure()
+        names = self.plant.desc.joint_names
+        return Snapshot(age=0.0, positions=dict(zip(names, map(float, pos))),
+                        velocities=dict(zip(names, map(float, vel))),
+                        brakes=self.plant.brake_state(), tilt_setpoint=0.0)
+
+    def cancel_requested(self) -> bool:
+        return self.cancel
+
+    def feedback(self, *args) -> None:
+        self.events.append(args)
+
+    async def sleep(self, seconds: float) -> None:
+        for _ in range(max(1, int(round(seconds / (self.n * self.plant.dt))))):
+            self._step()
+
+    async def set_brakes(self, joints, timeout: float):
+        wanted = {j: True for j in self.brakes} if joints is None else {**self.brakes, **joints}
+        if sum(not e for e in wanted.values()) > 1:
+            return False, mv.NOT_SAFE, "at most one passive joint may be released at a time"
+        self.brakes = wanted
+        for _ in range(int(math.ceil(timeout / (self.n * self.plant.dt)))):
+            self._step()
+            if self.plant.brake_state() == wanted:
+                return True, mv.SUCCESSFUL, "confirmed"
+        self.brakes = {j: True for j in self.brakes}
+        return False, mv.BRAKE_FAULT, f"brakes did not confirm {wanted} within {timeout:g} s"
+
+    async def move(self, plan, on_feedback):
+        desc, joint = self.plant.desc, plan.joint
+        idx = desc.joint_index(joint)
+        pos, _ = self.plant.measure()
+        A, _alpha, offset = reduced_parameters(desc, pos[1:], joint)
+        try:
+            spec = mv.admit(joint, float(pos[idx]), plan.target, A, offset, plan.gains, self.tilt_limit,
+                            plan.auto_k, position_tolerance=plan.tolerance,
+                            velocity_tolerance=self.velocity_tolerance, settle_time=self.settle_time,
+                            rest_time=self.rest_time)
+        except mv.GoalRejected as e:
+            return e.code, str(e), float(pos[idx]), float(pos[idx]) - plan.target, 0.0, 0.0
+        move = mv.LinkMove(spec, t0=self.plant.t)
+        while move.phase != "DONE":
+            pos, vel = self.plant.measure()
+            if self.cancel and move.phase not in ("STOPPING", "DONE"):
+                self.brakes[joint] = True
+                move.stop(self.plant.t, mv.CANCELED, "canceled")
+            out = move.update(self.plant.t, float(pos[idx]), float(vel[idx]))
+            if move.samples % 50 == 0:
+                on_feedback(move.angle, move.reference, move.tilt)
+            self._step(out)
+        r = move.result
+        if not r.success:
+            self.brakes = {j: True for j in self.brakes}
+        return r.code, r.message, r.final_angle, r.final_error, r.max_tilt, r.elapsed

@@ -14,11 +14,22 @@ Time
                     the controller has answered that very message (a tilt setpoint and a
                     brake command stamped with its time) and only then steps on. The
                     trajectory is therefore a function of the inputs alone, whatever the
-                    machine's load, and runs as fast as the controller answers. With no
-                    controller on the graph it paces itself at real time.
+                    machine's load, and runs as fast as the controller answers. The lock is
+                    taken when a /tilt/setpoint publisher answers the newest joint_states
+                    and dropped when no answer comes within ``lockstep_timeout`` (wall) or
+                    the publisher leaves; unlocked, the simulator paces itself at real time.
 ``/clock`` is published at ``clock_rate`` (default 100 Hz, not the physics rate): rclpy
 subscribers of a 1 kHz clock spend a large part of a core on it (rclpy issue 1378), and
 the controller takes its control timing from the joint_states stamps, not from the clock.
+In lock-step a clock tick is published only once the controller has answered the
+joint_states of that time, so a command the controller stamps with its clock (its
+keep-alive when joint_states pause) can never pass for the answer to a newer state.
+
+Inputs
+------
+Commands stamped in the future or older than the drive's ``cmd_timeout`` are ignored, as
+are non-finite or out-of-limit setpoints and brake commands naming unknown joints; each
+kind of bad input is logged at once, repeats of that kind at most every 2 s.
 """
 
 from __future__ import annotations
@@ -26,6 +37,7 @@ from __future__ import annotations
 import collections
 import math
 import random
+import re
 import threading
 import time
 
@@ -45,6 +57,9 @@ from gravsnake_control.ros_util import (
 from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 from gravsnake_sim.plant import Faults, PlantInputError
 
+MODES = ("realtime", "fast")
+DYNAMICS = ("full", "reduced")
+COMPLAINT_PERIOD = 2.0   # s (wall) between two log lines about the same kind of bad input
 FAULT_PARAMS = (
     "fault_encoder_dropout", "fault_brake_fails_release", "fault_brake_fails_engage",
     "fault_holding_scale", "fault_joint_states_delay", "fault_joint_states_loss",
@@ -104,28 +119,38 @@ class SimNode(Node):
         float_param(self, "fault_friction_scale", 1.0, "Multiplies the joints' Coulomb friction", 0.0, 10.0)
 
         p = lambda n: self.get_parameter(n).value  # noqa: E731
+        # Start-up errors raise RuntimeError: main() prints one line and exits 1.
+        if p("mode") not in MODES:
+            raise RuntimeError(f"parameter 'mode' must be 'realtime' or 'fast', not '{p('mode')}'")
+        if p("dynamics") not in DYNAMICS:
+            raise RuntimeError(f"parameter 'dynamics' must be 'full' or 'reduced', not '{p('dynamics')}'")
         try:
             self.desc = load_description(p("robot_description"))
+            q0 = self._initial_positions(p("initial_positions"), p("initial_configuration"))
         except DescriptionError as e:
             raise RuntimeError(str(e)) from None
-        if p("mode") not in ("realtime", "fast"):
-            raise RuntimeError(f"parameter 'mode' must be 'realtime' or 'fast', not '{p('mode')}'")
-        q0 = np.asarray(p("initial_positions"), dtype=float)
-        if q0.shape != (self.desc.n - 1,):
-            q0 = self.desc.configuration(p("initial_configuration"))
         self.fast = p("mode") == "fast"
         self._dt_ns = int(round(p("physics_step") * 1e9))
         self._steps_per_msg = max(1, int(round(1.0 / (p("joint_state_rate") * p("physics_step")))))
         self._steps_per_clock = max(1, int(round(1.0 / (p("clock_rate") * p("physics_step")))))
         self._lockstep_timeout = p("lockstep_timeout")
+        self._cmd_timeout_ns = int(round(self.desc.servo.cmd_timeout * 1e9))
         self._rng = random.Random(p("seed"))
         self.faults = Faults()
         self._dropout = False
         self._delay_ns = 0
         self._loss = 0.0
-        self._apply_faults({n: self.get_parameter(n).value for n in FAULT_PARAMS})
-        self.plant = make_plant(p("dynamics"), self.desc, p("physics_step"), q0, p("seed"), self.faults)
+        try:
+            self._apply_faults(self._parse_faults({n: self.get_parameter(n).value for n in FAULT_PARAMS}))
+        except ValueError as e:
+            raise RuntimeError(str(e)) from None
+        try:
+            self.plant = make_plant(p("dynamics"), self.desc, p("physics_step"), q0, p("seed"), self.faults)
+        except PlantInputError as e:
+            raise RuntimeError(f"cannot start the plant: {e}") from None
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
+        self._complained: dict[str, float] = {}
 
         self._answered_tilt = -1      # stamp (ns) of the last answer seen
         self._answered_brakes = -1
@@ -151,75 +176,125 @@ class SimNode(Node):
             f"{p('joint_state_rate'):.0f} Hz, starting at {np.degrees(q0).round(2).tolist()} deg")
         self._publish_brakes(force=True)
 
+    def _initial_positions(self, positions, configuration: str) -> np.ndarray:
+        """``initial_positions`` (one angle per passive joint) or the named configuration."""
+        q0 = np.asarray(positions, dtype=float)
+        n = self.desc.n - 1
+        if q0.shape == (n,):
+            if not np.all(np.isfinite(q0)):
+                raise DescriptionError(f"parameter 'initial_positions' {q0.tolist()} is not finite")
+            return q0
+        if q0.shape == (1,) and q0[0] == 0.0:   # the default: not given
+            return self.desc.configuration(configuration)
+        raise DescriptionError(
+            f"parameter 'initial_positions' has {q0.size} entries; give one angle (rad) per passive "
+            f"joint ({n}: {', '.join(self.desc.passive_joint_names)}) or leave it out and name an "
+            f"initial_configuration")
+
+    def _complain(self, level: str, text: str) -> None:
+        """Log ``text`` now if nothing of its kind (digits aside) was logged in the last 2 s."""
+        kind = re.sub(r"[-+]?\d[\d.e+-]*", "#", text)
+        now = time.monotonic()
+        if now - self._complained.get(kind, -math.inf) >= COMPLAINT_PERIOD:
+            self._complained[kind] = now
+            getattr(self.get_logger(), level)(text)
+
+    def _stamp_problem(self, stamp: int, what: str) -> str | None:
+        """Why a command stamped ``stamp`` (ns) is not taken, or None if it is fresh."""
+        now = self._step * self._dt_ns
+        if stamp > now:
+            return (f"ignoring a {what} stamped {stamp * 1e-9:.3f} s, in the future of sim time "
+                    f"{now * 1e-9:.3f} s")
+        if now - stamp > self._cmd_timeout_ns:
+            return (f"ignoring a stale {what} stamped {stamp * 1e-9:.3f} s at sim time {now * 1e-9:.3f} s "
+                    f"(older than the drive's cmd_timeout {self._cmd_timeout_ns * 1e-9:g} s)")
+        return None
+
     # ----------------------------------------------------------------- inputs
     def _on_tilt(self, msg: TiltSetpoint) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
-        now = self._step * self._dt_ns
-        # Stale: answers a state older than the drive's command timeout (or from the future).
-        if stamp > now or now - stamp > self.desc.servo.cmd_timeout * 1e9:
-            self.get_logger().warn(
-                f"ignoring a stale tilt setpoint stamped {stamp * 1e-9:.3f} s at sim time "
-                f"{now * 1e-9:.3f} s", throttle_duration_sec=1.0)
+        problem = self._stamp_problem(stamp, "tilt setpoint")
+        if problem:
+            self._complain("warn", problem)
         else:
             try:
                 self.plant.command_tilt(msg.position, msg.velocity, msg.acceleration)
             except PlantInputError as e:
-                self.get_logger().error(f"rejected tilt setpoint: {e}", throttle_duration_sec=1.0)
+                self._complain("error", f"rejected tilt setpoint: {e}; the drive keeps its previous setpoint")
         self._answered_tilt = max(self._answered_tilt, stamp)
 
     def _on_brakes(self, msg: Brakes) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
-        if len(msg.name) != len(msg.engaged):
-            self.get_logger().error(f"rejected brake command: {len(msg.name)} names but "
-                                    f"{len(msg.engaged)} engaged flags", throttle_duration_sec=1.0)
+        problem = self._stamp_problem(stamp, "brake command")
+        if problem:
+            self._complain("warn", problem)
+        elif len(msg.name) != len(msg.engaged):
+            self._complain("error", f"rejected brake command: {len(msg.name)} names but "
+                                    f"{len(msg.engaged)} engaged flags; brakes unchanged")
         else:
             try:
                 self.plant.command_brakes(dict(zip(msg.name, (bool(e) for e in msg.engaged))))
             except PlantInputError as e:
-                self.get_logger().error(f"rejected brake command: {e}", throttle_duration_sec=1.0)
+                self._complain("error", f"rejected {e}; brakes unchanged")
         self._answered_brakes = max(self._answered_brakes, stamp)
 
     def _on_set_parameters(self, params) -> SetParametersResult:
-        changes = {p.name: p.value for p in params if p.name in FAULT_PARAMS}
-        if not changes:
-            return SetParametersResult(successful=True)
+        """Validate fault parameters (no side effects here: they follow in _on_parameters_set)."""
         try:
-            self._apply_faults(changes)
+            self._parse_faults({p.name: p.value for p in params if p.name in FAULT_PARAMS})
         except ValueError as e:
             return SetParametersResult(successful=False, reason=str(e))
-        self.get_logger().warn(f"fault injection: {changes}")
         return SetParametersResult(successful=True)
 
-    def _apply_faults(self, changes: dict) -> None:
+    def _on_parameters_set(self, params) -> None:
+        changes = {p.name: p.value for p in params if p.name in FAULT_PARAMS}
+        if changes:
+            self._apply_faults(self._parse_faults(changes))
+            self.get_logger().warn(f"fault injection: {changes}")
+
+    def _parse_faults(self, changes: dict) -> dict:
+        """Fault parameters -> their parsed values; ValueError with a reason if one is bad."""
         known = set(self.desc.passive_joint_names)
 
         def joints(values, name):
             out = {v for v in values if v}
             if out - known:
                 raise ValueError(f"Parameter '{name}': unknown joint(s) {sorted(out - known)}; "
-                                 f"passive joints are {sorted(known)}")
+                                 f"the braked joints are {sorted(known)}")
             return out
 
+        parsed = {}
         for name, value in changes.items():
-            if name == "fault_encoder_dropout":
-                self._dropout = bool(value)
-            elif name == "fault_brake_fails_release":
-                self.faults.brake_fails_release = joints(value, name)
-            elif name == "fault_brake_fails_engage":
-                self.faults.brake_fails_engage = joints(value, name)
+            if name in ("fault_brake_fails_release", "fault_brake_fails_engage"):
+                parsed[name] = joints(value, name)
             elif name == "fault_holding_scale":
                 scales = {}
                 for entry in (v for v in value if v):
                     joint, _, scale = entry.partition(":")
                     joints([joint], name)
                     try:
-                        s = float(scale)
+                        sc = float(scale)
                     except ValueError:
-                        s = float("nan")
-                    if not (math.isfinite(s) and 0.0 <= s <= 1.0):
-                        raise ValueError(f"Parameter '{name}': '{entry}' needs a scale in [0, 1]")
-                    scales[joint] = s
-                self.faults.holding_scale = scales
+                        sc = float("nan")
+                    if not (math.isfinite(sc) and 0.0 <= sc <= 1.0):
+                        raise ValueError(f"Parameter '{name}': '{entry}' needs a scale in [0, 1] after "
+                                         f"the joint name, e.g. '{joint}:0.05'")
+                    scales[joint] = sc
+                parsed[name] = scales
+            else:
+                parsed[name] = value
+        return parsed
+
+    def _apply_faults(self, parsed: dict) -> None:
+        for name, value in parsed.items():
+            if name == "fault_encoder_dropout":
+                self._dropout = bool(value)
+            elif name == "fault_brake_fails_release":
+                self.faults.brake_fails_release = value
+            elif name == "fault_brake_fails_engage":
+                self.faults.brake_fails_engage = value
+            elif name == "fault_holding_scale":
+                self.faults.holding_scale = value
             elif name == "fault_joint_states_delay":
                 self._delay_ns = int(round(value * 1e9))
             elif name == "fault_joint_states_loss":
@@ -233,46 +308,79 @@ class SimNode(Node):
     def _peers(self) -> bool:
         return self.count_publishers(TILT_SETPOINT) > 0
 
+    def _answered(self, stamp: int) -> bool:
+        return self._answered_tilt >= stamp and self._answered_brakes >= stamp
+
     def run(self, executor) -> None:
         """The simulation loop; ROS callbacks run in between, on this same thread.
 
         One thread only: the physics and the message callbacks never run at the same time, so
         no lock is needed and no executor thread competes with the physics for the GIL.
         """
+        log = self.get_logger()
         wall0, sim0 = time.monotonic(), 0
         peers, peers_checked = False, -1.0
+        locked = False           # fast mode: in lock-step with a controller
+        last_sent = None         # stamp of the newest joint_states published
         while not self._stop.is_set():
+            if self.fast and not locked and peers and last_sent is not None and self._answered(last_sent):
+                locked = True
+                log.info(f"fast mode: in lock-step with the controller from sim time {last_sent * 1e-9:.3f} s")
             self.plant.step(self._steps_per_msg)
             before, self._step = self._step, self._step + self._steps_per_msg
-            if self._clock_pub is not None and before // self._steps_per_clock != self._step // self._steps_per_clock:
-                c = Clock()
-                ns_to_stamp(self._step * self._dt_ns, c.clock)
-                self._clock_pub.publish(c)
             now = self._step * self._dt_ns
+            clock_due = (self._clock_pub is not None
+                         and before // self._steps_per_clock != self._step // self._steps_per_clock)
             sent = self._publish_joint_states(now)
+            if sent is not None:
+                last_sent = sent
             self._publish_brakes()
             self._publish_diagnostics()
             if time.monotonic() - peers_checked > 0.2:   # a graph query: not every step
                 peers, peers_checked = self._peers(), time.monotonic()
-            if self.fast and sent is not None and peers:
-                deadline = time.monotonic() + self._lockstep_timeout
-                while not (self._answered_tilt >= sent and self._answered_brakes >= sent):
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        self.get_logger().warn(
-                            f"fast mode: no answer to joint_states {sent * 1e-9:.3f} s within "
-                            f"{self._lockstep_timeout:.2f} s wall; stepping on", throttle_duration_sec=5.0)
-                        peers = self._peers()
-                        break
-                    executor.spin_once(timeout_sec=left)
-                wall0, sim0 = time.monotonic(), self._step * self._dt_ns
+                if locked and not peers:
+                    locked = False
+                    log.warn("fast mode: the controller left; running at real time")
+            if locked and sent is not None:
+                if not self._wait_for_answer(executor, sent):
+                    locked = False
+                    log.warn(f"fast mode: no answer to joint_states {sent * 1e-9:.3f} s within "
+                             f"{self._lockstep_timeout:g} s wall; running at real time until the "
+                             "controller answers again")
+                if clock_due:
+                    self._publish_clock(now)
+                wall0, sim0 = time.monotonic(), now
             else:
-                # Real time (or fast mode with nobody to wait for): pace by the wall clock,
+                # Real time (or fast mode with nobody answering): pace by the wall clock,
                 # serving callbacks while waiting.
-                due = wall0 + (self._step * self._dt_ns - sim0) * 1e-9
+                if clock_due:
+                    self._publish_clock(now)
+                due = wall0 + (now - sim0) * 1e-9
                 executor.spin_once(timeout_sec=0.0)
-                while (left := due - time.monotonic()) > 0:
-                    executor.spin_once(timeout_sec=left)
+                while (left := due - time.monotonic()) > 0 and not self._stop.is_set():
+                    executor.spin_once(timeout_sec=min(left, 0.1))
+                if time.monotonic() - due > 0.1:
+                    # Far behind (an overloaded machine, a stopped process): drop the backlog
+                    # instead of racing to catch up.
+                    wall0, sim0 = time.monotonic(), now
+
+    def _wait_for_answer(self, executor, sent: int) -> bool:
+        """Serve callbacks until both answers to joint_states ``sent`` are in (False: timed out)."""
+        deadline = time.monotonic() + self._lockstep_timeout
+        while not self._answered(sent):
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            # short waits: control returns to Python, so SIGINT/SIGTERM are handled promptly
+            executor.spin_once(timeout_sec=min(left, 0.1))
+            if self._stop.is_set():
+                break
+        return True
+
+    def _publish_clock(self, now: int) -> None:
+        c = Clock()
+        ns_to_stamp(now, c.clock)
+        self._clock_pub.publish(c)
 
     def _publish_joint_states(self, now: int):
         """Publish this step's joint_states (or a delayed one); returns the stamp sent or None."""

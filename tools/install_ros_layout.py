@@ -2,8 +2,10 @@
 
 ``pip install -e .`` puts console scripts in ``<prefix>/bin``; ``ros2 run`` looks in
 ``<prefix>/lib/<package>/`` and needs the package in the ament index. This writes, for
-the venv prefix: ``lib/gravsnake/<executable>`` (one per console script), the ament
-index marker and ``share/gravsnake/package.xml``. Idempotent.
+the venv prefix: ``lib/gravsnake/<executable>`` (one per console script; executables no
+longer declared are removed), the ament index marker, ``share/gravsnake/package.xml`` and
+``share/gravsnake/config`` (a link to the source tree's ``config/``: the install is
+editable, as the Python code is). Idempotent.
 """
 
 from __future__ import annotations
@@ -35,6 +37,10 @@ def main() -> int:
         return 1
     libdir = prefix / "lib" / PACKAGE
     libdir.mkdir(parents=True, exist_ok=True)
+    names = {ep.name for ep in eps}
+    for old in libdir.iterdir():
+        if old.name not in names and old.is_file() and "install_ros_layout" in old.read_text(errors="replace"):
+            old.unlink()
     for ep in eps:
         module, func = ep.value.split(":")
         exe = libdir / ep.name
@@ -47,6 +53,12 @@ def main() -> int:
     share = prefix / "share" / PACKAGE
     share.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(ROOT / "package.xml", share / "package.xml")
+    config = share / "config"
+    if config.is_symlink() or config.is_file():
+        config.unlink()
+    elif config.is_dir():
+        shutil.rmtree(config)
+    config.symlink_to(ROOT / "config", target_is_directory=True)
     print(f"install_ros_layout: {len(eps)} executables in {libdir}")
     return 0
 

@@ -1,0 +1,410 @@
+"""The deployment sequencer's state machine: one link at a time, lock / unlock / move.
+
+Pure Python (no rclpy). The procedure is a coroutine, :func:`deploy_link`, written against a
+:class:`RobotPort` (what the sequencer can observe and ask for). The ROS node implements the
+port with the controller's actions and topics; :class:`gravsnake_sim.closed_loop` can
+implement it on a simulated plant directly. Per link::
+
+    CHECK    joint_states fresh, tilt at 0, every brake engaged (as /brakes/state reports)
+      |
+    RELEASE  the link's brake, through the controller; wait for the confirmation
+      |
+    MOVE     the controller's MoveLink (law (11) or (22)); its feedback is relayed
+      |
+    SETTLE   speed under tolerance for settle_time
+      |
+    LOCK     the link's brake, through the controller; wait for the confirmation
+      |
+    VERIFY   no drift beyond tolerance for verify_time, with the tilt at 0
+      |
+    DONE
+
+Any failure (or a cancel) goes to SAFE: every brake engaged and the tilt at 0, and the
+report names the phase that failed and why.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Awaitable, Callable, Protocol, Sequence
+
+from gravsnake_control import move as mv
+from gravsnake_control.description import RobotDescription
+from gravsnake_control.law import Gains
+from gravsnake_control.model import reduced_parameters
+
+PHASES = ("CHECK", "RELEASE", "MOVE", "SETTLE", "LOCK", "VERIFY", "DONE")
+SAFE = "SAFE"
+
+AUTO, STEP, SIGMOID = 0, 1, 2       # DeployLink.Goal.REFERENCE_*
+DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class SequencerParams:
+    """The sequencer's settings (ROS parameters of the node)."""
+
+    k: float = 12.0
+    k1: float = 1.2
+    k2: float = 0.2
+    tilt_limit: float = 1.5 * DEG
+    position_tolerance: float = 0.5 * DEG
+    velocity_tolerance: float = 0.5 * DEG
+    settle_time: float = 0.3
+    verify_time: float = 0.5
+    joint_state_timeout: float = 0.1
+    tilt_zero_tolerance: float = 0.15 * DEG   # > one encoder count (0.09 deg): the count floors
+    brake_timeout: float = 1.0
+    move_timeout: float = 120.0
+    nominal_speed: float = 5.0 * DEG   # rad/s, sets tf1 of sigmoid moves (the paper's experiment 2)
+    sigmoid_k: float = 5.0             # the paper's experiment 2 gains for sigmoid moves
+    sigmoid_k1: float = 1.0
+    escape_angle: float = 5.0 * DEG
+
+
+@dataclass
+class Plan:
+    """One link's admitted move."""
+
+    joint: str
+    start: float
+    target: float
+    reference: int          # STEP or SIGMOID
+    tf1: float
+    gains: Gains
+    tolerance: float
+    auto_k: bool
+    expected_time: float
+    skip: bool = False
+
+
+@dataclass
+class LinkOutcome:
+    """What happened to one link (the LinkReport of the actions)."""
+
+    joint: str
+    target: float
+    phase: str = "CHECK"
+    code: int = mv.SUCCESSFUL
+    message: str = ""
+    skipped: bool = False
+    final_angle: float = math.nan
+    error: float = math.nan
+    max_tilt: float = 0.0
+    elapsed: float = 0.0
+
+    @property
+    def success(self) -> bool:
+        return self.code == mv.SUCCESSFUL
+
+
+@dataclass
+class Snapshot:
+    """The robot as the sequencer sees it."""
+
+    age: float                          # s since the last joint_states message
+    positions: dict[str, float]
+    velocities: dict[str, float]
+    brakes: dict[str, bool]             # /brakes/state, True = engaged
+    tilt_setpoint: float | None
+
+
+class RobotPort(Protocol):
+    """What the sequencer needs from the robot (ROS node or simulator)."""
+
+    def now(self) -> float: ...
+    def snapshot(self) -> Snapshot | None: ...
+    def cancel_requested(self) -> bool: ...
+    def feedback(self, phase: str, joint: str, angle: float, reference: float, tilt: float,
+                 fraction: float, time_left: float) -> None: ...
+    def sleep(self, seconds: float) -> Awaitable[None]: ...
+    def set_brakes(self, joints: dict[str, bool] | None, timeout: float) -> Awaitable[tuple[bool, int, str]]: ...
+    def move(self, plan: Plan, on_feedback: Callable) -> Awaitable[tuple[int, str, float, float, float, float]]: ...
+
+
+class Rejected(ValueError):
+    """A goal refused before anything moves; ``code`` is an Outcome code."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+# ------------------------------------------------------------------------------ planning
+def plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: float, params: SequencerParams,
+              reference: int = AUTO, duration: float = 0.0, tolerance: float = 0.0,
+              auto_k: bool = False) -> Plan:
+    """Validate one link's goal at passive configuration ``q`` and choose its law.
+
+    Raises :class:`Rejected` with a message a person can act on: unknown joint, non-finite
+    target, outside the joint limits, at a gravity-free direction, not certified / tilt over
+    the limit with no admissible gains.
+    """
+    if joint not in desc.passive_joint_names:
+        raise Rejected(mv.INVALID_JOINTS, f"unknown joint '{joint}'; the passive joints are "
+                       f"{', '.join(desc.passive_joint_names)}")
+    if not math.isfinite(target):
+        raise Rejected(mv.INVALID_GOAL, f"target of {joint} is {target}: not a finite number")
+    for name, v in (("duration", duration), ("tolerance", tolerance)):
+        if not math.isfinite(v) or v < 0:
+            raise Rejected(mv.INVALID_GOAL, f"{name} {v} must be a finite number >= 0")
+    link = desc.links[desc.joint_index(joint)]
+    if not link.lower <= target <= link.upper:
+        raise Rejected(mv.INVALID_GOAL, (
+            f"target {target / DEG:.2f} deg of {joint} is outside its limits "
+            f"[{link.lower / DEG:.2f}, {link.upper / DEG:.2f}] deg"))
+    if reference not in (AUTO, STEP, SIGMOID):
+        raise Rejected(mv.INVALID_GOAL, f"reference {reference} must be 0 (auto), 1 (step) or 2 (sigmoid)")
+    i = desc.passive_joint_names.index(joint)
+    start = float(q[i])
+    tol = tolerance or params.position_tolerance
+    A, _alpha, offset = reduced_parameters(desc, q, joint)
+    if abs(target - start) <= tol:
+        return Plan(joint, start, target, STEP, 0.0, Gains(params.k, params.k1, params.k2), tol, auto_k,
+                    0.0, skip=True)
+    common = dict(position_tolerance=tol, velocity_tolerance=params.velocity_tolerance,
+                  settle_time=params.settle_time, escape_angle=params.escape_angle)
+    step_gains = Gains(params.k, params.k1, params.k2)
+    reasons = []
+    if reference in (AUTO, STEP):
+        try:
+            spec = mv.admit(joint, start, target, A, offset, step_gains, params.tilt_limit, auto_k, **common)
+            return Plan(joint, start, target, STEP, 0.0, spec.gains, tol, auto_k,
+                        _expected_time(spec.gains, A, offset + target))
+        except mv.GoalRejected as e:
+            if reference == STEP:
+                raise Rejected(e.code, str(e)) from None
+            reasons.append(f"step: {e}")
+    tf1 = duration or max(abs(target - start) / params.nominal_speed, 2.0)
+    for attempt in range(4):     # a slower sigmoid asks for less tilt
+        gains = Gains(params.sigmoid_k, params.sigmoid_k1, params.k2, tf1)
+        try:
+            spec = mv.admit(joint, start, target, A, offset, gains, params.tilt_limit, auto_k, **common)
+            return Plan(joint, start, target, SIGMOID, tf1, spec.gains, tol, auto_k,
+                        tf1 + _expected_time(spec.gains, A, offset + target))
+        except mv.GoalRejected as e:
+            reasons.append(f"sigmoid tf1 = {tf1:.1f} s: {e}")
+            if duration or e.code not in (mv.TILT_LIMIT, mv.NOT_CERTIFIED):
+                break
+            tf1 *= 1.6
+    raise Rejected(reasons and _code_of(reasons[-1]) or mv.NOT_CERTIFIED,
+                   f"no admissible gains for {joint} {start / DEG:.2f} -> {target / DEG:.2f} deg: "
+                   + "; ".join(reasons))
+
+
+def _code_of(reason: str) -> int:
+    return mv.TILT_LIMIT if "tilt" in reason and "exceeds" in reason else mv.NOT_CERTIFIED
+
+
+def _expected_time(gains: Gains, A: float, thf: float) -> float:
+    """About five time constants of the linearisation (13) at the target, s."""
+    c = A * math.sin(thf) ** 2 / gains.k
+    if c <= 0:
+        return 60.0
+    a, b = c * gains.k2, c * gains.k1            # s^2 + a s + b
+    disc = a * a - 4 * b
+    sigma = 0.5 * a if disc < 0 else 0.5 * (a - math.sqrt(disc))
+    return min(5.0 / max(sigma, 1e-3), 120.0)
+
+
+def deploy_order(desc: RobotDescription, joints: Sequence[str], order: Sequence[str] = (),
+                 fold: bool = False) -> list[str]:
+    """Proximal to distal, or distal to proximal when folding, unless ``order`` is given."""
+    if order:
+        unknown = [j for j in order if j not in joints]
+        missing = [j for j in joints if j not in order]
+        if unknown or missing or len(set(order)) != len(order):
+            raise Rejected(mv.INVALID_GOAL, f"order {list(order)} must list each joint of the goal "
+                           f"({list(joints)}) once")
+        return list(order)
+    idx = sorted(joints, key=desc.passive_joint_names.index)
+    return idx[::-1] if fold else idx
+
+
+def plan_deploy(desc: RobotDescription, q: Sequence[float], joints: Sequence[str], targets: Sequence[float],
+                params: SequencerParams, order: Sequence[str] = (), fold: bool = False, **options) -> list[Plan]:
+    """Validate a whole deployment before anything moves: each link at the configuration the
+    previous links will have left (their targets)."""
+    if len(joints) != len(targets) or not joints:
+        raise Rejected(mv.INVALID_GOAL, f"give one target per joint ({len(joints)} joints, "
+                       f"{len(targets)} targets), or a configuration name")
+    if len(set(joints)) != len(joints):
+        raise Rejected(mv.INVALID_GOAL, f"joints repeat: {list(joints)}")
+    goal = dict(zip(joints, targets))
+    q = list(q)
+    plans = []
+    for joint in deploy_order(desc, list(joints), order, fold):
+        plan = plan_link(desc, q, joint, goal[joint], params, **options)
+        plans.append(plan)
+        q[desc.passive_joint_names.index(joint)] = plan.target
+    return plans
+
+
+# ------------------------------------------------------------------------ the state machine
+async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> LinkOutcome:
+    """Run CHECK -> RELEASE -> MOVE -> SETTLE -> LOCK -> VERIFY -> DONE for one link."""
+    out = LinkOutcome(plan.joint, plan.target)
+    t0 = port.now()
+    joint = plan.joint
+
+    def fail(code: int, message: str) -> LinkOutcome:
+        out.code, out.message = code, f"{out.phase}: {message}"
+        return out
+
+    def angle() -> float:
+        snap = port.snapshot()
+        return snap.positions.get(joint, math.nan) if snap else math.nan
+
+    def report(phase: str, reference: float, tilt: float, fraction: float) -> None:
+        left = max(plan.expected_time - (port.now() - t0), 0.0) if fraction < 1 else 0.0
+        port.feedback(phase, joint, angle(), reference, tilt, fraction, left)
+
+    try:
+        # CHECK
+        out.phase = "CHECK"
+        report("CHECK", plan.start, 0.0, 0.0)
+        problem = _not_safe(port.snapshot(), params)
+        if problem:
+            return await _safe(port, params, fail(mv.NOT_SAFE, problem))
+        if plan.skip:
+            out.phase, out.skipped = "DONE", True
+            out.final_angle = angle()
+            out.error = out.final_angle - plan.target
+            out.message = (f"{joint} already at {out.final_angle / DEG:.3f} deg, within "
+                           f"{plan.tolerance / DEG:.3f} deg of the target: skipped")
+            report("DONE", plan.target, 0.0, 1.0)
+            return out
+        # RELEASE
+        out.phase = "RELEASE"
+        report("RELEASE", plan.start, 0.0, 0.0)
+        ok, code, msg = await port.set_brakes({joint: False}, params.brake_timeout)
+        if not ok:
+            return await _safe(port, params, fail(code, msg))
+        if port.cancel_requested():
+            return await _safe(port, params, fail(mv.CANCELED, "canceled before the move"))
+        # MOVE
+        out.phase = "MOVE"
+
+        def on_move_feedback(angle_, reference, tilt):
+            span = plan.target - plan.start
+            frac = min(max((angle_ - plan.start) / span, 0.0), 1.0) if span else 1.0
+            port.feedback("MOVE", joint, angle_, reference, tilt, frac,
+                          max(plan.expected_time - (port.now() - t0), 0.0))
+
+        code, msg, final, err, max_tilt, _elapsed = await port.move(plan, on_move_feedback)
+        out.max_tilt = max_tilt
+        out.final_angle, out.error = final, err
+        if code != mv.SUCCESSFUL:
+            return await _safe(port, params, fail(code, msg))
+        # SETTLE
+        out.phase = "SETTLE"
+        still_since, deadline = None, port.now() + max(5.0, 10 * params.settle_time)
+        while True:
+            snap = port.snapshot()
+            if snap is None or snap.age > params.joint_state_timeout:
+                return await _safe(port, params, fail(mv.STALE_JOINT_STATES, "joint_states stopped"))
+            if abs(snap.velocities.get(joint, 0.0)) <= params.velocity_tolerance:
+                still_since = port.now() if still_since is None else still_since
+                if port.now() - still_since >= params.settle_time:
+                    break
+            else:
+                still_since = None
+            if port.now() > deadline:
+                return await _safe(port, params, fail(mv.TIMEOUT, (
+                    f"{joint} still moving at {snap.velocities.get(joint, 0.0) / DEG:.3f} deg/s")))
+            if port.cancel_requested():
+                return await _safe(port, params, fail(mv.CANCELED, "canceled while settling"))
+            report("SETTLE", plan.target, snap.tilt_setpoint or 0.0, 1.0 - 1e-9)
+            await port.sleep(0.02)
+        # LOCK
+        out.phase = "LOCK"
+        report("LOCK", plan.target, 0.0, 1.0 - 1e-9)
+        ok, code, msg = await port.set_brakes({joint: True}, params.brake_timeout)
+        if not ok:
+            return await _safe(port, params, fail(code, msg))
+        # VERIFY
+        out.phase = "VERIFY"
+        locked = angle()
+        end = port.now() + params.verify_time
+        while port.now() < end:
+            report("VERIFY", plan.target, 0.0, 1.0 - 1e-9)
+            await port.sleep(min(0.05, max(end - port.now(), 0.0)) or 0.01)
+            snap = port.snapshot()
+            if snap is None or snap.age > params.joint_state_timeout:
+                return await _safe(port, params, fail(mv.STALE_JOINT_STATES, "joint_states stopped"))
+            problem = _not_safe(snap, params)
+            if problem:
+                return await _safe(port, params, fail(mv.NOT_SAFE, problem))
+            drift = snap.positions[joint] - locked
+            if abs(drift) > plan.tolerance:
+                return await _safe(port, params, fail(mv.BRAKE_FAULT, (
+                    f"{joint} drifted {drift / DEG:+.3f} deg after locking (tolerance "
+                    f"{plan.tolerance / DEG:.3f} deg): the brake slips")))
+        out.final_angle = angle()
+        out.error = out.final_angle - plan.target
+        out.phase, out.elapsed = "DONE", port.now() - t0
+        out.message = f"{joint} at {out.final_angle / DEG:.3f} deg (error {out.error / DEG:+.3f} deg)"
+        if abs(out.error) > plan.tolerance:
+            out.code = mv.GOAL_TOLERANCE_VIOLATED
+            out.message += f", outside the tolerance {plan.tolerance / DEG:.3f} deg"
+        report("DONE", plan.target, 0.0, 1.0)
+        return out
+    except Exception as e:  # noqa: BLE001 - any surprise still ends in the safe state
+        return await _safe(port, params, fail(mv.INTERNAL_ERROR, f"{type(e).__name__}: {e}"))
+    finally:
+        out.elapsed = port.now() - t0
+
+
+def _not_safe(snap: Snapshot | None, params: SequencerParams) -> str:
+    """Why the robot is not in the state a link may start from ('' if it is)."""
+    if snap is None:
+        return "no joint_states received yet"
+    if snap.age > params.joint_state_timeout:
+        return f"joint_states are {snap.age:.3f} s old (timeout {params.joint_state_timeout:g} s)"
+    tilt = snap.positions.get("joint_1", math.nan)
+    if not abs(tilt) <= params.tilt_zero_tolerance:
+        return f"tilt is {tilt / DEG:.3f} deg, not 0"
+    if snap.tilt_setpoint is not None and abs(snap.tilt_setpoint) > 1e-9:
+        return f"tilt setpoint is {snap.tilt_setpoint / DEG:.3f} deg, not 0"
+    released = [j for j, e in snap.brakes.items() if not e]
+    if released:
+        return f"brake(s) of {', '.join(released)} not engaged"
+    if not snap.brakes:
+        return "no /brakes/state received yet"
+    return ""
+
+
+async def _safe(port: RobotPort, params: SequencerParams, out: LinkOutcome) -> LinkOutcome:
+    """SAFE: every brake engaged (the controller also returns the tilt to 0)."""
+    failed_phase = out.phase
+    ok, code, msg = await port.set_brakes(None, params.brake_timeout)
+    out.phase = failed_phase
+    if not ok:
+        out.message += f"; and the safe state was not confirmed: {msg}"
+    snap = port.snapshot()
+    if snap is not None:
+        out.final_angle = snap.positions.get(out.joint, out.final_angle)
+        out.error = out.final_angle - out.target
+    port.feedback(SAFE, out.joint, out.final_angle, out.target, 0.0, 0.0, 0.0)
+    return out
+
+
+async def deploy(port: RobotPort, plans: Sequence[Plan], params: SequencerParams) -> list[LinkOutcome]:
+    """Deploy link by link; stop at the first link that fails (the arm is then SAFE)."""
+    outcomes = []
+    for plan in plans:
+        out = await deploy_link(port, plan, params)
+        outcomes.append(out)
+        if not out.success or port.cancel_requested():
+            break
+    return outcomes
+
+
+def run_sync(coro):
+    """Run a coroutine whose awaits never really suspend (a port on a simulator)."""
+    try:
+        while True:
+            coro.send(None)
+    except StopIteration as stop:
+        return stop.value

@@ -1,0 +1,378 @@
+"""The deployment sequencer: the node a user talks to.
+
+``ros2 run gravsnake sequencer``; ``ros2 action send_goal /sequencer/deploy_link ...`` deploys
+one link, ``/sequencer/deploy`` a whole configuration (``configuration: folded`` folds the arm,
+distal to proximal). The state machine is :mod:`gravsnake_control.sequencer`; this node only
+implements its :class:`~gravsnake_control.sequencer.RobotPort` with ROS:
+
+* observes ``/joint_states``, ``/brakes/state``, ``/tilt/setpoint``;
+* asks the controller (the only writer of the actuator topics) through its actions
+  ``/controller/set_brakes`` and ``/controller/move_link``.
+
+One goal at a time across both actions: a second one is rejected (busy), never queued.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from rcl_interfaces.msg import ParameterType
+from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
+from rclpy.action.client import ClientGoalHandle
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import JointState
+
+from gravsnake_control import move as mv
+from gravsnake_control import sequencer as sq
+from gravsnake_control.description import DescriptionError, load_description
+from gravsnake_control.ros_util import (
+    BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, JOINT_STATES, LATCHED_QOS,
+    SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK, TILT_SETPOINT, float_param, other_param, run_node,
+)
+from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, SetBrakes
+from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome, TiltSetpoint
+
+DEG = math.pi / 180.0
+
+
+class RosPort:
+    """:class:`~gravsnake_control.sequencer.RobotPort` over ROS, for one goal."""
+
+    def __init__(self, node: "SequencerNode", goal_handle, feedback_cb):
+        self.node, self.goal_handle, self._feedback_cb = node, goal_handle, feedback_cb
+        self.move_handle: ClientGoalHandle | None = None
+
+    def now(self) -> float:
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def snapshot(self) -> sq.Snapshot | None:
+        n = self.node
+        if n.js_received is None:
+            return None
+        return sq.Snapshot(age=self.now() - n.js_received, positions=dict(n.positions),
+                           velocities=dict(n.velocities), brakes=dict(n.brakes),
+                           tilt_setpoint=n.tilt_setpoint)
+
+    def cancel_requested(self) -> bool:
+        return self.goal_handle.is_cancel_requested
+
+    def feedback(self, phase, joint, angle, reference, tilt, fraction, time_left) -> None:
+        self._feedback_cb(phase, joint, angle, reference, tilt, fraction, time_left)
+
+    async def sleep(self, seconds: float) -> None:
+        await self.node.sleep(seconds)
+
+    async def set_brakes(self, joints, timeout: float):
+        goal = SetBrakes.Goal(timeout=float(timeout))
+        if joints is None:
+            goal.engage_all = True
+        else:
+            goal.name, goal.engaged = list(joints), [bool(v) for v in joints.values()]
+        client = self.node.brake_client
+        if not await self.node.server_ready(client, self.node.p("controller_timeout")):
+            return False, mv.NOT_READY, (f"the controller's {CONTROLLER_SET_BRAKES} is not answering "
+                                         f"(waited {self.node.p('controller_timeout'):g} s)")
+        handle = await client.send_goal_async(goal)
+        if not handle.accepted:
+            return False, mv.BUSY, "the controller refused the brake request"
+        res = (await handle.get_result_async()).result
+        return res.success, res.outcome.code, res.outcome.message
+
+    async def move(self, plan: sq.Plan, on_feedback):
+        client = self.node.move_client
+        if not await self.node.server_ready(client, self.node.p("controller_timeout")):
+            return (mv.NOT_READY, f"the controller's {CONTROLLER_MOVE} is not answering", math.nan,
+                    math.nan, 0.0, 0.0)
+        goal = MoveLink.Goal(joint=plan.joint, target=plan.target, position_tolerance=plan.tolerance,
+                             auto_k=plan.auto_k, timeout=self.node.p("move_timeout"))
+        goal.reference = MoveLink.Goal.REFERENCE_SIGMOID if plan.reference == sq.SIGMOID else \
+            MoveLink.Goal.REFERENCE_STEP
+        goal.duration = plan.tf1
+        if hasattr(goal, "k"):   # the gains this move was planned with
+            goal.k, goal.k1, goal.k2 = plan.gains.k, plan.gains.k1, plan.gains.k2
+        handle = await client.send_goal_async(
+            goal, feedback_callback=lambda fb: on_feedback(fb.feedback.angle, fb.feedback.reference,
+                                                           fb.feedback.tilt))
+        if not handle.accepted:
+            return mv.BUSY, "the controller rejected the move (busy)", math.nan, math.nan, 0.0, 0.0
+        self.move_handle = handle
+        result_future = handle.get_result_async()
+        canceled = False
+        while not result_future.done():
+            if self.cancel_requested() and not canceled:
+                canceled = True
+                await handle.cancel_goal_async()
+            await self.node.sleep(0.05)
+        res = result_future.result().result
+        self.move_handle = None
+        return (res.outcome.code, res.outcome.message, res.final_angle, res.final_error, res.max_tilt,
+                res.elapsed)
+
+
+class SequencerNode(Node):
+    """Serves DeployLink and Deploy; one goal at a time."""
+
+    def __init__(self, **kwargs):
+        super().__init__("sequencer", **kwargs)
+        other_param(self, "robot_description", "prototype", ParameterType.PARAMETER_STRING,
+                    "Robot description: a name in config/ or a YAML path", read_only=True)
+        try:
+            self.desc = load_description(self.get_parameter("robot_description").value)
+        except DescriptionError as e:
+            raise RuntimeError(str(e)) from None
+        d = sq.SequencerParams()
+        float_param(self, "k", d.k, "k of step moves (law (11)); >= 1", 1.0, 1e4)
+        float_param(self, "k1", d.k1, "k1 of step moves; > 0", 1e-6, 100.0)
+        float_param(self, "k2", d.k2, "k2 of all moves, s; > 0", 1e-6, 100.0)
+        float_param(self, "sigmoid_k", d.sigmoid_k, "k of sigmoid moves (law (22)); >= 1", 1.0, 1e4)
+        float_param(self, "sigmoid_k1", d.sigmoid_k1, "k1 of sigmoid moves; > 0", 1e-6, 100.0)
+        float_param(self, "nominal_speed", d.nominal_speed, "Average speed of sigmoid moves, rad/s "
+                    "(tf1 = distance / nominal_speed)", 1e-3, 1.0)
+        float_param(self, "tilt_limit", d.tilt_limit, "Largest tilt a planned move may ask for, rad",
+                    1e-4, 0.5)
+        float_param(self, "position_tolerance", d.position_tolerance, "A link within this of its "
+                    "target is done (and skipped if it starts there), rad", 1e-5, 0.5)
+        float_param(self, "velocity_tolerance", d.velocity_tolerance, "SETTLE: speed under this, rad/s",
+                    1e-5, 1.0)
+        float_param(self, "settle_time", d.settle_time, "SETTLE: for this long, s", 0.0, 10.0)
+        float_param(self, "verify_time", d.verify_time, "VERIFY: no drift for this long after "
+                    "locking, s", 0.0, 60.0)
+        float_param(self, "joint_state_timeout", d.joint_state_timeout, "joint_states older than "
+                    "this are stale, s", 0.001, 5.0)
+        float_param(self, "brake_timeout", d.brake_timeout, "Wait this long for a brake "
+                    "confirmation, s", 0.01, 30.0)
+        float_param(self, "move_timeout", d.move_timeout, "Longest move of one link, s", 1.0, 3600.0)
+        float_param(self, "controller_timeout", 2.0, "Wait this long for the controller's actions "
+                    "to answer, s (wall clock)", 0.1, 60.0)
+        self.positions: dict[str, float] = {}
+        self.velocities: dict[str, float] = {}
+        self.brakes: dict[str, bool] = {}
+        self.tilt_setpoint: float | None = None
+        self.js_received: float | None = None
+        self._busy = False
+        self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, CONTROL_QOS)
+        self.create_subscription(Brakes, BRAKES_STATE, self._on_brakes, LATCHED_QOS)
+        self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_tilt, CONTROL_QOS)
+        self.brake_client = ActionClient(self, SetBrakes, CONTROLLER_SET_BRAKES)
+        self.move_client = ActionClient(self, MoveLink, CONTROLLER_MOVE)
+        self._link_server = ActionServer(
+            self, DeployLink, SEQUENCER_DEPLOY_LINK, execute_callback=self._execute_link,
+            goal_callback=self._on_goal, cancel_callback=self._on_cancel)
+        self._deploy_server = ActionServer(
+            self, Deploy, SEQUENCER_DEPLOY, execute_callback=self._execute_deploy,
+            goal_callback=self._on_goal, cancel_callback=self._on_cancel)
+        self.get_logger().info(f"sequencer for '{self.desc.name}' ready: {SEQUENCER_DEPLOY_LINK}, "
+                               f"{SEQUENCER_DEPLOY}")
+
+    def p(self, name: str):
+        return self.get_parameter(name).value
+
+    def params(self) -> sq.SequencerParams:
+        fields = sq.SequencerParams.__dataclass_fields__
+        return sq.SequencerParams(**{k: self.p(k) for k in fields if self.has_parameter(k)})
+
+    # ------------------------------------------------------------ observations
+    def _on_joint_states(self, msg: JointState) -> None:
+        has_vel = len(msg.velocity) == len(msg.name)
+        for k, name in enumerate(msg.name):
+            if k < len(msg.position):
+                self.positions[name] = msg.position[k]
+                self.velocities[name] = msg.velocity[k] if has_vel else 0.0
+        self.js_received = self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_brakes(self, msg: Brakes) -> None:
+        self.brakes.update(zip(msg.name, (bool(e) for e in msg.engaged)))
+
+    def _on_tilt(self, msg: TiltSetpoint) -> None:
+        self.tilt_setpoint = msg.position
+
+    # --------------------------------------------------------------- awaitables
+    async def sleep(self, seconds: float) -> None:
+        """Await ``seconds`` of this node's clock (simulated time under use_sim_time)."""
+        fut = Future()
+        timer = None
+
+        def done():
+            timer.cancel()
+            if not fut.done():
+                fut.set_result(None)
+
+        timer = self.create_timer(max(seconds, 1e-3), done)
+        try:
+            await fut
+        finally:
+            self.destroy_timer(timer)
+
+    async def server_ready(self, client: ActionClient, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while not client.server_is_ready():
+            if time.monotonic() > deadline:
+                return False
+            await self.sleep(0.05)
+        return True
+
+    # ------------------------------------------------------------------ goals
+    def _on_goal(self, goal) -> GoalResponse:
+        if self._busy:
+            self.get_logger().warn("rejecting a goal: busy with another deployment")
+            return GoalResponse.REJECT
+        self._busy = True
+        return GoalResponse.ACCEPT
+
+    def _on_cancel(self, goal_handle) -> CancelResponse:
+        self.get_logger().info("cancel requested: safe stop")
+        return CancelResponse.ACCEPT
+
+    async def _configuration(self) -> list[float]:
+        """The passive joints now; waits up to controller_timeout for fresh joint_states (a
+        goal sent right after start-up may arrive before the first message)."""
+        deadline = time.monotonic() + self.p("controller_timeout")
+        while time.monotonic() < deadline and not self._fresh():
+            await self.sleep(0.02)
+        q = [self.positions.get(j, math.nan) for j in self.desc.passive_joint_names]
+        if self.js_received is None or not all(math.isfinite(x) for x in q):
+            raise sq.Rejected(mv.NOT_READY, "no joint_states yet: is the robot (or the simulator) running?")
+        age = self.get_clock().now().nanoseconds * 1e-9 - self.js_received
+        if age > self.p("joint_state_timeout"):
+            raise sq.Rejected(mv.STALE_JOINT_STATES, f"joint_states are {age:.2f} s old: is the robot running?")
+        return q
+
+    def _fresh(self) -> bool:
+        if self.js_received is None or any(j not in self.positions for j in self.desc.joint_names):
+            return False
+        return self.get_clock().now().nanoseconds * 1e-9 - self.js_received <= self.p("joint_state_timeout")
+
+    async def _controller_ready(self) -> None:
+        timeout = self.p("controller_timeout")
+        for client, name in ((self.brake_client, CONTROLLER_SET_BRAKES), (self.move_client, CONTROLLER_MOVE)):
+            if not await self.server_ready(client, timeout):
+                raise sq.Rejected(mv.NOT_READY, f"the controller is not answering ({name} not available "
+                                  f"after {timeout:g} s): start it with 'ros2 run gravsnake controller'")
+
+    def _feedback(self, goal_handle, fb_type, extra=None):
+        def send(phase, joint, angle, reference, tilt, fraction, time_left):
+            fb = fb_type()
+            fb.phase, fb.joint = phase, joint
+            fb.angle, fb.reference, fb.tilt = float(angle), float(reference), float(tilt)
+            fb.fraction_done, fb.time_left = float(fraction), float(time_left)
+            if extra:
+                extra(fb, joint)
+            goal_handle.publish_feedback(fb)
+        return send
+
+    @staticmethod
+    def _report(o: sq.LinkOutcome) -> LinkReport:
+        return LinkReport(joint=o.joint, skipped=o.skipped, phase=o.phase, target=float(o.target),
+                          final_angle=float(o.final_angle), error=float(o.error),
+                          max_tilt=float(o.max_tilt), elapsed=float(o.elapsed),
+                          outcome=Outcome(code=o.code, message=o.message))
+
+    def _finish(self, goal_handle, success: bool, code: int) -> None:
+        if code == mv.CANCELED or (goal_handle.is_cancel_requested and not success):
+            goal_handle.canceled()
+        elif success:
+            goal_handle.succeed()
+        else:
+            goal_handle.abort()
+
+    async def _execute_link(self, goal_handle) -> DeployLink.Result:
+        g = goal_handle.request
+        result = DeployLink.Result()
+        try:
+            params = self.params()
+            q = await self._configuration()
+            plan = sq.plan_link(self.desc, q, g.joint, g.target, params, reference=g.reference,
+                                duration=g.duration, tolerance=g.tolerance, auto_k=g.auto_k)
+            await self._controller_ready()
+            self.get_logger().info(f"deploy_link {g.joint} -> {g.target / DEG:.2f} deg: "
+                                   f"{'skip' if plan.skip else ('sigmoid tf1 = %.1f s' % plan.tf1 if plan.tf1 else 'step')}")
+            port = RosPort(self, goal_handle, self._feedback(goal_handle, DeployLink.Feedback))
+            out = await sq.deploy_link(port, plan, params)
+            result.success, result.report = out.success, self._report(out)
+            result.outcome = Outcome(code=out.code, message=out.message)
+            if out.success:
+                self.get_logger().info(f"deploy_link: {out.message}")
+            else:
+                self.get_logger().error(f"deploy_link: {out.message}")
+            self._finish(goal_handle, out.success, out.code)
+        except sq.Rejected as e:
+            self.get_logger().warn(f"deploy_link goal refused: {e}")
+            result.success, result.outcome = False, Outcome(code=e.code, message=str(e))
+            result.report = LinkReport(joint=g.joint, phase="CHECK", target=float(g.target),
+                                       final_angle=float(self.positions.get(g.joint, math.nan)),
+                                       outcome=result.outcome)
+            goal_handle.abort()
+        except Exception as e:  # noqa: BLE001 - never leave a goal unanswered
+            self.get_logger().error(f"deploy_link failed: {type(e).__name__}: {e}")
+            result.success = False
+            result.outcome = Outcome(code=mv.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
+            goal_handle.abort()
+        finally:
+            self._busy = False
+        return result
+
+    async def _execute_deploy(self, goal_handle) -> Deploy.Result:
+        g = goal_handle.request
+        result = Deploy.Result()
+        try:
+            params = self.params()
+            q = await self._configuration()
+            fold = g.configuration == "folded"
+            if g.configuration:
+                if g.joints or g.targets:
+                    raise sq.Rejected(mv.INVALID_GOAL, "give a configuration name or joints/targets, not both")
+                try:
+                    targets = list(self.desc.configuration(g.configuration))
+                except DescriptionError as e:
+                    raise sq.Rejected(mv.INVALID_GOAL, str(e)) from None
+                joints = self.desc.passive_joint_names
+            else:
+                joints, targets = list(g.joints), list(g.targets)
+            plans = sq.plan_deploy(self.desc, q, joints, targets, params, order=list(g.order), fold=fold,
+                                   reference=g.reference, duration=g.duration, tolerance=g.tolerance,
+                                   auto_k=g.auto_k)
+            await self._controller_ready()
+            order = [p.joint for p in plans]
+            self.get_logger().info(f"deploy {g.configuration or 'goal'}: {' -> '.join(order)}")
+
+            def extra(fb, joint):
+                fb.link_index, fb.link_count = order.index(joint) if joint in order else 0, len(order)
+
+            port = RosPort(self, goal_handle, self._feedback(goal_handle, Deploy.Feedback, extra))
+            outs = await sq.deploy(port, plans, params)
+            ok = len(outs) == len(plans) and all(o.success for o in outs)
+            last = outs[-1]
+            code = mv.SUCCESSFUL if ok else last.code
+            msg = (f"{len(outs)} link(s) done, {sum(o.skipped for o in outs)} skipped" if ok
+                   else f"{last.joint}: {last.message}")
+            result.success, result.outcome = ok, Outcome(code=code, message=msg)
+            result.links = [self._report(o) for o in outs]
+            if ok:
+                self.get_logger().info(f"deploy: {msg}")
+            else:
+                self.get_logger().error(f"deploy: {msg}")
+            self._finish(goal_handle, ok, code)
+        except sq.Rejected as e:
+            self.get_logger().warn(f"deploy goal refused: {e}")
+            result.success, result.outcome = False, Outcome(code=e.code, message=str(e))
+            goal_handle.abort()
+        except Exception as e:  # noqa: BLE001
+            self.get_logger().error(f"deploy failed: {type(e).__name__}: {e}")
+            result.success = False
+            result.outcome = Outcome(code=mv.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
+            goal_handle.abort()
+        finally:
+            self._busy = False
+            result.final_joints = self.desc.passive_joint_names
+            result.final_positions = [float(self.positions.get(j, math.nan)) for j in result.final_joints]
+        return result
+
+
+def main(args=None) -> int:
+    return run_node(SequencerNode, args=args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,211 @@
+"""The sequencer's state machine on the full simulated plant, without ROS (fast, exact).
+
+The same coroutine the ROS node runs (``gravsnake_control.sequencer.deploy_link``), with the
+plant-backed port of ``gravsnake_sim.closed_loop`` in place of the controller's actions.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from gravsnake_control import move as mv
+from gravsnake_control import sequencer as sq
+from gravsnake_control.description import load_description
+from gravsnake_sim.closed_loop import PlantPort
+from gravsnake_sim.full import FullDynamics
+from gravsnake_sim.plant import Faults
+
+D = math.pi / 180
+PARAMS = sq.SequencerParams()
+
+
+def port_at(name, q_deg=None, config=None, faults=None):
+    desc = load_description(name)
+    q0 = desc.configuration(config) if config else np.radians(q_deg)
+    return desc, PlantPort(FullDynamics(desc, q0=q0, faults=faults or Faults(friction_scale=0.05)))
+
+
+def run_link(desc, port, joint, target, **options):
+    q = port.plant.measure()[0][1:]
+    plan = sq.plan_link(desc, q, joint, target, PARAMS, **options)
+    return plan, sq.run_sync(sq.deploy_link(port, plan, PARAMS))
+
+
+def phases(port):
+    seen = []
+    for ev in port.events:
+        if not seen or seen[-1] != ev[0]:
+            seen.append(ev[0])
+    return seen
+
+
+def assert_safe(port):
+    pos, _ = port.plant.measure()
+    assert all(port.plant.brake_state().values()), port.plant.brake_state()
+    assert abs(port.plant.positions[0]) < 1e-6 or abs(pos[0]) <= PARAMS.tilt_zero_tolerance
+
+
+def test_experiment_1_goes_through_every_phase_in_order():
+    desc, port = port_at("prototype", [35, 30])
+    plan, out = run_link(desc, port, "joint_2", 50 * D)
+    assert plan.reference == sq.STEP and not plan.skip
+    assert out.success, out.message
+    assert phases(port) == ["CHECK", "RELEASE", "MOVE", "SETTLE", "LOCK", "VERIFY", "DONE"]
+    assert abs(out.error) <= PARAMS.position_tolerance
+    assert 0 < out.max_tilt <= PARAMS.tilt_limit
+    assert_safe(port)
+
+
+def test_large_move_is_planned_as_a_sigmoid_and_arrives():
+    desc, port = port_at("prototype", [10, 0])
+    plan, out = run_link(desc, port, "joint_2", 70 * D)
+    assert plan.reference == sq.SIGMOID and plan.tf1 > 0
+    assert out.success, out.message
+    assert out.max_tilt <= PARAMS.tilt_limit
+
+
+def test_a_link_already_there_is_skipped_and_nothing_moves():
+    desc, port = port_at("prototype", [35, 30])
+    before = port.plant.positions.copy()
+    _, out = run_link(desc, port, "joint_3", 30.1 * D)
+    assert out.success and out.skipped and "skipped" in out.message
+    assert phases(port) == ["CHECK", "DONE"]
+    np.testing.assert_array_equal(port.plant.positions, before)
+
+
+@pytest.mark.parametrize("joint,target,code,words", [
+    ("joint_9", 0.5, mv.INVALID_JOINTS, "unknown joint 'joint_9'"),
+    ("joint_1", 0.5, mv.INVALID_JOINTS, "unknown joint 'joint_1'"),
+    ("joint_2", math.nan, mv.INVALID_GOAL, "not a finite number"),
+    ("joint_2", math.inf, mv.INVALID_GOAL, "not a finite number"),
+    ("joint_2", 3.3, mv.INVALID_GOAL, "outside its limits"),
+])
+def test_bad_goals_are_refused_before_anything_moves(joint, target, code, words):
+    desc, port = port_at("prototype", [35, 30])
+    with pytest.raises(sq.Rejected) as e:
+        sq.plan_link(desc, port.plant.measure()[0][1:], joint, target, PARAMS)
+    assert e.value.code == code and words in str(e.value)
+
+
+def test_target_where_gravity_cannot_hold_is_refused():
+    desc, port = port_at("prototype", [35, 30])
+    q = port.plant.measure()[0][1:]
+    from gravsnake_control.model import reduced_parameters
+    offset = reduced_parameters(desc, q, "joint_2").offset
+    with pytest.raises(sq.Rejected) as e:
+        sq.plan_link(desc, q, "joint_2", -offset, PARAMS)   # th_f = 0
+    assert "gravity-free" in str(e.value)
+
+
+def test_no_admissible_gains_names_what_failed():
+    desc, port = port_at("prototype", [35, 30])
+    tight = sq.SequencerParams(tilt_limit=0.01 * D)
+    with pytest.raises(sq.Rejected) as e:
+        sq.plan_link(desc, port.plant.measure()[0][1:], "joint_2", 50 * D, tight)
+    assert "no admissible gains" in str(e.value) and "tilt" in str(e.value)
+
+
+def test_brake_that_fails_to_release_aborts_in_release_and_is_safe():
+    desc, port = port_at("prototype", [35, 30], faults=Faults(brake_fails_release={"joint_2"}))
+    before = port.plant.positions.copy()
+    _, out = run_link(desc, port, "joint_2", 50 * D)
+    assert out.phase == "RELEASE" and out.code == mv.BRAKE_FAULT, out
+    assert phases(port)[-1] == sq.SAFE
+    assert_safe(port)
+    np.testing.assert_allclose(port.plant.positions, before, atol=1e-9)
+
+
+def test_brake_that_fails_to_engage_aborts_in_lock():
+    desc, port = port_at("prototype", [35, 30])
+    real_move = port.move
+
+    async def move_then_break(plan, on_feedback):
+        res = await real_move(plan, on_feedback)
+        port.plant.faults.brake_fails_engage = {"joint_2"}
+        return res
+
+    port.move = move_then_break
+    _, out = run_link(desc, port, "joint_2", 50 * D)
+    assert out.phase == "LOCK" and out.code == mv.BRAKE_FAULT, out
+
+
+def test_slipping_brake_is_caught_in_verify():
+    desc, port = port_at("prototype", [35, 30])
+    real_set = port.set_brakes
+
+    async def weak_lock(joints, timeout):
+        if joints == {"joint_2": True}:
+            # The locked link slips under a small load: tilt it a little while verifying.
+            port.plant.faults.holding_scale = {"joint_2": 0.0}
+        return await real_set(joints, timeout)
+
+    real_sleep = port.sleep
+
+    async def tilted_sleep(seconds):
+        if port.plant.faults.holding_scale:
+            for _ in range(max(1, int(seconds / 0.002))):
+                port.plant.command_tilt(1.0 * D)
+                port.plant.command_brakes(port.brakes)
+                port.plant.step(2)
+        else:
+            await real_sleep(seconds)
+
+    port.set_brakes, port.sleep = weak_lock, tilted_sleep
+    _, out = run_link(desc, port, "joint_2", 50 * D)
+    assert out.code != mv.SUCCESSFUL and out.phase == "VERIFY", out
+    assert "slips" in out.message or "tilt" in out.message
+
+
+def test_cancel_mid_move_stops_safely_and_says_where():
+    desc, port = port_at("prototype", [35, 30])
+
+    def feedback(*args):
+        port.events.append(args)
+        if args[0] == "MOVE" and args[5] > 0.3:
+            port.cancel = True
+
+    port.feedback = feedback
+    _, out = run_link(desc, port, "joint_2", 50 * D)
+    assert out.code == mv.CANCELED and out.phase == "MOVE"
+    assert 35 * D < out.final_angle < 55 * D
+    assert_safe(port)
+
+
+def test_deploy_order():
+    desc = load_description("long_arm")
+    joints = desc.passive_joint_names
+    assert sq.deploy_order(desc, joints[::-1]) == joints
+    assert sq.deploy_order(desc, joints, fold=True) == joints[::-1]
+    assert sq.deploy_order(desc, joints, order=joints[::-1]) == joints[::-1]
+    with pytest.raises(sq.Rejected):
+        sq.deploy_order(desc, joints, order=joints[:2])
+
+
+def test_plan_deploy_validates_every_link_first():
+    desc, port = port_at("prototype", [35, 30])
+    q = port.plant.measure()[0][1:]
+    with pytest.raises(sq.Rejected) as e:
+        sq.plan_deploy(desc, q, ["joint_2", "joint_3"], [50 * D, math.nan], PARAMS)
+    assert "joint_3" in str(e.value)
+    with pytest.raises(sq.Rejected):
+        sq.plan_deploy(desc, q, ["joint_2"], [50 * D, 10 * D], PARAMS)
+
+
+@pytest.mark.parametrize("name", ["prototype", "long_arm"])
+def test_deploy_and_fold_the_whole_arm(name):
+    desc, port = port_at(name, config="folded")
+    for config, fold in (("working", False), ("folded", True)):
+        q = port.plant.measure()[0][1:]
+        plans = sq.plan_deploy(desc, q, desc.passive_joint_names, list(desc.configuration(config)),
+                               PARAMS, fold=fold)
+        order = [p.joint for p in plans]
+        assert order == (desc.passive_joint_names[::-1] if fold else desc.passive_joint_names)
+        outs = sq.run_sync(sq.deploy(port, plans, PARAMS))
+        assert [o.joint for o in outs] == order
+        for o in outs:
+            assert o.success, f"{config}: {o.joint}: {o.message}"
+            assert o.max_tilt <= PARAMS.tilt_limit
+        pos = port.plant.measure()[0][1:]
+        np.testing.assert_allclose(pos, desc.configuration(config), atol=PARAMS.position_tolerance)
+        assert_safe(port)

@@ -1,0 +1,199 @@
+"""The sequencer node against the real controller and simulator (fast lock-step, full dynamics).
+
+Everything goes through ROS interfaces, as ``ros2 action send_goal /sequencer/...`` would.
+"""
+
+import math
+import signal
+
+import numpy as np
+import pytest
+from action_msgs.msg import GoalStatus
+from sensor_msgs.msg import JointState
+
+from gravsnake_control.description import load_description
+from gravsnake_interfaces.action import Deploy, DeployLink
+from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
+from gravsnake_control.ros_util import LATCHED_QOS
+from rostools import Client, NodeProcess, wait_until
+
+pytestmark = pytest.mark.ros
+D = math.pi / 180
+TOL = 0.5 * D
+
+
+class System:
+    """sim + controller + sequencer processes and a client."""
+
+    def __init__(self, tmp_path, q0=None, description="prototype", controller=True, sim_params=None):
+        self.desc = load_description(description)
+        common = {"use_sim_time": True, "robot_description": description}
+        sim = {**common, "mode": "fast", "dynamics": "full", **(sim_params or {})}
+        if q0 is not None:
+            sim["initial_positions"] = [float(x) for x in q0]
+        self.procs = [NodeProcess("sim", sim, tmp_path)]
+        if controller:
+            self.procs.append(NodeProcess("controller", common, tmp_path))
+        self.procs.append(NodeProcess("sequencer", common, tmp_path))
+        self.client = Client(use_sim_time=True)
+        self.client.record(JointState, "/joint_states", keep=2000)
+        self.client.record(TiltSetpoint, "/tilt/setpoint", keep=200000)
+        self.client.record(Brakes, "/brakes/state", qos=LATCHED_QOS)
+        self.link = self.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
+        self.deploy = self.client.action_client(Deploy, "/sequencer/deploy", timeout=30)
+        wait_until(lambda: self.client.last("/joint_states") is not None, 30, "joint_states")
+
+    def positions(self):
+        js = self.client.last("/joint_states")
+        return dict(zip(js.name, js.position))
+
+    def run(self, ac, goal, timeout=240.0, feedback=None):
+        gh = self.client.send_goal(ac, goal, feedback=feedback)
+        assert gh.accepted
+        return self.client.result(gh, timeout)
+
+    def assert_safe(self):
+        wait_until(lambda: all(self.client.last("/brakes/state").engaged), 10, "all brakes engaged")
+        wait_until(lambda: self.client.last("/tilt/setpoint").position == 0.0, 10, "tilt setpoint 0")
+
+    def close(self):
+        self.client.close()
+        codes = {p.name: p.stop(signal.SIGINT) for p in self.procs}
+        for p in self.procs:
+            assert "Traceback" not in p.output(), p.output()[-3000:]
+        assert all(c == 0 for c in codes.values()), codes
+
+
+@pytest.fixture
+def system(tmp_path):
+    made = []
+
+    def make(*args, **kwargs):
+        s = System(tmp_path, *args, **kwargs)
+        made.append(s)
+        return s
+
+    yield make
+    for s in made:
+        s.close()
+
+
+def assert_tilts_within_limit(s, limit=1.5 * D):
+    tilts = [m.position for m in s.client.messages("/tilt/setpoint")]
+    assert max(abs(t) for t in tilts) <= limit + 1e-12
+
+
+def test_deploy_link_experiment_1(system):
+    s = system([35 * D, 30 * D])
+    fb = []
+    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
+    assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
+    assert res.outcome.code == Outcome.SUCCESSFUL
+    r = res.report
+    assert r.joint == "joint_2" and r.phase == "DONE" and not r.skipped
+    assert abs(r.error) <= TOL and abs(r.final_angle - 50 * D) <= TOL
+    assert 0 < r.max_tilt <= 1.5 * D and r.elapsed > 0
+    seen = []
+    for f in fb:
+        if not seen or seen[-1] != f.phase:
+            seen.append(f.phase)
+    assert seen == ["CHECK", "RELEASE", "MOVE", "SETTLE", "LOCK", "VERIFY", "DONE"]
+    assert all(f.joint == "joint_2" and 0 <= f.fraction_done <= 1 and f.time_left >= 0 for f in fb)
+    s.assert_safe()
+    assert_tilts_within_limit(s)
+
+
+def test_deploy_link_experiment_2_uses_the_sigmoid(system):
+    s = system([10 * D, 0.0])
+    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=70 * D))
+    assert res.success, res.outcome.message
+    assert abs(res.report.error) <= TOL
+    assert_tilts_within_limit(s)
+    s.assert_safe()
+
+
+def test_deploy_and_fold_the_prototype(system):
+    s = system()   # folded
+    for config in ("working", "folded"):
+        fb = []
+        status, res = s.run(s.deploy, Deploy.Goal(configuration=config), feedback=fb)
+        assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
+        order = [l.joint for l in res.links]
+        assert order == (["joint_3", "joint_2"] if config == "folded" else ["joint_2", "joint_3"])
+        np.testing.assert_allclose(res.final_positions, s.desc.configuration(config), atol=TOL)
+        assert {f.link_count for f in fb} == {2}
+    assert_tilts_within_limit(s)
+    s.assert_safe()
+
+
+def test_deploy_and_fold_the_six_link_arm(system):
+    s = system(description="long_arm")
+    for config in ("working", "folded"):
+        status, res = s.run(s.deploy, Deploy.Goal(configuration=config), timeout=600)
+        assert res.success, res.outcome.message
+        assert len(res.links) == 5
+        np.testing.assert_allclose(res.final_positions, s.desc.configuration(config), atol=TOL)
+    s.assert_safe()
+
+
+def test_bad_goals_are_refused_with_a_reason_and_nothing_moves(system):
+    s = system([35 * D, 30 * D])
+    before = s.positions()
+    cases = [
+        (DeployLink.Goal(joint="joint_7", target=0.5), Outcome.INVALID_JOINTS, "unknown joint"),
+        (DeployLink.Goal(joint="joint_2", target=math.nan), Outcome.INVALID_GOAL, "finite"),
+        (DeployLink.Goal(joint="joint_2", target=math.inf), Outcome.INVALID_GOAL, "finite"),
+        (DeployLink.Goal(joint="joint_2", target=3.2), Outcome.INVALID_GOAL, "limits"),
+        (DeployLink.Goal(joint="joint_2", target=50 * D, reference=7), Outcome.INVALID_GOAL, "reference"),
+    ]
+    for goal, code, words in cases:
+        status, res = s.run(s.link, goal, timeout=20)
+        assert status == GoalStatus.STATUS_ABORTED and not res.success
+        assert res.outcome.code == code and words in res.outcome.message, res.outcome.message
+    status, res = s.run(s.deploy, Deploy.Goal(configuration="nowhere"), timeout=20)
+    assert res.outcome.code == Outcome.INVALID_GOAL and "nowhere" in res.outcome.message
+    # Gravity-free target: th_f = 0.
+    from gravsnake_control.model import reduced_parameters
+    q = [before[j] for j in s.desc.passive_joint_names]
+    offset = reduced_parameters(s.desc, q, "joint_2").offset
+    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=-offset), timeout=20)
+    assert "gravity-free" in res.outcome.message
+    # No admissible gains under a tiny tilt limit.
+    assert s.client.set_parameters("sequencer", {"tilt_limit": 0.01 * D})[0].successful
+    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), timeout=60)
+    assert "no admissible gains" in res.outcome.message
+    after = s.positions()
+    for j in s.desc.joint_names:
+        assert after[j] == pytest.approx(before[j], abs=1e-9)
+    assert all(m.position == 0.0 for m in s.client.messages("/tilt/setpoint"))
+
+
+def test_second_goal_while_one_runs_is_rejected_busy(system):
+    s = system([35 * D, 30 * D])
+    first = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D))
+    assert first.accepted
+    second = s.client.send_goal(s.deploy, Deploy.Goal(configuration="working"))
+    assert not second.accepted
+    status, res = s.client.result(first, 120)
+    assert res.success, res.outcome.message
+
+
+def test_cancel_mid_move_stops_safely(system):
+    s = system([35 * D, 30 * D])
+    fb = []
+    gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
+    wait_until(lambda: any(f.phase == "MOVE" and f.fraction_done > 0.3 for f in fb), 60, "the move under way")
+    gh.cancel_goal_async()
+    status, res = s.client.result(gh, 60)
+    assert status == GoalStatus.STATUS_CANCELED and not res.success
+    assert res.outcome.code == Outcome.CANCELED
+    assert 36 * D < res.report.final_angle < 60 * D
+    s.assert_safe()
+
+
+def test_goal_while_the_controller_is_down(system):
+    s = system([35 * D, 30 * D], controller=False)
+    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), timeout=30)
+    assert status == GoalStatus.STATUS_ABORTED and res.outcome.code == Outcome.NOT_READY
+    assert "controller" in res.outcome.message
+    assert s.positions()["joint_2"] == pytest.approx(35 * D, abs=0.2 * D)
