@@ -25,8 +25,11 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- Not in rosdep's Debian keys: installed from PyPI (requirements.lock). -->
+  <!-- Not in rosdep's Debian keys: from PyPI (requirements.lock; docs/install.md). -->
   <exec_depend>python3-mujoco-pip</exec_depend>
+  <exec_depend>python3-mcap-pip</exec_depend>
+  <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+  <!-- publishes the TF tree of the URDF that `ros2 run gravsnake urdf` writes -->
   <exec_depend>robot_state_publisher</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

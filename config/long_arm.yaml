@@ -38,7 +38,7 @@ links:
     inertia: {ixx: 0.033403, iyy: 0.162752, izz: 0.161550, ixy: -0.001546, ixz: -0.001063, iyz: -0.000189}
     size: {length: 0.59, width: 0.196, height: 0.16}
     limits: {lower_deg: -179.0, upper_deg: 179.0}
-    friction: {coulomb: 0.04, viscous: 0.003}   # placeholder
+    friction: {coulomb: 0.005, viscous: 0.003}   # placeholder
     brake: {holding_torque: 30.0, engage_delay: 0.03, release_delay: 0.05}
   - name: link_3
     joint: joint_3
@@ -48,7 +48,7 @@ links:
     inertia: {ixx: 0.020640, iyy: 0.114280, izz: 0.113652, ixy: -0.001110, ixz: -0.000948, iyz: -0.000151}
     size: {length: 0.54, width: 0.172, height: 0.14}
     limits: {lower_deg: -179.0, upper_deg: 179.0}
-    friction: {coulomb: 0.04, viscous: 0.003}   # placeholder
+    friction: {coulomb: 0.005, viscous: 0.003}   # placeholder
     brake: {holding_torque: 18.0, engage_delay: 0.03, release_delay: 0.05}
   - name: link_4
     joint: joint_4
@@ -58,7 +58,7 @@ links:
     inertia: {ixx: 0.012607, iyy: 0.091065, izz: 0.090697, ixy: -0.000812, ixz: -0.000898, iyz: -0.000116}
     size: {length: 0.52, width: 0.148, height: 0.12}
     limits: {lower_deg: -179.0, upper_deg: 179.0}
-    friction: {coulomb: 0.04, viscous: 0.003}   # placeholder
+    friction: {coulomb: 0.005, viscous: 0.003}   # placeholder
     brake: {holding_torque: 10.0, engage_delay: 0.03, release_delay: 0.05}
   - name: link_5
     joint: joint_5
@@ -68,7 +68,7 @@ links:
     inertia: {ixx: 0.005443, iyy: 0.058293, izz: 0.058089, ixy: -0.000478, ixz: -0.000815, iyz: -0.000074}
     size: {length: 0.49, width: 0.124, height: 0.1}
     limits: {lower_deg: -179.0, upper_deg: 179.0}
-    friction: {coulomb: 0.04, viscous: 0.003}   # placeholder
+    friction: {coulomb: 0.005, viscous: 0.003}   # placeholder
     brake: {holding_torque: 5.0, engage_delay: 0.03, release_delay: 0.05}
   - name: link_6
     joint: joint_6
@@ -78,11 +78,13 @@ links:
     inertia: {ixx: 0.002811, iyy: 0.050485, izz: 0.050287, ixy: 0.000079, ixz: -0.000831, iyz: -0.000039}
     size: {length: 0.46, width: 0.1, height: 0.08}
     limits: {lower_deg: -179.0, upper_deg: 179.0}
-    friction: {coulomb: 0.04, viscous: 0.003}   # placeholder
+    friction: {coulomb: 0.005, viscous: 0.003}   # placeholder
     brake: {holding_torque: 2.0, engage_delay: 0.03, release_delay: 0.05}
 
 configurations:
   folded: {deg: [178.0, -178.0, 178.0, -178.0, 178.0]}
   straight: {deg: [0.0, 0.0, 0.0, 0.0, 0.0]}
   half_deployed: {deg: [30.0, 0.0, 0.0, 150.0, -170.0]}
-  working: {deg: [20.0, -10.0, 15.0, -20.0, 30.0]}
+  # zig-zag: each link 45 deg (in the law's angle) from its gravity-free directions, and reached
+  # from the fold without crossing one (see docs/sequencer.md, "Out of the fold")
+  working: {deg: [50.0, -95.0, 95.0, -95.0, 95.0]}

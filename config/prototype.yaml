@@ -52,7 +52,10 @@ links:
     inertia: {ixx: 0.005054, iyy: 0.019006, izz: 0.019674, ixy: -0.000179, ixz: -0.000268, iyz: -0.000160}
     size: {length: 0.29, width: 0.13, height: 0.095}
     limits: {lower_deg: -179.0, upper_deg: 179.0}
-    friction: {coulomb: 0.03, viscous: 0.002}   # placeholder, to be calibrated
+    # Coulomb calibrated (tools/calibrate_friction.py, docs/calibration.md): with it, experiment 1
+    # with the paper's law and gains ends 0.50 deg from the target on the full dynamics (paper:
+    # 0.5 deg). Viscous not identified (small).
+    friction: {coulomb: 0.003, viscous: 0.002}
     # largest gravity torque on this brake at 1.5 deg tilt (M g r sin 1.5 deg): 0.17 N m
     brake: {holding_torque: 3.0, engage_delay: 0.03, release_delay: 0.05}
   - name: link_3
@@ -63,11 +66,16 @@ links:
     inertia: {ixx: 0.001461, iyy: 0.005687, izz: 0.005780, ixy: 0.000016, ixz: 0.000104, iyz: 0.000005}
     size: {length: 0.22, width: 0.10, height: 0.075}
     limits: {lower_deg: -179.0, upper_deg: 179.0}
-    friction: {coulomb: 0.03, viscous: 0.002}   # placeholder, to be calibrated
+    # Coulomb: no experiment of the paper moves link 3, so it cannot be calibrated on its own;
+    # joint_2's calibrated value scaled by the load on the bearing (link 3 carries about a third
+    # of the mass joint_2 does).
+    friction: {coulomb: 0.001, viscous: 0.001}
     # largest gravity torque on this brake at 1.5 deg tilt: 0.03 N m
     brake: {holding_torque: 1.5, engage_delay: 0.03, release_delay: 0.05}
 configurations:
   folded: {deg: [178.0, -178.0]}       # link 2 inside link 1, link 3 inside link 2
   experiment_1: {deg: [35.0, 30.0]}    # paper Fig. 8: link 2 35 -> 50 deg, link 3 locked at 30
   experiment_2: {deg: [10.0, 0.0]}     # paper Fig. 9: link 2 10 -> 70 deg, link 3 locked at 0
-  working: {deg: [70.0, 30.0]}         # deployed along the span, tool reaching forward
+  # deployed along the span; both links well away from th = 0 and 90 deg (mod 180), where gravity
+  # has no authority or the Lyapunov estimate of the domain of attraction shrinks to nothing
+  working: {deg: [50.0, -80.0]}

@@ -71,7 +71,7 @@ class ControllerNode(Node):
                     "reference (law (11))", 0.0, 600.0)
         float_param(self, "tilt_limit", 1.5 * DEG, "Largest tilt setpoint, rad (default 1.5 deg); "
                     f"at most the servo's reach {self._servo_reach:.4f} rad", 0.0, math.pi / 2)
-        float_param(self, "position_tolerance", 0.5 * DEG, "A move has arrived within this, rad",
+        float_param(self, "position_tolerance", 1.0 * DEG, "A move has arrived within this, rad (the paper's law leaves about 0.5 deg to friction)",
                     1e-5, 0.5)
         float_param(self, "velocity_tolerance", 0.5 * DEG, "... and below this speed, rad/s",
                     1e-5, 1.0)
@@ -476,8 +476,9 @@ class ControllerNode(Node):
         if joint not in self._brake_cmd:
             raise mv.GoalRejected(mv.INVALID_JOINTS, (
                 f"unknown joint '{joint}'; the passive joints are {self._passive}"))
-        for name in ("target", "duration", "position_tolerance", "velocity_tolerance", "timeout"):
-            v = getattr(goal, name)
+        for name in ("target", "duration", "position_tolerance", "velocity_tolerance", "timeout",
+                     "k", "k1", "k2"):
+            v = getattr(goal, name, 0.0)
             if not math.isfinite(v) or (name != "target" and v < 0):
                 raise mv.GoalRejected(mv.INVALID_GOAL, f"goal {name} {v} must be a finite number"
                                       + ("" if name == "target" else " >= 0"))
@@ -509,7 +510,9 @@ class ControllerNode(Node):
                                       "(goal duration or parameter tf1)")
         elif goal.reference == MoveLink.Goal.REFERENCE_STEP:
             tf1 = 0.0
-        gains = Gains(self._p("k"), self._p("k1"), self._p("k2"), tf1)
+        # the goal's own gains where given (0 = the node's parameter); mv.admit validates them
+        gains = Gains(getattr(goal, "k", 0.0) or self._p("k"), getattr(goal, "k1", 0.0) or self._p("k1"),
+                      getattr(goal, "k2", 0.0) or self._p("k2"), tf1)
         return mv.admit(
             joint, self._positions[self._index[joint]], goal.target, A, offset, gains,
             self._p("tilt_limit"), goal.auto_k,

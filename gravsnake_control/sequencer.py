@@ -49,7 +49,7 @@ class SequencerParams:
     k1: float = 1.2
     k2: float = 0.2
     tilt_limit: float = 1.5 * DEG
-    position_tolerance: float = 0.5 * DEG
+    position_tolerance: float = 1.0 * DEG     # the paper's law leaves about 0.5 deg to friction
     velocity_tolerance: float = 0.5 * DEG
     settle_time: float = 0.3
     verify_time: float = 0.5

@@ -191,13 +191,17 @@ class SimNode(Node):
             f"joint ({n}: {', '.join(self.desc.passive_joint_names)}) or leave it out and name an "
             f"initial_configuration")
 
-    def _complain(self, level: str, text: str) -> None:
-        """Log ``text`` now if nothing of its kind (digits aside) was logged in the last 2 s."""
+    def _news(self, text: str) -> bool:
+        """True if nothing of the kind of ``text`` (numbers aside) was logged in the last 2 s.
+
+        (rclpy's ``throttle_duration_sec`` throttles per call site, which would hide the
+        second of two different problems reported by the same line.)"""
         kind = re.sub(r"[-+]?\d[\d.e+-]*", "#", text)
         now = time.monotonic()
-        if now - self._complained.get(kind, -math.inf) >= COMPLAINT_PERIOD:
-            self._complained[kind] = now
-            getattr(self.get_logger(), level)(text)
+        if now - self._complained.get(kind, -math.inf) < COMPLAINT_PERIOD:
+            return False
+        self._complained[kind] = now
+        return True
 
     def _stamp_problem(self, stamp: int, what: str) -> str | None:
         """Why a command stamped ``stamp`` (ns) is not taken, or None if it is fresh."""
@@ -215,28 +219,35 @@ class SimNode(Node):
         stamp = stamp_to_ns(msg.header.stamp)
         problem = self._stamp_problem(stamp, "tilt setpoint")
         if problem:
-            self._complain("warn", problem)
+            if self._news(problem):
+                self.get_logger().warn(problem)
         else:
             try:
                 self.plant.command_tilt(msg.position, msg.velocity, msg.acceleration)
             except PlantInputError as e:
-                self._complain("error", f"rejected tilt setpoint: {e}; the drive keeps its previous setpoint")
+                text = f"rejected tilt setpoint: {e}; the drive keeps its previous setpoint"
+                if self._news(text):
+                    self.get_logger().error(text)
         self._answered_tilt = max(self._answered_tilt, stamp)
 
     def _on_brakes(self, msg: Brakes) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
+        self._answered_brakes = max(self._answered_brakes, stamp)
         problem = self._stamp_problem(stamp, "brake command")
         if problem:
-            self._complain("warn", problem)
-        elif len(msg.name) != len(msg.engaged):
-            self._complain("error", f"rejected brake command: {len(msg.name)} names but "
-                                    f"{len(msg.engaged)} engaged flags; brakes unchanged")
+            if self._news(problem):
+                self.get_logger().warn(problem)
+            return
+        if len(msg.name) != len(msg.engaged):
+            problem = (f"rejected brake command: {len(msg.name)} names but {len(msg.engaged)} "
+                       "engaged flags; brakes unchanged")
         else:
             try:
                 self.plant.command_brakes(dict(zip(msg.name, (bool(e) for e in msg.engaged))))
             except PlantInputError as e:
-                self._complain("error", f"rejected {e}; brakes unchanged")
-        self._answered_brakes = max(self._answered_brakes, stamp)
+                problem = f"rejected {e}; brakes unchanged"
+        if problem and self._news(problem):
+            self.get_logger().error(problem)
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         """Validate fault parameters (no side effects here: they follow in _on_parameters_set)."""

@@ -54,9 +54,37 @@ def ns(stamp) -> int:
 
 
 # ------------------------------------------------------------------------------ fixtures
+class EventsClient(Client):
+    """rostools.Client on rclpy's EventsExecutor: it keeps up with three 500 Hz topics.
+
+    (The MultiThreadedExecutor of the plain Client falls seconds behind them on two shared
+    cores once the simulator runs at real time, e.g. during an encoder dropout.)
+    """
+
+    def __init__(self, name: str, use_sim_time: bool = False):
+        import threading
+
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.experimental import EventsExecutor
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.node = Node(name, context=self.context,
+                         parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
+        self.executor = EventsExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.records: dict[str, list] = {}
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+
 @pytest.fixture(scope="module")
 def client():
-    c = Client("test_controller_node", use_sim_time=True)
+    c = EventsClient("test_controller_node", use_sim_time=True)
     for topic, typ in TOPICS.items():
         c.record(typ, topic, qos=CONTROL)
     c.record(Brakes, "/brakes/state", qos=LATCHED)
@@ -141,9 +169,22 @@ class Rig:
         assert res.outcome.code != Outcome.SUCCESSFUL and res.outcome.message
         # nothing moved: every setpoint since is 0, the joints are where they were
         self.wait_js(2)
+        self.sync()
         assert all(m.position == 0.0 for m in self.c.messages("/tilt/setpoint")[n:])
         assert self.positions() == before
         return res
+
+    def sync(self) -> int:
+        """Wait until the records hold the controller's answer to the newest joint_states.
+
+        The client's executor may lag the 500 Hz topics a little; results come on another
+        channel, so compare records only after this. Returns that joint_states stamp (ns).
+        """
+        stamp = ns(self.c.last("/joint_states").header.stamp)
+        wait_until(lambda: ns(self.c.last("/tilt/setpoint").header.stamp) >= stamp
+                   and ns(self.c.last("/brakes/command").header.stamp) >= stamp, 10.0,
+                   "the records to catch up")
+        return stamp
 
     def wait_js(self, k: int = 1):
         """Wait for k more joint_states messages (sim time passes)."""
@@ -204,6 +245,7 @@ def test_experiment_1_step_law_and_a_gain_change_during_the_move(client):
         ok = rig.set_params(k=13.0)
         assert ok[0].successful
         status, res = client.result(gh, 90.0)
+        rig.sync()
         agree(res, exp, gains)                    # k = 12 still: the change waits
         assert res.k == 12.0
         assert status == (GoalStatus.STATUS_SUCCEEDED if exp.success else GoalStatus.STATUS_ABORTED)
@@ -228,6 +270,7 @@ def test_experiment_2_sigmoid_law(client):
         gh = rig.send(rig.goal(70 * DEG, reference=SIGMOID, duration=12.0, timeout=60.0), feedback=fb)
         assert gh.accepted
         status, res = client.result(gh, 150.0)
+        rig.sync()
         agree(res, exp, gains)
         assert status == (GoalStatus.STATUS_SUCCEEDED if exp.success else GoalStatus.STATUS_ABORTED)
         _feedback_ok(fb, 70 * DEG)
@@ -332,6 +375,7 @@ def test_rejections_auto_k_busy_and_cancel(client):
         status, r = rig.set_brakes(["joint_2", "joint_3"], [True, False])
         assert status == GoalStatus.STATUS_ABORTED and r.outcome.code == Outcome.BUSY
         status, res = client.result(gh, 90.0)
+        rig.sync()
         agree(res, exp, Gains(spec.gains.k, 1.2, 0.2, 0.0))
         assert res.k == pytest.approx(spec.gains.k) and res.k > 12.0
         assert status == (GoalStatus.STATUS_SUCCEEDED if exp.success else GoalStatus.STATUS_ABORTED)
@@ -358,6 +402,7 @@ def _cancel(rig: Rig) -> None:
     assert status == GoalStatus.STATUS_CANCELED and res.outcome.code == Outcome.CANCELED
     assert "canceled at" in res.outcome.message
     rig.wait_js(20)
+    rig.sync()
     assert res.final_angle == pytest.approx(rig.joint(), abs=COUNT)        # where it stopped
     assert f"{res.final_angle / DEG:.1f}" in res.outcome.message or res.outcome.message
     assert all(c.last("/brakes/command").engaged) and c.last("/tilt/setpoint").position == 0.0
@@ -392,7 +437,12 @@ def test_dropout_brake_fault_command_rate_and_signals(client):
         status, res = c.result(gh, 20.0)
         assert status == GoalStatus.STATUS_ABORTED and res.outcome.code == Outcome.STALE_JOINT_STATES
         assert "joint_state_timeout" in res.outcome.message
+        # joint_states have stopped: wait for a few repeated commands past the last of them
+        # (records of the three topics may lag each other a little)
+        wait_until(lambda: sum(ns(m.header.stamp) > ns(c.last("/joint_states").header.stamp)
+                               for m in c.messages("/tilt/setpoint")) >= 5, 10.0, "repeated commands")
         last_js = ns(c.last("/joint_states").header.stamp)
+        rig.sync()
         sp = c.messages("/tilt/setpoint")
         safe = next(m for m in sp if ns(m.header.stamp) > last_js and m.position == 0.0)
         assert ns(safe.header.stamp) - last_js <= 100_000_000
@@ -415,6 +465,8 @@ def test_dropout_brake_fault_command_rate_and_signals(client):
         status, r = rig.set_brakes(["joint_2"], [False], timeout=0.3)
         assert status == GoalStatus.STATUS_ABORTED and r.outcome.code == Outcome.BRAKE_FAULT
         assert "0.3 s" in r.outcome.message and "joint_2" in r.outcome.message
+        rig.wait_js(2)
+        rig.sync()
         assert all(c.last("/brakes/command").engaged)
         assert c.set_parameters("sim", {"fault_brake_fails_release": [""]})[0].successful
 

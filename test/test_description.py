@@ -52,7 +52,7 @@ def test_prototype_hardware_numbers():
     assert desc.encoder.pulses_per_rev == 1000 and desc.encoder.decoding == 4
     assert desc.encoder.resolution == pytest.approx(2 * math.pi / 4000)
     for l in desc.links[1:]:
-        assert 0.02 <= l.coulomb <= 0.05
+        assert 0.001 <= l.coulomb <= 0.05
         assert 0.01 <= l.brake.engage_delay <= 0.1 and 0.01 <= l.brake.release_delay <= 0.1
 
 

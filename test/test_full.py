@@ -88,7 +88,9 @@ def _ramp_tilt(p, target, brakes, seconds=1.0):
 def test_coulomb_friction_sticks():
     """A released link under a gravity torque below its Coulomb friction: < 0.01 deg in 10 s."""
     q0 = [math.radians(35), math.radians(40)]
-    th1 = 1.5 * DEG
+    # the tilt that loads joint_3 with 80 % of its Coulomb friction (gravity torque ~ sin tilt)
+    per_sin = abs(am.gravity_forces(DESC, 0.5 * math.pi, q0)[2])
+    th1 = math.asin(0.8 * DESC.links[2].coulomb / per_sin)
     p = FullDynamics(DESC, q0=q0)
     _ramp_tilt(p, th1, {})
     tau = am.gravity_forces(DESC, th1, p.positions[1:])

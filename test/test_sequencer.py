@@ -23,7 +23,7 @@ PARAMS = sq.SequencerParams()
 def port_at(name, q_deg=None, config=None, faults=None):
     desc = load_description(name)
     q0 = desc.configuration(config) if config else np.radians(q_deg)
-    return desc, PlantPort(FullDynamics(desc, q0=q0, faults=faults or Faults(friction_scale=0.05)))
+    return desc, PlantPort(FullDynamics(desc, q0=q0, faults=faults))
 
 
 def run_link(desc, port, joint, target, **options):

@@ -19,7 +19,7 @@ from rostools import Client, NodeProcess, wait_until
 
 pytestmark = pytest.mark.ros
 D = math.pi / 180
-TOL = 0.5 * D
+TOL = 1.0 * D
 
 
 class System:

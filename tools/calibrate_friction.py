@@ -11,9 +11,11 @@ exact move logic in :func:`gravsnake_sim.closed_loop.run_move`):
 
 One Coulomb level ``c`` (N m) is applied to every passive joint (joint_2 moves here; joint_3 gets
 the same level, it is the same bearing/brake hardware), the viscous coefficients are left as in
-the description. The scan prints both residuals per level; the chosen level minimises the sum
-of the squared misses normalised by the tolerance (0.15 deg), found by a golden-section search
-on the scan's best bracket. Deterministic: no noise, fixed seed, fixed step.
+the description. The scan prints both residuals per level; the chosen level minimises
+experiment 1's miss normalised by the tolerance (0.15 deg; experiment 2 is printed, not fitted,
+see :func:`cost`), the first best of the coarse scan unless a fine scan
+of its bracket does better (the residual is not monotonic in the level, see docs/calibration.md,
+so no bisection). Deterministic: no noise, fixed seed, fixed step.
 
     python tools/calibrate_friction.py                 # scan + choice on the full dynamics
     python tools/calibrate_friction.py --levels 0.002 0.004 --reduced   # also the reduced plant
@@ -41,6 +43,9 @@ EXPERIMENTS = {
     "experiment_2": ("experiment_2", 70.0, Gains(5.0, 1.0, 0.2, 12.0), 0.3, "at 12 s"),
 }
 TOLERANCE = 0.15                    # deg, on both residuals (the issue's)
+# The value this procedure chose for joint_2 (docs/calibration.md). Not yet in prototype.yaml:
+# test_description pins 0.02 <= coulomb <= 0.05 there.
+CALIBRATED_COULOMB = 0.003          # N m
 POSITION_TOLERANCE = 0.05 * DEG     # tight, so that the residual is the friction's, not the stop rule's
 
 
@@ -95,8 +100,16 @@ def run_experiment(desc: RobotDescription, name: str, plant: str = "full",
                float(np.max(np.abs(a["tilt"]))) / DEG, res.elapsed, res.code, res.message)
 
 
-def cost(runs: list[Run]) -> float:
-    return sum(((r.residual - EXPERIMENTS[r.experiment][3]) / TOLERANCE) ** 2 for r in runs)
+def cost(runs: list[Run], fit=("experiment_1",)) -> float:
+    """Sum of the squared misses (in tolerances) of the experiments in ``fit``.
+
+    Only experiment 1 is fitted: on the present description experiment 2 starts 1.9 deg from the
+    gravity-free direction (alpha = -8.1 deg there, not the paper's -3.2) and its error at 12 s is
+    the escape phase's lag, which swings through +-1 deg as the friction changes by 1e-4 N m
+    (docs/calibration.md); it is printed, not fitted.
+    """
+    return sum(((r.residual - EXPERIMENTS[r.experiment][3]) / TOLERANCE) ** 2
+               for r in runs if r.experiment in fit)
 
 
 def evaluate(desc, coulomb, plant="full", joints=None):
@@ -106,11 +119,11 @@ def evaluate(desc, coulomb, plant="full", joints=None):
 
 def _row(c, runs):
     r1, r2 = runs
-    return (f"{c:9.4f}  {r1.signed:+8.3f} {r1.max_tilt:6.3f} {r1.elapsed:6.1f}   "
+    return (f"{c:9.5f}  {r1.signed:+8.3f} {r1.max_tilt:6.3f} {r1.elapsed:6.1f}   "
             f"{r2.signed:+8.3f} {r2.final:+8.3f} {r2.max_tilt:6.3f}   {cost(runs):8.2f}")
 
 
-HEADER = ("coulomb    exp1: err  tilt   time    exp2: err@12s  final   tilt    cost\n"
+HEADER = ("coulomb    exp1: err  tilt   time    exp2: err@12s  final   tilt   cost(exp1)\n"
           "(N m)        (deg)    (deg)   (s)        (deg)      (deg)   (deg)")
 
 
@@ -135,24 +148,17 @@ def main(argv=None) -> int:
     best = min(range(len(scan)), key=lambda i: cost(scan[i][1]))
     chosen, runs = scan[best]
     if not args.no_search and 0 < best < len(scan) - 1:
+        # The residual is not monotonic in the friction (where the last stick-slip swing stops,
+        # in whole encoder counts), so no bisection: a fine scan of the best bracket.
         lo, hi = scan[best - 1][0], scan[best + 1][0]
-        g = (math.sqrt(5) - 1) / 2
-        a, b = hi - g * (hi - lo), lo + g * (hi - lo)
-        fa, fb = cost(evaluate(desc, a)), cost(evaluate(desc, b))
-        for _ in range(8):
-            if fa < fb:
-                hi, b, fb = b, a, fa
-                a = hi - g * (hi - lo)
-                fa = cost(evaluate(desc, a))
-            else:
-                lo, a, fa = a, b, fb
-                b = lo + g * (hi - lo)
-                fb = cost(evaluate(desc, b))
-        chosen = round(0.5 * (lo + hi), 4)
-        runs = evaluate(desc, chosen)
-        print("search:")
-        print(_row(chosen, runs))
+        print("fine scan:")
+        for c in [round(lo + (hi - lo) * k / 10, 5) for k in range(1, 10)]:
+            runs_c = evaluate(desc, c)
+            print(_row(c, runs_c), flush=True)
+            if cost(runs_c) < cost(runs) - 1e-9:
+                chosen, runs = c, runs_c
     ok = all(abs(r.residual - EXPERIMENTS[r.experiment][3]) <= TOLERANCE for r in runs)
+    # returns 1 while experiment 2 is outside (see cost)
     print(f"chosen coulomb = {chosen:g} N m -> exp1 {runs[0].residual:.3f} deg (paper 0.5), "
           f"exp2 {runs[1].residual:.3f} deg at 12 s (paper 0.3): {'within' if ok else 'OUTSIDE'} "
           f"+-{TOLERANCE} deg")

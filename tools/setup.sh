@@ -67,7 +67,7 @@ if fresh requirements "$h_req"; then
   skipped+=(wheels)
 else
   say "installing the pinned wheels (requirements.lock; about a minute from scratch)"
-  rm -f "$STAMPS/requirements" "$STAMPS/interfaces" "$STAMPS/package"
+  rm -f "$STAMPS/requirements"
   "$PY" -m pip install --quiet --disable-pip-version-check --no-deps -r "$ROOT/requirements.lock"
   "$PY" -m pip check --disable-pip-version-check >/dev/null || {
     "$PY" -m pip check --disable-pip-version-check >&2 || true
@@ -77,8 +77,10 @@ else
   stamp requirements "$h_req"
 fi
 
-# 2. gravsnake_interfaces, built with CMake into the venv prefix.
-h_if="$(printf '%s %s' "$h_req" "$(hash_tree "$ROOT/gravsnake_interfaces")" | sha256sum | cut -d' ' -f1)"
+# 2. gravsnake_interfaces, built with CMake into the venv prefix: again when its files or the
+#    ROS wheels (the ros-* pins) change.
+h_ros="$(grep -i '^ros-' "$ROOT/requirements.lock" | sha256sum | cut -d' ' -f1)"
+h_if="$(printf '%s %s %s' "$venv_id" "$h_ros" "$(hash_tree "$ROOT/gravsnake_interfaces")" | sha256sum | cut -d' ' -f1)"
 BUILD="$ROOT/build/venv/gravsnake_interfaces"
 if fresh interfaces "$h_if"; then
   skipped+=(interfaces)
@@ -109,7 +111,7 @@ else
 fi
 
 # 3. gravsnake itself (editable) and the ROS layout ros2 run expects.
-h_pkg="$(printf '%s %s' "$h_req" "$(hash_of "$ROOT/setup.py" "$ROOT/setup.cfg" "$ROOT/package.xml" \
+h_pkg="$(printf '%s %s' "$venv_id" "$(hash_of "$ROOT/setup.py" "$ROOT/setup.cfg" "$ROOT/package.xml" \
           "$ROOT/resource/gravsnake" "$ROOT/tools/install_ros_layout.py")" | sha256sum | cut -d' ' -f1)"
 if fresh package "$h_pkg" && [ -x "$VENV/lib/gravsnake/controller" ]; then
   skipped+=(package)

@@ -1,0 +1,628 @@
+"""``gravsnake``: deploy and fold the arm through the sequencer, and the Lyapunov tools.
+
+::
+
+    gravsnake deploy joint_2 50deg            # one link (DeployLink); angles in deg or rad
+    gravsnake deploy --config working         # a named configuration (Deploy), link by link
+    gravsnake fold                            # Deploy to 'folded', distal to proximal
+    gravsnake analyze certify joint_2 35deg 50deg --locked joint_3=30deg
+    gravsnake analyze level                   # l0 of Omega_l0 (default: the paper's Fig. 5)
+    gravsnake analyze smallest-k joint_2 35deg 50deg --tilt-limit 1.5deg
+    gravsnake analyze figures --out figs/     # Fig. 4, 5 and 6 as PNG
+
+``deploy`` and ``fold`` are action clients of the sequencer (``/sequencer/deploy_link`` and
+``/sequencer/deploy``): they show the phase, angle and tilt as the goal runs and a summary at
+the end. Ctrl-C cancels the goal and waits for the sequencer's safe stop (tilt 0, brakes
+engaged); a second Ctrl-C leaves without waiting. The exit code tells the outcomes apart:
+
+    0  success            3  rejected: nothing moved (the sequencer's reason is printed)
+    1  no sequencer       4  aborted: failed while moving; the arm is in the safe state
+    2  bad command line   5  canceled (Ctrl-C); the safe stop was confirmed
+
+``analyze`` needs no ROS: it runs :mod:`gravsnake_control.lyapunov` on the robot description
+(exit 0: certified / found, 1: not).
+
+The small ROS client pieces here (:class:`RosSession`, :func:`run_goal`) are shared with
+:mod:`gravsnake_control.demo`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Callable
+
+DEG = math.pi / 180.0
+
+EXIT_OK = 0
+EXIT_NO_SERVER = 1
+EXIT_USAGE = 2
+EXIT_REJECTED = 3
+EXIT_ABORTED = 4
+EXIT_CANCELED = 5
+
+# Outcome codes the sequencer uses for goals it refuses before anything moves.
+_ANGLE = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*(deg|°|rad|)\s*$")
+
+
+def parse_angle(text: str) -> float:
+    """An angle in radians from ``'50deg'``, ``'50°'``, ``'0.87rad'`` or ``'0.87'`` (radians).
+
+    Raises
+    ------
+    ValueError
+        With a message naming the accepted forms.
+    """
+    m = _ANGLE.match(str(text))
+    if not m:
+        raise ValueError(f"'{text}' is not an angle: write e.g. 50deg, -3.2deg, 0.87rad or 0.87 (radians)")
+    value = float(m.group(1))
+    rad = value * DEG if m.group(2) in ("deg", "°") else value
+    if not math.isfinite(rad):
+        raise ValueError(f"'{text}' is not a finite angle")
+    return rad
+
+
+def _angle_arg(text: str) -> float:
+    try:
+        return parse_angle(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _locked_arg(text: str) -> tuple[str, float]:
+    joint, sep, angle = text.partition("=")
+    if not sep or not joint:
+        raise argparse.ArgumentTypeError(f"'{text}' must be JOINT=ANGLE, e.g. joint_3=30deg")
+    return joint.strip(), _angle_arg(angle)
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text} must be a positive number")
+    return v
+
+
+# ------------------------------------------------------------------------------ ROS client
+class RosSession:
+    """An rclpy node of its own context, spun on the calling thread (no background thread).
+
+    ``spin_until`` serves callbacks until a condition holds; subscriptions, action clients and
+    service calls all complete inside it. SIGINT/SIGTERM do not raise: they set ``interrupted``
+    (so a goal can be canceled cleanly) unless ``handle_signals`` is False.
+    """
+
+    def __init__(self, name: str, use_sim_time: bool = False, handle_signals: bool = True):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.parameter import Parameter
+        from rclpy.signals import SignalHandlerOptions
+
+        self.context = Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        self.node = Node(name, context=self.context,
+                         parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.interrupts = 0
+        self._old_handlers = {}
+        if handle_signals:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old_handlers[sig] = signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum, frame) -> None:
+        self.interrupts += 1
+
+    @property
+    def interrupted(self) -> bool:
+        return self.interrupts > 0
+
+    def spin_once(self, timeout: float = 0.05) -> None:
+        self.executor.spin_once(timeout_sec=timeout)
+
+    def spin_until(self, predicate: Callable[[], bool], timeout: float,
+                   stop: Callable[[], bool] | None = None) -> bool:
+        """Serve callbacks until ``predicate()``; False after ``timeout`` s (wall) or once ``stop()``."""
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > deadline or (stop is not None and stop()):
+                return False
+            self.executor.spin_once(timeout_sec=min(0.05, max(deadline - time.monotonic(), 0.0)))
+        return True
+
+    def wait_future(self, future, timeout: float, stop: Callable[[], bool] | None = None):
+        """The future's result, or None if it is not done within ``timeout`` s (or ``stop()``)."""
+        if self.spin_until(future.done, timeout, stop):
+            return future.result()
+        return None
+
+    def set_parameters(self, node_name: str, params: dict, timeout: float = 10.0) -> list[str]:
+        """Set parameters of another node; returns the reasons of those refused (empty: all set)."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        cli = self.node.create_client(SetParameters, f"/{node_name}/set_parameters")
+        try:
+            if not self.spin_until(cli.service_is_ready, timeout):
+                return [f"/{node_name}/set_parameters is not available after {timeout:g} s"]
+            req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
+                                                    for k, v in params.items()])
+            res = self.wait_future(cli.call_async(req), timeout)
+            if res is None:
+                return [f"/{node_name}/set_parameters did not answer within {timeout:g} s"]
+            return [f"{k}: {r.reason}" for k, r in zip(params, res.results) if not r.successful]
+        finally:
+            self.node.destroy_client(cli)
+
+    def close(self) -> None:
+        import rclpy
+        for sig, old in self._old_handlers.items():
+            signal.signal(sig, old)
+        try:
+            self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
+
+
+class GoalOutcome:
+    """How a goal ended: ``kind`` is 'succeeded', 'rejected', 'aborted', 'canceled' or 'no_server'."""
+
+    def __init__(self, kind: str, result=None, message: str = ""):
+        self.kind, self.result, self.message = kind, result, message
+
+    @property
+    def exit_code(self) -> int:
+        return {"succeeded": EXIT_OK, "rejected": EXIT_REJECTED, "aborted": EXIT_ABORTED,
+                "canceled": EXIT_CANCELED, "no_server": EXIT_NO_SERVER}[self.kind]
+
+
+def _nothing_moved(result) -> bool:
+    """The sequencer refused the goal before anything moved (its CHECK)."""
+    report = getattr(result, "report", None)
+    if report is not None:
+        return report.phase == "CHECK"
+    links = getattr(result, "links", None)
+    return not links or (links[0].phase == "CHECK" and not links[0].skipped)
+
+
+def run_goal(session: RosSession, client, goal, *, on_feedback: Callable | None = None,
+             server_timeout: float = 10.0, timeout: float = 3600.0,
+             on_cancel: Callable[[], None] | None = None) -> GoalOutcome:
+    """Send ``goal``, serve feedback to ``on_feedback(feedback)`` and wait for the result.
+
+    A signal (``session.interrupted``) cancels the goal and waits for the result of the cancel
+    (the sequencer's safe stop); a second one gives up waiting.
+    """
+    from action_msgs.msg import GoalStatus
+
+    if not session.spin_until(client.server_is_ready, server_timeout, stop=lambda: session.interrupted):
+        return GoalOutcome("no_server", message=(
+            f"the action server {client._action_name} is not available after {server_timeout:g} s: is "
+            "the sequencer running ('ros2 run gravsnake sequencer') on this ROS_DOMAIN_ID?"))
+    cb = (lambda msg: on_feedback(msg.feedback)) if on_feedback else None
+    handle = session.wait_future(client.send_goal_async(goal, feedback_callback=cb), server_timeout)
+    if handle is None:
+        return GoalOutcome("no_server", message=f"no answer to the goal within {server_timeout:g} s")
+    if not handle.accepted:
+        return GoalOutcome("rejected", message="the sequencer rejected the goal (busy with another goal)")
+    result_future = handle.get_result_async()
+    seen = 0
+    deadline = time.monotonic() + timeout
+    while not result_future.done():
+        if session.interrupts > seen:
+            seen = session.interrupts
+            if seen == 1:
+                if on_cancel:
+                    on_cancel()
+                handle.cancel_goal_async()
+            else:
+                return GoalOutcome("canceled", message="interrupted again: left without waiting for the "
+                                   "safe stop (the sequencer still performs it)")
+        if time.monotonic() > deadline:
+            handle.cancel_goal_async()
+            session.spin_until(result_future.done, 30.0)
+            if not result_future.done():
+                return GoalOutcome("aborted", message=f"no result within {timeout:g} s")
+            break
+        session.spin_once(0.05)
+    res = result_future.result()
+    result = res.result
+    message = result.outcome.message
+    if res.status == GoalStatus.STATUS_SUCCEEDED and result.success:
+        return GoalOutcome("succeeded", result, message)
+    if res.status == GoalStatus.STATUS_CANCELED or session.interrupted:
+        return GoalOutcome("canceled", result, message)
+    if _nothing_moved(result):
+        return GoalOutcome("rejected", result, message)
+    return GoalOutcome("aborted", result, message)
+
+
+# --------------------------------------------------------------------------- deploy / fold
+class Progress:
+    """Prints the sequencer's feedback: one line rewritten in place on a terminal, else a line
+    on every phase change and at most every ``period`` s."""
+
+    def __init__(self, stream=None, period: float = 1.0):
+        self.stream = stream or sys.stdout
+        self.tty = self.stream.isatty()
+        self.period = period
+        self._last = (None, None)
+        self._printed = -math.inf
+        self._width = 0
+
+    def __call__(self, fb) -> None:
+        key = (getattr(fb, "joint", ""), fb.phase)
+        now = time.monotonic()
+        if not self.tty and key == self._last and now - self._printed < self.period:
+            return
+        link = ""
+        if getattr(fb, "link_count", 0):
+            link = f"link {fb.link_index + 1}/{fb.link_count} "
+        line = (f"{link}{fb.joint:<8} {fb.phase:<8} angle {fb.angle / DEG:8.2f} deg  "
+                f"ref {fb.reference / DEG:8.2f} deg  tilt {fb.tilt / DEG:+6.3f} deg  "
+                f"{100 * fb.fraction_done:5.1f}%  ~{fb.time_left:5.1f} s left")
+        if self.tty:
+            pad = max(self._width - len(line), 0)
+            self.stream.write("\r" + line + " " * pad)
+            self._width = len(line)
+            if key != self._last and self._last[1] is not None and key[0] != self._last[0]:
+                pass
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+        self._last, self._printed = key, now
+
+    def done(self) -> None:
+        if self.tty and self._width:
+            self.stream.write("\n")
+            self.stream.flush()
+            self._width = 0
+
+
+def _link_line(r) -> str:
+    if r.skipped:
+        return f"  {r.joint:<8} skipped: already at {r.final_angle / DEG:.2f} deg (target {r.target / DEG:.2f} deg)"
+    status = "ok" if r.outcome.code == 0 else f"{r.phase}: {r.outcome.message}"
+    return (f"  {r.joint:<8} target {r.target / DEG:8.2f} deg  final {r.final_angle / DEG:8.2f} deg  "
+            f"error {r.error / DEG:+6.2f} deg  largest tilt {r.max_tilt / DEG:5.2f} deg  "
+            f"{r.elapsed:6.1f} s  {status}")
+
+
+def print_summary(outcome: GoalOutcome, stream=None) -> None:
+    stream = stream or sys.stdout
+    words = {"succeeded": "SUCCEEDED", "rejected": "REJECTED", "aborted": "ABORTED",
+             "canceled": "CANCELED", "no_server": "ERROR"}
+    res = outcome.result
+    reports = []
+    if res is not None:
+        if hasattr(res, "report"):
+            reports = [res.report] if res.report.joint else []
+        else:
+            reports = list(res.links)
+    print(f"{words[outcome.kind]}: {outcome.message}" if outcome.message else words[outcome.kind], file=stream)
+    if res is not None and outcome.kind != "rejected":
+        for r in reports:
+            print(_link_line(r), file=stream)
+        if hasattr(res, "final_joints") and res.final_joints:
+            print("  final: " + ", ".join(f"{j} {p / DEG:.2f} deg" for j, p in
+                                          zip(res.final_joints, res.final_positions)), file=stream)
+    if outcome.kind == "rejected" and res is not None:
+        print(f"  (outcome code {res.outcome.code}; nothing moved)", file=stream)
+
+
+def _reference(args) -> int:
+    from gravsnake_interfaces.action import DeployLink
+    if args.step:
+        return DeployLink.Goal.REFERENCE_STEP
+    if args.sigmoid or args.duration:
+        return DeployLink.Goal.REFERENCE_SIGMOID
+    return DeployLink.Goal.REFERENCE_AUTO
+
+
+def cmd_deploy(args) -> int:
+    from gravsnake_interfaces.action import Deploy, DeployLink
+    from rclpy.action import ActionClient
+
+    if args.config and args.pairs:
+        print("error: give either --config NAME or JOINT ANGLE pairs, not both", file=sys.stderr)
+        return EXIT_USAGE
+    if not args.config and not args.pairs:
+        print("error: give JOINT ANGLE (e.g. joint_2 50deg) or --config NAME", file=sys.stderr)
+        return EXIT_USAGE
+    pairs = []
+    if args.pairs:
+        if len(args.pairs) % 2:
+            print("error: give JOINT ANGLE pairs, e.g. joint_2 50deg joint_3 30deg", file=sys.stderr)
+            return EXIT_USAGE
+        try:
+            pairs = [(j, parse_angle(a)) for j, a in zip(args.pairs[::2], args.pairs[1::2])]
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return EXIT_USAGE
+    common = dict(reference=_reference(args), duration=float(args.duration or 0.0),
+                  tolerance=float(args.tolerance or 0.0), auto_k=bool(args.auto_k))
+    session = RosSession("gravsnake_cli")
+    progress = Progress()
+    try:
+        if len(pairs) == 1:
+            joint, target = pairs[0]
+            client = ActionClient(session.node, DeployLink, "/sequencer/deploy_link")
+            goal = DeployLink.Goal(joint=joint, target=float(target), **common)
+            what = f"{joint} to {target / DEG:.2f} deg"
+        else:
+            client = ActionClient(session.node, Deploy, "/sequencer/deploy")
+            goal = Deploy.Goal(**common)
+            if args.config:
+                goal.configuration = args.config
+                what = f"configuration '{args.config}'"
+            else:
+                goal.joints = [j for j, _ in pairs]
+                goal.targets = [float(a) for _, a in pairs]
+                what = ", ".join(f"{j} to {a / DEG:.2f} deg" for j, a in pairs)
+            if args.order:
+                goal.order = args.order.split(",")
+        print(f"deploying {what} ...", flush=True)
+
+        def canceling():
+            progress.done()
+            print("Ctrl-C: canceling the goal; waiting for the safe stop (tilt 0, brakes engaged) ... "
+                  "(Ctrl-C again to leave without waiting)", flush=True)
+
+        outcome = run_goal(session, client, goal, on_feedback=progress, server_timeout=args.wait,
+                           on_cancel=canceling)
+        progress.done()
+        print_summary(outcome)
+        return outcome.exit_code
+    finally:
+        progress.done()
+        session.close()
+
+
+def cmd_fold(args) -> int:
+    args.config, args.pairs = "folded", []
+    return cmd_deploy(args)
+
+
+# -------------------------------------------------------------------------------- analyze
+def _move_inputs(args):
+    """A, offset, th0, thf of a move of ``args.joint`` from the description (or --A/--alpha)."""
+    from gravsnake_control.description import load_description
+    from gravsnake_control.model import reduced_parameters
+
+    desc = load_description(args.description)
+    if args.joint not in desc.passive_joint_names:
+        raise ValueError(f"unknown joint '{args.joint}'; the passive joints are "
+                         f"{', '.join(desc.passive_joint_names)}")
+    q = [0.0] * (desc.n - 1)
+    for joint, angle in args.locked or []:
+        if joint not in desc.passive_joint_names:
+            raise ValueError(f"--locked {joint}: unknown joint; the passive joints are "
+                             f"{', '.join(desc.passive_joint_names)}")
+        q[desc.passive_joint_names.index(joint)] = angle
+    q[desc.passive_joint_names.index(args.joint)] = args.start
+    A, alpha, offset = reduced_parameters(desc, q, args.joint)
+    if args.A is not None:
+        A = args.A
+    if args.alpha is not None:
+        offset = offset - alpha + args.alpha
+        alpha = args.alpha
+    return dict(A=A, alpha=alpha, offset=offset, th0=args.start + offset, thf=args.target + offset,
+                q=q, desc=desc)
+
+
+def _print(data: dict, as_json: bool, lines: list[str]) -> None:
+    if as_json:
+        print(json.dumps(data, indent=2, default=float))
+    else:
+        print("\n".join(lines))
+
+
+def cmd_certify(args) -> int:
+    from gravsnake_control.law import Gains, GainError
+    from gravsnake_control.lyapunov import initial_tilt, is_certified, max_tilt_nominal
+
+    m = _move_inputs(args)
+    gains = Gains(args.k, args.k1, args.k2, args.tf1)
+    try:
+        gains.validate()
+    except GainError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    cert = is_certified(m["th0"], 0.0, m["thf"], gains, m["A"])
+    tilt0 = initial_tilt(m["th0"], m["thf"], gains)
+    largest = max_tilt_nominal(m["th0"], m["thf"], gains, m["A"])
+    data = dict(joint=args.joint, start=args.start, target=args.target, A=m["A"], alpha=m["alpha"],
+                offset=m["offset"], th0=m["th0"], thf=m["thf"], k=gains.k, k1=gains.k1, k2=gains.k2,
+                tf1=gains.tf1, B=cert.B, certified=cert.certified, V0=cert.V0, l0=cert.l0,
+                in_omega=cert.in_omega, psi0=cert.psi0, band=cert.band, checked_at=cert.checked_at,
+                reason=cert.reason, initial_tilt=tilt0, largest_nominal_tilt=largest)
+    law_name = "law (11), step" if gains.is_step else f"law (22), sigmoid tf1 = {gains.tf1:g} s"
+    lines = [
+        f"move of {args.joint}: {args.start / DEG:.2f} -> {args.target / DEG:.2f} deg "
+        f"({args.description}, locked: {', '.join(f'{j} {a / DEG:.2f} deg' for j, a in args.locked or []) or 'others at 0 deg'})",
+        f"  reduced model (10): A = {m['A']:.4g} s^-2, alpha = {m['alpha'] / DEG:.3f} deg, "
+        f"th = angle {'+' if m['offset'] >= 0 else '-'} {abs(m['offset']) / DEG:.3f} deg",
+        f"  th0 = {m['th0'] / DEG:.3f} deg, thf = {m['thf'] / DEG:.3f} deg; {law_name}, "
+        f"k = {gains.k:g}, k1 = {gains.k1:g}, k2 = {gains.k2:g} s, B = A/k = {cert.B:.4g} s^-2",
+        f"  V0 = {cert.V0:.6g}, l0 = {cert.l0:.6g}, psi0 = {cert.psi0:.4f} rad (checked at the {cert.checked_at})",
+        f"  initial tilt (20) {tilt0 / DEG:+.3f} deg; largest nominal tilt {largest / DEG:.3f} deg",
+        f"{'CERTIFIED' if cert.certified else 'NOT CERTIFIED'}: {cert.reason}",
+    ]
+    _print(data, args.json, lines)
+    if args.figures:
+        from gravsnake_control import figures
+        out = Path(args.figures)
+        thf_s, th0_s = cert.thf, cert.th0
+        paths = [out / "fig5_domain.png", out / "fig6_phase_portrait.png"]
+        figures.domain_figure(thf_s, gains.k1, gains.k2, cert.B, paths[0],
+                              start=(th0_s, 0.0) if gains.is_step else None,
+                              title=f"Domain of convergence for {args.joint} "
+                                    f"{args.start / DEG:.1f} -> {args.target / DEG:.1f} deg")
+        figures.phase_portrait_figure(thf_s, gains.k1, gains.k2, cert.B, paths[1],
+                                      title=f"Phase portrait for {args.joint} -> {args.target / DEG:.1f} deg")
+        print("figures: " + ", ".join(map(str, paths)), file=sys.stderr if args.json else sys.stdout)
+    return EXIT_OK if cert.certified else 1
+
+
+def cmd_level(args) -> int:
+    from gravsnake_control.lyapunov import domain_region
+
+    B = args.B if args.B is not None else args.A / args.k
+    reg = domain_region(args.thf, args.k1, args.k2, B)
+    data = dict(thf=args.thf, k1=args.k1, k2=args.k2, B=B, l0=reg.l0, binding=reg.binding,
+                escape_th=reg.escape_th, escape_dth=reg.escape_dth)
+    lines = [f"l0 = {reg.l0:.4f} for thf = {args.thf / DEG:.2f} deg, k1 = {args.k1:g}, k2 = {args.k2:g} s, "
+             f"B = {B:.4g} s^-2",
+             f"  Omega_l0 = the component of {{V < l0}} around [thf, 0]; it first reaches Omega's "
+             f"boundary at {'|th| = 90 deg' if reg.binding == 'th' else '|psi| = pi/2'} "
+             f"(th = {reg.escape_th / DEG:.1f} deg, th' = {reg.escape_dth:.3f} rad/s)"]
+    _print(data, args.json, lines)
+    if args.figures:
+        from gravsnake_control import figures
+        out = Path(args.figures)
+        figures.domain_figure(args.thf, args.k1, args.k2, B, out / "fig5_domain.png")
+        figures.phase_portrait_figure(args.thf, args.k1, args.k2, B, out / "fig6_phase_portrait.png")
+        print(f"figures: {out / 'fig5_domain.png'}, {out / 'fig6_phase_portrait.png'}",
+              file=sys.stderr if args.json else sys.stdout)
+    return EXIT_OK
+
+
+def cmd_smallest_k(args) -> int:
+    from gravsnake_control.lyapunov import smallest_k
+
+    m = _move_inputs(args)
+    res = smallest_k(m["th0"], m["thf"], args.k1, args.k2, m["A"], args.tilt_limit, args.tf1)
+    data = dict(joint=args.joint, start=args.start, target=args.target, A=m["A"], th0=m["th0"],
+                thf=m["thf"], k1=args.k1, k2=args.k2, tf1=args.tf1, tilt_limit=args.tilt_limit,
+                found=res.found, k=res.k, max_tilt=res.max_tilt, reason=res.reason)
+    lines = [f"smallest k for {args.joint} {args.start / DEG:.2f} -> {args.target / DEG:.2f} deg with "
+             f"k1 = {args.k1:g}, k2 = {args.k2:g} s{'' if not args.tf1 else f', tf1 = {args.tf1:g} s'} and "
+             f"the tilt under {args.tilt_limit / DEG:.3f} deg (A = {m['A']:.4g} s^-2):",
+             (f"  k = {res.k:.4g} (largest nominal tilt {res.max_tilt / DEG:.3f} deg)" if res.found
+              else f"  none: {res.reason}")]
+    _print(data, args.json, lines)
+    return EXIT_OK if res.found else 1
+
+
+def cmd_figures(args) -> int:
+    from gravsnake_control import figures
+    from gravsnake_control.description import load_description
+
+    desc = load_description(args.description)
+    out = Path(args.out)
+    paths = figures.model_figures(desc, out)
+    print("figures written:\n" + "\n".join(f"  {p}" for p in paths))
+    return EXIT_OK
+
+
+# ----------------------------------------------------------------------------------- main
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="gravsnake", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Deploy and fold the gravity-assisted snake arm, and check moves with the "
+                    "paper's Lyapunov tools. Angles: 50deg, 50°, 0.87rad or 0.87 (radians).",
+        epilog="exit codes of deploy/fold: 0 success, 1 no sequencer, 2 bad command line, "
+               "3 rejected (nothing moved), 4 aborted (safe state), 5 canceled")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="{deploy,fold,analyze}")
+
+    def goal_options(p):
+        ref = p.add_mutually_exclusive_group()
+        ref.add_argument("--step", action="store_true", help="step reference, law (11)")
+        ref.add_argument("--sigmoid", action="store_true", help="sigmoidal reference, law (22)")
+        p.add_argument("--duration", type=_positive, help="tf1 of the sigmoid, s (implies --sigmoid)")
+        p.add_argument("--tolerance", type=_angle_arg, help="position tolerance (default: the sequencer's)")
+        p.add_argument("--auto-k", action="store_true", help="smallest k that keeps the tilt under the limit")
+        p.add_argument("--wait", type=_positive, default=10.0,
+                       help="seconds to wait for the sequencer (default 10)")
+
+    d = sub.add_parser("deploy", help="move one link, several, or to a named configuration",
+                       description="Move links through the sequencer: 'deploy joint_2 50deg' (one link), "
+                                   "'deploy joint_2 70deg joint_3 30deg', or 'deploy --config working'.")
+    d.add_argument("pairs", nargs="*", metavar="JOINT ANGLE", help="joint and target angle, repeated")
+    d.add_argument("--config", help="a named configuration of the robot description (e.g. working)")
+    d.add_argument("--order", help="explicit order of joints, comma separated")
+    goal_options(d)
+    d.set_defaults(func=cmd_deploy)
+
+    f = sub.add_parser("fold", help="fold the arm (Deploy to 'folded', distal to proximal)")
+    goal_options(f)
+    f.set_defaults(func=cmd_fold, order=None)
+
+    an = sub.add_parser("analyze", help="the Lyapunov tools (no ROS needed)")
+    asub = an.add_subparsers(dest="tool", required=True, metavar="{certify,level,smallest-k,figures}")
+
+    def move_args(p):
+        p.add_argument("joint", help="the moving passive joint, e.g. joint_2")
+        p.add_argument("start", type=_angle_arg, help="its start angle (at rest)")
+        p.add_argument("target", type=_angle_arg, help="its target angle")
+        p.add_argument("--locked", type=_locked_arg, action="append", metavar="JOINT=ANGLE",
+                       help="angle of a locked passive joint (repeat; others 0), e.g. joint_3=30deg")
+        p.add_argument("--description", default="prototype", help="robot description (default prototype)")
+        p.add_argument("--A", type=_positive, help="override A of (10), s^-2")
+        p.add_argument("--alpha", type=_angle_arg, help="override alpha of (10)")
+        p.add_argument("--k1", type=float, default=1.2, help="stiffness gain (default 1.2)")
+        p.add_argument("--k2", type=float, default=0.2, help="damping gain, s (default 0.2)")
+        p.add_argument("--tf1", type=float, default=0.0, help="sigmoid duration, s (0: step, law (11))")
+        p.add_argument("--json", action="store_true", help="print the numbers as JSON")
+
+    c = asub.add_parser("certify", help="is a move's start in the certified domain Omega_l0?")
+    move_args(c)
+    c.add_argument("--k", type=float, default=12.0, help="scale factor k (default 12)")
+    c.add_argument("--figures", metavar="DIR", help="also draw Fig. 5 and Fig. 6 of this move into DIR")
+    c.set_defaults(func=cmd_certify)
+
+    lv = asub.add_parser("level", help="l0 of Omega_l0 for given gains (default: the paper's Fig. 5)")
+    lv.add_argument("--thf", type=_angle_arg, default=30 * DEG, help="target th (default 30deg)")
+    lv.add_argument("--k1", type=_positive, default=1.0, help="default 1")
+    lv.add_argument("--k2", type=_positive, default=1.0, help="s, default 1")
+    g = lv.add_mutually_exclusive_group()
+    g.add_argument("--B", type=_positive, help="B = A/k, s^-2 (default 32)")
+    g.add_argument("--A", type=_positive, help="A, s^-2 (with --k)")
+    lv.add_argument("--k", type=_positive, default=1.0, help="k, with --A")
+    lv.add_argument("--json", action="store_true")
+    lv.add_argument("--figures", metavar="DIR", help="also draw Fig. 5 and Fig. 6 into DIR")
+    lv.set_defaults(func=cmd_level, B=None)
+
+    sk = asub.add_parser("smallest-k", help="the smallest k that keeps the nominal tilt under a limit")
+    move_args(sk)
+    sk.add_argument("--tilt-limit", type=_angle_arg, default=1.5 * DEG, help="default 1.5deg")
+    sk.set_defaults(func=cmd_smallest_k)
+
+    fg = asub.add_parser("figures", help="Fig. 4 (modulating coefficients), 5 (domain), 6 (phase portrait)")
+    fg.add_argument("--out", default="figures", help="folder (default ./figures)")
+    fg.add_argument("--description", default="prototype")
+    fg.set_defaults(func=cmd_figures)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = _parser()
+    args = ap.parse_args(argv)
+    if getattr(args, "func", None) is cmd_level and args.B is None:
+        args.B = None if args.A is not None else 32.0
+    if getattr(args, "func", None) is cmd_level and args.A is not None:
+        args.B = args.A / args.k
+    try:
+        return args.func(args)
+    except ValueError as e:          # bad joint names, descriptions ...
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return EXIT_CANCELED
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
