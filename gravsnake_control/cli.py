@@ -200,7 +200,7 @@ def _nothing_moved(result) -> bool:
 
 def run_goal(session: RosSession, client, goal, *, on_feedback: Callable | None = None,
              server_timeout: float = 10.0, timeout: float = 3600.0,
-             on_cancel: Callable[[], None] | None = None) -> GoalOutcome:
+             on_cancel: Callable[[], None] | None = None, name: str = "") -> GoalOutcome:
     """Send ``goal``, serve feedback to ``on_feedback(feedback)`` and wait for the result.
 
     A signal (``session.interrupted``) cancels the goal and waits for the result of the cancel
@@ -210,7 +210,7 @@ def run_goal(session: RosSession, client, goal, *, on_feedback: Callable | None 
 
     if not session.spin_until(client.server_is_ready, server_timeout, stop=lambda: session.interrupted):
         return GoalOutcome("no_server", message=(
-            f"the action server {client._action_name} is not available after {server_timeout:g} s: is "
+            f"the action server {name or 'of the sequencer'} is not available after {server_timeout:g} s: is "
             "the sequencer running ('ros2 run gravsnake sequencer') on this ROS_DOMAIN_ID?"))
     cb = (lambda msg: on_feedback(msg.feedback)) if on_feedback else None
     handle = session.wait_future(client.send_goal_async(goal, feedback_callback=cb), server_timeout)
@@ -278,8 +278,6 @@ class Progress:
             pad = max(self._width - len(line), 0)
             self.stream.write("\r" + line + " " * pad)
             self._width = len(line)
-            if key != self._last and self._last[1] is not None and key[0] != self._last[0]:
-                pass
         else:
             self.stream.write(line + "\n")
         self.stream.flush()
@@ -359,11 +357,13 @@ def cmd_deploy(args) -> int:
     try:
         if len(pairs) == 1:
             joint, target = pairs[0]
-            client = ActionClient(session.node, DeployLink, "/sequencer/deploy_link")
+            name = "/sequencer/deploy_link"
+            client = ActionClient(session.node, DeployLink, name)
             goal = DeployLink.Goal(joint=joint, target=float(target), **common)
             what = f"{joint} to {target / DEG:.2f} deg"
         else:
-            client = ActionClient(session.node, Deploy, "/sequencer/deploy")
+            name = "/sequencer/deploy"
+            client = ActionClient(session.node, Deploy, name)
             goal = Deploy.Goal(**common)
             if args.config:
                 goal.configuration = args.config
@@ -382,7 +382,7 @@ def cmd_deploy(args) -> int:
                   "(Ctrl-C again to leave without waiting)", flush=True)
 
         outcome = run_goal(session, client, goal, on_feedback=progress, server_timeout=args.wait,
-                           on_cancel=canceling)
+                           on_cancel=canceling, name=name)
         progress.done()
         print_summary(outcome)
         return outcome.exit_code
@@ -480,7 +480,7 @@ def cmd_certify(args) -> int:
 def cmd_level(args) -> int:
     from gravsnake_control.lyapunov import domain_region
 
-    B = args.B if args.B is not None else args.A / args.k
+    B = args.B if args.B is not None else (args.A / args.k if args.A is not None else 32.0)
     reg = domain_region(args.thf, args.k1, args.k2, B)
     data = dict(thf=args.thf, k1=args.k1, k2=args.k2, B=B, l0=reg.l0, binding=reg.binding,
                 escape_th=reg.escape_th, escape_dth=reg.escape_dth)
@@ -594,7 +594,7 @@ def _parser() -> argparse.ArgumentParser:
     lv.add_argument("--k", type=_positive, default=1.0, help="k, with --A")
     lv.add_argument("--json", action="store_true")
     lv.add_argument("--figures", metavar="DIR", help="also draw Fig. 5 and Fig. 6 into DIR")
-    lv.set_defaults(func=cmd_level, B=None)
+    lv.set_defaults(func=cmd_level)
 
     sk = asub.add_parser("smallest-k", help="the smallest k that keeps the nominal tilt under a limit")
     move_args(sk)
@@ -611,10 +611,6 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     ap = _parser()
     args = ap.parse_args(argv)
-    if getattr(args, "func", None) is cmd_level and args.B is None:
-        args.B = None if args.A is not None else 32.0
-    if getattr(args, "func", None) is cmd_level and args.A is not None:
-        args.B = args.A / args.k
     try:
         return args.func(args)
     except ValueError as e:          # bad joint names, descriptions ...

@@ -155,12 +155,14 @@ def move_figure(trace: MoveTrace, path) -> Figure:
     ax_b.grid(alpha=0.3)
     # (c) contributions
     ax_c.axhline(0.0, color="0.6", lw=0.8)
-    ax_c.plot(trace.sp_t, trace.gravity * DEG, color=COLORS["gravity"], lw=1.5,
-              label="gravitational  −(g%s/H%s) g sin θ1" % (trace.joint[-1], trace.joint[-1] * 2))
-    ax_c.plot(trace.sp_t, trace.inertial * DEG, color=COLORS["inertial"], lw=1.2,
-              label="inertial  −(H1%s/H%s) θ1''" % (trace.joint[-1], trace.joint[-1] * 2))
-    ax_c.plot(trace.sp_t, trace.centrifugal * DEG, color=COLORS["centrifugal"], lw=1.2,
-              label="centrifugal  −(f%s/H%s) θ1'²" % (trace.joint[-1], trace.joint[-1] * 2))
+    i = trace.joint[-1]
+    for name, label in (("gravity", f"gravitational  −(g{i}/H{i}{i}) g sin θ1"),
+                        ("inertial", f"inertial  −(H1{i}/H{i}{i}) θ1''"),
+                        ("centrifugal", f"centrifugal  −(f{i}/H{i}{i}) θ1'²")):
+        y = np.asarray(getattr(trace, name)) * DEG
+        peak = float(np.max(np.abs(y))) if y.size else 0.0
+        ax_c.plot(trace.sp_t, y, color=COLORS[name], lw=1.5 if name == "gravity" else 1.2,
+                  label=f"{label}   (peak {peak:.3g} deg/s²)")
     ax_c.set_ylabel(f"contribution to θ{trace.joint[-1]}'' [deg/s²]")
     ax_c.set_xlabel("time since the move started [s]")
     ax_c.set_title(f"(c) contributions to the acceleration of {link}, eq. (3), along the tilt setpoint")
@@ -183,8 +185,8 @@ def coefficients_figure(desc, path, *, locked_deg: Sequence[float] = (0.0, 30.0,
 
     n_pass = desc.n - 1
     rows = [j for j in desc.passive_joint_names[:2]]
-    fig = Figure(figsize=(12.0, 3.6 * len(rows) + 0.6), layout="constrained")
-    axes = np.atleast_2d(fig.subplots(len(rows), 3, sharex=True))
+    fig = Figure(figsize=(12.0, 3.8 * len(rows) + 0.6), layout="constrained")
+    axes = np.atleast_2d(fig.subplots(len(rows), 3))
     sweep = np.radians(np.linspace(-180.0, 180.0, 721))
     what = [("gravity", "gravity  g{i}/H{i}{i}", "[1/m]"),
             ("inertial", "inertial coupling  H1{i}/H{i}{i}", "[–]"),
@@ -208,25 +210,45 @@ def coefficients_figure(desc, path, *, locked_deg: Sequence[float] = (0.0, 30.0,
             ax.axhline(0, color="0.6", lw=0.8)
             ax.grid(alpha=0.3)
             ax.set_xticks(np.arange(-180, 181, 90))
-            if r == len(rows) - 1:
-                ax.set_xlabel(f"angle of the free joint θ{i} [deg]")
+            ax.set_xlabel(f"angle of the free joint θ{i} [deg]")
             if other and col == 0:
                 ax.legend(fontsize=8, title="locked joint", title_fontsize=8)
-    fig.suptitle(title or f"Modulating coefficients of eq. (3) over configuration space "
-                          f"({desc.name}; cf. the paper's Fig. 4): gravity dominates", fontsize=11)
+    fig.suptitle(title or f"Modulating coefficients of eq. (3) over configuration space ({desc.name}, "
+                          f"cf. the paper's Fig. 4)\nθi'' = −(H1i/Hii) θ1'' − (fi/Hii) θ1'² − (gi/Hii) g sin θ1:"
+                          f" each coefficient multiplies a different tilt term", fontsize=11)
     return _save(fig, path)
 
 
+def _trajectories(trajectory) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """A list of ``(label, th, dth)`` (rad, rad/s) or None -> a list of arrays."""
+    return [(lab, np.asarray(th), np.asarray(dth)) for lab, th, dth in (trajectory or [])]
+
+
+TRAJ_COLORS = ("tab:red", "tab:purple", "tab:brown", "tab:pink")
+
+
 def domain_figure(thf: float, k1: float, k2: float, B: float, path, *, start=None,
-                  trajectory=None, title: str | None = None, n: int = 241) -> Figure:
+                  trajectory=None, title: str | None = None, n: int = 241, zoom: bool = False) -> Figure:
     """Fig. 5: level sets of V (15), Omega, the domain of convergence Omega_l0, and optionally a
-    start state and a trajectory ``(th, dth)`` (arrays, rad and rad/s; th = link angle + alpha)."""
+    start state ``(th, dth)`` and trajectories, a list of ``(label, th, dth)`` (arrays, rad and
+    rad/s; th = link angle + alpha)."""
     from gravsnake_control.lyapunov import lyapunov_map
 
     dth_rng = ((k1 * (thf - math.pi / 2) - math.pi / 2) / k2, (k1 * (thf + math.pi / 2) + math.pi / 2) / k2)
-    if trajectory is not None:
-        dth_rng = (min(dth_rng[0], float(np.min(trajectory[1])) * 1.1),
-                   max(dth_rng[1], float(np.max(trajectory[1])) * 1.1))
+    trajs = _trajectories(trajectory)
+    if zoom:
+        # th' from the extent of Omega_l0 (and of the trajectories), not of Omega: with a small
+        # k2, Omega is far taller than the region of interest.
+        coarse = lyapunov_map(thf, k1, k2, B, n_th=121, n_dth=401, dth_range=dth_rng)
+        rows = coarse.dth[coarse.region.any(axis=0)]
+        lo, hi = (float(rows.min()), float(rows.max())) if rows.size else dth_rng
+        for _, _, dth in trajs:
+            lo, hi = min(lo, float(np.min(dth))), max(hi, float(np.max(dth)))
+        pad = 0.6 * (hi - lo)
+        dth_rng = (max(dth_rng[0], lo - pad), min(dth_rng[1], hi + pad))
+    else:
+        for _, _, dth in trajs:
+            dth_rng = (min(dth_rng[0], float(np.min(dth)) * 1.1), max(dth_rng[1], float(np.max(dth)) * 1.1))
     m = lyapunov_map(thf, k1, k2, B, n_th=n, n_dth=n, dth_range=dth_rng)
     TH, D = np.meshgrid(m.th * DEG, m.dth * DEG, indexing="ij")
     fig = Figure(figsize=(8.5, 6.5), layout="constrained")
@@ -234,23 +256,27 @@ def domain_figure(thf: float, k1: float, k2: float, B: float, path, *, start=Non
     Vm = np.where(m.omega, m.V, np.nan)
     finite = Vm[np.isfinite(Vm)]
     top = float(np.percentile(finite, 95)) if finite.size else 1.0
-    levels = np.linspace(0.0, max(top, 2 * m.l0), 16)
-    cs = ax.contourf(TH, D, np.clip(Vm, 0, levels[-1]), levels=levels, cmap="Blues_r", alpha=0.9)
+    levels = m.l0 * 2.0 ** np.arange(-3, 12)            # V = l0 x powers of 2
+    levels = np.concatenate([[0.0], levels[levels <= max(top, 2 * m.l0)]])
+    ax.contourf(TH, D, (~m.omega).astype(float), levels=[0.5, 1.5], colors=["0.85"])
+    cs = ax.contour(TH, D, Vm, levels=levels[1:], cmap="viridis", linewidths=0.9)
+    ax.clabel(cs, cs.levels[::2], fmt="%.3g", fontsize=7)
     cb = fig.colorbar(cs, ax=ax)
-    cb.set_label("Lyapunov function V (15) [rad²/s²]")
+    cb.set_label("level sets of the Lyapunov function V (15), l0 × 2^n [rad²/s²]")
     ax.contour(TH, D, m.omega.astype(float), levels=[0.5], colors="k", linewidths=1.2)
-    ax.contourf(TH, D, m.region.astype(float), levels=[0.5, 1.5], colors=["tab:orange"], alpha=0.45)
+    ax.contourf(TH, D, m.region.astype(float), levels=[0.5, 1.5], colors=["tab:orange"], alpha=0.35)
     ax.contour(TH, D, m.region.astype(float), levels=[0.5], colors="tab:orange", linewidths=2)
     ax.plot([thf * DEG], [0], marker="*", ms=14, color="gold", mec="k", ls="none")
     ax.plot([0], [0], marker="x", ms=10, color="red", mew=2, ls="none")
-    handles = [Line2D([], [], color="k", lw=1.2, label="Ω: |k1(θf−θ) − k2θ'| ≤ π/2, |θ| ≤ 90°"),
+    handles = [Line2D([], [], color="k", lw=1.2, label="boundary of Ω: |k1(θf−θ) − k2θ'| ≤ π/2, |θ| ≤ 90°"),
+               Line2D([], [], color="0.85", lw=6, label="outside Ω"),
                Line2D([], [], color="tab:orange", lw=6, alpha=0.6, label=f"Ω_l0: V < l0 = {m.l0:.3f}"),
                Line2D([], [], marker="*", ms=12, color="gold", mec="k", ls="none",
                       label=f"target [θf, 0], θf = {thf * DEG:.1f}° (stable)"),
                Line2D([], [], marker="x", ms=9, color="red", mew=2, ls="none", label="[0, 0] (unstable)")]
-    if trajectory is not None:
-        ax.plot(np.asarray(trajectory[0]) * DEG, np.asarray(trajectory[1]) * DEG, color="tab:red", lw=1.3)
-        handles.append(Line2D([], [], color="tab:red", lw=1.3, label="recorded trajectory"))
+    for (lab, th, dth), col in zip(trajs, TRAJ_COLORS):
+        ax.plot(th * DEG, dth * DEG, color=col, lw=1.3)
+        handles.append(Line2D([], [], color=col, lw=1.3, label=lab))
     if start is not None:
         ax.plot([start[0] * DEG], [start[1] * DEG], marker="o", ms=8, color="tab:red", mec="k", ls="none")
         handles.append(Line2D([], [], marker="o", ms=8, color="tab:red", mec="k", ls="none",
@@ -268,20 +294,19 @@ def domain_figure(thf: float, k1: float, k2: float, B: float, path, *, start=Non
 
 def phase_portrait_figure(thf: float, k1: float, k2: float, B: float, path, *, trajectory=None,
                           title: str | None = None, dth_max: float | None = None) -> Figure:
-    """Fig. 6: the vector field of the closed loop (12) with its equilibria."""
+    """Fig. 6: the vector field of the closed loop (12) with its equilibria, and optionally
+    trajectories, a list of ``(label, th, dth)`` (rad, rad/s)."""
     from gravsnake_control.lyapunov import phase_portrait
 
+    trajs = _trajectories(trajectory)
     if dth_max is None:
-        dth_max = 3.0 if trajectory is None else max(1.0, 1.3 * float(np.max(np.abs(trajectory[1]))))
+        dth_max = 3.0 if not trajs else max(0.2, 1.5 * max(float(np.max(np.abs(d))) for _, _, d in trajs))
     pp = phase_portrait(thf, k1, k2, B, n_th=81, n_dth=81, th_range=(-math.pi / 2, math.pi / 2),
                         dth_range=(-dth_max, dth_max))
     fig = Figure(figsize=(8.5, 6.5), layout="constrained")
     ax = fig.subplots()
-    speed = np.hypot(pp.U, pp.W)
-    strm = ax.streamplot(pp.th * DEG, pp.dth * DEG, (pp.U * DEG).T, (pp.W * DEG).T, density=1.4,
-                         color=np.log10(speed.T + 1e-9), cmap="viridis", linewidth=0.8, arrowsize=0.9)
-    cb = fig.colorbar(strm.lines, ax=ax)
-    cb.set_label("log10 |(θ', θ'')| [rad/s, rad/s²]")
+    ax.streamplot(pp.th * DEG, pp.dth * DEG, (pp.U * DEG).T, (pp.W * DEG).T, density=1.5,
+                  color="tab:blue", linewidth=0.7, arrowsize=0.9)
     ax.axhline(0, color="0.6", lw=0.8)
     marks = {"stable": dict(marker="*", ms=15, color="gold", mec="k"),
              "saddle": dict(marker="s", ms=8, color="tab:red", mec="k"),
@@ -295,11 +320,12 @@ def phase_portrait_figure(thf: float, k1: float, k2: float, B: float, path, *, t
         if kind not in seen:
             seen.add(kind)
             handles.append(Line2D([], [], ls="none", label=names[kind], **marks[kind]))
+    handles.insert(0, Line2D([], [], color="tab:blue", lw=0.7, label="trajectories of (12)"))
     ax.axvline(0, color="tab:red", lw=0.8, ls=":")
     handles.append(Line2D([], [], color="tab:red", lw=0.8, ls=":", label="θ = 0: θ'' = 0 on the whole line"))
-    if trajectory is not None:
-        ax.plot(np.asarray(trajectory[0]) * DEG, np.asarray(trajectory[1]) * DEG, color="tab:orange", lw=2)
-        handles.append(Line2D([], [], color="tab:orange", lw=2, label="recorded trajectory"))
+    for (lab, th, dth), col in zip(trajs, ("tab:orange",) + TRAJ_COLORS):
+        ax.plot(th * DEG, dth * DEG, color=col, lw=2)
+        handles.append(Line2D([], [], color=col, lw=2, label=lab))
     ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.9)
     ax.set_xlim(-90, 90)
     ax.set_ylim(-dth_max * DEG, dth_max * DEG)

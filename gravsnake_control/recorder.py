@@ -142,6 +142,8 @@ class McapWriter:
         self._types: dict[str, str] = {}
         self._sequence: Counter = Counter()
         self.counts: Counter = Counter()
+        self.samples: dict[str, list[bytes]] = {}       # the first ``keep_samples`` of each topic
+        self.keep_samples = 20
         self._lock = threading.Lock()
         self._closed = False
         for name, data in (metadata or {}).items():
@@ -197,6 +199,9 @@ class McapWriter:
                                      publish_time=int(log_time if publish_time is None else publish_time),
                                      sequence=self._sequence[topic])
             self.counts[topic] += 1
+            kept = self.samples.setdefault(topic, [])
+            if len(kept) < self.keep_samples:
+                kept.append(data)
 
     def add_metadata(self, name: str, data: dict) -> None:
         with self._lock:
@@ -218,50 +223,75 @@ class McapWriter:
         self.close()
 
 
+def first_stamp(data: bytes) -> int | None:
+    """The ``builtin_interfaces/Time`` a CDR message starts with, in ns (None if too short).
+
+    Messages whose first field is a ``std_msgs/Header`` (or a ``Time``, as
+    ``rosgraph_msgs/Clock``) carry their stamp in the 8 bytes after the 4-byte encapsulation
+    header: ``int32 sec, uint32 nanosec``, in the byte order that header names.
+    """
+    import struct
+    if len(data) < 12:
+        return None
+    sec, nsec = struct.unpack_from("<iI" if data[1] == 1 else ">iI", data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
 class TopicRecorder:
     """Subscribes ``node`` to topics and writes what arrives to a :class:`McapWriter`.
 
     Subscriptions are ``raw`` (the CDR bytes as received, no Python deserialisation: cheap at
-    500 Hz). The log time is the node's clock (simulated time under ``use_sim_time``) plus
-    ``offset`` ns, which the caller may move on between segments so that log times keep
-    increasing when the simulator starts again at t = 0. Each topic's messages are also kept
-    (``keep``) for analysis: ``(log_time_ns, cdr_bytes)``.
+    500 Hz). ``topics`` holds ``(topic, type, qos, stamped)``: the log time of a ``stamped``
+    topic is the stamp its messages start with (:func:`first_stamp`: the simulated time the
+    message was made at) plus ``offset`` ns, which the caller moves on between segments so
+    that log times keep increasing when the simulator starts again at t = 0; the others
+    (``/rosout``, whose stamps are wall-clock time) get the newest stamped log time so far
+    (``latest``), so that one file has one time base.
+    Each topic's messages are also kept for analysis: ``buffers[topic]`` holds
+    ``(log_time_ns, cdr_bytes)``.
     """
 
-    def __init__(self, node, writer: McapWriter | None, topics: Iterable[tuple[str, type, object]],
-                 keep: bool = True):
+    def __init__(self, node, writer: McapWriter | None, topics: Iterable[tuple], keep: bool = True):
         self.node, self.writer = node, writer
         self.offset = 0
         self.enabled = True
+        self.latest = 0                     # largest stamped log time so far, ns
         self.buffers: dict[str, list[tuple[int, bytes]]] = {}
         self.types: dict[str, type] = {}
         self._subs = []
-        for topic, msg_type, qos in topics:
+        for topic, msg_type, qos, stamped in topics:
             self.types[topic] = msg_type
             self.buffers[topic] = []
             if writer is not None:
                 writer.channel(topic, msg_type)
             self._subs.append(node.create_subscription(
-                msg_type, topic, self._callback(topic, msg_type, keep), qos, raw=True))
+                msg_type, topic, self._callback(topic, msg_type, keep, stamped), qos, raw=True))
 
-    def _callback(self, topic: str, msg_type, keep: bool):
+    def _callback(self, topic: str, msg_type, keep: bool, stamped: bool):
         buf = self.buffers[topic]
 
         def cb(data: bytes) -> None:
             if not self.enabled:
                 return
-            t = self.node.get_clock().now().nanoseconds + self.offset
+            t = first_stamp(data) if stamped else None
+            if t is None:
+                # No stamp of the simulation (/rosout's stamps are wall-clock time): the newest
+                # stamped log time of this segment stands for "now".
+                t = max(self.latest, self.offset)
+            else:
+                t += self.offset
+                self.latest = max(self.latest, t)
             if keep:
                 buf.append((t, data))
             if self.writer is not None:
                 self.writer.write(topic, data, t, msg_type=msg_type)
         return cb
 
-    def messages(self, topic: str, since: int = 0) -> list[tuple[int, object]]:
-        """``(log_time_ns, message)`` of ``topic`` received at or after ``since``, deserialised."""
+    def messages(self, topic: str) -> list[tuple[int, object]]:
+        """``(log_time_ns, message)`` of ``topic``, deserialised with rclpy."""
         from rclpy.serialization import deserialize_message
         typ = self.types[topic]
-        return [(t, deserialize_message(d, typ)) for t, d in list(self.buffers[topic]) if t >= since]
+        return [(t, deserialize_message(d, typ)) for t, d in list(self.buffers[topic])]
 
     def clear(self) -> None:
         for buf in self.buffers.values():
@@ -275,14 +305,18 @@ class TopicRecorder:
 
 
 def read_back(path, topics=None):
-    """Decode an MCAP file with ``mcap_ros2.reader``: yields ``(topic, log_time_ns, message)``.
+    """Decode an MCAP file with mcap_ros2's decoder: yields ``(topic, log_time_ns, message)``.
 
     The messages are mcap_ros2's dynamic objects, decoded with the file's own schemas (not
-    with rclpy), so a schema that does not match the bytes fails here.
+    with rclpy), so a schema that does not match the bytes fails here. (The same decoder as
+    ``mcap_ros2.reader.read_ros2_messages``, a module mcap-ros2-support 0.6 deprecates.)
     """
-    from mcap_ros2.reader import read_ros2_messages
-    for m in read_ros2_messages(str(path), topics=topics):
-        yield m.channel.topic, m.log_time_ns, m.ros_msg
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _schema, channel, message, msg in reader.iter_decoded_messages(topics=topics):
+            yield channel.topic, message.log_time, msg
 
 
 def summary(path) -> dict[str, tuple[str, int]]:
@@ -323,6 +357,46 @@ def same_message(ros_msg, dyn_msg, path: str = "msg") -> list[str]:
     if ros_msg != dyn_msg:
         diffs.append(f"{path}: {ros_msg!r} != {dyn_msg!r}")
     return diffs
+
+
+def verify(path, counts: dict[str, int], samples: dict[str, list[bytes]], types: dict[str, type]) -> list[str]:
+    """Check a closed recording: per topic the message count, and that the first messages are
+    byte for byte what was recorded and decode with ``mcap_ros2`` (using the file's schemas) to
+    the same values as rclpy's ``deserialize_message``. Returns the problems (empty: all good).
+    """
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rclpy.serialization import deserialize_message
+
+    problems = []
+    try:
+        found = summary(path)
+    except (OSError, RecorderError, Exception) as e:  # noqa: BLE001 - a corrupt file: report it
+        return [f"{path} cannot be read: {type(e).__name__}: {e}"]
+    for topic, n in counts.items():
+        if topic not in found:
+            problems.append(f"{topic}: not in the file")
+        elif found[topic][1] != n:
+            problems.append(f"{topic}: {found[topic][1]} messages in the file, {n} recorded")
+    factory = DecoderFactory()
+    seen: Counter = Counter()
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            topic = channel.topic
+            k = seen[topic]
+            seen[topic] += 1
+            want = samples.get(topic, [])
+            if k >= len(want):
+                continue
+            if message.data != want[k]:
+                problems.append(f"{topic}: message {k} differs from what was recorded")
+                continue
+            decoded = factory.decoder_for(channel.message_encoding, schema)(message.data)
+            ref = deserialize_message(message.data, types[topic])
+            diffs = same_message(ref, decoded)
+            if diffs:
+                problems.append(f"{topic}: message {k} decodes differently: {'; '.join(diffs[:3])}")
+    return problems
 
 
 def main(argv=None) -> int:

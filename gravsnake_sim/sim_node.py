@@ -38,6 +38,7 @@ import collections
 import math
 import random
 import re
+import signal
 import threading
 import time
 
@@ -228,11 +229,13 @@ class SimNode(Node):
                 text = f"rejected tilt setpoint: {e}; the drive keeps its previous setpoint"
                 if self._news(text):
                     self.get_logger().error(text)
-        self._answered_tilt = max(self._answered_tilt, stamp)
+        if stamp <= self._step * self._dt_ns:   # one from the future answers nothing
+            self._answered_tilt = max(self._answered_tilt, stamp)
 
     def _on_brakes(self, msg: Brakes) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
-        self._answered_brakes = max(self._answered_brakes, stamp)
+        if stamp <= self._step * self._dt_ns:
+            self._answered_brakes = max(self._answered_brakes, stamp)
         problem = self._stamp_problem(stamp, "brake command")
         if problem:
             if self._news(problem):
@@ -449,8 +452,29 @@ class SimNode(Node):
         self._stop.set()
 
 
+def _run_until_signal(node: SimNode, executor) -> None:
+    """Run the loop until SIGINT or SIGTERM, which only set the stop flag here.
+
+    A handler that raises (run_node's KeyboardInterrupt) could fire inside a callback the
+    EventsExecutor runs from C++, which logs a FATAL callback exception with a traceback;
+    the loop checks the flag between steps (and every 0.1 s while it waits) instead.
+    """
+    got = []
+
+    def handler(signum, frame):
+        got.append(signum)
+        node.stop()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    node.run(executor)
+    if got:
+        node.get_logger().info(f"{signal.Signals(got[0]).name}: simulation stopped at sim time "
+                               f"{node._step * node._dt_ns * 1e-9:.3f} s")
+
+
 def main(args=None) -> int:
-    return run_node(SimNode, args=args, run=lambda node, executor: node.run(executor))
+    return run_node(SimNode, args=args, run=_run_until_signal)
 
 
 if __name__ == "__main__":

@@ -54,37 +54,9 @@ def ns(stamp) -> int:
 
 
 # ------------------------------------------------------------------------------ fixtures
-class EventsClient(Client):
-    """rostools.Client on rclpy's EventsExecutor: it keeps up with three 500 Hz topics.
-
-    (The MultiThreadedExecutor of the plain Client falls seconds behind them on two shared
-    cores once the simulator runs at real time, e.g. during an encoder dropout.)
-    """
-
-    def __init__(self, name: str, use_sim_time: bool = False):
-        import threading
-
-        import rclpy
-        from rclpy.context import Context
-        from rclpy.experimental import EventsExecutor
-        from rclpy.node import Node
-        from rclpy.parameter import Parameter
-
-        self.context = Context()
-        rclpy.init(context=self.context)
-        self.node = Node(name, context=self.context,
-                         parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
-        self.executor = EventsExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.records: dict[str, list] = {}
-        self._lock = threading.Lock()
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
-
-
 @pytest.fixture(scope="module")
 def client():
-    c = EventsClient("test_controller_node", use_sim_time=True)
+    c = Client("test_controller_node", use_sim_time=True)
     for topic, typ in TOPICS.items():
         c.record(typ, topic, qos=CONTROL)
     c.record(Brakes, "/brakes/state", qos=LATCHED)
@@ -175,10 +147,11 @@ class Rig:
         return res
 
     def sync(self) -> int:
-        """Wait until the records hold the controller's answer to the newest joint_states.
+        """Wait until the records hold the controller's answer to the newest joint_states recorded.
 
-        The client's executor may lag the 500 Hz topics a little; results come on another
-        channel, so compare records only after this. Returns that joint_states stamp (ns).
+        The client's executor can lag the three 500 Hz topics (by a second or more on two busy
+        cores), and results come on another channel: conditions on the newest commands are
+        waited for (wait_until), never asserted the moment a result arrives.
         """
         stamp = ns(self.c.last("/joint_states").header.stamp)
         wait_until(lambda: ns(self.c.last("/tilt/setpoint").header.stamp) >= stamp
@@ -199,15 +172,30 @@ class Rig:
         return self.c.set_parameters("controller", params)
 
 
-def expected(q0, target, gains: Gains, **kw):
+MOVE_PARAMS = ("tilt_limit", "position_tolerance", "velocity_tolerance", "settle_time", "rest_time",
+               "move_timeout", "tilt_return_rate", "escape_angle")
+
+
+def move_settings(rig: "Rig", **override) -> dict:
+    """The controller's move parameters, as run_move's keyword arguments."""
+    vals = rig.c.get_parameters("controller", list(MOVE_PARAMS))
+    kw = {n: v.double_value for n, v in zip(MOVE_PARAMS, vals)}
+    kw["timeout"] = kw.pop("move_timeout")
+    kw.update(override)
+    return kw
+
+
+def expected(q0, target, gains: Gains, settings: dict, **kw):
     """What the controller's logic does against the same MuJoCo plant, without ROS."""
-    return run_move(FullDynamics(DESC, dt=1e-3, q0=q0, seed=0), "joint_2", target, gains, **kw)
+    return run_move(FullDynamics(DESC, dt=1e-3, q0=q0, seed=0), "joint_2", target, gains,
+                    **{**settings, **kw})
 
 
-def admitted(q, start, target, gains, limit=LIMIT, auto_k=False) -> mv.MoveSpec:
+def admitted(q, start, target, gains, settings: dict, auto_k=False) -> mv.MoveSpec:
     rp = reduced_parameters(DESC, q, "joint_2")
-    return mv.admit("joint_2", start, target, rp.A, rp.offset, gains, limit, auto_k,
-                    position_tolerance=0.5 * DEG, velocity_tolerance=0.5 * DEG, settle_time=0.3)
+    kw = dict(settings)
+    limit = kw.pop("tilt_limit")
+    return mv.admit("joint_2", start, target, rp.A, rp.offset, gains, limit, auto_k, **kw)
 
 
 def agree(res: MoveLink.Result, exp: mv.MoveResult, gains: Gains) -> None:
@@ -232,11 +220,11 @@ def _feedback_ok(fb: list, goal_target) -> None:
 # ------------------------------------------------------------------ 1. the experiments
 def test_experiment_1_step_law_and_a_gain_change_during_the_move(client):
     gains = Gains(12.0, 1.2, 0.2, 0.0)
-    exp, _ = expected(Q_EXP1, 50 * DEG, gains)
     rig = Rig(client, Q_EXP1, ctl={"k": 12.0, "k1": 1.2, "k2": 0.2, "tf1": 0.0})
     try:
         # parameters first (nothing moves): describe and refuse
         _check_parameters(rig)
+        exp, _ = expected(Q_EXP1, 50 * DEG, gains, move_settings(rig))
         rig.release()
         fb = []
         gh = rig.send(rig.goal(50 * DEG), feedback=fb)
@@ -261,10 +249,10 @@ def test_experiment_1_step_law_and_a_gain_change_during_the_move(client):
 
 def test_experiment_2_sigmoid_law(client):
     gains = Gains(5.0, 1.0, 0.2, 12.0)
-    exp, trace = expected(Q_EXP2, 70 * DEG, gains, timeout=60.0)
-    assert exp.code in (mv.SUCCESSFUL, mv.GOAL_TOLERANCE_VIOLATED), exp.message
     rig = Rig(client, Q_EXP2, ctl={"k": 5.0, "k1": 1.0, "k2": 0.2})
     try:
+        exp, trace = expected(Q_EXP2, 70 * DEG, gains, move_settings(rig, timeout=60.0))
+        assert exp.code in (mv.SUCCESSFUL, mv.GOAL_TOLERANCE_VIOLATED), exp.message
         rig.release()
         fb = []
         gh = rig.send(rig.goal(70 * DEG, reference=SIGMOID, duration=12.0, timeout=60.0), feedback=fb)
@@ -363,8 +351,10 @@ def test_rejections_auto_k_busy_and_cancel(client):
         assert "joint_7" in r.outcome.message
         assert rig.brake_state() == {"joint_2": False, "joint_3": True}
 
-        spec = admitted(q, start, 50 * DEG, gains, low, auto_k=True)
-        exp, _ = expected(Q_EXP1, 50 * DEG, gains, tilt_limit=low, auto_k=True)
+        settings = move_settings(rig)
+        assert settings["tilt_limit"] == low
+        spec = admitted(q, start, 50 * DEG, gains, settings, auto_k=True)
+        exp, _ = expected(Q_EXP1, 50 * DEG, gains, settings, auto_k=True)
         fb = []
         gh = rig.send(rig.goal(50 * DEG, auto_k=True), feedback=fb)
         assert gh.accepted
@@ -401,12 +391,11 @@ def _cancel(rig: Rig) -> None:
     status, res = c.result(gh, 30.0)
     assert status == GoalStatus.STATUS_CANCELED and res.outcome.code == Outcome.CANCELED
     assert "canceled at" in res.outcome.message
+    wait_until(lambda: c.last("/tilt/setpoint").position == 0.0 and all(c.last("/brakes/command").engaged)
+               and all(rig.brake_state().values()), 10.0, "tilt 0 and brakes engaged")
     rig.wait_js(20)
     rig.sync()
     assert res.final_angle == pytest.approx(rig.joint(), abs=COUNT)        # where it stopped
-    assert f"{res.final_angle / DEG:.1f}" in res.outcome.message or res.outcome.message
-    assert all(c.last("/brakes/command").engaged) and c.last("/tilt/setpoint").position == 0.0
-    wait_until(lambda: all(rig.brake_state().values()), 5.0, "brakes engaged")
     # the ramp: setpoints with the return rate's feed-forward, linear in time down to 0
     rate = 0.02
     sp = c.messages("/tilt/setpoint")
@@ -440,7 +429,7 @@ def test_dropout_brake_fault_command_rate_and_signals(client):
         # joint_states have stopped: wait for a few repeated commands past the last of them
         # (records of the three topics may lag each other a little)
         wait_until(lambda: sum(ns(m.header.stamp) > ns(c.last("/joint_states").header.stamp)
-                               for m in c.messages("/tilt/setpoint")) >= 5, 10.0, "repeated commands")
+                               for m in c.messages("/tilt/setpoint")) >= 25, 10.0, "repeated commands")
         last_js = ns(c.last("/joint_states").header.stamp)
         rig.sync()
         sp = c.messages("/tilt/setpoint")
@@ -449,13 +438,18 @@ def test_dropout_brake_fault_command_rate_and_signals(client):
         bc = next(m for m in c.messages("/brakes/command") if ns(m.header.stamp) > last_js and all(m.engaged))
         assert ns(bc.header.stamp) - last_js <= 100_000_000
         assert all(m.position == 0.0 for m in sp if ns(m.header.stamp) > ns(safe.header.stamp))
-        # commands keep coming at command_rate (50 Hz) with joint_states stopped
-        n0 = len(c.records["/tilt/setpoint"])
-        wait_until(lambda: len(c.records["/tilt/setpoint"]) >= n0 + 40, 10.0, "repeated commands")
-        with c._lock:
-            times = [t for t, _ in c.records["/tilt/setpoint"][n0:]]
-        rate = (len(times) - 1) / (times[-1] - times[0])
-        assert 40.0 <= rate <= 60.0, rate
+        # commands keep coming at command_rate (50 Hz) with joint_states stopped. Measured on
+        # their stamps (the controller's clock when it sent them: the simulated time, paced at
+        # real time during the dropout, in 10 ms ticks of /clock), not on arrival times, which
+        # the test client's own lag on two busy cores makes bursty.
+        n0 = len(c.messages("/tilt/setpoint"))
+        wait_until(lambda: len(c.messages("/tilt/setpoint")) >= n0 + 60, 20.0, "repeated commands")
+        t = np.array([ns(m.header.stamp) for m in c.messages("/tilt/setpoint")[n0:]]) * 1e-9
+        assert np.all(np.diff(t) >= 0)
+        assert 0.015 <= np.median(np.diff(t)) <= 0.025, np.diff(t)
+        assert 35.0 <= (len(t) - 1) / (t[-1] - t[0]) <= 65.0, np.diff(t)
+        assert all(m.position == 0.0 for m in c.messages("/tilt/setpoint")[n0:])
+        assert all(all(m.engaged) for m in c.messages("/brakes/command")[-len(t):])
         assert ns(c.last("/joint_states").header.stamp) == last_js
 
         # a brake that fails to release: BRAKE_FAULT after the timeout, all brakes engaged
@@ -465,9 +459,7 @@ def test_dropout_brake_fault_command_rate_and_signals(client):
         status, r = rig.set_brakes(["joint_2"], [False], timeout=0.3)
         assert status == GoalStatus.STATUS_ABORTED and r.outcome.code == Outcome.BRAKE_FAULT
         assert "0.3 s" in r.outcome.message and "joint_2" in r.outcome.message
-        rig.wait_js(2)
-        rig.sync()
-        assert all(c.last("/brakes/command").engaged)
+        wait_until(lambda: all(c.last("/brakes/command").engaged), 10.0, "all brakes commanded engaged")
         assert c.set_parameters("sim", {"fault_brake_fails_release": [""]})[0].successful
 
         # SIGINT mid-move, then SIGTERM with a brake released: exit 0, the safe state last
@@ -485,7 +477,8 @@ def test_dropout_brake_fault_command_rate_and_signals(client):
             if sig == signal.SIGINT:
                 rig.start_controller()
                 rig.release()
-                assert c.last("/brakes/command").engaged == [False, True]
+                wait_until(lambda: c.last("/brakes/command").engaged == [False, True], 10.0,
+                           "joint_2 released")
         rig.ctl = None
     finally:
         rig.stop()

@@ -142,7 +142,8 @@ def test_package_xml_declares_every_runtime_import(manifest):
 
 def test_package_xml_declares_every_test_import(manifest):
     files = sorted((ROOT / "test").glob("*.py"))
-    local = OWN | {p.stem for p in files}
+    # the tests' own helpers, and the repository's scripts they load from tools/ and bench/
+    local = OWN | {p.stem for d in ("test", "tools", "bench") for p in (ROOT / d).glob("*.py")}
     found = third_party(imported_modules(files), local)
     unknown = sorted(set(found) - set(IMPORT_KEYS))
     assert not unknown, f"test imports with no known package.xml key: {unknown}"
@@ -175,6 +176,24 @@ def test_interfaces_package_xml_declares_what_the_messages_use():
         assert f"find_package({dep} REQUIRED)" in cmake
     for f in files:   # every interface file is generated
         assert f'"{f.parent.name}/{f.name}"' in cmake, f"{f.name} is not in rosidl_generate_interfaces"
+
+
+def test_interfaces_doc_describes_every_field():
+    """docs/interfaces.md names every field and constant of every message and action."""
+    doc = (ROOT / "docs" / "interfaces.md").read_text()
+    missing = []
+    for f in sorted((ROOT / "gravsnake_interfaces").glob("*/*.*")):
+        if f.suffix not in (".msg", ".action", ".srv"):
+            continue
+        assert f"gravsnake_interfaces/{f.parent.name}/{f.stem}" in doc or f"`{f.stem}`" in doc, f.name
+        for line in f.read_text().splitlines():
+            line = line.split("#", 1)[0].strip()
+            if not line or line == "---":
+                continue
+            name = line.split()[1].split("=")[0]
+            if f"`{name}`" not in doc:
+                missing.append(f"{f.stem}.{name}")
+    assert not missing, f"docs/interfaces.md does not describe {missing}"
 
 
 # --------------------------------------------------------------------------- set-up

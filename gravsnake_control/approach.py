@@ -1,0 +1,557 @@
+"""The precise law: a link move that ends within one encoder count of its target.
+
+:class:`PreciseLinkMove` is a drop-in replacement of :class:`gravsnake_control.move.LinkMove`
+(same constructor, same :meth:`update` / :meth:`stop` / :meth:`abort`, same phases plus one,
+``APPROACH``), so the controller can pick the class per goal. The paper's law stays in
+:class:`~gravsnake_control.move.LinkMove`, unchanged. Pure Python, no rclpy.
+
+The physics
+-----------
+The free link obeys (10) with Coulomb friction ``c`` (joint torque) and inertia ``Hii``::
+
+    th'' = A sin(th) sin(theta1) - (c / Hii) sign(th')        (sticks while |gravity| <= c)
+
+Near the target the paper's law (11) is a spring (13): the restoring torque is ``K e`` with
+``K = Hii (A/k) k1 sin^2(thf)``, so friction holds the link anywhere in the band ``|e| <= c/K``
+(0.5 deg in experiment 1: ``K = 0.33 N m/rad``, ``c = 0.003 N m``). Nothing in (11) or (22)
+can leave that band: once the link sticks, the state is an equilibrium of the closed loop.
+Two things shrink the error to the encoder's count, without knowing ``c``:
+
+1. *A certified stiffening ladder* (phase MOVING, once the reference is done). The paper's gains
+   are level 0; level j+1 is stiffer (k halved down to 1, then k1 raised, k2 raised with it to
+   keep the linearised damping ratio near 0.6). The move switches from level j to j+1 only at a
+   state inside level j+1's certified domain Omega_l0 (the paper's Lyapunov function (15) for
+   those gains, ``V_{j+1} < l``) *and* inside the sublevel set on which the level's tilt
+   ``|sin psi sin th| / k`` stays under the limit. From then on ``V_{j+1}`` does not increase
+   along the nominal closed loop (16), so the state stays in a set where the tilt is within the
+   limit, and the La Salle argument of the paper applies to the new gains; switches only go up
+   and there are finitely many, so the switched system converges like its last level. Each level
+   shrinks the friction band ``c/K`` (by 2 per halving of k) and speeds the main phase (the
+   natural frequency ``sqrt((A/k) k1) |sin thf|`` grows), so the move gets near the target sooner
+   than with the paper's gains.
+2. *A stick-slip final approach* (phase APPROACH, entered when the encoder sees the link at rest
+   after the reference is done). The last level's law gets an offset ``I`` on psi (an integral
+   action that shifts the spring's rest point: ``th'' = (A/k) sin^2(th) sin(psi + I)``). While the
+   link sticks outside the target's count, ``I`` ramps in the direction of the error: the plant
+   is static then, so the ramp cannot destabilise anything; the gravity torque grows until it
+   reaches ``c`` and the link breaks away (friction is the same static and kinetic). The
+   breakaway is seen in the encoder (the filtered count moves); the ramp stops and is backed off
+   by what it added during the detection delay, so the moving link is again a stiff, damped
+   spring with friction compensated, which brings it to the target region and sticks it there.
+   The ramp starts the next time from a fraction of the last breakaway offset, with a smaller
+   rate after every overshoot (the adapted step). The move ends when the link has been at rest
+   for ``done_time`` with the estimated position within half a count of the target.
+   No friction value is used anywhere: the ramp finds it every time.
+
+Measurement: the encoder reads ``floor(theta / res) res`` (plus noise). At rest the best estimate
+is the noise-averaged count plus half a count, good to half a count; ending when that estimate
+is within half a count of the target bounds the TRUE error by one count (0.09 deg on the
+prototype), under the 0.1 deg goal. The count ``res`` is learned from the data (the smallest
+non-zero step of the angle; ``resolution`` is the starting value).
+
+Why it converges (summary; docs/precision.md has the argument): the main phase is the paper's
+certified law, switched only inward between certified sublevel sets; the final approach is a
+sequence of breakaways, each of which ends with the link at rest (friction is dissipative and
+the PD part is damped), each ending closer to the target by at least a count unless it
+overshoots, and each overshoot halves the ramp rate and so the overshoot (the distance
+travelled after breakaway scales with the ramp overshoot ``rate x delay``). The error therefore
+enters the one-count window after finitely many pulses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gravsnake_control import law
+from gravsnake_control.law import DesiredTilt, Gains
+from gravsnake_control.lyapunov import band_shift, domain_region, in_omega, lyapunov_V
+from gravsnake_control.move import SUCCESSFUL, LinkMove
+
+__all__ = ["PreciseLinkMove", "Level", "build_ladder", "LAWS", "move_class"]
+
+PROTOTYPE_RESOLUTION = 2.0 * math.pi / 4000.0   # 1000 ppr decoded x4
+
+
+@dataclass(frozen=True)
+class Level:
+    """One rung of the stiffening ladder.
+
+    Attributes
+    ----------
+    gains : Gains
+        Step-law gains of the rung (``tf1 = 0``).
+    allowed : float
+        Switch into the rung only where its V is below this level: the smaller of the certified
+        level l0 and the V of the nearest grid point whose tilt would exceed the limit.
+    region : object
+        Its :class:`~gravsnake_control.lyapunov.DomainRegion` (None for level 0).
+    """
+
+    gains: Gains
+    allowed: float
+    region: object = None
+
+
+def _tilt_level(region, gains: Gains, B: float, sin_limit: float) -> float:
+    """Smallest V over the grid points of Omega where the law's tilt exceeds ``sin_limit``."""
+    TH, PSI = np.meshgrid(region.th, region.psi, indexing="ij")
+    inside = (np.abs(TH) <= 0.5 * math.pi) & (np.abs(PSI) <= 0.5 * math.pi)
+    DTH = (gains.k1 * (region.thf - TH) - PSI) / gains.k2
+    V = lyapunov_V(TH, DTH, region.thf, gains.k1, gains.k2, B)
+    bad = inside & (np.abs(np.sin(PSI) * np.sin(TH)) / gains.k > sin_limit)
+    return float(V[bad].min()) if bad.any() else math.inf
+
+
+def build_ladder(thf: float, gains: Gains, A: float, tilt_limit: float, *, omega_max: float = 2.5,
+                 k1_max: float = 3.0, zeta: float = 0.7, n: int = 121) -> list[Level]:
+    """The certified stiffening ladder for a target.
+
+    Parameters
+    ----------
+    thf : float
+        Target in the law's coordinate, rad.
+    gains : Gains
+        The goal's gains (level 0).
+    A : float
+        Model gravity coefficient, s^-2.
+    tilt_limit : float
+        Largest tilt a rung may ask for in its switching set, rad.
+    omega_max : float
+        Largest natural frequency of the linearised loop (13), ``sqrt((A/k) k1) |sin thf|``,
+        rad/s. The loop's delays (velocity estimate ~30 ms, tilt servo ~70 ms, filters) cost
+        ``omega x 0.12 s`` of phase; 2.5 rad/s keeps that near 17 deg.
+    k1_max : float
+        Stiffest k1 (once k = 1).
+    zeta : float
+        Linearised damping ratio the rungs' k2 aims at (never below the goal's k2).
+    n : int
+        Grid of :func:`~gravsnake_control.lyapunov.domain_region`.
+
+    Returns
+    -------
+    list of Level
+        Level 0 first (the goal's gains); rungs whose certified switching set is empty are left out.
+    """
+    _, thfs, _, _ = band_shift(thf, thf)
+    s2 = math.sin(thfs) ** 2
+    levels = [Level(Gains(gains.k, gains.k1, gains.k2, 0.0), math.inf)]
+    k, k1 = gains.k, gains.k1
+    sin_lim = math.sin(tilt_limit)
+    w2max = omega_max ** 2
+    while True:
+        if k > 1.0 and A * s2 * k1 / max(1.0, 0.5 * k) <= w2max:
+            k = max(1.0, 0.5 * k)
+        elif k > 1.0 and A * s2 * k1 / k < w2max * 0.999:
+            k = max(1.0, A * s2 * k1 / w2max)
+        elif k <= 1.0 and k1 < k1_max - 1e-9 and A * s2 * k1 / k < w2max * 0.999:
+            k1 = min(k1_max, 1.5 * k1, w2max * k / (A * s2))
+        else:
+            break
+        b = A * s2 / k
+        k2 = max(gains.k2, 2.0 * zeta * math.sqrt(k1 / b)) if b > 0 else gains.k2
+        g = Gains(k, k1, round(k2, 6), 0.0)
+        B = A / k
+        reg = domain_region(thfs, g.k1, g.k2, B, n=n)
+        allowed = min(reg.l0, _tilt_level(reg, g, B, sin_lim))
+        if allowed > 0:
+            levels.append(Level(g, allowed, reg))
+    return levels
+
+
+@dataclass
+class PreciseLinkMove(LinkMove):
+    """A :class:`LinkMove` that ends within one encoder count of its target.
+
+    Same constructor and interface as :class:`~gravsnake_control.move.LinkMove`; the extra
+    fields all have defaults. Phases: ESCAPE, MOVING (the goal's law, then the certified
+    stiffening ladder once the reference is done), APPROACH (the stick-slip final approach),
+    STOPPING, DONE.
+
+    Parameters
+    ----------
+    spec : MoveSpec
+        As admitted by :func:`gravsnake_control.move.admit` (the admission is the paper's: the
+        goal's gains are certified; the stiffer rungs are certified here, lazily).
+    t0 : float, optional
+        Time origin; default the first sample's time.
+    resolution : float
+        Starting value of the encoder count, rad (learned from the data from then on).
+    tilt_margin : float
+        Fraction of ``spec.tilt_limit`` the commanded tilt is clipped to (room for the servo's
+        tracking error).
+    ramp_rate : float
+        Rate of the stick-slip ramp, as a tilt rate, rad/s.
+    done_time : float
+        Time at rest inside the target's count before the move ends, s.
+    still_time : float
+        Time without motion after which the link counts as stuck, s.
+
+    Attributes
+    ----------
+    level : int
+        Current rung of the ladder.
+    breakaways : int
+        Number of stick-slip pulses so far.
+    estimate : float
+        Filtered position estimate (joint angle, rad): averaged count plus half a count.
+    """
+
+    resolution: float = PROTOTYPE_RESOLUTION
+    tilt_margin: float = 0.93
+    ramp_rate: float = math.radians(0.6)
+    done_time: float = 0.25
+    still_time: float = 0.08
+    stuck_time: float = 0.3
+    filter_time: float = 0.02
+    velocity_filter: float = 0.04
+    level: int = 0
+    breakaways: int = 0
+    estimate: float = float("nan")
+    _ladder: list | None = None
+    _next_check: int = 0
+    _pf: float = float("nan")      # EMA of the measured angle
+    _vf: float = 0.0               # low-passed velocity
+    _anchor: float = float("nan")  # filtered angle when the link last came to rest
+    _still_since: float = 0.0
+    _was_still: bool = False
+    _I: float = 0.0                # offset on psi
+    _ramping: bool = False
+    _ramp_since: float = 0.0
+    _ramp_dir: float = 0.0
+    _rate_scale: float = 1.0
+    _last_break: float = 0.0       # |psi_total| at the last breakaway
+    _moved: bool = False
+    _t_track: float = float("nan")
+    _last_raw: float = float("nan")
+    _t_prev: float = float("nan")
+    approach_since: float = float("nan")
+    pulses: list = field(default_factory=list)
+
+    def __post_init__(self):
+        import dataclasses
+        if not self.spec.escape_tilt:
+            # escape with all the tilt the margin allows (the paper's move uses 0.8 of the limit):
+            # the gravity torque near th = 0 goes with sin th sin theta1, friction must be beaten
+            self.spec = dataclasses.replace(self.spec, escape_tilt=self.tilt_margin * self.spec.tilt_limit)
+        super().__post_init__()
+
+    # ------------------------------------------------------------------ helpers
+    @property
+    def ladder(self) -> list[Level]:
+        """The rungs (built on first use: a few tens of ms)."""
+        if self._ladder is None:
+            s = self.spec
+            self._ladder = build_ladder(s.thf, s.gains, s.A, self.tilt_margin * s.tilt_limit)
+        return self._ladder
+
+    @property
+    def gains(self) -> Gains:
+        return self.ladder[self.level].gains
+
+    def _observe(self, t: float, angle: float, velocity: float) -> None:
+        """Filters, the learned count, and motion detection (in counts of the filtered angle)."""
+        if math.isfinite(self._last_raw):
+            d = abs(angle - self._last_raw)
+            if 1e-9 < d < 0.99 * self.resolution:
+                self.resolution = d
+        self._last_raw = angle
+        dt = t - self._t_prev if math.isfinite(self._t_prev) else 0.0
+        self._t_prev = t
+        if not math.isfinite(self._pf):
+            self._pf, self._vf, self._anchor, self._still_since = angle, velocity, angle, t
+        else:
+            a = min(1.0, dt / self.filter_time) if self.filter_time > 0 else 1.0
+            self._pf += a * (angle - self._pf)
+            b = min(1.0, dt / self.velocity_filter) if self.velocity_filter > 0 else 1.0
+            self._vf += b * (velocity - self._vf)
+        self.estimate = self._pf + 0.5 * self.resolution
+        if abs(self._pf - self._anchor) > 0.6 * self.resolution:
+            self._anchor, self._still_since = self._pf, t
+            self._moved = True
+
+    def _still(self, t: float, for_time: float) -> bool:
+        return t - self._still_since >= for_time
+
+    def _try_climb(self, th: float, dth: float) -> None:
+        """Switch to the stiffest rung whose certified, tilt-safe set holds the state."""
+        lad = self.ladder
+        _, thfs, m, _ = band_shift(self.spec.thf, self.spec.thf)
+        ths = th - m * math.pi
+        for j in range(len(lad) - 1, self.level, -1):
+            g = lad[j].gains
+            if not in_omega(ths, dth, thfs, g.k1, g.k2):
+                continue
+            V = float(lyapunov_V(ths, dth, thfs, g.k1, g.k2, self.spec.A / g.k))
+            if V < 0.9 * lad[j].allowed and lad[j].region.contains(ths, dth):
+                self.level = j
+                return
+
+    # ------------------------------------------------------------------ per sample
+    def update(self, t: float, angle: float, velocity: float) -> DesiredTilt:
+        """One sample of the moving joint (time s, angle rad, rate rad/s) -> the tilt setpoint."""
+        s = self.spec
+        if self.phase in ("ESCAPE", "STOPPING", "DONE") or self.t0 is None:
+            self._observe(t, angle, velocity)
+            return super().update(t, angle, velocity)
+        self.last, self.angle, self.velocity = t, angle, velocity
+        self.samples += 1
+        self._observe(t, angle, velocity)
+        if s.timeout > 0 and t - self.t0 > s.timeout:
+            self.stop(t, law_timeout_code(), f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
+            return self._finish(self._stopping(t))
+        th_f = s.thf
+        limit = self.tilt_margin * s.tilt_limit
+        if self.phase in ("MOVING", "SETTLING"):
+            ref, dref, ddref = law.sigmoid_reference(t - self._ref_t0, self._ref_th0, th_f, self._ref_tf1) \
+                if self._ref_tf1 > 0 else (th_f, 0.0, 0.0)
+            ref, dref, ddref = float(ref), float(dref), float(ddref)
+            reference_done = self._ref_tf1 == 0 or t - self._ref_t0 >= self._ref_tf1
+            th = angle + s.offset
+            if reference_done and self.samples >= self._next_check:
+                self._next_check = self.samples + 5
+                self._try_climb(th, velocity)
+            gains = self.gains if reference_done else s.gains
+            self.reference = ref - s.offset
+            if not reference_done:
+                # Tracking the sigmoid: if friction holds the link while the reference pulls away,
+                # ramp an offset until it breaks away (then hold it: kinetic = static friction).
+                e_ref = ref - th
+                if abs(e_ref) > self.resolution and self._still(t, self.still_time):
+                    sgn = math.copysign(1.0, e_ref)
+                    if sgn != math.copysign(1.0, self._I) and self._I:
+                        self._I = 0.0
+                    dt = max(t - self._t_track, 0.0) if math.isfinite(self._t_track) else 0.0
+                    self._I += sgn * self.ramp_rate * gains.k / max(abs(math.sin(th)), 0.05) * dt
+                    self._I = max(-1.0, min(1.0, self._I))
+                self._t_track = t
+            ref_i = ref + self._I / gains.k1 if not reference_done else ref
+            out, _ = law.clip_desired_tilt(law.desired_tilt(th, velocity, ref_i, gains, s.A, dref, ddref), limit)
+            if reference_done and self._still(t, self.stuck_time):
+                self.phase = "APPROACH"
+                self.approach_since = t
+                self._I = 0.0
+        if self.phase == "APPROACH":
+            out = self._approach(t)
+        return self._finish(out)
+
+    def _finish(self, out: DesiredTilt) -> DesiredTilt:
+        self.tilt = out.theta1d
+        self.max_tilt = max(self.max_tilt, abs(out.theta1d))
+        return out
+
+    def _approach(self, t: float) -> DesiredTilt:
+        s = self.spec
+        g = self.gains
+        res = self.resolution
+        th = self._pf + s.offset + 0.5 * res          # estimate, law coordinate
+        if self.samples >= self._next_check:
+            self._next_check = self.samples + 5
+            self._try_climb(th, self._vf)
+            g = self.gains
+        e = s.target - self.estimate
+        still = self._still(t, self.still_time)
+        sin_th = math.sin(th)
+        sgn = math.copysign(1.0, e)
+        if abs(e) <= 0.5 * res + 1e-12:
+            # inside the target's count: hold, and end once at rest long enough
+            if self._ramping:
+                self._ramping = False
+            if self._still(t, self.done_time):
+                self.reference = s.target
+                out = self._tilt(th, g, limit=self.tilt_margin * s.tilt_limit)
+                self.tilt = out.theta1d
+                self.stop(t, SUCCESSFUL, f"{s.joint} at rest at {math.degrees(self.estimate):.3f} deg "
+                          f"(estimated error {math.degrees(self.estimate - s.target):+.3f} deg) after "
+                          f"{self.breakaways} stick-slip pulses, rung {self.level}")
+                return self._stopping(t)
+        elif still:
+            if not self._ramping or self._ramp_dir != sgn:
+                # (re)start a ramp towards the target, from a fraction of the last breakaway offset
+                if self._ramp_dir and self._ramp_dir != sgn:
+                    self._rate_scale = max(0.25, 0.5 * self._rate_scale)   # overshot: gentler
+                self._ramping, self._ramp_dir, self._ramp_since = True, sgn, t
+                psi_spring = g.k1 * e
+                start = sgn * 0.7 * self._last_break - psi_spring
+                if sgn * start > sgn * self._I:
+                    self._I = start
+            dt = max(t - self._prev_t_approach(), 0.0)
+            rate = self._rate_scale * self.ramp_rate * g.k / max(abs(sin_th), 0.05)   # psi per s
+            self._I += sgn * rate * dt
+            self._I = max(-1.0, min(1.0, self._I))
+        else:
+            if self._ramping:
+                # breakaway: the filtered count moved. Stop the ramp; take back what it added
+                # during the detection delay (about the filter time plus a count's travel).
+                self._ramping = False
+                self.breakaways += 1
+                rate = self._rate_scale * self.ramp_rate * g.k / max(abs(sin_th), 0.05)
+                back = min(rate * (t - self._ramp_since), rate * 0.15)
+                self._I -= self._ramp_dir * back
+                self._last_break = abs(g.k1 * e + self._I)
+                self.pulses.append((t - self.t0, math.degrees(e), self._I))
+        self._t_app = t
+        self.reference = s.target
+        return self._tilt(th, g, limit=self.tilt_margin * s.tilt_limit)
+
+    def _prev_t_approach(self) -> float:
+        return getattr(self, "_t_app", self.last)
+
+    def _tilt(self, th: float, g: Gains, limit: float) -> DesiredTilt:
+        s = self.spec
+        ref = s.thf + self._I / g.k1
+        out, _ = law.clip_desired_tilt(law.desired_tilt(th, self._vf, ref, g, s.A), limit)
+        return out
+
+
+def law_timeout_code() -> int:
+    from gravsnake_control.move import TIMEOUT
+    return TIMEOUT
+
+
+LAWS = {"paper": LinkMove, "precise": PreciseLinkMove}
+
+
+def move_class(name: str):
+    """The move class of a law name: ``'paper'`` (LinkMove) or ``'precise'`` (PreciseLinkMove)."""
+    try:
+        return LAWS[name]
+    except KeyError:
+        raise ValueError(f"law {name!r} is not one of {sorted(LAWS)}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Running a move against a simulated plant (a copy of gravsnake_sim.closed_loop.run_move with the
+# move class selectable and the model perturbed)
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class RunOutcome:
+    """What a simulated move gave.
+
+    Attributes
+    ----------
+    result : MoveResult
+        As the controller's (``final_angle`` measured after the lock).
+    true_final_error : float
+        The plant's true angle after the lock minus the target, rad.
+    max_true_tilt : float
+        Largest actual tilt of link 1 during the move, rad.
+    last_motion : float
+        Time (from the move's start) after which the true link never moved faster than
+        ``motion_threshold`` again, s.
+    trace : dict of ndarray
+        t, angle (measured), true_angle, tilt_setpoint, tilt.
+    move : LinkMove
+        The move object at the end.
+    """
+
+    result: object
+    true_final_error: float
+    max_true_tilt: float
+    last_motion: float
+    trace: dict
+    move: object
+
+
+def simulate_move(plant, joint: str, target: float, gains: Gains, *, law: str = "precise",
+                  tilt_limit: float = math.radians(1.5), position_tolerance: float = math.radians(0.1),
+                  velocity_tolerance: float = math.radians(0.5), settle_time: float = 0.3,
+                  rest_time: float = 2.0, timeout: float = 60.0, auto_k: bool = False,
+                  js_rate: float = 500.0, model_error: tuple[float, float] = (0.0, 0.0),
+                  motion_threshold: float = math.radians(0.01), **move_kwargs) -> RunOutcome:
+    """Release ``joint``, run one move with the chosen law at ``js_rate``, lock the joint.
+
+    The loop is :func:`gravsnake_sim.closed_loop.run_move`'s; the move is admitted with the
+    model's A and offset perturbed (the plant keeps the true ones).
+
+    Parameters
+    ----------
+    plant : Plant
+        Full or reduced dynamics, at rest, every brake engaged.
+    joint, target : str, float
+        Passive joint and target angle, rad.
+    gains : Gains
+        The goal's gains (``tf1 > 0``: sigmoid law (22)).
+    law : {'paper', 'precise'}
+        :class:`~gravsnake_control.move.LinkMove` or :class:`PreciseLinkMove`.
+    model_error : (float, float)
+        Relative errors of the model's A and alpha: the spec gets ``A (1 + dA)`` and
+        ``offset + dalpha * alpha``.
+    motion_threshold : float
+        True speed below which the link counts as at rest for ``last_motion``, rad/s.
+    **move_kwargs
+        Passed to the move class (e.g. ``ramp_rate`` for :class:`PreciseLinkMove`).
+
+    Returns
+    -------
+    RunOutcome
+
+    Raises
+    ------
+    GoalRejected
+        If the controller would refuse the goal.
+    """
+    from gravsnake_control import move as mv
+    from gravsnake_control.model import reduced_parameters
+
+    desc = plant.desc
+    idx = desc.joint_index(joint)
+    n = max(1, int(round(1.0 / (js_rate * plant.dt))))
+    brakes = {j: True for j in desc.passive_joint_names}
+    brakes[joint] = False
+    plant.command_tilt(0.0)
+    for _ in range(int(2.0 / (n * plant.dt))):
+        plant.command_brakes(brakes)
+        plant.step(n)
+        plant.command_tilt(0.0)
+        if not plant.brake_state()[joint]:
+            break
+    else:
+        raise mv.GoalRejected(mv.BRAKE_FAULT, f"{joint}'s brake did not release")
+    pos, vel = plant.measure()
+    A, alpha, offset = reduced_parameters(desc, pos[1:], joint)
+    dA, dal = model_error
+    spec = mv.admit(joint, float(pos[idx]), target, A * (1.0 + dA), offset + dal * alpha, gains,
+                    tilt_limit, auto_k, position_tolerance=position_tolerance,
+                    velocity_tolerance=velocity_tolerance, settle_time=settle_time,
+                    rest_time=rest_time, timeout=timeout)
+    cls = move_class(law)
+    move = cls(spec, t0=plant.t, **move_kwargs)
+    ts, ang, tru, tsp, tlt = [], [], [], [], []
+    while move.phase != "DONE":
+        pos, vel = plant.measure()
+        out = move.update(plant.t, float(pos[idx]), float(vel[idx]))
+        ts.append(plant.t - move.t0)
+        ang.append(float(pos[idx]))
+        q = plant.positions
+        tru.append(float(q[idx]))
+        tsp.append(out.theta1d)
+        tlt.append(float(q[0]))
+        plant.command_tilt(*out)
+        plant.command_brakes(brakes)
+        plant.step(n)
+    result = move.result
+    brakes[joint] = True
+    for _ in range(int(1.0 / (n * plant.dt))):
+        plant.command_tilt(0.0)
+        plant.command_brakes(brakes)
+        plant.step(n)
+        if plant.brake_state()[joint]:
+            break
+    pos, _ = plant.measure()
+    result.final_angle = float(pos[idx])
+    result.final_error = result.final_angle - target
+    true_err = float(plant.positions[idx]) - target
+    tr = {k: np.asarray(v) for k, v in
+          dict(t=ts, angle=ang, true_angle=tru, tilt_setpoint=tsp, tilt=tlt).items()}
+    if len(ts) > 2:
+        v = np.abs(np.gradient(tr["true_angle"], tr["t"]))
+        moving = np.nonzero(v > motion_threshold)[0]
+        last = float(tr["t"][moving[-1]]) if moving.size else 0.0
+    else:
+        last = 0.0
+    return RunOutcome(result, true_err, float(np.max(np.abs(tr["tilt"]))) if ts else 0.0, last, tr, move)
