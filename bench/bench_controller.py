@@ -358,7 +358,10 @@ def bench_round_trip(duration: float, memory_minutes: float) -> dict:
             echo.send_signal(2)
             echo.wait(10)
         # the controller, moving
-        ctl = NodeProcess("controller", {"move_timeout": 0.0}, name="bench-controller")
+        # joint_state_timeout relaxed: the driver itself hiccups on a shared machine, and a stale
+        # abort would end the move under measurement (the safety path is tested elsewhere)
+        ctl = NodeProcess("controller", {"move_timeout": 0.0, "joint_state_timeout": 0.5},
+                          name="bench-controller")
         client = Client("bench_client")
         mover = Mover(client, driver)
         try:

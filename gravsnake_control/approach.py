@@ -201,12 +201,13 @@ class PreciseLinkMove(LinkMove):
 
     resolution: float = PROTOTYPE_RESOLUTION
     tilt_margin: float = 0.93
-    ramp_rate: float = math.radians(0.6)
+    ramp_rate: float = math.radians(0.3)
     done_time: float = 0.25
     still_time: float = 0.08
     stuck_time: float = 0.3
-    filter_time: float = 0.02
-    velocity_filter: float = 0.04
+    filter_time: float = 0.04
+    velocity_filter: float = 0.02
+    detection_delay: float = 0.3
     level: int = 0
     breakaways: int = 0
     estimate: float = float("nan")
@@ -225,6 +226,8 @@ class PreciseLinkMove(LinkMove):
     _last_break: float = 0.0       # |psi_total| at the last breakaway
     _moved: bool = False
     _t_track: float = float("nan")
+    _t_app: float = float("nan")
+    _final_count: float = float("nan")
     _last_raw: float = float("nan")
     _t_prev: float = float("nan")
     approach_since: float = float("nan")
@@ -268,12 +271,24 @@ class PreciseLinkMove(LinkMove):
             b = min(1.0, dt / self.velocity_filter) if self.velocity_filter > 0 else 1.0
             self._vf += b * (velocity - self._vf)
         self.estimate = self._pf + 0.5 * self.resolution
-        if abs(self._pf - self._anchor) > 0.6 * self.resolution:
+        if abs(self._pf - self._anchor) > 0.8 * self.resolution:
             self._anchor, self._still_since = self._pf, t
             self._moved = True
 
     def _still(self, t: float, for_time: float) -> bool:
         return t - self._still_since >= for_time
+
+    def _stuck(self, t: float, th: float, at_least: float) -> bool:
+        """No count change for long enough that a free link under the present tilt would have moved.
+
+        From rest under the commanded acceleration ``a = A |sin th sin theta1|`` a free link
+        moves two counts in ``sqrt(4 res / a)``; a link that shows none for that long (and at
+        least ``at_least``) is held by friction. At a turnaround of a swing the link is slow but
+        under a large acceleration, so it is not mistaken for a stuck one.
+        """
+        a = self.spec.A * abs(math.sin(th) * math.sin(self.tilt))
+        need = math.sqrt(4.0 * self.resolution / a) if a > 0 else math.inf
+        return self._still(t, max(at_least, min(need, 1.0)))
 
     def _try_climb(self, th: float, dth: float) -> None:
         """Switch to the stiffest rung whose certified, tilt-safe set holds the state."""
@@ -329,7 +344,7 @@ class PreciseLinkMove(LinkMove):
                 self._t_track = t
             ref_i = ref + self._I / gains.k1 if not reference_done else ref
             out, _ = law.clip_desired_tilt(law.desired_tilt(th, velocity, ref_i, gains, s.A, dref, ddref), limit)
-            if reference_done and self._still(t, self.stuck_time):
+            if reference_done and self._stuck(t, th, self.stuck_time):
                 self.phase = "APPROACH"
                 self.approach_since = t
                 self._I = 0.0
@@ -343,66 +358,70 @@ class PreciseLinkMove(LinkMove):
         return out
 
     def _approach(self, t: float) -> DesiredTilt:
+        """The stick-slip final approach (see the module docstring)."""
         s = self.spec
-        g = self.gains
         res = self.resolution
-        th = self._pf + s.offset + 0.5 * res          # estimate, law coordinate
+        th = self._pf + s.offset + 0.5 * res          # position estimate, law coordinate
         if self.samples >= self._next_check:
             self._next_check = self.samples + 5
             self._try_climb(th, self._vf)
-            g = self.gains
+        g = self.gains
         e = s.target - self.estimate
-        still = self._still(t, self.still_time)
-        sin_th = math.sin(th)
+        dt = max(t - self._t_app, 0.0) if math.isfinite(self._t_app) else 0.0
+        self._t_app = t
         sgn = math.copysign(1.0, e)
+        rate = self._rate_scale * self.ramp_rate * g.k / max(abs(math.sin(th)), 0.05)   # psi per s
         if abs(e) <= 0.5 * res + 1e-12:
             # inside the target's count: hold, and end once at rest long enough
-            if self._ramping:
-                self._ramping = False
+            self._ramping = False
             if self._still(t, self.done_time):
                 self.reference = s.target
-                out = self._tilt(th, g, limit=self.tilt_margin * s.tilt_limit)
+                out = self._tilt(th, g)
                 self.tilt = out.theta1d
+                self._final_count = round(self._pf / res) * res   # the count the link rests in
                 self.stop(t, SUCCESSFUL, f"{s.joint} at rest at {math.degrees(self.estimate):.3f} deg "
                           f"(estimated error {math.degrees(self.estimate - s.target):+.3f} deg) after "
                           f"{self.breakaways} stick-slip pulses, rung {self.level}")
                 return self._stopping(t)
-        elif still:
+        elif self._stuck(t, th, self.still_time):
             if not self._ramping or self._ramp_dir != sgn:
-                # (re)start a ramp towards the target, from a fraction of the last breakaway offset
                 if self._ramp_dir and self._ramp_dir != sgn:
                     self._rate_scale = max(0.25, 0.5 * self._rate_scale)   # overshot: gentler
+                    rate *= 0.5
+                if self._ramp_dir != sgn and self._last_break:
+                    # reversal: start just below the friction learned at the breakaways so far
+                    start = sgn * 0.6 * self._last_break - g.k1 * e
+                    if sgn * start > sgn * self._I:
+                        self._I = start
                 self._ramping, self._ramp_dir, self._ramp_since = True, sgn, t
-                psi_spring = g.k1 * e
-                start = sgn * 0.7 * self._last_break - psi_spring
-                if sgn * start > sgn * self._I:
-                    self._I = start
-            dt = max(t - self._prev_t_approach(), 0.0)
-            rate = self._rate_scale * self.ramp_rate * g.k / max(abs(sin_th), 0.05)   # psi per s
-            self._I += sgn * rate * dt
-            self._I = max(-1.0, min(1.0, self._I))
-        else:
-            if self._ramping:
-                # breakaway: the filtered count moved. Stop the ramp; take back what it added
-                # during the detection delay (about the filter time plus a count's travel).
-                self._ramping = False
-                self.breakaways += 1
-                rate = self._rate_scale * self.ramp_rate * g.k / max(abs(sin_th), 0.05)
-                back = min(rate * (t - self._ramp_since), rate * 0.15)
-                self._I -= self._ramp_dir * back
-                self._last_break = abs(g.k1 * e + self._I)
-                self.pulses.append((t - self.t0, math.degrees(e), self._I))
-        self._t_app = t
+            self._I = max(-1.0, min(1.0, self._I + sgn * rate * dt))
+        elif self._ramping:
+            # Breakaway: the filtered count moved. Stop the ramp and take back what it added
+            # during the detection delay; the push then only just exceeds the friction, so the
+            # link moves a count or two and friction stops it again (the damped spring catches
+            # it if there is no friction). |k1 e + I| here is the friction found by the ramp.
+            self._ramping = False
+            self.breakaways += 1
+            back = min(rate * (t - self._ramp_since), rate * self.detection_delay)
+            self._I -= self._ramp_dir * back
+            f = abs(g.k1 * e + self._I)
+            self._last_break = f if not self._last_break else min(self._last_break, f)
+            self.pulses.append((t - self.t0, math.degrees(e), f))
         self.reference = s.target
-        return self._tilt(th, g, limit=self.tilt_margin * s.tilt_limit)
+        return self._tilt(th, g)
 
-    def _prev_t_approach(self) -> float:
-        return getattr(self, "_t_app", self.last)
+    def _stopping(self, t: float) -> DesiredTilt:
+        # The result's angle is the count the link rests in (the filtered reading), not the
+        # last raw sample, which encoder noise may have flipped by a count.
+        if self.phase != "DONE" and math.isfinite(self._final_count):
+            self.angle = self._final_count
+        return super()._stopping(t)
 
-    def _tilt(self, th: float, g: Gains, limit: float) -> DesiredTilt:
+    def _tilt(self, th: float, g: Gains) -> DesiredTilt:
         s = self.spec
         ref = s.thf + self._I / g.k1
-        out, _ = law.clip_desired_tilt(law.desired_tilt(th, self._vf, ref, g, s.A), limit)
+        out, _ = law.clip_desired_tilt(law.desired_tilt(th, self._vf, ref, g, s.A),
+                                       self.tilt_margin * s.tilt_limit)
         return out
 
 

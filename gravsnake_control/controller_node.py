@@ -21,7 +21,9 @@ The law is in :mod:`gravsnake_control.law`, one move's logic in :mod:`gravsnake_
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import math
+import multiprocessing
 import signal
 
 import rclpy
@@ -115,6 +117,8 @@ class ControllerNode(Node):
         self._feedback_due = 0.0
         self._brake_waiters: list[tuple[Future, int]] = []   # (future, deadline ns)
         self._busy = False
+        self._admissions: list = []   # (concurrent future in the worker, rclpy Future to resolve)
+        self._pool = _start_pool()
         self._published = False       # a command went out since the last timer tick
 
         self._tilt_pub = self.create_publisher(TiltSetpoint, TILT_SETPOINT, CONTROL_QOS)
@@ -258,6 +262,7 @@ class ControllerNode(Node):
 
     def _on_timer(self) -> None:
         self._check_brake_waiters()
+        self._poll_admissions()
         now = self.get_clock().now().nanoseconds
         stale = self._js_received is None or now - self._js_received > self._p("joint_state_timeout") * 1e9
         move = self._move
@@ -307,6 +312,9 @@ class ControllerNode(Node):
             self._end_move(move)
         self._safe_state()
         self._publish(max(self._js_stamp, self.get_clock().now().nanoseconds))
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
 
     def _end_move(self, move: mv.LinkMove) -> None:
         """A move reached DONE: keep its brake released only after a success (lock held)."""
@@ -416,7 +424,14 @@ class ControllerNode(Node):
         goal = goal_handle.request
         result = MoveLink.Result()
         try:
-            spec = self._admit(goal)
+            spec = await self._admit_async(goal)
+            if goal_handle.is_cancel_requested:      # canceled while being admitted
+                result.outcome = Outcome(code=mv.CANCELED, message="canceled before the move started")
+                i = self._index[goal.joint]
+                result.final_angle = float(self._positions[i])
+                result.final_error = float(self._positions[i] - goal.target)
+                goal_handle.canceled()
+                return result
             self._move_done = Future()
             move = mv.LinkMove(spec)          # its time starts with the first sample it acts on
             move.angle = spec.start
@@ -470,8 +485,51 @@ class ControllerNode(Node):
                 self._safe_state()
             self._move, self._goal_handle, self._busy = None, None, False
 
-    def _admit(self, goal: MoveLink.Goal) -> mv.MoveSpec:
-        """Validate a goal against the robot, the brakes and the law (lock held)."""
+    async def _admit_async(self, goal: MoveLink.Goal) -> mv.MoveSpec:
+        """Admission without blocking the executor: the cheap checks here, the law's in a worker.
+
+        :func:`gravsnake_control.move.admit` (the Lyapunov certificate, auto_k's bisection of
+        nominal simulations) takes 30 ms to 2 s; run on this thread it would silence the
+        commands (the drive's and the brakes' watchdogs trip) and make joint_states look
+        stale to ourselves. It runs in a worker process; the cheap checks are repeated when
+        it answers, since brakes or joint_states may have changed meanwhile.
+        """
+        args, kwargs = self._admission(goal)
+        if self._pool is None:
+            return mv.admit(*args, **kwargs)
+        fut = Future()
+        try:
+            self._admissions.append((self._pool.submit(_admit_in_worker, args, kwargs), fut))
+        except (RuntimeError, cf.BrokenExecutor) as e:   # the pool is gone: admit here, once
+            self.get_logger().error(f"admission worker unavailable ({e}); admitting in the "
+                                    "executor thread")
+            self._pool = _start_pool()
+            return mv.admit(*args, **kwargs)
+        out = await fut
+        if out[0] == "rejected":
+            raise mv.GoalRejected(out[1], out[2])
+        if out[0] == "error":
+            raise RuntimeError(f"admission failed: {out[1]}")
+        self._admission(goal)            # still released, fresh joint_states, ...: or GoalRejected
+        return out[1]
+
+    def _poll_admissions(self) -> None:
+        if not self._admissions:
+            return
+        keep = []
+        for cfut, fut in self._admissions:
+            if not cfut.done():
+                keep.append((cfut, fut))
+                continue
+            try:
+                fut.set_result(cfut.result())
+            except Exception as e:  # noqa: BLE001 - a broken worker: the goal fails, cleanly
+                fut.set_result(("error", f"{type(e).__name__}: {e}"))
+                self._pool = _start_pool()
+        self._admissions = keep
+
+    def _admission(self, goal: MoveLink.Goal) -> tuple[tuple, dict]:
+        """Validate a goal against the robot and the brakes; mv.admit's arguments, or GoalRejected."""
         joint = goal.joint
         if joint not in self._brake_cmd:
             raise mv.GoalRejected(mv.INVALID_JOINTS, (
@@ -513,14 +571,43 @@ class ControllerNode(Node):
         # the goal's own gains where given (0 = the node's parameter); mv.admit validates them
         gains = Gains(getattr(goal, "k", 0.0) or self._p("k"), getattr(goal, "k1", 0.0) or self._p("k1"),
                       getattr(goal, "k2", 0.0) or self._p("k2"), tf1)
-        return mv.admit(
-            joint, self._positions[self._index[joint]], goal.target, A, offset, gains,
-            self._p("tilt_limit"), goal.auto_k,
+        args = (joint, self._positions[self._index[joint]], goal.target, A, offset, gains,
+                self._p("tilt_limit"), goal.auto_k)
+        kwargs = dict(
             position_tolerance=goal.position_tolerance or self._p("position_tolerance"),
             velocity_tolerance=goal.velocity_tolerance or self._p("velocity_tolerance"),
             settle_time=self._p("settle_time"), rest_time=self._p("rest_time"),
             timeout=goal.timeout or self._p("move_timeout"),
             tilt_return_rate=self._p("tilt_return_rate"), escape_angle=self._p("escape_angle"))
+        return args, kwargs
+
+
+# ------------------------------------------------------------------ the admission worker
+def _worker_init() -> None:
+    # Ctrl-C reaches the whole process group: the worker leaves shutting down to the node.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    from gravsnake_control import lyapunov  # noqa: F401 - import (numpy) ahead of the first goal
+
+
+def _admit_in_worker(args: tuple, kwargs: dict) -> tuple:
+    """mv.admit in the worker; the outcome as plain data (GoalRejected does not pickle back)."""
+    try:
+        return ("ok", mv.admit(*args, **kwargs))
+    except mv.GoalRejected as e:
+        return ("rejected", e.code, str(e))
+    except Exception as e:  # noqa: BLE001 - reported as the goal's INTERNAL_ERROR
+        return ("error", f"{type(e).__name__}: {e}")
+
+
+def _start_pool() -> cf.ProcessPoolExecutor | None:
+    """One worker process, spawned (forking a process with DDS threads is unsafe), warmed up."""
+    try:
+        pool = cf.ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                      initializer=_worker_init)
+        pool.submit(int)              # start it now, not at the first goal
+        return pool
+    except Exception:  # noqa: BLE001 - no worker: admission runs in the executor thread
+        return None
 
 
 def _brake_word(state) -> str:

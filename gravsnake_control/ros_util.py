@@ -113,7 +113,8 @@ def run_node(make_node: Callable[[], "rclpy.node.Node"], args: Sequence[str] | N
         pass
     except Exception as e:  # noqa: BLE001 - a start-up error gets one clear line, not a traceback
         import sys
-        print(f"[{getattr(node, 'get_name', lambda: 'gravsnake')()}] fatal: {e}", file=sys.stderr)
+        who = node.get_name() if node is not None else getattr(make_node, "__name__", "node").replace("Node", "").lower()
+        print(f"[{who}] fatal: {e}", file=sys.stderr)
         code = 1
     finally:
         if node is not None:

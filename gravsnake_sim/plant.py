@@ -232,7 +232,7 @@ class Plant:
         comb[self._vw:] += w
         comb[: nf] -= w
         comb *= self._res / (self._vw * dt)
-        self._vcomb2 = np.concatenate([comb, comb])
+        self._vage = np.ascontiguousarray(comb[::-1])   # weights by age, newest first
         self._noise = np.random.default_rng(seed).standard_normal((_NOISE_TABLE, n))
 
         self._init_state(pos)
@@ -362,18 +362,22 @@ class Plant:
         self._stale = False
 
     def measure(self) -> tuple[np.ndarray, np.ndarray]:
-        """Encoder positions (quantised) and the drive's velocity estimates, length n."""
+        """Encoder positions (quantised) and the drive's velocity estimates, length n.
+
+        The history is read in age order (newest first), not in ring-buffer slot order, so the
+        velocity's weighted sum adds the same products in the same order whatever ``k mod hlen``
+        is: the estimate is bit-identical under a shift of the start time (a move started a few
+        steps later measures exactly the same), which the sim node's lock-step mode relies on.
+        """
         hl, k = self._hlen, self._k
-        x = self._hist * (1.0 / self._res)  # ring buffer in slot order; sample k in slot k % hl
+        ages = self._harange                      # 0 = the newest sample
+        x = self._hist[(k - ages) % hl] * (1.0 / self._res)
         std = float(self.faults.encoder_noise)
         if std > 0:
-            ks = k - (k - self._harange) % hl  # sample number held in each slot
-            x += std * self._noise[ks % _NOISE_TABLE]
+            x += std * self._noise[(k - ages) % _NOISE_TABLE]   # sample k - age
         counts = np.floor(x)
-        r = (k + 1) % hl  # slot of the oldest sample
-        w = self._vcomb2[hl - r: 2 * hl - r]
-        newest = counts[k % hl]
-        return newest * self._res, w @ (counts - newest)
+        newest = counts[0]
+        return newest * self._res, self._vage @ (counts - newest)
 
     def brake_state(self) -> dict[str, bool]:
         """Actual brake states after delays and faults, True = engaged."""

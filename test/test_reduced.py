@@ -72,7 +72,8 @@ def test_free_link_follows_equation_10():
 
 def test_coulomb_sticks_exactly():
     q0 = [math.radians(35), math.radians(40)]
-    th1 = 1.5 * DEG
+    # the tilt that loads joint_3 with 80 % of its Coulomb friction (gravity torque ~ sin tilt)
+    th1 = math.asin(0.8 * DESC.links[2].coulomb / abs(am.gravity_forces(DESC, 0.5 * math.pi, q0)[2]))
     p = ReducedDynamics(DESC, q0=q0)
     for _ in range(50):
         p.command_tilt(th1)
@@ -101,7 +102,7 @@ def test_stops_and_sticks_after_a_move():
         p.command_tilt(*tilt_pulse(p.t - 0.1))
         p.command_brakes({"joint_2": False})
         p.step(10)
-    for _ in range(500):  # tilt 0: no gravity, friction stops the coasting link
+    for _ in range(6000):  # tilt 0: no gravity, friction stops the coasting link (tens of s)
         p.command_tilt(0.0)
         p.command_brakes({"joint_2": False})
         p.step(10)

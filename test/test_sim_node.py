@@ -20,6 +20,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
@@ -27,6 +28,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
 
 from gravsnake_control.description import load_description
 from gravsnake_control.ros_util import LATCHED_QOS
@@ -118,8 +120,7 @@ def ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
-def stamp_of(ns_: int):
-    from builtin_interfaces.msg import Time
+def stamp_of(ns_: int) -> Time:
     return Time(sec=ns_ // 1_000_000_000, nanosec=ns_ % 1_000_000_000)
 
 
@@ -217,7 +218,6 @@ class Commander:
 
     @staticmethod
     def _header(stamp):
-        from std_msgs.msg import Header
         return Header(stamp=stamp_of(stamp))
 
     def close(self):

@@ -1,0 +1,254 @@
+#!/usr/bin/env python3
+"""Seeded campaign: the paper's law against the precise law, on the full dynamics.
+
+Moves of joint_2 and joint_3 of the prototype, spread over the workspace (start and target in the
+same band of the law's coordinate ``th = angle + offset``, at least 12 deg from a gravity-free
+direction and 10 deg from a band boundary th = +-90 deg mod 180), with the friction scale drawn
+from U[0, 2] (x the calibrated Coulomb friction), the model's A and alpha off by U[-10 %, +10 %]
+(the plant keeps the true ones), encoder quantisation and noise (U[0.05, 0.3] counts) on. Every
+move is run twice from the same state, plant seed and faults: with
+:class:`~gravsnake_control.move.LinkMove` (the paper's law) and with
+:class:`~gravsnake_control.approach.PreciseLinkMove`.
+
+Goal of a move (the same for both laws): law (11), k1 = 1.2, k2 = 0.2 s, smallest k for the tilt
+limit (auto_k), if the start is certified for it; otherwise law (22), k1 = 1, k2 = 0.2 s,
+tf1 = max(4 s, 0.2 s/deg x the step), auto_k. position_tolerance 0.1 deg.
+
+Times: the precise law's is its elapsed time to DONE. The paper's is LinkMove's own, except that
+LinkMove's rest detection (|velocity estimate| <= 0.5 deg/s for rest_time) rarely fires with encoder
+noise, so its move runs into the timeout; the paper's time is taken as the smaller of LinkMove's and
+(the time the true link last moved + the stop rule LinkMove applies then: settle_time inside the
+tolerance, rest_time outside), i.e. LinkMove's ending with a noise-proof rest detector.
+
+    .venv/bin/python bench/bench_campaign.py [--moves 50] [--seed 2024] [--out out/bench]
+
+Prints a table (median / p95 / max of |final error| (true), largest tilt (true), time; fractions
+within 0.1 deg and no later) and writes ``campaign.csv``, ``campaign.md`` and ``campaign.png``.
+Exits 1 if the precise law misses 0.1 deg (true final error), 1.5 deg (true tilt) or the time of
+the paper's law on any move.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from gravsnake_control import move as mv  # noqa: E402
+from gravsnake_control.approach import simulate_move  # noqa: E402
+from gravsnake_control.description import load_description  # noqa: E402
+from gravsnake_control.law import Gains  # noqa: E402
+from gravsnake_control.lyapunov import is_certified, smallest_k  # noqa: E402
+from gravsnake_control.model import reduced_parameters  # noqa: E402
+
+DEG = math.pi / 180.0
+TILT_LIMIT = 1.5 * DEG
+GOAL_ERROR = 0.1 * DEG
+TOL = 0.1 * DEG
+
+
+@dataclass
+class Move:
+    index: int
+    joint: str
+    q0: tuple          # passive angles, rad
+    target: float      # rad
+    friction: float    # scale
+    dA: float
+    dalpha: float
+    noise: float       # counts
+    seed: int
+
+
+def draw_moves(desc, n: int, seed: int) -> list[Move]:
+    """n seeded moves over the workspace (see the module docstring)."""
+    rng = np.random.default_rng(seed)
+    moves = []
+    while len(moves) < n:
+        joint = "joint_2" if len(moves) % 2 == 0 else "joint_3"
+        other = rng.uniform(-120.0, 120.0) * DEG
+        q = [0.0, other] if joint == "joint_2" else [other, 0.0]
+        off = reduced_parameters(desc, q, joint).offset
+        band = rng.choice([-1.0, 1.0])           # th in (12, 80) deg or (-80, -12) deg (mod 180)
+        m = rng.integers(-1, 1) * math.pi
+        th0 = band * rng.uniform(12.0, 80.0) * DEG + m
+        thf = band * rng.uniform(12.0, 80.0) * DEG + m
+        if not 3.0 * DEG <= abs(thf - th0) <= 60.0 * DEG:
+            continue
+        start, target = th0 - off, thf - off
+        if not (-175 * DEG < start < 175 * DEG and -175 * DEG < target < 175 * DEG):
+            continue
+        i = 0 if joint == "joint_2" else 1
+        q[i] = start
+        moves.append(Move(len(moves), joint, tuple(q), target, float(rng.uniform(0.0, 2.0)),
+                          float(rng.uniform(-0.1, 0.1)), float(rng.uniform(-0.1, 0.1)),
+                          float(rng.uniform(0.05, 0.3)), int(rng.integers(1, 2**31 - 1))))
+    return moves
+
+
+def goal_gains(desc, m: Move) -> tuple[Gains, str]:
+    """The goal's gains: step law if certified (with auto_k), else the sigmoid."""
+    A, alpha, off = reduced_parameters(desc, list(m.q0), m.joint)
+    A, off = A * (1 + m.dA), off + m.dalpha * alpha
+    i = desc.joint_index(m.joint)
+    th0, thf = m.q0[i - 1] + off, m.target + off
+    found = smallest_k(th0, thf, 1.2, 0.2, A, 0.95 * TILT_LIMIT, 0.0)
+    if found.found:
+        g = Gains(max(found.k, 1.0), 1.2, 0.2)
+        if is_certified(th0, 0.0, thf, g, A).certified:
+            return g, "11"
+    tf1 = max(4.0, 0.2 * abs(thf - th0) / DEG)
+    return Gains(5.0, 1.0, 0.2, tf1), "22"
+
+
+def run_one(desc, m: Move, law_name: str, gains: Gains):
+    from gravsnake_sim.full import FullDynamics
+    from gravsnake_sim.plant import Faults
+    plant = FullDynamics(desc, q0=list(m.q0), seed=m.seed,
+                         faults=Faults(friction_scale=m.friction, encoder_noise=m.noise))
+    return simulate_move(plant, m.joint, m.target, gains, law=law_name, tilt_limit=TILT_LIMIT,
+                         position_tolerance=TOL, auto_k=True, timeout=60.0,
+                         model_error=(m.dA, m.dalpha))
+
+
+def paper_time(out, settle_time=0.3, rest_time=2.0) -> float:
+    """LinkMove's time, or its ending with a noise-proof rest detector if that is sooner."""
+    r = out.result
+    extra = settle_time if abs(out.true_final_error) <= TOL else rest_time
+    return min(r.elapsed, out.last_motion + extra)
+
+
+def stats(x) -> tuple[float, float, float]:
+    x = np.asarray(x, float)
+    return float(np.median(x)), float(np.percentile(x, 95)), float(np.max(x))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--moves", type=int, default=50)
+    ap.add_argument("--seed", type=int, default=2024)
+    ap.add_argument("--out", default=str(ROOT / "out" / "bench"))
+    ap.add_argument("--robot", default="prototype")
+    args = ap.parse_args(argv)
+    desc = load_description(args.robot)
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    moves = draw_moves(desc, args.moves, args.seed)
+    rows = []
+    t_wall = time.monotonic()
+    print(" #  joint    start  target  fric   dA     dal  noise law | paper: err   tilt   time | "
+          "precise: err  tilt   time  pulses | ok", flush=True)
+    for m in moves:
+        gains, which = goal_gains(desc, m)
+        i = desc.joint_index(m.joint)
+        try:
+            p = run_one(desc, m, "paper", gains)
+            q = run_one(desc, m, "precise", gains)
+        except mv.GoalRejected as e:
+            print(f"{m.index:2d} rejected: {e}", flush=True)
+            rows.append(dict(index=m.index, rejected=str(e)))
+            continue
+        tp = paper_time(p)
+        row = dict(index=m.index, joint=m.joint, start=m.q0[i - 1] / DEG, target=m.target / DEG,
+                   friction=m.friction, dA=m.dA, dalpha=m.dalpha, noise=m.noise, law=which,
+                   paper_err=p.true_final_error / DEG, paper_meas=p.result.final_error / DEG,
+                   paper_tilt=p.max_true_tilt / DEG, paper_time=tp, paper_elapsed=p.result.elapsed,
+                   paper_code=p.result.code, precise_err=q.true_final_error / DEG,
+                   precise_meas=q.result.final_error / DEG, precise_tilt=q.max_true_tilt / DEG,
+                   precise_time=q.result.elapsed, precise_code=q.result.code,
+                   pulses=q.move.breakaways, rung=q.move.level, rejected="")
+        row["ok"] = (abs(row["precise_err"]) <= 0.1 and row["precise_tilt"] <= 1.5
+                     and row["precise_time"] <= tp + 1e-9)
+        rows.append(row)
+        print(f"{m.index:2d} {m.joint} {row['start']:7.1f} {row['target']:7.1f} {m.friction:5.2f} "
+              f"{m.dA:+.2f} {m.dalpha:+.2f} {m.noise:4.2f}  {which} | {row['paper_err']:+6.3f} "
+              f"{row['paper_tilt']:5.2f} {tp:6.1f} | {row['precise_err']:+6.3f} {row['precise_tilt']:5.2f} "
+              f"{row['precise_time']:6.1f} {row['pulses']:4d}   | {'ok' if row['ok'] else 'MISS'}", flush=True)
+    done = [r for r in rows if not r["rejected"]]
+    keys = [k for k in done[0]] if done else []
+    with open(out_dir / "campaign.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys + ["rejected"] if "rejected" not in keys else keys)
+        w.writeheader()
+        for r in done:
+            w.writerow(r)
+    table = summary_table(done, len(rows) - len(done))
+    print(table)
+    (out_dir / "campaign.md").write_text(table + "\n")
+    figure(done, out_dir / "campaign.png")
+    print(f"wrote {out_dir / 'campaign.csv'}, campaign.md, campaign.png ({time.monotonic() - t_wall:.0f} s)")
+    misses = [r["index"] for r in done if not r["ok"]]
+    if misses or len(done) < len(rows):
+        print(f"FAIL: the precise law misses on moves {misses} ({len(rows) - len(done)} rejected)")
+        return 1
+    print(f"PASS: all {len(done)} moves within 0.1 deg, 1.5 deg and no later than the paper's law")
+    return 0
+
+
+def summary_table(rows, rejected: int) -> str:
+    n = len(rows)
+    lines = [f"{n} moves on the full dynamics ({rejected} rejected by admission); "
+             f"true final error, true largest tilt, move time",
+             "",
+             "| | paper's law (LinkMove) | precise law (PreciseLinkMove) |",
+             "|---|---|---|"]
+    for key, name, unit in (("err", "abs final error", "deg"), ("tilt", "largest tilt", "deg"),
+                            ("time", "time", "s")):
+        vals = {law: [abs(r[f"{law}_{key}"]) for r in rows] for law in ("paper", "precise")}
+        cells = []
+        for law in ("paper", "precise"):
+            md, p95, mx = stats(vals[law])
+            cells.append(f"{md:.3f} / {p95:.3f} / {mx:.3f}" if key != "time" else f"{md:.1f} / {p95:.1f} / {mx:.1f}")
+        lines.append(f"| {name} ({unit}), median / p95 / max | {cells[0]} | {cells[1]} |")
+    for law in ("paper", "precise"):
+        pass
+    fp = np.mean([abs(r["paper_err"]) <= 0.1 for r in rows])
+    fq = np.mean([abs(r["precise_err"]) <= 0.1 for r in rows])
+    tp = np.mean([r["paper_tilt"] <= 1.5 for r in rows])
+    tq = np.mean([r["precise_tilt"] <= 1.5 for r in rows])
+    nl = np.mean([r["precise_time"] <= r["paper_time"] + 1e-9 for r in rows])
+    lines.append(f"| fraction within 0.1 deg | {fp:.2f} | {fq:.2f} |")
+    lines.append(f"| fraction with tilt <= 1.5 deg | {tp:.2f} | {tq:.2f} |")
+    lines.append(f"| fraction finishing no later than the paper's law | - | {nl:.2f} |")
+    ratio = np.median([r["precise_time"] / max(r["paper_time"], 1e-9) for r in rows])
+    lines.append(f"| median time ratio precise / paper | - | {ratio:.2f} |")
+    return "\n".join(lines)
+
+
+def figure(rows, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(1, 3, figsize=(13, 4))
+    for law, c in (("paper", "tab:orange"), ("precise", "tab:blue")):
+        ax[0].hist([abs(r[f"{law}_err"]) for r in rows], bins=np.linspace(0, max(1.0, max(abs(r["paper_err"]) for r in rows)), 30),
+                   alpha=0.6, color=c, label=law)
+        ax[1].hist([r[f"{law}_tilt"] for r in rows], bins=np.linspace(0, 1.6, 33), alpha=0.6, color=c, label=law)
+    ax[0].axvline(0.1, color="k", ls="--", lw=1)
+    ax[0].set(xlabel="|true final error| (deg)", ylabel="moves", title="final error")
+    ax[1].axvline(1.5, color="k", ls="--", lw=1)
+    ax[1].set(xlabel="largest true tilt (deg)", title="largest tilt")
+    tp = [r["paper_time"] for r in rows]
+    tq = [r["precise_time"] for r in rows]
+    sc = ax[2].scatter(tp, tq, c=[r["friction"] for r in rows], cmap="viridis", s=18)
+    hi = max(max(tp), max(tq)) * 1.05
+    ax[2].plot([0, hi], [0, hi], "k--", lw=1)
+    ax[2].set(xlabel="paper's law time (s)", ylabel="precise law time (s)", title="time (colour: friction scale)")
+    fig.colorbar(sc, ax=ax[2])
+    for a in ax[:2]:
+        a.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
