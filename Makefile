@@ -1,8 +1,10 @@
 # The two commands of the README: `make demo` and `make test`. Each runs the set-up first
-# (idempotent: about a second when nothing changed).
+# (tools/setup.sh: idempotent, well under a second when nothing changed).
 VENV   := .venv
 PY     := $(VENV)/bin/python
 PYTEST_ARGS ?=
+DEMO_ARGS ?=
+BENCH_ARGS ?=
 
 .PHONY: setup demo test bench lock colcon-check clean
 
@@ -10,18 +12,23 @@ setup:
 	@tools/setup.sh
 
 demo: setup
-	@$(PY) -m gravsnake_control.demo
+	@$(PY) -m gravsnake_control.demo $(DEMO_ARGS)
 
 test: setup
 	@$(PY) -m pytest $(PYTEST_ARGS)
 
+# Every bench/bench_*.py, then a summary table; fails if any missed its target.
 bench: setup
-	@$(PY) bench/run_all.py
+	@$(PY) bench/run_all.py $(BENCH_ARGS)
+
+# The documented colcon build of both packages in a scratch workspace, and its controller.
+colcon-check: setup
+	@$(PY) -m pytest -s test/test_workspace.py -k colcon $(PYTEST_ARGS)
 
 # Re-pin requirements.lock from what is installed (after changing requirements.in).
 lock:
 	@$(PY) -m pip install --quiet -r requirements.in
-	@$(PY) tools/lock.py > requirements.lock
+	@$(PY) tools/lock.py > requirements.lock.tmp && mv requirements.lock.tmp requirements.lock
 
 clean:
 	rm -rf build install log .pytest_cache

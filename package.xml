@@ -21,6 +21,8 @@
   <depend>action_msgs</depend>
   <depend>rcl_interfaces</depend>
   <depend>ament_index_python</depend>
+  <!-- a ROS_DOMAIN_ID of its own for the demo and for each test session -->
+  <exec_depend>domain_coordinator</exec_depend>
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
@@ -36,8 +38,6 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <!-- a ROS_DOMAIN_ID of its own for each test session (test/conftest.py) -->
-  <test_depend>domain_coordinator</test_depend>
   <!-- urdf_parser_py: the URDF test parses what we generate, as robot_state_publisher would -->
   <test_depend>urdfdom_py</test_depend>
   <!-- test/test_workspace.py: parses this file, builds both packages with colcon -->

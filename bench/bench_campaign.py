@@ -138,11 +138,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=2024)
     ap.add_argument("--out", default=str(ROOT / "out" / "bench"))
     ap.add_argument("--robot", default="prototype")
+    ap.add_argument("--only", type=int, nargs="*", help="run only these move indices (debugging)")
     args = ap.parse_args(argv)
     desc = load_description(args.robot)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     moves = draw_moves(desc, args.moves, args.seed)
+    if args.only:
+        moves = [m for m in moves if m.index in args.only]
     rows = []
     t_wall = time.monotonic()
     print(" #  joint    start  target  fric   dA     dal  noise law | paper: err   tilt   time | "
@@ -208,8 +211,6 @@ def summary_table(rows, rejected: int) -> str:
             md, p95, mx = stats(vals[law])
             cells.append(f"{md:.3f} / {p95:.3f} / {mx:.3f}" if key != "time" else f"{md:.1f} / {p95:.1f} / {mx:.1f}")
         lines.append(f"| {name} ({unit}), median / p95 / max | {cells[0]} | {cells[1]} |")
-    for law in ("paper", "precise"):
-        pass
     fp = np.mean([abs(r["paper_err"]) <= 0.1 for r in rows])
     fq = np.mean([abs(r["precise_err"]) <= 0.1 for r in rows])
     tp = np.mean([r["paper_tilt"] <= 1.5 for r in rows])
@@ -218,6 +219,10 @@ def summary_table(rows, rejected: int) -> str:
     lines.append(f"| fraction within 0.1 deg | {fp:.2f} | {fq:.2f} |")
     lines.append(f"| fraction with tilt <= 1.5 deg | {tp:.2f} | {tq:.2f} |")
     lines.append(f"| fraction finishing no later than the paper's law | - | {nl:.2f} |")
+    comp = [r for r in rows if abs(r["paper_err"]) <= 1.0]
+    if comp:
+        nlc = np.mean([r["precise_time"] <= r["paper_time"] + 1e-9 for r in comp])
+        lines.append(f"| same, among the {len(comp)} moves the paper's law ends within 1 deg | - | {nlc:.2f} |")
     ratio = np.median([r["precise_time"] / max(r["paper_time"], 1e-9) for r in rows])
     lines.append(f"| median time ratio precise / paper | - | {ratio:.2f} |")
     return "\n".join(lines)

@@ -82,7 +82,7 @@ links:
     brake: {holding_torque: 2.0, engage_delay: 0.03, release_delay: 0.05}
 
 configurations:
-  folded: {deg: [178.0, -178.0, 178.0, -178.0, 178.0]}
+  folded: {deg: [178.0, -178.0, 178.0, -178.0, 178.0], tolerance_deg: 4.0}   # a range: see prototype.yaml
   straight: {deg: [0.0, 0.0, 0.0, 0.0, 0.0]}
   half_deployed: {deg: [30.0, 0.0, 0.0, 150.0, -170.0]}
   # zig-zag: each link 45 deg (in the law's angle) from its gravity-free directions, and reached

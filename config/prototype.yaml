@@ -73,7 +73,11 @@ links:
     # largest gravity torque on this brake at 1.5 deg tilt: 0.03 N m
     brake: {holding_torque: 1.5, engage_delay: 0.03, release_delay: 0.05}
 configurations:
-  folded: {deg: [178.0, -178.0]}       # link 2 inside link 1, link 3 inside link 2
+  # link 2 inside link 1, link 3 inside link 2. Folded is a range, not a point: near 180 deg the
+  # field g sin(tilt) has almost no lever on the last link folded (sin th ~ 0.17) and Coulomb
+  # friction holds it a few degrees short; any angle within the tolerance passes the porthole
+  # (test_model checks the envelope at the edges).
+  folded: {deg: [178.0, -178.0], tolerance_deg: 4.0}
   experiment_1: {deg: [35.0, 30.0]}    # paper Fig. 8: link 2 35 -> 50 deg, link 3 locked at 30
   experiment_2: {deg: [10.0, 0.0]}     # paper Fig. 9: link 2 10 -> 70 deg, link 3 locked at 0
   # deployed along the span; both links well away from th = 0 and 90 deg (mod 180), where gravity

@@ -141,6 +141,20 @@ def build_ladder(thf: float, gains: Gains, A: float, tilt_limit: float, *, omega
     k, k1 = gains.k, gains.k1
     sin_lim = math.sin(tilt_limit)
     w2max = omega_max ** 2
+
+    def add(k, k1):
+        b = A * s2 / k
+        k2 = max(gains.k2, 2.0 * zeta * math.sqrt(k1 / b)) if b > 0 else gains.k2
+        g = Gains(k, k1, round(k2, 6), 0.0)
+        if g == levels[-1].gains:
+            return
+        B = A / k
+        reg = domain_region(thfs, g.k1, g.k2, B, n=n)
+        allowed = min(reg.l0, _tilt_level(reg, g, B, sin_lim))
+        if allowed > 0:
+            levels.append(Level(g, allowed, reg))
+
+    add(k, k1)          # the goal's stiffness, damped to zeta
     while True:
         if k > 1.0 and A * s2 * k1 / max(1.0, 0.5 * k) <= w2max:
             k = max(1.0, 0.5 * k)
@@ -150,14 +164,7 @@ def build_ladder(thf: float, gains: Gains, A: float, tilt_limit: float, *, omega
             k1 = min(k1_max, 1.5 * k1, w2max * k / (A * s2))
         else:
             break
-        b = A * s2 / k
-        k2 = max(gains.k2, 2.0 * zeta * math.sqrt(k1 / b)) if b > 0 else gains.k2
-        g = Gains(k, k1, round(k2, 6), 0.0)
-        B = A / k
-        reg = domain_region(thfs, g.k1, g.k2, B, n=n)
-        allowed = min(reg.l0, _tilt_level(reg, g, B, sin_lim))
-        if allowed > 0:
-            levels.append(Level(g, allowed, reg))
+        add(k, k1)
     return levels
 
 
@@ -208,6 +215,10 @@ class PreciseLinkMove(LinkMove):
     filter_time: float = 0.04
     velocity_filter: float = 0.02
     detection_delay: float = 0.3
+    compensate: bool = True
+    compress_reference: bool = True
+    _compression: float = 1.0
+    compensation: float = 0.8
     level: int = 0
     breakaways: int = 0
     estimate: float = float("nan")
@@ -240,11 +251,37 @@ class PreciseLinkMove(LinkMove):
             # the gravity torque near th = 0 goes with sin th sin theta1, friction must be beaten
             self.spec = dataclasses.replace(self.spec, escape_tilt=self.tilt_margin * self.spec.tilt_limit)
         super().__post_init__()
+        self._compression = self._reference_compression()
+        if self.phase != "ESCAPE":
+            self._ref_tf1 *= self._compression
+        # Build the ladder now (tens to a few hundred ms): not inside a 500 Hz update later.
+        _ = self.ladder
+
+    def _reference_compression(self) -> float:
+        """Factor (0.5..1) on the sigmoid's duration: as fast as half the tilt limit allows.
+
+        The goal's tf1 is usually chosen with room to spare (the tilt of the nominal (22) move is
+        often a fraction of the limit); the lag of (22) behind its reference, and so the tilt,
+        grows like 1/tf1^2, so a reference ``sqrt(nominal tilt / (0.5 limit))`` times as long
+        keeps the nominal tilt near half the limit. The final approach takes care of the rest.
+        """
+        from gravsnake_control.lyapunov import max_tilt_nominal
+        s, g = self.spec, self.spec.gains
+        if g.is_step or self.compress_reference is False:
+            return 1.0
+        th0, tf1 = s.th0, g.tf1
+        if self.phase == "ESCAPE":          # the reference starts where the escape ends
+            m = round(th0 / math.pi) * math.pi
+            thb = m + math.copysign(s.escape_angle, s.thf - th0)
+            tf1 = max(tf1 * abs(s.thf - thb) / max(abs(s.thf - th0), 1e-9), 1.0)
+            th0 = thb
+        nominal = max_tilt_nominal(th0, s.thf, Gains(g.k, g.k1, g.k2, tf1), s.A, t_end=tf1 + 3.0, dt=0.01)
+        return min(max(math.sqrt(nominal / (0.5 * s.tilt_limit)), 0.5), 1.0)
 
     # ------------------------------------------------------------------ helpers
     @property
     def ladder(self) -> list[Level]:
-        """The rungs (built on first use: a few tens of ms)."""
+        """The rungs (built by the constructor: a few tens of ms per rung)."""
         if self._ladder is None:
             s = self.spec
             self._ladder = build_ladder(s.thf, s.gains, s.A, self.tilt_margin * s.tilt_limit)
@@ -310,7 +347,11 @@ class PreciseLinkMove(LinkMove):
         s = self.spec
         if self.phase in ("ESCAPE", "STOPPING", "DONE") or self.t0 is None:
             self._observe(t, angle, velocity)
-            return super().update(t, angle, velocity)
+            escaping = self.phase == "ESCAPE"
+            out = super().update(t, angle, velocity)
+            if escaping and self.phase == "MOVING":      # handed over to the sigmoid
+                self._ref_tf1 *= self._compression
+            return out
         self.last, self.angle, self.velocity = t, angle, velocity
         self.samples += 1
         self._observe(t, angle, velocity)
@@ -378,7 +419,7 @@ class PreciseLinkMove(LinkMove):
                 self.reference = s.target
                 out = self._tilt(th, g)
                 self.tilt = out.theta1d
-                self._final_count = round(self._pf / res) * res   # the count the link rests in
+                self._final_count = self.estimate   # the filtered count's centre
                 self.stop(t, SUCCESSFUL, f"{s.joint} at rest at {math.degrees(self.estimate):.3f} deg "
                           f"(estimated error {math.degrees(self.estimate - s.target):+.3f} deg) after "
                           f"{self.breakaways} stick-slip pulses, rung {self.level}")
@@ -405,14 +446,21 @@ class PreciseLinkMove(LinkMove):
             back = min(rate * (t - self._ramp_since), rate * self.detection_delay)
             self._I -= self._ramp_dir * back
             f = abs(g.k1 * e + self._I)
+            if self._last_break:
+                f = min(f, 1.5 * self._last_break)
             self._last_break = f if not self._last_break else min(self._last_break, f)
+            if self.compensate:
+                # friction compensation: the moving link is the damped spring without friction
+                # and comes to rest near the target (one pulse instead of one per count)
+                self._I = self._ramp_dir * self.compensation * f
             self.pulses.append((t - self.t0, math.degrees(e), f))
         self.reference = s.target
         return self._tilt(th, g)
 
     def _stopping(self, t: float) -> DesiredTilt:
-        # The result's angle is the count the link rests in (the filtered reading), not the
-        # last raw sample, which encoder noise may have flipped by a count.
+        # The result's angle is the estimate the move ended on (the noise-averaged count plus half
+        # a count, good to half a count), not the last raw sample: that is a count's lower edge,
+        # and encoder noise may have flipped it by a count.
         if self.phase != "DONE" and math.isfinite(self._final_count):
             self.angle = self._final_count
         return super()._stopping(t)

@@ -102,10 +102,12 @@ class RosSession:
     (so a goal can be canceled cleanly) unless ``handle_signals`` is False.
     """
 
-    def __init__(self, name: str, use_sim_time: bool = False, handle_signals: bool = True):
+    def __init__(self, name: str, use_sim_time: bool = False, handle_signals: bool = True,
+                 executor: str = "single"):
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
+        from rclpy.experimental import EventsExecutor
         from rclpy.node import Node
         from rclpy.parameter import Parameter
         from rclpy.signals import SignalHandlerOptions
@@ -114,7 +116,10 @@ class RosSession:
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         self.node = Node(name, context=self.context,
                          parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
-        self.executor = SingleThreadedExecutor(context=self.context)
+        # "events": rclpy's EventsExecutor, a fraction of the cost per callback (the demo records
+        # 500 Hz topics); "single": the SingleThreadedExecutor.
+        self.executor = (EventsExecutor(context=self.context) if executor == "events"
+                         else SingleThreadedExecutor(context=self.context))
         self.executor.add_node(self.node)
         self.interrupts = 0
         self._old_handlers = {}
@@ -293,7 +298,8 @@ class Progress:
 def _link_line(r) -> str:
     if r.skipped:
         return f"  {r.joint:<8} skipped: already at {r.final_angle / DEG:.2f} deg (target {r.target / DEG:.2f} deg)"
-    status = "ok" if r.outcome.code == 0 else f"{r.phase}: {r.outcome.message}"
+    msg = r.outcome.message
+    status = "ok" if r.outcome.code == 0 else (msg if msg.startswith(f"{r.phase}:") else f"{r.phase}: {msg}")
     return (f"  {r.joint:<8} target {r.target / DEG:8.2f} deg  final {r.final_angle / DEG:8.2f} deg  "
             f"error {r.error / DEG:+6.2f} deg  largest tilt {r.max_tilt / DEG:5.2f} deg  "
             f"{r.elapsed:6.1f} s  {status}")

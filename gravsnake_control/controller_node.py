@@ -359,9 +359,22 @@ class ControllerNode(Node):
         goal_handle.succeed() if ok else goal_handle.abort()
         return response
 
+    def _stop_move_for_brake(self, why: str) -> None:
+        """The moving link's brake was engaged by request: end the move (tilt ramps to 0)."""
+        move = self._move
+        if move is not None and move.phase not in ("STOPPING", "DONE"):
+            self.get_logger().warn(f"{why}: stopping the move of {move.spec.joint}")
+            move.stop(move.last, mv.NOT_SAFE, f"{why} at {move.angle / DEG:.3f} deg")
+
     def _change_brakes(self, request) -> tuple[bool, int, str]:
         if request.engage_all:
-            self._safe_state()
+            if self._move is not None and self._move.phase != "DONE":
+                # brakes now; the tilt ramps to 0 with the move's stop (no step to 0)
+                self._stop_move_for_brake("set_brakes engaged every brake during the move")
+                self._brake_cmd = {j: True for j in self._brake_cmd}
+                self._released_since = None
+            else:
+                self._safe_state()
             return True, Outcome.SUCCESSFUL, "engage all"
         if len(request.name) != len(request.engaged) or not request.name:
             return False, Outcome.INVALID_GOAL, (
@@ -390,6 +403,9 @@ class ControllerNode(Node):
                 return False, Outcome.NOT_SAFE, (
                     f"tilt setpoint is {self._tilt[0] / DEG:.3f} deg, not 0: no release")
             self._released_since = now
+        move = self._move
+        if move is not None and move.phase != "DONE" and wanted.get(move.spec.joint):
+            self._stop_move_for_brake(f"set_brakes engaged {move.spec.joint}'s brake during the move")
         self._brake_cmd = wanted
         if not released:
             self._released_since = None

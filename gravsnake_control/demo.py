@@ -160,8 +160,21 @@ class Stack:
         text = self.logs[exe].read_text(errors="replace").splitlines()
         return "\n".join("      " + ln for ln in text[-lines:])
 
+    def cpu(self) -> dict[str, float]:
+        """CPU time (user + system, s) each running process has used (Linux /proc; else empty)."""
+        out = {}
+        tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+        for name, p in self.procs.items():
+            try:
+                fields = Path(f"/proc/{p.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                out[name] = (int(fields[11]) + int(fields[12])) / tick
+            except (OSError, IndexError, ValueError):
+                pass
+        return out
+
     def stop(self, timeout: float = 15.0) -> list[str]:
         """SIGINT every process; returns the problems (a non-zero exit code, a traceback)."""
+        self.cpu_used = self.cpu()
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGINT)
@@ -225,6 +238,7 @@ class DemoReport:
     deploy_messages: list[str] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
     figures: list[str] = field(default_factory=list)
+    cpu: dict = field(default_factory=dict)       # step -> process -> CPU s
     mcap: str | None = None
     mcap_counts: dict = field(default_factory=dict)
     wall: float = 0.0
@@ -376,7 +390,7 @@ def analyse_move(rec, desc, exp: Experiment, dynamics: str, t_goal: int, result,
 
 # ------------------------------------------------------------------------------ the demo
 class Demo:
-    TOPICS = None   # filled in __init__ (needs the message types)
+    """The demo's ROS side: one node that records, sets parameters and sends goals."""
 
     def __init__(self, args, console: Console):
         from diagnostic_msgs.msg import DiagnosticArray
@@ -397,7 +411,7 @@ class Demo:
         self.out = Path(args.out)
         self.desc = load_description("prototype")
         self.report = DemoReport(self.out)
-        self.session = RosSession("gravsnake_demo", use_sim_time=True)
+        self.session = RosSession("gravsnake_demo", use_sim_time=True, executor="events")
         self.writer = McapWriter(self.out / "demo.mcap", metadata={"gravsnake_demo": {
             "description": "gravsnake make demo: the paper's experiments 1 and 2 and a deployment",
             "log_time": "simulated time (the messages' own stamps; /rosout: the recorder's sim clock) "
@@ -416,6 +430,9 @@ class Demo:
         self.deploy_client = ActionClient(self.session.node, Deploy, "/sequencer/deploy")
         self.DeployLink, self.Deploy = DeployLink, Deploy
         self.segment_index = 0
+        self._cpu0 = time.process_time()
+        self._traces = {}           # (experiment, dynamics) -> figures.MoveTrace
+        self.feedback = []
 
     # -------------------------------------------------------------- segments
     def _segment(self, name: str, dynamics: str, q0=None) -> Stack:
@@ -506,6 +523,8 @@ class Demo:
         self.session.spin_until(lambda: False, 0.2)
         self.rec.enabled = False
         problems = stack.stop()
+        self.report.cpu[label] = {**stack.cpu_used, "demo": time.process_time() - self._cpu0}
+        self._cpu0 = time.process_time()
         # Drop what the stopped nodes sent last, still queued here: served later, it would be
         # taken for the next segment's.
         self.session.spin_until(lambda: False, 0.3)
@@ -606,9 +625,12 @@ class Demo:
         t0 = js[0][0]
         names = list(js[-1][1].name)
         pos = np.array([m.position for _, m in js])
+        done = {st: not any(m.startswith(f"{st}:") for m in self.report.deploy_messages)
+                for _, st in stages}
         trace = DeploymentTrace(
             title="Deployment of the 3-link prototype through the sequencer (full dynamics): "
-                  "folded -> working -> folded",
+                  "folded → working → folded\n" + ", ".join(
+                      f"→ {st}: {'succeeded' if ok else 'FAILED'}" for st, ok in done.items()),
             t=(np.array([t for t, _ in js]) - t0) * 1e-9,
             positions={j: pos[:, names.index(j)] for j in self.desc.passive_joint_names},
             tilt=pos[:, 0], sp_t=(np.array([t for t, _ in sp]) - t0) * 1e-9,
@@ -651,7 +673,6 @@ class Demo:
 
     # -------------------------------------------------------------- whole run
     def run(self) -> DemoReport:
-        self._traces = {}
         dyns = self.args.dynamics
         only = self.args.only or (["exp1"] if self.args.quick else ["exp1", "exp2", "deploy"])
         steps = [(e, d) for e in EXPERIMENTS if e.key in only for d in dyns]
@@ -692,7 +713,7 @@ def write_report(report: DemoReport, table: str) -> None:
     (report.out / "table.txt").write_text(table)
     data = dict(rows=[asdict(r) for r in report.rows], deploy=[asdict(r) for r in report.deploy],
                 deploy_messages=report.deploy_messages, failures=report.failures, figures=report.figures,
-                mcap=report.mcap, mcap_counts=report.mcap_counts, wall=report.wall,
+                mcap=report.mcap, mcap_counts=report.mcap_counts, wall=report.wall, cpu=report.cpu,
                 paper={e.key: e.paper for e in EXPERIMENTS})
     (report.out / "results.json").write_text(json.dumps(data, indent=2, default=str))
 

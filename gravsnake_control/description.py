@@ -140,6 +140,8 @@ class RobotDescription:
     encoder: Encoder
     configurations: Mapping[str, np.ndarray] = field(default_factory=dict)
     source: str = ""
+    # Per configuration, how close counts as there (rad); absent: the sequencer's tolerance.
+    configuration_tolerances: Mapping[str, float] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -319,13 +321,18 @@ def parse_description(data: Mapping, source: str = "<dict>") -> RobotDescription
         pulses_per_rev=int(_number(ed, "pulses_per_rev", f"{source}: encoder", positive=True)),
         decoding=int(_number(ed, "decoding", f"{source}: encoder", positive=True)),
     )
-    configurations = {}
+    configurations, tolerances = {}, {}
     for cname, angles in (data.get("configurations") or {}).items():
         where = f"{source}: configurations.{cname}"
         if isinstance(angles, Mapping) and "deg" in angles:
             q = np.radians(_vector(angles["deg"], len(links) - 1, where))
         else:
             q = _vector(angles, len(links) - 1, where)
+        if isinstance(angles, Mapping) and ("tolerance_deg" in angles or "tolerance" in angles):
+            tol = _angle(angles, "tolerance", where)
+            if not tol > 0:
+                raise DescriptionError(f"{where}.tolerance: {tol} must be > 0")
+            tolerances[str(cname)] = tol
         for link, qi in zip(links[1:], q):
             if not link.lower <= qi <= link.upper:
                 raise DescriptionError(
@@ -341,6 +348,7 @@ def parse_description(data: Mapping, source: str = "<dict>") -> RobotDescription
         encoder=encoder,
         configurations=configurations,
         source=source,
+        configuration_tolerances=tolerances,
     )
 
 

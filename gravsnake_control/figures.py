@@ -274,9 +274,10 @@ def domain_figure(thf: float, k1: float, k2: float, B: float, path, *, start=Non
                Line2D([], [], marker="*", ms=12, color="gold", mec="k", ls="none",
                       label=f"target [θf, 0], θf = {thf * DEG:.1f}° (stable)"),
                Line2D([], [], marker="x", ms=9, color="red", mew=2, ls="none", label="[0, 0] (unstable)")]
-    for (lab, th, dth), col in zip(trajs, TRAJ_COLORS):
-        ax.plot(th * DEG, dth * DEG, color=col, lw=1.3)
-        handles.append(Line2D([], [], color=col, lw=1.3, label=lab))
+    for k, ((lab, th, dth), col) in enumerate(zip(trajs, TRAJ_COLORS)):
+        style = dict(color=col, lw=2.6 if k == 0 else 1.1, ls="-" if k == 0 else "--", alpha=0.9)
+        ax.plot(th * DEG, dth * DEG, **style)
+        handles.append(Line2D([], [], label=lab, **style))
     if start is not None:
         ax.plot([start[0] * DEG], [start[1] * DEG], marker="o", ms=8, color="tab:red", mec="k", ls="none")
         handles.append(Line2D([], [], marker="o", ms=8, color="tab:red", mec="k", ls="none",
@@ -301,7 +302,7 @@ def phase_portrait_figure(thf: float, k1: float, k2: float, B: float, path, *, t
     trajs = _trajectories(trajectory)
     if dth_max is None:
         dth_max = 3.0 if not trajs else max(0.2, 1.5 * max(float(np.max(np.abs(d))) for _, _, d in trajs))
-    pp = phase_portrait(thf, k1, k2, B, n_th=81, n_dth=81, th_range=(-math.pi / 2, math.pi / 2),
+    pp = phase_portrait(thf, k1, k2, B, n_th=61, n_dth=61, th_range=(-math.pi / 2, math.pi / 2),
                         dth_range=(-dth_max, dth_max))
     fig = Figure(figsize=(8.5, 6.5), layout="constrained")
     ax = fig.subplots()
@@ -323,9 +324,10 @@ def phase_portrait_figure(thf: float, k1: float, k2: float, B: float, path, *, t
     handles.insert(0, Line2D([], [], color="tab:blue", lw=0.7, label="trajectories of (12)"))
     ax.axvline(0, color="tab:red", lw=0.8, ls=":")
     handles.append(Line2D([], [], color="tab:red", lw=0.8, ls=":", label="θ = 0: θ'' = 0 on the whole line"))
-    for (lab, th, dth), col in zip(trajs, ("tab:orange",) + TRAJ_COLORS):
-        ax.plot(th * DEG, dth * DEG, color=col, lw=2)
-        handles.append(Line2D([], [], color=col, lw=2, label=lab))
+    for k, ((lab, th, dth), col) in enumerate(zip(trajs, ("tab:orange", "black") + TRAJ_COLORS)):
+        style = dict(color=col, lw=2.8 if k == 0 else 1.1, ls="-" if k == 0 else "--")
+        ax.plot(th * DEG, dth * DEG, **style)
+        handles.append(Line2D([], [], label=lab, **style))
     ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.9)
     ax.set_xlim(-90, 90)
     ax.set_ylim(-dth_max * DEG, dth_max * DEG)

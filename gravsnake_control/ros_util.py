@@ -74,8 +74,18 @@ def ns_to_stamp(ns: int, msg_stamp) -> None:
     msg_stamp.sec, msg_stamp.nanosec = divmod(int(ns), 1_000_000_000)
 
 
-def _raise_interrupt(signum, frame):
-    raise KeyboardInterrupt
+_stop_signals: list[int] = []
+
+
+def _on_signal(signum, frame):
+    # Only a flag: a handler that raises could fire inside a callback the EventsExecutor runs
+    # from C++ (a FATAL log with a traceback); the spin loop checks the flag between callbacks.
+    _stop_signals.append(signum)
+
+
+def stop_requested() -> bool:
+    """True once SIGINT or SIGTERM arrived (for nodes that run their own loop)."""
+    return bool(_stop_signals)
 
 
 def run_node(make_node: Callable[[], "rclpy.node.Node"], args: Sequence[str] | None = None,
@@ -83,15 +93,15 @@ def run_node(make_node: Callable[[], "rclpy.node.Node"], args: Sequence[str] | N
              run: Callable | None = None) -> int:
     """The Jazzy main() idiom: spin until Ctrl-C or SIGTERM, then leave cleanly (no traceback).
 
-    ``run(node, executor)``, if given, replaces ``executor.spin()``.
-    ``on_shutdown(node)`` runs before the node is destroyed, while its publishers still work,
-    so a node can put the robot in its safe state on the way out.
+    ``run(node, executor)``, if given, replaces the spin loop (it should end when
+    :func:`stop_requested`). ``on_shutdown(node)`` runs before the node is destroyed, while its
+    publishers still work, so a node can put the robot in its safe state on the way out.
     """
     # Our own signal handling: rclpy's would shut the context down before on_shutdown can
     # publish the safe state. SIGTERM is treated as Ctrl-C.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, _raise_interrupt)
-    signal.signal(signal.SIGINT, _raise_interrupt)
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
     node = None
     code = 0
     try:
@@ -106,9 +116,11 @@ def run_node(make_node: Callable[[], "rclpy.node.Node"], args: Sequence[str] | N
             run(node, ex)
         else:
             # spin_once in a loop, not spin(): control returns to Python between callbacks, so
-            # the SIGINT/SIGTERM handlers above run promptly.
-            while rclpy.ok():
-                ex.spin_once(timeout_sec=0.1)
+            # the signal flag is seen promptly.
+            while not _stop_signals and rclpy.ok():
+                ex.spin_once(timeout_sec=0.05)
+        if _stop_signals:
+            node.get_logger().info(f"{signal.Signals(_stop_signals[0]).name}: shutting down")
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as e:  # noqa: BLE001 - a start-up error gets one clear line, not a traceback

@@ -29,10 +29,10 @@ from gravsnake_control import sequencer as sq
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.ros_util import (
     BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, JOINT_STATES, LATCHED_QOS,
-    SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK, TILT_SETPOINT, float_param, other_param, run_node,
+    SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK, float_param, other_param, run_node,
 )
 from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, SetBrakes
-from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome, TiltSetpoint
+from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome
 
 DEG = math.pi / 180.0
 
@@ -98,14 +98,10 @@ class RosPort:
         if not handle.accepted:
             return mv.BUSY, "the controller rejected the move (busy)", math.nan, math.nan, 0.0, 0.0
         self.move_handle = handle
-        result_future = handle.get_result_async()
-        canceled = False
-        while not result_future.done():
-            if self.cancel_requested() and not canceled:
-                canceled = True
-                await handle.cancel_goal_async()
-            await self.node.sleep(0.05)
-        res = result_future.result().result
+        if self.cancel_requested():          # canceled while the goal was on its way
+            handle.cancel_goal_async()
+        # A cancel of our goal is forwarded to this move by SequencerNode._on_cancel.
+        res = (await handle.get_result_async()).result
         self.move_handle = None
         return (res.outcome.code, res.outcome.message, res.final_angle, res.final_error, res.max_tilt,
                 res.elapsed)
@@ -144,17 +140,19 @@ class SequencerNode(Node):
         float_param(self, "brake_timeout", d.brake_timeout, "Wait this long for a brake "
                     "confirmation, s", 0.01, 30.0)
         float_param(self, "move_timeout", d.move_timeout, "Longest move of one link, s", 1.0, 3600.0)
-        float_param(self, "controller_timeout", 2.0, "Wait this long for the controller's actions "
+        float_param(self, "controller_timeout", 5.0, "Wait this long for the controller's actions "
                     "to answer, s (wall clock)", 0.1, 60.0)
         self.positions: dict[str, float] = {}
         self.velocities: dict[str, float] = {}
         self.brakes: dict[str, bool] = {}
+        # CHECK looks at the measured tilt (joint_1); not subscribing to /tilt/setpoint as well
+        # halves this node's message load.
         self.tilt_setpoint: float | None = None
         self.js_received: float | None = None
         self._busy = False
+        self._port: RosPort | None = None
         self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, CONTROL_QOS)
         self.create_subscription(Brakes, BRAKES_STATE, self._on_brakes, LATCHED_QOS)
-        self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_tilt, CONTROL_QOS)
         self.brake_client = ActionClient(self, SetBrakes, CONTROLLER_SET_BRAKES)
         self.move_client = ActionClient(self, MoveLink, CONTROLLER_MOVE)
         self._link_server = ActionServer(
@@ -184,9 +182,6 @@ class SequencerNode(Node):
 
     def _on_brakes(self, msg: Brakes) -> None:
         self.brakes.update(zip(msg.name, (bool(e) for e in msg.engaged)))
-
-    def _on_tilt(self, msg: TiltSetpoint) -> None:
-        self.tilt_setpoint = msg.position
 
     # --------------------------------------------------------------- awaitables
     async def sleep(self, seconds: float) -> None:
@@ -223,6 +218,9 @@ class SequencerNode(Node):
 
     def _on_cancel(self, goal_handle) -> CancelResponse:
         self.get_logger().info("cancel requested: safe stop")
+        port = self._port
+        if port is not None and port.move_handle is not None:
+            port.move_handle.cancel_goal_async()   # the controller brakes and returns the tilt to 0
         return CancelResponse.ACCEPT
 
     async def _configuration(self) -> list[float]:
@@ -288,7 +286,7 @@ class SequencerNode(Node):
             await self._controller_ready()
             self.get_logger().info(f"deploy_link {g.joint} -> {g.target / DEG:.2f} deg: "
                                    f"{'skip' if plan.skip else ('sigmoid tf1 = %.1f s' % plan.tf1 if plan.tf1 else 'step')}")
-            port = RosPort(self, goal_handle, self._feedback(goal_handle, DeployLink.Feedback))
+            port = self._port = RosPort(self, goal_handle, self._feedback(goal_handle, DeployLink.Feedback))
             out = await sq.deploy_link(port, plan, params)
             result.success, result.report = out.success, self._report(out)
             result.outcome = Outcome(code=out.code, message=out.message)
@@ -310,7 +308,7 @@ class SequencerNode(Node):
             result.outcome = Outcome(code=mv.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
             goal_handle.abort()
         finally:
-            self._busy = False
+            self._busy, self._port = False, None
         return result
 
     async def _execute_deploy(self, goal_handle) -> Deploy.Result:
@@ -330,8 +328,9 @@ class SequencerNode(Node):
                 joints = self.desc.passive_joint_names
             else:
                 joints, targets = list(g.joints), list(g.targets)
+            tolerance = g.tolerance or self.desc.configuration_tolerances.get(g.configuration, 0.0)
             plans = sq.plan_deploy(self.desc, q, joints, targets, params, order=list(g.order), fold=fold,
-                                   reference=g.reference, duration=g.duration, tolerance=g.tolerance,
+                                   reference=g.reference, duration=g.duration, tolerance=tolerance,
                                    auto_k=g.auto_k)
             await self._controller_ready()
             order = [p.joint for p in plans]
@@ -340,7 +339,7 @@ class SequencerNode(Node):
             def extra(fb, joint):
                 fb.link_index, fb.link_count = order.index(joint) if joint in order else 0, len(order)
 
-            port = RosPort(self, goal_handle, self._feedback(goal_handle, Deploy.Feedback, extra))
+            port = self._port = RosPort(self, goal_handle, self._feedback(goal_handle, Deploy.Feedback, extra))
             outs = await sq.deploy(port, plans, params)
             ok = len(outs) == len(plans) and all(o.success for o in outs)
             last = outs[-1]
@@ -364,7 +363,7 @@ class SequencerNode(Node):
             result.outcome = Outcome(code=mv.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
             goal_handle.abort()
         finally:
-            self._busy = False
+            self._busy, self._port = False, None
             result.final_joints = self.desc.passive_joint_names
             result.final_positions = [float(self.positions.get(j, math.nan)) for j in result.final_joints]
         return result

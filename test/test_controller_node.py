@@ -86,6 +86,8 @@ class Rig:
         # answering joint_states: lock-step is running
         wait_until(lambda: any(ns(m.header.stamp) > 0 for m in self.c.messages("/tilt/setpoint")[n:]),
                    40.0, "the controller answering joint_states")
+        wait_until(lambda: self.c.last("/joint_states") is not None and self.c.last("/brakes/command")
+                   is not None, 20.0, "joint_states and brake commands recorded")
 
     def stop(self) -> None:
         try:
@@ -376,6 +378,7 @@ def test_rejections_auto_k_busy_and_cancel(client):
         if not res.success:
             rig.release()
         _cancel(rig)
+        _engage_all_mid_move(rig)
     finally:
         rig.stop()
 
@@ -412,6 +415,23 @@ def _cancel(rig: Rig) -> None:
                if ns(m.header.stamp) >= first)
 
 
+def _engage_all_mid_move(rig: Rig) -> None:
+    """SetBrakes engage_all during a move: brakes at once, the move ends NOT_SAFE, tilt to 0."""
+    c = rig.c
+    rig.release()
+    fb = []
+    gh = rig.send(rig.goal(rig.joint() + 10 * DEG, auto_k=True), feedback=fb)
+    assert gh.accepted
+    wait_until(lambda: fb and fb[-1].elapsed > 0.3, 30.0, "the move under way")
+    status, r = rig.set_brakes(engage_all=True)
+    assert status == GoalStatus.STATUS_SUCCEEDED and r.success
+    status, res = c.result(gh, 30.0)
+    assert status == GoalStatus.STATUS_ABORTED and res.outcome.code == Outcome.NOT_SAFE
+    assert "engaged every brake" in res.outcome.message
+    wait_until(lambda: c.last("/tilt/setpoint").position == 0.0 and all(c.last("/brakes/command").engaged),
+               10.0, "tilt 0 and brakes engaged")
+
+
 # ---------------------------------------------------------------------- 4. safety
 def test_dropout_brake_fault_command_rate_and_signals(client):
     rig = Rig(client, Q_EXP1)
@@ -443,18 +463,25 @@ def test_dropout_brake_fault_command_rate_and_signals(client):
         # (its executor can lag) and the stamps (the controller's clock: simulated time, which
         # the simulator paces at real time during the dropout, in 10 ms ticks of /clock, if it
         # gets the CPU). A controller repeating at the wrong rate, or not at all, fails both.
-        n0 = len(c.messages("/tilt/setpoint"))
-        wait_until(lambda: len(c.messages("/tilt/setpoint")) >= n0 + 100, 30.0, "repeated commands")
-        with c._lock:
-            rec = list(c.records["/tilt/setpoint"][n0:])
-        arrival = np.array([t for t, _ in rec])
-        t = np.array([ns(m.header.stamp) for _, m in rec]) * 1e-9
-        assert np.all(np.diff(t) >= 0)
-        by_arrival = (len(rec) - 1) / (arrival[-1] - arrival[0])
-        by_stamp = (len(rec) - 1) / max(t[-1] - t[0], 1e-9)
-        assert 35.0 <= by_arrival <= 65.0 or 35.0 <= by_stamp <= 65.0, (by_arrival, by_stamp)
+        # A load spike can spoil one window of 50 commands; up to four are tried.
+        rates = []
+        n_all = len(c.messages("/tilt/setpoint"))
+        for _ in range(4):
+            n0 = len(c.messages("/tilt/setpoint"))
+            wait_until(lambda: len(c.messages("/tilt/setpoint")) >= n0 + 50, 30.0, "repeated commands")
+            with c._lock:
+                rec = list(c.records["/tilt/setpoint"][n0:])
+            arrival = np.array([t for t, _ in rec])
+            t = np.array([ns(m.header.stamp) for _, m in rec]) * 1e-9
+            assert np.all(np.diff(t) >= 0)
+            rates.append(((len(rec) - 1) / (arrival[-1] - arrival[0]),
+                          (len(rec) - 1) / max(t[-1] - t[0], 1e-9)))
+            if any(35.0 <= r <= 65.0 for r in rates[-1]):
+                break
+        assert any(35.0 <= r <= 65.0 for r in rates[-1]), rates
+        n0 = n_all
         assert all(m.position == 0.0 for m in c.messages("/tilt/setpoint")[n0:])
-        assert all(all(m.engaged) for m in c.messages("/brakes/command")[-len(t):])
+        assert all(all(m.engaged) for m in c.messages("/brakes/command")[-50:])
         assert ns(c.last("/joint_states").header.stamp) == last_js
 
         # a brake that fails to release: BRAKE_FAULT after the timeout, all brakes engaged

@@ -197,8 +197,9 @@ def test_deploy_and_fold_the_whole_arm(name):
     desc, port = port_at(name, config="folded")
     for config, fold in (("working", False), ("folded", True)):
         q = port.plant.measure()[0][1:]
+        tol = desc.configuration_tolerances.get(config, 0.0)
         plans = sq.plan_deploy(desc, q, desc.passive_joint_names, list(desc.configuration(config)),
-                               PARAMS, fold=fold)
+                               PARAMS, fold=fold, tolerance=tol)
         order = [p.joint for p in plans]
         assert order == (desc.passive_joint_names[::-1] if fold else desc.passive_joint_names)
         outs = sq.run_sync(sq.deploy(port, plans, PARAMS))
@@ -207,5 +208,5 @@ def test_deploy_and_fold_the_whole_arm(name):
             assert o.success, f"{config}: {o.joint}: {o.message}"
             assert o.max_tilt <= PARAMS.tilt_limit
         pos = port.plant.measure()[0][1:]
-        np.testing.assert_allclose(pos, desc.configuration(config), atol=PARAMS.position_tolerance)
+        np.testing.assert_allclose(pos, desc.configuration(config), atol=tol or PARAMS.position_tolerance)
         assert_safe(port)

@@ -120,7 +120,8 @@ def test_deploy_and_fold_the_prototype(system):
         assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
         order = [l.joint for l in res.links]
         assert order == (["joint_3", "joint_2"] if config == "folded" else ["joint_2", "joint_3"])
-        np.testing.assert_allclose(res.final_positions, s.desc.configuration(config), atol=TOL)
+        tol = s.desc.configuration_tolerances.get(config, TOL)
+        np.testing.assert_allclose(res.final_positions, s.desc.configuration(config), atol=tol)
         assert {f.link_count for f in fb} == {2}
     assert_tilts_within_limit(s)
     s.assert_safe()
@@ -132,7 +133,8 @@ def test_deploy_and_fold_the_six_link_arm(system):
         status, res = s.run(s.deploy, Deploy.Goal(configuration=config), timeout=600)
         assert res.success, res.outcome.message
         assert len(res.links) == 5
-        np.testing.assert_allclose(res.final_positions, s.desc.configuration(config), atol=TOL)
+        tol = s.desc.configuration_tolerances.get(config, TOL)
+        np.testing.assert_allclose(res.final_positions, s.desc.configuration(config), atol=tol)
     s.assert_safe()
 
 

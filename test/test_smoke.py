@@ -23,7 +23,7 @@ import time
 
 import pytest
 
-pytestmark = [pytest.mark.ros]
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 DEG = math.pi / 180.0
 # The plumbing is under test here, not the accuracy (test_calibration and test_controller_node

@@ -247,8 +247,11 @@ def colcon_ws(tmp_path_factory):
            "--build-base", str(ws / "build"), "--install-base", str(ws / "install"),
            "--cmake-args", "-DBUILD_TESTING=OFF"]
     t0 = time.monotonic()
-    out = subprocess.run(cmd, cwd=ws, env=_ros_env(COLCON_HOME=str(ws / ".colcon")),
-                         capture_output=True, text=True, timeout=900)
+    # MAKEFLAGS: colcon's default "-jN -lN" stops make from running jobs in parallel while the
+    # machine's load is above N, which makes a busy test run much slower.
+    env = _ros_env(COLCON_HOME=str(ws / ".colcon"), MAKEFLAGS=f"-j{os.cpu_count() or 2}")
+    out = subprocess.run(cmd, cwd=ws, env=env,
+                         capture_output=True, text=True, timeout=1700)
     took = time.monotonic() - t0
     print(f"colcon build of both packages: {took:.1f} s")
     assert out.returncode == 0, f"{shlex.join(cmd)} failed:\n{out.stdout[-4000:]}\n{out.stderr[-4000:]}"
@@ -257,7 +260,9 @@ def colcon_ws(tmp_path_factory):
     return ws
 
 
+# The build is 60-100 s on two idle cores, several minutes on a loaded machine.
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_colcon_builds_both_packages(colcon_ws):
     install = colcon_ws / "install"
     for exe in EXECUTABLES:
@@ -274,6 +279,7 @@ def test_colcon_builds_both_packages(colcon_ws):
 
 @pytest.mark.slow
 @pytest.mark.ros
+@pytest.mark.timeout(1800)
 def test_colcon_installed_controller_serves_parameters(colcon_ws):
     """``source install/setup.bash`` then the installed controller: its code and interfaces
     come from the colcon install, it answers the parameter services, stops cleanly on SIGINT."""

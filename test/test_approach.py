@@ -1,0 +1,109 @@
+"""The precise law (gravsnake_control.approach): within 0.1 deg of the target, tilt within 1.5 deg.
+
+Full dynamics (MuJoCo), encoder quantisation and noise on, the model's A and alpha off by up to
+10 % (the plant keeps the true ones), friction 0 to 2x the calibrated value. The success criterion
+is the plant's TRUE angle after the brake lock. The campaign (50+ moves, both laws side by side,
+timing) is bench/bench_campaign.py, not a test.
+"""
+
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+from gravsnake_control import move as mv
+from gravsnake_control.approach import LAWS, PreciseLinkMove, build_ladder, move_class, simulate_move
+from gravsnake_control.description import load_description
+from gravsnake_control.law import Gains
+from gravsnake_control.lyapunov import lyapunov_V
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
+
+DEG = math.pi / 180.0
+DESC = load_description("prototype")
+GOAL = 0.1 * DEG
+LIMIT = 1.5 * DEG
+
+
+def _full(config_or_q, friction, noise, seed):
+    from gravsnake_sim.full import FullDynamics
+    from gravsnake_sim.plant import Faults
+    q0 = DESC.configuration(config_or_q) if isinstance(config_or_q, str) else list(config_or_q)
+    return FullDynamics(DESC, q0=q0, seed=seed, faults=Faults(friction_scale=friction, encoder_noise=noise))
+
+
+def _check(out):
+    assert out.result.code == mv.SUCCESSFUL, out.result.message
+    assert abs(out.true_final_error) <= GOAL, f"true final error {out.true_final_error / DEG:+.3f} deg"
+    assert abs(out.result.final_error) <= GOAL + 0.09 * DEG       # measured: within a count more
+    assert out.max_true_tilt <= LIMIT and out.result.max_tilt <= LIMIT
+
+
+@pytest.mark.parametrize("friction, model_error", [(0.0, (0.1, -0.1)), (1.0, (-0.1, 0.1)), (2.0, (0.1, 0.1))])
+def test_experiment_1(friction, model_error):
+    """Paper's experiment 1 (law (11), k 12, k1 1.2, k2 0.2 s, joint_2 35 -> 50 deg)."""
+    out = simulate_move(_full("experiment_1", friction, 0.2, 1), "joint_2", 50 * DEG, Gains(12.0, 1.2, 0.2),
+                        law="precise", model_error=model_error)
+    _check(out)
+
+
+@pytest.mark.parametrize("friction, model_error", [(0.0, (-0.1, 0.1)), (1.0, (0.1, -0.1))])
+def test_experiment_2(friction, model_error):
+    """Paper's experiment 2 (law (22), k 5, k1 1, k2 0.2 s, tf1 12 s, joint_2 10 -> 70 deg).
+
+    On this description it starts at th0 = 1.9 deg, so the move begins with ESCAPE. At 2x friction
+    it cannot start at all: the largest gravity torque at the start within the tilt limit
+    (M g r sin 1.9 deg sin 1.5 deg = 0.0054 N m) is below the static friction (0.006 N m), for any
+    law (docs/precision.md, limitations).
+    """
+    out = simulate_move(_full("experiment_2", friction, 0.2, 2), "joint_2", 70 * DEG, Gains(5.0, 1.0, 0.2, 12.0),
+                        law="precise", model_error=model_error)
+    _check(out)
+
+
+# seeded campaign moves (bench/bench_campaign.py, seed 2024): both joints, friction 1.2 .. 1.95
+@pytest.mark.parametrize("index", [0, 5, 8, 31])
+def test_seeded_campaign_moves(index):
+    import bench_campaign as bc
+    m = bc.draw_moves(DESC, index + 1, 2024)[index]
+    gains, _ = bc.goal_gains(DESC, m)
+    out = bc.run_one(DESC, m, "precise", gains)
+    _check(out)
+
+
+def test_law_selection():
+    assert move_class("paper") is mv.LinkMove and move_class("precise") is PreciseLinkMove
+    assert set(LAWS) == {"paper", "precise"}
+    with pytest.raises(ValueError):
+        move_class("fast")
+
+
+def test_ladder_rungs_are_certified_and_tilt_safe():
+    """Every rung's switching set holds the target, its level is positive and below l0."""
+    thf = 50 * DEG - 3.2 * DEG
+    lad = build_ladder(thf, Gains(12.0, 1.2, 0.2), 32.8, 0.93 * LIMIT)
+    assert len(lad) >= 3 and lad[0].gains == Gains(12.0, 1.2, 0.2)
+    for rung in lad[1:]:
+        g = rung.gains
+        assert g.k >= 1.0 and 0 < rung.allowed <= rung.region.l0
+        assert rung.region.contains(thf, 0.0)
+        # the stiffness k1/k never softens going up the ladder
+    ratios = [r.gains.k1 / r.gains.k for r in lad]
+    assert ratios == sorted(ratios)
+    # inside the switching set the rung's tilt is within the limit (grid check)
+    g, B = lad[-1].gains, 32.8 / lad[-1].gains.k
+    import numpy as np
+    th = np.linspace(thf - 0.2, thf + 0.2, 81)[:, None]
+    dth = np.linspace(-0.3, 0.3, 61)[None, :]
+    inside = lyapunov_V(th, dth, thf, g.k1, g.k2, B) < lad[-1].allowed
+    tilt = np.abs(np.sin(g.k1 * (thf - th) - g.k2 * dth) * np.sin(th)) / g.k
+    assert np.all(tilt[inside] <= math.sin(0.93 * LIMIT) + 1e-9)
+
+
+def test_paper_law_unchanged_by_the_option():
+    """law='paper' runs LinkMove itself (the paper's law stays available unchanged)."""
+    out = simulate_move(_full("experiment_1", 1.0, 0.0, 0), "joint_2", 50 * DEG, Gains(12.0, 1.2, 0.2),
+                        law="paper", position_tolerance=0.05 * DEG)
+    assert type(out.move) is mv.LinkMove
+    assert abs(out.result.final_error) == pytest.approx(0.5 * DEG, abs=0.15 * DEG)   # docs/calibration.md
