@@ -26,6 +26,8 @@ setup(
             "controller = gravsnake_control.controller_node:main",
             "sequencer = gravsnake_control.sequencer_node:main",
             "urdf = gravsnake_control.urdf:main",
+            # the command-line client: gravsnake deploy / fold / analyze
+            "gravsnake = gravsnake_control.cli:main",
         ],
     },
 )

@@ -26,8 +26,6 @@ import math
 import multiprocessing
 import signal
 
-import rclpy
-
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.clock import Clock, ClockType
@@ -630,28 +628,10 @@ def _brake_word(state) -> str:
     return {True: "is engaged", False: "is released", None: "reports nothing"}[state]
 
 
-def _spin_until_signal(node: ControllerNode, executor) -> None:
-    """Spin until SIGINT or SIGTERM, which only set a flag here.
-
-    A handler that raises (KeyboardInterrupt) can fire inside a callback the EventsExecutor
-    runs from C++, which logs it as a FATAL callback exception with a traceback; a flag
-    checked between ``spin_once`` calls ends the loop cleanly instead, and ``run_node`` then
-    commands the safe state (:meth:`ControllerNode.safe_shutdown`) and destroys the node.
-    """
-    stop = []
-    handler = lambda signum, frame: stop.append(signum)  # noqa: E731
-    signal.signal(signal.SIGINT, handler)
-    signal.signal(signal.SIGTERM, handler)
-    while not stop and rclpy.ok():
-        executor.spin_once(timeout_sec=0.05)
-    if stop:
-        node.get_logger().info(f"{signal.Signals(stop[0]).name}: safe state (tilt 0, brakes "
-                               "engaged), shutting down")
-
-
 def main(args=None) -> int:
-    return run_node(ControllerNode, args=args, on_shutdown=lambda node: node.safe_shutdown(),
-                    run=_spin_until_signal)
+    # run_node: SIGINT/SIGTERM only set a flag (a raising handler would fire inside the
+    # EventsExecutor's C++ callbacks); then safe_shutdown publishes tilt 0, brakes engaged.
+    return run_node(ControllerNode, args=args, on_shutdown=lambda node: node.safe_shutdown())
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import atexit
 import os
 import signal
 import subprocess
@@ -42,6 +43,17 @@ def wait_until(predicate: Callable[[], bool], timeout: float, what: str, poll: f
         time.sleep(poll)
 
 
+_running: set = set()
+
+
+@atexit.register
+def _kill_leftovers():
+    """Never leave node processes behind (an interrupted test run, a failed fixture)."""
+    for proc in list(_running):
+        if proc.poll() is None:
+            proc.kill()
+
+
 class NodeProcess:
     """A gravsnake executable in its own process."""
 
@@ -62,6 +74,7 @@ class NodeProcess:
         self._log = open(self.log_path, "wb")
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT,
                                      env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        _running.add(self.proc)
 
     def output(self) -> str:
         if not self._log.closed:
@@ -102,16 +115,41 @@ class Client:
                          parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
         self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
         self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._spin, daemon=True)
-        self._thread.start()
         self.records: dict[str, list] = {}
         self._lock = threading.Lock()
+        # Entities are created only while the spin thread is paused: creating a subscription
+        # while a MultiThreadedExecutor spins can hang in rclpy (seen here: the main thread stuck
+        # waking the executor).
+        self._pause_wanted = threading.Event()
+        self._paused = threading.Event()
+        self._resume = threading.Event()
+        self._stopping = False
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
 
     def _spin(self):
         try:
-            self.executor.spin()
+            while not self._stopping and self.context.ok():
+                if self._pause_wanted.is_set():
+                    self._paused.set()
+                    self._resume.wait()
+                    self._resume.clear()
+                    continue
+                self.executor.spin_once(timeout_sec=0.02)
         except Exception:  # noqa: BLE001 - context shut down under us at the end of a test
             pass
+
+    def _create(self, make):
+        """Run ``make()`` (entity creation) with the spin thread paused."""
+        self._paused.clear()
+        self._pause_wanted.set()
+        try:
+            if not self._paused.wait(10.0):
+                raise AssertionError("the client's spin thread did not pause")
+            return make()
+        finally:
+            self._pause_wanted.clear()
+            self._resume.set()
 
     def record(self, msg_type, topic: str, qos=10, keep: int = 100000):
         """Subscribe to ``topic`` and keep (receive_time, msg) in ``self.records[topic]``."""
@@ -123,7 +161,7 @@ class Client:
                 if len(buf) > keep:
                     del buf[: len(buf) - keep]
 
-        self.node.create_subscription(msg_type, topic, cb, qos)
+        self._create(lambda: self.node.create_subscription(msg_type, topic, cb, qos))
         return buf
 
     def last(self, topic: str):
@@ -140,12 +178,12 @@ class Client:
         return future.result()
 
     def call(self, srv_type, name: str, request, timeout: float = 10.0):
-        cli = self.node.create_client(srv_type, name)
+        cli = self._create(lambda: self.node.create_client(srv_type, name))
         wait_until(lambda: cli.service_is_ready(), timeout, f"service {name}")
         return self.wait_for_future(cli.call_async(request), timeout, f"answer of {name}")
 
     def action_client(self, action_type, name: str, timeout: float = 10.0) -> ActionClient:
-        ac = ActionClient(self.node, action_type, name)
+        ac = self._create(lambda: ActionClient(self.node, action_type, name))
         wait_until(ac.server_is_ready, timeout, f"action server {name}")
         return ac
 
@@ -172,7 +210,9 @@ class Client:
         return self.call(GetParameters, f"/{node_name}/get_parameters", req, timeout).values
 
     def close(self):
+        self._stopping = True
+        self._resume.set()
+        self._thread.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=2.0)
