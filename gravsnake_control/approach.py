@@ -29,18 +29,23 @@ Two things shrink the error to the encoder's count, without knowing ``c``:
    shrinks the friction band ``c/K`` (by 2 per halving of k) and speeds the main phase (the
    natural frequency ``sqrt((A/k) k1) |sin thf|`` grows), so the move gets near the target sooner
    than with the paper's gains.
-2. *A stick-slip final approach* (phase APPROACH, entered when the encoder sees the link at rest
-   after the reference is done). The last level's law gets an offset ``I`` on psi (an integral
-   action that shifts the spring's rest point: ``th'' = (A/k) sin^2(th) sin(psi + I)``). While the
-   link sticks outside the target's count, ``I`` ramps in the direction of the error: the plant
-   is static then, so the ramp cannot destabilise anything; the gravity torque grows until it
-   reaches ``c`` and the link breaks away (friction is the same static and kinetic). The
-   breakaway is seen in the encoder (the filtered count moves); the ramp stops and is backed off
-   by what it added during the detection delay, so the moving link is again a stiff, damped
-   spring with friction compensated, which brings it to the target region and sticks it there.
-   The ramp starts the next time from a fraction of the last breakaway offset, with a smaller
-   rate after every overshoot (the adapted step). The move ends when the link has been at rest
-   for ``done_time`` with the estimated position within half a count of the target.
+2. *A stick-slip final approach* (phase APPROACH, entered when the encoder shows the link held by
+   friction after the reference is done). The top rung's law gets an offset ``I`` on psi, which
+   shifts the spring's rest point: ``th'' = (A/k) sin^2(th) sin(psi + I)``.
+
+   * While the link sticks outside the target's count, ``I`` ramps towards the target. The plant
+     is static then, so the ramp cannot destabilise anything. The gravity torque grows until it
+     reaches ``c`` and the link breaks away (friction is the same static and kinetic).
+   * The breakaway shows in the encoder when the filtered count moves. The ramp stops, and what it
+     added during the detection delay is taken back. ``|k1 e + I|`` is then the friction in psi:
+     the ramp has measured it.
+   * A fraction (0.8) of that friction is kept in ``I`` in the direction of motion. The moving link
+     is then nearly the damped spring without friction, and it comes to rest next to the target.
+   * After an overshoot the next ramp starts from 0.6 of the smallest friction found, at half the
+     rate.
+   * The move ends when the link has been at rest for ``done_time`` with the estimated position
+     within half a count of the target.
+
    No friction value is used anywhere: the ramp finds it every time.
 
 Measurement: the encoder reads ``floor(theta / res) res`` (plus noise). At rest the best estimate
@@ -50,12 +55,13 @@ prototype), under the 0.1 deg goal. The count ``res`` is learned from the data (
 non-zero step of the angle; ``resolution`` is the starting value).
 
 Why it converges (summary; docs/precision.md has the argument): the main phase is the paper's
-certified law, switched only inward between certified sublevel sets; the final approach is a
-sequence of breakaways, each of which ends with the link at rest (friction is dissipative and
-the PD part is damped), each ending closer to the target by at least a count unless it
-overshoots, and each overshoot halves the ramp rate and so the overshoot (the distance
-travelled after breakaway scales with the ramp overshoot ``rate x delay``). The error therefore
-enters the one-count window after finitely many pulses.
+certified law, switched only inward between certified, tilt-safe sublevel sets, so it converges
+like its last rung (frictionless model). The final approach is a sequence of pulses, each ending
+with the link at rest (friction dissipates, the spring is damped). Each pulse either ends in the
+target's count or ends closer to it, since the link moves as the compensated spring towards
+the target. An overshoot halves the next ramp rate, and with it the next overshoot (the excess
+push scales with ``rate x detection delay``). The error therefore enters the one-count window
+after finitely many pulses, assuming equal static and kinetic friction.
 """
 
 from __future__ import annotations
@@ -68,7 +74,7 @@ import numpy as np
 from gravsnake_control import law
 from gravsnake_control.law import DesiredTilt, Gains
 from gravsnake_control.lyapunov import band_shift, domain_region, in_omega, lyapunov_V
-from gravsnake_control.move import SUCCESSFUL, LinkMove
+from gravsnake_control.move import SUCCESSFUL, TIMEOUT, LinkMove
 
 __all__ = ["PreciseLinkMove", "Level", "build_ladder", "LAWS", "move_class"]
 
@@ -356,7 +362,7 @@ class PreciseLinkMove(LinkMove):
         self.samples += 1
         self._observe(t, angle, velocity)
         if s.timeout > 0 and t - self.t0 > s.timeout:
-            self.stop(t, law_timeout_code(), f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
+            self.stop(t, TIMEOUT, f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
             return self._finish(self._stopping(t))
         th_f = s.thf
         limit = self.tilt_margin * s.tilt_limit
@@ -471,11 +477,6 @@ class PreciseLinkMove(LinkMove):
         out, _ = law.clip_desired_tilt(law.desired_tilt(th, self._vf, ref, g, s.A),
                                        self.tilt_margin * s.tilt_limit)
         return out
-
-
-def law_timeout_code() -> int:
-    from gravsnake_control.move import TIMEOUT
-    return TIMEOUT
 
 
 LAWS = {"paper": LinkMove, "precise": PreciseLinkMove}

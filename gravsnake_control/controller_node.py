@@ -39,7 +39,7 @@ from gravsnake_control.law import Gains
 from gravsnake_control.model import reduced_parameters
 from gravsnake_control.ros_util import (
     BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES,
-    JOINT_STATES, LATCHED_QOS, TILT_SETPOINT, float_param, ns_to_stamp, other_param, run_node,
+    JOINT_STATES, LATCHED_QOS, TILT_SETPOINT, float_param, other_param, run_node,
     stamp_to_ns,
 )
 from gravsnake_interfaces.action import MoveLink, SetBrakes
@@ -117,14 +117,18 @@ class ControllerNode(Node):
         self._busy = False
         self._admissions: list = []   # (concurrent future in the worker, rclpy Future to resolve)
         self._pool = _start_pool()
-        self._published = False       # a command went out since the last timer tick
+        self._last_cmd_ns: int | None = None   # node clock when the last command went out
+        self._say_now = False         # a safety change: publish at this tick
 
+        self._tilt_msg = TiltSetpoint()
+        self._brake_msg = Brakes(name=list(self._passive))
         self._tilt_pub = self.create_publisher(TiltSetpoint, TILT_SETPOINT, CONTROL_QOS)
         self._brake_pub = self.create_publisher(Brakes, BRAKES_COMMAND, CONTROL_QOS)
         self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, CONTROL_QOS)
         self.create_subscription(Brakes, BRAKES_STATE, self._on_brake_state, LATCHED_QOS)
-        # The repeat timer runs on the steady clock: its rate does not depend on how often
-        # /clock ticks under use_sim_time. Ages (joint_states, brake timeouts) use the node's clock.
+        # The repeat timer ticks on the steady clock (not on /clock's 10 ms steps); whether a
+        # repeat is due, and every age (joint_states, brake timeouts), is on the node's clock.
+        self._repeat_ns = int(0.95e9 / self.get_parameter("command_rate").value)  # tick jitter
         self.create_timer(1.0 / self.get_parameter("command_rate").value, self._on_timer,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._brake_action = ActionServer(
@@ -193,7 +197,7 @@ class ControllerNode(Node):
                 self._velocities[i] = vel[k] if has_vel else 0.0
         stamp = stamp_to_ns(msg.header.stamp)
         self._js_stamp = stamp
-        self._js_received = self.get_clock().now().nanoseconds
+        self._js_received = self._last_cmd_ns = self.get_clock().now().nanoseconds
         move = self._move
         if move is not None and move.phase != "DONE":
             i = self._index[move.spec.joint]
@@ -227,16 +231,15 @@ class ControllerNode(Node):
             pos, vel, acc = 0.0, 0.0, 0.0
         if abs(pos) >= limit:
             pos, vel, acc = math.copysign(limit, pos), 0.0, 0.0
-        t = TiltSetpoint()
-        ns_to_stamp(stamp, t.header.stamp)
+        # one message object each, reused: publish() serialises at the call
+        t, b = self._tilt_msg, self._brake_msg
+        sec, nsec = divmod(stamp, 1_000_000_000)
+        t.header.stamp.sec = b.header.stamp.sec = sec
+        t.header.stamp.nanosec = b.header.stamp.nanosec = nsec
         t.position, t.velocity, t.acceleration = pos, vel, acc
-        b = Brakes()
-        ns_to_stamp(stamp, b.header.stamp)
-        b.name = self._passive
         b.engaged = [self._brake_cmd[j] for j in self._passive]
         self._brake_pub.publish(b)
         self._tilt_pub.publish(t)
-        self._published = True
 
     def _on_brake_state(self, msg: Brakes) -> None:
         self._brake_state.update(zip(msg.name, (bool(e) for e in msg.engaged)))
@@ -276,24 +279,28 @@ class ControllerNode(Node):
                        f"{self._p('joint_state_timeout'):g} s) with {move.spec.joint} at "
                        f"{move.angle / DEG:.3f} deg: tilt 0, brakes engaged")
             self._end_move(move)
-            self._published = False           # say it now, not at the next tick
+            self._say_now = True              # say it now, not at the next repeat
         elif stale and any(not e for e in self._brake_cmd.values()):
             self.get_logger().error("joint_states stale with a brake released: engaging all brakes")
             self._safe_state()
-            self._published = False
+            self._say_now = True
         if (self._released_since is not None and (move is None or move.phase == "DONE")
                 and now - self._released_since > self._p("release_timeout") * 1e9):
             self.get_logger().warn(f"released brake not used for {self._p('release_timeout'):g} s: "
                                    "engaging all brakes")
             self._safe_state()
-            self._published = False
+            self._say_now = True
         # Keep the drive and the brakes hearing from us when joint_states are silent: a command
-        # every tick unless a joint_states message was answered since the last one.
-        if not self._published:
+        # whenever a period of the node's clock passed without one.
+        # Silence is measured on the node's clock: under use_sim_time a lock-stepped simulator
+        # that is merely slow stops its clock too, and a repeat (which restarts the drive's
+        # setpoint segment) would make the run depend on the machine's load.
+        if self._say_now or self._last_cmd_ns is None or now - self._last_cmd_ns >= self._repeat_ns:
             # Stamped with the clock (simulated time under use_sim_time), so a simulator that
             # still runs takes the command as fresh.
             self._publish(max(self._js_stamp, now))
-        self._published = False
+            self._last_cmd_ns = now
+        self._say_now = False
 
     def _safe_state(self) -> None:
         """Tilt 0 and every brake engaged (call with the lock held)."""
@@ -311,7 +318,7 @@ class ControllerNode(Node):
         self._safe_state()
         self._publish(max(self._js_stamp, self.get_clock().now().nanoseconds))
         if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            _stop_pool(self._pool)
             self._pool = None
 
     def _end_move(self, move: mv.LinkMove) -> None:
@@ -600,6 +607,11 @@ class ControllerNode(Node):
 def _worker_init() -> None:
     # Ctrl-C reaches the whole process group: the worker leaves shutting down to the node.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:                      # admissions yield the CPU to the node's 1 kHz path
+        import os
+        os.nice(10)
+    except OSError:
+        pass
     from gravsnake_control import lyapunov  # noqa: F401 - import (numpy) ahead of the first goal
 
 
@@ -611,6 +623,23 @@ def _admit_in_worker(args: tuple, kwargs: dict) -> tuple:
         return ("rejected", e.code, str(e))
     except Exception as e:  # noqa: BLE001 - reported as the goal's INTERNAL_ERROR
         return ("error", f"{type(e).__name__}: {e}")
+
+
+def _stop_pool(pool: cf.ProcessPoolExecutor) -> None:
+    """End the worker now (an admission in progress is abandoned) and join it.
+
+    ``shutdown(wait=False)`` is not enough: CPython's exit hook then writes to the pool's closed
+    wake-up pipe and prints an OSError traceback.
+    """
+    for proc in list(getattr(pool, "_processes", {}).values()):   # no public way to stop it
+        try:
+            proc.terminate()
+        except Exception:  # noqa: BLE001 - already gone
+            pass
+    try:
+        pool.shutdown(wait=True, cancel_futures=True)
+    except Exception:  # noqa: BLE001 - a broken pool is fine on the way out
+        pass
 
 
 def _start_pool() -> cf.ProcessPoolExecutor | None:

@@ -23,7 +23,7 @@ from typing import Callable
 import rclpy
 from rclpy.action import ActionClient
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -106,14 +106,17 @@ class NodeProcess:
 
 
 class Client:
-    """An rclpy node in the test process, spun in a background thread."""
+    """An rclpy node in the test process, spun in a background thread (spin_once in a loop, so
+    the thread returns to Python often and the test's main thread gets the GIL)."""
 
     def __init__(self, name: str = "test_client", use_sim_time: bool = False):
         self.context = Context()
         rclpy.init(context=self.context)
         self.node = Node(name, context=self.context,
                          parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
-        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        # EventsExecutor: keeps up with 1000 joint_states a second, where a MultiThreadedExecutor
+        # falls seconds behind and takes a core doing it.
+        self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.records: dict[str, list] = {}
         self._lock = threading.Lock()
@@ -140,7 +143,7 @@ class Client:
             pass
 
     def _create(self, make):
-        """Run ``make()`` (entity creation) with the spin thread paused."""
+        """Run ``make()`` (entity creation, a request) with the spin thread paused."""
         self._paused.clear()
         self._pause_wanted.set()
         try:
@@ -180,7 +183,8 @@ class Client:
     def call(self, srv_type, name: str, request, timeout: float = 10.0):
         cli = self._create(lambda: self.node.create_client(srv_type, name))
         wait_until(lambda: cli.service_is_ready(), timeout, f"service {name}")
-        return self.wait_for_future(cli.call_async(request), timeout, f"answer of {name}")
+        return self.wait_for_future(self._create(lambda: cli.call_async(request)), timeout,
+                                    f"answer of {name}")
 
     def action_client(self, action_type, name: str, timeout: float = 10.0) -> ActionClient:
         ac = self._create(lambda: ActionClient(self.node, action_type, name))
@@ -190,12 +194,14 @@ class Client:
     def send_goal(self, ac: ActionClient, goal, timeout: float = 10.0, feedback: list | None = None):
         """Send a goal; return its goal handle (``accepted`` tells if it was accepted)."""
         cb = (lambda fb: feedback.append(fb.feedback)) if feedback is not None else None
-        return self.wait_for_future(ac.send_goal_async(goal, feedback_callback=cb), timeout,
-                                    "goal response")
+        # Sent with the spin thread paused: a response processed before rclpy has registered
+        # the request is dropped ("Ignoring unexpected goal response").
+        return self.wait_for_future(self._create(lambda: ac.send_goal_async(goal, feedback_callback=cb)),
+                                    timeout, "goal response")
 
     def result(self, goal_handle, timeout: float):
         """Wait for a goal's result; return (status, result)."""
-        res = self.wait_for_future(goal_handle.get_result_async(), timeout, "goal result")
+        res = self.wait_for_future(self._create(goal_handle.get_result_async), timeout, "goal result")
         return res.status, res.result
 
     def set_parameters(self, node_name: str, params: dict, timeout: float = 10.0):
@@ -208,6 +214,9 @@ class Client:
         from rcl_interfaces.srv import GetParameters
         req = GetParameters.Request(names=names)
         return self.call(GetParameters, f"/{node_name}/get_parameters", req, timeout).values
+
+    def cancel(self, goal_handle):
+        return self._create(goal_handle.cancel_goal_async)
 
     def close(self):
         self._stopping = True

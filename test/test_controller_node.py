@@ -188,9 +188,13 @@ def move_settings(rig: "Rig", **override) -> dict:
 
 
 def expected(q0, target, gains: Gains, settings: dict, **kw):
-    """What the controller's logic does against the same MuJoCo plant, without ROS."""
+    """What the controller's logic does against the same MuJoCo plant, without ROS.
+
+    ``lock_at_end=False``: the node reports the angle at the end of the move, as measured then
+    (after a success it keeps the brake released for the sequencer to lock).
+    """
     return run_move(FullDynamics(DESC, dt=1e-3, q0=q0, seed=0), "joint_2", target, gains,
-                    **{**settings, **kw})
+                    lock_at_end=False, **{**settings, **kw})
 
 
 def admitted(q, start, target, gains, settings: dict, auto_k=False) -> mv.MoveSpec:
@@ -204,8 +208,9 @@ def agree(res: MoveLink.Result, exp: mv.MoveResult, gains: Gains) -> None:
     """The ROS result against the core's, to within an encoder count."""
     assert res.outcome.code == exp.code, (res.outcome.message, exp.message)
     assert res.success == exp.success
-    assert res.final_angle == pytest.approx(exp.final_angle, abs=COUNT)
-    assert res.final_error == pytest.approx(exp.final_error, abs=COUNT)
+    one_count = COUNT * (1 + 1e-6)             # two readings one count apart, in floating point
+    assert res.final_angle == pytest.approx(exp.final_angle, abs=one_count)
+    assert res.final_error == pytest.approx(exp.final_error, abs=one_count)
     # one count of angle moves the tilt of law (11) by at most (k1 + 1) / k counts
     assert res.max_tilt == pytest.approx(exp.max_tilt, abs=(gains.k1 + 1) / gains.k * COUNT)
     assert res.elapsed == pytest.approx(exp.elapsed, abs=0.0105)

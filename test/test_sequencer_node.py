@@ -42,6 +42,12 @@ class System:
         self.link = self.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
         self.deploy = self.client.action_client(Deploy, "/sequencer/deploy", timeout=30)
         wait_until(lambda: self.client.last("/joint_states") is not None, 30, "joint_states")
+        if controller:   # the controller answers joint_states (its stamps are theirs)
+            js_stamps = lambda: {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec  # noqa: E731
+                                 for m in self.client.messages("/joint_states")[-200:]}
+            wait_until(lambda: (t := self.client.last("/tilt/setpoint")) is not None and
+                       t.header.stamp.sec * 10**9 + t.header.stamp.nanosec in js_stamps(), 30,
+                       "the controller answering joint_states")
 
     def positions(self):
         js = self.client.last("/joint_states")
@@ -185,7 +191,7 @@ def test_cancel_mid_move_stops_safely(system):
     fb = []
     gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
     wait_until(lambda: any(f.phase == "MOVE" and f.fraction_done > 0.3 for f in fb), 60, "the move under way")
-    gh.cancel_goal_async()
+    s.client.cancel(gh)
     status, res = s.client.result(gh, 60)
     assert status == GoalStatus.STATUS_CANCELED and not res.success
     assert res.outcome.code == Outcome.CANCELED

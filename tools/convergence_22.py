@@ -128,9 +128,9 @@ def figure(res, th0s, dth0s, thfs, tf1s, path: Path, title: str) -> None:
             if j == len(thfs) - 1:
                 ax.set_xlabel("th0 (deg)", fontsize=8)
     handles = [plt.Rectangle((0, 0), 1, 1, color=cmap(c)) for c in range(len(CLASSES))]
-    fig.legend(handles, CLASSES, loc="upper center", ncol=4, fontsize=9)
+    fig.legend(handles, CLASSES, loc="upper center", ncol=4, fontsize=9, bbox_to_anchor=(0.5, 0.965))
     fig.suptitle(title, y=0.995, fontsize=9)
-    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.tight_layout(rect=(0, 0, 1, 0.93))
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
