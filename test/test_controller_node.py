@@ -213,7 +213,11 @@ def agree(res: MoveLink.Result, exp: mv.MoveResult, gains: Gains) -> None:
     assert res.final_error == pytest.approx(exp.final_error, abs=one_count)
     # one count of angle moves the tilt of law (11) by at most (k1 + 1) / k counts
     assert res.max_tilt == pytest.approx(exp.max_tilt, abs=(gains.k1 + 1) / gains.k * COUNT)
-    assert res.elapsed == pytest.approx(exp.elapsed, abs=0.0105)
+    # The end of a move is when speed and error stay inside the tolerances for settle_time;
+    # near the target the link creeps, so one count of difference on the way (the ROS run
+    # starts from rest some time after the release, the core at once) shifts it by a few
+    # samples to a few tenths of a second: 2 %.
+    assert res.elapsed == pytest.approx(exp.elapsed, rel=0.02, abs=0.05)
     assert (res.k, res.k1, res.k2, res.tf1) == pytest.approx((gains.k, gains.k1, gains.k2, gains.tf1))
 
 

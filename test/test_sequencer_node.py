@@ -118,8 +118,14 @@ def test_deploy_link_experiment_2_uses_the_sigmoid(system):
     s.assert_safe()
 
 
+# Whole-arm runs: joint_states (and so the law) at 100 Hz instead of 500 Hz, which makes the
+# lock-step five times faster; the controller's logic is rate-independent (it takes its time
+# from the stamps) and the servo's time constant is 33 ms.
+FAST = {"joint_state_rate": 100.0}
+
+
 def test_deploy_and_fold_the_prototype(system):
-    s = system()   # folded
+    s = system(sim_params=FAST)   # folded
     for config in ("working", "folded"):
         fb = []
         status, res = s.run(s.deploy, Deploy.Goal(configuration=config), feedback=fb)
@@ -134,7 +140,7 @@ def test_deploy_and_fold_the_prototype(system):
 
 
 def test_deploy_and_fold_the_six_link_arm(system):
-    s = system(description="long_arm")
+    s = system(description="long_arm", sim_params=FAST)
     for config in ("working", "folded"):
         status, res = s.run(s.deploy, Deploy.Goal(configuration=config), timeout=600)
         assert res.success, res.outcome.message
