@@ -593,6 +593,8 @@ def simulate_move(plant, joint: str, target: float, gains: Gains, *, law: str = 
     while move.phase != "DONE":
         pos, vel = plant.measure()
         out = move.update(plant.t, float(pos[idx]), float(vel[idx]))
+        if move.arrived:          # as the controller: lock at arrival, then the tilt to 0
+            brakes[joint] = True
         ts.append(plant.t - move.t0)
         ang.append(float(pos[idx]))
         q = plant.positions

@@ -35,6 +35,7 @@ from sensor_msgs.msg import JointState
 
 from gravsnake_control import move as mv
 from gravsnake_control.description import DescriptionError, load_description
+from gravsnake_control.approach import LAWS, PreciseLinkMove, move_class
 from gravsnake_control.law import Gains
 from gravsnake_control.model import reduced_parameters
 from gravsnake_control.ros_util import (
@@ -91,6 +92,10 @@ class ControllerNode(Node):
                     "or a cancel, rad/s", 1e-3, 3.0)
         float_param(self, "escape_angle", 5.0 * DEG, "Starts closer than this to a gravity-free "
                     "direction (sin th ~ 0, e.g. folded) begin with an escape phase, rad", 0.0, 0.5)
+        other_param(self, "law", "paper", ParameterType.PARAMETER_STRING,
+                    "Law of a move whose goal names none: 'paper' (Roy and Asada's (11)/(22), "
+                    "unchanged) or 'precise' (ends within one encoder count: docs/precision.md)",
+                    constraints="paper | precise")
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
 
@@ -156,6 +161,9 @@ class ControllerNode(Node):
             if p.name == "k" and v < 1.0:
                 return SetParametersResult(successful=False, reason=(
                     f"Parameter 'k' with the value {v} must be at least 1 (|sin tilt| <= 1/k)"))
+            if p.name == "law" and v not in LAWS:
+                return SetParametersResult(successful=False, reason=(
+                    f"Parameter 'law' with the value '{v}' must be one of {sorted(LAWS)}"))
             if p.name in ("k1", "k2") and v <= 0.0:
                 return SetParametersResult(successful=False, reason=(
                     f"Parameter '{p.name}' with the value {v} must be greater than 0"))
@@ -206,6 +214,10 @@ class ControllerNode(Node):
             if math.isfinite(x) and math.isfinite(v):
                 out = move.update(stamp * 1e-9, x, v)
                 self._tilt = (out.theta1d, out.dtheta1d, out.ddtheta1d)
+                if move.arrived and not self._brake_cmd[move.spec.joint]:
+                    # At rest at the target: lock it now, while the tilt still holds it, and
+                    # only then let the tilt return to 0 (gravity off).
+                    self._brake_cmd[move.spec.joint] = True
             if move.phase == "DONE":
                 self._end_move(move)
             elif self._goal_handle is not None and stamp * 1e-9 >= self._feedback_due:
@@ -322,7 +334,7 @@ class ControllerNode(Node):
             self._pool = None
 
     def _end_move(self, move: mv.LinkMove) -> None:
-        """A move reached DONE: keep its brake released only after a success (lock held)."""
+        """A move reached DONE: after a success its brake is already locked (at arrival); a failure ends in the safe state."""
         if move.result is None or not move.result.success:
             self._safe_state()
         else:
@@ -445,7 +457,8 @@ class ControllerNode(Node):
         goal = goal_handle.request
         result = MoveLink.Result()
         try:
-            spec = await self._admit_async(goal)
+            move = await self._admit_async(goal)
+            spec = move.spec
             if goal_handle.is_cancel_requested:      # canceled while being admitted
                 result.outcome = Outcome(code=mv.CANCELED, message="canceled before the move started")
                 i = self._index[goal.joint]
@@ -454,14 +467,14 @@ class ControllerNode(Node):
                 goal_handle.canceled()
                 return result
             self._move_done = Future()
-            move = mv.LinkMove(spec)          # its time starts with the first sample it acts on
-            move.angle = spec.start
+            move.angle = spec.start           # its time starts with the first sample it acts on
             self._move, self._goal_handle, self._feedback_due = move, goal_handle, 0.0
             self._released_since = None
             self.get_logger().info(
                 f"moving {spec.joint} {spec.start / DEG:.2f} -> {spec.target / DEG:.2f} deg "
                 f"(th {spec.th0 / DEG:.2f} -> {spec.thf / DEG:.2f} deg, A = {spec.A:.2f} s^-2) with "
-                f"k={spec.gains.k:g} k1={spec.gains.k1:g} k2={spec.gains.k2:g} tf1={spec.gains.tf1:g}")
+                f"k={spec.gains.k:g} k1={spec.gains.k1:g} k2={spec.gains.k2:g} tf1={spec.gains.tf1:g}, "
+                f"law '{type(move).__name__}'")
             await self._move_done
             res = move.result
             result.success = res.success
@@ -506,7 +519,7 @@ class ControllerNode(Node):
                 self._safe_state()
             self._move, self._goal_handle, self._busy = None, None, False
 
-    async def _admit_async(self, goal: MoveLink.Goal) -> mv.MoveSpec:
+    async def _admit_async(self, goal: MoveLink.Goal) -> mv.LinkMove:
         """Admission without blocking the executor: the cheap checks here, the law's in a worker.
 
         :func:`gravsnake_control.move.admit` (the Lyapunov certificate, auto_k's bisection of
@@ -516,16 +529,17 @@ class ControllerNode(Node):
         it answers, since brakes or joint_states may have changed meanwhile.
         """
         args, kwargs = self._admission(goal)
+        law = (goal.law or self._p("law"), self.desc.encoder.resolution)
         if self._pool is None:
-            return mv.admit(*args, **kwargs)
+            return _make_move(args, kwargs, *law)
         fut = Future()
         try:
-            self._admissions.append((self._pool.submit(_admit_in_worker, args, kwargs), fut))
+            self._admissions.append((self._pool.submit(_admit_in_worker, args, kwargs, *law), fut))
         except (RuntimeError, cf.BrokenExecutor) as e:   # the pool is gone: admit here, once
             self.get_logger().error(f"admission worker unavailable ({e}); admitting in the "
                                     "executor thread")
             self._pool = _start_pool()
-            return mv.admit(*args, **kwargs)
+            return _make_move(args, kwargs, *law)
         out = await fut
         if out[0] == "rejected":
             raise mv.GoalRejected(out[1], out[2])
@@ -568,6 +582,9 @@ class ControllerNode(Node):
                 f"[{link.lower / DEG:.2f}, {link.upper / DEG:.2f}] deg"))
         if goal.reference not in (MoveLink.Goal.REFERENCE_STEP, MoveLink.Goal.REFERENCE_SIGMOID):
             raise mv.GoalRejected(mv.INVALID_GOAL, f"reference {goal.reference} must be 0 (step) or 1 (sigmoid)")
+        if goal.law and goal.law not in LAWS:
+            raise mv.GoalRejected(mv.INVALID_GOAL, f"law '{goal.law}' must be one of {sorted(LAWS)} "
+                                  "(or empty for the parameter 'law')")
         now = self.get_clock().now().nanoseconds
         if self._js_received is None or now - self._js_received > self._p("joint_state_timeout") * 1e9:
             raise mv.GoalRejected(mv.STALE_JOINT_STATES, "joint_states are not arriving: cannot move")
@@ -615,10 +632,18 @@ def _worker_init() -> None:
     from gravsnake_control import lyapunov  # noqa: F401 - import (numpy) ahead of the first goal
 
 
-def _admit_in_worker(args: tuple, kwargs: dict) -> tuple:
-    """mv.admit in the worker; the outcome as plain data (GoalRejected does not pickle back)."""
+def _make_move(args: tuple, kwargs: dict, law: str, resolution: float) -> mv.LinkMove:
+    """Admit (mv.admit) and build the move of the chosen law (the precise law's gain ladder is
+    computed here, in the worker, too)."""
+    spec = mv.admit(*args, **kwargs)
+    cls = move_class(law)
+    return cls(spec, resolution=resolution) if cls is PreciseLinkMove else cls(spec)
+
+
+def _admit_in_worker(args: tuple, kwargs: dict, law: str, resolution: float) -> tuple:
+    """The admission in the worker; the outcome as plain data (GoalRejected does not pickle back)."""
     try:
-        return ("ok", mv.admit(*args, **kwargs))
+        return ("ok", _make_move(args, kwargs, law, resolution))
     except mv.GoalRejected as e:
         return ("rejected", e.code, str(e))
     except Exception as e:  # noqa: BLE001 - reported as the goal's INTERNAL_ERROR

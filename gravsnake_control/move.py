@@ -78,6 +78,7 @@ class MoveSpec:
     timeout: float = 0.0           # s, 0 = none
     rest_time: float = 2.0         # s at rest outside the position tolerance: the move ends there
     tilt_return_rate: float = 0.05  # rad/s
+    lock_hold: float = 0.1          # s the tilt is held after an arrival, while the brake engages
     escape_angle: float = math.radians(5.0)
     escape_tilt: float = 0.0       # rad; 0 = 0.8 tilt_limit
 
@@ -203,6 +204,13 @@ class LinkMove:
         return self.t0 is not None
 
     @property
+    def arrived(self) -> bool:
+        """True once the move has ended at rest as a success (its tilt may still be returning to 0):
+        the moment to lock the link, before gravity is switched off."""
+        return self.phase in ("STOPPING", "DONE") and self._stop_code == SUCCESSFUL and \
+            (self.result is None or self.result.success)
+
+    @property
     def elapsed(self) -> float:
         return self.last - self.t0 if self.t0 is not None else 0.0
 
@@ -290,7 +298,14 @@ class LinkMove:
 
     def _stopping(self, t: float) -> DesiredTilt:
         rate = self.spec.tilt_return_rate
-        left = abs(self._stop_from) - rate * (t - self._stop_t)
+        since = t - self._stop_t
+        if self._stop_code == SUCCESSFUL:
+            # Arrived: the controller locks the link now; keep the tilt that holds it there
+            # until the brake has engaged, then switch gravity off.
+            if since < self.spec.lock_hold:
+                return DesiredTilt(self._stop_from, 0.0, 0.0)
+            since -= self.spec.lock_hold
+        left = abs(self._stop_from) - rate * since
         if left > 0:
             return DesiredTilt(math.copysign(left, self._stop_from), -math.copysign(rate, self._stop_from), 0.0)
         if self.phase != "DONE":

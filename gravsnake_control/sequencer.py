@@ -38,6 +38,7 @@ PHASES = ("CHECK", "RELEASE", "MOVE", "SETTLE", "LOCK", "VERIFY", "DONE")
 SAFE = "SAFE"
 
 AUTO, STEP, SIGMOID = 0, 1, 2       # DeployLink.Goal.REFERENCE_*
+PRECISE_TOLERANCE = 0.1 * math.pi / 180   # the precise law's promise: about one encoder count
 DEG = math.pi / 180.0
 
 
@@ -61,6 +62,8 @@ class SequencerParams:
     sigmoid_k: float = 5.0             # the paper's experiment 2 gains for sigmoid moves
     sigmoid_k1: float = 1.0
     escape_angle: float = 5.0 * DEG
+    law: str = ""                      # the controller's law: "" = its parameter, "paper", "precise"
+    encoder_resolution: float = 0.0    # rad per count (from the robot description)
 
 
 @dataclass
@@ -77,6 +80,7 @@ class Plan:
     auto_k: bool
     expected_time: float
     skip: bool = False
+    law: str = ""
 
 
 @dataclass
@@ -134,7 +138,21 @@ class Rejected(ValueError):
 # ------------------------------------------------------------------------------ planning
 def plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: float, params: SequencerParams,
               reference: int = AUTO, duration: float = 0.0, tolerance: float = 0.0,
-              auto_k: bool = False) -> Plan:
+              auto_k: bool = False, law: str = "") -> Plan:
+    """Validate one link's goal (see below) and choose its reference; the plan keeps ``law``."""
+    from gravsnake_control.approach import LAWS
+    law = law or params.law
+    if law and law not in LAWS:
+        raise Rejected(mv.INVALID_GOAL, f"law '{law}' must be one of {sorted(LAWS)}")
+    if law == "precise" and not tolerance:
+        tolerance = PRECISE_TOLERANCE
+    plan = _plan_link(desc, q, joint, target, params, reference, duration, tolerance, auto_k)
+    plan.law = law
+    return plan
+
+
+def _plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: float, params: SequencerParams,
+               reference: int, duration: float, tolerance: float, auto_k: bool) -> Plan:
     """Validate one link's goal at passive configuration ``q`` and choose its law.
 
     Raises :class:`Rejected` with a message a person can act on: unknown joint, non-finite
@@ -345,7 +363,8 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
         out.error = out.final_angle - plan.target
         out.phase, out.elapsed = "DONE", port.now() - t0
         out.message = f"{joint} at {out.final_angle / DEG:.3f} deg (error {out.error / DEG:+.3f} deg)"
-        if abs(out.error) > plan.tolerance:
+        # joint_states come from a counter that floors: the true angle is up to one count above
+        if not -plan.tolerance - params.encoder_resolution <= out.error <= plan.tolerance:
             out.code = mv.GOAL_TOLERANCE_VIOLATED
             out.message += f", outside the tolerance {plan.tolerance / DEG:.3f} deg"
         report("DONE", plan.target, 0.0, 1.0)

@@ -90,6 +90,7 @@ class RosPort:
         goal.reference = MoveLink.Goal.REFERENCE_SIGMOID if plan.reference == sq.SIGMOID else \
             MoveLink.Goal.REFERENCE_STEP
         goal.duration = plan.tf1
+        goal.law = plan.law
         if hasattr(goal, "k"):   # the gains this move was planned with
             goal.k, goal.k1, goal.k2 = plan.gains.k, plan.gains.k1, plan.gains.k2
         handle = await client.send_goal_async(
@@ -140,6 +141,9 @@ class SequencerNode(Node):
         float_param(self, "brake_timeout", d.brake_timeout, "Wait this long for a brake "
                     "confirmation, s", 0.01, 30.0)
         float_param(self, "move_timeout", d.move_timeout, "Longest move of one link, s", 1.0, 3600.0)
+        other_param(self, "law", "", ParameterType.PARAMETER_STRING, "The controller's law for the "
+                    "moves: '' (the controller's parameter), 'paper' or 'precise'",
+                    constraints="'' | paper | precise")
         float_param(self, "controller_timeout", 5.0, "Wait this long for the controller's actions "
                     "to answer, s (wall clock)", 0.1, 60.0)
         self.positions: dict[str, float] = {}
@@ -169,7 +173,8 @@ class SequencerNode(Node):
 
     def params(self) -> sq.SequencerParams:
         fields = sq.SequencerParams.__dataclass_fields__
-        return sq.SequencerParams(**{k: self.p(k) for k in fields if self.has_parameter(k)})
+        return sq.SequencerParams(encoder_resolution=self.desc.encoder.resolution,
+                                  **{k: self.p(k) for k in fields if self.has_parameter(k)})
 
     # ------------------------------------------------------------ observations
     def _on_joint_states(self, msg: JointState) -> None:
@@ -282,7 +287,7 @@ class SequencerNode(Node):
             params = self.params()
             q = await self._configuration()
             plan = sq.plan_link(self.desc, q, g.joint, g.target, params, reference=g.reference,
-                                duration=g.duration, tolerance=g.tolerance, auto_k=g.auto_k)
+                                duration=g.duration, tolerance=g.tolerance, auto_k=g.auto_k, law=g.law)
             await self._controller_ready()
             self.get_logger().info(f"deploy_link {g.joint} -> {g.target / DEG:.2f} deg: "
                                    f"{'skip' if plan.skip else ('sigmoid tf1 = %.1f s' % plan.tf1 if plan.tf1 else 'step')}")
@@ -331,7 +336,7 @@ class SequencerNode(Node):
             tolerance = g.tolerance or self.desc.configuration_tolerances.get(g.configuration, 0.0)
             plans = sq.plan_deploy(self.desc, q, joints, targets, params, order=list(g.order), fold=fold,
                                    reference=g.reference, duration=g.duration, tolerance=tolerance,
-                                   auto_k=g.auto_k)
+                                   auto_k=g.auto_k, law=g.law)
             await self._controller_ready()
             order = [p.joint for p in plans]
             self.get_logger().info(f"deploy {g.configuration or 'goal'}: {' -> '.join(order)}")

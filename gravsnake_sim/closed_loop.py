@@ -89,6 +89,8 @@ def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: floa
     while move.phase != "DONE":
         pos, vel = plant.measure()
         out = move.update(plant.t, float(pos[idx]), float(vel[idx]))
+        if move.arrived and lock_at_end:   # as the controller: lock at arrival, then the tilt to 0
+            brakes[joint] = True
         trace.t.append(plant.t - move.t0)
         trace.angle.append(float(pos[idx]))
         trace.true_angle.append(float(plant.positions[idx]))
@@ -181,13 +183,18 @@ class PlantPort:
                             rest_time=self.rest_time)
         except mv.GoalRejected as e:
             return e.code, str(e), float(pos[idx]), float(pos[idx]) - plan.target, 0.0, 0.0
-        move = mv.LinkMove(spec, t0=self.plant.t)
+        from gravsnake_control.approach import PreciseLinkMove, move_class
+        cls = move_class(plan.law or "paper")
+        move = cls(spec, t0=self.plant.t, **({"resolution": desc.encoder.resolution}
+                                             if cls is PreciseLinkMove else {}))
         while move.phase != "DONE":
             pos, vel = self.plant.measure()
             if self.cancel and move.phase not in ("STOPPING", "DONE"):
                 self.brakes[joint] = True
                 move.stop(self.plant.t, mv.CANCELED, "canceled")
             out = move.update(self.plant.t, float(pos[idx]), float(vel[idx]))
+            if move.arrived:          # as the controller: lock at arrival, then tilt to 0
+                self.brakes[joint] = True
             if move.samples % 50 == 0:
                 on_feedback(move.angle, move.reference, move.tilt)
             self._step(out)

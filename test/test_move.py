@@ -164,8 +164,9 @@ def test_settling_then_stopping_then_done():
     outs = feed(move, 0.0, 0.002, spec.target, until=lambda m: m.phase == "DONE")
     phases = [p for _, p, _ in outs]
     assert phases[0] == "SETTLING" and phases[-1] == "DONE"
-    # at the target the law's tilt is 0, so there is nothing to ramp: STOPPING -> DONE at once
-    assert outs[-1][0] == pytest.approx(spec.settle_time, abs=0.0021)
+    # at the target the law's tilt is 0, so there is nothing to ramp: STOPPING holds the tilt
+    # for lock_hold (the brake engaging), then DONE
+    assert outs[-1][0] == pytest.approx(spec.settle_time + spec.lock_hold, abs=0.0021)
     r = move.result
     assert r.success and r.code == mv.SUCCESSFUL and r.final_error == 0.0
     assert "settled" in r.message

@@ -17,7 +17,7 @@ from gravsnake_sim.full import FullDynamics
 from gravsnake_sim.plant import Faults
 
 D = math.pi / 180
-PARAMS = sq.SequencerParams()
+PARAMS = sq.SequencerParams(encoder_resolution=load_description("prototype").encoder.resolution)
 
 
 def port_at(name, q_deg=None, config=None, faults=None):
@@ -117,15 +117,7 @@ def test_brake_that_fails_to_release_aborts_in_release_and_is_safe():
 
 
 def test_brake_that_fails_to_engage_aborts_in_lock():
-    desc, port = port_at("prototype", [35, 30])
-    real_move = port.move
-
-    async def move_then_break(plan, on_feedback):
-        res = await real_move(plan, on_feedback)
-        port.plant.faults.brake_fails_engage = {"joint_2"}
-        return res
-
-    port.move = move_then_break
+    desc, port = port_at("prototype", [35, 30], faults=Faults(brake_fails_engage={"joint_2"}))
     _, out = run_link(desc, port, "joint_2", 50 * D)
     assert out.phase == "LOCK" and out.code == mv.BRAKE_FAULT, out
 
@@ -210,3 +202,13 @@ def test_deploy_and_fold_the_whole_arm(name):
         pos = port.plant.measure()[0][1:]
         np.testing.assert_allclose(pos, desc.configuration(config), atol=tol or PARAMS.position_tolerance)
         assert_safe(port)
+
+
+def test_precise_law_through_the_state_machine():
+    desc, port = port_at("prototype", [35, 30])
+    plan, out = run_link(desc, port, "joint_2", 50 * D, law="precise")
+    assert plan.law == "precise" and out.success, out.message
+    true_error = port.plant.positions[1] - 50 * D
+    assert abs(true_error) <= 0.1 * D and out.max_tilt <= PARAMS.tilt_limit
+    with pytest.raises(sq.Rejected):
+        sq.plan_link(desc, port.plant.measure()[0][1:], "joint_2", 0.6, PARAMS, law="bogus")

@@ -211,3 +211,14 @@ def test_goal_while_the_controller_is_down(system):
     assert status == GoalStatus.STATUS_ABORTED and res.outcome.code == Outcome.NOT_READY
     assert "controller" in res.outcome.message
     assert s.positions()["joint_2"] == pytest.approx(35 * D, abs=0.2 * D)
+
+
+def test_precise_law_by_goal_reaches_one_encoder_count(system):
+    s = system([35 * D, 30 * D])
+    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=50 * D, law="precise"))
+    assert res.success, res.outcome.message
+    # the encoder floors: the true angle lies within one count (0.09 deg) above the reading
+    assert -0.1 * D - s.desc.encoder.resolution <= res.report.error <= 0.1 * D, res.report
+    assert res.report.max_tilt <= 1.5 * D
+    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=40 * D, law="bogus"), timeout=20)
+    assert res.outcome.code == Outcome.INVALID_GOAL and "law 'bogus'" in res.outcome.message
