@@ -384,8 +384,8 @@ def test_rejections_auto_k_busy_and_cancel(client):
 
         # cancel mid-move
         assert rig.set_params(tilt_limit=LIMIT, tilt_return_rate=0.02)[0].successful
-        if not res.success:
-            rig.release()
+        # a move ends with every brake engaged (locked at arrival, or the safe state)
+        rig.release()
         _cancel(rig)
         _engage_all_mid_move(rig)
     finally:

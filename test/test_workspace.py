@@ -27,7 +27,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 VENV = Path(sys.prefix)
-EXECUTABLES = ("sim", "controller", "sequencer", "urdf")
+EXECUTABLES = ("sim", "controller", "sequencer", "urdf", "gravsnake")   # gravsnake: the CLI
 
 # Python import name -> the package.xml key that provides it (a ROS package or a rosdep key).
 IMPORT_KEYS = {
