@@ -229,10 +229,10 @@ class SequencerNode(Node):
         return CancelResponse.ACCEPT
 
     async def _configuration(self) -> list[float]:
-        """The passive joints now; waits up to controller_timeout for fresh joint_states (a
-        goal sent right after start-up may arrive before the first message)."""
+        """The passive joints now; waits up to controller_timeout for fresh joint_states and
+        the first /brakes/state (a goal sent right after start-up may arrive before either)."""
         deadline = time.monotonic() + self.p("controller_timeout")
-        while time.monotonic() < deadline and not self._fresh():
+        while time.monotonic() < deadline and not (self._fresh() and self.brakes):
             await self.sleep(0.02)
         q = [self.positions.get(j, math.nan) for j in self.desc.passive_joint_names]
         if self.js_received is None or not all(math.isfinite(x) for x in q):
