@@ -92,6 +92,9 @@ class ControllerNode(Node):
                     "or a cancel, rad/s", 1e-3, 3.0)
         float_param(self, "escape_angle", 5.0 * DEG, "Starts closer than this to a gravity-free "
                     "direction (sin th ~ 0, e.g. folded) begin with an escape phase, rad", 0.0, 0.5)
+        float_param(self, "slip_tolerance", 1.0 * DEG, "A locked joint that moves more than this "
+                    "during a move has a slipping brake: the move ends in the safe state, rad",
+                    0.1 * DEG, 0.5)
         other_param(self, "law", "paper", ParameterType.PARAMETER_STRING,
                     "Law of a move whose goal names none: 'paper' (Roy and Asada's (11)/(22), "
                     "unchanged) or 'precise' (ends within one encoder count: docs/precision.md)",
@@ -102,6 +105,7 @@ class ControllerNode(Node):
         # One thread (rclpy's EventsExecutor) runs every callback: no locks. The slow
         # callbacks (the MoveLink and SetBrakes actions) are coroutines that await futures.
         self._tilt_limit = self._p("tilt_limit")   # read on every message: cached
+        self._slip_tolerance = self._p("slip_tolerance")
         self._index = {n: i for i, n in enumerate(self.desc.joint_names)}
         self._passive = self.desc.passive_joint_names
         self._js_names: list[str] | None = None
@@ -115,6 +119,7 @@ class ControllerNode(Node):
         self._released_since = None
         self._tilt = (0.0, 0.0, 0.0)
         self._move: mv.LinkMove | None = None
+        self._locked_at: dict[str, float] = {}     # the locked joints' positions at the move's start
         self._move_done: Future | None = None
         self._goal_handle = None
         self._feedback_due = 0.0
@@ -176,6 +181,7 @@ class ControllerNode(Node):
 
     def _parameters_set(self, params) -> None:
         self._tilt_limit = self._p("tilt_limit")
+        self._slip_tolerance = self._p("slip_tolerance")
         move = self._move
         changed = ", ".join(f"{p.name} = {p.value:g}" for p in params if p.type_ == p.Type.DOUBLE)
         if move is not None and move.phase != "DONE" and changed:
@@ -211,7 +217,10 @@ class ControllerNode(Node):
             i = self._index[move.spec.joint]
             x = self._positions[i]
             v = self._velocities[i]
-            if math.isfinite(x) and math.isfinite(v):
+            slip = self._slipped()
+            if slip:
+                self._abort_for_slip(move, stamp, *slip)
+            elif math.isfinite(x) and math.isfinite(v):
                 out = move.update(stamp * 1e-9, x, v)
                 self._tilt = (out.theta1d, out.dtheta1d, out.ddtheta1d)
                 if move.arrived and not self._brake_cmd[move.spec.joint]:
@@ -224,6 +233,24 @@ class ControllerNode(Node):
                 self._feedback_due = stamp * 1e-9 + 0.1
                 self._publish_feedback(move)
         self._publish(stamp)
+
+    def _slipped(self):
+        """(joint, drift) of the locked joint that moved most beyond slip_tolerance, or None."""
+        worst = None
+        for j, ref in self._locked_at.items():
+            d = self._positions[self._index[j]] - ref
+            if abs(d) > self._slip_tolerance and (worst is None or abs(d) > abs(worst[1])):
+                worst = (j, d)
+        return worst
+
+    def _abort_for_slip(self, move: mv.LinkMove, stamp: int, joint: str, drift: float) -> None:
+        msg = (f"{joint}'s brake slipped {drift / DEG:+.3f} deg (slip_tolerance "
+               f"{self._slip_tolerance / DEG:.2f} deg) during the move of {move.spec.joint}, at "
+               f"{move.angle / DEG:.3f} deg: tilt 0, brakes engaged")
+        self.get_logger().error(msg)
+        self._safe_state()
+        move.abort(stamp * 1e-9, mv.BRAKE_FAULT, msg)
+        self._end_move(move)
 
     def _map_names(self, msg: JointState) -> None:
         self._js_names = list(msg.name)
@@ -468,6 +495,8 @@ class ControllerNode(Node):
                 return result
             self._move_done = Future()
             move.angle = spec.start           # its time starts with the first sample it acts on
+            # where the locked joints are: a brake that lets one move (slip) ends the move
+            self._locked_at = {j: self._positions[self._index[j]] for j in self._passive if j != spec.joint}
             self._move, self._goal_handle, self._feedback_due = move, goal_handle, 0.0
             self._released_since = None
             self.get_logger().info(

@@ -282,9 +282,17 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
         # CHECK
         out.phase = "CHECK"
         report("CHECK", plan.start, 0.0, 0.0)
-        problem = _not_safe(port.snapshot(), params)
+        snap0 = port.snapshot()
+        # planning may have kept this node busy: give the newest joint_states a moment to arrive
+        deadline = port.now() + params.joint_state_timeout
+        while (snap0 is None or snap0.age > params.joint_state_timeout) and port.now() < deadline:
+            await port.sleep(0.01)
+            snap0 = port.snapshot()
+        problem = _not_safe(snap0, params)
         if problem:
             return await _safe(port, params, fail(mv.NOT_SAFE, problem))
+        # every other joint must stay where CHECK found it (VERIFY checks: no brake slipped)
+        held = {j: x for j, x in snap0.positions.items() if j != joint and j in snap0.brakes}
         if plan.skip:
             out.phase, out.skipped = "DONE", True
             out.final_angle = angle()
@@ -359,6 +367,12 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
                 return await _safe(port, params, fail(mv.BRAKE_FAULT, (
                     f"{joint} drifted {drift / DEG:+.3f} deg after locking (tolerance "
                     f"{plan.tolerance / DEG:.3f} deg): the brake slips")))
+            for other, x0 in held.items():
+                drift = snap.positions.get(other, x0) - x0
+                if abs(drift) > plan.tolerance:
+                    return await _safe(port, params, fail(mv.BRAKE_FAULT, (
+                        f"{other} moved {drift / DEG:+.3f} deg while {joint} was deployed (tolerance "
+                        f"{plan.tolerance / DEG:.3f} deg): its brake slips")))
         out.final_angle = angle()
         out.error = out.final_angle - plan.target
         out.phase, out.elapsed = "DONE", port.now() - t0
@@ -394,13 +408,35 @@ def _not_safe(snap: Snapshot | None, params: SequencerParams) -> str:
     return ""
 
 
+SAFE_WAIT = 2.0   # s beyond brake_timeout: the drive's command timeout (0.1 s) and its ramp to 0
+
+
+def _not_safe_state(snap: Snapshot | None, params: SequencerParams) -> str:
+    """Why the measured state is not tilt 0 with every brake engaged ('' if it is)."""
+    if snap is None:
+        return "no joint_states"
+    tilt = snap.positions.get("joint_1", math.nan)
+    if not abs(tilt) <= params.tilt_zero_tolerance:
+        return f"tilt {tilt / DEG:.3f} deg"
+    released = [j for j, e in snap.brakes.items() if not e]
+    return f"brake(s) of {', '.join(released)} released" if released else ""
+
+
 async def _safe(port: RobotPort, params: SequencerParams, out: LinkOutcome) -> LinkOutcome:
     """SAFE: every brake engaged (the controller also returns the tilt to 0)."""
     failed_phase = out.phase
     ok, code, msg = await port.set_brakes(None, params.brake_timeout)
     out.phase = failed_phase
     if not ok:
-        out.message += f"; and the safe state was not confirmed: {msg}"
+        # The controller did not confirm (it may be gone): the drive's command timeout and the
+        # fail-safe brakes still act on their own. Say whether the arm got there.
+        end = port.now() + params.brake_timeout + SAFE_WAIT
+        while port.now() < end and _not_safe_state(port.snapshot(), params):
+            await port.sleep(0.05)
+        problem = _not_safe_state(port.snapshot(), params)
+        out.message += f"; the controller did not confirm the safe state ({msg})"
+        out.message += (f", and the arm is not safe: {problem}" if problem else
+                        ": the arm reached it on its own (tilt 0, all brakes engaged)")
     snap = port.snapshot()
     if snap is not None:
         out.final_angle = snap.positions.get(out.joint, out.final_angle)

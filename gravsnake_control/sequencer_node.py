@@ -17,15 +17,17 @@ from __future__ import annotations
 import math
 import time
 
-from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
 from rclpy.action.client import ClientGoalHandle
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
 from gravsnake_control import move as mv
 from gravsnake_control import sequencer as sq
+from gravsnake_control.approach import LAWS
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.ros_util import (
     BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, JOINT_STATES, LATCHED_QOS,
@@ -74,10 +76,17 @@ class RosPort:
         if not await self.node.server_ready(client, self.node.p("controller_timeout")):
             return False, mv.NOT_READY, (f"the controller's {CONTROLLER_SET_BRAKES} is not answering "
                                          f"(waited {self.node.p('controller_timeout'):g} s)")
-        handle = await client.send_goal_async(goal)
+        # Bounded waits: a controller killed a moment ago still looks ready on the graph.
+        wait = self.node.p("controller_timeout") + timeout
+        handle = await self.node.wait_future(client.send_goal_async(goal), wait)
+        if handle is None:
+            return False, mv.NOT_READY, f"the controller did not answer {CONTROLLER_SET_BRAKES} in {wait:g} s"
         if not handle.accepted:
             return False, mv.BUSY, "the controller refused the brake request"
-        res = (await handle.get_result_async()).result
+        res = await self.node.wait_future(handle.get_result_async(), wait)
+        if res is None:
+            return False, mv.NOT_READY, f"no result from {CONTROLLER_SET_BRAKES} in {wait:g} s"
+        res = res.result
         return res.success, res.outcome.code, res.outcome.message
 
     async def move(self, plan: sq.Plan, on_feedback):
@@ -93,16 +102,46 @@ class RosPort:
         goal.law = plan.law
         if hasattr(goal, "k"):   # the gains this move was planned with
             goal.k, goal.k1, goal.k2 = plan.gains.k, plan.gains.k1, plan.gains.k2
-        handle = await client.send_goal_async(
-            goal, feedback_callback=lambda fb: on_feedback(fb.feedback.angle, fb.feedback.reference,
-                                                           fb.feedback.tilt))
+        # the controller's last word (node clock, wall); None until the move's first feedback
+        # (admission runs first, in the controller's worker, and says nothing)
+        heard = [None, time.monotonic()]
+
+        def feedback(fb):
+            heard[:] = [self.now(), time.monotonic()]
+            on_feedback(fb.feedback.angle, fb.feedback.reference, fb.feedback.tilt)
+
+        wait = self.node.p("controller_timeout")
+        handle = await self.node.wait_future(client.send_goal_async(goal, feedback_callback=feedback), wait)
+        if handle is None:
+            return mv.NOT_READY, f"the controller did not answer {CONTROLLER_MOVE} in {wait:g} s", \
+                math.nan, math.nan, 0.0, 0.0
         if not handle.accepted:
             return mv.BUSY, "the controller rejected the move (busy)", math.nan, math.nan, 0.0, 0.0
         self.move_handle = handle
         if self.cancel_requested():          # canceled while the goal was on its way
             handle.cancel_goal_async()
         # A cancel of our goal is forwarded to this move by SequencerNode._on_cancel.
-        res = (await handle.get_result_async()).result
+        heard[1] = time.monotonic()
+        result = handle.get_result_async()
+        silent = self.node.p("controller_silence")
+        while not result.done():
+            await self.node.wait_future(result, 0.05)
+            if result.done():
+                break
+            # The move's feedback comes at 10 Hz of joint_states time. Silence while time goes
+            # on (or, if time stops too, for controller_timeout of wall time) means the
+            # controller is gone; the drive's command timeout and the fail-safe brakes act then.
+            snap = self.snapshot()
+            quiet = (heard[0] is not None and self.now() - heard[0] > silent
+                     and snap is not None and snap.age <= silent)
+            if quiet or time.monotonic() - heard[1] > wait + silent:
+                self.move_handle = None
+                snap = self.snapshot()
+                angle = snap.positions.get(plan.joint, math.nan) if snap else math.nan
+                return (mv.NOT_READY, f"the controller went silent during the move (no {CONTROLLER_MOVE} "
+                        f"feedback for {silent:g} s) with {plan.joint} at {angle / DEG:.3f} deg",
+                        angle, angle - plan.target, 0.0, 0.0)
+        res = result.result().result
         self.move_handle = None
         return (res.outcome.code, res.outcome.message, res.final_angle, res.final_error, res.max_tilt,
                 res.elapsed)
@@ -146,6 +185,10 @@ class SequencerNode(Node):
                     constraints="'' | paper | precise")
         float_param(self, "controller_timeout", 5.0, "Wait this long for the controller's actions "
                     "to answer, s (wall clock)", 0.1, 60.0)
+        float_param(self, "controller_silence", 1.0, "A move whose feedback (10 Hz) stops this "
+                    "long while joint_states keep coming has lost its controller, s", 0.2, 60.0)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)   # wall-clock waits and watchdogs
+        self.add_on_set_parameters_callback(self._validate_parameters)
         self.positions: dict[str, float] = {}
         self.velocities: dict[str, float] = {}
         self.brakes: dict[str, bool] = {}
@@ -154,6 +197,7 @@ class SequencerNode(Node):
         self.tilt_setpoint: float | None = None
         self.js_received: float | None = None
         self._busy = False
+        self._said_configuration = False
         self._port: RosPort | None = None
         self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, CONTROL_QOS)
         self.create_subscription(Brakes, BRAKES_STATE, self._on_brakes, LATCHED_QOS)
@@ -167,6 +211,15 @@ class SequencerNode(Node):
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
         self.get_logger().info(f"sequencer for '{self.desc.name}' ready: {SEQUENCER_DEPLOY_LINK}, "
                                f"{SEQUENCER_DEPLOY}")
+
+    def _validate_parameters(self, params) -> SetParametersResult:
+        """What the descriptors' ranges cannot say (rclpy checks ranges, types, read-only)."""
+        for p in params:
+            if p.name == "law" and p.value not in ("", *LAWS):
+                return SetParametersResult(successful=False, reason=(
+                    f"Parameter 'law' with the value '{p.value}' must be '' (the controller's "
+                    f"parameter) or one of {sorted(LAWS)}"))
+        return SetParametersResult(successful=True)
 
     def p(self, name: str):
         return self.get_parameter(name).value
@@ -187,23 +240,51 @@ class SequencerNode(Node):
 
     def _on_brakes(self, msg: Brakes) -> None:
         self.brakes.update(zip(msg.name, (bool(e) for e in msg.engaged)))
+        if not self._said_configuration and self.js_received is not None:
+            # say once where the arm is: after a restart this is the real configuration
+            self._said_configuration = True
+            where = ", ".join(f"{j} {self.positions.get(j, math.nan) / DEG:.3f} deg"
+                              for j in self.desc.passive_joint_names)
+            released = [j for j, e in self.brakes.items() if not e]
+            self.get_logger().info(
+                f"arm configuration: {where}; tilt {self.positions.get('joint_1', math.nan) / DEG:.3f} deg; "
+                + (f"brakes released: {', '.join(released)}" if released else "all brakes engaged"))
 
     # --------------------------------------------------------------- awaitables
     async def sleep(self, seconds: float) -> None:
-        """Await ``seconds`` of this node's clock (simulated time under use_sim_time)."""
+        """Await ``seconds`` of this node's clock (simulated time under use_sim_time), and never
+        more than ``seconds + controller_timeout`` of wall time: a stopped /clock (the simulator
+        gone) cannot hang a goal."""
         fut = Future()
-        timer = None
 
         def done():
-            timer.cancel()
             if not fut.done():
                 fut.set_result(None)
 
-        timer = self.create_timer(max(seconds, 1e-3), done)
+        period = max(seconds, 1e-3)
+        timers = [self.create_timer(period, done),
+                  self.create_timer(period + self.p("controller_timeout"), done, clock=self._steady)]
         try:
             await fut
         finally:
+            for t in timers:
+                self.destroy_timer(t)
+
+    async def wait_future(self, fut, timeout: float):
+        """``fut``'s result, or None after ``timeout`` s of wall time."""
+        wake = Future()
+
+        def done(*_):
+            if not wake.done():
+                wake.set_result(None)
+
+        fut.add_done_callback(done)
+        timer = self.create_timer(max(timeout, 1e-3), done, clock=self._steady)
+        try:
+            await wake
+        finally:
             self.destroy_timer(timer)
+        return fut.result() if fut.done() else None
 
     async def server_ready(self, client: ActionClient, timeout: float) -> bool:
         deadline = time.monotonic() + timeout

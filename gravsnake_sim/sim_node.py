@@ -285,6 +285,8 @@ class SimNode(Node):
                 scales = {}
                 for entry in (v for v in value if v):
                     joint, _, scale = entry.partition(":")
+                    if not joint:
+                        raise ValueError(f"Parameter '{name}': '{entry}' names no joint, e.g. 'joint_3:0.05'")
                     joints([joint], name)
                     try:
                         sc = float(scale)

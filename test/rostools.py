@@ -177,7 +177,7 @@ class Client:
             return [m for _, m in self.records.get(topic, [])]
 
     def wait_for_future(self, future, timeout: float, what: str):
-        wait_until(future.done, timeout, what)
+        wait_until(future.done, timeout, what, poll=0.002)
         return future.result()
 
     def call(self, srv_type, name: str, request, timeout: float = 10.0):
@@ -215,6 +215,11 @@ class Client:
         req = GetParameters.Request(names=names)
         return self.call(GetParameters, f"/{node_name}/get_parameters", req, timeout).values
 
+    def publisher_gids(self, topic: str) -> set:
+        """Who publishes ``topic`` now (DDS endpoint ids): tells a restarted node from the one
+        it replaces, which a SIGKILL leaves on the graph until its lease runs out."""
+        return {bytes(i.endpoint_gid) for i in self.node.get_publishers_info_by_topic(topic)}
+
     def cancel(self, goal_handle):
         return self._create(goal_handle.cancel_goal_async)
 
@@ -225,3 +230,73 @@ class Client:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
+
+
+class System:
+    """sim + controller + sequencer processes (``ros2 run`` style) and a client."""
+
+    def __init__(self, tmp_path, q0=None, description="prototype", controller=True, sim_params=None,
+                 controller_params=None, sequencer_params=None, fast=True):
+        from gravsnake_control.description import load_description
+        from gravsnake_control.ros_util import LATCHED_QOS
+        from gravsnake_interfaces.action import Deploy, DeployLink
+        from gravsnake_interfaces.msg import Brakes, TiltSetpoint
+        from sensor_msgs.msg import JointState
+
+        self.desc = load_description(description)
+        self.tmp_path = tmp_path
+        common = {"use_sim_time": fast, "robot_description": description}
+        sim = {"robot_description": description, "mode": "fast" if fast else "realtime",
+               "dynamics": "full", **(sim_params or {})}
+        if q0 is not None:
+            sim["initial_positions"] = [float(x) for x in q0]
+        self.params = {"sim": sim, "controller": {**common, **(controller_params or {})},
+                       "sequencer": {**common, **(sequencer_params or {})}}
+        self.procs = [NodeProcess("sim", sim, tmp_path)]
+        if controller:
+            self.procs.append(NodeProcess("controller", self.params["controller"], tmp_path))
+        self.procs.append(NodeProcess("sequencer", self.params["sequencer"], tmp_path))
+        self.client = Client(use_sim_time=fast)
+        self.client.record(JointState, "/joint_states", keep=20000)
+        self.client.record(TiltSetpoint, "/tilt/setpoint", keep=200000)
+        self.client.record(Brakes, "/brakes/command", keep=200000)
+        self.client.record(Brakes, "/brakes/state", qos=LATCHED_QOS)
+        self.link = self.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
+        self.deploy = self.client.action_client(Deploy, "/sequencer/deploy", timeout=30)
+        wait_until(lambda: self.client.last("/joint_states") is not None, 30, "joint_states")
+        if controller:   # the controller answers joint_states (its stamps are theirs)
+            js_stamps = lambda: {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec  # noqa: E731
+                                 for m in self.client.messages("/joint_states")[-200:]}
+            wait_until(lambda: (t := self.client.last("/tilt/setpoint")) is not None and
+                       t.header.stamp.sec * 10**9 + t.header.stamp.nanosec in js_stamps(), 30,
+                       "the controller answering joint_states")
+
+    def positions(self):
+        js = self.client.last("/joint_states")
+        return dict(zip(js.name, js.position))
+
+    def run(self, ac, goal, timeout=240.0, feedback=None):
+        gh = self.client.send_goal(ac, goal, feedback=feedback)
+        assert gh.accepted
+        return self.client.result(gh, timeout)
+
+    def assert_safe(self):
+        wait_until(lambda: all(self.client.last("/brakes/state").engaged), 10, "all brakes engaged")
+        wait_until(lambda: self.client.last("/tilt/setpoint").position == 0.0, 10, "tilt setpoint 0")
+
+    def proc(self, name: str) -> "NodeProcess":
+        return next(p for p in self.procs if p.name == name)
+
+    def restart(self, name: str) -> "NodeProcess":
+        """Start ``name`` again with its parameters (after it was stopped or killed)."""
+        self.procs = [p for p in self.procs if p.name != name]
+        new = NodeProcess(name, self.params[name], self.tmp_path)
+        self.procs.append(new)
+        return new
+
+    def close(self):
+        self.client.close()
+        codes = {p.name: p.stop(signal.SIGINT) for p in self.procs}
+        for p in self.procs:
+            assert "Traceback" not in p.output(), p.output()[-3000:]
+        assert all(c == 0 for c in codes.values()), codes

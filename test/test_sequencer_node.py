@@ -4,70 +4,19 @@ Everything goes through ROS interfaces, as ``ros2 action send_goal /sequencer/..
 """
 
 import math
-import signal
 
 import numpy as np
 import pytest
 from action_msgs.msg import GoalStatus
-from sensor_msgs.msg import JointState
 
 from gravsnake_control.description import load_description
 from gravsnake_interfaces.action import Deploy, DeployLink
-from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
-from gravsnake_control.ros_util import LATCHED_QOS
-from rostools import Client, NodeProcess, wait_until
+from gravsnake_interfaces.msg import Outcome
+from rostools import System, wait_until
 
 pytestmark = pytest.mark.ros
 D = math.pi / 180
 TOL = 1.0 * D
-
-
-class System:
-    """sim + controller + sequencer processes and a client."""
-
-    def __init__(self, tmp_path, q0=None, description="prototype", controller=True, sim_params=None):
-        self.desc = load_description(description)
-        common = {"use_sim_time": True, "robot_description": description}
-        sim = {**common, "mode": "fast", "dynamics": "full", **(sim_params or {})}
-        if q0 is not None:
-            sim["initial_positions"] = [float(x) for x in q0]
-        self.procs = [NodeProcess("sim", sim, tmp_path)]
-        if controller:
-            self.procs.append(NodeProcess("controller", common, tmp_path))
-        self.procs.append(NodeProcess("sequencer", common, tmp_path))
-        self.client = Client(use_sim_time=True)
-        self.client.record(JointState, "/joint_states", keep=2000)
-        self.client.record(TiltSetpoint, "/tilt/setpoint", keep=200000)
-        self.client.record(Brakes, "/brakes/state", qos=LATCHED_QOS)
-        self.link = self.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
-        self.deploy = self.client.action_client(Deploy, "/sequencer/deploy", timeout=30)
-        wait_until(lambda: self.client.last("/joint_states") is not None, 30, "joint_states")
-        if controller:   # the controller answers joint_states (its stamps are theirs)
-            js_stamps = lambda: {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec  # noqa: E731
-                                 for m in self.client.messages("/joint_states")[-200:]}
-            wait_until(lambda: (t := self.client.last("/tilt/setpoint")) is not None and
-                       t.header.stamp.sec * 10**9 + t.header.stamp.nanosec in js_stamps(), 30,
-                       "the controller answering joint_states")
-
-    def positions(self):
-        js = self.client.last("/joint_states")
-        return dict(zip(js.name, js.position))
-
-    def run(self, ac, goal, timeout=240.0, feedback=None):
-        gh = self.client.send_goal(ac, goal, feedback=feedback)
-        assert gh.accepted
-        return self.client.result(gh, timeout)
-
-    def assert_safe(self):
-        wait_until(lambda: all(self.client.last("/brakes/state").engaged), 10, "all brakes engaged")
-        wait_until(lambda: self.client.last("/tilt/setpoint").position == 0.0, 10, "tilt setpoint 0")
-
-    def close(self):
-        self.client.close()
-        codes = {p.name: p.stop(signal.SIGINT) for p in self.procs}
-        for p in self.procs:
-            assert "Traceback" not in p.output(), p.output()[-3000:]
-        assert all(c == 0 for c in codes.values()), codes
 
 
 @pytest.fixture
