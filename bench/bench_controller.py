@@ -303,35 +303,71 @@ class Driver:
         rclpy.try_shutdown(context=self.ctx)
 
 
-class Mover(threading.Thread):
-    """Keeps the controller moving: release joint_2, sigmoid goals back and forth."""
+def mover_main() -> int:
+    """Keeps the controller moving, from its own process (so that the driver's process does the
+    same work in the echo's window and in the controller's): release joint_2, sigmoid goals
+    back and forth; prints a line per result."""
+    import signal
 
-    def __init__(self, client, driver: Driver, duration: float = 8.0):
-        super().__init__(daemon=True)
-        self.c, self.d, self.duration = client, driver, duration
-        self.stop_flag = threading.Event()
-        self.results = []
+    from rostools import Client
 
-    def run(self):
-        from gravsnake_interfaces.action import MoveLink, SetBrakes
-        brake_ac = self.c.action_client(SetBrakes, "/controller/set_brakes", 30.0)
-        move_ac = self.c.action_client(MoveLink, "/controller/move_link", 30.0)
+    from gravsnake_control.ros_util import BRAKES_STATE, LATCHED_QOS
+    from gravsnake_interfaces.action import MoveLink, SetBrakes
+    from gravsnake_interfaces.msg import Brakes
+
+    stop = []
+    signal.signal(signal.SIGINT, lambda *a: stop.append(1))
+    signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
+    c = Client("bench_mover")
+    c.record(Brakes, BRAKES_STATE, qos=LATCHED_QOS, keep=10)
+    try:
+        brake_ac = c.action_client(SetBrakes, "/controller/set_brakes", 120.0)
+        move_ac = c.action_client(MoveLink, "/controller/move_link", 120.0)
         targets = [45 * DEG, 38 * DEG]
         i = 0
-        while not self.stop_flag.is_set():
-            if self.d.brakes.get("joint_2", True):
-                gh = self.c.send_goal(brake_ac, SetBrakes.Goal(name=["joint_2", "joint_3"],
-                                                               engaged=[False, True]))
-                self.c.result(gh, 10.0)
+        while not stop:
+            state = c.last(BRAKES_STATE)
+            if state is None or dict(zip(state.name, state.engaged)).get("joint_2", True):
+                gh = c.send_goal(brake_ac, SetBrakes.Goal(name=["joint_2", "joint_3"], engaged=[False, True]))
+                c.result(gh, 10.0)
             goal = MoveLink.Goal(joint="joint_2", target=targets[i % 2],
-                                 reference=MoveLink.Goal.REFERENCE_SIGMOID, duration=self.duration,
-                                 auto_k=True)
-            gh = self.c.send_goal(move_ac, goal)
+                                 reference=MoveLink.Goal.REFERENCE_SIGMOID, duration=8.0, auto_k=True)
+            gh = c.send_goal(move_ac, goal)
             if not gh.accepted:
                 continue
-            status, res = self.c.result(gh, 120.0)
-            self.results.append((status, res.outcome.code, res.outcome.message))
+            status, res = c.result(gh, 120.0)
+            print(f"result {status} {res.outcome.code}", flush=True)
             i += 1
+    except Exception:  # noqa: BLE001 - stopped while waiting
+        if not stop:
+            raise
+    finally:
+        c.close()
+    return 0
+
+
+class Mover:
+    """The mover process and the results it reports."""
+
+    def __init__(self):
+        self.proc = subprocess.Popen([sys.executable, __file__, "--mover-node"], text=True,
+                                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
+        self.results = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            if line.startswith("result "):
+                _, status, code = line.split()
+                self.results.append((int(status), int(code), ""))
+
+    def stop(self):
+        self.proc.send_signal(2)
+        try:
+            self.proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
 
 
 def rss_kib(pid: int) -> int:
@@ -347,6 +383,7 @@ def bench_round_trip(duration: float, memory_minutes: float) -> dict:
     out = {}
     driver = Driver()
     driver.start()
+    mover = Mover()       # idle (no controller yet) during the echo's window
     try:
         # the echo baseline
         echo = subprocess.Popen([sys.executable, __file__, "--echo-node"],
@@ -362,12 +399,9 @@ def bench_round_trip(duration: float, memory_minutes: float) -> dict:
         # abort would end the move under measurement (the safety path is tested elsewhere)
         ctl = NodeProcess("controller", {"move_timeout": 0.0, "joint_state_timeout": 0.5},
                           name="bench-controller")
-        client = Client("bench_client")
-        mover = Mover(client, driver)
         try:
             n0 = driver.answered
             wait_until(lambda: driver.answered > n0 + 100, 30.0, "the controller answering")
-            mover.start()
             wait_until(lambda: not driver.brakes.get("joint_2", True), 30.0, "joint_2 released")
             out["controller"] = driver.measure(duration)
             out["moves"] = len(mover.results)
@@ -385,10 +419,10 @@ def bench_round_trip(duration: float, memory_minutes: float) -> dict:
             out["move_outcomes"] = sorted({code for _, code, _ in mover.results})
             out["ctl_alive"] = ctl.alive()
         finally:
-            mover.stop_flag.set()
+            mover.stop()
             out["ctl_exit"] = ctl.stop()
-            client.close()
     finally:
+        mover.stop()
         driver.close()
     return out
 
@@ -399,10 +433,13 @@ def main(argv=None) -> int:
     ap.add_argument("--memory-minutes", type=float, default=10.0, help="memory watch, minutes")
     ap.add_argument("--quick", action="store_true", help="smoke run: 5 s windows, 0.5 min memory")
     ap.add_argument("--echo-node", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--mover-node", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--compute-only", type=int, default=0, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.echo_node:
         return echo_main()
+    if a.mover_node:
+        return mover_main()
     if a.compute_only:
         import json
         print(json.dumps(bench_compute(a.compute_only)))

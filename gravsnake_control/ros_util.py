@@ -5,6 +5,7 @@ The interface contract (topics, actions, frames, units) is documented in docs/in
 
 from __future__ import annotations
 
+import gc
 import math
 import signal
 from typing import Callable, Sequence
@@ -112,6 +113,11 @@ def run_node(make_node: Callable[[], "rclpy.node.Node"], args: Sequence[str] | N
         # the nodes need no locks.
         ex = EventsExecutor() if executor == "events" else SingleThreadedExecutor()
         ex.add_node(node)
+        # Everything built so far (modules, numpy, the node) lives as long as the process:
+        # moved out of the collector's sight, a full collection no longer walks it, and the
+        # 1 kHz callbacks are not held up for milliseconds by one.
+        gc.collect()
+        gc.freeze()
         if run is not None:   # a node with its own loop (the simulator) serves callbacks itself
             run(node, ex)
         else:

@@ -238,7 +238,11 @@ class Plant:
         self._init_state(pos)
         self._hist = np.empty((self._hlen, n))
         self._hist[:] = np.asarray(self._snapshot(), dtype=float)
+        self._hflat = self._hist.reshape(-1)          # a view: scalar writes into the rows
+        self._full_until = self._hlen + 1
         self._harange = np.arange(self._hlen)
+        self._age_rows = [(r - self._harange) % self._hlen for r in range(self._hlen)]
+        self._mbuf = np.empty((self._hlen, n))
         if pos[0] != 0.0:
             self._start_return()
         self._refresh_events()
@@ -370,14 +374,18 @@ class Plant:
         steps later measures exactly the same), which the sim node's lock-step mode relies on.
         """
         hl, k = self._hlen, self._k
-        ages = self._harange                      # 0 = the newest sample
-        x = self._hist[(k - ages) % hl] * (1.0 / self._res)
+        # rows of the history by age (0 = the newest sample), gathered into a reused buffer;
+        # the index arrays depend only on k mod hl, so they are made once
+        x = self._mbuf
+        np.take(self._hist, self._age_rows[k % hl], axis=0, out=x)
+        x *= 1.0 / self._res
         std = float(self.faults.encoder_noise)
         if std > 0:
-            x += std * self._noise[(k - ages) % _NOISE_TABLE]   # sample k - age
-        counts = np.floor(x)
-        newest = counts[0]
-        return newest * self._res, self._vage @ (counts - newest)
+            x += std * self._noise[(k - self._harange) % _NOISE_TABLE]   # sample k - age
+        np.floor(x, out=x)
+        newest = x[0].copy()
+        x -= newest
+        return newest * self._res, self._vage @ x
 
     def brake_state(self) -> dict[str, bool]:
         """Actual brake states after delays and faults, True = engaged."""

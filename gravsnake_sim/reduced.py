@@ -95,6 +95,7 @@ class ReducedDynamics(Plant):
 
     def _on_discrete_change(self):
         desc = self.desc
+        self._full_until = self._k + self._hlen + 1     # whole history rows for a while
         released = [i for i in range(1, self.n) if not self._actual[desc.links[i].joint]]
         prev_slip = self._mov if self._slipping else -1
         self._error = None
@@ -134,6 +135,11 @@ class ReducedDynamics(Plant):
         dt, lam, vmax = self.dt, self._lam, self._vmax
         lam2 = lam * lam
         hist, hl = self._hist, self._hlen
+        # History rows: a row is written whole only while some other column may still differ
+        # from its value hl steps ago (for hl steps after a change of the moving joint); else
+        # only the tilt's and the moving joint's entries change (two scalar writes, not a row).
+        hflat, ncol = self._hflat, self.n
+        full_until = self._full_until
         hold = self._ref_kend is not None and self._k >= self._ref_kend
         c0, c1, c2, c3, c4, c5 = self._ref_c
         quad = c3 == 0.0 and c4 == 0.0 and c5 == 0.0
@@ -186,6 +192,7 @@ class ReducedDynamics(Plant):
                 if self._slipping and vm == 0.0:  # the slipping brake grips again
                     v[mov] = 0.0
                     self._slipping = False
+                    full_until = k + 1 + hl
                     mov = self._released
                     if mov >= 0:
                         A, off, cm, bm = self._cur_par = self._mov_par
@@ -201,6 +208,7 @@ class ReducedDynamics(Plant):
                                            "is held still")
                             error = True
                             v[mov] = vm = 0.0
+                            full_until = k + 1 + hl
                             mov = -1
                             cands = ()
                             break
@@ -208,6 +216,7 @@ class ReducedDynamics(Plant):
                         if self._released >= 0:
                             v[self._released] = vm
                         mov = i
+                        full_until = k + 1 + hl
                         self._slipping = True
                         A, off, cm, bm = self._cur_par = (Ai, oi, ci, bi)
                         x, vm = q[i], 0.0
@@ -226,9 +235,17 @@ class ReducedDynamics(Plant):
                 th1, v1 = hi, 0.0
             elif th1 < lo:
                 th1, v1 = lo, 0.0
-            q[0] = th1
             k += 1
-            hist[k % hl] = q
+            if k < full_until:
+                q[0] = th1
+                hist[k % hl] = q
+            else:
+                base = (k % hl) * ncol
+                hflat[base] = th1
+                if mov >= 0:
+                    hflat[base + mov] = x
+        q[0] = th1
+        self._full_until = full_until
         v[0] = v1
         if mov >= 0:
             v[mov] = vm

@@ -236,7 +236,7 @@ class System:
     """sim + controller + sequencer processes (``ros2 run`` style) and a client."""
 
     def __init__(self, tmp_path, q0=None, description="prototype", controller=True, sim_params=None,
-                 controller_params=None, sequencer_params=None, fast=True):
+                 controller_params=None, sequencer_params=None, fast=True, record_commands=False):
         from gravsnake_control.description import load_description
         from gravsnake_control.ros_util import LATCHED_QOS
         from gravsnake_interfaces.action import Deploy, DeployLink
@@ -259,7 +259,8 @@ class System:
         self.client = Client(use_sim_time=fast)
         self.client.record(JointState, "/joint_states", keep=20000)
         self.client.record(TiltSetpoint, "/tilt/setpoint", keep=200000)
-        self.client.record(Brakes, "/brakes/command", keep=200000)
+        if record_commands:     # another 100-500 messages a second for this process to keep
+            self.client.record(Brakes, "/brakes/command", keep=200000)
         self.client.record(Brakes, "/brakes/state", qos=LATCHED_QOS)
         self.link = self.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
         self.deploy = self.client.action_client(Deploy, "/sequencer/deploy", timeout=30)

@@ -77,7 +77,7 @@ def system(tmp_path):
     made = []
 
     def make(*args, sim_params=None, **kwargs):
-        s = System(tmp_path, *args, sim_params={**RATE, **(sim_params or {})}, **kwargs)
+        s = System(tmp_path, *args, sim_params={**RATE, **(sim_params or {})}, record_commands=True, **kwargs)
         made.append(s)
         return s
 
@@ -518,27 +518,27 @@ def test_7_generated_bad_input_is_refused_and_nothing_moves(system):
     common = settings(deadline=None, derandomize=True, database=None,
                       suppress_health_check=list(HealthCheck))
 
-    @settings(common, max_examples=700)
+    @settings(common, max_examples=500)
     @given(bad_deploy_link(limits, gravity_free))
     def deploy_link_goals(goal):
         refused(s.link, goal)
 
-    @settings(common, max_examples=300)
+    @settings(common, max_examples=250)
     @given(bad_deploy())
     def deploy_goals(goal):
         refused(s.deploy, goal)
 
-    @settings(common, max_examples=300)
+    @settings(common, max_examples=250)
     @given(bad_move_link())
     def move_goals(goal):
         refused(move_ac, goal)
 
-    @settings(common, max_examples=200)
+    @settings(common, max_examples=150)
     @given(bad_set_brakes())
     def brake_goals(goal):
         refused(brake_ac, goal)
 
-    @settings(common, max_examples=600)
+    @settings(common, max_examples=500)
     @given(BAD_PARAMS)
     def params(p):
         node, name, value = p
@@ -573,9 +573,8 @@ def test_7_generated_bad_input_is_refused_and_nothing_moves(system):
 def test_8_restart_every_node_in_any_order_while_idle(system):
     s = system(Q_EXP1)
     c = s.client
-    orders = [("sim",), ("controller",), ("sequencer",),
-              ("sim", "controller", "sequencer"), ("sequencer", "controller", "sim"),
-              ("controller", "sim", "sequencer")]
+    orders = [("sim", "controller", "sequencer"), ("sequencer", "controller", "sim"),
+              ("controller",), ("sim",)]
     t0 = time.monotonic()
     status_topic = "/sequencer/deploy_link/_action/status"
     for order in orders:

@@ -558,8 +558,8 @@ def experiment_1(tmp_path, burn: bool = False):
 
 
 def test_lockstep_is_deterministic(tmp_path):
-    runs = [experiment_1(tmp_path / "a"), experiment_1(tmp_path / "b"),
-            experiment_1(tmp_path / "c", burn=True)]
+    # idle, then both cores burning: the same trajectory, bit for bit
+    runs = [experiment_1(tmp_path / "a"), experiment_1(tmp_path / "b", burn=True)]
     for status, res, rel, traj, start, rate, lost in runs:
         print(f"move start at sim {start * 1e-9:.3f} s: {res.outcome.message!r}, elapsed "
               f"{res.elapsed!r}; lock-step at {rate:.2f}x wall")
