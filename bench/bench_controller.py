@@ -20,6 +20,7 @@ both ends with one clock, so a latency is send -> answer received, in the driver
 from __future__ import annotations
 
 import argparse
+import gc
 import math
 import os
 import statistics
@@ -200,6 +201,9 @@ class Driver:
         self._stop = threading.Event()
         self._spin = threading.Thread(target=self._spin_loop, daemon=True)
         self._spin.start()
+        # as the nodes do (ros_util.run_node): no full collection walks the start-up heap
+        gc.collect()
+        gc.freeze()
         self._pub = None
 
     def _spin_loop(self):

@@ -653,6 +653,7 @@ class ControllerNode(Node):
 def _worker_init() -> None:
     # Ctrl-C reaches the whole process group: the worker leaves shutting down to the node.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _exit_with_parent()
     try:                      # admissions yield the CPU to the node's 1 kHz path
         import os
         os.nice(10)
@@ -694,6 +695,29 @@ def _stop_pool(pool: cf.ProcessPoolExecutor) -> None:
         pool.shutdown(wait=True, cancel_futures=True)
     except Exception:  # noqa: BLE001 - a broken pool is fine on the way out
         pass
+
+
+def _exit_with_parent() -> None:
+    """End this worker when the controller dies, even by SIGKILL (which runs no clean-up and
+    left workers behind, 100 MiB each): the kernel's parent-death signal where there is one,
+    and a watch on the parent's pid as well."""
+    import os
+    import threading
+    import time
+    parent = os.getppid()
+    try:
+        import ctypes
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
 def _start_pool() -> cf.ProcessPoolExecutor | None:

@@ -26,9 +26,11 @@ CONTROLLER_SET_BRAKES = "/controller/set_brakes"
 SEQUENCER_DEPLOY_LINK = "/sequencer/deploy_link"
 SEQUENCER_DEPLOY = "/sequencer/deploy"
 
-# Control traffic: reliable, shallow (the newest sample is the one that matters).
+# Control traffic: reliable. Depth 50: 50 ms of joint_states at 1 kHz (100 ms at 500 Hz). A reader that stalls for a few
+# tens of milliseconds (a busy 2-core machine) then loses nothing and answers the backlog in
+# well under a millisecond; with depth 10 such a stall dropped samples at 1 kHz.
 CONTROL_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10,
+    history=HistoryPolicy.KEEP_LAST, depth=50,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
 # Brake state: late joiners get the last known state at once.

@@ -93,6 +93,27 @@ def under_way(fb: list, start: float, what="the move under way"):
                and abs(fb[-1].angle - start) > 2 * D, 60, what)
 
 
+def children(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                stat = open(f"/proc/{d}/stat").read()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d))
+    return out
+
+
+def zombie(pid: int) -> bool:
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True
+
+
 def start_move(s, ac, goal, start: float):
     """Send ``goal`` and wait until its link is moving; return the goal handle."""
     fb = []
@@ -194,11 +215,15 @@ def test_2_controller_killed_mid_move(system):
     s = system(Q_EXP1)
     gh = start_move(s, s.link, EXP1, Q_EXP1[0])
     ctl = s.proc("controller")
+    workers = children(ctl.proc.pid)          # its admission worker
+    assert workers, "the controller has no worker process"
     at_kill = s.client.last("/joint_states")
     ctl.kill()
     s.procs.remove(ctl)
     t_kill = ns(at_kill.header.stamp)
     status, res = s.client.result(gh, 60)
+    wait_until(lambda: not any(os.path.exists(f"/proc/{w}") and not zombie(w) for w in workers), 10,
+               "the killed controller's worker to exit")
     assert status == GoalStatus.STATUS_ABORTED, outcome(res)
     assert res.outcome.code == Outcome.NOT_READY and res.report.phase == "MOVE", outcome(res)
     assert "silent" in res.outcome.message and "reached it on its own" in res.outcome.message, outcome(res)
