@@ -86,6 +86,11 @@ def _on_signal(signum, frame):
     _stop_signals.append(signum)
 
 
+def stop_signals() -> list[int]:
+    """The signals (SIGINT, SIGTERM) received so far."""
+    return list(_stop_signals)
+
+
 def stop_requested() -> bool:
     """True once SIGINT or SIGTERM arrived (for nodes that run their own loop)."""
     return bool(_stop_signals)

@@ -53,7 +53,7 @@ from sensor_msgs.msg import JointState
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.ros_util import (
     BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, LATCHED_QOS, TILT_SETPOINT,
-    float_param, int_param, ns_to_stamp, other_param, run_node, stamp_to_ns,
+    float_param, int_param, ns_to_stamp, other_param, run_node, stamp_to_ns, stop_signals,
 )
 from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 from gravsnake_sim.plant import Faults, PlantInputError
@@ -469,6 +469,10 @@ def _run_until_signal(node: SimNode, executor) -> None:
 
     signal.signal(signal.SIGINT, handler)
     signal.signal(signal.SIGTERM, handler)
+    # a signal that came between start-up and here went to run_node's handler
+    got.extend(stop_signals())
+    if got:
+        node.stop()
     node.run(executor)
     if got:
         node.get_logger().info(f"{signal.Signals(got[0]).name}: simulation stopped at sim time "

@@ -430,8 +430,10 @@ def test_6b_realtime_timeouts_fire_under_load(system):
 
 
 # ---------------------------------------------------------------- 7. generated bad input
+# ROS strings end at a NUL (rclpy passes them through C): a name with one would arrive cut
+ROS_TEXT = st.characters(blacklist_characters="\x00", blacklist_categories=("Cs",))   # and UTF-8 only
 NAMES = st.one_of(st.sampled_from(["", "joint_1", "joint_4", "joint_9", "JOINT_2", "link_2", "joint_2 "]),
-                  st.text(max_size=12).filter(lambda x: x not in ("joint_2", "joint_3")))
+                  st.text(alphabet=ROS_TEXT, max_size=12).filter(lambda x: x not in ("joint_2", "joint_3")))
 NONFINITE = st.sampled_from([math.nan, math.inf, -math.inf])
 
 
@@ -453,14 +455,14 @@ def bad_deploy_link(limits, gravity_free):
         st.builds(lambda j, t, v: dict(joint=j, target=t, tolerance=v), ok_joint, ok_target,
                   st.one_of(NONFINITE, st.floats(-1e6, -1e-9))),
         st.builds(lambda j, t, law: dict(joint=j, target=t, law=law), ok_joint, ok_target,
-                  st.text(min_size=1, max_size=10).filter(lambda x: x not in ("paper", "precise"))),
+                  st.text(alphabet=ROS_TEXT, min_size=1, max_size=10).filter(lambda x: x not in ("paper", "precise"))),
     )
     return wrong.map(lambda kw: DeployLink.Goal(**kw))
 
 
 def bad_deploy():
     return st.one_of(
-        st.builds(lambda n: Deploy.Goal(configuration=n), st.text(min_size=1, max_size=12).filter(
+        st.builds(lambda n: Deploy.Goal(configuration=n), st.text(alphabet=ROS_TEXT, min_size=1, max_size=12).filter(
             lambda x: x not in ("folded", "working", "experiment_1", "experiment_2"))),
         st.builds(lambda: Deploy.Goal(configuration="working", joints=["joint_2"], targets=[45 * D])),
         st.builds(lambda n: Deploy.Goal(joints=["joint_2", "joint_3"][:n], targets=[45 * D] * (3 - n)),
@@ -498,19 +500,19 @@ BAD_PARAMS = st.one_of(
     st.tuples(st.just("controller"), st.sampled_from(["k1", "k2"]), st.one_of(NONFINITE, st.floats(-1e6, 0.0))),
     st.tuples(st.just("controller"), st.just("tilt_limit"), st.one_of(NONFINITE, st.floats(-1.0, 0.0),
                                                                        st.floats(1.0, 1e6))),
-    st.tuples(st.just("controller"), st.just("law"), st.text(max_size=8).filter(lambda x: x not in ("paper", "precise"))),
-    st.tuples(st.just("controller"), st.sampled_from(["k", "tilt_limit", "joint_state_timeout"]), st.text(max_size=5)),
+    st.tuples(st.just("controller"), st.just("law"), st.text(alphabet=ROS_TEXT, max_size=8).filter(lambda x: x not in ("paper", "precise"))),
+    st.tuples(st.just("controller"), st.sampled_from(["k", "tilt_limit", "joint_state_timeout"]), st.text(alphabet=ROS_TEXT, max_size=5)),
     st.tuples(st.just("sequencer"), st.sampled_from(["k", "sigmoid_k"]), st.one_of(NONFINITE, st.floats(-1e6, 0.999))),
     st.tuples(st.just("sequencer"), st.sampled_from(["k1", "k2", "nominal_speed"]),
               st.one_of(NONFINITE, st.floats(-1e6, 0.0))),
-    st.tuples(st.just("sequencer"), st.just("law"), st.text(min_size=1, max_size=8).filter(
+    st.tuples(st.just("sequencer"), st.just("law"), st.text(alphabet=ROS_TEXT, min_size=1, max_size=8).filter(
         lambda x: x not in ("paper", "precise"))),
     st.tuples(st.just("sim"), st.just("fault_joint_states_loss"), st.one_of(NONFINITE, st.floats(1.0001, 1e6),
                                                                              st.floats(-1e6, -1e-9))),
     st.tuples(st.just("sim"), st.just("fault_holding_scale"), st.one_of(
         st.sampled_from([["joint_9:0.5"], ["joint_2:-1"], ["joint_2:x"], ["joint_2"], ["joint_2:nan"],
                          [":0.5"], ["joint_2:1.5"], ["joint_2:0.5", "joint_9:1"]]),
-        st.lists(st.text(min_size=1, max_size=10).filter(lambda x: ":" not in x), min_size=1, max_size=2))),
+        st.lists(st.text(alphabet=ROS_TEXT, min_size=1, max_size=10).filter(lambda x: ":" not in x), min_size=1, max_size=2))),
     st.tuples(st.just("sim"), st.just("fault_brake_fails_release"),
               st.lists(NAMES.filter(lambda x: x != ""), min_size=1, max_size=2)),
     st.tuples(st.just("sim"), st.sampled_from(["dynamics", "physics_step", "mode"]), st.just(0.5)),
