@@ -271,6 +271,10 @@ class System:
             wait_until(lambda: (t := self.client.last("/tilt/setpoint")) is not None and
                        t.header.stamp.sec * 10**9 + t.header.stamp.nanosec in js_stamps(), 30,
                        "the controller answering joint_states")
+            if fast:   # a repeat stamped with /clock can match a stamp too: the sim knows for sure
+                sim = self.procs[0]
+                wait_until(lambda: "in lock-step with the controller" in sim.output(), 30,
+                           "the sim in lock-step with the controller")
 
     def positions(self):
         js = self.client.last("/joint_states")
