@@ -127,7 +127,8 @@ def echo_main() -> int:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from gravsnake_control.ros_util import BRAKES_COMMAND, CONTROL_QOS, JOINT_STATES, TILT_SETPOINT
+    from gravsnake_control.ros_util import (BRAKES_COMMAND, CONTROL_QOS, JOINT_STATES, JOINT_STATES_READER_QOS,
+                                            TILT_SETPOINT)
     from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 
     rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
@@ -149,7 +150,7 @@ def echo_main() -> int:
         brake_pub.publish(b)
         tilt_pub.publish(t)
 
-    node.create_subscription(JointState, JOINT_STATES, cb, CONTROL_QOS)
+    node.create_subscription(JointState, JOINT_STATES, cb, JOINT_STATES_READER_QOS)   # as the controller
     ex = EventsExecutor()
     ex.add_node(node)
     while not stop:
@@ -173,7 +174,8 @@ class Driver:
         from gravsnake_control.description import load_description
         from gravsnake_control.model import reduced_parameters
         from gravsnake_control.ros_util import (
-            BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, LATCHED_QOS, TILT_SETPOINT,
+            BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS,
+            TILT_SETPOINT,
         )
         from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 
@@ -194,8 +196,9 @@ class Driver:
         self.node = Node("bench_driver", context=self.ctx)
         self.js_pub = self.node.create_publisher(JointState, JOINT_STATES, CONTROL_QOS)
         self.bs_pub = self.node.create_publisher(Brakes, BRAKES_STATE, LATCHED_QOS)
-        self.node.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_tilt, CONTROL_QOS)
-        self.node.create_subscription(Brakes, BRAKES_COMMAND, self._on_brakes, CONTROL_QOS)
+        # the measuring side keeps every answer (a hiccup here is not a loss of the node's)
+        self.node.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_tilt, JOINT_STATES_READER_QOS)
+        self.node.create_subscription(Brakes, BRAKES_COMMAND, self._on_brakes, JOINT_STATES_READER_QOS)
         self.ex = EventsExecutor(context=self.ctx)
         self.ex.add_node(self.node)
         self._stop = threading.Event()

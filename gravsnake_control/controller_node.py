@@ -40,7 +40,7 @@ from gravsnake_control.law import Gains
 from gravsnake_control.model import reduced_parameters
 from gravsnake_control.ros_util import (
     BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES,
-    JOINT_STATES, LATCHED_QOS, TILT_SETPOINT, float_param, other_param, run_node,
+    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_SETPOINT, float_param, other_param, run_node,
     stamp_to_ns,
 )
 from gravsnake_interfaces.action import MoveLink, SetBrakes
@@ -134,7 +134,7 @@ class ControllerNode(Node):
         self._brake_msg = Brakes(name=list(self._passive))
         self._tilt_pub = self.create_publisher(TiltSetpoint, TILT_SETPOINT, CONTROL_QOS)
         self._brake_pub = self.create_publisher(Brakes, BRAKES_COMMAND, CONTROL_QOS)
-        self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, CONTROL_QOS)
+        self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, JOINT_STATES_READER_QOS)
         self.create_subscription(Brakes, BRAKES_STATE, self._on_brake_state, LATCHED_QOS)
         # The repeat timer ticks on the steady clock (not on /clock's 10 ms steps); whether a
         # repeat is due, and every age (joint_states, brake timeouts), is on the node's clock.

@@ -26,10 +26,16 @@ CONTROLLER_SET_BRAKES = "/controller/set_brakes"
 SEQUENCER_DEPLOY_LINK = "/sequencer/deploy_link"
 SEQUENCER_DEPLOY = "/sequencer/deploy"
 
-# Control traffic: reliable. Depth 50: 50 ms of joint_states at 1 kHz (100 ms at 500 Hz). A reader that stalls for a few
-# tens of milliseconds (a busy 2-core machine) then loses nothing and answers the backlog in
-# well under a millisecond; with depth 10 such a stall dropped samples at 1 kHz.
+# Control traffic: reliable, shallow (the newest sample is the one that matters).
 CONTROL_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
+# The controller's joint_states reader: 50 samples (50 ms at 1 kHz). DDS keeps receiving while
+# the Python thread is held up, so a stall of a few tens of milliseconds (a busy 2-core
+# machine) loses nothing and the backlog is answered in well under a millisecond; with 10 such
+# a stall dropped samples at 1 kHz.
+JOINT_STATES_READER_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=50,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )

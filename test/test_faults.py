@@ -378,7 +378,8 @@ class Burners:
 
 def test_6a_fast_mode_is_load_independent(system, baseline):
     with Burners():
-        s = system(Q_EXP1)
+        # a starved controller can miss the default 2 s lock-step timeout (test_sim_node too)
+        s = system(Q_EXP1, sim_params={"lockstep_timeout": 30.0})
         status, res = s.run(s.link, EXP1, 300)
     assert status == GoalStatus.STATUS_SUCCEEDED, outcome(res)
     got = (res.report.final_angle, res.report.error, res.report.max_tilt)
