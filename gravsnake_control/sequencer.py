@@ -411,17 +411,6 @@ def _not_safe(snap: Snapshot | None, params: SequencerParams) -> str:
 SAFE_WAIT = 2.0   # s beyond brake_timeout: the drive's command timeout (0.1 s) and its ramp to 0
 
 
-def _not_safe_state(snap: Snapshot | None, params: SequencerParams) -> str:
-    """Why the measured state is not tilt 0 with every brake engaged ('' if it is)."""
-    if snap is None:
-        return "no joint_states"
-    tilt = snap.positions.get("joint_1", math.nan)
-    if not abs(tilt) <= params.tilt_zero_tolerance:
-        return f"tilt {tilt / DEG:.3f} deg"
-    released = [j for j, e in snap.brakes.items() if not e]
-    return f"brake(s) of {', '.join(released)} released" if released else ""
-
-
 async def _safe(port: RobotPort, params: SequencerParams, out: LinkOutcome) -> LinkOutcome:
     """SAFE: every brake engaged (the controller also returns the tilt to 0)."""
     failed_phase = out.phase
@@ -431,9 +420,9 @@ async def _safe(port: RobotPort, params: SequencerParams, out: LinkOutcome) -> L
         # The controller did not confirm (it may be gone): the drive's command timeout and the
         # fail-safe brakes still act on their own. Say whether the arm got there.
         end = port.now() + params.brake_timeout + SAFE_WAIT
-        while port.now() < end and _not_safe_state(port.snapshot(), params):
+        while port.now() < end and _not_safe(port.snapshot(), params):
             await port.sleep(0.05)
-        problem = _not_safe_state(port.snapshot(), params)
+        problem = _not_safe(port.snapshot(), params)
         out.message += f"; the controller did not confirm the safe state ({msg})"
         out.message += (f", and the arm is not safe: {problem}" if problem else
                         ": the arm reached it on its own (tilt 0, all brakes engaged)")

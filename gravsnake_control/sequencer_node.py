@@ -136,7 +136,6 @@ class RosPort:
                      and snap is not None and snap.age <= silent)
             if quiet or time.monotonic() - heard[1] > wait + silent:
                 self.move_handle = None
-                snap = self.snapshot()
                 angle = snap.positions.get(plan.joint, math.nan) if snap else math.nan
                 return (mv.NOT_READY, f"the controller went silent during the move (no {CONTROLLER_MOVE} "
                         f"feedback for {silent:g} s) with {plan.joint} at {angle / DEG:.3f} deg",

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gravsnake_control import model as am
-from gravsnake_control.description import description_path, load_description
+from gravsnake_control.description import load_description
 from gravsnake_sim import Faults
 from gravsnake_sim.full import FullDynamics, mjcf_from_description
 
@@ -19,9 +19,7 @@ DESCS = ["prototype", "long_arm"]
 
 
 def _desc(name):
-    if not description_path(name).exists():
-        pytest.skip(f"config/{name}.yaml not written yet")
-    return load_description(name)
+    return load_description(name)      # a missing config/<name>.yaml fails, never skips
 
 
 @pytest.mark.parametrize("name", DESCS)
