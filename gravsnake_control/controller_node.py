@@ -40,7 +40,7 @@ from gravsnake_control.law import Gains
 from gravsnake_control.model import reduced_parameters
 from gravsnake_control.ros_util import (
     BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES,
-    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_SETPOINT, float_param, other_param, run_node,
+    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_SETPOINT, Since, float_param, other_param, run_node,
     stamp_to_ns,
 )
 from gravsnake_interfaces.action import MoveLink, SetBrakes
@@ -87,7 +87,7 @@ class ControllerNode(Node):
         float_param(self, "brake_timeout", 1.0, "Wait this long for /brakes/state to confirm, s",
                     0.01, 30.0)
         float_param(self, "release_timeout", 30.0, "A released brake with no move running is "
-                    "engaged again after this long, s", 0.1, 3600.0)
+                    "engaged again after this long (on the node clock and the wall clock both), s", 0.1, 3600.0)
         float_param(self, "tilt_return_rate", 0.05, "Rate at which the tilt returns to 0 after a move "
                     "or a cancel, rad/s", 1e-3, 3.0)
         float_param(self, "escape_angle", 5.0 * DEG, "Starts closer than this to a gravity-free "
@@ -324,7 +324,7 @@ class ControllerNode(Node):
             self._safe_state()
             self._say_now = True
         if (self._released_since is not None and (move is None or move.phase == "DONE")
-                and now - self._released_since > self._p("release_timeout") * 1e9):
+                and self._released_since.passed(now, self._p("release_timeout"))):
             self.get_logger().warn(f"released brake not used for {self._p('release_timeout'):g} s: "
                                    "engaging all brakes")
             self._safe_state()
@@ -366,7 +366,7 @@ class ControllerNode(Node):
             self._safe_state()
         else:
             now = self.get_clock().now().nanoseconds
-            self._released_since = now
+            self._released_since = Since(now)
         if self._move_done is not None and not self._move_done.done():
             self._move_done.set_result(True)
 
@@ -446,7 +446,7 @@ class ControllerNode(Node):
             if abs(self._tilt[0]) > 1e-9:
                 return False, Outcome.NOT_SAFE, (
                     f"tilt setpoint is {self._tilt[0] / DEG:.3f} deg, not 0: no release")
-            self._released_since = now
+            self._released_since = Since(now)
         move = self._move
         if move is not None and move.phase != "DONE" and wanted.get(move.spec.joint):
             self._stop_move_for_brake(f"set_brakes engaged {move.spec.joint}'s brake during the move")

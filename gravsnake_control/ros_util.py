@@ -8,6 +8,7 @@ from __future__ import annotations
 import gc
 import math
 import signal
+import time
 from typing import Callable, Sequence
 
 import rclpy
@@ -84,6 +85,26 @@ def ns_to_stamp(ns: int, msg_stamp) -> None:
 
 
 _stop_signals: list[int] = []
+
+
+class Since:
+    """A moment on the node's clock and on the wall clock, and whether a span has passed on both.
+
+    Under ``use_sim_time`` a lock-stepped simulator runs its clock as fast as the machine allows,
+    far ahead of a process that waits on the wall clock (a worker, a starved peer): a lease or a
+    watchdog on simulated time alone trips on load, on wall time alone it trips when the
+    simulation is merely paused. A real robot has one time and the two agree.
+    """
+
+    __slots__ = ("node_ns", "wall")
+
+    def __init__(self, node_ns: int):
+        self.node_ns = node_ns
+        self.wall = time.monotonic()
+
+    def passed(self, node_now_ns: int, seconds: float) -> bool:
+        return (node_now_ns - self.node_ns > seconds * 1e9
+                and time.monotonic() - self.wall > seconds)
 
 
 def _on_signal(signum, frame):

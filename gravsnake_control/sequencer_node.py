@@ -124,6 +124,7 @@ class RosPort:
         heard[1] = time.monotonic()
         result = handle.get_result_async()
         silent = self.node.p("controller_silence")
+        suspect = False
         while not result.done():
             await self.node.wait_future(result, 0.05)
             if result.done():
@@ -131,10 +132,18 @@ class RosPort:
             # The move's feedback comes at 10 Hz of joint_states time. Silence while time goes
             # on (or, if time stops too, for controller_timeout of wall time) means the
             # controller is gone; the drive's command timeout and the fail-safe brakes act then.
+            # Silence counts on both clocks (a lock-stepped simulator's time can leap ahead of
+            # this process under load) and must still hold at the next poll, after the executor
+            # has taken what queued up while this process was not scheduled.
             snap = self.snapshot()
-            quiet = (heard[0] is not None and self.now() - heard[0] > silent
+            wall = time.monotonic() - heard[1]
+            quiet = (heard[0] is not None and self.now() - heard[0] > silent and wall > silent
                      and snap is not None and snap.age <= silent)
-            if quiet or time.monotonic() - heard[1] > wait + silent:
+            if not (quiet or wall > wait + silent):
+                suspect = False
+            elif not suspect:
+                suspect = True
+            else:
                 self.move_handle = None
                 angle = snap.positions.get(plan.joint, math.nan) if snap else math.nan
                 return (mv.NOT_READY, f"the controller went silent during the move (no {CONTROLLER_MOVE} "

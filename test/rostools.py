@@ -126,6 +126,7 @@ class Client:
         self._pause_wanted = threading.Event()
         self._paused = threading.Event()
         self._resume = threading.Event()
+        self._clients: dict = {}        # (type, service name) -> client, made once
         self._stopping = False
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
@@ -181,10 +182,28 @@ class Client:
         return future.result()
 
     def call(self, srv_type, name: str, request, timeout: float = 10.0):
-        cli = self._create(lambda: self.node.create_client(srv_type, name))
+        """Call a service whose requests may be repeated (the parameter services).
+
+        ``service_is_ready`` says the server's request reader has matched ours, not that its
+        response writer has matched our reader: a request sent in that window is answered into
+        the void (a CI run lost one to a node that had just started). So the request is sent
+        again every few seconds until an answer comes or ``timeout`` passes.
+        """
+        key = (srv_type, name)
+        cli = self._clients.get(key)
+        if cli is None:
+            cli = self._clients[key] = self._create(lambda: self.node.create_client(srv_type, name))
+        deadline = time.monotonic() + timeout
         wait_until(lambda: cli.service_is_ready(), timeout, f"service {name}")
-        return self.wait_for_future(self._create(lambda: cli.call_async(request)), timeout,
-                                    f"answer of {name}")
+        while True:
+            future = self._create(lambda: cli.call_async(request))
+            left = deadline - time.monotonic()
+            try:
+                return self.wait_for_future(future, min(max(left, 0.0), 3.0), f"answer of {name}")
+            except AssertionError:
+                cli.remove_pending_request(future)
+                if time.monotonic() + 0.01 >= deadline:
+                    raise AssertionError(f"timed out after {timeout:g} s waiting for answer of {name}") from None
 
     def action_client(self, action_type, name: str, timeout: float = 10.0) -> ActionClient:
         ac = self._create(lambda: ActionClient(self.node, action_type, name))

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import re
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -502,6 +503,22 @@ def test_dropout_brake_fault_command_rate_and_signals(client):
         assert "0.3 s" in r.outcome.message and "joint_2" in r.outcome.message
         wait_until(lambda: all(c.last("/brakes/command").engaged), 10.0, "all brakes commanded engaged")
         assert c.set_parameters("sim", {"fault_brake_fails_release": [""]})[0].successful
+
+        # a released brake that no move uses is a lease: engaged again once release_timeout has
+        # passed on the node's clock (simulated, here hundreds of times faster than the wall)
+        # and on the wall clock, never before either
+        assert rig.set_params(release_timeout=1.5)[0].successful
+        t_wall, t_node = time.monotonic(), ns(c.last("/brakes/command").header.stamp)
+        rig.release()
+        wait_until(lambda: all(c.last("/brakes/command").engaged), 30.0, "the lease running out")
+        assert time.monotonic() - t_wall >= 1.5
+        rig.sync()
+        cmds = [m for m in c.messages("/brakes/command") if ns(m.header.stamp) > t_node]
+        i = next(i for i, m in enumerate(cmds) if not all(m.engaged))          # the release
+        first = next(m for m in cmds[i:] if all(m.engaged))                     # the lease's end
+        assert ns(first.header.stamp) - ns(cmds[i].header.stamp) >= 1.5e9
+        wait_until(lambda: "released brake not used for 1.5 s" in rig.ctl.output(), 10.0, "the warning")
+        assert rig.set_params(release_timeout=30.0)[0].successful
 
         # SIGINT mid-move, then SIGTERM with a brake released: exit 0, the safe state last
         rig.release()

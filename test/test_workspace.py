@@ -304,7 +304,11 @@ def test_colcon_installed_controller_serves_parameters(colcon_ws):
              "-p k:=9.0"], env=env, cwd=colcon_ws, stdout=f, stderr=subprocess.STDOUT)
     client = Client("colcon_probe")
     try:
-        values = client.get_parameters("colcon_controller", ["k", "tilt_limit"], timeout=30)
+        try:
+            values = client.get_parameters("colcon_controller", ["k", "tilt_limit"], timeout=60)
+        except AssertionError as e:   # say what the controller said
+            raise AssertionError(f"{e} (controller {'running' if proc.poll() is None else 'exited'}):\n"
+                                 f"{log.read_text(errors='replace')[-3000:]}") from None
         assert values[0].double_value == 9.0
         assert values[1].double_value > 0.0
         res = client.set_parameters("colcon_controller", {"k": 10.0})
