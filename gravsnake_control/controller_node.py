@@ -25,6 +25,7 @@ import concurrent.futures as cf
 import math
 import multiprocessing
 import signal
+import time
 
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
@@ -443,6 +444,8 @@ class ControllerNode(Node):
                 return False, Outcome.STALE_JOINT_STATES, "joint_states are not fresh: no release"
             if self._move is not None and self._move.phase != "DONE":
                 return False, Outcome.BUSY, f"a move of {self._move.spec.joint} is running"
+            if self._admissions:
+                return False, Outcome.BUSY, f"a move of {self._admissions[0][3]} is being admitted"
             if abs(self._tilt[0]) > 1e-9:
                 return False, Outcome.NOT_SAFE, (
                     f"tilt setpoint is {self._tilt[0] / DEG:.3f} deg, not 0: no release")
@@ -484,7 +487,7 @@ class ControllerNode(Node):
         goal = goal_handle.request
         result = MoveLink.Result()
         try:
-            move = await self._admit_async(goal)
+            move = await self._admit_async(goal, goal_handle)
             spec = move.spec
             if goal_handle.is_cancel_requested:      # canceled while being admitted
                 result.outcome = Outcome(code=mv.CANCELED, message="canceled before the move started")
@@ -548,14 +551,16 @@ class ControllerNode(Node):
                 self._safe_state()
             self._move, self._goal_handle, self._busy = None, None, False
 
-    async def _admit_async(self, goal: MoveLink.Goal) -> mv.LinkMove:
+    async def _admit_async(self, goal: MoveLink.Goal, goal_handle=None) -> mv.LinkMove:
         """Admission without blocking the executor: the cheap checks here, the law's in a worker.
 
         :func:`gravsnake_control.move.admit` (the Lyapunov certificate, auto_k's bisection of
         nominal simulations) takes 30 ms to 2 s; run on this thread it would silence the
         commands (the drive's and the brakes' watchdogs trip) and make joint_states look
         stale to ourselves. It runs in a worker process; the cheap checks are repeated when
-        it answers, since brakes or joint_states may have changed meanwhile.
+        it answers, since brakes or joint_states may have changed meanwhile. Meanwhile the
+        goal's feedback says ADMISSION at 10 Hz (wall clock), so that a client watching for a
+        silent controller can tell a slow admission from a dead controller.
         """
         args, kwargs = self._admission(goal)
         law = (goal.law or self._p("law"), self.desc.encoder.resolution)
@@ -563,7 +568,8 @@ class ControllerNode(Node):
             return _make_move(args, kwargs, *law)
         fut = Future()
         try:
-            self._admissions.append((self._pool.submit(_admit_in_worker, args, kwargs, *law), fut))
+            self._admissions.append([self._pool.submit(_admit_in_worker, args, kwargs, *law), fut,
+                                     goal_handle, goal.joint, 0.0])
         except (RuntimeError, cf.BrokenExecutor) as e:   # the pool is gone: admit here, once
             self.get_logger().error(f"admission worker unavailable ({e}); admitting in the "
                                     "executor thread")
@@ -581,9 +587,16 @@ class ControllerNode(Node):
         if not self._admissions:
             return
         keep = []
-        for cfut, fut in self._admissions:
+        for entry in self._admissions:
+            cfut, fut, goal_handle, joint, said = entry
             if not cfut.done():
-                keep.append((cfut, fut))
+                keep.append(entry)
+                if goal_handle is not None and time.monotonic() - said >= 0.1:
+                    entry[4] = time.monotonic()
+                    i = self._index[joint]
+                    goal_handle.publish_feedback(MoveLink.Feedback(
+                        phase="ADMISSION", angle=float(self._positions[i]),
+                        velocity=float(self._velocities[i]), reference=float(self._positions[i])))
                 continue
             try:
                 fut.set_result(cfut.result())

@@ -42,6 +42,7 @@ COUNT = DESC.encoder.resolution            # one encoder count, rad
 LIMIT = 1.5 * DEG                          # the controller's default tilt_limit
 Q_EXP1 = [35 * DEG, 30 * DEG]
 Q_EXP2 = [10 * DEG, 0.0]
+LOCKED = "in lock-step with the controller"     # the sim's log line
 STEP, SIGMOID = MoveLink.Goal.REFERENCE_STEP, MoveLink.Goal.REFERENCE_SIGMOID
 TOPICS = {"/tilt/setpoint": TiltSetpoint, "/brakes/command": Brakes, "/joint_states": JointState}
 LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -82,11 +83,12 @@ class Rig:
         self.brake_ac = client.action_client(SetBrakes, "/controller/set_brakes", timeout=30.0)
 
     def start_controller(self, ctl: dict | None = None):
+        locked = self.sim.output().count(LOCKED)
         self.ctl = NodeProcess("controller", {"use_sim_time": True, **(ctl or {})})
-        n = len(self.c.messages("/tilt/setpoint"))
-        # answering joint_states: lock-step is running
-        wait_until(lambda: any(ns(m.header.stamp) > 0 for m in self.c.messages("/tilt/setpoint")[n:]),
-                   40.0, "the controller answering joint_states")
+        # answering joint_states: the sim says so (a command stamped with /clock before the
+        # controller's first joint_states would pass for an answer)
+        wait_until(lambda: self.sim.output().count(LOCKED) > locked, 40.0,
+                   "the sim in lock-step with the controller")
         wait_until(lambda: self.c.last("/joint_states") is not None and self.c.last("/brakes/command")
                    is not None, 20.0, "joint_states and brake commands recorded")
 
@@ -224,7 +226,7 @@ def agree(res: MoveLink.Result, exp: mv.MoveResult, gains: Gains) -> None:
 
 def _feedback_ok(fb: list, goal_target) -> None:
     assert fb, "no feedback"
-    assert {f.phase for f in fb} <= {"ESCAPE", "MOVING", "SETTLING", "STOPPING"}
+    assert {f.phase for f in fb} <= {"ADMISSION", "ESCAPE", "MOVING", "SETTLING", "STOPPING"}
     el = [f.elapsed for f in fb]
     assert el == sorted(el)
 
@@ -371,11 +373,14 @@ def test_rejections_auto_k_busy_and_cancel(client):
         gh = rig.send(rig.goal(50 * DEG, auto_k=True), feedback=fb)
         assert gh.accepted
         wait_until(lambda: fb, 30.0, "feedback")
-        # busy: a second goal is REJECTED; no release while the move runs
-        other = rig.send(rig.goal(40 * DEG, auto_k=True))
-        assert not other.accepted
-        status, r = rig.set_brakes(["joint_2", "joint_3"], [True, False])
-        assert status == GoalStatus.STATUS_ABORTED and r.outcome.code == Outcome.BUSY
+        # busy, while it is admitted and while it runs: a second goal is REJECTED, no release
+        for phase in ("admitted", "running"):
+            if phase == "running":
+                wait_until(lambda: fb[-1].phase != "ADMISSION", 30.0, "the move running")
+            other = rig.send(rig.goal(40 * DEG, auto_k=True))
+            assert not other.accepted, phase
+            status, r = rig.set_brakes(["joint_2", "joint_3"], [True, False])
+            assert status == GoalStatus.STATUS_ABORTED and r.outcome.code == Outcome.BUSY, phase
         status, res = client.result(gh, 90.0)
         rig.sync()
         agree(res, exp, Gains(spec.gains.k, 1.2, 0.2, 0.0))

@@ -176,7 +176,7 @@ def test_two_nodes_one_process_setpoint_parameter_and_move(system):
     assert res.elapsed >= 4.0
     assert 0 < res.max_tilt <= 1.5 * DEG + 1e-9
     assert feedback, "no MoveLink feedback"
-    assert {fb.phase for fb in feedback} <= {"ESCAPE", "MOVING", "SETTLING", "STOPPING"}
+    assert {fb.phase for fb in feedback} <= {"ADMISSION", "ESCAPE", "MOVING", "SETTLING", "STOPPING"}
     assert any(abs(sp.position) > 0 for sp in setpoints), "the move never tilted link 1"
     print(f"move: {res.elapsed:.2f} s simulated in {wall:.2f} s wall, {len(feedback)} feedback messages")
 
