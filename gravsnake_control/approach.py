@@ -43,6 +43,10 @@ Two things shrink the error to the encoder's count, without knowing ``c``:
      is then nearly the damped spring without friction, and it comes to rest next to the target.
    * After an overshoot the next ramp starts from 0.6 of the smallest friction found, at half the
      rate.
+   * A link that moves into the target's count takes the spring's push away (net push 0, the
+     damping only): friction stops it there instead of carrying it through.
+   * Motion seen sooner after a ramp's start than a ramp could cause it was there before (a slow
+     turnaround taken for a stuck link): it measures nothing, and the offset goes back.
    * The move ends when the link has been at rest for ``done_time`` with the estimated position
      within half a count of the target.
 
@@ -201,6 +205,12 @@ class PreciseLinkMove(LinkMove):
         Time at rest inside the target's count before the move ends, s.
     still_time : float
         Time without motion after which the link counts as stuck, s.
+    stuck_cap : float
+        Longest no-motion time the stuck test asks for, s. Under a push so small that a free link
+        would take longer to show two counts, the link is at rest near the law's rest point and
+        only a ramp can move it: waiting longer only costs time.
+    brake : bool
+        Take the spring's push away when the link moves into the target's count.
 
     Attributes
     ----------
@@ -225,6 +235,8 @@ class PreciseLinkMove(LinkMove):
     compress_reference: bool = True
     _compression: float = 1.0
     compensation: float = 0.8
+    stuck_cap: float = 0.3
+    brake: bool = True
     level: int = 0
     breakaways: int = 0
     estimate: float = float("nan")
@@ -239,6 +251,8 @@ class PreciseLinkMove(LinkMove):
     _ramping: bool = False
     _ramp_since: float = 0.0
     _ramp_dir: float = 0.0
+    _I_before: float = 0.0         # offset before the ramp's start (restored if it was no breakaway)
+    _inside: bool = False          # the estimate was inside the target's count at the last sample
     _rate_scale: float = 1.0
     _last_break: float = 0.0       # |psi_total| at the last breakaway
     _moved: bool = False
@@ -331,7 +345,7 @@ class PreciseLinkMove(LinkMove):
         """
         a = self.spec.A * abs(math.sin(th) * math.sin(self.tilt))
         need = math.sqrt(4.0 * self.resolution / a) if a > 0 else math.inf
-        return self._still(t, max(at_least, min(need, 1.0)))
+        return self._still(t, max(at_least, min(need, self.stuck_cap)))
 
     def _try_climb(self, th: float, dth: float) -> None:
         """Switch to the stiffest rung whose certified, tilt-safe set holds the state."""
@@ -418,8 +432,16 @@ class PreciseLinkMove(LinkMove):
         self._t_app = t
         sgn = math.copysign(1.0, e)
         rate = self._rate_scale * self.ramp_rate * g.k / max(abs(math.sin(th)), 0.05)   # psi per s
-        if abs(e) <= 0.5 * res + 1e-12:
+        inside = abs(e) <= 0.5 * res + 1e-12
+        entered, self._inside = inside and not self._inside, inside
+        if inside:
             # inside the target's count: hold, and end once at rest long enough
+            if entered and self.brake and (self._ramping or not self._still(t, self.still_time)):
+                # Moving into the count: take the spring's push away (net push 0, only the damping
+                # k2) so that friction stops the link here instead of carrying it through.
+                if self._ramping:
+                    self._breakaway(t, e, rate, th, g)
+                self._I = -g.k1 * e
             self._ramping = False
             if self._still(t, self.done_time):
                 self.reference = s.target
@@ -432,6 +454,7 @@ class PreciseLinkMove(LinkMove):
                 return self._stopping(t)
         elif self._stuck(t, th, self.still_time):
             if not self._ramping or self._ramp_dir != sgn:
+                self._I_before = self._I
                 if self._ramp_dir and self._ramp_dir != sgn:
                     self._rate_scale = max(0.25, 0.5 * self._rate_scale)   # overshot: gentler
                     rate *= 0.5
@@ -443,25 +466,42 @@ class PreciseLinkMove(LinkMove):
                 self._ramping, self._ramp_dir, self._ramp_since = True, sgn, t
             self._I = max(-1.0, min(1.0, self._I + sgn * rate * dt))
         elif self._ramping:
-            # Breakaway: the filtered count moved. Stop the ramp and take back what it added
-            # during the detection delay; the push then only just exceeds the friction, so the
-            # link moves a count or two and friction stops it again (the damped spring catches
-            # it if there is no friction). |k1 e + I| here is the friction found by the ramp.
-            self._ramping = False
-            self.breakaways += 1
-            back = min(rate * (t - self._ramp_since), rate * self.detection_delay)
-            self._I -= self._ramp_dir * back
-            f = abs(g.k1 * e + self._I)
-            if self._last_break:
-                f = min(f, 1.5 * self._last_break)
-            self._last_break = f if not self._last_break else min(self._last_break, f)
-            if self.compensate:
+            # Breakaway: the filtered count moved.
+            f = self._breakaway(t, e, rate, th, g)
+            if f is not None and self.compensate:
                 # friction compensation: the moving link is the damped spring without friction
                 # and comes to rest near the target (one pulse instead of one per count)
                 self._I = self._ramp_dir * self.compensation * f
-            self.pulses.append((t - self.t0, math.degrees(e), f))
         self.reference = s.target
         return self._tilt(th, g)
+
+    def _breakaway(self, t: float, e: float, rate: float, th: float, g: Gains) -> float | None:
+        """The filtered count moved during a ramp: the friction it found (psi), None if no breakaway.
+
+        The ramp stops, and what it added during the detection delay is taken back; the push then
+        only just exceeds the friction, and ``|k1 e + I|`` is the friction found by the ramp.
+
+        A link broken away by the ramp starts from rest under an excess push ``rate x tau`` that
+        grows from 0, so it needs ``tau = (6 x 0.8 res / (b rate))^(1/3)`` (``b = (A/k) sin^2 th``,
+        the acceleration per unit of psi) to show the 0.8 count of motion. Motion seen in less than
+        half of that was there before the ramp (a slow turnaround, taken for a stuck link): nothing
+        is learned and the offset goes back to its value before the ramp.
+        """
+        self._ramping = False
+        b = self.spec.A / g.k * math.sin(th) ** 2
+        tau = (4.8 * self.resolution / (b * rate)) ** (1.0 / 3.0) if b * rate > 0 else math.inf
+        if t - self._ramp_since < 0.5 * tau:
+            self._I = self._I_before
+            return None
+        self.breakaways += 1
+        back = min(rate * (t - self._ramp_since), rate * self.detection_delay)
+        self._I -= self._ramp_dir * back
+        f = abs(g.k1 * e + self._I)
+        if self._last_break:
+            f = min(f, 1.5 * self._last_break)
+        self._last_break = f if not self._last_break else min(self._last_break, f)
+        self.pulses.append((t - self.t0, math.degrees(e), f))
+        return f
 
     def _stopping(self, t: float) -> DesiredTilt:
         # The result's angle is the estimate the move ended on (the noise-averaged count plus half

@@ -107,3 +107,31 @@ def test_paper_law_unchanged_by_the_option():
                         law="paper", position_tolerance=0.05 * DEG)
     assert type(out.move) is mv.LinkMove
     assert abs(out.result.final_error) == pytest.approx(0.5 * DEG, abs=0.15 * DEG)   # docs/calibration.md
+
+
+def test_motion_right_after_a_ramp_starts_is_no_breakaway():
+    """A count change sooner than a ramp could cause it was motion already there: nothing learned."""
+    spec = mv.admit("joint_2", 35 * DEG, 50 * DEG, 32.8, 0.0, Gains(12.0, 1.2, 0.2), LIMIT, False,
+                    position_tolerance=GOAL, velocity_tolerance=0.5 * DEG, settle_time=0.3)
+    m = PreciseLinkMove(spec, t0=0.0)
+    g, th = m.gains, 50 * DEG
+    rate = m.ramp_rate * g.k / math.sin(th)
+    m._ramping, m._ramp_dir, m._ramp_since, m._I_before, m._I = True, 1.0, 1.0, 0.002, 0.004
+    assert m._breakaway(1.01, 0.3 * DEG, rate, th, g) is None
+    assert m._I == 0.002 and m.breakaways == 0 and not m._ramping and not m.pulses
+    m._ramping, m._ramp_since, m._I = True, 1.0, 0.004
+    f = m._breakaway(2.0, 0.3 * DEG, rate, th, g)      # a second into the ramp: a breakaway
+    assert m.breakaways == 1 and f == pytest.approx(abs(g.k1 * 0.3 * DEG + m._I))
+
+
+# seeded campaign moves whose final approach took several slow pulses (docs/precision.md): the
+# paper's law ends within 0.1 deg (45) or 0.22 deg short (33), or is a sigmoid (23)
+@pytest.mark.parametrize("index", [23, 33, 45])
+def test_final_approach_no_later_than_the_paper(index):
+    import bench_campaign as bc
+    m = bc.draw_moves(DESC, index + 1, 2024)[index]
+    gains, _ = bc.goal_gains(DESC, m)
+    paper = bc.run_one(DESC, m, "paper", gains)
+    out = bc.run_one(DESC, m, "precise", gains)
+    _check(out)
+    assert out.result.elapsed <= bc.paper_time(paper), (out.result.elapsed, bc.paper_time(paper))
