@@ -436,7 +436,7 @@ class PreciseLinkMove(LinkMove):
         entered, self._inside = inside and not self._inside, inside
         if inside:
             # inside the target's count: hold, and end once at rest long enough
-            if entered and self.brake and (self._ramping or not self._still(t, self.still_time)):
+            if entered and self.brake and (self._ramping or not self._still(t, self.stuck_time)):
                 # Moving into the count: take the spring's push away (net push 0, only the damping
                 # k2) so that friction stops the link here instead of carrying it through.
                 if self._ramping:
