@@ -40,6 +40,13 @@ JOINT_STATES_READER_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=50,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
+# The simulator's joint_states writer: 1000 samples (1 s at 1 kHz). A reliable KEEP_LAST writer
+# forgets samples a slow reader has not acknowledged yet once its history is full, so with 10
+# a recorder starved of the CPU for a few tens of milliseconds (a loaded machine) missed samples.
+JOINT_STATES_WRITER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
+)
 # Brake state: late joiners get the last known state at once.
 LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,

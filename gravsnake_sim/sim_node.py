@@ -52,7 +52,8 @@ from sensor_msgs.msg import JointState
 
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.ros_util import (
-    BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, LATCHED_QOS, TILT_SETPOINT,
+    BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, JOINT_STATES_WRITER_QOS, LATCHED_QOS,
+    TILT_SETPOINT,
     float_param, int_param, ns_to_stamp, other_param, run_node, stamp_to_ns, stop_signals,
 )
 from gravsnake_interfaces.msg import Brakes, TiltSetpoint
@@ -166,7 +167,7 @@ class SimNode(Node):
                                  callback_group=cmd_group)
         self.create_subscription(Brakes, BRAKES_COMMAND, self._on_brakes, CONTROL_QOS,
                                  callback_group=cmd_group)
-        self._js_pub = self.create_publisher(JointState, JOINT_STATES, CONTROL_QOS)
+        self._js_pub = self.create_publisher(JointState, JOINT_STATES, JOINT_STATES_WRITER_QOS)
         self._brake_pub = self.create_publisher(Brakes, BRAKES_STATE, LATCHED_QOS)
         self._clock_pub = self.create_publisher(Clock, "/clock", 10) if p("publish_clock") else None
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)

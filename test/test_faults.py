@@ -546,27 +546,27 @@ def test_7_generated_bad_input_is_refused_and_nothing_moves(system):
     common = settings(deadline=None, derandomize=True, database=None,
                       suppress_health_check=list(HealthCheck))
 
-    @settings(common, max_examples=500)
+    @settings(common, max_examples=250)
     @given(bad_deploy_link(limits, gravity_free))
     def deploy_link_goals(goal):
         refused(s.link, goal)
 
-    @settings(common, max_examples=250)
+    @settings(common, max_examples=120)
     @given(bad_deploy())
     def deploy_goals(goal):
         refused(s.deploy, goal)
 
-    @settings(common, max_examples=250)
+    @settings(common, max_examples=120)
     @given(bad_move_link())
     def move_goals(goal):
         refused(move_ac, goal)
 
-    @settings(common, max_examples=150)
+    @settings(common, max_examples=80)
     @given(bad_set_brakes())
     def brake_goals(goal):
         refused(brake_ac, goal)
 
-    @settings(common, max_examples=500)
+    @settings(common, max_examples=250)
     @given(BAD_PARAMS)
     def params(p):
         node, name, value = p

@@ -89,7 +89,8 @@ def test_deploy_and_fold_the_prototype(system):
 
 
 def test_deploy_and_fold_the_six_link_arm(system):
-    s = system(description="long_arm", sim_params=FAST)
+    # twice the default nominal_speed (10 deg/s: tf1 half as long), to keep the suite short
+    s = system(description="long_arm", sim_params=FAST, sequencer_params={"nominal_speed": 10 * D})
     for config in ("working", "folded"):
         status, res = s.run(s.deploy, Deploy.Goal(configuration=config), timeout=600)
         assert res.success, res.outcome.message
