@@ -195,6 +195,10 @@ class ControllerNode(Node):
                 f"{changed} applies from the next move; the running move of {move.spec.joint} keeps "
                 f"k={g.k:g} k1={g.k1:g} k2={g.k2:g} tf1={g.tf1:g} and tilt_limit "
                 f"{move.spec.tilt_limit / DEG:.2f} deg{note}")
+        elif self._admissions and changed:
+            self.get_logger().info(f"{changed} applies from the next move; the move of "
+                                   f"{self._admissions[0][3]} being admitted keeps the values it was "
+                                   "sent with")
         elif changed:
             self.get_logger().info(f"{changed}")
 

@@ -371,7 +371,12 @@ class SimNode(Node):
                 # Real time (or fast mode with nobody answering): pace by the wall clock,
                 # serving callbacks while waiting.
                 if clock_due:
-                    self._publish_clock(now)
+                    # Fast mode, not in lock-step: /clock 1 ns behind the joint_states just sent.
+                    # A command the controller repeats on its clock (stamped with it) then cannot
+                    # pass for an answer to them, and lock-step starts only once the controller
+                    # really answers joint_states (a restarted controller whose joint_states
+                    # reader had not matched yet was taken for one that answers).
+                    self._publish_clock(now - 1 if self.fast else now)
                 due = wall0 + (now - sim0) * 1e-9
                 executor.spin_once(timeout_sec=0.0)
                 while (left := due - time.monotonic()) > 0 and not self._stop.is_set():

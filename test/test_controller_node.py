@@ -243,7 +243,7 @@ def test_experiment_1_step_law_and_a_gain_change_during_the_move(client):
         fb = []
         gh = rig.send(rig.goal(50 * DEG), feedback=fb)
         assert gh.accepted
-        wait_until(lambda: len(fb) >= 3, 30.0, "feedback")
+        wait_until(lambda: sum(f.phase != "ADMISSION" for f in fb) >= 3, 30.0, "the move's feedback")
         ok = rig.set_params(k=13.0)
         assert ok[0].successful
         status, res = client.result(gh, 90.0)

@@ -478,6 +478,48 @@ def run_pair(tmp_path, rec: Recorder, **sim_params):
     return sim, ctl
 
 
+def test_fast_mode_locks_only_onto_a_controller_that_answers(tmp_path):
+    """A node that repeats commands stamped with its clock but reads no joint_states (a
+    restarted controller whose joint_states reader has not matched yet) is not an answer:
+    the sim stays at real time. The real controller then locks it."""
+    rec = recorder("test_sim_deaf_rec", CLOCK)
+    deaf = Client("test_sim_deaf", use_sim_time=True)
+    sim = ctl = None
+    stop = threading.Event()
+    tilt_pub = deaf._create(lambda: deaf.node.create_publisher(TiltSetpoint, "/tilt/setpoint", 10))
+    brake_pub = deaf._create(lambda: deaf.node.create_publisher(Brakes, "/brakes/command", 10))
+    names = list(PROTO.passive_joint_names)
+
+    def repeat():            # 50 Hz of wall time, stamped with the node's (simulated) clock
+        while not stop.wait(0.02):
+            header = Header(stamp=deaf.node.get_clock().now().to_msg())
+            brake_pub.publish(Brakes(header=header, name=names, engaged=[True] * len(names)))
+            tilt_pub.publish(TiltSetpoint(header=header))
+
+    thread = threading.Thread(target=repeat, daemon=True)
+    try:
+        sim = start_sim(tmp_path, mode="fast", initial_configuration="experiment_1")
+        thread.start()
+        wait_until(lambda: tilt_pub.get_subscription_count() > 0 and brake_pub.get_subscription_count() > 0,
+                   30, "the simulator hearing the repeats")
+        wait_clock(rec, 0, 30)
+        t0 = ns(rec.last("/clock").clock)
+        wait_clock(rec, t0 + 1_500_000_000, 30)      # 1.5 s of repeats, at real time
+        assert "in lock-step" not in sim.output(), sim.output()[-2000:]
+        stop.set()
+        thread.join(5)
+        ctl = start_controller(tmp_path)
+        wait_log(sim, r"fast mode: in lock-step with the controller", timeout=30)
+    finally:
+        stop.set()
+        deaf.close()
+        rec.close()
+        if ctl is not None:
+            stop_clean(ctl)
+        if sim is not None:
+            stop_clean(sim)
+
+
 def release(client: Client, joint: str, expect_success: bool = True):
     ac = client.action_client(SetBrakes, "/controller/set_brakes")
     gh = client.send_goal(ac, SetBrakes.Goal(name=[joint], engaged=[False]))
