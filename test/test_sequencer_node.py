@@ -88,15 +88,16 @@ def test_deploy_and_fold_the_prototype(system):
     s.assert_safe()
 
 
-def test_deploy_and_fold_the_six_link_arm(system):
-    # twice the default nominal_speed (10 deg/s: tf1 half as long), to keep the suite short
+def test_deploy_the_six_link_arm(system):
+    """The code is n-link: five passive links out of the fold, proximal to distal. (Folding,
+    distal to proximal, is the prototype's test above: on this arm it took another 20 s.)
+    Twice the default nominal_speed (10 deg/s: tf1 half as long), to keep the suite short."""
     s = system(description="long_arm", sim_params=FAST, sequencer_params={"nominal_speed": 10 * D})
-    for config in ("working", "folded"):
-        status, res = s.run(s.deploy, Deploy.Goal(configuration=config), timeout=600)
-        assert res.success, res.outcome.message
-        assert len(res.links) == 5
-        tol = s.desc.configuration_tolerances.get(config, TOL)
-        np.testing.assert_allclose(res.final_positions, s.desc.configuration(config), atol=tol)
+    status, res = s.run(s.deploy, Deploy.Goal(configuration="working"), timeout=600)
+    assert res.success, res.outcome.message
+    assert [l.joint for l in res.links] == s.desc.passive_joint_names
+    tol = s.desc.configuration_tolerances.get("working", TOL)
+    np.testing.assert_allclose(res.final_positions, s.desc.configuration("working"), atol=tol)
     s.assert_safe()
 
 
@@ -133,7 +134,7 @@ def test_bad_goals_are_refused_with_a_reason_and_nothing_moves(system):
 
 
 def test_second_goal_while_one_runs_is_rejected_busy(system):
-    s = system([35 * D, 30 * D])
+    s = system([35 * D, 30 * D], sim_params=FAST)
     first = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D))
     assert first.accepted
     second = s.client.send_goal(s.deploy, Deploy.Goal(configuration="working"))
