@@ -89,6 +89,9 @@ class Rig:
         # controller's first joint_states would pass for an answer)
         wait_until(lambda: self.sim.output().count(LOCKED) > locked, 40.0,
                    "the sim in lock-step with the controller")
+        if hasattr(self, "brake_ac"):    # a restart: the new servers on the graph
+            wait_until(lambda: self.brake_ac.server_is_ready() and self.move_ac.server_is_ready(), 30.0,
+                       "the restarted controller's action servers")
         wait_until(lambda: self.c.last("/joint_states") is not None and self.c.last("/brakes/command")
                    is not None, 20.0, "joint_states and brake commands recorded")
 
@@ -114,7 +117,13 @@ class Rig:
     def set_brakes(self, names=(), engaged=(), engage_all=False, timeout=0.0, wait=10.0):
         goal = SetBrakes.Goal(name=list(names), engaged=list(engaged), engage_all=engage_all,
                               timeout=float(timeout))
-        gh = self.c.send_goal(self.brake_ac, goal)
+        # A server that has just started can get the goal before its response writer has
+        # matched this client (DDS discovery is per endpoint), and the response is lost. A
+        # SetBrakes goal asks for a state, so sending it again is harmless: once, after 5 s.
+        try:
+            gh = self.c.send_goal(self.brake_ac, goal, timeout=5.0)
+        except AssertionError:
+            gh = self.c.send_goal(self.brake_ac, goal, timeout=5.0)
         assert gh.accepted
         return self.c.result(gh, wait)
 
