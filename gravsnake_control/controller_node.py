@@ -22,6 +22,7 @@ The law is in :mod:`gravsnake_control.law`, one move's logic in :mod:`gravsnake_
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
 import math
 import multiprocessing
 import signal
@@ -126,7 +127,7 @@ class ControllerNode(Node):
         self._feedback_due = 0.0
         self._brake_waiters: list[tuple[Future, int]] = []   # (future, deadline ns)
         self._busy = False
-        self._admissions: list = []   # (concurrent future in the worker, rclpy Future to resolve)
+        self._admissions: list[_Admission] = []   # goals being admitted in the worker
         self._pool = _start_pool()
         self._last_cmd_ns: int | None = None   # node clock when the last command went out
         self._say_now = False         # a safety change: publish at this tick
@@ -197,7 +198,7 @@ class ControllerNode(Node):
                 f"{move.spec.tilt_limit / DEG:.2f} deg{note}")
         elif self._admissions and changed:
             self.get_logger().info(f"{changed} applies from the next move; the move of "
-                                   f"{self._admissions[0][3]} being admitted keeps the values it was "
+                                   f"{self._admissions[0].joint} being admitted keeps the values it was "
                                    "sent with")
         elif changed:
             self.get_logger().info(f"{changed}")
@@ -449,7 +450,7 @@ class ControllerNode(Node):
             if self._move is not None and self._move.phase != "DONE":
                 return False, Outcome.BUSY, f"a move of {self._move.spec.joint} is running"
             if self._admissions:
-                return False, Outcome.BUSY, f"a move of {self._admissions[0][3]} is being admitted"
+                return False, Outcome.BUSY, f"a move of {self._admissions[0].joint} is being admitted"
             if abs(self._tilt[0]) > 1e-9:
                 return False, Outcome.NOT_SAFE, (
                     f"tilt setpoint is {self._tilt[0] / DEG:.3f} deg, not 0: no release")
@@ -572,8 +573,8 @@ class ControllerNode(Node):
             return _make_move(args, kwargs, *law)
         fut = Future()
         try:
-            self._admissions.append([self._pool.submit(_admit_in_worker, args, kwargs, *law), fut,
-                                     goal_handle, goal.joint, 0.0])
+            self._admissions.append(_Admission(self._pool.submit(_admit_in_worker, args, kwargs, *law),
+                                               fut, goal_handle, goal.joint))
         except (RuntimeError, cf.BrokenExecutor) as e:   # the pool is gone: admit here, once
             self.get_logger().error(f"admission worker unavailable ({e}); admitting in the "
                                     "executor thread")
@@ -591,21 +592,20 @@ class ControllerNode(Node):
         if not self._admissions:
             return
         keep = []
-        for entry in self._admissions:
-            cfut, fut, goal_handle, joint, said = entry
-            if not cfut.done():
-                keep.append(entry)
-                if goal_handle is not None and time.monotonic() - said >= 0.1:
-                    entry[4] = time.monotonic()
-                    i = self._index[joint]
-                    goal_handle.publish_feedback(MoveLink.Feedback(
+        for a in self._admissions:
+            if not a.work.done():
+                keep.append(a)
+                if a.goal_handle is not None and time.monotonic() - a.said >= 0.1:
+                    a.said = time.monotonic()
+                    i = self._index[a.joint]
+                    a.goal_handle.publish_feedback(MoveLink.Feedback(
                         phase="ADMISSION", angle=float(self._positions[i]),
                         velocity=float(self._velocities[i]), reference=float(self._positions[i])))
                 continue
             try:
-                fut.set_result(cfut.result())
+                a.answer.set_result(a.work.result())
             except Exception as e:  # noqa: BLE001 - a broken worker: the goal fails, cleanly
-                fut.set_result(("error", f"{type(e).__name__}: {e}"))
+                a.answer.set_result(("error", f"{type(e).__name__}: {e}"))
                 self._pool = _start_pool()
         self._admissions = keep
 
@@ -735,6 +735,17 @@ def _exit_with_parent() -> None:
         os._exit(0)
 
     threading.Thread(target=watch, daemon=True).start()
+
+
+@dataclasses.dataclass
+class _Admission:
+    """A MoveLink goal whose admission runs in the worker process."""
+
+    work: cf.Future          # the worker's answer
+    answer: Future           # resolved with it on the executor's thread
+    goal_handle: object      # for the ADMISSION feedback (None: nobody to tell)
+    joint: str
+    said: float = 0.0        # wall time of the last ADMISSION feedback
 
 
 def _start_pool() -> cf.ProcessPoolExecutor | None:
