@@ -156,6 +156,13 @@ class SimNode(Node):
 
         self._answered_tilt = -1      # stamp (ns) of the last answer seen
         self._answered_brakes = -1
+        # Fast mode, for taking the lock: the newest tilt and brake commands stamped with a
+        # joint_states stamp (a multiple of the message period; unlocked, /clock runs 1 ns off
+        # them, so only a controller that has heard joint_states can send one), and the
+        # joint_states stamp at which the lock was last dropped (older answers do not count).
+        self._js_period_ns = self._steps_per_msg * self._dt_ns
+        self._heard = {"tilt": 0, "brakes": 0}
+        self._unlocked_at = 0
         self._step = 0                 # physics steps done
         self._pending = collections.deque()   # delayed joint_states: (release_ns, msg)
         self._last_diag: list[str] = []
@@ -232,11 +239,13 @@ class SimNode(Node):
                     self.get_logger().error(text)
         if stamp <= self._step * self._dt_ns:   # one from the future answers nothing
             self._answered_tilt = max(self._answered_tilt, stamp)
+            self._note_heard("tilt", stamp)
 
     def _on_brakes(self, msg: Brakes) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
         if stamp <= self._step * self._dt_ns:
             self._answered_brakes = max(self._answered_brakes, stamp)
+            self._note_heard("brakes", stamp)
         problem = self._stamp_problem(stamp, "brake command")
         if problem:
             if self._news(problem):
@@ -325,6 +334,16 @@ class SimNode(Node):
     def _peers(self) -> bool:
         return self.count_publishers(TILT_SETPOINT) > 0
 
+    def _note_heard(self, topic: str, stamp: int) -> None:
+        if stamp % self._js_period_ns == 0 and stamp > self._heard[topic]:
+            self._heard[topic] = stamp
+
+    def _controller_answers(self) -> bool:
+        """Fast mode, unlocked: have both commands answered a joint_states since the lock was
+        dropped? Any joint_states counts, not only the newest: a controller a message or two
+        behind (a loaded machine) is still one that answers, and the lock absorbs its lag."""
+        return min(self._heard.values()) > self._unlocked_at
+
     def _answered(self, stamp: int) -> bool:
         return self._answered_tilt >= stamp and self._answered_brakes >= stamp
 
@@ -340,7 +359,7 @@ class SimNode(Node):
         locked = False           # fast mode: in lock-step with a controller
         last_sent = None         # stamp of the newest joint_states published
         while not self._stop.is_set():
-            if self.fast and not locked and peers and last_sent is not None and self._answered(last_sent):
+            if self.fast and not locked and peers and last_sent is not None and self._controller_answers():
                 locked = True
                 log.info(f"fast mode: in lock-step with the controller from sim time {last_sent * 1e-9:.3f} s")
             self.plant.step(self._steps_per_msg)
@@ -356,11 +375,11 @@ class SimNode(Node):
             if time.monotonic() - peers_checked > 0.2:   # a graph query: not every step
                 peers, peers_checked = self._peers(), time.monotonic()
                 if locked and not peers:
-                    locked = False
+                    locked, self._unlocked_at = False, last_sent
                     log.warn("fast mode: the controller left; running at real time")
             if locked and sent is not None:
                 if not self._wait_for_answer(executor, sent):
-                    locked = False
+                    locked, self._unlocked_at = False, sent
                     log.warn(f"fast mode: no answer to joint_states {sent * 1e-9:.3f} s within "
                              f"{self._lockstep_timeout:g} s wall; running at real time until the "
                              "controller answers again")
