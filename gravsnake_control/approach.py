@@ -39,10 +39,18 @@ Two things shrink the error to the encoder's count, without knowing ``c``:
    * The breakaway shows in the encoder when the filtered count moves. The ramp stops, and what it
      added during the detection delay is taken back. ``|k1 e + I|`` is then the friction in psi:
      the ramp has measured it.
-   * A fraction (0.8) of that friction is kept in ``I`` in the direction of motion. The moving link
-     is then nearly the damped spring without friction, and it comes to rest next to the target.
-   * After an overshoot the next ramp starts from 0.6 of the smallest friction found, at half the
-     rate.
+   * That friction is kept in ``I`` in the direction of motion. The moving link is then the damped
+     spring without friction.
+   * It brakes (the spring's push taken away) once it is as close to the target as the measured
+     friction and the damping can stop it, ``v x servo lag`` included, so it comes to rest next to
+     the target instead of creeping in on the spring's tail.
+   * Friction is also measured in motion, before the link stops: over the last 0.3 s of motion
+     towards the target, the commanded acceleration (taken the servo lag late) minus the observed
+     change of speed is friction's deceleration. Once that friction exceeds the spring's push
+     ``|k1 e|``, the link is bound to stop short, and the compensated pulse starts at once, without
+     waiting for the stop, the stuck test and a ramp.
+   * A later ramp starts from 0.6 of the smallest friction found (after an overshoot, at half the
+     rate).
    * A link that moves into the target's count takes the spring's push away (net push 0, the
      damping only): friction stops it there instead of carrying it through.
    * Motion seen sooner after a ramp's start than a ramp could cause it was there before (a slow
@@ -50,7 +58,7 @@ Two things shrink the error to the encoder's count, without knowing ``c``:
    * The move ends when the link has been at rest for ``done_time`` with the estimated position
      within half a count of the target.
 
-   No friction value is used anywhere: the ramp finds it every time.
+   No friction value is used anywhere: the ramp or the motion finds it every time.
 
 Measurement: the encoder reads ``floor(theta / res) res`` (plus noise). At rest the best estimate
 is the noise-averaged count plus half a count, good to half a count; ending when that estimate
@@ -71,6 +79,7 @@ after finitely many pulses, assuming equal static and kinetic friction.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -211,6 +220,16 @@ class PreciseLinkMove(LinkMove):
         only a ramp can move it: waiting longer only costs time.
     brake : bool
         Take the spring's push away when the link moves into the target's count.
+    stop_brake : bool
+        Take it away already where the friction found and the damping can stop the link at the
+        target (:meth:`_stop_distance`).
+    learn_friction : bool
+        Measure friction from the motion towards the target in phase MOVING and start the
+        approach as soon as it shows that the link will stop short (:meth:`_learn`).
+    learn_window : float
+        Length of motion that measurement averages over, s.
+    servo_lag : float
+        Delay of the tilt servo behind its setpoint, s (~70 ms on the prototype).
 
     Attributes
     ----------
@@ -234,9 +253,15 @@ class PreciseLinkMove(LinkMove):
     compensate: bool = True
     compress_reference: bool = True
     _compression: float = 1.0
-    compensation: float = 0.8
+    compensation: float = 1.0
     stuck_cap: float = 0.3
     brake: bool = True
+    stop_brake: bool = True
+    learn_friction: bool = True
+    learn_window: float = 0.3
+    servo_lag: float = 0.07
+    _fw: deque = field(default_factory=deque)   # (t, v, commanded acceleration) of the window
+    _fw_level: int = -1
     level: int = 0
     breakaways: int = 0
     estimate: float = float("nan")
@@ -255,6 +280,7 @@ class PreciseLinkMove(LinkMove):
     _inside: bool = False          # the estimate was inside the target's count at the last sample
     _rate_scale: float = 1.0
     _last_break: float = 0.0       # |psi_total| at the last breakaway
+    _pulse_f: float = 0.0          # friction (psi) found at the breakaway of the running pulse
     _moved: bool = False
     _t_track: float = float("nan")
     _t_app: float = float("nan")
@@ -405,7 +431,9 @@ class PreciseLinkMove(LinkMove):
                 self._t_track = t
             ref_i = ref + self._I / gains.k1 if not reference_done else ref
             out, _ = law.clip_desired_tilt(law.desired_tilt(th, velocity, ref_i, gains, s.A, dref, ddref), limit)
-            if reference_done and self._stuck(t, th, self.stuck_time):
+            if reference_done and self.learn_friction and self._learn(t, th, s.target - self.estimate, out):
+                pass    # friction measured in motion: the approach has started
+            elif reference_done and self._stuck(t, th, self.stuck_time):
                 self.phase = "APPROACH"
                 self.approach_since = t
                 self._I = 0.0
@@ -458,8 +486,9 @@ class PreciseLinkMove(LinkMove):
                 if self._ramp_dir and self._ramp_dir != sgn:
                     self._rate_scale = max(0.25, 0.5 * self._rate_scale)   # overshot: gentler
                     rate *= 0.5
-                if self._ramp_dir != sgn and self._last_break:
-                    # reversal: start just below the friction learned at the breakaways so far
+                if self._last_break:
+                    # start just below the friction learned so far (after a reversal, or after a
+                    # brake that took the push away short of the target)
                     start = sgn * 0.6 * self._last_break - g.k1 * e
                     if sgn * start > sgn * self._I:
                         self._I = start
@@ -472,8 +501,75 @@ class PreciseLinkMove(LinkMove):
                 # friction compensation: the moving link is the damped spring without friction
                 # and comes to rest near the target (one pulse instead of one per count)
                 self._I = self._ramp_dir * self.compensation * f
+            self._pulse_f = f or 0.0
+        elif self.stop_brake and self._pulse_f and self._vf * sgn > 0 \
+                and abs(e) <= self._stop_distance(abs(self._vf), self._pulse_f, th, g):
+            # Moving towards the target and as close as the measured friction and the damping can
+            # stop it: take the spring's push away (as the brake at the count, only earlier).
+            self._I = -g.k1 * e
         self.reference = s.target
         return self._tilt(th, g)
+
+    def _learn(self, t: float, th: float, e: float, out: DesiredTilt) -> bool:
+        """Friction from the motion towards the target; True if the approach starts from it.
+
+        Between samples the model accelerates the link by ``a = A sin th sin theta1`` (the
+        command, taken ``servo_lag`` late); friction takes ``F sign(v)`` off. Over the last
+        ``learn_window`` of motion towards the target, ``F = sign(v) (int a dt - delta v) / delta t``,
+        ``f = F / b`` in psi (``b = (A/k) sin^2 th``). Once ``f > |k1 e|`` the spring can no longer
+        beat friction before the target: the link will stop short. The approach then starts at
+        once, with the friction compensated, instead of after the stop, a stuck test and a ramp.
+        """
+        v = self._vf
+        sgn = math.copysign(1.0, e)
+        buf = self._fw
+        if not (v * sgn > 0 and abs(e) > 2.0 * self.resolution) or self.level != self._fw_level:
+            buf.clear()
+            self._fw_level = self.level
+            return False
+        buf.append((t, v, self.spec.A * math.sin(th) * math.sin(out.theta1d)))
+        t0 = t - self.learn_window
+        if buf[0][0] > t0 - self.servo_lag:
+            return False
+        while len(buf) > 2 and buf[1][0] <= t0 - self.servo_lag:
+            buf.popleft()
+        acc, v0 = 0.0, None
+        for (ta, va, aa), (tb, _, _) in zip(buf, list(buf)[1:]):
+            # the command at ta acts on [ta + lag, tb + lag]
+            lo, hi = max(ta + self.servo_lag, t0), min(tb + self.servo_lag, t)
+            if hi > lo:
+                acc += aa * (hi - lo)
+            if v0 is None and tb >= t0:
+                v0 = va
+        F = sgn * (acc - (v - v0)) / self.learn_window
+        g = self.gains
+        b = self.spec.A / g.k * math.sin(th) ** 2
+        f = F / b if b > 0 else 0.0
+        if not f > g.k1 * abs(e):
+            return False
+        self.phase = "APPROACH"
+        self.approach_since = t
+        self._I = sgn * self.compensation * f
+        self._pulse_f = self._last_break = f
+        self._ramp_dir = sgn
+        self.breakaways += 1
+        self.pulses.append((t - self.t0, math.degrees(e), f))
+        return True
+
+    def _stop_distance(self, v: float, f: float, th: float, g: Gains) -> float:
+        """Distance a link at speed ``v`` travels with the spring's push taken away, rad.
+
+        With the net push only the damping, the link decelerates as
+        ``v' = -b (f + k2 v)`` (``b = (A/k) sin^2 th``, ``f`` the friction in psi), so it stops
+        after ``(v - (f/k2) ln(1 + k2 v / f)) / (b k2)``, plus ``v x servo_lag`` travelled before
+        the tilt servo applies the brake.
+        """
+        b = self.spec.A / g.k * math.sin(th) ** 2
+        if b <= 0 or f <= 0:
+            return 0.0
+        x = g.k2 * v / f
+        d = (v - f / g.k2 * math.log1p(x)) / (b * g.k2) if x > 1e-6 else v * v / (2.0 * b * f)
+        return d + v * self.servo_lag     # the tilt servo applies the brake this late
 
     def _breakaway(self, t: float, e: float, rate: float, th: float, g: Gains) -> float | None:
         """The filtered count moved during a ramp: the friction it found (psi), None if no breakaway.
