@@ -595,8 +595,9 @@ class ControllerNode(Node):
         for a in self._admissions:
             if not a.work.done():
                 keep.append(a)
-                if a.goal_handle is not None and time.monotonic() - a.said >= 0.1:
-                    a.said = time.monotonic()
+                now = time.monotonic()
+                if a.goal_handle is not None and now - a.said >= 0.1:
+                    a.said = now
                     i = self._index[a.joint]
                     a.goal_handle.publish_feedback(MoveLink.Feedback(
                         phase="ADMISSION", angle=float(self._positions[i]),
@@ -720,7 +721,6 @@ def _exit_with_parent() -> None:
     and a watch on the parent's pid as well."""
     import os
     import threading
-    import time
     parent = os.getppid()
     try:
         import ctypes

@@ -154,8 +154,8 @@ class SimNode(Node):
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self._complained: dict[str, float] = {}
 
-        self._answered_tilt = -1      # stamp (ns) of the last answer seen
-        self._answered_brakes = -1
+        # per command topic, the newest stamp (ns) it has answered
+        self._answered_at = {"tilt": -1, "brakes": -1}
         # Fast mode, for taking the lock: the newest tilt and brake commands stamped with a
         # joint_states stamp (a multiple of the message period; unlocked, /clock runs 1 ns off
         # them, so only a controller that has heard joint_states can send one), and the
@@ -237,15 +237,11 @@ class SimNode(Node):
                 text = f"rejected tilt setpoint: {e}; the drive keeps its previous setpoint"
                 if self._news(text):
                     self.get_logger().error(text)
-        if stamp <= self._step * self._dt_ns:   # one from the future answers nothing
-            self._answered_tilt = max(self._answered_tilt, stamp)
-            self._note_heard("tilt", stamp)
+        self._note_answer("tilt", stamp)
 
     def _on_brakes(self, msg: Brakes) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
-        if stamp <= self._step * self._dt_ns:
-            self._answered_brakes = max(self._answered_brakes, stamp)
-            self._note_heard("brakes", stamp)
+        self._note_answer("brakes", stamp)
         problem = self._stamp_problem(stamp, "brake command")
         if problem:
             if self._news(problem):
@@ -334,9 +330,12 @@ class SimNode(Node):
     def _peers(self) -> bool:
         return self.count_publishers(TILT_SETPOINT) > 0
 
-    def _note_heard(self, topic: str, stamp: int) -> None:
-        if stamp % self._js_period_ns == 0 and stamp > self._heard[topic]:
-            self._heard[topic] = stamp
+    def _note_answer(self, topic: str, stamp: int) -> None:
+        if stamp > self._step * self._dt_ns:     # one from the future answers nothing
+            return
+        self._answered_at[topic] = max(self._answered_at[topic], stamp)
+        if stamp % self._js_period_ns == 0:
+            self._heard[topic] = max(self._heard[topic], stamp)
 
     def _controller_answers(self) -> bool:
         """Fast mode, unlocked: have both commands answered a joint_states since the lock was
@@ -345,7 +344,7 @@ class SimNode(Node):
         return min(self._heard.values()) > self._unlocked_at
 
     def _answered(self, stamp: int) -> bool:
-        return self._answered_tilt >= stamp and self._answered_brakes >= stamp
+        return min(self._answered_at.values()) >= stamp
 
     def run(self, executor) -> None:
         """The simulation loop; ROS callbacks run in between, on this same thread.

@@ -93,25 +93,24 @@ def under_way(fb: list, start: float, what="the move under way"):
                and abs(fb[-1].angle - start) > 2 * D, 60, what)
 
 
+def _stat(pid) -> list[str] | None:
+    """/proc/<pid>/stat after the command name (state, ppid, ...); None if it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+
+
 def children(pid: int) -> list[int]:
     """Processes whose parent is ``pid`` (from /proc)."""
-    out = []
-    for d in os.listdir("/proc"):
-        if d.isdigit():
-            try:
-                stat = open(f"/proc/{d}/stat").read()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(d))
-    return out
+    return [int(d) for d in os.listdir("/proc")
+            if d.isdigit() and (st := _stat(d)) is not None and int(st[1]) == pid]
 
 
 def zombie(pid: int) -> bool:
-    try:
-        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0] == "Z"
-    except OSError:
-        return True
+    st = _stat(pid)
+    return st is None or st[0] == "Z"
 
 
 def start_move(s, ac, goal, start: float):

@@ -127,7 +127,7 @@ def test_two_nodes_one_process_setpoint_parameter_and_move(system):
     # 1. The exchange: the controller answers joint_states with TiltSetpoints stamped with
     #    their time, and the sim receives them (fast mode steps on each answer).
     s.spin_until(lambda: len(setpoints) >= 20, 30, "20 tilt setpoints")
-    s.spin_until(lambda: s.sim._answered_tilt > 0, 10, "the sim to receive a tilt setpoint")
+    s.spin_until(lambda: s.sim._answered_at["tilt"] > 0, 10, "the sim to receive a tilt setpoint")
     answered = [sp for sp in setpoints if sp.header.stamp.sec * 10**9 + sp.header.stamp.nanosec in js_stamps]
     assert answered, "no tilt setpoint carries the stamp of a joint_states message"
     assert all(sp.position == 0.0 for sp in setpoints), "tilt must be 0 while no move runs"
