@@ -32,29 +32,14 @@ from gravsnake_control import law
 from gravsnake_control.law import DesiredTilt, Gains
 from gravsnake_control.lyapunov import is_certified, max_tilt_nominal, smallest_k
 
-# Outcome codes (same values as gravsnake_interfaces/msg/Outcome).
-SUCCESSFUL = 0
-INVALID_GOAL = -1
-INVALID_JOINTS = -2
-GOAL_TOLERANCE_VIOLATED = -5
-NOT_CERTIFIED = -10
-TILT_LIMIT = -11
-BUSY = -12
-STALE_JOINT_STATES = -13
-CANCELED = -14
-TIMEOUT = -15
-BRAKE_FAULT = -16
-NOT_READY = -17
-NOT_SAFE = -18
-INTERNAL_ERROR = -99
+from gravsnake_control.errors import GoalRejected, OutcomeCode  # noqa: F401 - re-exported
 
-
-class GoalRejected(ValueError):
-    """A goal that must not start; ``code`` is an Outcome code, the message says why."""
-
-    def __init__(self, code: int, message: str):
-        super().__init__(message)
-        self.code = code
+# The outcome codes by name, for the code that compares with them.
+SUCCESSFUL, INVALID_GOAL, INVALID_JOINTS = OutcomeCode.SUCCESSFUL, OutcomeCode.INVALID_GOAL, OutcomeCode.INVALID_JOINTS
+GOAL_TOLERANCE_VIOLATED, NOT_CERTIFIED = OutcomeCode.GOAL_TOLERANCE_VIOLATED, OutcomeCode.NOT_CERTIFIED
+TILT_LIMIT, BUSY, STALE_JOINT_STATES = OutcomeCode.TILT_LIMIT, OutcomeCode.BUSY, OutcomeCode.STALE_JOINT_STATES
+CANCELED, TIMEOUT, BRAKE_FAULT = OutcomeCode.CANCELED, OutcomeCode.TIMEOUT, OutcomeCode.BRAKE_FAULT
+NOT_READY, NOT_SAFE, INTERNAL_ERROR = OutcomeCode.NOT_READY, OutcomeCode.NOT_SAFE, OutcomeCode.INTERNAL_ERROR
 
 
 @dataclass(frozen=True)
