@@ -391,7 +391,9 @@ class PreciseLinkMove(LinkMove):
     def update(self, t: float, angle: float, velocity: float) -> DesiredTilt:
         """One sample of the moving joint (time s, angle rad, rate rad/s) -> the tilt setpoint."""
         s = self.spec
-        if self.phase in ("ESCAPE", "STOPPING", "DONE") or self.t0 is None:
+        if self.t0 is None:           # the first sample is the move's time origin
+            self.t0 = self._ref_t0 = t
+        if self.phase in ("ESCAPE", "STOPPING", "DONE"):
             self._observe(t, angle, velocity)
             escaping = self.phase == "ESCAPE"
             out = super().update(t, angle, velocity)
@@ -627,8 +629,8 @@ def move_class(name: str):
 
 
 # ---------------------------------------------------------------------------------------------
-# Running a move against a simulated plant (a copy of gravsnake_sim.closed_loop.run_move with the
-# move class selectable and the model perturbed)
+# One move against a simulated plant, with the measures a campaign compares (the move runs through
+# gravsnake_sim.closed_loop, the controller's core against the plant)
 # ---------------------------------------------------------------------------------------------
 
 
@@ -669,7 +671,7 @@ def simulate_move(plant, joint: str, target: float, gains: Gains, *, law: str = 
                   motion_threshold: float = math.radians(0.01), **move_kwargs) -> RunOutcome:
     """Release ``joint``, run one move with the chosen law at ``js_rate``, lock the joint.
 
-    The loop is :func:`gravsnake_sim.closed_loop.run_move`'s; the move is admitted with the
+    The move is :func:`gravsnake_sim.closed_loop.run_move`'s; the controller admits it with the
     model's A and offset perturbed (the plant keeps the true ones).
 
     Parameters
@@ -699,65 +701,20 @@ def simulate_move(plant, joint: str, target: float, gains: Gains, *, law: str = 
     GoalRejected
         If the controller would refuse the goal.
     """
-    from gravsnake_control import move as mv
-    from gravsnake_control.model import reduced_parameters
+    from gravsnake_sim.closed_loop import perturbed_model, run_move
 
-    desc = plant.desc
-    idx = desc.joint_index(joint)
-    n = max(1, int(round(1.0 / (js_rate * plant.dt))))
-    brakes = {j: True for j in desc.passive_joint_names}
-    brakes[joint] = False
-    plant.command_tilt(0.0)
-    for _ in range(int(2.0 / (n * plant.dt))):
-        plant.command_brakes(brakes)
-        plant.step(n)
-        plant.command_tilt(0.0)
-        if not plant.brake_state()[joint]:
-            break
-    else:
-        raise mv.GoalRejected(mv.BRAKE_FAULT, f"{joint}'s brake did not release")
-    pos, vel = plant.measure()
-    A, alpha, offset = reduced_parameters(desc, pos[1:], joint)
-    dA, dal = model_error
-    spec = mv.admit(joint, float(pos[idx]), target, A * (1.0 + dA), offset + dal * alpha, gains,
-                    tilt_limit, auto_k, position_tolerance=position_tolerance,
-                    velocity_tolerance=velocity_tolerance, settle_time=settle_time,
-                    rest_time=rest_time, timeout=timeout)
-    cls = move_class(law)
-    move = cls(spec, t0=plant.t, **move_kwargs)
-    ts, ang, tru, tsp, tlt = [], [], [], [], []
-    while move.phase != "DONE":
-        pos, vel = plant.measure()
-        out = move.update(plant.t, float(pos[idx]), float(vel[idx]))
-        if move.arrived:          # as the controller: lock at arrival, then the tilt to 0
-            brakes[joint] = True
-        ts.append(plant.t - move.t0)
-        ang.append(float(pos[idx]))
-        q = plant.positions
-        tru.append(float(q[idx]))
-        tsp.append(out.theta1d)
-        tlt.append(float(q[0]))
-        plant.command_tilt(*out)
-        plant.command_brakes(brakes)
-        plant.step(n)
-    result = move.result
-    brakes[joint] = True
-    for _ in range(int(1.0 / (n * plant.dt))):
-        plant.command_tilt(0.0)
-        plant.command_brakes(brakes)
-        plant.step(n)
-        if plant.brake_state()[joint]:
-            break
-    pos, _ = plant.measure()
-    result.final_angle = float(pos[idx])
-    result.final_error = result.final_angle - target
+    result, trace = run_move(plant, joint, target, gains, tilt_limit=tilt_limit,
+                             position_tolerance=position_tolerance, velocity_tolerance=velocity_tolerance,
+                             settle_time=settle_time, rest_time=rest_time, timeout=timeout, auto_k=auto_k,
+                             js_rate=js_rate, law=law, model=perturbed_model(*model_error), **move_kwargs)
+    idx = plant.desc.joint_index(joint)
     true_err = float(plant.positions[idx]) - target
-    tr = {k: np.asarray(v) for k, v in
-          dict(t=ts, angle=ang, true_angle=tru, tilt_setpoint=tsp, tilt=tlt).items()}
-    if len(ts) > 2:
+    tr = trace.arrays()
+    if len(tr["t"]) > 2:
         v = np.abs(np.gradient(tr["true_angle"], tr["t"]))
         moving = np.nonzero(v > motion_threshold)[0]
         last = float(tr["t"][moving[-1]]) if moving.size else 0.0
     else:
         last = 0.0
-    return RunOutcome(result, true_err, float(np.max(np.abs(tr["tilt"]))) if ts else 0.0, last, tr, move)
+    return RunOutcome(result, true_err, float(np.max(np.abs(tr["tilt"]))) if len(tr["t"]) else 0.0, last,
+                      tr, trace.move)

@@ -94,26 +94,6 @@ def ns_to_stamp(ns: int, msg_stamp) -> None:
 _stop_signals: list[int] = []
 
 
-class Since:
-    """A moment on the node's clock and on the wall clock, and whether a span has passed on both.
-
-    Under ``use_sim_time`` a lock-stepped simulator runs its clock as fast as the machine allows,
-    far ahead of a process that waits on the wall clock (a worker, a starved peer): a lease or a
-    watchdog on simulated time alone trips on load, on wall time alone it trips when the
-    simulation is merely paused. A real robot has one time and the two agree.
-    """
-
-    __slots__ = ("node_ns", "wall")
-
-    def __init__(self, node_ns: int):
-        self.node_ns = node_ns
-        self.wall = time.monotonic()
-
-    def passed(self, node_now_ns: int, seconds: float) -> bool:
-        return (node_now_ns - self.node_ns > seconds * 1e9
-                and time.monotonic() - self.wall > seconds)
-
-
 def _on_signal(signum, frame):
     # Only a flag: a handler that raises could fire inside a callback the EventsExecutor runs
     # from C++ (a FATAL log with a traceback); the spin loop checks the flag between callbacks.
@@ -149,9 +129,8 @@ def run_node(make_node: Callable[[], "rclpy.node.Node"], args: Sequence[str] | N
     try:
         node = make_node()
         # "events": rclpy's EventsExecutor, a fraction of the default executors' overhead per
-        # callback, but no coroutine callbacks; "single": SingleThreadedExecutor, for nodes whose
-        # slow callbacks (actions, services that wait) are coroutines. Both run on one thread, so
-        # the nodes need no locks.
+        # callback (coroutine callbacks, such as action execute callbacks, run on it too);
+        # "single": SingleThreadedExecutor. Both run on one thread, so the nodes need no locks.
         ex = EventsExecutor() if executor == "events" else SingleThreadedExecutor()
         ex.add_node(node)
         # Everything built so far (modules, numpy, the node) lives as long as the process:

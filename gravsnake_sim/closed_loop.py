@@ -1,64 +1,197 @@
-"""The controller's move logic run directly against a plant, without ROS.
+"""The one closed-loop runner: the controller's core stepped against a simulated plant, no ROS.
 
-The same :class:`gravsnake_control.move.LinkMove` the controller node runs, fed at the
-joint_states rate from a :class:`gravsnake_sim.plant.Plant`: for calibration, campaigns,
-figures and fast tests. The ROS path (sim node + controller node) is tested to agree with it.
+:class:`ClosedLoop` feeds a :class:`gravsnake_control.controller.Controller` the plant's
+encoder readings and brake states at the joint_states rate and applies the commands it returns,
+as the sim node and the controller node do over ROS (they are tested to agree). The campaign,
+the calibration, the figures, the sequencer's :class:`PlantPort` and the tests run their moves
+through it, so every move they make passes the same interlocks and admission as on the robot.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from gravsnake_control import move as mv
+from gravsnake_control import controller as core
+from gravsnake_control.admission import make_move
+from gravsnake_control.controller import Controller, ControllerConfig, MoveGoal
+from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.law import Gains
 from gravsnake_control.model import reduced_parameters
+from gravsnake_control.move import MoveResult
 
 
 @dataclass
 class Trace:
     """What happened during a move, sampled at the joint_states rate."""
 
-    t: list = field(default_factory=list)
+    t: list = field(default_factory=list)           # s from the move's first sample
     angle: list = field(default_factory=list)       # measured joint angle, rad
     true_angle: list = field(default_factory=list)  # the plant's true angle, rad
     velocity: list = field(default_factory=list)
     reference: list = field(default_factory=list)
     tilt_setpoint: list = field(default_factory=list)
     tilt: list = field(default_factory=list)        # the plant's true tilt
+    move: object = field(default=None, repr=False)  # the move object, at its end
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v) for k, v in self.__dict__.items()}
+        return {f.name: np.asarray(getattr(self, f.name)) for f in fields(self) if f.name != "move"}
 
 
-def _advance(plant, n: int, brakes: dict) -> None:
-    plant.command_brakes(brakes)
-    plant.step(n)
+def perturbed_model(dA: float, dalpha: float):
+    """A reduced model with relative errors: A (1 + dA) and offset + dalpha * alpha (the plant
+    keeps the true ones), as :class:`Controller`'s ``model``."""
+    def model(desc, q, joint):
+        A, alpha, offset = reduced_parameters(desc, q, joint)
+        return A * (1.0 + dA), alpha, offset + dalpha * alpha
+    return model
+
+
+def goal_of(joint: str, target: float, gains: Gains, auto_k: bool = False, law: str = "") -> MoveGoal:
+    """The MoveLink goal that runs ``gains`` (``tf1 > 0``: the sigmoid law (22))."""
+    return MoveGoal(joint, target, reference=core.REFERENCE_SIGMOID if gains.tf1 > 0 else core.REFERENCE_STEP,
+                    duration=gains.tf1, k=gains.k, k1=gains.k1, k2=gains.k2, auto_k=auto_k, law=law)
+
+
+class ClosedLoop:
+    """A :class:`Controller` and a plant, in lock-step at the joint_states rate.
+
+    Parameters
+    ----------
+    plant : Plant
+        :class:`~gravsnake_sim.full.FullDynamics` or :class:`~gravsnake_sim.reduced.ReducedDynamics`.
+    config : ControllerConfig
+        The controller's settings.
+    js_rate : float
+        joint_states rate, Hz.
+    model : callable, optional
+        The reduced model the controller admits goals with (see :func:`perturbed_model`).
+    """
+
+    def __init__(self, plant, config: ControllerConfig | None = None, js_rate: float = 500.0,
+                 model=reduced_parameters):
+        self.plant = plant
+        self.controller = Controller(plant.desc, config, model=model)
+        self.n = max(1, int(round(1.0 / (js_rate * plant.dt))))
+        self.passive = self.controller.passive
+        self.events: list = []
+        self._exchange()
+
+    def _exchange(self) -> list:
+        """One joint_states sample at the plant's time, answered; the commands go to the plant."""
+        plant, c = self.plant, self.controller
+        pos, vel = plant.measure()
+        now = round(plant.t * 1e9)
+        out = c.on_joint_states(now, now, pos, vel, t=plant.t)
+        brakes = {j: bool(e) for j, e in plant.brake_state().items()}
+        events = out.events + c.on_brake_state(now, brakes).events
+        self._apply(out.commands)
+        self.events += events
+        return events
+
+    def _apply(self, cmd: core.Commands) -> None:
+        self.plant.command_tilt(*cmd.tilt)
+        self.plant.command_brakes(dict(zip(self.passive, cmd.brakes)))
+
+    def step(self) -> list:
+        """One joint_states period: the plant advances, the controller answers; its events."""
+        self.plant.step(self.n)
+        return self._exchange()
+
+    def run_for(self, seconds: float) -> None:
+        for _ in range(max(1, int(round(seconds / (self.n * self.plant.dt))))):
+            self.step()
+
+    def set_brakes(self, joints: dict[str, bool] | None, timeout: float = 1.0) -> core.BrakesAnswered:
+        """A SetBrakes request (None: engage every brake), stepped until it is answered."""
+        c = self.controller
+        now = round(self.plant.t * 1e9)
+        names, engaged = (list(joints), list(joints.values())) if joints else ([], [])
+        ticket = c.request_brakes(now, self.plant.t, names, engaged, joints is None, timeout)
+        if isinstance(ticket, core.BrakesAnswered):
+            return ticket
+        self._apply(c.commands(now))           # sent at once
+        events = c.on_brake_state(now, {j: bool(e) for j, e in self.plant.brake_state().items()}).events
+        while True:
+            for e in events:
+                if isinstance(e, core.BrakesAnswered) and e.ticket == ticket:
+                    return e
+            events = self.step()
+
+    def move(self, goal: MoveGoal, trace: Trace | None = None, cancel=lambda: False,
+             on_feedback=None, **move_kwargs) -> MoveResult:
+        """Run a MoveLink goal of the released joint to its end; its result.
+
+        ``move_kwargs`` go to the move's class (e.g. ``ramp_rate`` of the precise law).
+
+        Raises
+        ------
+        GoalRejected
+            If the controller refuses the goal (nothing moved).
+        """
+        c, plant = self.controller, self.plant
+        now = round(plant.t * 1e9)
+        c.accept_goal()
+        try:
+            move = make_move(c.admission_request(goal, now), **move_kwargs)
+            c.start_move(goal, move, now)
+            idx = plant.desc.joint_index(goal.joint)
+            events = self._exchange()      # the first sample the move acts on, at the same time
+            t0 = move.t0
+            if trace is not None:
+                trace.move = move
+            while True:
+                if trace is not None:
+                    q = plant.positions
+                    trace.t.append(plant.t - t0)
+                    trace.angle.append(float(c.positions[idx]))
+                    trace.true_angle.append(float(q[idx]))
+                    trace.velocity.append(float(c.velocities[idx]))
+                    trace.reference.append(move.reference)
+                    trace.tilt_setpoint.append(c.tilt[0])
+                    trace.tilt.append(float(q[0]))
+                for e in events:
+                    if isinstance(e, core.MoveFinished):
+                        plant.step(self.n)   # the last commands act for one period, as on the robot
+                        self._exchange()
+                        return e.result
+                    if on_feedback is not None and isinstance(e, core.MoveFeedback):
+                        on_feedback(e)
+                if cancel():
+                    c.cancel()
+                events = self.step()
+        finally:
+            c.goal_ended(round(plant.t * 1e9))
 
 
 def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: float = math.radians(1.5),
              position_tolerance: float = math.radians(0.5), velocity_tolerance: float = math.radians(0.5),
              settle_time: float = 0.3, rest_time: float = 2.0, timeout: float = 120.0,
-             auto_k: bool = False, js_rate: float = 500.0, lock_at_end: bool = True,
-             **spec_kwargs) -> tuple[mv.MoveResult, Trace]:
-    """Release ``joint``, move it to ``target`` with the controller's logic, lock it.
+             auto_k: bool = False, js_rate: float = 500.0, lock_at_end: bool = True, law: str = "paper",
+             model=reduced_parameters, **move_kwargs) -> tuple:
+    """Release ``joint``, move it to ``target`` through the controller's core, lock it.
 
     Parameters
     ----------
     plant : Plant
-        A :class:`~gravsnake_sim.full.FullDynamics` or :class:`~gravsnake_sim.reduced.ReducedDynamics`,
-        at rest with every brake engaged.
+        Full or reduced dynamics, at rest with every brake engaged.
     joint, target : str, float
         The passive joint and its target angle, rad.
     gains : Gains
         ``tf1 > 0`` selects the sigmoid law (22).
+    lock_at_end : bool
+        Wait for the brake to confirm the lock and report the angle measured then; False: the
+        angle the move ended at (as the MoveLink result reports it).
+    law : {'paper', 'precise'}
+        The move's law.
+    model : callable
+        The reduced model the controller admits with (:func:`perturbed_model` for a wrong one).
 
     Returns
     -------
     result : MoveResult
-        As the controller's MoveLink result; ``final_angle`` is the measured angle after the lock.
     trace : Trace
 
     Raises
@@ -66,46 +199,18 @@ def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: floa
     GoalRejected
         If the controller would refuse the goal.
     """
-    desc = plant.desc
-    idx = desc.joint_index(joint)
-    n = max(1, int(round(1.0 / (js_rate * plant.dt))))
-    brakes = {j: True for j in desc.passive_joint_names}
-    brakes[joint] = False
-    plant.command_tilt(0.0)
-    for _ in range(int(2.0 / (n * plant.dt))):       # release and wait for the brake
-        _advance(plant, n, brakes)
-        plant.command_tilt(0.0)
-        if not plant.brake_state()[joint]:
-            break
-    else:
-        raise mv.GoalRejected(mv.BRAKE_FAULT, f"{joint}'s brake did not release")
-    pos, vel = plant.measure()
-    A, _alpha, offset = reduced_parameters(desc, pos[1:], joint)
-    spec = mv.admit(joint, float(pos[idx]), target, A, offset, gains, tilt_limit, auto_k,
-                    position_tolerance=position_tolerance, velocity_tolerance=velocity_tolerance,
-                    settle_time=settle_time, rest_time=rest_time, timeout=timeout, **spec_kwargs)
-    move = mv.LinkMove(spec, t0=plant.t)
+    config = ControllerConfig(k=gains.k, k1=gains.k1, k2=gains.k2, tf1=gains.tf1, tilt_limit=tilt_limit,
+                              position_tolerance=position_tolerance, velocity_tolerance=velocity_tolerance,
+                              settle_time=settle_time, rest_time=rest_time, move_timeout=timeout, law=law)
+    loop = ClosedLoop(plant, config, js_rate, model)
+    if not loop.set_brakes({joint: False}, timeout=2.0).ok:
+        raise GoalRejected(OutcomeCode.BRAKE_FAULT, f"{joint}'s brake did not release")
     trace = Trace()
-    while move.phase != "DONE":
-        pos, vel = plant.measure()
-        out = move.update(plant.t, float(pos[idx]), float(vel[idx]))
-        if move.arrived and lock_at_end:   # as the controller: lock at arrival, then the tilt to 0
-            brakes[joint] = True
-        trace.t.append(plant.t - move.t0)
-        trace.angle.append(float(pos[idx]))
-        trace.true_angle.append(float(plant.positions[idx]))
-        trace.velocity.append(float(vel[idx]))
-        trace.reference.append(move.reference)
-        trace.tilt_setpoint.append(out.theta1d)
-        trace.tilt.append(float(plant.positions[0]))
-        plant.command_tilt(*out)
-        _advance(plant, n, brakes)
-    result = move.result
+    result = loop.move(goal_of(joint, target, gains, auto_k), trace, **move_kwargs)
     if lock_at_end:
-        brakes[joint] = True
-        for _ in range(int(1.0 / (n * plant.dt))):
-            plant.command_tilt(0.0)
-            _advance(plant, n, brakes)
+        idx = plant.desc.joint_index(joint)
+        for _ in range(int(1.0 / (loop.n * plant.dt))):
+            loop.step()
             if plant.brake_state()[joint]:
                 break
         pos, _ = plant.measure()
@@ -117,29 +222,28 @@ def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: floa
 class PlantPort:
     """The sequencer's :class:`~gravsnake_control.sequencer.RobotPort` on a plant, without ROS.
 
-    Brake requests and moves act on the plant the way the controller would (the move runs
-    :class:`~gravsnake_control.move.LinkMove` at the joint_states rate); ``sleep`` steps the
-    plant with tilt 0. Every await completes at once, so the sequencer's coroutines run with
-    :func:`gravsnake_control.sequencer.run_sync`.
+    Brake requests and moves go through a :class:`ClosedLoop`'s controller, as the node's go
+    through the controller node; ``sleep`` steps the loop. Every await completes at once, so
+    the sequencer's coroutines run with :func:`gravsnake_control.sequencer.run_sync`.
     """
 
     def __init__(self, plant, js_rate: float = 500.0, tilt_limit: float = math.radians(1.5),
                  velocity_tolerance: float = math.radians(0.5), settle_time: float = 0.3,
                  rest_time: float = 2.0):
         self.plant = plant
-        self.n = max(1, int(round(1.0 / (js_rate * plant.dt))))
-        self.brakes = {j: True for j in plant.desc.passive_joint_names}
-        self.tilt_limit, self.velocity_tolerance = tilt_limit, velocity_tolerance
-        self.settle_time, self.rest_time = settle_time, rest_time
+        self.loop = ClosedLoop(plant, ControllerConfig(
+            tilt_limit=tilt_limit, velocity_tolerance=velocity_tolerance, settle_time=settle_time,
+            rest_time=rest_time, move_timeout=0.0), js_rate)
         self.events: list[tuple] = []          # feedback, for tests
         self.cancel = False
 
     def now(self) -> float:
         return self.plant.t
 
-    def _step(self, tilt=(0.0, 0.0, 0.0)):
-        self.plant.command_tilt(*tilt)
-        _advance(self.plant, self.n, self.brakes)
+    @property
+    def brakes(self) -> dict[str, bool]:
+        """The brake commands, True = engaged."""
+        return dict(self.loop.controller.brake_cmd)
 
     def snapshot(self):
         from gravsnake_control.sequencer import Snapshot
@@ -147,7 +251,7 @@ class PlantPort:
         names = self.plant.desc.joint_names
         return Snapshot(age=0.0, positions=dict(zip(names, map(float, pos))),
                         velocities=dict(zip(names, map(float, vel))),
-                        brakes=self.plant.brake_state(), tilt_setpoint=0.0)
+                        brakes=self.plant.brake_state(), tilt_setpoint=self.loop.controller.tilt[0])
 
     def cancel_requested(self) -> bool:
         return self.cancel
@@ -156,49 +260,19 @@ class PlantPort:
         self.events.append(args)
 
     async def sleep(self, seconds: float) -> None:
-        for _ in range(max(1, int(round(seconds / (self.n * self.plant.dt))))):
-            self._step()
+        self.loop.run_for(seconds)
 
     async def set_brakes(self, joints, timeout: float):
-        wanted = {j: True for j in self.brakes} if joints is None else {**self.brakes, **joints}
-        if sum(not e for e in wanted.values()) > 1:
-            return False, mv.NOT_SAFE, "at most one passive joint may be released at a time"
-        self.brakes = wanted
-        for _ in range(int(math.ceil(timeout / (self.n * self.plant.dt)))):
-            self._step()
-            if self.plant.brake_state() == wanted:
-                return True, mv.SUCCESSFUL, "confirmed"
-        self.brakes = {j: True for j in self.brakes}
-        return False, mv.BRAKE_FAULT, f"brakes did not confirm {wanted} within {timeout:g} s"
+        a = self.loop.set_brakes(joints, timeout)
+        return a.ok, a.code, a.message
 
     async def move(self, plan, on_feedback):
-        desc, joint = self.plant.desc, plan.joint
-        idx = desc.joint_index(joint)
-        pos, _ = self.plant.measure()
-        A, _alpha, offset = reduced_parameters(desc, pos[1:], joint)
+        goal = goal_of(plan.joint, plan.target, plan.gains, plan.auto_k, plan.law or "paper")
+        goal.position_tolerance = plan.tolerance
         try:
-            spec = mv.admit(joint, float(pos[idx]), plan.target, A, offset, plan.gains, self.tilt_limit,
-                            plan.auto_k, position_tolerance=plan.tolerance,
-                            velocity_tolerance=self.velocity_tolerance, settle_time=self.settle_time,
-                            rest_time=self.rest_time)
-        except mv.GoalRejected as e:
-            return e.code, str(e), float(pos[idx]), float(pos[idx]) - plan.target, 0.0, 0.0
-        from gravsnake_control.approach import PreciseLinkMove, move_class
-        cls = move_class(plan.law or "paper")
-        move = cls(spec, t0=self.plant.t, **({"resolution": desc.encoder.resolution}
-                                             if cls is PreciseLinkMove else {}))
-        while move.phase != "DONE":
-            pos, vel = self.plant.measure()
-            if self.cancel and move.phase not in ("STOPPING", "DONE"):
-                self.brakes[joint] = True
-                move.stop(self.plant.t, mv.CANCELED, "canceled")
-            out = move.update(self.plant.t, float(pos[idx]), float(vel[idx]))
-            if move.arrived:          # as the controller: lock at arrival, then tilt to 0
-                self.brakes[joint] = True
-            if move.samples % 50 == 0:
-                on_feedback(move.angle, move.reference, move.tilt)
-            self._step(out)
-        r = move.result
-        if not r.success:
-            self.brakes = {j: True for j in self.brakes}
+            r = self.loop.move(goal, cancel=lambda: self.cancel,
+                               on_feedback=lambda e: on_feedback(e.angle, e.reference, e.tilt))
+        except GoalRejected as e:
+            x = self.loop.controller.position(plan.joint)
+            return e.code, str(e), float(x), float(x) - plan.target, 0.0, 0.0
         return r.code, r.message, r.final_angle, r.final_error, r.max_tilt, r.elapsed

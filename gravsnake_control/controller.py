@@ -1,0 +1,647 @@
+"""The controller's core: every interlock, the brake commands, goal admission and the running move.
+
+Pure Python (no rclpy). :class:`Controller` is stepped like a ros2_control controller: the caller
+hands it the time and the measurements and gets back the commands to send and the events to
+act on. The ROS node (:mod:`gravsnake_control.controller_node`) translates messages to these
+calls; the closed-loop runner (:mod:`gravsnake_sim.closed_loop`) steps the same object against
+a simulated plant.
+
+Inputs
+    :meth:`Controller.on_joint_states` (every sample; answered with commands),
+    :meth:`Controller.on_brake_state`, :meth:`Controller.tick` (the timer: watchdogs, repeats),
+    :meth:`Controller.request_brakes`, :meth:`Controller.admission_request` /
+    :meth:`Controller.start_move` (a MoveLink goal), :meth:`Controller.cancel`.
+Outputs
+    :class:`Output`: the :class:`Commands` to publish now (or None) and a list of events,
+    :class:`MoveFeedback`, :class:`MoveFinished`, :class:`BrakesAnswered`, :class:`SafeState`.
+
+Time: ``now`` is the node's clock in ns (simulated time under ``use_sim_time``), ``wall`` the
+monotonic wall clock in s. Joint-state ages and brake timeouts count on the node's clock; the
+release lease counts on both (under a lock-stepped simulator simulated time can run far ahead
+of a process that waits on the wall clock, and on the robot the two agree).
+
+Interlocks (each a method below): one passive brake released at most, and only with the tilt
+setpoint at 0 and fresh joint_states (:meth:`Controller.check_release`); no brake change while a
+move is admitted or running (BUSY, same method); goal validation and the certificate
+(:meth:`Controller.check_goal`, :func:`gravsnake_control.move.admit`); stale joint_states
+(:meth:`Controller.check_stale`); the release lease (:meth:`Controller.check_lease`); a slipping
+brake (:meth:`Controller.check_slip`); the tilt limit and non-finite setpoints
+(:meth:`Controller.limit_tilt`). Every fault ends in :meth:`Controller.safe_state`: tilt 0 and
+every brake engaged.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field, fields, replace
+from typing import Callable, Sequence
+
+from gravsnake_control import move as mv
+from gravsnake_control.approach import LAWS
+from gravsnake_control.description import RobotDescription
+from gravsnake_control.errors import GoalRejected, OutcomeCode
+from gravsnake_control.law import Gains
+from gravsnake_control.model import reduced_parameters
+
+DEG = math.pi / 180.0
+REFERENCE_STEP, REFERENCE_SIGMOID = 0, 1      # MoveLink.Goal.REFERENCE_*
+ADMISSION_FEEDBACK_PERIOD = 0.1               # s of wall time
+
+
+@dataclass
+class ControllerConfig:
+    """The controller's settings (the node's ROS parameters, same names and units)."""
+
+    k: float = 12.0
+    k1: float = 1.2
+    k2: float = 0.2
+    tf1: float = 0.0
+    tilt_limit: float = 1.5 * DEG
+    position_tolerance: float = 1.0 * DEG
+    velocity_tolerance: float = 0.5 * DEG
+    settle_time: float = 0.3
+    rest_time: float = 2.0
+    move_timeout: float = 120.0
+    joint_state_timeout: float = 0.05
+    brake_timeout: float = 1.0
+    release_timeout: float = 30.0
+    tilt_return_rate: float = 0.05
+    escape_angle: float = 5.0 * DEG
+    slip_tolerance: float = 1.0 * DEG
+    law: str = "paper"
+    command_rate: float = 50.0
+
+
+@dataclass
+class MoveGoal:
+    """A MoveLink goal as plain data (0 or empty = the controller's setting)."""
+
+    joint: str
+    target: float
+    reference: int = REFERENCE_STEP
+    duration: float = 0.0
+    position_tolerance: float = 0.0
+    velocity_tolerance: float = 0.0
+    auto_k: bool = False
+    law: str = ""
+    k: float = 0.0
+    k1: float = 0.0
+    k2: float = 0.0
+    timeout: float = 0.0
+
+    @classmethod
+    def from_msg(cls, msg) -> "MoveGoal":
+        """From any object with the goal's fields (a MoveLink.Goal)."""
+        return cls(**{f.name: getattr(msg, f.name) for f in fields(cls)})
+
+
+@dataclass(frozen=True)
+class AdmissionRequest:
+    """What :func:`gravsnake_control.admission.make_move` needs to admit a goal and build its move."""
+
+    args: tuple
+    kwargs: dict
+    law: str
+    resolution: float
+
+
+@dataclass
+class Commands:
+    """The actuator commands: the tilt setpoint with its feed-forward, and every brake."""
+
+    stamp: int                       # ns: the joint_states sample they answer, or the clock
+    tilt: tuple[float, float, float]  # rad, rad/s, rad/s^2
+    brakes: list[bool]               # engaged, in the description's passive-joint order
+
+
+@dataclass
+class MoveFeedback:
+    phase: str
+    angle: float
+    velocity: float
+    reference: float
+    tilt: float = 0.0
+    elapsed: float = 0.0
+
+
+@dataclass
+class MoveFinished:
+    result: mv.MoveResult
+
+
+@dataclass
+class BrakesAnswered:
+    """A brake request confirmed by /brakes/state, or not within its timeout."""
+
+    ticket: int
+    ok: bool
+    code: OutcomeCode
+    message: str
+
+
+@dataclass
+class SafeState:
+    reason: str
+
+
+@dataclass
+class Output:
+    commands: Commands | None = None
+    events: list = field(default_factory=list)
+
+
+class Since:
+    """A moment on the node's clock and on the wall clock; whether a span has passed on both."""
+
+    __slots__ = ("node_ns", "wall")
+
+    def __init__(self, node_ns: int, wall: float):
+        self.node_ns, self.wall = node_ns, wall
+
+    def passed(self, now: int, wall: float, seconds: float) -> bool:
+        return now - self.node_ns > seconds * 1e9 and wall - self.wall > seconds
+
+
+def _brake_word(state) -> str:
+    return {True: "is engaged", False: "is released", None: "reports nothing"}[state]
+
+
+class Controller:
+    """The controller of one arm: stepped with measurements, it returns commands and events.
+
+    Parameters
+    ----------
+    desc : RobotDescription
+        The arm.
+    config : ControllerConfig
+        Settings; :meth:`configure` changes them (a running move keeps the values it was
+        admitted with).
+    log : logging.Logger-like, optional
+        Gets ``info``, ``warning`` and ``error`` lines.
+    model : callable, optional
+        ``model(desc, q_passive, joint) -> (A, alpha, offset)``, the reduced parameters a goal
+        is admitted with; default :func:`gravsnake_control.model.reduced_parameters`.
+    """
+
+    def __init__(self, desc: RobotDescription, config: ControllerConfig | None = None, log=None,
+                 model: Callable = reduced_parameters):
+        self.desc = desc
+        self.config = config or ControllerConfig()
+        self.log = log or logging.getLogger("gravsnake.controller")
+        self.model = model
+        tilt = desc.links[0]
+        self.servo_reach = min(-tilt.lower, tilt.upper)
+        self.passive = list(desc.passive_joint_names)
+        self._index = {n: i for i, n in enumerate(desc.joint_names)}
+        self.positions = [math.nan] * desc.n
+        self.velocities = [0.0] * desc.n
+        self.brake_cmd = {j: True for j in self.passive}
+        self.brake_state: dict[str, bool] = {}
+        self.tilt = (0.0, 0.0, 0.0)      # the setpoint before limit_tilt
+        self.move: mv.LinkMove | None = None
+        self.admitting: str | None = None   # joint of the goal whose admission runs
+        self.busy = False                # a MoveLink goal is accepted (one at a time)
+        self._js_stamp = -1              # ns, of the newest sample
+        self._js_received: int | None = None  # node clock ns at its reception
+        self._released_since: Since | None = None
+        self._locked_at: dict[str, float] = {}
+        self._feedback_due = 0.0
+        self._admission_said = -math.inf
+        self._brake_waiters: list[tuple[int, int, float]] = []   # (ticket, deadline ns, timeout s)
+        self._tickets = 0
+        self._last_cmd_ns: int | None = None
+        self._say_now = False
+        self._repeat_ns = int(0.95e9 / self.config.command_rate)   # tick jitter
+
+    # ---------------------------------------------------------------- settings
+    def check_parameter(self, name: str, value) -> str | None:
+        """Why a new value of a setting is refused (None: accepted)."""
+        if isinstance(value, float) and not math.isfinite(value):
+            return f"Parameter '{name}' with the value {value} must be finite"
+        if name == "k" and value < 1.0:
+            return f"Parameter 'k' with the value {value} must be at least 1 (|sin tilt| <= 1/k)"
+        if name == "law" and value not in LAWS:
+            return f"Parameter 'law' with the value '{value}' must be one of {sorted(LAWS)}"
+        if name in ("k1", "k2") and value <= 0.0:
+            return f"Parameter '{name}' with the value {value} must be greater than 0"
+        if name == "tilt_limit" and not 0.0 < value <= self.servo_reach:
+            return (f"Parameter 'tilt_limit' with the value {value} rad ({value / DEG:.2f} deg) must "
+                    f"be in (0, {self.servo_reach:.4f}] rad: the tilt servo cannot reach beyond "
+                    f"{self.servo_reach / DEG:.2f} deg")
+        return None
+
+    def configure(self, **changes) -> None:
+        """Take new settings (already checked); say what they apply to."""
+        self.config = replace(self.config, **changes)
+        said = ", ".join(f"{n} = {v:g}" for n, v in changes.items() if isinstance(v, float))
+        move = self.move
+        if move is not None and move.phase != "DONE" and said:
+            g = move.spec.gains
+            note = ""
+            if "tilt_limit" in changes and self.config.tilt_limit < move.spec.tilt_limit:
+                note = (f"; the lower tilt_limit {self.config.tilt_limit / DEG:.2f} deg already bounds "
+                        "the published setpoint")
+            self.log.info(
+                f"{said} applies from the next move; the running move of {move.spec.joint} keeps "
+                f"k={g.k:g} k1={g.k1:g} k2={g.k2:g} tf1={g.tf1:g} and tilt_limit "
+                f"{move.spec.tilt_limit / DEG:.2f} deg{note}")
+        elif self.admitting and said:
+            self.log.info(f"{said} applies from the next move; the move of {self.admitting} being "
+                          "admitted keeps the values it was sent with")
+        elif said:
+            self.log.info(said)
+
+    # ------------------------------------------------------------ measurements
+    def position(self, joint: str) -> float:
+        return self.positions[self._index[joint]]
+
+    def running(self) -> bool:
+        return self.move is not None and self.move.phase != "DONE"
+
+    def on_joint_states(self, now: int, stamp: int, positions: Sequence[float],
+                        velocities: Sequence[float], t: float | None = None) -> Output:
+        """A joint_states sample (every joint, the description's order): run the move, answer.
+
+        ``stamp`` (ns) is the sample's; the commands carry it, so that the drive can tell
+        which sample they answer. ``t`` is the sample's time for the law, s (default
+        ``stamp * 1e-9``; a simulated plant gives its own clock).
+        """
+        self.positions[:] = positions
+        self.velocities[:] = velocities
+        self._js_stamp = stamp
+        self._js_received = self._last_cmd_ns = now
+        out = Output()
+        move = self.move
+        if move is not None and move.phase != "DONE":
+            i = self._index[move.spec.joint]
+            x, v = self.positions[i], self.velocities[i]
+            slip = self.check_slip()
+            if slip:
+                self._abort_for_slip(move, stamp, *slip, out)
+            elif math.isfinite(x) and math.isfinite(v):
+                self.tilt = tuple(move.update(stamp * 1e-9 if t is None else t, x, v))
+                if move.arrived and not self.brake_cmd[move.spec.joint]:
+                    # At rest at the target: lock it now, while the tilt still holds it, and
+                    # only then let the tilt return to 0 (gravity off).
+                    self.brake_cmd[move.spec.joint] = True
+            if move.phase == "DONE":
+                self._end_move(move, now, out)
+            elif stamp * 1e-9 >= self._feedback_due:
+                self._feedback_due = stamp * 1e-9 + 0.1
+                out.events.append(self._feedback(move))
+        out.commands = self._commands(stamp)
+        return out
+
+    def on_brake_state(self, now: int, states: dict[str, bool]) -> Output:
+        """What /brakes/state reports; answers the brake requests it confirms."""
+        self.brake_state.update(states)
+        out = Output()
+        self._answer_brake_waiters(now, out)
+        return out
+
+    def tick(self, now: int, wall: float) -> Output:
+        """The timer (``command_rate``): the watchdogs, and a repeat of the commands when due.
+
+        The drive and the fail-safe brakes treat silence as loss of command, so the commands
+        are repeated whenever a period of the node's clock passed without one. Silence counts
+        on the node's clock: under use_sim_time a lock-stepped simulator that is merely slow
+        stops its clock too, and a repeat would make the run depend on the machine's load.
+        """
+        out = Output()
+        self._answer_brake_waiters(now, out)
+        if self.admitting is not None and wall - self._admission_said >= ADMISSION_FEEDBACK_PERIOD:
+            self._admission_said = wall
+            x, v = self.position(self.admitting), self.velocities[self._index[self.admitting]]
+            out.events.append(MoveFeedback("ADMISSION", x, v, x))
+        self.check_stale(now, out)
+        self.check_lease(now, wall, out)
+        if self._say_now or self._last_cmd_ns is None or now - self._last_cmd_ns >= self._repeat_ns:
+            # Stamped with the clock (simulated time under use_sim_time), so a simulator that
+            # still runs takes the command as fresh.
+            out.commands = self._commands(max(self._js_stamp, now))
+            self._last_cmd_ns = now
+        self._say_now = False
+        return out
+
+    # --------------------------------------------------------------- interlocks
+    def fresh(self, now: int) -> bool:
+        """True if the newest joint_states sample arrived within ``joint_state_timeout``."""
+        return self._js_received is not None and \
+            now - self._js_received <= self.config.joint_state_timeout * 1e9
+
+    def check_stale(self, now: int, out: Output) -> None:
+        """Guards against acting on old data: joint_states silent for ``joint_state_timeout``.
+
+        During a move: safe state, the goal aborted (STALE_JOINT_STATES). Idle with a brake
+        released: safe state (nothing watches the released link).
+        """
+        if self.fresh(now):
+            return
+        move = self.move
+        age = "never received" if self._js_received is None else \
+            f"last {(now - self._js_received) * 1e-9:.3f} s ago"
+        if move is not None and move.phase != "DONE":
+            self.log.error(f"joint_states stale ({age}) during the move of {move.spec.joint}: "
+                           "tilt 0, brakes engaged, goal aborted")
+            self.safe_state(f"joint_states stale ({age})", out)
+            self._say_now = True              # say it now, not at the next repeat
+            t_abort = (self._js_stamp if move.started else now) * 1e-9
+            move.abort(t_abort, OutcomeCode.STALE_JOINT_STATES,
+                       f"joint_states stopped ({age}, joint_state_timeout "
+                       f"{self.config.joint_state_timeout:g} s) with {move.spec.joint} at "
+                       f"{move.angle / DEG:.3f} deg: tilt 0, brakes engaged")
+            self._end_move(move, now, out)
+        elif any(not e for e in self.brake_cmd.values()):
+            self.log.error("joint_states stale with a brake released: engaging all brakes")
+            self.safe_state(f"joint_states stale ({age}) with a brake released", out)
+            self._say_now = True
+
+    def check_lease(self, now: int, wall: float, out: Output) -> None:
+        """Guards against a brake left released: with no move running, a released brake is
+        engaged again after ``release_timeout`` on the node clock and the wall clock both."""
+        if self._released_since is None or self.running() or all(self.brake_cmd.values()):
+            return
+        if self._released_since.passed(now, wall, self.config.release_timeout):
+            self.log.warning(f"released brake not used for {self.config.release_timeout:g} s: "
+                             "engaging all brakes")
+            self.safe_state(f"released brake not used for {self.config.release_timeout:g} s", out)
+            self._say_now = True
+
+    def check_slip(self) -> tuple[str, float] | None:
+        """Guards the locked joints during a move: (joint, drift) of the one that moved most
+        beyond ``slip_tolerance`` since the move started (its brake slips), or None."""
+        worst = None
+        tol = self.config.slip_tolerance
+        for j, ref in self._locked_at.items():
+            d = self.positions[self._index[j]] - ref
+            if abs(d) > tol and (worst is None or abs(d) > abs(worst[1])):
+                worst = (j, d)
+        return worst
+
+    def limit_tilt(self, tilt: tuple[float, float, float]) -> tuple[float, float, float]:
+        """Guards the servo: a non-finite setpoint becomes 0; one at or beyond ``tilt_limit``
+        is held at the limit with no feed-forward."""
+        pos, vel, acc = tilt
+        if not (math.isfinite(pos) and math.isfinite(vel) and math.isfinite(acc)):
+            return 0.0, 0.0, 0.0
+        limit = self.config.tilt_limit
+        if abs(pos) >= limit:
+            return math.copysign(limit, pos), 0.0, 0.0
+        return pos, vel, acc
+
+    def check_release(self, now: int, wanted: dict[str, bool]) -> tuple[OutcomeCode, str] | None:
+        """Guards a brake change: at most one passive joint released; a new release only with
+        fresh joint_states, no move admitted or running (BUSY) and the tilt setpoint at 0.
+        Returns (code, reason) of a refusal, or None."""
+        released = [j for j, e in wanted.items() if not e]
+        if len(released) > 1:
+            return OutcomeCode.NOT_SAFE, (
+                f"at most one passive joint may be released at a time; asked for {released}")
+        if any(self.brake_cmd[j] for j in released):
+            if not self.fresh(now):
+                return OutcomeCode.STALE_JOINT_STATES, "joint_states are not fresh: no release"
+            if self.running():
+                return OutcomeCode.BUSY, f"a move of {self.move.spec.joint} is running"
+            if self.admitting is not None:
+                return OutcomeCode.BUSY, f"a move of {self.admitting} is being admitted"
+            if abs(self.tilt[0]) > 1e-9:
+                return OutcomeCode.NOT_SAFE, f"tilt setpoint is {self.tilt[0] / DEG:.3f} deg, not 0: no release"
+        return None
+
+    def check_goal(self, goal: MoveGoal, now: int) -> AdmissionRequest:
+        """Guards a MoveLink goal's start: a known passive joint, finite values, the target in
+        the joint's limits, a valid reference and law, fresh joint_states, and its joint the one
+        released joint (as /brakes/state confirms). Returns the admission's arguments
+        (the certificate is checked by :func:`gravsnake_control.move.admit` with them), or
+        raises GoalRejected."""
+        c = self.config
+        joint = goal.joint
+        if joint not in self.brake_cmd:
+            raise GoalRejected(OutcomeCode.INVALID_JOINTS, (
+                f"unknown joint '{joint}'; the passive joints are {self.passive}"))
+        for name in ("target", "duration", "position_tolerance", "velocity_tolerance", "timeout",
+                     "k", "k1", "k2"):
+            v = getattr(goal, name)
+            if not math.isfinite(v) or (name != "target" and v < 0):
+                raise GoalRejected(OutcomeCode.INVALID_GOAL, f"goal {name} {v} must be a finite number"
+                                   + ("" if name == "target" else " >= 0"))
+        link = self.desc.links[self._index[joint]]
+        if not link.lower <= goal.target <= link.upper:
+            raise GoalRejected(OutcomeCode.INVALID_GOAL, (
+                f"target {goal.target / DEG:.2f} deg is outside {joint}'s limits "
+                f"[{link.lower / DEG:.2f}, {link.upper / DEG:.2f}] deg"))
+        if goal.reference not in (REFERENCE_STEP, REFERENCE_SIGMOID):
+            raise GoalRejected(OutcomeCode.INVALID_GOAL,
+                               f"reference {goal.reference} must be 0 (step) or 1 (sigmoid)")
+        if goal.law and goal.law not in LAWS:
+            raise GoalRejected(OutcomeCode.INVALID_GOAL, f"law '{goal.law}' must be one of "
+                               f"{sorted(LAWS)} (or empty for the parameter 'law')")
+        if not self.fresh(now):
+            raise GoalRejected(OutcomeCode.STALE_JOINT_STATES, "joint_states are not arriving: cannot move")
+        released = [j for j, e in self.brake_cmd.items() if not e]
+        if released != [joint] or self.brake_state.get(joint) is not False:
+            raise GoalRejected(OutcomeCode.NOT_READY, (
+                f"{joint} must be the one released joint (commanded released: {released or 'none'}, "
+                f"its brake reports {'released' if self.brake_state.get(joint) is False else 'engaged'}); "
+                "release it first with /controller/set_brakes"))
+        q = [self.position(j) for j in self.passive]
+        if not all(math.isfinite(x) for x in q):
+            raise GoalRejected(OutcomeCode.NOT_READY, "joint positions are not known yet")
+        A, _alpha, offset = self.model(self.desc, q, joint)
+        tf1 = c.tf1
+        if goal.reference == REFERENCE_SIGMOID:
+            tf1 = goal.duration or tf1
+            if tf1 <= 0:
+                raise GoalRejected(OutcomeCode.INVALID_GOAL, "sigmoid reference needs a duration > 0 "
+                                   "(goal duration or parameter tf1)")
+        else:
+            tf1 = 0.0
+        # the goal's own gains where given (0 = the setting); mv.admit validates them
+        gains = Gains(goal.k or c.k, goal.k1 or c.k1, goal.k2 or c.k2, tf1)
+        args = (joint, self.position(joint), goal.target, A, offset, gains, c.tilt_limit, goal.auto_k)
+        kwargs = dict(
+            position_tolerance=goal.position_tolerance or c.position_tolerance,
+            velocity_tolerance=goal.velocity_tolerance or c.velocity_tolerance,
+            settle_time=c.settle_time, rest_time=c.rest_time, timeout=goal.timeout or c.move_timeout,
+            tilt_return_rate=c.tilt_return_rate, escape_angle=c.escape_angle)
+        return AdmissionRequest(args, kwargs, goal.law or c.law, self.desc.encoder.resolution)
+
+    # --------------------------------------------------------------- requests
+    def accept_goal(self) -> bool:
+        """One MoveLink goal at a time: True (and reserved) if none is running."""
+        if self.busy:
+            return False
+        self.busy = True
+        return True
+
+    def admission_request(self, goal: MoveGoal, now: int) -> AdmissionRequest:
+        """Check a goal (:meth:`check_goal`) and mark its admission as running (brake changes
+        are BUSY until :meth:`start_move` or :meth:`admission_ended`)."""
+        request = self.check_goal(goal, now)
+        self.admitting = goal.joint
+        self._admission_said = -math.inf
+        return request
+
+    def admission_ended(self) -> None:
+        self.admitting = None
+
+    def start_move(self, goal: MoveGoal, move: mv.LinkMove, now: int) -> None:
+        """Run an admitted move, after checking the goal once more (brakes or joint_states may
+        have changed while it was admitted); raises GoalRejected."""
+        self.admitting = None
+        self.check_goal(goal, now)
+        spec = move.spec
+        move.angle = spec.start           # its time starts with the first sample it acts on
+        # where the locked joints are: a brake that lets one move (slip) ends the move
+        self._locked_at = {j: self.position(j) for j in self.passive if j != spec.joint}
+        self.move, self._feedback_due = move, 0.0
+        self._released_since = None
+        self.log.info(
+            f"moving {spec.joint} {spec.start / DEG:.2f} -> {spec.target / DEG:.2f} deg "
+            f"(th {spec.th0 / DEG:.2f} -> {spec.thf / DEG:.2f} deg, A = {spec.A:.2f} s^-2) with "
+            f"k={spec.gains.k:g} k1={spec.gains.k1:g} k2={spec.gains.k2:g} tf1={spec.gains.tf1:g}, "
+            f"law '{type(move).__name__}'")
+
+    def goal_ended(self, now: int) -> Output:
+        """The MoveLink goal is over (answered, or its coroutine failed): a move still running
+        is aborted into the safe state, and the next goal may come."""
+        out = Output()
+        if self.running():
+            self.move.abort(self.move.last, OutcomeCode.INTERNAL_ERROR, "the move's goal ended")
+            self.safe_state("the move's goal ended", out)
+        self.move, self.admitting, self.busy = None, None, False
+        return out
+
+    def cancel(self) -> None:
+        """Cancel the running move: brake first (it stops the link), then the tilt returns to 0
+        within the servo's limits."""
+        move = self.move
+        if move is not None and move.phase not in ("STOPPING", "DONE"):
+            self.brake_cmd[move.spec.joint] = True
+            move.stop(move.last, OutcomeCode.CANCELED, f"canceled at {move.angle / DEG:.3f} deg")
+
+    def request_brakes(self, now: int, wall: float, names: Sequence[str], engaged: Sequence[bool],
+                       engage_all: bool = False, timeout: float = 0.0) -> BrakesAnswered | int:
+        """A brake change. Refused at once (a :class:`BrakesAnswered`), or accepted: then a ticket,
+        answered by a later :class:`BrakesAnswered` event when /brakes/state confirms or after
+        ``timeout`` (0 = ``brake_timeout``) in the safe state."""
+        refused = self._change_brakes(now, wall, names, engaged, engage_all, timeout)
+        if refused is not None:
+            self.log.error(f"set_brakes: {refused[1]}")
+            return BrakesAnswered(-1, False, *refused)
+        self._tickets += 1
+        timeout = timeout or self.config.brake_timeout
+        self._brake_waiters.append((self._tickets, now + int(timeout * 1e9), timeout))
+        return self._tickets
+
+    def _change_brakes(self, now, wall, names, engaged, engage_all, timeout):
+        if engage_all:
+            if self.running():
+                # brakes now; the tilt ramps to 0 with the move's stop (no step to 0)
+                self._stop_move_for_brake("set_brakes engaged every brake during the move")
+                self.brake_cmd = {j: True for j in self.brake_cmd}
+                self._released_since = None
+            else:
+                self.safe_state("set_brakes engage_all", None)
+            return None
+        if len(names) != len(engaged) or not names:
+            return OutcomeCode.INVALID_GOAL, (
+                f"give one engaged flag per joint name ({len(names)} names, {len(engaged)} flags), "
+                "or engage_all")
+        unknown = [n for n in names if n not in self.brake_cmd]
+        if unknown:
+            return OutcomeCode.INVALID_JOINTS, f"unknown joint(s) {unknown}; the braked joints are {self.passive}"
+        if not (timeout == 0 or (math.isfinite(timeout) and timeout > 0)):
+            return OutcomeCode.INVALID_GOAL, f"timeout {timeout} must be positive or 0"
+        wanted = dict(self.brake_cmd)
+        wanted.update(zip(names, (bool(e) for e in engaged)))
+        refused = self.check_release(now, wanted)
+        if refused is not None:
+            return refused
+        if any(not e and self.brake_cmd[j] for j, e in wanted.items()):
+            self._released_since = Since(now, wall)
+        move = self.move
+        if move is not None and move.phase != "DONE" and wanted.get(move.spec.joint):
+            self._stop_move_for_brake(f"set_brakes engaged {move.spec.joint}'s brake during the move")
+        self.brake_cmd = wanted
+        if all(wanted.values()):
+            self._released_since = None
+        return None
+
+    def _answer_brake_waiters(self, now: int, out: Output) -> None:
+        if not self._brake_waiters:
+            return
+        confirmed = all(self.brake_state.get(j) == e for j, e in self.brake_cmd.items())
+        keep = []
+        for ticket, deadline, timeout in self._brake_waiters:
+            if confirmed:
+                out.events.append(BrakesAnswered(ticket, True, OutcomeCode.SUCCESSFUL, "confirmed: " + ", ".join(
+                    f"{j} {'engaged' if e else 'released'}" for j, e in self.brake_cmd.items())))
+            elif now > deadline:
+                wanted = dict(self.brake_cmd)
+                wrong = [j for j, e in wanted.items() if self.brake_state.get(j) != e]
+                self.safe_state("brakes not confirmed", out)
+                msg = (f"/brakes/state did not confirm within {timeout:g} s: " + ", ".join(
+                    f"{j} commanded {'engaged' if wanted[j] else 'released'} but "
+                    f"{_brake_word(self.brake_state.get(j))}" for j in wrong)
+                    + "; all brakes commanded engaged")
+                self.log.error(f"set_brakes: {msg}")
+                out.events.append(BrakesAnswered(ticket, False, OutcomeCode.BRAKE_FAULT, msg))
+            else:
+                keep.append((ticket, deadline, timeout))
+        self._brake_waiters = keep
+
+    # --------------------------------------------------------------- the safe state
+    def safe_state(self, reason: str, out: Output | None) -> None:
+        """Tilt 0 and every brake engaged; ``reason`` goes out as a :class:`SafeState` event."""
+        self.tilt = (0.0, 0.0, 0.0)
+        for j in self.brake_cmd:
+            self.brake_cmd[j] = True
+        self._released_since = None
+        if out is not None:
+            out.events.append(SafeState(reason))
+
+    def shutdown(self, now: int) -> Commands:
+        """On the way out: the safe state, and the commands that say it."""
+        move = self.move
+        if move is not None and move.phase != "DONE":
+            move.abort(move.last, OutcomeCode.CANCELED, "controller shut down")
+            self._end_move(move, now, Output())
+        self.safe_state("shutdown", None)
+        return self._commands(max(self._js_stamp, now))
+
+    def commands(self, stamp: int) -> Commands:
+        """The commands as they stand, stamped ``stamp`` (ns)."""
+        return self._commands(stamp)
+
+    # --------------------------------------------------------------- internals
+    def _commands(self, stamp: int) -> Commands:
+        return Commands(stamp, self.limit_tilt(self.tilt), [self.brake_cmd[j] for j in self.passive])
+
+    def _feedback(self, move: mv.LinkMove) -> MoveFeedback:
+        ref = move.reference if math.isfinite(move.reference) else move.spec.start
+        return MoveFeedback(str(getattr(move.phase, "value", move.phase)), move.angle, move.velocity,
+                            ref, move.tilt, move.elapsed)
+
+    def _abort_for_slip(self, move, stamp: int, joint: str, drift: float, out: Output) -> None:
+        msg = (f"{joint}'s brake slipped {drift / DEG:+.3f} deg (slip_tolerance "
+               f"{self.config.slip_tolerance / DEG:.2f} deg) during the move of {move.spec.joint}, at "
+               f"{move.angle / DEG:.3f} deg: tilt 0, brakes engaged")
+        self.log.error(msg)
+        self.safe_state(msg, out)
+        move.abort(stamp * 1e-9, OutcomeCode.BRAKE_FAULT, msg)
+
+    def _stop_move_for_brake(self, why: str) -> None:
+        """The moving link's brake was engaged by request: end the move (tilt ramps to 0)."""
+        move = self.move
+        if move is not None and move.phase not in ("STOPPING", "DONE"):
+            self.log.warning(f"{why}: stopping the move of {move.spec.joint}")
+            move.stop(move.last, OutcomeCode.NOT_SAFE, f"{why} at {move.angle / DEG:.3f} deg")
+
+    def _end_move(self, move: mv.LinkMove, now: int, out: Output) -> None:
+        """A move reached DONE: after a success its brake is already locked (at arrival); a
+        failure ends in the safe state."""
+        if move.result is None or not move.result.success:
+            self.safe_state(move.result.message if move.result else "move ended", out)
+        out.events.append(MoveFinished(move.result))

@@ -1,0 +1,365 @@
+"""The controller's interlocks, against the ROS-free core (no processes; each test in milliseconds).
+
+Time is explicit: ``now`` is the node clock (ns), ``wall`` the wall clock (s). A test steps the
+core with joint_states samples it writes itself, so every interlock can be driven to its edge.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from gravsnake_control import controller as core
+from gravsnake_control.admission import make_move
+from gravsnake_control.controller import Controller, ControllerConfig, MoveGoal
+from gravsnake_control.description import load_description
+from gravsnake_control.errors import GoalRejected, OutcomeCode
+
+DEG = math.pi / 180
+DESC = load_description("prototype")
+MS = 1_000_000          # ns
+Q0 = [0.0, 35 * DEG, 30 * DEG]   # experiment 1
+
+
+class Rig:
+    """A Controller fed by the test: joint_states every 2 ms, brake states as commanded."""
+
+    def __init__(self, **config):
+        self.c = Controller(DESC, ControllerConfig(**config))
+        self.now = 0
+        self.wall = 100.0
+        self.q = list(Q0)
+        self.events: list = []
+        self.last: core.Commands | None = None
+
+    def _take(self, out: core.Output) -> core.Output:
+        self.events += out.events
+        if out.commands is not None:
+            self.last = out.commands
+        return out
+
+    def sample(self, dt_ms: int = 2, v=(0.0, 0.0, 0.0)) -> core.Output:
+        self.now += dt_ms * MS
+        self.wall += dt_ms * 1e-3
+        return self._take(self.c.on_joint_states(self.now, self.now, self.q, list(v)))
+
+    def tick(self, dt_ms: int = 20, wall: float | None = None) -> core.Output:
+        self.now += dt_ms * MS
+        self.wall += dt_ms * 1e-3 if wall is None else wall
+        return self._take(self.c.tick(self.now, self.wall))
+
+    def confirm_brakes(self) -> core.Output:
+        """/brakes/state reports what is commanded."""
+        return self._take(self.c.on_brake_state(self.now, dict(self.c.brake_cmd)))
+
+    def release(self, joint: str = "joint_2"):
+        ans = self.c.request_brakes(self.now, self.wall, [joint], [False])
+        self.confirm_brakes()
+        return ans
+
+    def start(self, target: float = 50 * DEG, **goal) -> MoveGoal:
+        """Release joint_2 and start a move of it (admitted in this process)."""
+        assert isinstance(self.release(), int)
+        g = MoveGoal("joint_2", target, **goal)
+        assert self.c.accept_goal()
+        move = make_move(self.c.admission_request(g, self.now))
+        self.c.start_move(g, move, self.now)
+        return g
+
+    def of(self, kind) -> list:
+        return [e for e in self.events if isinstance(e, kind)]
+
+    def safe(self) -> bool:
+        """The commands say tilt 0 and every brake engaged."""
+        return self.last is not None and self.last.tilt == (0.0, 0.0, 0.0) and all(self.last.brakes)
+
+
+@pytest.fixture
+def rig() -> Rig:
+    r = Rig()
+    r.sample()
+    r.confirm_brakes()
+    return r
+
+
+def test_every_sample_is_answered_with_its_stamp_and_the_brakes(rig):
+    out = rig.sample()
+    assert out.commands.stamp == rig.now
+    assert out.commands.brakes == [True, True] and out.commands.tilt == (0.0, 0.0, 0.0)
+
+
+def test_a_move_runs_the_law_and_its_release_shows_in_the_commands(rig):
+    rig.start()
+    out = rig.sample()
+    assert out.commands.brakes == [False, True]
+    assert out.commands.tilt[0] != 0.0            # the law tilts the base
+    assert rig.of(core.MoveFeedback) and rig.of(core.MoveFeedback)[0].phase == "MOVING"
+
+
+# ------------------------------------------------------------------------------- stale data
+def test_stale_joint_states_mid_move_abort_into_the_safe_state(rig):
+    rig.start()
+    for _ in range(10):
+        rig.sample()
+    assert not rig.safe()
+    rig.tick(dt_ms=40)                            # 40 ms: not stale yet (timeout 50 ms)
+    assert not rig.of(core.MoveFinished)
+    rig.tick(dt_ms=20)                            # 60 ms since the last sample
+    done = rig.of(core.MoveFinished)
+    assert done and done[0].result.code == OutcomeCode.STALE_JOINT_STATES
+    assert "joint_states stopped" in done[0].result.message
+    assert rig.safe() and rig.of(core.SafeState)
+
+
+def test_stale_joint_states_idle_with_a_brake_released_engage_every_brake(rig):
+    rig.release()
+    rig.sample()
+    assert rig.last.brakes == [False, True]
+    rig.tick(dt_ms=60)
+    assert rig.safe() and "stale" in rig.of(core.SafeState)[0].reason
+
+
+def test_stale_joint_states_idle_with_every_brake_engaged_change_nothing(rig):
+    rig.tick(dt_ms=500)
+    assert not rig.of(core.SafeState)
+
+
+def test_no_release_without_fresh_joint_states(rig):
+    rig.tick(dt_ms=60)
+    ans = rig.c.request_brakes(rig.now, rig.wall, ["joint_2"], [False])
+    assert ans.code == OutcomeCode.STALE_JOINT_STATES and rig.c.brake_cmd["joint_2"]
+
+
+# ------------------------------------------------------------------------------ the lease
+def test_the_release_lease_needs_both_clocks(rig):
+    rig = Rig(release_timeout=1.5)
+    rig.sample()
+    rig.confirm_brakes()
+    rig.release()
+    # 2 s of node clock but 0.2 s of wall time (a lock-stepped sim far ahead): still released
+    for _ in range(100):
+        rig.sample(dt_ms=20)
+        rig.wall -= 0.018
+        rig.tick(dt_ms=0, wall=0.0)
+    assert not rig.c.brake_cmd["joint_2"]
+    # 2 s of wall time but 0.2 s of node clock (a paused sim): still released
+    for _ in range(10):
+        rig.sample(dt_ms=20)
+        rig.wall += 0.18
+        rig.tick(dt_ms=0, wall=0.0)
+    assert rig.wall > 100 + 1.5
+    rig2 = Rig(release_timeout=1.5)
+    rig2.sample()
+    rig2.confirm_brakes()
+    rig2.release()
+    for _ in range(10):
+        rig2.sample(dt_ms=20)
+        rig2.wall += 0.2
+        rig2.tick(dt_ms=0, wall=0.0)
+    assert not rig2.c.brake_cmd["joint_2"]        # 0.2 s of node clock
+    for _ in range(70):
+        rig2.sample(dt_ms=20)
+        rig2.tick(dt_ms=0)
+    assert rig2.c.brake_cmd["joint_2"] and rig2.safe()   # 1.6 s of node clock, 2.1 s of wall
+    assert "released brake not used" in rig2.of(core.SafeState)[0].reason
+
+
+def test_the_lease_does_not_run_during_a_move(rig):
+    rig = Rig(release_timeout=0.1)
+    rig.sample()
+    rig.confirm_brakes()
+    rig.start()
+    for _ in range(100):                         # 0.2 s of both clocks
+        rig.sample()
+        rig.tick(dt_ms=0)
+    assert not rig.of(core.SafeState) and not rig.c.brake_cmd["joint_2"]
+
+
+# -------------------------------------------------------------------------------- slip
+def test_a_locked_joint_that_slips_ends_the_move_in_the_safe_state(rig):
+    rig.start()
+    rig.sample()
+    rig.q[2] += 0.9 * DEG                         # within slip_tolerance (1 deg)
+    rig.sample()
+    assert not rig.of(core.MoveFinished)
+    rig.q[2] += 0.2 * DEG
+    rig.sample()
+    done = rig.of(core.MoveFinished)
+    assert done and done[0].result.code == OutcomeCode.BRAKE_FAULT
+    assert "joint_3's brake slipped +1.100 deg" in done[0].result.message
+    assert rig.safe()
+
+
+# ------------------------------------------------------------------------------- the tilt
+@pytest.mark.parametrize("tilt, expected", [
+    ((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0)),
+    ((0.01, math.inf, 0.0), (0.0, 0.0, 0.0)),
+    ((0.1, 1.0, 2.0), (1.5 * DEG, 0.0, 0.0)),
+    ((-0.1, 1.0, 2.0), (-1.5 * DEG, 0.0, 0.0)),
+    ((0.01, 0.02, 0.03), (0.01, 0.02, 0.03)),
+])
+def test_the_tilt_setpoint_is_finite_and_within_the_limit(rig, tilt, expected):
+    rig.c.tilt = tilt
+    assert rig.sample().commands.tilt == pytest.approx(expected)
+
+
+def test_a_lower_tilt_limit_bounds_the_running_move_at_once(rig):
+    rig.start()
+    rig.c.configure(tilt_limit=0.2 * DEG)
+    for _ in range(50):
+        assert abs(rig.sample().commands.tilt[0]) <= 0.2 * DEG
+
+
+@pytest.mark.parametrize("name, value", [("k", 0.5), ("k1", 0.0), ("k2", -1.0), ("tilt_limit", 0.1),
+                                         ("tilt_limit", 0.0), ("law", "fastest"), ("k", math.nan)])
+def test_bad_settings_are_refused_with_their_name(rig, name, value):
+    why = rig.c.check_parameter(name, value)
+    assert why and f"'{name}'" in why
+
+
+# ----------------------------------------------------------------------- releases and BUSY
+def test_at_most_one_brake_released(rig):
+    ans = rig.c.request_brakes(rig.now, rig.wall, ["joint_2", "joint_3"], [False, False])
+    assert ans.code == OutcomeCode.NOT_SAFE and all(rig.c.brake_cmd.values())
+    rig.release("joint_2")
+    ans = rig.c.request_brakes(rig.now, rig.wall, ["joint_3"], [False])
+    assert ans.code == OutcomeCode.NOT_SAFE
+
+
+def test_no_release_while_the_tilt_is_not_zero(rig):
+    rig.c.tilt = (0.5 * DEG, 0.0, 0.0)
+    ans = rig.c.request_brakes(rig.now, rig.wall, ["joint_2"], [False])
+    assert ans.code == OutcomeCode.NOT_SAFE and "not 0" in ans.message
+
+
+def test_busy_during_an_admission_and_during_a_move(rig):
+    rig.release()
+    g = MoveGoal("joint_2", 50 * DEG)
+    assert rig.c.accept_goal() and not rig.c.accept_goal()   # one goal at a time
+    request = rig.c.admission_request(g, rig.now)
+    rig.c.request_brakes(rig.now, rig.wall, ["joint_2"], [True])    # lock it: allowed
+    ans = rig.c.request_brakes(rig.now, rig.wall, ["joint_2"], [False])
+    assert ans.code == OutcomeCode.BUSY and "being admitted" in ans.message
+    rig.c.request_brakes(rig.now, rig.wall, ["joint_2"], [False])
+    rig.c.admission_ended()
+    rig.release()
+    rig.c.admission_request(g, rig.now)
+    rig.c.start_move(g, make_move(request), rig.now)
+    rig.sample()
+    ans = rig.c.request_brakes(rig.now, rig.wall, ["joint_3"], [False])
+    assert ans.code == OutcomeCode.NOT_SAFE           # two released
+    rig.c.goal_ended(rig.now)
+    assert rig.c.accept_goal()
+
+
+def test_admission_tells_it_runs_at_ten_hertz_of_wall_time(rig):
+    rig.release()
+    rig.c.admission_request(MoveGoal("joint_2", 50 * DEG), rig.now)
+    for _ in range(25):
+        rig.sample()
+        rig.tick(dt_ms=0, wall=0.02)             # 0.5 s of wall time
+    phases = [e.phase for e in rig.of(core.MoveFeedback)]
+    assert phases.count("ADMISSION") == 5
+
+
+def test_a_brake_request_unconfirmed_in_time_ends_in_the_safe_state(rig):
+    ticket = rig.c.request_brakes(rig.now, rig.wall, ["joint_2"], [False], timeout=0.1)
+    for _ in range(3):
+        rig.sample()
+        rig.tick(dt_ms=20)
+    assert not rig.of(core.BrakesAnswered)
+    for _ in range(3):
+        rig.sample()
+        rig.tick(dt_ms=20)
+    ans = rig.of(core.BrakesAnswered)
+    assert ans and ans[0].ticket == ticket and ans[0].code == OutcomeCode.BRAKE_FAULT
+    assert "joint_2 commanded released but is engaged" in ans[0].message
+    rig.sample()
+    assert rig.safe()
+
+
+# ------------------------------------------------------------------------------- goals
+@pytest.mark.parametrize("goal, code, words", [
+    (MoveGoal("joint_9", 0.5), OutcomeCode.INVALID_JOINTS, "unknown joint 'joint_9'"),
+    (MoveGoal("joint_2", math.nan), OutcomeCode.INVALID_GOAL, "goal target nan"),
+    (MoveGoal("joint_2", 0.5, k1=-1.0), OutcomeCode.INVALID_GOAL, "goal k1 -1.0"),
+    (MoveGoal("joint_2", 4.0), OutcomeCode.INVALID_GOAL, "outside joint_2's limits"),
+    (MoveGoal("joint_2", 0.5, reference=7), OutcomeCode.INVALID_GOAL, "reference 7"),
+    (MoveGoal("joint_2", 0.5, law="fastest"), OutcomeCode.INVALID_GOAL, "law 'fastest'"),
+    (MoveGoal("joint_3", 0.5), OutcomeCode.NOT_READY, "joint_3 must be the one released joint"),
+])
+def test_bad_goals_are_refused_and_nothing_moves(rig, goal, code, words):
+    rig.release("joint_2")
+    with pytest.raises(GoalRejected) as e:
+        rig.c.admission_request(goal, rig.now)
+    assert e.value.code == code and words in str(e.value)
+    assert rig.c.admitting is None and rig.c.move is None
+    assert rig.sample().commands.tilt == (0.0, 0.0, 0.0)
+
+
+def test_a_goal_whose_brake_is_not_released_is_not_ready(rig):
+    with pytest.raises(GoalRejected) as e:
+        rig.c.admission_request(MoveGoal("joint_2", 50 * DEG), rig.now)
+    assert e.value.code == OutcomeCode.NOT_READY
+
+
+def test_the_goal_is_checked_again_when_its_admission_ends(rig):
+    rig.release()
+    g = MoveGoal("joint_2", 50 * DEG)
+    move = make_move(rig.c.admission_request(g, rig.now))
+    rig.tick(dt_ms=60)                            # joint_states went stale meanwhile
+    with pytest.raises(GoalRejected) as e:
+        rig.c.start_move(g, move, rig.now)
+    assert e.value.code in (OutcomeCode.STALE_JOINT_STATES, OutcomeCode.NOT_READY)
+    assert rig.c.move is None
+
+
+# ------------------------------------------------------------------------------- cancel
+def test_cancel_brakes_the_link_then_returns_the_tilt_to_zero(rig):
+    rig.start()
+    for _ in range(100):
+        rig.sample()
+    rig.c.cancel()
+    out = rig.sample()
+    assert out.commands.brakes == [True, True] and out.commands.tilt[0] != 0.0   # ramps, no step
+    for _ in range(2000):
+        rig.sample()
+        if rig.of(core.MoveFinished):
+            break
+    assert rig.of(core.MoveFinished)[0].result.code == OutcomeCode.CANCELED
+    assert rig.safe()
+
+
+def test_engaging_every_brake_mid_move_stops_it(rig):
+    rig.start()
+    rig.sample()
+    rig.c.request_brakes(rig.now, rig.wall, [], [], engage_all=True)
+    assert all(rig.sample().commands.brakes)
+    for _ in range(2000):
+        rig.sample()
+        if rig.of(core.MoveFinished):
+            break
+    assert rig.of(core.MoveFinished)[0].result.code == OutcomeCode.NOT_SAFE
+
+
+def test_a_goal_that_ends_with_its_move_running_leaves_the_safe_state(rig):
+    rig.start()
+    rig.sample()
+    rig.c.goal_ended(rig.now)
+    assert rig.sample().commands.tilt == (0.0, 0.0, 0.0) and rig.safe()
+
+
+def test_shutdown_commands_the_safe_state(rig):
+    rig.start()
+    rig.sample()
+    c = rig.c.shutdown(rig.now)
+    assert c.tilt == (0.0, 0.0, 0.0) and all(c.brakes)
+
+
+# -------------------------------------------------------------------------------- repeats
+def test_commands_repeat_at_the_command_rate_when_joint_states_stop(rig):
+    rig.sample()
+    assert rig.tick(dt_ms=10).commands is None    # answered 10 ms ago
+    assert rig.tick(dt_ms=10).commands is not None
+    assert rig.tick(dt_ms=10).commands is None
