@@ -74,8 +74,8 @@ def bench_compute(n: int) -> dict:
             spec = mv.admit("joint_2", 35 * DEG, 50 * DEG, rp.A, rp.offset, Gains(12.0, 1.2, 0.2, 60.0),
                             1.5 * DEG, False, position_tolerance=0.5 * DEG,
                             velocity_tolerance=0.5 * DEG, settle_time=0.3)
-            node._move = mv.LinkMove(spec)
-            node._brake_cmd["joint_2"] = False
+            node.core.move = mv.LinkMove(spec)
+            node.core.brake_cmd["joint_2"] = False
 
         out = {}
         for label, stub in (("stubbed", True), ("publishing", False)):
@@ -93,7 +93,7 @@ def bench_compute(n: int) -> dict:
                 t0 = pc()
                 cb(m)
                 times.append(pc() - t0)
-                if node._move is None or node._move.phase == "DONE":
+                if node.core.move is None or node.core.move.phase == "DONE":
                     fresh_move()
             node._tilt_pub.publish, node._brake_pub.publish = real
             times.sort()
@@ -101,7 +101,7 @@ def bench_compute(n: int) -> dict:
                           "p99_us": times[int(len(times) * 0.99)] / 1e3, "n": len(times)}
         # the law alone
         fresh_move()
-        move = node._move
+        move = node.core.move
         t = []
         pc = time.perf_counter_ns
         for i, m in enumerate(msgs):
@@ -112,7 +112,7 @@ def bench_compute(n: int) -> dict:
         out["update_only"] = {"median_us": t[len(t) // 2] / 1e3, "p99_us": t[int(len(t) * 0.99)] / 1e3}
         return out
     finally:
-        node._move = None
+        node.core.move = None
         node.destroy_node()
         rclpy.try_shutdown()
 

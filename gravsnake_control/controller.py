@@ -73,6 +73,36 @@ class ControllerConfig:
     command_rate: float = 50.0
 
 
+# The numeric settings as ROS parameters: name, description, range (defaults: ControllerConfig).
+SETTINGS = (
+    ("k", "Scale factor of law (11)/(22): |sin tilt| <= 1/k, so k bounds the tilt. Must be at "
+     "least 1", 1.0, 1e4),
+    ("k1", "Stiffness gain (the virtual spring is k1/k). Must be > 0", 0.0, 100.0),
+    ("k2", "Damping gain, s (the virtual damper is k2/k). Must be > 0", 0.0, 100.0),
+    ("tf1", "Duration of the sigmoidal reference (21), s; 0 = step reference (law (11))", 0.0, 600.0),
+    ("tilt_limit", "Largest tilt setpoint, rad (default 1.5 deg); at most the servo's reach", 0.0,
+     math.pi / 2),
+    ("position_tolerance", "A move has arrived within this, rad (the paper's law leaves about "
+     "0.5 deg to friction)", 1e-5, 0.5),
+    ("velocity_tolerance", "... and below this speed, rad/s", 1e-5, 1.0),
+    ("settle_time", "... for this long, s", 0.0, 10.0),
+    ("rest_time", "At rest outside the tolerance this long: the move ends there (reported as "
+     "GOAL_TOLERANCE_VIOLATED), s", 0.1, 60.0),
+    ("move_timeout", "Longest move, s (0 = none)", 0.0, 3600.0),
+    ("joint_state_timeout", "joint_states older than this during a move -> tilt 0, brakes on, "
+     "goal aborted, s", 0.001, 5.0),
+    ("brake_timeout", "Wait this long for /brakes/state to confirm, s", 0.01, 30.0),
+    ("release_timeout", "A released brake with no move running is engaged again after this long "
+     "(on the node clock and the wall clock both), s", 0.1, 3600.0),
+    ("tilt_return_rate", "Rate at which the tilt returns to 0 after a move or a cancel, rad/s",
+     1e-3, 3.0),
+    ("escape_angle", "Starts closer than this to a gravity-free direction (sin th ~ 0, e.g. "
+     "folded) begin with an escape phase, rad", 0.0, 0.5),
+    ("slip_tolerance", "A locked joint that moves more than this during a move has a slipping "
+     "brake: the move ends in the safe state, rad", 0.1 * DEG, 0.5),
+)
+
+
 @dataclass
 class MoveGoal:
     """A MoveLink goal as plain data (0 or empty = the controller's setting)."""

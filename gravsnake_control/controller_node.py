@@ -39,36 +39,6 @@ from gravsnake_control.ros_util import (
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
 
-# name, description, range (the defaults are ControllerConfig's)
-_FLOAT_PARAMS = (
-    ("k", "Scale factor of law (11)/(22): |sin tilt| <= 1/k, so k bounds the tilt. Must be at "
-     "least 1", 1.0, 1e4),
-    ("k1", "Stiffness gain (the virtual spring is k1/k). Must be > 0", 0.0, 100.0),
-    ("k2", "Damping gain, s (the virtual damper is k2/k). Must be > 0", 0.0, 100.0),
-    ("tf1", "Duration of the sigmoidal reference (21), s; 0 = step reference (law (11))", 0.0, 600.0),
-    ("tilt_limit", "Largest tilt setpoint, rad (default 1.5 deg); at most the servo's reach", 0.0,
-     math.pi / 2),
-    ("position_tolerance", "A move has arrived within this, rad (the paper's law leaves about "
-     "0.5 deg to friction)", 1e-5, 0.5),
-    ("velocity_tolerance", "... and below this speed, rad/s", 1e-5, 1.0),
-    ("settle_time", "... for this long, s", 0.0, 10.0),
-    ("rest_time", "At rest outside the tolerance this long: the move ends there (reported as "
-     "GOAL_TOLERANCE_VIOLATED), s", 0.1, 60.0),
-    ("move_timeout", "Longest move, s (0 = none)", 0.0, 3600.0),
-    ("joint_state_timeout", "joint_states older than this during a move -> tilt 0, brakes on, "
-     "goal aborted, s", 0.001, 5.0),
-    ("brake_timeout", "Wait this long for /brakes/state to confirm, s", 0.01, 30.0),
-    ("release_timeout", "A released brake with no move running is engaged again after this long "
-     "(on the node clock and the wall clock both), s", 0.1, 3600.0),
-    ("tilt_return_rate", "Rate at which the tilt returns to 0 after a move or a cancel, rad/s",
-     1e-3, 3.0),
-    ("escape_angle", "Starts closer than this to a gravity-free direction (sin th ~ 0, e.g. "
-     "folded) begin with an escape phase, rad", 0.0, 0.5),
-    ("slip_tolerance", "A locked joint that moves more than this during a move has a slipping "
-     "brake: the move ends in the safe state, rad", 0.1 * DEG, 0.5),
-)
-
-
 class ControllerNode(Node):
     """Runs the Roy-Asada law on each joint_states message of the moving joint."""
 
@@ -82,7 +52,7 @@ class ControllerNode(Node):
         except DescriptionError as e:
             raise RuntimeError(str(e)) from None
         defaults = ControllerConfig()
-        for name, text, lo, hi in _FLOAT_PARAMS:
+        for name, text, lo, hi in core.SETTINGS:
             float_param(self, name, getattr(defaults, name), text, lo, hi)
         float_param(self, "command_rate", defaults.command_rate, "Repeat rate of the commands when "
                     "joint_states stop, Hz", 1.0, 1000.0, read_only=True)
@@ -90,7 +60,7 @@ class ControllerNode(Node):
                     "Law of a move whose goal names none: 'paper' (Roy and Asada's (11)/(22), "
                     "unchanged) or 'precise' (ends within one encoder count: docs/precision.md)",
                     constraints="paper | precise")
-        names = [n for n, *_ in _FLOAT_PARAMS] + ["command_rate", "law"]
+        names = [n for n, *_ in core.SETTINGS] + ["command_rate", "law"]
         config = ControllerConfig(**{n: self.get_parameter(n).value for n in names})
         self.core = Controller(desc, config, log=self.get_logger())
         self.desc = desc

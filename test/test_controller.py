@@ -132,37 +132,29 @@ def test_no_release_without_fresh_joint_states(rig):
 
 
 # ------------------------------------------------------------------------------ the lease
-def test_the_release_lease_needs_both_clocks(rig):
-    rig = Rig(release_timeout=1.5)
-    rig.sample()
-    rig.confirm_brakes()
-    rig.release()
-    # 2 s of node clock but 0.2 s of wall time (a lock-stepped sim far ahead): still released
+def released(**config) -> Rig:
+    r = Rig(**config)
+    r.sample()
+    r.confirm_brakes()
+    r.release()
+    return r
+
+
+@pytest.mark.parametrize("node_s, wall_s, engaged", [
+    (2.0, 0.2, False),     # a lock-stepped sim far ahead of the wall clock
+    (0.2, 2.0, False),     # a paused sim
+    (1.6, 1.6, True),      # both clocks past release_timeout
+])
+def test_the_release_lease_counts_on_both_clocks(node_s, wall_s, engaged):
+    rig = released(release_timeout=1.5)
     for _ in range(100):
-        rig.sample(dt_ms=20)
-        rig.wall -= 0.018
-        rig.tick(dt_ms=0, wall=0.0)
-    assert not rig.c.brake_cmd["joint_2"]
-    # 2 s of wall time but 0.2 s of node clock (a paused sim): still released
-    for _ in range(10):
-        rig.sample(dt_ms=20)
-        rig.wall += 0.18
-        rig.tick(dt_ms=0, wall=0.0)
-    assert rig.wall > 100 + 1.5
-    rig2 = Rig(release_timeout=1.5)
-    rig2.sample()
-    rig2.confirm_brakes()
-    rig2.release()
-    for _ in range(10):
-        rig2.sample(dt_ms=20)
-        rig2.wall += 0.2
-        rig2.tick(dt_ms=0, wall=0.0)
-    assert not rig2.c.brake_cmd["joint_2"]        # 0.2 s of node clock
-    for _ in range(70):
-        rig2.sample(dt_ms=20)
-        rig2.tick(dt_ms=0)
-    assert rig2.c.brake_cmd["joint_2"] and rig2.safe()   # 1.6 s of node clock, 2.1 s of wall
-    assert "released brake not used" in rig2.of(core.SafeState)[0].reason
+        rig.now += int(node_s * 1e7)
+        rig.wall += wall_s * 1e-2
+        rig._take(rig.c.on_joint_states(rig.now, rig.now, rig.q, [0.0] * 3))
+        rig._take(rig.c.tick(rig.now, rig.wall))
+    assert rig.c.brake_cmd["joint_2"] is engaged
+    if engaged:
+        assert rig.safe() and "released brake not used" in rig.of(core.SafeState)[0].reason
 
 
 def test_the_lease_does_not_run_during_a_move(rig):
@@ -249,6 +241,10 @@ def test_busy_during_an_admission_and_during_a_move(rig):
     rig.sample()
     ans = rig.c.request_brakes(rig.now, rig.wall, ["joint_3"], [False])
     assert ans.code == OutcomeCode.NOT_SAFE           # two released
+    # swap the released joint mid-move: refused, the move goes on
+    ans = rig.c.request_brakes(rig.now, rig.wall, ["joint_2", "joint_3"], [True, False])
+    assert ans.code == OutcomeCode.BUSY and "is running" in ans.message
+    assert rig.sample().commands.brakes == [False, True] and rig.c.running()
     rig.c.goal_ended(rig.now)
     assert rig.c.accept_goal()
 
