@@ -39,7 +39,7 @@ import numpy as np
 
 from gravsnake_control.description import RobotDescription
 
-from .plant import Faults, Plant
+from .plant import Faults, Plant, segment_point
 
 __all__ = ["FullDynamics", "mjcf_from_description"]
 
@@ -161,8 +161,7 @@ class FullDynamics(Plant):
         nfree = len(free)
         j = free[0] if nfree == 1 else -1
         hold = self._ref_kend is not None and self._k >= self._ref_kend
-        c0, c1, c2, c3, c4, c5 = self._ref_c
-        quad = c3 == 0.0 and c4 == 0.0 and c5 == 0.0
+        coef = self._ref_c
         lo, hi = self._tilt_lower, self._tilt_upper
         k = self._k
         k0 = self._ref_k0
@@ -172,19 +171,7 @@ class FullDynamics(Plant):
             if hold:
                 p, v, a = self._ref_hold, 0.0, 0.0
             else:
-                tau = (k - k0) * dt
-                if quad:
-                    p = c0 + tau * (c1 + tau * c2)
-                    v = c1 + 2.0 * c2 * tau
-                    a = 2.0 * c2
-                else:
-                    p = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5))))
-                    v = c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5)))
-                    a = 2 * c2 + tau * (6 * c3 + tau * (12 * c4 + tau * 20 * c5))
-                if p > hi:
-                    p, v, a = hi, 0.0, 0.0
-                elif p < lo:
-                    p, v, a = lo, 0.0, 0.0
+                p, v, a = segment_point(coef, (k - k0) * dt, lo, hi)
             step1(mdl, d)
             th, thd = qpos[0], qvel[0]
             acc = a - 2.0 * lam * (thd - v) - lam2 * (th - p)

@@ -62,7 +62,7 @@ import numpy as np
 
 from gravsnake_control.description import RobotDescription
 
-__all__ = ["Faults", "Plant", "PlantInputError", "steps_for"]
+__all__ = ["Faults", "Plant", "PlantInputError", "segment_point", "steps_for"]
 
 _NOISE_TABLE = 1 << 14
 _RAMP_ACCEL = 1.0  # rad/s^2, return-to-zero ramp
@@ -126,6 +126,43 @@ def quintic_to_rest(p0: float, v0: float, duration: float) -> list[float]:
         (30.0 * p0 + 16.0 * v0 * T) / (2.0 * T**4),
         (-12.0 * p0 - 6.0 * v0 * T) / (2.0 * T**5),
     ]
+
+
+def segment_point(c, tau: float, lower: float, upper: float) -> tuple[float, float, float]:
+    """The tilt drive's reference segment at ``tau``: position, rate and acceleration.
+
+    The segment is ``p(tau) = c0 + c1 tau + ... + c5 tau^5`` (a command's quadratic or the
+    return-to-zero quintic), clamped to the tilt limits with rate and acceleration 0 there.
+
+    Parameters
+    ----------
+    c : sequence of 6 float
+        Coefficients c0..c5.
+    tau : float
+        Time since the segment's start, s.
+    lower, upper : float
+        Tilt limits, rad.
+
+    Returns
+    -------
+    p, v, a : float
+        Desired tilt (rad), rate (rad/s) and acceleration (rad/s^2).
+    """
+    c0, c1, c2, c3, c4, c5 = c
+    if c3 == 0.0 and c4 == 0.0 and c5 == 0.0:
+        # a command's quadratic: the short form gives the same numbers with fewer operations
+        p = c0 + tau * (c1 + tau * c2)
+        v = c1 + 2.0 * c2 * tau
+        a = 2.0 * c2
+    else:
+        p = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5))))
+        v = c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5)))
+        a = 2 * c2 + tau * (6 * c3 + tau * (12 * c4 + tau * 20 * c5))
+    if p > upper:
+        return upper, 0.0, 0.0
+    if p < lower:
+        return lower, 0.0, 0.0
+    return p, v, a
 
 
 class Plant:
@@ -435,16 +472,7 @@ class Plant:
     def _reference(self, k: int) -> tuple[float, float, float]:
         if self._ref_kend is not None and k >= self._ref_kend:
             return self._ref_hold, 0.0, 0.0
-        tau = (k - self._ref_k0) * self.dt
-        c0, c1, c2, c3, c4, c5 = self._ref_c
-        p = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5))))
-        v = c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5)))
-        a = 2 * c2 + tau * (6 * c3 + tau * (12 * c4 + tau * 20 * c5))
-        if p > self._tilt_upper:
-            return self._tilt_upper, 0.0, 0.0
-        if p < self._tilt_lower:
-            return self._tilt_lower, 0.0, 0.0
-        return p, v, a
+        return segment_point(self._ref_c, (k - self._ref_k0) * self.dt, self._tilt_lower, self._tilt_upper)
 
     def _start_return(self) -> None:
         p0, v0 = self._tilt_state()

@@ -31,7 +31,7 @@ import numpy as np
 from gravsnake_control import model as _model
 from gravsnake_control.description import RobotDescription
 
-from .plant import Faults, Plant
+from .plant import Faults, Plant, segment_point
 
 __all__ = ["ReducedDynamics"]
 
@@ -141,8 +141,7 @@ class ReducedDynamics(Plant):
         hflat, ncol = self._hflat, self.n
         full_until = self._full_until
         hold = self._ref_kend is not None and self._k >= self._ref_kend
-        c0, c1, c2, c3, c4, c5 = self._ref_c
-        quad = c3 == 0.0 and c4 == 0.0 and c5 == 0.0
+        coef = self._ref_c
         ph = self._ref_hold
         lo, hi = self._tilt_lower, self._tilt_upper
         k, k0 = self._k, self._ref_k0
@@ -159,19 +158,7 @@ class ReducedDynamics(Plant):
             if hold:
                 p, vr, ar = ph, 0.0, 0.0
             else:
-                tau = (k - k0) * dt
-                if quad:
-                    p = c0 + tau * (c1 + tau * c2)
-                    vr = c1 + 2.0 * c2 * tau
-                    ar = 2.0 * c2
-                else:
-                    p = c0 + tau * (c1 + tau * (c2 + tau * (c3 + tau * (c4 + tau * c5))))
-                    vr = c1 + tau * (2 * c2 + tau * (3 * c3 + tau * (4 * c4 + tau * 5 * c5)))
-                    ar = 2 * c2 + tau * (6 * c3 + tau * (12 * c4 + tau * 20 * c5))
-                if p > hi:
-                    p, vr, ar = hi, 0.0, 0.0
-                elif p < lo:
-                    p, vr, ar = lo, 0.0, 0.0
+                p, vr, ar = segment_point(coef, (k - k0) * dt, lo, hi)
             s1 = sin(th1)
             # passive link
             if mov >= 0:
