@@ -118,9 +118,9 @@ def _tilt_level(region, gains: Gains, B: float, sin_limit: float) -> float:
     """Smallest V over the grid points of Omega where the law's tilt exceeds ``sin_limit``."""
     TH, PSI = np.meshgrid(region.th, region.psi, indexing="ij")
     inside = (np.abs(TH) <= 0.5 * math.pi) & (np.abs(PSI) <= 0.5 * math.pi)
-    DTH = (gains.k1 * (region.thf - TH) - PSI) / gains.k2
+    DTH = law.rate_of_psi(TH, PSI, region.thf, gains.k1, gains.k2)
     V = lyapunov_V(TH, DTH, region.thf, gains.k1, gains.k2, B)
-    bad = inside & (np.abs(np.sin(PSI) * np.sin(TH)) / gains.k > sin_limit)
+    bad = inside & (np.abs(law.tilt_sine(PSI, TH, gains.k, np.sin)) > sin_limit)
     return float(V[bad].min()) if bad.any() else math.inf
 
 

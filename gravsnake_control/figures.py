@@ -232,9 +232,9 @@ def domain_figure(thf: float, k1: float, k2: float, B: float, path, *, start=Non
     """Fig. 5: level sets of V (15), Omega, the domain of convergence Omega_l0, and optionally a
     start state ``(th, dth)`` and trajectories, a list of ``(label, th, dth)`` (arrays, rad and
     rad/s; th = link angle + alpha)."""
-    from gravsnake_control.lyapunov import lyapunov_map
+    from gravsnake_control.lyapunov import lyapunov_map, omega_dth_range
 
-    dth_rng = ((k1 * (thf - math.pi / 2) - math.pi / 2) / k2, (k1 * (thf + math.pi / 2) + math.pi / 2) / k2)
+    dth_rng = omega_dth_range(thf, k1, k2)
     trajs = _trajectories(trajectory)
     if zoom:
         # th' from the extent of Omega_l0 (and of the trajectories), not of Omega: with a small

@@ -18,6 +18,9 @@ where ``th = th2 + alpha`` is the link angle measured from the gravity-free dire
 Both are written as one law with a reference ``ref`` (``ref = thf`` gives (11)).  ``psi`` is the
 argument of the outer sine, ``psi = k1 (ref - th) - k2 th'``.
 
+:func:`law_psi` and :func:`tilt_sine` are the law's formula, the one place it is written; every
+other function here and the Lyapunov tools call them.
+
 The scalar functions (:func:`tilt_command`, :func:`desired_tilt`, :func:`desired_tilt_at`,
 :func:`sigmoid_reference` with a float ``t``) use only the ``math`` module so that the controller
 can call them on every ``joint_states`` message.  Array work (references over many times, batch
@@ -41,6 +44,9 @@ __all__ = [
     "DesiredTilt",
     "SimResult",
     "sigmoid_reference",
+    "law_psi",
+    "rate_of_psi",
+    "tilt_sine",
     "tilt_command",
     "desired_tilt",
     "desired_tilt_at",
@@ -212,6 +218,73 @@ def sigmoid_reference(t, th0: float, thf: float, tf1: float):
 # ---------------------------------------------------------------------------------------------
 
 
+def law_psi(th, dth, ref, k1, k2):
+    """The argument of the law's outer sine, ``psi = k1 (ref - th) - k2 th'``.
+
+    Parameters
+    ----------
+    th : float or ndarray
+        Link angle, rad.
+    dth : float or ndarray
+        Link rate, rad/s.
+    ref : float or ndarray
+        Reference: ``thf`` for (11), ``thref(t)`` for (22), rad.
+    k1, k2 : float
+        Stiffness and damping gains (``k2`` in s).
+
+    Returns
+    -------
+    float or ndarray
+        ``psi``, rad, the broadcast shape of the inputs.
+    """
+    return k1 * (ref - th) - k2 * dth
+
+
+def rate_of_psi(th, psi, ref, k1, k2):
+    """The link rate at which :func:`law_psi` takes the value ``psi``: its inverse in ``th'``.
+
+    Parameters
+    ----------
+    th : float or ndarray
+        Link angle, rad.
+    psi : float or ndarray
+        Value of ``psi``, rad.
+    ref : float or ndarray
+        Reference, rad.
+    k1, k2 : float
+        Law gains.
+
+    Returns
+    -------
+    float or ndarray
+        ``th' = (k1 (ref - th) - psi) / k2``, rad/s.
+    """
+    return (k1 * (ref - th) - psi) / k2
+
+
+def tilt_sine(psi, th, k, sin=math.sin):
+    """``sin(theta1)`` the law asks for: ``sin(psi) sin(th) / k`` (laws (11), (20), (22)).
+
+    Parameters
+    ----------
+    psi : float or ndarray
+        The law's argument (:func:`law_psi`), rad.
+    th : float or ndarray
+        Link angle, rad.
+    k : float
+        Scale factor, ``k >= 1``.
+    sin : callable, optional
+        The sine to use: ``math.sin`` (the default) for floats, ``np.sin`` for arrays. The
+        caller chooses, so that a scalar path and an array path each keep their own sine.
+
+    Returns
+    -------
+    float or ndarray
+        ``sin(theta1)``, in ``[-1/k, 1/k]``.
+    """
+    return sin(psi) * sin(th) / k
+
+
 def tilt_command(th: float, dth: float, ref: float, gains: Gains) -> float:
     """The law (11)/(22): ``sin(theta1) = sin(k1 (ref - th) - k2 th') sin(th) / k``.
 
@@ -232,8 +305,7 @@ def tilt_command(th: float, dth: float, ref: float, gains: Gains) -> float:
         ``sin(theta1)``, in ``[-1/k, 1/k]``.  The tilt is ``asin`` of it
         (:func:`desired_tilt` gives the angle and its derivatives).
     """
-    psi = gains.k1 * (ref - th) - gains.k2 * dth
-    return math.sin(psi) * math.sin(th) / gains.k
+    return tilt_sine(law_psi(th, dth, ref, gains.k1, gains.k2), th, gains.k)
 
 
 class DesiredTilt(NamedTuple):
@@ -299,12 +371,12 @@ def desired_tilt(
     k = gains.k
     k1 = gains.k1
     k2 = gains.k2
-    psi = k1 * (ref - th) - k2 * dth
+    psi = law_psi(th, dth, ref, k1, k2)
+    s = tilt_sine(psi, th, k)
     sp = math.sin(psi)
     cp = math.cos(psi)
     st = math.sin(th)
     ct = math.cos(th)
-    s = sp * st / k
     ddth = A * st * s
     dpsi = k1 * (dref - dth) - k2 * ddth
     ds = (cp * dpsi * st + sp * ct * dth) / k
@@ -463,7 +535,7 @@ class SimResult(NamedTuple):
 
 
 def _sin_theta1(th, dth, ref, k, k1, k2, sin_limit):
-    s = np.sin(k1 * (ref - th) - k2 * dth) * np.sin(th) / k
+    s = tilt_sine(law_psi(th, dth, ref, k1, k2), th, k, np.sin)
     if sin_limit is not None:
         s = np.clip(s, -sin_limit, sin_limit)
     return s
@@ -640,7 +712,7 @@ def simulate_reduced_scalar(
     sin = math.sin
 
     def sin1(x, v, r):
-        s = sin(k1 * (r - x) - k2 * v) * sin(x) / k
+        s = tilt_sine(law_psi(x, v, r, k1, k2), x, k)
         if sl is not None:
             s = sl if s > sl else (-sl if s < -sl else s)
         return s

@@ -28,7 +28,7 @@ from functools import lru_cache
 import numpy as np
 from scipy import ndimage
 
-from .law import Gains, simulate_reduced_scalar
+from .law import Gains, law_psi, rate_of_psi, simulate_reduced_scalar, tilt_sine
 
 __all__ = [
     "lyapunov_V",
@@ -38,6 +38,7 @@ __all__ = [
     "lyapunov_Vdot_integral",
     "closed_loop_acc",
     "in_omega",
+    "omega_dth_range",
     "DomainRegion",
     "domain_region",
     "domain_level",
@@ -71,10 +72,6 @@ _K1_SINGULAR_TOL = 1e-3
 # ---------------------------------------------------------------------------------------------
 
 
-def _psi(th, dth, thf, k1, k2):
-    return k1 * (thf - th) - k2 * dth
-
-
 def _gl_integral(f, upper):
     """Integral of f(x) from 0 to ``upper`` (array) by fixed Gauss-Legendre, vectorised."""
     upper = np.asarray(upper, dtype=float)
@@ -106,7 +103,7 @@ def lyapunov_V_integral(th, dth, thf, k1, k2, B):
         V, (rad/s)^2, the broadcast shape of ``th``, ``dth``.
     """
     th, dth = np.broadcast_arrays(np.asarray(th, float), np.asarray(dth, float))
-    psi = _psi(th, dth, thf, k1, k2)
+    psi = law_psi(th, dth, thf, k1, k2)
     c = (k2 * dth / k1 - thf)[..., None]
     integ = _gl_integral(lambda x: np.sin(x) * np.sin(x / k1 + c) ** 2, psi)
     return (B / k1) * integ + 0.5 * dth**2
@@ -138,7 +135,7 @@ def lyapunov_V(th, dth, thf, k1, k2, B):
         return lyapunov_V_integral(th, dth, thf, k1, k2, B)
     th = np.asarray(th, dtype=float)
     dth = np.asarray(dth, dtype=float)
-    psi = _psi(th, dth, thf, k1, k2)
+    psi = law_psi(th, dth, thf, k1, k2)
     cp = np.cos(psi)
     num = k1 * (cp * np.cos(2.0 * th) - np.cos(2.0 * (psi / k1 + th))) - 2.0 * np.sin(psi) * np.sin(
         2.0 * th
@@ -162,7 +159,7 @@ def closed_loop_acc(th, dth, thf, k1, k2, B):
         ``th''``, rad/s^2.
     """
     th = np.asarray(th, dtype=float)
-    return B * np.sin(_psi(th, dth, thf, k1, k2)) * np.sin(th) ** 2
+    return B * np.sin(law_psi(th, dth, thf, k1, k2)) * np.sin(th) ** 2
 
 
 def lyapunov_Vdot(th, dth, thf, k1, k2, B):
@@ -186,7 +183,7 @@ def lyapunov_Vdot(th, dth, thf, k1, k2, B):
     if abs(k1 - 2.0) < _K1_SINGULAR_TOL:
         return lyapunov_Vdot_integral(th, dth, thf, k1, k2, B)
     th = np.asarray(th, dtype=float)
-    psi = _psi(th, dth, thf, k1, k2)
+    psi = law_psi(th, dth, thf, k1, k2)
     s2 = np.sin(th) ** 2
     sp = np.sin(psi)
     br = (2.0 - k1 * k1 * s2) * sp * sp + k1 * sp * (
@@ -215,7 +212,7 @@ def lyapunov_Vdot_k1_1(th, dth, thf, k2, B):
         ``V'``; equal to :func:`lyapunov_Vdot` with ``k1 = 1``.
     """
     th = np.asarray(th, dtype=float)
-    psi = _psi(th, dth, thf, 1.0, k2)
+    psi = law_psi(th, dth, thf, 1.0, k2)
     st, ct = np.sin(th), np.cos(th)
     sp, cp = np.sin(psi), np.cos(psi)
     br = (
@@ -248,11 +245,27 @@ def lyapunov_Vdot_integral(th, dth, thf, k1, k2, B):
         ``V'``.
     """
     th, dth = np.broadcast_arrays(np.asarray(th, float), np.asarray(dth, float))
-    psi = _psi(th, dth, thf, k1, k2)
+    psi = law_psi(th, dth, thf, k1, k2)
     c = (k2 * dth / k1 - thf)[..., None]
     J = _gl_integral(lambda x: np.sin(x) * np.sin(2.0 * (x / k1 + c)), psi)
     g = np.sin(psi) * np.sin(th) ** 2
     return (B * B * k2 / k1) * g * (J / k1 - g)
+
+
+def omega_dth_range(thf: float, k1: float, k2: float) -> tuple[float, float]:
+    """The extent of Omega in ``th'``: from its corner ``(pi/2, psi = pi/2)`` to ``(-pi/2, -pi/2)``.
+
+    Parameters
+    ----------
+    thf, k1, k2 : float
+        Target and gains.
+
+    Returns
+    -------
+    (float, float)
+        Smallest and largest ``th'`` in Omega, rad/s.
+    """
+    return rate_of_psi(HALF_PI, HALF_PI, thf, k1, k2), rate_of_psi(-HALF_PI, -HALF_PI, thf, k1, k2)
 
 
 def in_omega(th, dth, thf, k1, k2):
@@ -270,7 +283,7 @@ def in_omega(th, dth, thf, k1, k2):
     bool or ndarray of bool
     """
     th = np.asarray(th, dtype=float)
-    out = (np.abs(_psi(th, dth, thf, k1, k2)) <= HALF_PI) & (np.abs(th) <= HALF_PI)
+    out = (np.abs(law_psi(th, dth, thf, k1, k2)) <= HALF_PI) & (np.abs(th) <= HALF_PI)
     return bool(out) if out.ndim == 0 else out
 
 
@@ -340,7 +353,7 @@ class DomainRegion:
             return False
         if not float(lyapunov_V(th, dth, self.thf, self.k1, self.k2, self.B)) < self.l0:
             return False
-        psi = _psi(th, dth, self.thf, self.k1, self.k2)
+        psi = law_psi(th, dth, self.thf, self.k1, self.k2)
         i = int(np.clip(np.rint(np.interp(th, self.th, np.arange(self.th.size))), 0, self.th.size - 1))
         j = int(
             np.clip(np.rint(np.interp(psi, self.psi, np.arange(self.psi.size))), 0, self.psi.size - 1)
@@ -374,7 +387,7 @@ def _domain_region_cached(thf, k1, k2, B, n, vdot_tol):
     # one ring of cells outside Omega's rectangle in (th, psi)
     ax = np.linspace(-HALF_PI - h, HALF_PI + h, n + 2)
     TH, PSI = np.meshgrid(ax, ax, indexing="ij")
-    DTH = (k1 * (thf - TH) - PSI) / k2
+    DTH = rate_of_psi(TH, PSI, thf, k1, k2)
     V = lyapunov_V(TH, DTH, thf, k1, k2, B)
     inside = (np.abs(TH) <= HALF_PI + 1e-12) & (np.abs(PSI) <= HALF_PI + 1e-12)
 
@@ -412,10 +425,10 @@ def _domain_region_cached(thf, k1, k2, B, n, vdot_tol):
 
     # refined minimum of V on each edge of Omega
     def v_th_edge(th_b):
-        return lambda p: lyapunov_V(th_b, (k1 * (thf - th_b) - p) / k2, thf, k1, k2, B)
+        return lambda p: lyapunov_V(th_b, rate_of_psi(th_b, p, thf, k1, k2), thf, k1, k2, B)
 
     def v_psi_edge(p_b):
-        return lambda t: lyapunov_V(t, (k1 * (thf - t) - p_b) / k2, thf, k1, k2, B)
+        return lambda t: lyapunov_V(t, rate_of_psi(t, p_b, thf, k1, k2), thf, k1, k2, B)
 
     edges = {
         "th": [v_th_edge(HALF_PI), v_th_edge(-HALF_PI)],
@@ -447,7 +460,7 @@ def _domain_region_cached(thf, k1, k2, B, n, vdot_tol):
         l0=float(l0),
         binding=binding,
         escape_th=float(e_th),
-        escape_dth=float((k1 * (thf - e_th) - e_psi) / k2),
+        escape_dth=float(rate_of_psi(e_th, e_psi, thf, k1, k2)),
         grid_level=float(grid_level),
         boundary_min=float(boundary_min),
         vdot_max=vdot_max,
@@ -652,7 +665,7 @@ def is_certified(th0: float, dth0: float, thf: float, gains: Gains, A: float, *,
     B = A / gains.k
     k1, k2 = gains.k1, gains.k2
     th0s, thfs, m, crosses = band_shift(th0, thf)
-    psi0 = k1 * (thfs - th0s) - k2 * dth0
+    psi0 = law_psi(th0s, dth0, thfs, k1, k2)
     nan = float("nan")
     common = dict(psi0=psi0, band=m, crosses_band=crosses, th0=th0s, thf=thfs, B=B)
     # The sigmoid law (22) tracks its reference through th = +-90 deg (where gravity has the most
@@ -718,7 +731,7 @@ def initial_tilt(th0: float, thf: float, gains: Gains) -> float:
     """
     if not gains.is_step:
         return 0.0
-    return math.asin(math.sin(gains.k1 * (thf - th0)) * math.sin(th0) / gains.k)
+    return math.asin(tilt_sine(law_psi(th0, 0.0, thf, gains.k1, gains.k2), th0, gains.k))
 
 
 def _settle_time(thf, gains, A):
@@ -885,7 +898,7 @@ def lyapunov_map(thf: float, k1: float, k2: float, B: float, *, n_th: int = 241,
     l0 = domain_level(thf, k1, k2, B)
     th = np.linspace(-HALF_PI, HALF_PI, n_th)
     if dth_range is None:
-        dth_range = ((k1 * (thf - HALF_PI) - HALF_PI) / k2, (k1 * (thf + HALF_PI) + HALF_PI) / k2)
+        dth_range = omega_dth_range(thf, k1, k2)
     dth = np.linspace(dth_range[0], dth_range[1], n_dth)
     TH, D = np.meshgrid(th, dth, indexing="ij")
     V = lyapunov_V(TH, D, thf, k1, k2, B)

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 from gravsnake_control import law
 from gravsnake_control.law import DesiredTilt, Gains
-from gravsnake_control.lyapunov import is_certified, max_tilt_nominal, smallest_k
+from gravsnake_control.lyapunov import initial_tilt, is_certified, max_tilt_nominal, smallest_k
 
 from gravsnake_control.errors import GoalRejected, OutcomeCode  # noqa: F401 - re-exported
 
@@ -136,8 +136,7 @@ def admit(joint: str, start: float, target: float, A: float, offset: float, gain
             raise GoalRejected(NOT_CERTIFIED, f"start of {joint} is not certified: {cert.reason}")
         tilt = max_tilt_nominal(th0, thf, gains, A)
         if tilt > tilt_limit:
-            first = abs(math.asin(math.sin(gains.k1 * (thf - th0)) * math.sin(th0) / gains.k)) \
-                if gains.is_step else 0.0
+            first = abs(initial_tilt(th0, thf, gains))
             raise GoalRejected(TILT_LIMIT, (
                 f"predicted largest tilt {math.degrees(tilt):.3f} deg (initial tilt (20) "
                 f"{math.degrees(first):.3f} deg) exceeds tilt_limit {math.degrees(tilt_limit):.3f} deg "
