@@ -171,6 +171,15 @@ def _sigmoid_scalar(t: float, th0: float, thf: float, tf1: float) -> tuple[float
     return th0 + s * d, ds * d, dds * d
 
 
+def _sigmoid_position(mu, th0, thf):
+    """``thref`` of (21) at ``mu = t/tf1`` in [0, 1], in array arithmetic (``mu**3``).
+
+    The scalar path (:func:`_sigmoid_scalar`) multiplies ``mu`` out instead; the two differ in
+    the last digit, so each keeps its own form.
+    """
+    return th0 + mu**3 * (10.0 + mu * (-15.0 + 6.0 * mu)) * (thf - th0)
+
+
 def sigmoid_reference(t, th0: float, thf: float, tf1: float):
     """Sigmoidal reference (21) and its first two time derivatives.
 
@@ -207,10 +216,9 @@ def sigmoid_reference(t, th0: float, thf: float, tf1: float):
         return ref, zero, zero.copy()
     mu = np.clip(t / tf1, 0.0, 1.0)
     d = thf - th0
-    s = mu**3 * (10.0 + mu * (-15.0 + 6.0 * mu))
     ds = 30.0 * mu**2 * (1.0 - mu) ** 2 / tf1
     dds = 60.0 * mu * (1.0 - mu) * (1.0 - 2.0 * mu) / tf1**2
-    return th0 + s * d, ds * d, dds * d
+    return _sigmoid_position(mu, th0, thf), ds * d, dds * d
 
 
 # ---------------------------------------------------------------------------------------------
@@ -641,8 +649,7 @@ def simulate_reduced(
     def ref_at(t):
         if step_ref:
             return thf_a
-        mu = min(max(t / tf1, 0.0), 1.0)
-        return r0 + mu**3 * (10.0 + mu * (-15.0 + 6.0 * mu)) * (thf_a - r0)
+        return _sigmoid_position(min(max(t / tf1, 0.0), 1.0), r0, thf_a)
 
     def acc(x, v, r):
         return A * np.sin(x) * _sin_theta1(x, v, r, k, k1, k2, sl)
