@@ -53,6 +53,7 @@ __all__ = [
     "max_tilt_bound",
     "clip_tilt",
     "clip_desired_tilt",
+    "convergence_time",
     "closed_loop_rhs",
     "simulate_reduced",
     "simulate_reduced_scalar",
@@ -514,6 +515,49 @@ def clip_desired_tilt(desired: DesiredTilt, limit: float) -> tuple[DesiredTilt, 
     if -limit <= th1 <= limit:
         return desired, False
     return DesiredTilt(limit if th1 > 0.0 else -limit, 0.0, 0.0), True
+
+
+# ---------------------------------------------------------------------------------------------
+# Time scale of the closed loop
+# ---------------------------------------------------------------------------------------------
+
+
+def convergence_time(thf: float, gains: Gains, A: float, time_constants: float, *,
+                     shortest: float = 0.0, longest: float = 120.0,
+                     no_gravity: float | None = None) -> float:
+    """About ``time_constants`` time constants of the slowest mode of the linearisation (13).
+
+    Near the target the closed loop is ``e'' + c k2 e' + c k1 e = 0`` with
+    ``c = A sin^2(thf) / k``; its slowest mode decays at ``sigma`` (half the damping when the
+    roots are complex, the smaller real root otherwise).
+
+    Parameters
+    ----------
+    thf : float
+        Target, rad.
+    gains : Gains
+        ``k``, ``k1``, ``k2``.
+    A : float
+        Gravity coefficient of (10), s^-2.
+    time_constants : float
+        How many time constants ``1/sigma``.
+    shortest, longest : float, optional
+        Bounds of the answer, s. A rate under 1e-3 1/s counts as 1e-3.
+    no_gravity : float, optional
+        The answer where ``c <= 0`` (no spring at the target); default ``longest``.
+
+    Returns
+    -------
+    float
+        ``time_constants / sigma`` within ``[shortest, longest]``, s.
+    """
+    c = A * math.sin(thf) ** 2 / gains.k
+    if c <= 0:
+        return longest if no_gravity is None else no_gravity
+    a, b = c * gains.k2, c * gains.k1  # s^2 + a s + b
+    disc = a * a - 4.0 * b
+    sigma = 0.5 * a if disc < 0 else 0.5 * (a - math.sqrt(disc))
+    return min(max(time_constants / max(sigma, 1e-3), shortest), longest)
 
 
 # ---------------------------------------------------------------------------------------------

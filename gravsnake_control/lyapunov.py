@@ -28,7 +28,7 @@ from functools import lru_cache
 import numpy as np
 from scipy import ndimage
 
-from .law import Gains, law_psi, rate_of_psi, simulate_reduced_scalar, tilt_sine
+from .law import Gains, convergence_time, law_psi, rate_of_psi, simulate_reduced_scalar, tilt_sine
 
 __all__ = [
     "lyapunov_V",
@@ -734,17 +734,6 @@ def initial_tilt(th0: float, thf: float, gains: Gains) -> float:
     return math.asin(tilt_sine(law_psi(th0, 0.0, thf, gains.k1, gains.k2), th0, gains.k))
 
 
-def _settle_time(thf, gains, A):
-    """About 6 time constants of the slowest mode of the linearisation (13), in [10, 120] s."""
-    c = A * math.sin(thf) ** 2 / gains.k
-    if c <= 0:
-        return 120.0
-    a, b = c * gains.k2, c * gains.k1  # s^2 + a s + b
-    disc = a * a - 4.0 * b
-    sigma = 0.5 * a if disc < 0 else 0.5 * (a - math.sqrt(disc))
-    return min(max(6.0 / sigma, 10.0), 120.0)
-
-
 def max_tilt_nominal(th0: float, thf: float, gains: Gains, A: float, *,
                      t_end: float | None = None, dt: float = 0.005) -> float:
     """Largest ``|theta1|`` along the nominal reduced closed-loop trajectory from rest.
@@ -770,7 +759,7 @@ def max_tilt_nominal(th0: float, thf: float, gains: Gains, A: float, *,
         The largest ``|theta1|``, rad.
     """
     if t_end is None:
-        t_end = gains.tf1 + _settle_time(thf, gains, A)
+        t_end = gains.tf1 + convergence_time(thf, gains, A, 6.0, shortest=10.0, longest=120.0)
     return simulate_reduced_scalar(th0, 0.0, thf, gains, A, t_end, dt)[2]
 
 

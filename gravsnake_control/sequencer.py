@@ -31,7 +31,7 @@ from typing import Awaitable, Callable, Protocol, Sequence
 
 from gravsnake_control import move as mv
 from gravsnake_control.description import RobotDescription
-from gravsnake_control.law import Gains
+from gravsnake_control.law import Gains, convergence_time
 from gravsnake_control.model import reduced_parameters
 
 PHASES = ("CHECK", "RELEASE", "MOVE", "SETTLE", "LOCK", "VERIFY", "DONE")
@@ -216,14 +216,8 @@ def _code_of(reason: str) -> int:
 
 
 def _expected_time(gains: Gains, A: float, thf: float) -> float:
-    """About five time constants of the linearisation (13) at the target, s."""
-    c = A * math.sin(thf) ** 2 / gains.k
-    if c <= 0:
-        return 60.0
-    a, b = c * gains.k2, c * gains.k1            # s^2 + a s + b
-    disc = a * a - 4 * b
-    sigma = 0.5 * a if disc < 0 else 0.5 * (a - math.sqrt(disc))
-    return min(5.0 / max(sigma, 1e-3), 120.0)
+    """About five time constants of the linearisation (13) at the target, s (feedback's time left)."""
+    return convergence_time(thf, gains, A, 5.0, longest=120.0, no_gravity=60.0)
 
 
 def deploy_order(desc: RobotDescription, joints: Sequence[str], order: Sequence[str] = (),
