@@ -31,6 +31,7 @@ from typing import Awaitable, Callable, Protocol, Sequence
 
 from gravsnake_control import move as mv
 from gravsnake_control.description import RobotDescription
+from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.law import Gains, convergence_time
 from gravsnake_control.model import reduced_parameters
 
@@ -90,7 +91,7 @@ class LinkOutcome:
     joint: str
     target: float
     phase: str = "CHECK"
-    code: int = mv.SUCCESSFUL
+    code: int = OutcomeCode.SUCCESSFUL
     message: str = ""
     skipped: bool = False
     final_angle: float = math.nan
@@ -100,7 +101,7 @@ class LinkOutcome:
 
     @property
     def success(self) -> bool:
-        return self.code == mv.SUCCESSFUL
+        return self.code == OutcomeCode.SUCCESSFUL
 
 
 @dataclass
@@ -127,14 +128,6 @@ class RobotPort(Protocol):
     def move(self, plan: Plan, on_feedback: Callable) -> Awaitable[tuple[int, str, float, float, float, float]]: ...
 
 
-class Rejected(ValueError):
-    """A goal refused before anything moves; ``code`` is an Outcome code."""
-
-    def __init__(self, code: int, message: str):
-        super().__init__(message)
-        self.code = code
-
-
 # ------------------------------------------------------------------------------ planning
 def plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: float, params: SequencerParams,
               reference: int = AUTO, duration: float = 0.0, tolerance: float = 0.0,
@@ -143,7 +136,7 @@ def plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: fl
     from gravsnake_control.approach import LAWS
     law = law or params.law
     if law and law not in LAWS:
-        raise Rejected(mv.INVALID_GOAL, f"law '{law}' must be one of {sorted(LAWS)}")
+        raise GoalRejected(OutcomeCode.INVALID_GOAL, f"law '{law}' must be one of {sorted(LAWS)}")
     if law == "precise" and not tolerance:
         tolerance = PRECISE_TOLERANCE
     plan = _plan_link(desc, q, joint, target, params, reference, duration, tolerance, auto_k)
@@ -155,25 +148,26 @@ def _plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: f
                reference: int, duration: float, tolerance: float, auto_k: bool) -> Plan:
     """Validate one link's goal at passive configuration ``q`` and choose its law.
 
-    Raises :class:`Rejected` with a message a person can act on: unknown joint, non-finite
-    target, outside the joint limits, at a gravity-free direction, not certified / tilt over
-    the limit with no admissible gains.
+    Raises :class:`~gravsnake_control.errors.GoalRejected` with a message a person can act on:
+    unknown joint, non-finite target, outside the joint limits, at a gravity-free direction, not
+    certified / tilt over the limit with no admissible gains (with the code of the last refusal).
     """
     if joint not in desc.passive_joint_names:
-        raise Rejected(mv.INVALID_JOINTS, f"unknown joint '{joint}'; the passive joints are "
-                       f"{', '.join(desc.passive_joint_names)}")
+        raise GoalRejected(OutcomeCode.INVALID_JOINTS, f"unknown joint '{joint}'; the passive joints are "
+                           f"{', '.join(desc.passive_joint_names)}")
     if not math.isfinite(target):
-        raise Rejected(mv.INVALID_GOAL, f"target of {joint} is {target}: not a finite number")
+        raise GoalRejected(OutcomeCode.INVALID_GOAL, f"target of {joint} is {target}: not a finite number")
     for name, v in (("duration", duration), ("tolerance", tolerance)):
         if not math.isfinite(v) or v < 0:
-            raise Rejected(mv.INVALID_GOAL, f"{name} {v} must be a finite number >= 0")
+            raise GoalRejected(OutcomeCode.INVALID_GOAL, f"{name} {v} must be a finite number >= 0")
     link = desc.links[desc.joint_index(joint)]
     if not link.lower <= target <= link.upper:
-        raise Rejected(mv.INVALID_GOAL, (
+        raise GoalRejected(OutcomeCode.INVALID_GOAL, (
             f"target {target / DEG:.2f} deg of {joint} is outside its limits "
             f"[{link.lower / DEG:.2f}, {link.upper / DEG:.2f}] deg"))
     if reference not in (AUTO, STEP, SIGMOID):
-        raise Rejected(mv.INVALID_GOAL, f"reference {reference} must be 0 (auto), 1 (step) or 2 (sigmoid)")
+        raise GoalRejected(OutcomeCode.INVALID_GOAL,
+                           f"reference {reference} must be 0 (auto), 1 (step) or 2 (sigmoid)")
     i = desc.passive_joint_names.index(joint)
     start = float(q[i])
     tol = tolerance or params.position_tolerance
@@ -185,15 +179,17 @@ def _plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: f
                   settle_time=params.settle_time, escape_angle=params.escape_angle)
     step_gains = Gains(params.k, params.k1, params.k2)
     reasons = []
+    last_code = OutcomeCode.NOT_CERTIFIED    # the goal is refused with the last refusal's code
     if reference in (AUTO, STEP):
         try:
             spec = mv.admit(joint, start, target, A, offset, step_gains, params.tilt_limit, auto_k, **common)
             return Plan(joint, start, target, STEP, 0.0, spec.gains, tol, auto_k,
                         _expected_time(spec.gains, A, offset + target))
-        except mv.GoalRejected as e:
+        except GoalRejected as e:
             if reference == STEP:
-                raise Rejected(e.code, str(e)) from None
+                raise
             reasons.append(f"step: {e}")
+            last_code = e.code
     tf1 = duration or max(abs(target - start) / params.nominal_speed, 2.0)
     for attempt in range(4):     # a slower sigmoid asks for less tilt
         gains = Gains(params.sigmoid_k, params.sigmoid_k1, params.k2, tf1)
@@ -201,18 +197,15 @@ def _plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: f
             spec = mv.admit(joint, start, target, A, offset, gains, params.tilt_limit, auto_k, **common)
             return Plan(joint, start, target, SIGMOID, tf1, spec.gains, tol, auto_k,
                         tf1 + _expected_time(spec.gains, A, offset + target))
-        except mv.GoalRejected as e:
+        except GoalRejected as e:
             reasons.append(f"sigmoid tf1 = {tf1:.1f} s: {e}")
-            if duration or e.code not in (mv.TILT_LIMIT, mv.NOT_CERTIFIED):
+            last_code = e.code
+            if duration or e.code not in (OutcomeCode.TILT_LIMIT, OutcomeCode.NOT_CERTIFIED):
                 break
             tf1 *= 1.6
-    raise Rejected(reasons and _code_of(reasons[-1]) or mv.NOT_CERTIFIED,
-                   f"no admissible gains for {joint} {start / DEG:.2f} -> {target / DEG:.2f} deg: "
-                   + "; ".join(reasons))
-
-
-def _code_of(reason: str) -> int:
-    return mv.TILT_LIMIT if "tilt" in reason and "exceeds" in reason else mv.NOT_CERTIFIED
+    raise GoalRejected(last_code,
+                       f"no admissible gains for {joint} {start / DEG:.2f} -> {target / DEG:.2f} deg: "
+                       + "; ".join(reasons))
 
 
 def _expected_time(gains: Gains, A: float, thf: float) -> float:
@@ -227,8 +220,8 @@ def deploy_order(desc: RobotDescription, joints: Sequence[str], order: Sequence[
         unknown = [j for j in order if j not in joints]
         missing = [j for j in joints if j not in order]
         if unknown or missing or len(set(order)) != len(order):
-            raise Rejected(mv.INVALID_GOAL, f"order {list(order)} must list each joint of the goal "
-                           f"({list(joints)}) once")
+            raise GoalRejected(OutcomeCode.INVALID_GOAL, f"order {list(order)} must list each joint of the goal "
+                               f"({list(joints)}) once")
         return list(order)
     idx = sorted(joints, key=desc.passive_joint_names.index)
     return idx[::-1] if fold else idx
@@ -239,10 +232,10 @@ def plan_deploy(desc: RobotDescription, q: Sequence[float], joints: Sequence[str
     """Validate a whole deployment before anything moves: each link at the configuration the
     previous links will have left (their targets)."""
     if len(joints) != len(targets) or not joints:
-        raise Rejected(mv.INVALID_GOAL, f"give one target per joint ({len(joints)} joints, "
-                       f"{len(targets)} targets), or a configuration name")
+        raise GoalRejected(OutcomeCode.INVALID_GOAL, f"give one target per joint ({len(joints)} joints, "
+                           f"{len(targets)} targets), or a configuration name")
     if len(set(joints)) != len(joints):
-        raise Rejected(mv.INVALID_GOAL, f"joints repeat: {list(joints)}")
+        raise GoalRejected(OutcomeCode.INVALID_GOAL, f"joints repeat: {list(joints)}")
     goal = dict(zip(joints, targets))
     q = list(q)
     plans = []
@@ -284,7 +277,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
             snap0 = port.snapshot()
         problem = _not_safe(snap0, params)
         if problem:
-            return await _safe(port, params, fail(mv.NOT_SAFE, problem))
+            return await _safe(port, params, fail(OutcomeCode.NOT_SAFE, problem))
         # every other joint must stay where CHECK found it (VERIFY checks: no brake slipped)
         held = {j: x for j, x in snap0.positions.items() if j != joint and j in snap0.brakes}
         if plan.skip:
@@ -302,7 +295,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
         if not ok:
             return await _safe(port, params, fail(code, msg))
         if port.cancel_requested():
-            return await _safe(port, params, fail(mv.CANCELED, "canceled before the move"))
+            return await _safe(port, params, fail(OutcomeCode.CANCELED, "canceled before the move"))
         # MOVE
         out.phase = "MOVE"
 
@@ -315,7 +308,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
         code, msg, final, err, max_tilt, _elapsed = await port.move(plan, on_move_feedback)
         out.max_tilt = max_tilt
         out.final_angle, out.error = final, err
-        if code != mv.SUCCESSFUL:
+        if code != OutcomeCode.SUCCESSFUL:
             return await _safe(port, params, fail(code, msg))
         # SETTLE
         out.phase = "SETTLE"
@@ -323,7 +316,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
         while True:
             snap = port.snapshot()
             if snap is None or snap.age > params.joint_state_timeout:
-                return await _safe(port, params, fail(mv.STALE_JOINT_STATES, "joint_states stopped"))
+                return await _safe(port, params, fail(OutcomeCode.STALE_JOINT_STATES, "joint_states stopped"))
             if abs(snap.velocities.get(joint, 0.0)) <= params.velocity_tolerance:
                 still_since = port.now() if still_since is None else still_since
                 if port.now() - still_since >= params.settle_time:
@@ -331,10 +324,10 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
             else:
                 still_since = None
             if port.now() > deadline:
-                return await _safe(port, params, fail(mv.TIMEOUT, (
+                return await _safe(port, params, fail(OutcomeCode.TIMEOUT, (
                     f"{joint} still moving at {snap.velocities.get(joint, 0.0) / DEG:.3f} deg/s")))
             if port.cancel_requested():
-                return await _safe(port, params, fail(mv.CANCELED, "canceled while settling"))
+                return await _safe(port, params, fail(OutcomeCode.CANCELED, "canceled while settling"))
             report("SETTLE", plan.target, snap.tilt_setpoint or 0.0, 1.0 - 1e-9)
             await port.sleep(0.02)
         # LOCK
@@ -352,19 +345,19 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
             await port.sleep(min(0.05, max(end - port.now(), 0.0)) or 0.01)
             snap = port.snapshot()
             if snap is None or snap.age > params.joint_state_timeout:
-                return await _safe(port, params, fail(mv.STALE_JOINT_STATES, "joint_states stopped"))
+                return await _safe(port, params, fail(OutcomeCode.STALE_JOINT_STATES, "joint_states stopped"))
             problem = _not_safe(snap, params)
             if problem:
-                return await _safe(port, params, fail(mv.NOT_SAFE, problem))
+                return await _safe(port, params, fail(OutcomeCode.NOT_SAFE, problem))
             drift = snap.positions[joint] - locked
             if abs(drift) > plan.tolerance:
-                return await _safe(port, params, fail(mv.BRAKE_FAULT, (
+                return await _safe(port, params, fail(OutcomeCode.BRAKE_FAULT, (
                     f"{joint} drifted {drift / DEG:+.3f} deg after locking (tolerance "
                     f"{plan.tolerance / DEG:.3f} deg): the brake slips")))
             for other, x0 in held.items():
                 drift = snap.positions.get(other, x0) - x0
                 if abs(drift) > plan.tolerance:
-                    return await _safe(port, params, fail(mv.BRAKE_FAULT, (
+                    return await _safe(port, params, fail(OutcomeCode.BRAKE_FAULT, (
                         f"{other} moved {drift / DEG:+.3f} deg while {joint} was deployed (tolerance "
                         f"{plan.tolerance / DEG:.3f} deg): its brake slips")))
         out.final_angle = angle()
@@ -373,12 +366,12 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
         out.message = f"{joint} at {out.final_angle / DEG:.3f} deg (error {out.error / DEG:+.3f} deg)"
         # joint_states come from a counter that floors: the true angle is up to one count above
         if not -plan.tolerance - params.encoder_resolution <= out.error <= plan.tolerance:
-            out.code = mv.GOAL_TOLERANCE_VIOLATED
+            out.code = OutcomeCode.GOAL_TOLERANCE_VIOLATED
             out.message += f", outside the tolerance {plan.tolerance / DEG:.3f} deg"
         report("DONE", plan.target, 0.0, 1.0)
         return out
     except Exception as e:  # noqa: BLE001 - any surprise still ends in the safe state
-        return await _safe(port, params, fail(mv.INTERNAL_ERROR, f"{type(e).__name__}: {e}"))
+        return await _safe(port, params, fail(OutcomeCode.INTERNAL_ERROR, f"{type(e).__name__}: {e}"))
     finally:
         out.elapsed = port.now() - t0
 

@@ -29,6 +29,7 @@ from gravsnake_control import move as mv
 from gravsnake_control import sequencer as sq
 from gravsnake_control.approach import LAWS
 from gravsnake_control.description import DescriptionError, load_description
+from gravsnake_control.errors import GoalRejected
 from gravsnake_control.ros_util import (
     BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, JOINT_STATES, LATCHED_QOS,
     SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK, float_param, other_param, run_node,
@@ -325,10 +326,10 @@ class SequencerNode(Node):
             await self.sleep(0.02)
         q = [self.positions.get(j, math.nan) for j in self.desc.passive_joint_names]
         if self.js_received is None or not all(math.isfinite(x) for x in q):
-            raise sq.Rejected(mv.NOT_READY, "no joint_states yet: is the robot (or the simulator) running?")
+            raise GoalRejected(mv.NOT_READY, "no joint_states yet: is the robot (or the simulator) running?")
         age = self.get_clock().now().nanoseconds * 1e-9 - self.js_received
         if age > self.p("joint_state_timeout"):
-            raise sq.Rejected(mv.STALE_JOINT_STATES, f"joint_states are {age:.2f} s old: is the robot running?")
+            raise GoalRejected(mv.STALE_JOINT_STATES, f"joint_states are {age:.2f} s old: is the robot running?")
         return q
 
     def _fresh(self) -> bool:
@@ -340,8 +341,8 @@ class SequencerNode(Node):
         timeout = self.p("controller_timeout")
         for client, name in ((self.brake_client, CONTROLLER_SET_BRAKES), (self.move_client, CONTROLLER_MOVE)):
             if not await self.server_ready(client, timeout):
-                raise sq.Rejected(mv.NOT_READY, f"the controller is not answering ({name} not available "
-                                  f"after {timeout:g} s): start it with 'ros2 run gravsnake controller'")
+                raise GoalRejected(mv.NOT_READY, f"the controller is not answering ({name} not available "
+                                   f"after {timeout:g} s): start it with 'ros2 run gravsnake controller'")
 
     def _feedback(self, goal_handle, fb_type, extra=None):
         def send(phase, joint, angle, reference, tilt, fraction, time_left):
@@ -389,7 +390,7 @@ class SequencerNode(Node):
             else:
                 self.get_logger().error(f"deploy_link: {out.message}")
             self._finish(goal_handle, out.success, out.code)
-        except sq.Rejected as e:
+        except GoalRejected as e:
             self.get_logger().warn(f"deploy_link goal refused: {e}")
             result.success, result.outcome = False, Outcome(code=e.code, message=str(e))
             result.report = LinkReport(joint=g.joint, phase="CHECK", target=float(g.target),
@@ -414,11 +415,11 @@ class SequencerNode(Node):
             fold = g.configuration == "folded"
             if g.configuration:
                 if g.joints or g.targets:
-                    raise sq.Rejected(mv.INVALID_GOAL, "give a configuration name or joints/targets, not both")
+                    raise GoalRejected(mv.INVALID_GOAL, "give a configuration name or joints/targets, not both")
                 try:
                     targets = list(self.desc.configuration(g.configuration))
                 except DescriptionError as e:
-                    raise sq.Rejected(mv.INVALID_GOAL, str(e)) from None
+                    raise GoalRejected(mv.INVALID_GOAL, str(e)) from None
                 joints = self.desc.passive_joint_names
             else:
                 joints, targets = list(g.joints), list(g.targets)
@@ -447,7 +448,7 @@ class SequencerNode(Node):
             else:
                 self.get_logger().error(f"deploy: {msg}")
             self._finish(goal_handle, ok, code)
-        except sq.Rejected as e:
+        except GoalRejected as e:
             self.get_logger().warn(f"deploy goal refused: {e}")
             result.success, result.outcome = False, Outcome(code=e.code, message=str(e))
             goal_handle.abort()

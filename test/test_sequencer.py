@@ -12,6 +12,7 @@ import pytest
 from gravsnake_control import move as mv
 from gravsnake_control import sequencer as sq
 from gravsnake_control.description import load_description
+from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_sim.closed_loop import PlantPort
 from gravsnake_sim.full import FullDynamics
 from gravsnake_sim.plant import Faults
@@ -83,7 +84,7 @@ def test_a_link_already_there_is_skipped_and_nothing_moves():
 ])
 def test_bad_goals_are_refused_before_anything_moves(joint, target, code, words):
     desc, port = port_at("prototype", [35, 30])
-    with pytest.raises(sq.Rejected) as e:
+    with pytest.raises(GoalRejected) as e:
         sq.plan_link(desc, port.plant.measure()[0][1:], joint, target, PARAMS)
     assert e.value.code == code and words in str(e.value)
 
@@ -93,17 +94,19 @@ def test_target_where_gravity_cannot_hold_is_refused():
     q = port.plant.measure()[0][1:]
     from gravsnake_control.model import reduced_parameters
     offset = reduced_parameters(desc, q, "joint_2").offset
-    with pytest.raises(sq.Rejected) as e:
+    with pytest.raises(GoalRejected) as e:
         sq.plan_link(desc, q, "joint_2", -offset, PARAMS)   # th_f = 0
     assert "gravity-free" in str(e.value)
+    assert e.value.code == OutcomeCode.INVALID_GOAL       # the refusal's own code, not a guess
 
 
 def test_no_admissible_gains_names_what_failed():
     desc, port = port_at("prototype", [35, 30])
     tight = sq.SequencerParams(tilt_limit=0.01 * D)
-    with pytest.raises(sq.Rejected) as e:
+    with pytest.raises(GoalRejected) as e:
         sq.plan_link(desc, port.plant.measure()[0][1:], "joint_2", 50 * D, tight)
     assert "no admissible gains" in str(e.value) and "tilt" in str(e.value)
+    assert e.value.code == OutcomeCode.TILT_LIMIT
 
 
 def test_brake_that_fails_to_release_aborts_in_release_and_is_safe():
@@ -170,17 +173,17 @@ def test_deploy_order():
     assert sq.deploy_order(desc, joints[::-1]) == joints
     assert sq.deploy_order(desc, joints, fold=True) == joints[::-1]
     assert sq.deploy_order(desc, joints, order=joints[::-1]) == joints[::-1]
-    with pytest.raises(sq.Rejected):
+    with pytest.raises(GoalRejected):
         sq.deploy_order(desc, joints, order=joints[:2])
 
 
 def test_plan_deploy_validates_every_link_first():
     desc, port = port_at("prototype", [35, 30])
     q = port.plant.measure()[0][1:]
-    with pytest.raises(sq.Rejected) as e:
+    with pytest.raises(GoalRejected) as e:
         sq.plan_deploy(desc, q, ["joint_2", "joint_3"], [50 * D, math.nan], PARAMS)
     assert "joint_3" in str(e.value)
-    with pytest.raises(sq.Rejected):
+    with pytest.raises(GoalRejected):
         sq.plan_deploy(desc, q, ["joint_2"], [50 * D, 10 * D], PARAMS)
 
 
@@ -210,5 +213,5 @@ def test_precise_law_through_the_state_machine():
     assert plan.law == "precise" and out.success, out.message
     true_error = port.plant.positions[1] - 50 * D
     assert abs(true_error) <= 0.1 * D and out.max_tilt <= PARAMS.tilt_limit
-    with pytest.raises(sq.Rejected):
+    with pytest.raises(GoalRejected):
         sq.plan_link(desc, port.plant.measure()[0][1:], "joint_2", 0.6, PARAMS, law="bogus")
