@@ -87,7 +87,7 @@ import numpy as np
 from gravsnake_control import law
 from gravsnake_control.law import DesiredTilt, Gains
 from gravsnake_control.lyapunov import band_shift, domain_region, in_omega, lyapunov_V
-from gravsnake_control.move import SUCCESSFUL, TIMEOUT, LinkMove
+from gravsnake_control.move import SUCCESSFUL, TIMEOUT, LinkMove, MovePhase
 
 __all__ = ["PreciseLinkMove", "Level", "build_ladder", "LAWS", "move_class"]
 
@@ -298,7 +298,7 @@ class PreciseLinkMove(LinkMove):
             self.spec = dataclasses.replace(self.spec, escape_tilt=self.tilt_margin * self.spec.tilt_limit)
         super().__post_init__()
         self._compression = self._reference_compression()
-        if self.phase != "ESCAPE":
+        if self.phase != MovePhase.ESCAPE:
             self._ref_tf1 *= self._compression
         # Build the ladder now (tens to a few hundred ms): not inside a 500 Hz update later.
         _ = self.ladder
@@ -316,7 +316,7 @@ class PreciseLinkMove(LinkMove):
         if g.is_step or self.compress_reference is False:
             return 1.0
         th0, tf1 = s.th0, g.tf1
-        if self.phase == "ESCAPE":          # the reference starts where the escape ends
+        if self.phase == MovePhase.ESCAPE:          # the reference starts where the escape ends
             m = round(th0 / math.pi) * math.pi
             thb = m + math.copysign(s.escape_angle, s.thf - th0)
             tf1 = max(tf1 * abs(s.thf - thb) / max(abs(s.thf - th0), 1e-9), 1.0)
@@ -391,11 +391,11 @@ class PreciseLinkMove(LinkMove):
     def update(self, t: float, angle: float, velocity: float) -> DesiredTilt:
         """One sample of the moving joint (time s, angle rad, rate rad/s) -> the tilt setpoint."""
         s = self.spec
-        if self.phase in ("ESCAPE", "STOPPING", "DONE") or self.t0 is None:
+        if self.phase in (MovePhase.ESCAPE, MovePhase.STOPPING, MovePhase.DONE) or self.t0 is None:
             self._observe(t, angle, velocity)
-            escaping = self.phase == "ESCAPE"
+            escaping = self.phase == MovePhase.ESCAPE
             out = super().update(t, angle, velocity)
-            if escaping and self.phase == "MOVING":      # handed over to the sigmoid
+            if escaping and self.phase == MovePhase.MOVING:      # handed over to the sigmoid
                 self._ref_tf1 *= self._compression
             return out
         self.last, self.angle, self.velocity = t, angle, velocity
@@ -406,7 +406,7 @@ class PreciseLinkMove(LinkMove):
             return self._finish(self._stopping(t))
         th_f = s.thf
         limit = self.tilt_margin * s.tilt_limit
-        if self.phase in ("MOVING", "SETTLING"):
+        if self.phase in (MovePhase.MOVING, MovePhase.SETTLING):
             ref, dref, ddref = law.sigmoid_reference(t - self._ref_t0, self._ref_th0, th_f, self._ref_tf1) \
                 if self._ref_tf1 > 0 else (th_f, 0.0, 0.0)
             ref, dref, ddref = float(ref), float(dref), float(ddref)
@@ -434,10 +434,10 @@ class PreciseLinkMove(LinkMove):
             if reference_done and self.learn_friction and self._learn(t, th, s.target - self.estimate, out):
                 pass    # friction measured in motion: the approach has started
             elif reference_done and self._stuck(t, th, self.stuck_time):
-                self.phase = "APPROACH"
+                self.phase = MovePhase.APPROACH
                 self.approach_since = t
                 self._I = 0.0
-        if self.phase == "APPROACH":
+        if self.phase == MovePhase.APPROACH:
             out = self._approach(t)
         return self._finish(out)
 
@@ -547,7 +547,7 @@ class PreciseLinkMove(LinkMove):
         f = F / b if b > 0 else 0.0
         if not f > g.k1 * abs(e):
             return False
-        self.phase = "APPROACH"
+        self.phase = MovePhase.APPROACH
         self.approach_since = t
         self._I = sgn * self.compensation * f
         self._pulse_f = self._last_break = f
@@ -603,7 +603,7 @@ class PreciseLinkMove(LinkMove):
         # The result's angle is the estimate the move ended on (the noise-averaged count plus half
         # a count, good to half a count), not the last raw sample: that is a count's lower edge,
         # and encoder noise may have flipped it by a count.
-        if self.phase != "DONE" and math.isfinite(self._final_count):
+        if self.phase != MovePhase.DONE and math.isfinite(self._final_count):
             self.angle = self._final_count
         return super()._stopping(t)
 

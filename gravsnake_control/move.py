@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import Enum
 
 from gravsnake_control import law
 from gravsnake_control.law import DesiredTilt, Gains
@@ -40,6 +41,24 @@ GOAL_TOLERANCE_VIOLATED, NOT_CERTIFIED = OutcomeCode.GOAL_TOLERANCE_VIOLATED, Ou
 TILT_LIMIT, BUSY, STALE_JOINT_STATES = OutcomeCode.TILT_LIMIT, OutcomeCode.BUSY, OutcomeCode.STALE_JOINT_STATES
 CANCELED, TIMEOUT, BRAKE_FAULT = OutcomeCode.CANCELED, OutcomeCode.TIMEOUT, OutcomeCode.BRAKE_FAULT
 NOT_READY, NOT_SAFE, INTERNAL_ERROR = OutcomeCode.NOT_READY, OutcomeCode.NOT_SAFE, OutcomeCode.INTERNAL_ERROR
+
+
+class MovePhase(str, Enum):
+    """The phase of a move (see the module docstring); the value is what MoveLink feedback sends.
+
+    A ``str``, so ``phase == "DONE"`` holds; send ``phase.value`` where a plain string is wanted.
+    """
+
+    ESCAPE = "ESCAPE"
+    MOVING = "MOVING"
+    SETTLING = "SETTLING"
+    APPROACH = "APPROACH"      # the precise law's final approach (PreciseLinkMove)
+    STOPPING = "STOPPING"
+    DONE = "DONE"
+
+    def __str__(self) -> str:
+        # the name alone in messages and logs (a str mixin's own str() is 'MovePhase.DONE')
+        return self.value
 
 
 @dataclass(frozen=True)
@@ -151,7 +170,7 @@ class LinkMove:
 
     spec: MoveSpec
     t0: float | None = None        # s; None = the time of the first sample
-    phase: str = "MOVING"
+    phase: MovePhase = MovePhase.MOVING
     result: MoveResult | None = None
     max_tilt: float = 0.0
     angle: float = float("nan")
@@ -177,7 +196,7 @@ class LinkMove:
         if self.t0 is not None:
             self._ref_t0 = self.last = self.t0
         if _near_gravity_free(s.th0, s.escape_angle):
-            self.phase = "ESCAPE"
+            self.phase = MovePhase.ESCAPE
             # inverted pendulum: sign(th'') = sign(thf - th) needs sign(theta1) = that x sign(sin th)
             sin_th = math.sin(s.th0) or 1e-9
             self._escape_sign = math.copysign(1.0, (s.thf - s.th0) * sin_th)
@@ -191,7 +210,7 @@ class LinkMove:
     def arrived(self) -> bool:
         """True once the move has ended at rest as a success (its tilt may still be returning to 0):
         the moment to lock the link, before gravity is switched off."""
-        return self.phase in ("STOPPING", "DONE") and self._stop_code == SUCCESSFUL and \
+        return self.phase in (MovePhase.STOPPING, MovePhase.DONE) and self._stop_code == SUCCESSFUL and \
             (self.result is None or self.result.success)
 
     @property
@@ -202,7 +221,7 @@ class LinkMove:
         s = self.spec
         span = s.target - s.start
         if span == 0 or not math.isfinite(self.angle):
-            return 1.0 if self.phase == "DONE" else 0.0
+            return 1.0 if self.phase == MovePhase.DONE else 0.0
         return min(max((self.angle - s.start) / span, 0.0), 1.0)
 
     def update(self, t: float, angle: float, velocity: float) -> DesiredTilt:
@@ -212,17 +231,17 @@ class LinkMove:
             self.t0 = self._ref_t0 = t
         self.last, self.angle, self.velocity = t, angle, velocity
         self.samples += 1
-        if self.phase in ("STOPPING", "DONE"):
+        if self.phase in (MovePhase.STOPPING, MovePhase.DONE):
             out = self._stopping(t)
         elif s.timeout > 0 and t - self.t0 > s.timeout:
             self.stop(t, TIMEOUT, f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
             out = self._stopping(t)
         else:
             th, th_f = angle + s.offset, s.thf
-            if self.phase == "ESCAPE":
+            if self.phase == MovePhase.ESCAPE:
                 if not _near_gravity_free(th, s.escape_angle):
                     # Hand over to the sigmoid law from here, at the goal's average speed.
-                    self.phase = "MOVING"
+                    self.phase = MovePhase.MOVING
                     frac = abs(th_f - th) / max(abs(s.thf - s.th0), 1e-9)
                     self._ref_t0, self._ref_th0 = t, th
                     self._ref_tf1 = max(s.gains.tf1 * frac, 1.0)
@@ -244,7 +263,7 @@ class LinkMove:
                             f"(friction holds it); ended {math.degrees(angle - s.target):+.3f} deg "
                             f"from the target"))
                         out = self._stopping(t)
-            if self.phase in ("MOVING", "SETTLING"):
+            if self.phase in (MovePhase.MOVING, MovePhase.SETTLING):
                 ref, dref, ddref = law.sigmoid_reference(t - self._ref_t0, self._ref_th0, th_f, self._ref_tf1) \
                     if self._ref_tf1 > 0 else (th_f, 0.0, 0.0)
                 ref, dref, ddref = float(ref), float(dref), float(ddref)
@@ -258,14 +277,14 @@ class LinkMove:
                     if inside else None
                 self._rest_since = (self._rest_since if self._rest_since is not None else t) \
                     if at_rest else None
-                self.phase = "SETTLING" if inside else "MOVING"
+                self.phase = MovePhase.SETTLING if inside else MovePhase.MOVING
                 if inside and t - self._settle_since >= s.settle_time:
                     self.stop(t, SUCCESSFUL, f"{s.joint} settled at {math.degrees(angle):.3f} deg "
                               f"(error {math.degrees(angle - s.target):+.3f} deg)")
                 elif at_rest and not inside and t - self._rest_since >= s.rest_time:
                     # Stuck (Coulomb friction against a weak virtual spring): end here and say so.
                     self.stop(t, SUCCESSFUL, "")
-                if self.phase == "STOPPING":
+                if self.phase == MovePhase.STOPPING:
                     self.tilt = out.theta1d
                     out = self._stopping(t)
         self.tilt = out.theta1d
@@ -274,9 +293,9 @@ class LinkMove:
 
     def stop(self, t: float, code: int, message: str) -> None:
         """End the move: the tilt returns to 0 from where it is; the result gets ``code``."""
-        if self.phase in ("STOPPING", "DONE"):
+        if self.phase in (MovePhase.STOPPING, MovePhase.DONE):
             return
-        self.phase = "STOPPING"
+        self.phase = MovePhase.STOPPING
         self._stop_from, self._stop_t = self.tilt, t
         self._stop_code, self._stop_message = code, message
 
@@ -292,8 +311,8 @@ class LinkMove:
         left = abs(self._stop_from) - rate * since
         if left > 0:
             return DesiredTilt(math.copysign(left, self._stop_from), -math.copysign(rate, self._stop_from), 0.0)
-        if self.phase != "DONE":
-            self.phase = "DONE"
+        if self.phase != MovePhase.DONE:
+            self.phase = MovePhase.DONE
             s = self.spec
             code, msg = self._stop_code, self._stop_message
             err = self.angle - s.target
@@ -307,9 +326,9 @@ class LinkMove:
 
     def abort(self, t: float, code: int, message: str) -> None:
         """End the move at once (a fault: no feedback to ramp with); the tilt goes to 0 now."""
-        if self.phase == "DONE":
+        if self.phase == MovePhase.DONE:
             return
-        self.phase = "DONE"
+        self.phase = MovePhase.DONE
         self.tilt = 0.0
         s = self.spec
         if self.t0 is None:      # no sample yet: it ends where it started

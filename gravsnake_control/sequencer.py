@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Awaitable, Callable, Protocol, Sequence
 
 from gravsnake_control import move as mv
@@ -35,8 +36,27 @@ from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.law import Gains, convergence_time
 from gravsnake_control.model import reduced_parameters
 
-PHASES = ("CHECK", "RELEASE", "MOVE", "SETTLE", "LOCK", "VERIFY", "DONE")
-SAFE = "SAFE"
+
+class SequencerPhase(str, Enum):
+    """A link's phase (see the module docstring), in order; SAFE after any failure or cancel.
+
+    A ``str``, so ``phase == "DONE"`` holds; send ``phase.value`` where a plain string is wanted
+    (the actions' feedback and LinkReport).
+    """
+
+    CHECK = "CHECK"
+    RELEASE = "RELEASE"
+    MOVE = "MOVE"
+    SETTLE = "SETTLE"
+    LOCK = "LOCK"
+    VERIFY = "VERIFY"
+    DONE = "DONE"
+    SAFE = "SAFE"
+
+    def __str__(self) -> str:
+        # the name alone in messages and logs (a str mixin's own str() is 'SequencerPhase.DONE')
+        return self.value
+
 
 AUTO, STEP, SIGMOID = 0, 1, 2       # DeployLink.Goal.REFERENCE_*
 PRECISE_TOLERANCE = 0.1 * math.pi / 180   # the precise law's promise: about one encoder count
@@ -90,7 +110,7 @@ class LinkOutcome:
 
     joint: str
     target: float
-    phase: str = "CHECK"
+    phase: SequencerPhase = SequencerPhase.CHECK
     code: int = OutcomeCode.SUCCESSFUL
     message: str = ""
     skipped: bool = False
@@ -121,7 +141,7 @@ class RobotPort(Protocol):
     def now(self) -> float: ...
     def snapshot(self) -> Snapshot | None: ...
     def cancel_requested(self) -> bool: ...
-    def feedback(self, phase: str, joint: str, angle: float, reference: float, tilt: float,
+    def feedback(self, phase: SequencerPhase, joint: str, angle: float, reference: float, tilt: float,
                  fraction: float, time_left: float) -> None: ...
     def sleep(self, seconds: float) -> Awaitable[None]: ...
     def set_brakes(self, joints: dict[str, bool] | None, timeout: float) -> Awaitable[tuple[bool, int, str]]: ...
@@ -254,21 +274,21 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
     joint = plan.joint
 
     def fail(code: int, message: str) -> LinkOutcome:
-        out.code, out.message = code, f"{out.phase}: {message}"
+        out.code, out.message = code, f"{out.phase.value}: {message}"
         return out
 
     def angle() -> float:
         snap = port.snapshot()
         return snap.positions.get(joint, math.nan) if snap else math.nan
 
-    def report(phase: str, reference: float, tilt: float, fraction: float) -> None:
+    def report(phase: SequencerPhase, reference: float, tilt: float, fraction: float) -> None:
         left = max(plan.expected_time - (port.now() - t0), 0.0) if fraction < 1 else 0.0
         port.feedback(phase, joint, angle(), reference, tilt, fraction, left)
 
     try:
         # CHECK
-        out.phase = "CHECK"
-        report("CHECK", plan.start, 0.0, 0.0)
+        out.phase = SequencerPhase.CHECK
+        report(SequencerPhase.CHECK, plan.start, 0.0, 0.0)
         snap0 = port.snapshot()
         # planning may have kept this node busy: give the newest joint_states a moment to arrive
         deadline = port.now() + params.joint_state_timeout
@@ -281,28 +301,28 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
         # every other joint must stay where CHECK found it (VERIFY checks: no brake slipped)
         held = {j: x for j, x in snap0.positions.items() if j != joint and j in snap0.brakes}
         if plan.skip:
-            out.phase, out.skipped = "DONE", True
+            out.phase, out.skipped = SequencerPhase.DONE, True
             out.final_angle = angle()
             out.error = out.final_angle - plan.target
             out.message = (f"{joint} already at {out.final_angle / DEG:.3f} deg, within "
                            f"{plan.tolerance / DEG:.3f} deg of the target: skipped")
-            report("DONE", plan.target, 0.0, 1.0)
+            report(SequencerPhase.DONE, plan.target, 0.0, 1.0)
             return out
         # RELEASE
-        out.phase = "RELEASE"
-        report("RELEASE", plan.start, 0.0, 0.0)
+        out.phase = SequencerPhase.RELEASE
+        report(SequencerPhase.RELEASE, plan.start, 0.0, 0.0)
         ok, code, msg = await port.set_brakes({joint: False}, params.brake_timeout)
         if not ok:
             return await _safe(port, params, fail(code, msg))
         if port.cancel_requested():
             return await _safe(port, params, fail(OutcomeCode.CANCELED, "canceled before the move"))
         # MOVE
-        out.phase = "MOVE"
+        out.phase = SequencerPhase.MOVE
 
         def on_move_feedback(angle_, reference, tilt):
             span = plan.target - plan.start
             frac = min(max((angle_ - plan.start) / span, 0.0), 1.0) if span else 1.0
-            port.feedback("MOVE", joint, angle_, reference, tilt, frac,
+            port.feedback(SequencerPhase.MOVE, joint, angle_, reference, tilt, frac,
                           max(plan.expected_time - (port.now() - t0), 0.0))
 
         code, msg, final, err, max_tilt, _elapsed = await port.move(plan, on_move_feedback)
@@ -311,7 +331,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
         if code != OutcomeCode.SUCCESSFUL:
             return await _safe(port, params, fail(code, msg))
         # SETTLE
-        out.phase = "SETTLE"
+        out.phase = SequencerPhase.SETTLE
         still_since, deadline = None, port.now() + max(5.0, 10 * params.settle_time)
         while True:
             snap = port.snapshot()
@@ -328,20 +348,20 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
                     f"{joint} still moving at {snap.velocities.get(joint, 0.0) / DEG:.3f} deg/s")))
             if port.cancel_requested():
                 return await _safe(port, params, fail(OutcomeCode.CANCELED, "canceled while settling"))
-            report("SETTLE", plan.target, snap.tilt_setpoint or 0.0, 1.0 - 1e-9)
+            report(SequencerPhase.SETTLE, plan.target, snap.tilt_setpoint or 0.0, 1.0 - 1e-9)
             await port.sleep(0.02)
         # LOCK
-        out.phase = "LOCK"
-        report("LOCK", plan.target, 0.0, 1.0 - 1e-9)
+        out.phase = SequencerPhase.LOCK
+        report(SequencerPhase.LOCK, plan.target, 0.0, 1.0 - 1e-9)
         ok, code, msg = await port.set_brakes({joint: True}, params.brake_timeout)
         if not ok:
             return await _safe(port, params, fail(code, msg))
         # VERIFY
-        out.phase = "VERIFY"
+        out.phase = SequencerPhase.VERIFY
         locked = angle()
         end = port.now() + params.verify_time
         while port.now() < end:
-            report("VERIFY", plan.target, 0.0, 1.0 - 1e-9)
+            report(SequencerPhase.VERIFY, plan.target, 0.0, 1.0 - 1e-9)
             await port.sleep(min(0.05, max(end - port.now(), 0.0)) or 0.01)
             snap = port.snapshot()
             if snap is None or snap.age > params.joint_state_timeout:
@@ -362,13 +382,13 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
                         f"{plan.tolerance / DEG:.3f} deg): its brake slips")))
         out.final_angle = angle()
         out.error = out.final_angle - plan.target
-        out.phase, out.elapsed = "DONE", port.now() - t0
+        out.phase, out.elapsed = SequencerPhase.DONE, port.now() - t0
         out.message = f"{joint} at {out.final_angle / DEG:.3f} deg (error {out.error / DEG:+.3f} deg)"
         # joint_states come from a counter that floors: the true angle is up to one count above
         if not -plan.tolerance - params.encoder_resolution <= out.error <= plan.tolerance:
             out.code = OutcomeCode.GOAL_TOLERANCE_VIOLATED
             out.message += f", outside the tolerance {plan.tolerance / DEG:.3f} deg"
-        report("DONE", plan.target, 0.0, 1.0)
+        report(SequencerPhase.DONE, plan.target, 0.0, 1.0)
         return out
     except Exception as e:  # noqa: BLE001 - any surprise still ends in the safe state
         return await _safe(port, params, fail(OutcomeCode.INTERNAL_ERROR, f"{type(e).__name__}: {e}"))
@@ -417,7 +437,7 @@ async def _safe(port: RobotPort, params: SequencerParams, out: LinkOutcome) -> L
     if snap is not None:
         out.final_angle = snap.positions.get(out.joint, out.final_angle)
         out.error = out.final_angle - out.target
-    port.feedback(SAFE, out.joint, out.final_angle, out.target, 0.0, 0.0, 0.0)
+    port.feedback(SequencerPhase.SAFE, out.joint, out.final_angle, out.target, 0.0, 0.0, 0.0)
     return out
 
 

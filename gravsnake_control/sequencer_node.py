@@ -347,7 +347,7 @@ class SequencerNode(Node):
     def _feedback(self, goal_handle, fb_type, extra=None):
         def send(phase, joint, angle, reference, tilt, fraction, time_left):
             fb = fb_type()
-            fb.phase, fb.joint = phase, joint
+            fb.phase, fb.joint = phase.value, joint
             fb.angle, fb.reference, fb.tilt = float(angle), float(reference), float(tilt)
             fb.fraction_done, fb.time_left = float(fraction), float(time_left)
             if extra:
@@ -357,7 +357,7 @@ class SequencerNode(Node):
 
     @staticmethod
     def _report(o: sq.LinkOutcome) -> LinkReport:
-        return LinkReport(joint=o.joint, skipped=o.skipped, phase=o.phase, target=float(o.target),
+        return LinkReport(joint=o.joint, skipped=o.skipped, phase=o.phase.value, target=float(o.target),
                           final_angle=float(o.final_angle), error=float(o.error),
                           max_tilt=float(o.max_tilt), elapsed=float(o.elapsed),
                           outcome=Outcome(code=o.code, message=o.message))
@@ -393,7 +393,7 @@ class SequencerNode(Node):
         except GoalRejected as e:
             self.get_logger().warn(f"deploy_link goal refused: {e}")
             result.success, result.outcome = False, Outcome(code=e.code, message=str(e))
-            result.report = LinkReport(joint=g.joint, phase="CHECK", target=float(g.target),
+            result.report = LinkReport(joint=g.joint, phase=sq.SequencerPhase.CHECK.value, target=float(g.target),
                                        final_angle=float(self.positions.get(g.joint, math.nan)),
                                        outcome=result.outcome)
             goal_handle.abort()

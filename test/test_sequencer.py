@@ -114,7 +114,7 @@ def test_brake_that_fails_to_release_aborts_in_release_and_is_safe():
     before = port.plant.positions.copy()
     _, out = run_link(desc, port, "joint_2", 50 * D)
     assert out.phase == "RELEASE" and out.code == mv.BRAKE_FAULT, out
-    assert phases(port)[-1] == sq.SAFE
+    assert phases(port)[-1] == sq.SequencerPhase.SAFE
     assert_safe(port)
     np.testing.assert_allclose(port.plant.positions, before, atol=1e-9)
 
