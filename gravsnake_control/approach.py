@@ -543,7 +543,7 @@ class PreciseLinkMove(LinkMove):
                 v0 = va
         F = sgn * (acc - (v - v0)) / self.learn_window
         g = self.gains
-        b = self.spec.A / g.k * math.sin(th) ** 2
+        b = self._push_per_psi(th, g)
         f = F / b if b > 0 else 0.0
         if not f > g.k1 * abs(e):
             return False
@@ -556,6 +556,10 @@ class PreciseLinkMove(LinkMove):
         self.pulses.append((t - self.t0, math.degrees(e), f))
         return True
 
+    def _push_per_psi(self, th: float, g: Gains) -> float:
+        """``b = (A/k) sin^2 th``: the link's acceleration per unit of psi near the target, rad/s^2."""
+        return self.spec.A / g.k * math.sin(th) ** 2
+
     def _stop_distance(self, v: float, f: float, th: float, g: Gains) -> float:
         """Distance a link at speed ``v`` travels with the spring's push taken away, rad.
 
@@ -564,7 +568,7 @@ class PreciseLinkMove(LinkMove):
         after ``(v - (f/k2) ln(1 + k2 v / f)) / (b k2)``, plus ``v x servo_lag`` travelled before
         the tilt servo applies the brake.
         """
-        b = self.spec.A / g.k * math.sin(th) ** 2
+        b = self._push_per_psi(th, g)
         if b <= 0 or f <= 0:
             return 0.0
         x = g.k2 * v / f
@@ -584,7 +588,7 @@ class PreciseLinkMove(LinkMove):
         is learned and the offset goes back to its value before the ramp.
         """
         self._ramping = False
-        b = self.spec.A / g.k * math.sin(th) ** 2
+        b = self._push_per_psi(th, g)
         tau = (4.8 * self.resolution / (b * rate)) ** (1.0 / 3.0) if b * rate > 0 else math.inf
         if t - self._ramp_since < 0.5 * tau:
             self._I = self._I_before
