@@ -87,7 +87,7 @@ import numpy as np
 from gravsnake_control import law
 from gravsnake_control.law import DesiredTilt, Gains
 from gravsnake_control.lyapunov import band_shift, domain_region, in_omega, lyapunov_V
-from gravsnake_control.move import SUCCESSFUL, TIMEOUT, LinkMove
+from gravsnake_control.move import SUCCESSFUL, TIMEOUT, LinkMove, MovePhase
 
 __all__ = ["PreciseLinkMove", "Level", "build_ladder", "LAWS", "move_class"]
 
@@ -118,9 +118,9 @@ def _tilt_level(region, gains: Gains, B: float, sin_limit: float) -> float:
     """Smallest V over the grid points of Omega where the law's tilt exceeds ``sin_limit``."""
     TH, PSI = np.meshgrid(region.th, region.psi, indexing="ij")
     inside = (np.abs(TH) <= 0.5 * math.pi) & (np.abs(PSI) <= 0.5 * math.pi)
-    DTH = (gains.k1 * (region.thf - TH) - PSI) / gains.k2
+    DTH = law.rate_of_psi(TH, PSI, region.thf, gains.k1, gains.k2)
     V = lyapunov_V(TH, DTH, region.thf, gains.k1, gains.k2, B)
-    bad = inside & (np.abs(np.sin(PSI) * np.sin(TH)) / gains.k > sin_limit)
+    bad = inside & (np.abs(law.tilt_sine(PSI, TH, gains.k, np.sin)) > sin_limit)
     return float(V[bad].min()) if bad.any() else math.inf
 
 
@@ -298,7 +298,7 @@ class PreciseLinkMove(LinkMove):
             self.spec = dataclasses.replace(self.spec, escape_tilt=self.tilt_margin * self.spec.tilt_limit)
         super().__post_init__()
         self._compression = self._reference_compression()
-        if self.phase != "ESCAPE":
+        if self.phase != MovePhase.ESCAPE:
             self._ref_tf1 *= self._compression
         # Build the ladder now (tens to a few hundred ms): not inside a 500 Hz update later.
         _ = self.ladder
@@ -316,7 +316,7 @@ class PreciseLinkMove(LinkMove):
         if g.is_step or self.compress_reference is False:
             return 1.0
         th0, tf1 = s.th0, g.tf1
-        if self.phase == "ESCAPE":          # the reference starts where the escape ends
+        if self.phase == MovePhase.ESCAPE:          # the reference starts where the escape ends
             m = round(th0 / math.pi) * math.pi
             thb = m + math.copysign(s.escape_angle, s.thf - th0)
             tf1 = max(tf1 * abs(s.thf - thb) / max(abs(s.thf - th0), 1e-9), 1.0)
@@ -393,11 +393,11 @@ class PreciseLinkMove(LinkMove):
         s = self.spec
         if self.t0 is None:           # the first sample is the move's time origin
             self.t0 = self._ref_t0 = t
-        if self.phase in ("ESCAPE", "STOPPING", "DONE"):
+        if self.phase in (MovePhase.ESCAPE, MovePhase.STOPPING, MovePhase.DONE):
             self._observe(t, angle, velocity)
-            escaping = self.phase == "ESCAPE"
+            escaping = self.phase == MovePhase.ESCAPE
             out = super().update(t, angle, velocity)
-            if escaping and self.phase == "MOVING":      # handed over to the sigmoid
+            if escaping and self.phase == MovePhase.MOVING:      # handed over to the sigmoid
                 self._ref_tf1 *= self._compression
             return out
         self.last, self.angle, self.velocity = t, angle, velocity
@@ -408,7 +408,7 @@ class PreciseLinkMove(LinkMove):
             return self._finish(self._stopping(t))
         th_f = s.thf
         limit = self.tilt_margin * s.tilt_limit
-        if self.phase in ("MOVING", "SETTLING"):
+        if self.phase in (MovePhase.MOVING, MovePhase.SETTLING):
             ref, dref, ddref = law.sigmoid_reference(t - self._ref_t0, self._ref_th0, th_f, self._ref_tf1) \
                 if self._ref_tf1 > 0 else (th_f, 0.0, 0.0)
             ref, dref, ddref = float(ref), float(dref), float(ddref)
@@ -436,10 +436,10 @@ class PreciseLinkMove(LinkMove):
             if reference_done and self.learn_friction and self._learn(t, th, s.target - self.estimate, out):
                 pass    # friction measured in motion: the approach has started
             elif reference_done and self._stuck(t, th, self.stuck_time):
-                self.phase = "APPROACH"
+                self.phase = MovePhase.APPROACH
                 self.approach_since = t
                 self._I = 0.0
-        if self.phase == "APPROACH":
+        if self.phase == MovePhase.APPROACH:
             out = self._approach(t)
         return self._finish(out)
 
@@ -545,11 +545,11 @@ class PreciseLinkMove(LinkMove):
                 v0 = va
         F = sgn * (acc - (v - v0)) / self.learn_window
         g = self.gains
-        b = self.spec.A / g.k * math.sin(th) ** 2
+        b = self._push_per_psi(th, g)
         f = F / b if b > 0 else 0.0
         if not f > g.k1 * abs(e):
             return False
-        self.phase = "APPROACH"
+        self.phase = MovePhase.APPROACH
         self.approach_since = t
         self._I = sgn * self.compensation * f
         self._pulse_f = self._last_break = f
@@ -557,6 +557,10 @@ class PreciseLinkMove(LinkMove):
         self.breakaways += 1
         self.pulses.append((t - self.t0, math.degrees(e), f))
         return True
+
+    def _push_per_psi(self, th: float, g: Gains) -> float:
+        """``b = (A/k) sin^2 th``: the link's acceleration per unit of psi near the target, rad/s^2."""
+        return self.spec.A / g.k * math.sin(th) ** 2
 
     def _stop_distance(self, v: float, f: float, th: float, g: Gains) -> float:
         """Distance a link at speed ``v`` travels with the spring's push taken away, rad.
@@ -566,7 +570,7 @@ class PreciseLinkMove(LinkMove):
         after ``(v - (f/k2) ln(1 + k2 v / f)) / (b k2)``, plus ``v x servo_lag`` travelled before
         the tilt servo applies the brake.
         """
-        b = self.spec.A / g.k * math.sin(th) ** 2
+        b = self._push_per_psi(th, g)
         if b <= 0 or f <= 0:
             return 0.0
         x = g.k2 * v / f
@@ -586,7 +590,7 @@ class PreciseLinkMove(LinkMove):
         is learned and the offset goes back to its value before the ramp.
         """
         self._ramping = False
-        b = self.spec.A / g.k * math.sin(th) ** 2
+        b = self._push_per_psi(th, g)
         tau = (4.8 * self.resolution / (b * rate)) ** (1.0 / 3.0) if b * rate > 0 else math.inf
         if t - self._ramp_since < 0.5 * tau:
             self._I = self._I_before
@@ -605,7 +609,7 @@ class PreciseLinkMove(LinkMove):
         # The result's angle is the estimate the move ended on (the noise-averaged count plus half
         # a count, good to half a count), not the last raw sample: that is a count's lower edge,
         # and encoder noise may have flipped it by a count.
-        if self.phase != "DONE" and math.isfinite(self._final_count):
+        if self.phase != MovePhase.DONE and math.isfinite(self._final_count):
             self.angle = self._final_count
         return super()._stopping(t)
 

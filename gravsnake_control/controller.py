@@ -42,6 +42,7 @@ from gravsnake_control.approach import LAWS
 from gravsnake_control.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.law import Gains
+from gravsnake_control.move import MovePhase
 from gravsnake_control.model import reduced_parameters
 
 DEG = math.pi / 180.0
@@ -266,7 +267,7 @@ class Controller:
         self.config = replace(self.config, **changes)
         said = ", ".join(f"{n} = {v:g}" for n, v in changes.items() if isinstance(v, float))
         move = self.move
-        if move is not None and move.phase != "DONE" and said:
+        if move is not None and move.phase != MovePhase.DONE and said:
             g = move.spec.gains
             note = ""
             if "tilt_limit" in changes and self.config.tilt_limit < move.spec.tilt_limit:
@@ -287,7 +288,7 @@ class Controller:
         return self.positions[self._index[joint]]
 
     def running(self) -> bool:
-        return self.move is not None and self.move.phase != "DONE"
+        return self.move is not None and self.move.phase != MovePhase.DONE
 
     def on_joint_states(self, now: int, stamp: int, positions: Sequence[float],
                         velocities: Sequence[float], t: float | None = None) -> Output:
@@ -303,7 +304,7 @@ class Controller:
         self._js_received = self._last_cmd_ns = now
         out = Output()
         move = self.move
-        if move is not None and move.phase != "DONE":
+        if move is not None and move.phase != MovePhase.DONE:
             i = self._index[move.spec.joint]
             x, v = self.positions[i], self.velocities[i]
             slip = self.check_slip()
@@ -315,7 +316,7 @@ class Controller:
                     # At rest at the target: lock it now, while the tilt still holds it, and
                     # only then let the tilt return to 0 (gravity off).
                     self.brake_cmd[move.spec.joint] = True
-            if move.phase == "DONE":
+            if move.phase == MovePhase.DONE:
                 self._end_move(move, now, out)
             elif stamp * 1e-9 >= self._feedback_due:
                 self._feedback_due = stamp * 1e-9 + 0.1
@@ -343,7 +344,7 @@ class Controller:
         if self.admitting is not None and wall - self._admission_said >= ADMISSION_FEEDBACK_PERIOD:
             self._admission_said = wall
             x, v = self.position(self.admitting), self.velocities[self._index[self.admitting]]
-            out.events.append(MoveFeedback("ADMISSION", x, v, x))
+            out.events.append(MoveFeedback(MovePhase.ADMISSION.value, x, v, x))
         self.check_stale(now, out)
         self.check_lease(now, wall, out)
         if self._say_now or self._last_cmd_ns is None or now - self._last_cmd_ns >= self._repeat_ns:
@@ -371,7 +372,7 @@ class Controller:
         move = self.move
         age = "never received" if self._js_received is None else \
             f"last {(now - self._js_received) * 1e-9:.3f} s ago"
-        if move is not None and move.phase != "DONE":
+        if move is not None and move.phase != MovePhase.DONE:
             self.log.error(f"joint_states stale ({age}) during the move of {move.spec.joint}: "
                            "tilt 0, brakes engaged, goal aborted")
             self.safe_state(f"joint_states stale ({age})", out)
@@ -547,7 +548,7 @@ class Controller:
         """Cancel the running move: brake first (it stops the link), then the tilt returns to 0
         within the servo's limits."""
         move = self.move
-        if move is not None and move.phase not in ("STOPPING", "DONE"):
+        if move is not None and move.phase not in (MovePhase.STOPPING, MovePhase.DONE):
             self.brake_cmd[move.spec.joint] = True
             move.stop(move.last, OutcomeCode.CANCELED, f"canceled at {move.angle / DEG:.3f} deg")
 
@@ -592,7 +593,7 @@ class Controller:
         if any(not e and self.brake_cmd[j] for j, e in wanted.items()):
             self._released_since = Since(now, wall)
         move = self.move
-        if move is not None and move.phase != "DONE" and wanted.get(move.spec.joint):
+        if move is not None and move.phase != MovePhase.DONE and wanted.get(move.spec.joint):
             self._stop_move_for_brake(f"set_brakes engaged {move.spec.joint}'s brake during the move")
         self.brake_cmd = wanted
         if all(wanted.values()):
@@ -635,7 +636,7 @@ class Controller:
     def shutdown(self, now: int) -> Commands:
         """On the way out: the safe state, and the commands that say it."""
         move = self.move
-        if move is not None and move.phase != "DONE":
+        if move is not None and move.phase != MovePhase.DONE:
             move.abort(move.last, OutcomeCode.CANCELED, "controller shut down")
             self._end_move(move, now, Output())
         self.safe_state("shutdown", None)
@@ -651,7 +652,7 @@ class Controller:
 
     def _feedback(self, move: mv.LinkMove) -> MoveFeedback:
         ref = move.reference if math.isfinite(move.reference) else move.spec.start
-        return MoveFeedback(str(getattr(move.phase, "value", move.phase)), move.angle, move.velocity,
+        return MoveFeedback(move.phase.value, move.angle, move.velocity,
                             ref, move.tilt, move.elapsed)
 
     def _abort_for_slip(self, move, stamp: int, joint: str, drift: float, out: Output) -> None:
@@ -665,7 +666,7 @@ class Controller:
     def _stop_move_for_brake(self, why: str) -> None:
         """The moving link's brake was engaged by request: end the move (tilt ramps to 0)."""
         move = self.move
-        if move is not None and move.phase not in ("STOPPING", "DONE"):
+        if move is not None and move.phase not in (MovePhase.STOPPING, MovePhase.DONE):
             self.log.warning(f"{why}: stopping the move of {move.spec.joint}")
             move.stop(move.last, OutcomeCode.NOT_SAFE, f"{why} at {move.angle / DEG:.3f} deg")
 

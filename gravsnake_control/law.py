@@ -18,6 +18,9 @@ where ``th = th2 + alpha`` is the link angle measured from the gravity-free dire
 Both are written as one law with a reference ``ref`` (``ref = thf`` gives (11)).  ``psi`` is the
 argument of the outer sine, ``psi = k1 (ref - th) - k2 th'``.
 
+:func:`law_psi` and :func:`tilt_sine` are the law's formula, the one place it is written; every
+other function here and the Lyapunov tools call them.
+
 The scalar functions (:func:`tilt_command`, :func:`desired_tilt`, :func:`desired_tilt_at`,
 :func:`sigmoid_reference` with a float ``t``) use only the ``math`` module so that the controller
 can call them on every ``joint_states`` message.  Array work (references over many times, batch
@@ -41,12 +44,16 @@ __all__ = [
     "DesiredTilt",
     "SimResult",
     "sigmoid_reference",
+    "law_psi",
+    "rate_of_psi",
+    "tilt_sine",
     "tilt_command",
     "desired_tilt",
     "desired_tilt_at",
     "max_tilt_bound",
     "clip_tilt",
     "clip_desired_tilt",
+    "convergence_time",
     "closed_loop_rhs",
     "simulate_reduced",
     "simulate_reduced_scalar",
@@ -165,6 +172,15 @@ def _sigmoid_scalar(t: float, th0: float, thf: float, tf1: float) -> tuple[float
     return th0 + s * d, ds * d, dds * d
 
 
+def _sigmoid_position(mu, th0, thf):
+    """``thref`` of (21) at ``mu = t/tf1`` in [0, 1], in array arithmetic (``mu**3``).
+
+    The scalar path (:func:`_sigmoid_scalar`) multiplies ``mu`` out instead; the two differ in
+    the last digit, so each keeps its own form.
+    """
+    return th0 + mu**3 * (10.0 + mu * (-15.0 + 6.0 * mu)) * (thf - th0)
+
+
 def sigmoid_reference(t, th0: float, thf: float, tf1: float):
     """Sigmoidal reference (21) and its first two time derivatives.
 
@@ -201,15 +217,81 @@ def sigmoid_reference(t, th0: float, thf: float, tf1: float):
         return ref, zero, zero.copy()
     mu = np.clip(t / tf1, 0.0, 1.0)
     d = thf - th0
-    s = mu**3 * (10.0 + mu * (-15.0 + 6.0 * mu))
     ds = 30.0 * mu**2 * (1.0 - mu) ** 2 / tf1
     dds = 60.0 * mu * (1.0 - mu) * (1.0 - 2.0 * mu) / tf1**2
-    return th0 + s * d, ds * d, dds * d
+    return _sigmoid_position(mu, th0, thf), ds * d, dds * d
 
 
 # ---------------------------------------------------------------------------------------------
 # The laws (11) / (22) and the desired tilt for the servo's feed-forward
 # ---------------------------------------------------------------------------------------------
+
+
+def law_psi(th, dth, ref, k1, k2):
+    """The argument of the law's outer sine, ``psi = k1 (ref - th) - k2 th'``.
+
+    Parameters
+    ----------
+    th : float or ndarray
+        Link angle, rad.
+    dth : float or ndarray
+        Link rate, rad/s.
+    ref : float or ndarray
+        Reference: ``thf`` for (11), ``thref(t)`` for (22), rad.
+    k1, k2 : float
+        Stiffness and damping gains (``k2`` in s).
+
+    Returns
+    -------
+    float or ndarray
+        ``psi``, rad, the broadcast shape of the inputs.
+    """
+    return k1 * (ref - th) - k2 * dth
+
+
+def rate_of_psi(th, psi, ref, k1, k2):
+    """The link rate at which :func:`law_psi` takes the value ``psi``: its inverse in ``th'``.
+
+    Parameters
+    ----------
+    th : float or ndarray
+        Link angle, rad.
+    psi : float or ndarray
+        Value of ``psi``, rad.
+    ref : float or ndarray
+        Reference, rad.
+    k1, k2 : float
+        Law gains.
+
+    Returns
+    -------
+    float or ndarray
+        ``th' = (k1 (ref - th) - psi) / k2``, rad/s.
+    """
+    return (k1 * (ref - th) - psi) / k2
+
+
+def tilt_sine(psi, th, k, sin=math.sin):
+    """``sin(theta1)`` the law asks for: ``sin(psi) sin(th) / k`` (laws (11), (20), (22)).
+
+    Parameters
+    ----------
+    psi : float or ndarray
+        The law's argument (:func:`law_psi`), rad.
+    th : float or ndarray
+        Link angle, rad.
+    k : float
+        Scale factor, ``k >= 1``.
+    sin : callable, optional
+        The sine to use: ``math.sin`` (the default) for floats, ``np.sin`` for arrays. The
+        caller chooses, so that a scalar path and an array path each keep their own sine.
+
+    Returns
+    -------
+    float or ndarray
+        ``sin(theta1)``, in ``[-1/k, 1/k]``.
+    """
+    return sin(psi) * sin(th) / k
 
 
 def tilt_command(th: float, dth: float, ref: float, gains: Gains) -> float:
@@ -232,8 +314,7 @@ def tilt_command(th: float, dth: float, ref: float, gains: Gains) -> float:
         ``sin(theta1)``, in ``[-1/k, 1/k]``.  The tilt is ``asin`` of it
         (:func:`desired_tilt` gives the angle and its derivatives).
     """
-    psi = gains.k1 * (ref - th) - gains.k2 * dth
-    return math.sin(psi) * math.sin(th) / gains.k
+    return tilt_sine(law_psi(th, dth, ref, gains.k1, gains.k2), th, gains.k)
 
 
 class DesiredTilt(NamedTuple):
@@ -299,12 +380,12 @@ def desired_tilt(
     k = gains.k
     k1 = gains.k1
     k2 = gains.k2
-    psi = k1 * (ref - th) - k2 * dth
+    psi = law_psi(th, dth, ref, k1, k2)
+    s = tilt_sine(psi, th, k)
     sp = math.sin(psi)
     cp = math.cos(psi)
     st = math.sin(th)
     ct = math.cos(th)
-    s = sp * st / k
     ddth = A * st * s
     dpsi = k1 * (dref - dth) - k2 * ddth
     ds = (cp * dpsi * st + sp * ct * dth) / k
@@ -437,6 +518,49 @@ def clip_desired_tilt(desired: DesiredTilt, limit: float) -> tuple[DesiredTilt, 
 
 
 # ---------------------------------------------------------------------------------------------
+# Time scale of the closed loop
+# ---------------------------------------------------------------------------------------------
+
+
+def convergence_time(thf: float, gains: Gains, A: float, time_constants: float, *,
+                     shortest: float = 0.0, longest: float = 120.0,
+                     no_gravity: float | None = None) -> float:
+    """About ``time_constants`` time constants of the slowest mode of the linearisation (13).
+
+    Near the target the closed loop is ``e'' + c k2 e' + c k1 e = 0`` with
+    ``c = A sin^2(thf) / k``; its slowest mode decays at ``sigma`` (half the damping when the
+    roots are complex, the smaller real root otherwise).
+
+    Parameters
+    ----------
+    thf : float
+        Target, rad.
+    gains : Gains
+        ``k``, ``k1``, ``k2``.
+    A : float
+        Gravity coefficient of (10), s^-2.
+    time_constants : float
+        How many time constants ``1/sigma``.
+    shortest, longest : float, optional
+        Bounds of the answer, s. A rate under 1e-3 1/s counts as 1e-3.
+    no_gravity : float, optional
+        The answer where ``c <= 0`` (no spring at the target); default ``longest``.
+
+    Returns
+    -------
+    float
+        ``time_constants / sigma`` within ``[shortest, longest]``, s.
+    """
+    c = A * math.sin(thf) ** 2 / gains.k
+    if c <= 0:
+        return longest if no_gravity is None else no_gravity
+    a, b = c * gains.k2, c * gains.k1  # s^2 + a s + b
+    disc = a * a - 4.0 * b
+    sigma = 0.5 * a if disc < 0 else 0.5 * (a - math.sqrt(disc))
+    return min(max(time_constants / max(sigma, 1e-3), shortest), longest)
+
+
+# ---------------------------------------------------------------------------------------------
 # Closed-loop simulation of the reduced model
 # ---------------------------------------------------------------------------------------------
 
@@ -463,7 +587,7 @@ class SimResult(NamedTuple):
 
 
 def _sin_theta1(th, dth, ref, k, k1, k2, sin_limit):
-    s = np.sin(k1 * (ref - th) - k2 * dth) * np.sin(th) / k
+    s = tilt_sine(law_psi(th, dth, ref, k1, k2), th, k, np.sin)
     if sin_limit is not None:
         s = np.clip(s, -sin_limit, sin_limit)
     return s
@@ -569,8 +693,7 @@ def simulate_reduced(
     def ref_at(t):
         if step_ref:
             return thf_a
-        mu = min(max(t / tf1, 0.0), 1.0)
-        return r0 + mu**3 * (10.0 + mu * (-15.0 + 6.0 * mu)) * (thf_a - r0)
+        return _sigmoid_position(min(max(t / tf1, 0.0), 1.0), r0, thf_a)
 
     def acc(x, v, r):
         return A * np.sin(x) * _sin_theta1(x, v, r, k, k1, k2, sl)
@@ -640,7 +763,7 @@ def simulate_reduced_scalar(
     sin = math.sin
 
     def sin1(x, v, r):
-        s = sin(k1 * (r - x) - k2 * v) * sin(x) / k
+        s = tilt_sine(law_psi(x, v, r, k1, k2), x, k)
         if sl is not None:
             s = sl if s > sl else (-sl if s < -sl else s)
         return s
