@@ -170,6 +170,7 @@ def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: floa
              position_tolerance: float = math.radians(0.5), velocity_tolerance: float = math.radians(0.5),
              settle_time: float = 0.3, rest_time: float = 2.0, timeout: float = 120.0,
              auto_k: bool = False, js_rate: float = 500.0, lock_at_end: bool = True, law: str = "paper",
+             tilt_return_rate: float = 0.05, escape_angle: float = math.radians(5.0),
              model=reduced_parameters, **move_kwargs) -> tuple:
     """Release ``joint``, move it to ``target`` through the controller's core, lock it.
 
@@ -201,7 +202,8 @@ def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: floa
     """
     config = ControllerConfig(k=gains.k, k1=gains.k1, k2=gains.k2, tf1=gains.tf1, tilt_limit=tilt_limit,
                               position_tolerance=position_tolerance, velocity_tolerance=velocity_tolerance,
-                              settle_time=settle_time, rest_time=rest_time, move_timeout=timeout, law=law)
+                              settle_time=settle_time, rest_time=rest_time, move_timeout=timeout, law=law,
+                              tilt_return_rate=tilt_return_rate, escape_angle=escape_angle)
     loop = ClosedLoop(plant, config, js_rate, model)
     if not loop.set_brakes({joint: False}, timeout=2.0).ok:
         raise GoalRejected(OutcomeCode.BRAKE_FAULT, f"{joint}'s brake did not release")

@@ -202,8 +202,8 @@ def move_settings(rig: "Rig", **override) -> dict:
 def expected(q0, target, gains: Gains, settings: dict, **kw):
     """What the controller's logic does against the same MuJoCo plant, without ROS.
 
-    ``lock_at_end=False``: the node reports the angle at the end of the move, as measured then
-    (after a success it keeps the brake released for the sequencer to lock).
+    ``lock_at_end=False``: the node reports the angle the move ended at, as measured then (the
+    brake locks at arrival; the sequencer confirms the lock).
     """
     return run_move(FullDynamics(DESC, dt=1e-3, q0=q0, seed=0), "joint_2", target, gains,
                     lock_at_end=False, **{**settings, **kw})
