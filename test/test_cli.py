@@ -167,6 +167,7 @@ def joint(client, name):
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 def test_deploy_a_link(nodes):
     code, out = finish(gravsnake("deploy", "joint_2", "50deg"))
     assert code == cli.EXIT_OK, out

@@ -359,3 +359,71 @@ def test_commands_repeat_at_the_command_rate_when_joint_states_stop(rig):
     assert rig.tick(dt_ms=10).commands is None    # answered 10 ms ago
     assert rig.tick(dt_ms=10).commands is not None
     assert rig.tick(dt_ms=10).commands is None
+
+
+# ------------------------------------------------------------------ generated bad input
+from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
+
+NONFINITE = st.sampled_from([math.nan, math.inf, -math.inf])
+NAMES = st.one_of(st.sampled_from(["", "joint_1", "joint_4", "JOINT_2", "joint_2 "]),
+                  st.text(max_size=12).filter(lambda x: x not in ("joint_2", "joint_3")))
+FIELDS = ("duration", "position_tolerance", "velocity_tolerance", "timeout", "k", "k1", "k2")
+BAD_GOALS = st.one_of(
+    st.builds(lambda j: MoveGoal(j, 45 * DEG), NAMES),
+    st.builds(lambda t: MoveGoal("joint_2", t), st.one_of(NONFINITE, st.floats(3.2, 1e3), st.floats(-1e3, -3.2))),
+    st.builds(lambda f, v: MoveGoal("joint_2", 45 * DEG, **{f: v}), st.sampled_from(FIELDS),
+              st.one_of(NONFINITE, st.floats(-1e6, -1e-9))),
+    st.builds(lambda r: MoveGoal("joint_2", 45 * DEG, reference=r), st.integers(2, 255)),
+    st.builds(lambda law: MoveGoal("joint_2", 45 * DEG, law=law),
+              st.text(min_size=1, max_size=10).filter(lambda x: x not in ("paper", "precise"))),
+    st.builds(lambda j: MoveGoal(j, 45 * DEG), st.just("joint_3")),     # not the released joint
+)
+BAD_BRAKES = st.one_of(
+    st.builds(lambda n: (n, [False] * len(n), 0.0), st.lists(NAMES, min_size=1, max_size=3)),
+    st.just((["joint_2", "joint_3"], [False, False], 0.0)),
+    st.builds(lambda n: (["joint_2", "joint_3"][:n], [False] * (3 - n), 0.0), st.integers(1, 2)),
+    st.just(([], [], 0.0)),
+    st.builds(lambda t: (["joint_3"], [False], t), st.one_of(NONFINITE, st.floats(-1e6, -1e-9))),
+)
+GENERATED = settings(deadline=None, derandomize=True, database=None, max_examples=400,
+                     suppress_health_check=list(HealthCheck))
+
+
+@GENERATED
+@given(BAD_GOALS)
+def test_generated_bad_goals_are_refused_and_nothing_moves(goal):
+    rig = Rig()
+    rig.sample()
+    rig.confirm_brakes()
+    rig.release("joint_2")
+    with pytest.raises(GoalRejected) as e:
+        rig.c.admission_request(goal, rig.now)
+    assert e.value.code != OutcomeCode.SUCCESSFUL and str(e.value)
+    assert rig.c.admitting is None and rig.c.move is None
+    assert rig.sample().commands.tilt == (0.0, 0.0, 0.0)
+
+
+@GENERATED
+@given(BAD_BRAKES)
+def test_generated_bad_brake_requests_are_refused_and_nothing_changes(request):
+    rig = Rig()
+    rig.sample()
+    rig.confirm_brakes()
+    rig.release("joint_2")
+    before = dict(rig.c.brake_cmd)
+    names, engaged, timeout = request
+    ans = rig.c.request_brakes(rig.now, rig.wall, names, engaged, timeout=timeout)
+    assert isinstance(ans, core.BrakesAnswered) and not ans.ok and ans.message
+    assert rig.c.brake_cmd == before
+
+
+@GENERATED
+@given(st.one_of(
+    st.tuples(st.just("k"), st.one_of(NONFINITE, st.floats(-1e6, 0.999))),
+    st.tuples(st.sampled_from(["k1", "k2"]), st.one_of(NONFINITE, st.floats(-1e6, 0.0))),
+    st.tuples(st.just("tilt_limit"), st.one_of(NONFINITE, st.floats(-1.0, 0.0), st.floats(0.0873, 1e6))),
+    st.tuples(st.just("law"), st.text(max_size=8).filter(lambda x: x not in ("paper", "precise"))),
+))
+def test_generated_bad_settings_are_refused(p):
+    name, value = p
+    assert Controller(DESC).check_parameter(name, value)

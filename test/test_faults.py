@@ -29,7 +29,7 @@ from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Outcome
 from rostools import System, wait_until
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 D = math.pi / 180
 Q_EXP1 = [35 * D, 30 * D]          # the paper's experiment 1: link 2 at 35 deg, link 3 at 30 deg
 EXP1 = DeployLink.Goal(joint="joint_2", target=50 * D, reference=DeployLink.Goal.REFERENCE_STEP)
@@ -545,27 +545,27 @@ def test_7_generated_bad_input_is_refused_and_nothing_moves(system):
     common = settings(deadline=None, derandomize=True, database=None,
                       suppress_health_check=list(HealthCheck))
 
-    @settings(common, max_examples=250)
+    @settings(common, max_examples=60)
     @given(bad_deploy_link(limits, gravity_free))
     def deploy_link_goals(goal):
         refused(s.link, goal)
 
-    @settings(common, max_examples=120)
+    @settings(common, max_examples=30)
     @given(bad_deploy())
     def deploy_goals(goal):
         refused(s.deploy, goal)
 
-    @settings(common, max_examples=120)
+    @settings(common, max_examples=30)
     @given(bad_move_link())
     def move_goals(goal):
         refused(move_ac, goal)
 
-    @settings(common, max_examples=80)
+    @settings(common, max_examples=20)
     @given(bad_set_brakes())
     def brake_goals(goal):
         refused(brake_ac, goal)
 
-    @settings(common, max_examples=250)
+    @settings(common, max_examples=60)
     @given(BAD_PARAMS)
     def params(p):
         node, name, value = p
@@ -591,7 +591,8 @@ def test_7_generated_bad_input_is_refused_and_nothing_moves(system):
     status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=45 * D, auto_k=True), 120)
     assert status == GoalStatus.STATUS_SUCCEEDED and res.success, outcome(res)
     print(f"{count['goals']} bad goals and {count['params']} bad parameter sets refused; then {outcome(res)}")
-    row("7 generated bad input", f"{count['goals']} goals and {count['params']} parameter sets (hypothesis): "
+    row("7 generated bad input", f"{count['goals']} goals and {count['params']} parameter sets (hypothesis; "
+        "more against the cores in test_controller and test_sequencer): "
         "unknown joints, NaN/inf, out of range, bad enums and laws, a concurrent burst",
         "never left it", 0.0, 0.0, 0, f"all refused with a reason; then a valid goal: {outcome(res)}")
 

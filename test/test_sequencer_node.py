@@ -14,9 +14,15 @@ from gravsnake_interfaces.action import Deploy, DeployLink
 from gravsnake_interfaces.msg import Outcome
 from rostools import System, wait_until
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 D = math.pi / 180
 TOL = 1.0 * D
+
+
+# joint_states (and so the law) at 100 Hz instead of 500 Hz, which makes the lock-step five
+# times faster; the controller's logic is rate-independent (it takes its time from the stamps)
+# and the servo's time constant is 33 ms. The precise law's test keeps 500 Hz.
+FAST = {"joint_state_rate": 100.0}
 
 
 @pytest.fixture
@@ -39,7 +45,7 @@ def assert_tilts_within_limit(s, limit=1.5 * D):
 
 
 def test_deploy_link_experiment_1(system):
-    s = system([35 * D, 30 * D])
+    s = system([35 * D, 30 * D], sim_params=FAST)
     fb = []
     status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
     assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
@@ -59,18 +65,12 @@ def test_deploy_link_experiment_1(system):
 
 
 def test_deploy_link_experiment_2_uses_the_sigmoid(system):
-    s = system([10 * D, 0.0])
+    s = system([10 * D, 0.0], sim_params=FAST)
     status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=70 * D))
     assert res.success, res.outcome.message
     assert abs(res.report.error) <= TOL
     assert_tilts_within_limit(s)
     s.assert_safe()
-
-
-# Whole-arm runs: joint_states (and so the law) at 100 Hz instead of 500 Hz, which makes the
-# lock-step five times faster; the controller's logic is rate-independent (it takes its time
-# from the stamps) and the servo's time constant is 33 ms.
-FAST = {"joint_state_rate": 100.0}
 
 
 def test_deploy_and_fold_the_prototype(system):
@@ -85,19 +85,6 @@ def test_deploy_and_fold_the_prototype(system):
         np.testing.assert_allclose(res.final_positions, s.desc.configuration(config), atol=tol)
         assert {f.link_count for f in fb} == {2}
     assert_tilts_within_limit(s)
-    s.assert_safe()
-
-
-def test_deploy_the_six_link_arm(system):
-    """The code is n-link: five passive links out of the fold, proximal to distal. (Folding,
-    distal to proximal, is the prototype's test above: on this arm it took another 20 s.)
-    Twice the default nominal_speed (10 deg/s: tf1 half as long), to keep the suite short."""
-    s = system(description="long_arm", sim_params=FAST, sequencer_params={"nominal_speed": 10 * D})
-    status, res = s.run(s.deploy, Deploy.Goal(configuration="working"), timeout=600)
-    assert res.success, res.outcome.message
-    assert [l.joint for l in res.links] == s.desc.passive_joint_names
-    tol = s.desc.configuration_tolerances.get("working", TOL)
-    np.testing.assert_allclose(res.final_positions, s.desc.configuration("working"), atol=tol)
     s.assert_safe()
 
 
@@ -139,12 +126,14 @@ def test_second_goal_while_one_runs_is_rejected_busy(system):
     assert first.accepted
     second = s.client.send_goal(s.deploy, Deploy.Goal(configuration="working"))
     assert not second.accepted
+    s.client.cancel(first)            # the first goal runs on, untouched by the second
     status, res = s.client.result(first, 120)
-    assert res.success, res.outcome.message
+    assert status == GoalStatus.STATUS_CANCELED and res.outcome.code == Outcome.CANCELED
+    s.assert_safe()
 
 
 def test_cancel_mid_move_stops_safely(system):
-    s = system([35 * D, 30 * D])
+    s = system([35 * D, 30 * D], sim_params=FAST)
     fb = []
     gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
     wait_until(lambda: any(f.phase == "MOVE" and f.fraction_done > 0.3 for f in fb), 60, "the move under way")

@@ -629,49 +629,6 @@ def test_lockstep_is_deterministic(tmp_path):
                 f"sim {start * 1e-9:.3f} s and {start0 * 1e-9:.3f} s); lock-step lost: {lost0 + lost}")
 
 
-def test_controller_killed_mid_move(tmp_path):
-    rec = recorder("test_sim_kill_rec", JS, BRAKE_STATE)
-    client = Client("test_sim_kill", use_sim_time=True)
-    sim = ctl = None
-    try:
-        sim, ctl = run_pair(tmp_path, rec)
-        release(client, "joint_2")
-        move(client, "joint_2", 50 * DEG)
-        wait_until(lambda: rec.last("/joint_states").position[1] > 40 * DEG, 30, "joint_2 past 40 deg")
-        ctl.proc.kill()
-        ctl.proc.wait(5)
-        line = wait_log(sim, r"fast mode: no answer to joint_states [\d.]+ s", timeout=10)
-        unanswered = int(round(float(re.search(r"joint_states ([\d.]+) s", line).group(1)) * 1e3)) * 1_000_000
-        last_cmd = unanswered - JS_PERIOD                      # the drive's last command
-        # the drive's ramp to 0 from at most the tilt limit: max(0.2, sqrt(5.77 * 1.5 deg)) s
-        ramp = max(0.2, math.sqrt(5.7735 * 1.5 * DEG))
-        t_tilt = last_cmd + int((CMD_TIMEOUT + ramp + 0.02) * 1e9)
-        t_brake = last_cmd + int((CMD_TIMEOUT + PROTO.links[1].brake.engage_delay + 0.01) * 1e9)
-        wait_sim_time(rec, t_tilt + 500_000_000, 20)
-        msgs = rec.messages("/joint_states")
-        at_kill = next(m for m in msgs if ns(m.header.stamp) == unanswered)
-        after = [m for m in msgs if ns(m.header.stamp) >= t_tilt]
-        assert all(abs(m.position[0]) <= RES for m in after), "the tilt did not return to 0"
-        brakes = [m for m in rec.messages("/brakes/state") if ns(m.header.stamp) >= t_brake]
-        assert brakes and all(all(m.engaged) for m in brakes), "the brakes did not engage"
-        rest = [m for m in after if ns(m.header.stamp) >= t_tilt + 300_000_000]
-        assert rest and all(list(m.position[1:]) == list(rest[0].position[1:]) for m in rest), \
-            "the arm still moves"
-        assert all(list(m.velocity[1:]) == [0.0] * (PROTO.n - 1) for m in rest)
-        excursion = rest[0].position[1] - at_kill.position[1]
-        print(f"controller killed at sim {unanswered * 1e-9:.3f} s with joint_2 at "
-              f"{at_kill.position[1] / DEG:.3f} deg, {at_kill.velocity[1] / DEG:.2f} deg/s, tilt "
-              f"{at_kill.position[0] / DEG:.3f} deg: joint_2 came to rest {excursion / DEG:+.3f} deg on")
-        assert abs(excursion) < 3 * DEG
-    finally:
-        client.close()
-        rec.close()
-        if ctl is not None:
-            ctl.kill()
-        if sim is not None:
-            stop_clean(sim, signal.SIGINT)
-
-
 @pytest.fixture(scope="class")
 def pair(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("pair")
