@@ -182,6 +182,17 @@ class Output:
     events: list = field(default_factory=list)
 
 
+@dataclass
+class Stats:
+    """What the controller has seen, for diagnostics: the largest joint_states gap (node clock),
+    the largest gap between its own timer ticks (wall clock: its own stalls), the safe states."""
+
+    joint_states_gap_ns: int = 0
+    tick_gap: float = 0.0
+    safe_states: int = 0
+    last_safe_reason: str = ""
+
+
 class Since:
     """A moment on the node's clock and on the wall clock; whether a span has passed on both."""
 
@@ -244,6 +255,9 @@ class Controller:
         self._last_cmd_ns: int | None = None
         self._say_now = False
         self._repeat_ns = int(0.95e9 / self.config.command_rate)   # tick jitter
+        self._last_tick_wall: float | None = None
+        self._stale_seen = False
+        self.stats = Stats()
 
     # ---------------------------------------------------------------- settings
     def check_parameter(self, name: str, value) -> str | None:
@@ -301,6 +315,8 @@ class Controller:
         self.positions[:] = positions
         self.velocities[:] = velocities
         self._js_stamp = stamp
+        if self._js_received is not None and now - self._js_received > self.stats.joint_states_gap_ns:
+            self.stats.joint_states_gap_ns = now - self._js_received
         self._js_received = self._last_cmd_ns = now
         out = Output()
         move = self.move
@@ -340,12 +356,16 @@ class Controller:
         stops its clock too, and a repeat would make the run depend on the machine's load.
         """
         out = Output()
+        late = self._last_tick_wall is not None and wall - self._last_tick_wall > 2.5 / self.config.command_rate
+        if self._last_tick_wall is not None:
+            self.stats.tick_gap = max(self.stats.tick_gap, wall - self._last_tick_wall)
+        self._last_tick_wall = wall
         self._answer_brake_waiters(now, out)
         if self.admitting is not None and wall - self._admission_said >= ADMISSION_FEEDBACK_PERIOD:
             self._admission_said = wall
             x, v = self.position(self.admitting), self.velocities[self._index[self.admitting]]
             out.events.append(MoveFeedback(MovePhase.ADMISSION.value, x, v, x))
-        self.check_stale(now, out)
+        self.check_stale(now, out, late)
         self.check_lease(now, wall, out)
         if self._say_now or self._last_cmd_ns is None or now - self._last_cmd_ns >= self._repeat_ns:
             # Stamped with the clock (simulated time under use_sim_time), so a simulator that
@@ -361,14 +381,21 @@ class Controller:
         return self._js_received is not None and \
             now - self._js_received <= self.config.joint_state_timeout * 1e9
 
-    def check_stale(self, now: int, out: Output) -> None:
+    def check_stale(self, now: int, out: Output, late: bool = False) -> None:
         """Guards against acting on old data: joint_states silent for ``joint_state_timeout``.
 
         During a move: safe state, the goal aborted (STALE_JOINT_STATES). Idle with a brake
-        released: safe state (nothing watches the released link).
+        released: safe state (nothing watches the released link). A tick that comes ``late``
+        (the controller itself was not scheduled) may run before the samples that queued up
+        meanwhile are taken: it only notes the silence, and the next tick judges it.
         """
         if self.fresh(now):
+            self._stale_seen = False
             return
+        if late and not self._stale_seen:
+            self._stale_seen = True
+            return
+        self._stale_seen = False
         move = self.move
         age = "never received" if self._js_received is None else \
             f"last {(now - self._js_received) * 1e-9:.3f} s ago"
@@ -626,6 +653,9 @@ class Controller:
     # --------------------------------------------------------------- the safe state
     def safe_state(self, reason: str, out: Output | None) -> None:
         """Tilt 0 and every brake engaged; ``reason`` goes out as a :class:`SafeState` event."""
+        if self.tilt[0] != 0.0 or not all(self.brake_cmd.values()):   # a change into it: counted
+            self.stats.safe_states += 1
+            self.stats.last_safe_reason = reason
         self.tilt = (0.0, 0.0, 0.0)
         for j in self.brake_cmd:
             self.brake_cmd[j] = True

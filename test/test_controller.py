@@ -427,3 +427,29 @@ def test_generated_bad_brake_requests_are_refused_and_nothing_changes(request):
 def test_generated_bad_settings_are_refused(p):
     name, value = p
     assert Controller(DESC).check_parameter(name, value)
+
+
+def test_a_late_tick_lets_the_queued_samples_in_before_it_judges_staleness(rig):
+    """The controller's own stall: its timer runs 200 ms late, before the samples that queued up
+    meanwhile are taken. It waits one tick; the samples arrive; the move goes on."""
+    rig.start()
+    for _ in range(10):
+        rig.sample()
+        rig.tick(dt_ms=0)
+    rig.tick(dt_ms=200)                          # late: 200 ms since the last tick and sample
+    assert not rig.of(core.MoveFinished) and not rig.of(core.SafeState)
+    for _ in range(100):                         # the queued samples, taken at once
+        rig.c.on_joint_states(rig.now, rig.now - 100 * MS, rig.q, [0.0] * 3)
+    rig.tick(dt_ms=20)
+    assert not rig.of(core.MoveFinished) and rig.c.running()
+    assert rig.c.stats.tick_gap >= 0.2 and rig.c.stats.joint_states_gap_ns >= 200 * MS
+
+
+def test_a_late_tick_with_no_samples_queued_still_ends_in_the_safe_state(rig):
+    rig.start()
+    rig.sample()
+    rig.tick(dt_ms=0)
+    rig.tick(dt_ms=200)
+    rig.tick(dt_ms=20)
+    assert rig.of(core.MoveFinished)[0].result.code == OutcomeCode.STALE_JOINT_STATES
+    assert rig.safe() and rig.c.stats.safe_states == 1
