@@ -120,11 +120,12 @@ class MoveGoal:
     k1: float = 0.0
     k2: float = 0.0
     timeout: float = 0.0
+    release: bool = False      # release the joint's brake once the goal is admitted
 
     @classmethod
     def from_msg(cls, msg) -> "MoveGoal":
         """From any object with the goal's fields (a MoveLink.Goal)."""
-        return cls(**{f.name: getattr(msg, f.name) for f in fields(cls)})
+        return cls(**{f.name: getattr(msg, f.name) for f in fields(cls) if hasattr(msg, f.name)})
 
 
 @dataclass(frozen=True)
@@ -256,6 +257,7 @@ class Controller:
         self._say_now = False
         self._repeat_ns = int(0.95e9 / self.config.command_rate)   # tick jitter
         self._last_tick_wall: float | None = None
+        self._arming: int | None = None      # deadline (ns) of the release a starting move waits for
         self._stale_seen = False
         self.stats = Stats()
 
@@ -326,6 +328,8 @@ class Controller:
             slip = self.check_slip()
             if slip:
                 self._abort_for_slip(move, stamp, *slip, out)
+            elif self._arming is not None:
+                pass                         # its brake is not released yet: no sample for it
             elif math.isfinite(x) and math.isfinite(v):
                 self.tilt = tuple(move.update(stamp * 1e-9 if t is None else t, x, v))
                 if move.arrived and not self.brake_cmd[move.spec.joint]:
@@ -336,7 +340,8 @@ class Controller:
                 self._end_move(move, now, out)
             elif stamp * 1e-9 >= self._feedback_due:
                 self._feedback_due = stamp * 1e-9 + 0.1
-                out.events.append(self._feedback(move))
+                out.events.append(MoveFeedback(MovePhase.RELEASE.value, x, v, x) if self._arming is not None
+                                  else self._feedback(move))
         out.commands = self._commands(stamp)
         return out
 
@@ -345,6 +350,7 @@ class Controller:
         self.brake_state.update(states)
         out = Output()
         self._answer_brake_waiters(now, out)
+        self.check_arming(now, out)
         return out
 
     def tick(self, now: int, wall: float) -> Output:
@@ -367,6 +373,7 @@ class Controller:
             out.events.append(MoveFeedback(MovePhase.ADMISSION.value, x, v, x))
         self.check_stale(now, out, late)
         self.check_lease(now, wall, out)
+        self.check_arming(now, out)
         if self._say_now or self._last_cmd_ns is None or now - self._last_cmd_ns >= self._repeat_ns:
             # Stamped with the clock (simulated time under use_sim_time), so a simulator that
             # still runs takes the command as fresh.
@@ -425,6 +432,25 @@ class Controller:
                              "engaging all brakes")
             self.safe_state(f"released brake not used for {self.config.release_timeout:g} s", out)
             self._say_now = True
+
+    def check_arming(self, now: int, out: Output) -> None:
+        """Guards a goal that releases its own brake: the move starts once /brakes/state
+        confirms the release; unconfirmed after ``brake_timeout``, it ends (BRAKE_FAULT) in the
+        safe state."""
+        move = self.move
+        if self._arming is None or move is None:
+            return
+        joint = move.spec.joint
+        if self.brake_state.get(joint) is False:
+            self._arming = None
+        elif now > self._arming:
+            self._arming = None
+            msg = (f"/brakes/state did not confirm the release of {joint} within "
+                   f"{self.config.brake_timeout:g} s ({joint} {_brake_word(self.brake_state.get(joint))})")
+            self.log.error(msg)
+            self.safe_state(msg, out)
+            move.abort(now * 1e-9, OutcomeCode.BRAKE_FAULT, msg)
+            self._end_move(move, now, out)
 
     def check_slip(self) -> tuple[str, float] | None:
         """Guards the locked joints during a move: (joint, drift) of the one that moved most
@@ -498,7 +524,12 @@ class Controller:
         if not self.fresh(now):
             raise GoalRejected(OutcomeCode.STALE_JOINT_STATES, "joint_states are not arriving: cannot move")
         released = [j for j, e in self.brake_cmd.items() if not e]
-        if released != [joint] or self.brake_state.get(joint) is not False:
+        if goal.release and not released and self._arming is None:
+            # every brake engaged: this goal releases its joint itself, once admitted
+            refused = self.check_release(now, {**self.brake_cmd, joint: False})
+            if refused is not None:
+                raise GoalRejected(*refused)
+        elif released != [joint] or self.brake_state.get(joint) is not False:
             raise GoalRejected(OutcomeCode.NOT_READY, (
                 f"{joint} must be the one released joint (commanded released: {released or 'none'}, "
                 f"its brake reports {'released' if self.brake_state.get(joint) is False else 'engaged'}); "
@@ -550,6 +581,11 @@ class Controller:
         self.admitting = None
         self.check_goal(goal, now)
         spec = move.spec
+        if self.brake_cmd[spec.joint]:
+            # release it now (nothing waits released on the admission); the move takes its
+            # first sample once /brakes/state confirms
+            self.brake_cmd[spec.joint] = False
+            self._arming = now + int(self.config.brake_timeout * 1e9)
         move.angle = spec.start           # its time starts with the first sample it acts on
         # where the locked joints are: a brake that lets one move (slip) ends the move
         self._locked_at = {j: self.position(j) for j in self.passive if j != spec.joint}
@@ -568,16 +604,22 @@ class Controller:
         if self.running():
             self.move.abort(self.move.last, OutcomeCode.INTERNAL_ERROR, "the move's goal ended")
             self.safe_state("the move's goal ended", out)
-        self.move, self.admitting, self.busy = None, None, False
+        self.move, self.admitting, self.busy, self._arming = None, None, False, None
         return out
 
-    def cancel(self) -> None:
+    def cancel(self, now: int = 0) -> Output:
         """Cancel the running move: brake first (it stops the link), then the tilt returns to 0
-        within the servo's limits."""
+        within the servo's limits. A move still waiting for its release ends at once."""
+        out = Output()
         move = self.move
-        if move is not None and move.phase not in (MovePhase.STOPPING, MovePhase.DONE):
+        if move is not None and self._arming is not None:
+            self._arming = None
+            move.abort(now * 1e-9, OutcomeCode.CANCELED, "canceled before the move started")
+            self._end_move(move, now, out)
+        elif move is not None and move.phase not in (MovePhase.STOPPING, MovePhase.DONE):
             self.brake_cmd[move.spec.joint] = True
             move.stop(move.last, OutcomeCode.CANCELED, f"canceled at {move.angle / DEG:.3f} deg")
+        return out
 
     def request_brakes(self, now: int, wall: float, names: Sequence[str], engaged: Sequence[bool],
                        engage_all: bool = False, timeout: float = 0.0) -> BrakesAnswered | int:

@@ -215,7 +215,7 @@ class ControllerNode(Node):
         return GoalResponse.ACCEPT
 
     def _on_cancel(self, goal_handle) -> CancelResponse:
-        self.core.cancel()
+        self._handle(self.core.cancel(self._now()))
         return CancelResponse.ACCEPT
 
     async def _admit(self, goal: MoveGoal):

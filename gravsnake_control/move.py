@@ -50,6 +50,7 @@ class MovePhase(str, Enum):
     """
 
     ADMISSION = "ADMISSION"    # the goal is being admitted; the move has not started
+    RELEASE = "RELEASE"        # admitted; waiting for /brakes/state to confirm its release
     ESCAPE = "ESCAPE"
     MOVING = "MOVING"
     SETTLING = "SETTLING"

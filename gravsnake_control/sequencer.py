@@ -7,10 +7,11 @@ implement it on a simulated plant directly. Per link::
 
     CHECK    joint_states fresh, tilt at 0, every brake engaged (as /brakes/state reports)
       |
-    RELEASE  the link's brake, through the controller; wait for the confirmation
-      |
-    MOVE     the controller's MoveLink (law (11) or (22)); its feedback is relayed
-      |
+    RELEASE  one MoveLink goal (``release``): the controller admits the move with every brake
+      |      engaged, then releases the link's brake and waits for the confirmation
+    MOVE     ... and moves it (law (11) or (22), or the precise law); its feedback is relayed.
+      |      A move that stale joint_states ended is taken up again from where the link
+      |      locked, once they are back (``move_retries``)
     SETTLE   speed under tolerance for settle_time
       |
     LOCK     the link's brake, through the controller; wait for the confirmation
@@ -35,6 +36,7 @@ from gravsnake_control.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.law import Gains, convergence_time
 from gravsnake_control.model import reduced_parameters
+from gravsnake_control.move import MovePhase
 
 
 class SequencerPhase(str, Enum):
@@ -85,6 +87,8 @@ class SequencerParams:
     escape_angle: float = 5.0 * DEG
     law: str = ""                      # the controller's law: "" = its parameter, "paper", "precise"
     encoder_resolution: float = 0.0    # rad per count (from the robot description)
+    move_retries: int = 3              # moves of one link that stale joint_states ended, taken up again
+    retry_wait: float = 5.0            # s to wait for joint_states to come back before a retry
 
 
 @dataclass
@@ -118,6 +122,7 @@ class LinkOutcome:
     error: float = math.nan
     max_tilt: float = 0.0
     elapsed: float = 0.0
+    retries: int = 0            # moves taken up again after joint_states stopped
 
     @property
     def success(self) -> bool:
@@ -142,10 +147,13 @@ class RobotPort(Protocol):
     def snapshot(self) -> Snapshot | None: ...
     def cancel_requested(self) -> bool: ...
     def feedback(self, phase: SequencerPhase, joint: str, angle: float, reference: float, tilt: float,
-                 fraction: float, time_left: float) -> None: ...
+                 fraction: float, time_left: float, retries: int = 0) -> None: ...
+    def warn(self, text: str) -> None: ...
     def sleep(self, seconds: float) -> Awaitable[None]: ...
     def set_brakes(self, joints: dict[str, bool] | None, timeout: float) -> Awaitable[tuple[bool, int, str]]: ...
-    def move(self, plan: Plan, on_feedback: Callable) -> Awaitable[tuple[int, str, float, float, float, float]]: ...
+    def move(self, plan: Plan, on_feedback: Callable) -> Awaitable[tuple[int, str, float, float, float, float]]:
+        """A MoveLink goal that releases the link's brake once admitted (every brake engaged
+        before); ``on_feedback(phase, angle, reference, tilt)`` with the controller's phase."""
 
 
 # ------------------------------------------------------------------------------ planning
@@ -267,8 +275,16 @@ def plan_deploy(desc: RobotDescription, q: Sequence[float], joints: Sequence[str
 
 
 # ------------------------------------------------------------------------ the state machine
-async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> LinkOutcome:
-    """Run CHECK -> RELEASE -> MOVE -> SETTLE -> LOCK -> VERIFY -> DONE for one link."""
+async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
+                      desc: RobotDescription | None = None) -> LinkOutcome:
+    """Run CHECK -> RELEASE -> MOVE -> SETTLE -> LOCK -> VERIFY -> DONE for one link.
+
+    RELEASE and MOVE are one MoveLink goal: the controller admits the move with every brake
+    engaged, then releases the link and moves it, so no brake waits released on the admission.
+    A move that stale joint_states ended (the controller's safe state locks the link where it
+    is) is taken up again once joint_states are back, from where the link is (planned again
+    with ``desc``), up to ``params.move_retries`` times.
+    """
     out = LinkOutcome(plan.joint, plan.target)
     t0 = port.now()
     joint = plan.joint
@@ -283,7 +299,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
 
     def report(phase: SequencerPhase, reference: float, tilt: float, fraction: float) -> None:
         left = max(plan.expected_time - (port.now() - t0), 0.0) if fraction < 1 else 0.0
-        port.feedback(phase, joint, angle(), reference, tilt, fraction, left)
+        port.feedback(phase, joint, angle(), reference, tilt, fraction, left, out.retries)
 
     try:
         # CHECK
@@ -308,28 +324,50 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
                            f"{plan.tolerance / DEG:.3f} deg of the target: skipped")
             report(SequencerPhase.DONE, plan.target, 0.0, 1.0)
             return out
-        # RELEASE
+        # RELEASE, MOVE
         out.phase = SequencerPhase.RELEASE
         report(SequencerPhase.RELEASE, plan.start, 0.0, 0.0)
-        ok, code, msg = await port.set_brakes({joint: False}, params.brake_timeout)
-        if not ok:
-            return await _safe(port, params, fail(code, msg))
         if port.cancel_requested():
             return await _safe(port, params, fail(OutcomeCode.CANCELED, "canceled before the move"))
-        # MOVE
-        out.phase = SequencerPhase.MOVE
+        start = plan.start
 
-        def on_move_feedback(angle_, reference, tilt):
-            span = plan.target - plan.start
-            frac = min(max((angle_ - plan.start) / span, 0.0), 1.0) if span else 1.0
-            port.feedback(SequencerPhase.MOVE, joint, angle_, reference, tilt, frac,
-                          max(plan.expected_time - (port.now() - t0), 0.0))
+        def on_move_feedback(phase, angle_, reference, tilt):
+            if phase not in (MovePhase.ADMISSION, MovePhase.RELEASE):
+                out.phase = SequencerPhase.MOVE
+            span = plan.target - start
+            frac = min(max((angle_ - start) / span, 0.0), 1.0) if span else 1.0
+            port.feedback(out.phase, joint, angle_, reference, tilt, frac,
+                          max(plan.expected_time - (port.now() - t0), 0.0), out.retries)
 
-        code, msg, final, err, max_tilt, _elapsed = await port.move(plan, on_move_feedback)
-        out.max_tilt = max_tilt
-        out.final_angle, out.error = final, err
-        if code != OutcomeCode.SUCCESSFUL:
-            return await _safe(port, params, fail(code, msg))
+        move_plan = plan
+        while True:
+            code, msg, final, err, max_tilt, _elapsed = await port.move(move_plan, on_move_feedback)
+            out.max_tilt = max(out.max_tilt, max_tilt)
+            out.final_angle, out.error = final, err
+            if code == OutcomeCode.SUCCESSFUL:
+                break
+            if code != OutcomeCode.STALE_JOINT_STATES or out.retries >= params.move_retries \
+                    or port.cancel_requested():
+                return await _safe(port, params, fail(code, msg))
+            out.retries += 1
+            port.warn(f"{joint}: {msg}; retry {out.retries} of {params.move_retries} once "
+                      "joint_states are back")
+            snap = await _fresh_snapshot(port, params, params.retry_wait)
+            if snap is None:
+                return await _safe(port, params, fail(code, f"{msg}; joint_states did not come back "
+                                                      f"within {params.retry_wait:g} s"))
+            if desc is not None:
+                try:
+                    move_plan = plan_link(desc, [snap.positions[j] for j in desc.passive_joint_names], joint,
+                                          plan.target, params, tolerance=plan.tolerance, auto_k=plan.auto_k,
+                                          law=plan.law)
+                except GoalRejected as e:
+                    return await _safe(port, params, fail(e.code, f"{msg}; the move from "
+                                                          f"{snap.positions[joint] / DEG:.3f} deg is not "
+                                                          f"admissible: {e}"))
+                if move_plan.skip:       # locked within the tolerance: nothing left to move
+                    break
+            out.phase = SequencerPhase.RELEASE
         # SETTLE
         out.phase = SequencerPhase.SETTLE
         still_since, deadline = None, port.now() + max(5.0, 10 * params.settle_time)
@@ -396,6 +434,19 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams) -> L
         out.elapsed = port.now() - t0
 
 
+async def _fresh_snapshot(port: RobotPort, params: SequencerParams, wait: float) -> Snapshot | None:
+    """The first snapshot with a joint_states sample newer than now, within ``wait`` s, or None."""
+    since = port.now()
+    deadline = since + wait
+    while True:
+        snap = port.snapshot()
+        if snap is not None and snap.age <= params.joint_state_timeout and port.now() - snap.age > since:
+            return snap
+        if port.now() >= deadline:
+            return None
+        await port.sleep(0.02)
+
+
 def _not_safe(snap: Snapshot | None, params: SequencerParams) -> str:
     """Why the robot is not in the state a link may start from ('' if it is)."""
     if snap is None:
@@ -437,15 +488,16 @@ async def _safe(port: RobotPort, params: SequencerParams, out: LinkOutcome) -> L
     if snap is not None:
         out.final_angle = snap.positions.get(out.joint, out.final_angle)
         out.error = out.final_angle - out.target
-    port.feedback(SequencerPhase.SAFE, out.joint, out.final_angle, out.target, 0.0, 0.0, 0.0)
+    port.feedback(SequencerPhase.SAFE, out.joint, out.final_angle, out.target, 0.0, 0.0, 0.0, out.retries)
     return out
 
 
-async def deploy(port: RobotPort, plans: Sequence[Plan], params: SequencerParams) -> list[LinkOutcome]:
+async def deploy(port: RobotPort, plans: Sequence[Plan], params: SequencerParams,
+                 desc: RobotDescription | None = None) -> list[LinkOutcome]:
     """Deploy link by link; stop at the first link that fails (the arm is then SAFE)."""
     outcomes = []
     for plan in plans:
-        out = await deploy_link(port, plan, params)
+        out = await deploy_link(port, plan, params, desc)
         outcomes.append(out)
         if not out.success or port.cancel_requested():
             break

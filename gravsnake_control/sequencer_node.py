@@ -32,7 +32,7 @@ from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected
 from gravsnake_control.ros_util import (
     BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, JOINT_STATES, LATCHED_QOS,
-    SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK, float_param, other_param, run_node,
+    SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK, float_param, int_param, other_param, run_node,
 )
 from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome
@@ -61,8 +61,11 @@ class RosPort:
     def cancel_requested(self) -> bool:
         return self.goal_handle.is_cancel_requested
 
-    def feedback(self, phase, joint, angle, reference, tilt, fraction, time_left) -> None:
-        self._feedback_cb(phase, joint, angle, reference, tilt, fraction, time_left)
+    def feedback(self, phase, joint, angle, reference, tilt, fraction, time_left, retries=0) -> None:
+        self._feedback_cb(phase, joint, angle, reference, tilt, fraction, time_left, retries)
+
+    def warn(self, text: str) -> None:
+        self.node.get_logger().warn(text)
 
     async def sleep(self, seconds: float) -> None:
         await self.node.sleep(seconds)
@@ -96,7 +99,7 @@ class RosPort:
             return (mv.NOT_READY, f"the controller's {CONTROLLER_MOVE} is not answering", math.nan,
                     math.nan, 0.0, 0.0)
         goal = MoveLink.Goal(joint=plan.joint, target=plan.target, position_tolerance=plan.tolerance,
-                             auto_k=plan.auto_k, timeout=self.node.p("move_timeout"))
+                             auto_k=plan.auto_k, timeout=self.node.p("move_timeout"), release=True)
         goal.reference = MoveLink.Goal.REFERENCE_SIGMOID if plan.reference == sq.SIGMOID else \
             MoveLink.Goal.REFERENCE_STEP
         goal.duration = plan.tf1
@@ -109,7 +112,8 @@ class RosPort:
 
         def feedback(fb):
             heard[:] = [self.now(), time.monotonic()]
-            on_feedback(fb.feedback.angle, fb.feedback.reference, fb.feedback.tilt)
+            f = fb.feedback
+            on_feedback(f.phase, f.angle, f.reference, f.tilt)
 
         wait = self.node.p("controller_timeout")
         handle = await self.node.wait_future(client.send_goal_async(goal, feedback_callback=feedback), wait)
@@ -189,6 +193,10 @@ class SequencerNode(Node):
         float_param(self, "brake_timeout", d.brake_timeout, "Wait this long for a brake "
                     "confirmation, s", 0.01, 30.0)
         float_param(self, "move_timeout", d.move_timeout, "Longest move of one link, s", 1.0, 3600.0)
+        int_param(self, "move_retries", d.move_retries, "Moves of one link that stale joint_states "
+                  "ended, taken up again from where the link locked", 0, 10)
+        float_param(self, "retry_wait", d.retry_wait, "Wait this long for joint_states to come back "
+                    "before a retry, s", 0.1, 60.0)
         other_param(self, "law", "", ParameterType.PARAMETER_STRING, "The controller's law for the "
                     "moves: '' (the controller's parameter), 'paper' or 'precise'",
                     constraints="'' | paper | precise")
@@ -345,9 +353,9 @@ class SequencerNode(Node):
                                    f"after {timeout:g} s): start it with 'ros2 run gravsnake controller'")
 
     def _feedback(self, goal_handle, fb_type, extra=None):
-        def send(phase, joint, angle, reference, tilt, fraction, time_left):
+        def send(phase, joint, angle, reference, tilt, fraction, time_left, retries=0):
             fb = fb_type()
-            fb.phase, fb.joint = phase.value, joint
+            fb.phase, fb.joint, fb.retries = phase.value, joint, int(retries)
             fb.angle, fb.reference, fb.tilt = float(angle), float(reference), float(tilt)
             fb.fraction_done, fb.time_left = float(fraction), float(time_left)
             if extra:
@@ -359,7 +367,7 @@ class SequencerNode(Node):
     def _report(o: sq.LinkOutcome) -> LinkReport:
         return LinkReport(joint=o.joint, skipped=o.skipped, phase=o.phase.value, target=float(o.target),
                           final_angle=float(o.final_angle), error=float(o.error),
-                          max_tilt=float(o.max_tilt), elapsed=float(o.elapsed),
+                          max_tilt=float(o.max_tilt), elapsed=float(o.elapsed), retries=int(o.retries),
                           outcome=Outcome(code=o.code, message=o.message))
 
     def _finish(self, goal_handle, success: bool, code: int) -> None:
@@ -382,7 +390,7 @@ class SequencerNode(Node):
             self.get_logger().info(f"deploy_link {g.joint} -> {g.target / DEG:.2f} deg: "
                                    f"{'skip' if plan.skip else ('sigmoid tf1 = %.1f s' % plan.tf1 if plan.tf1 else 'step')}")
             port = self._port = RosPort(self, goal_handle, self._feedback(goal_handle, DeployLink.Feedback))
-            out = await sq.deploy_link(port, plan, params)
+            out = await sq.deploy_link(port, plan, params, self.desc)
             result.success, result.report = out.success, self._report(out)
             result.outcome = Outcome(code=out.code, message=out.message)
             if out.success:
@@ -435,7 +443,7 @@ class SequencerNode(Node):
                 fb.link_index, fb.link_count = order.index(joint) if joint in order else 0, len(order)
 
             port = self._port = RosPort(self, goal_handle, self._feedback(goal_handle, Deploy.Feedback, extra))
-            outs = await sq.deploy(port, plans, params)
+            outs = await sq.deploy(port, plans, params, self.desc)
             ok = len(outs) == len(plans) and all(o.success for o in outs)
             last = outs[-1]
             code = mv.SUCCESSFUL if ok else last.code

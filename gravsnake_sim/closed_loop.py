@@ -77,17 +77,30 @@ class ClosedLoop:
         self.n = max(1, int(round(1.0 / (js_rate * plant.dt))))
         self.passive = self.controller.passive
         self.events: list = []
+        self.withheld: list[tuple[float, float]] = []   # (from, until) s of plant time: no joint_states
+        self._next_tick = 0.0
+        self.js_time = plant.t               # of the newest joint_states sample the controller took
         self._exchange()
 
     def _exchange(self) -> list:
         """One joint_states sample at the plant's time, answered; the commands go to the plant."""
         plant, c = self.plant, self.controller
-        pos, vel = plant.measure()
         now = round(plant.t * 1e9)
-        out = c.on_joint_states(now, now, pos, vel, t=plant.t)
+        events = []
+        if not any(a <= plant.t < b for a, b in self.withheld):
+            pos, vel = plant.measure()
+            out = c.on_joint_states(now, now, pos, vel, t=plant.t)
+            self.js_time = plant.t
+            self._apply(out.commands)
+            events += out.events
         brakes = {j: bool(e) for j, e in plant.brake_state().items()}
-        events = out.events + c.on_brake_state(now, brakes).events
-        self._apply(out.commands)
+        events += c.on_brake_state(now, brakes).events
+        if plant.t >= self._next_tick:       # the controller's timer (watchdogs, repeats)
+            self._next_tick = plant.t + 1.0 / c.config.command_rate
+            out = c.tick(now, plant.t)
+            if out.commands is not None:
+                self._apply(out.commands)
+            events += out.events
         self.events += events
         return events
 
@@ -139,13 +152,12 @@ class ClosedLoop:
             c.start_move(goal, move, now)
             idx = plant.desc.joint_index(goal.joint)
             events = self._exchange()      # the first sample the move acts on, at the same time
-            t0 = move.t0
             if trace is not None:
                 trace.move = move
             while True:
-                if trace is not None:
+                if trace is not None and move.started:
                     q = plant.positions
-                    trace.t.append(plant.t - t0)
+                    trace.t.append(plant.t - move.t0)
                     trace.angle.append(float(c.positions[idx]))
                     trace.true_angle.append(float(q[idx]))
                     trace.velocity.append(float(c.velocities[idx]))
@@ -159,9 +171,8 @@ class ClosedLoop:
                         return e.result
                     if on_feedback is not None and isinstance(e, core.MoveFeedback):
                         on_feedback(e)
-                if cancel():
-                    c.cancel()
-                events = self.step()
+                pending = c.cancel(round(plant.t * 1e9)).events if cancel() else []
+                events = pending + self.step()
         finally:
             c.goal_ended(round(plant.t * 1e9))
 
@@ -251,7 +262,7 @@ class PlantPort:
         from gravsnake_control.sequencer import Snapshot
         pos, vel = self.plant.measure()
         names = self.plant.desc.joint_names
-        return Snapshot(age=0.0, positions=dict(zip(names, map(float, pos))),
+        return Snapshot(age=self.plant.t - self.loop.js_time, positions=dict(zip(names, map(float, pos))),
                         velocities=dict(zip(names, map(float, vel))),
                         brakes=self.plant.brake_state(), tilt_setpoint=self.loop.controller.tilt[0])
 
@@ -268,12 +279,15 @@ class PlantPort:
         a = self.loop.set_brakes(joints, timeout)
         return a.ok, a.code, a.message
 
+    def warn(self, text: str) -> None:
+        self.events.append(("WARN", text))
+
     async def move(self, plan, on_feedback):
         goal = goal_of(plan.joint, plan.target, plan.gains, plan.auto_k, plan.law or "paper")
-        goal.position_tolerance = plan.tolerance
+        goal.position_tolerance, goal.release = plan.tolerance, True
         try:
             r = self.loop.move(goal, cancel=lambda: self.cancel,
-                               on_feedback=lambda e: on_feedback(e.angle, e.reference, e.tilt))
+                               on_feedback=lambda e: on_feedback(e.phase, e.angle, e.reference, e.tilt))
         except GoalRejected as e:
             x = self.loop.controller.position(plan.joint)
             return e.code, str(e), float(x), float(x) - plan.target, 0.0, 0.0

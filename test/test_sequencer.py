@@ -30,7 +30,7 @@ def port_at(name, q_deg=None, config=None, faults=None):
 def run_link(desc, port, joint, target, **options):
     q = port.plant.measure()[0][1:]
     plan = sq.plan_link(desc, q, joint, target, PARAMS, **options)
-    return plan, sq.run_sync(sq.deploy_link(port, plan, PARAMS))
+    return plan, sq.run_sync(sq.deploy_link(port, plan, PARAMS, desc))
 
 
 def phases(port):
@@ -215,3 +215,33 @@ def test_precise_law_through_the_state_machine():
     assert abs(true_error) <= 0.1 * D and out.max_tilt <= PARAMS.tilt_limit
     with pytest.raises(GoalRejected):
         sq.plan_link(desc, port.plant.measure()[0][1:], "joint_2", 0.6, PARAMS, law="bogus")
+
+
+def test_a_joint_states_gap_mid_move_is_taken_up_again_and_the_link_arrives():
+    """100 ms without joint_states mid-move: the controller's safe state locks the link where it
+    is, and the sequencer moves it on from there once joint_states are back."""
+    from gravsnake_control.controller import MoveFinished
+    desc, port = port_at("prototype", [35, 30])
+    t = port.plant.t
+    port.loop.withheld = [(t + 3.0, t + 3.1)]
+    plan, out = run_link(desc, port, "joint_2", 50 * D)
+    assert out.success and out.retries == 1, out
+    assert abs(out.error) <= PARAMS.position_tolerance
+    ends = [e.result for e in port.loop.events if isinstance(e, MoveFinished)]
+    assert [r.code for r in ends] == [mv.STALE_JOINT_STATES, mv.SUCCESSFUL]
+    assert abs(ends[0].final_angle - 50 * D) > 2 * D          # it stopped away from the target
+    warnings = [e[1] for e in port.events if e[0] == "WARN"]
+    assert len(warnings) == 1 and "joint_states stopped" in warnings[0] and "retry 1 of 3" in warnings[0]
+    assert [e[7] for e in port.events if e[0] == sq.SequencerPhase.DONE] == [1]   # in the feedback
+    assert_safe(port)
+
+
+def test_retries_are_bounded():
+    desc, port = port_at("prototype", [35, 30])
+    t = port.plant.t
+    port.loop.withheld = [(t + 0.5 + 0.4 * i, t + 0.6 + 0.4 * i) for i in range(100)]   # every 0.4 s
+    _, out = run_link(desc, port, "joint_2", 50 * D)
+    assert not out.success and out.code == mv.STALE_JOINT_STATES and out.retries == PARAMS.move_retries
+    assert out.phase in (sq.SequencerPhase.MOVE, sq.SequencerPhase.RELEASE)
+    port.loop.run_for(1.0)                   # the tilt servo's ramp to 0
+    assert_safe(port)

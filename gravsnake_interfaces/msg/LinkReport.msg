@@ -7,4 +7,5 @@ float64 final_angle   # rad
 float64 error         # final_angle - target, rad
 float64 max_tilt      # largest |tilt| during its move, rad
 float64 elapsed       # s
+uint32 retries        # moves taken up again after joint_states stopped (sequencer move_retries)
 Outcome outcome
