@@ -162,3 +162,22 @@ def test_precise_law_by_goal_reaches_one_encoder_count(system):
     assert res.report.max_tilt <= 1.5 * D
     status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=40 * D, law="bogus"), timeout=20)
     assert res.outcome.code == Outcome.INVALID_GOAL and "law 'bogus'" in res.outcome.message
+
+
+def test_a_joint_states_gap_mid_move_is_taken_up_again_in_real_time(system):
+    """Real time: the encoders drop out mid-move until the controller has locked the link (its
+    stale-data reaction, ~50 ms); once they are back the sequencer moves the link on from there."""
+    s = system([35 * D, 30 * D], fast=False)
+    fb = []
+    gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
+    wait_until(lambda: any(f.phase == "MOVE" and f.fraction_done > 0.3 for f in fb), 60, "the move under way")
+    n = len(s.client.messages("/brakes/state"))
+    assert s.client.set_parameters("sim", {"fault_encoder_dropout": True})[0].successful
+    wait_until(lambda: any(all(m.engaged) for m in s.client.messages("/brakes/state")[n:]), 10,
+               "the controller's safe state")
+    assert s.client.set_parameters("sim", {"fault_encoder_dropout": False})[0].successful
+    status, res = s.client.result(gh, 120)
+    assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
+    assert res.report.retries == 1 and abs(res.report.error) <= TOL, res.report
+    assert max(f.retries for f in fb) == 1
+    s.assert_safe()
