@@ -33,11 +33,11 @@ DEG = math.pi / 180
 
 
 def diag_values(msgs, prefix: str) -> dict[str, list[str]]:
-    """Every KeyValue of the /diagnostics statuses whose name starts with ``prefix``."""
+    """Every KeyValue of the /diagnostics statuses whose name contains ``prefix``."""
     out: dict[str, list[str]] = {}
     for m in msgs:
         for st in m.status:
-            if st.name.startswith(prefix):
+            if prefix in st.name:
                 for kv in st.values:
                     out.setdefault(kv.key, []).append(kv.value)
     return out

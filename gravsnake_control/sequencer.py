@@ -305,12 +305,8 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         # CHECK
         out.phase = SequencerPhase.CHECK
         report(SequencerPhase.CHECK, plan.start, 0.0, 0.0)
-        snap0 = port.snapshot()
-        # planning may have kept this node busy: give the newest joint_states a moment to arrive
-        deadline = port.now() + params.joint_state_timeout
-        while (snap0 is None or snap0.age > params.joint_state_timeout) and port.now() < deadline:
-            await port.sleep(0.01)
-            snap0 = port.snapshot()
+        # planning (or a loaded machine) may have kept joint_states from this node for a while
+        snap0 = await _snapshot_or_wait(port, params) or port.snapshot()
         problem = _not_safe(snap0, params)
         if problem:
             return await _safe(port, params, fail(OutcomeCode.NOT_SAFE, problem))
@@ -372,9 +368,10 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         out.phase = SequencerPhase.SETTLE
         still_since, deadline = None, port.now() + max(5.0, 10 * params.settle_time)
         while True:
-            snap = port.snapshot()
-            if snap is None or snap.age > params.joint_state_timeout:
-                return await _safe(port, params, fail(OutcomeCode.STALE_JOINT_STATES, "joint_states stopped"))
+            snap = await _snapshot_or_wait(port, params)
+            if snap is None:
+                return await _safe(port, params, fail(OutcomeCode.STALE_JOINT_STATES, (
+                    f"joint_states stopped for more than retry_wait ({params.retry_wait:g} s)")))
             if abs(snap.velocities.get(joint, 0.0)) <= params.velocity_tolerance:
                 still_since = port.now() if still_since is None else still_since
                 if port.now() - still_since >= params.settle_time:
@@ -401,9 +398,10 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         while port.now() < end:
             report(SequencerPhase.VERIFY, plan.target, 0.0, 1.0 - 1e-9)
             await port.sleep(min(0.05, max(end - port.now(), 0.0)) or 0.01)
-            snap = port.snapshot()
-            if snap is None or snap.age > params.joint_state_timeout:
-                return await _safe(port, params, fail(OutcomeCode.STALE_JOINT_STATES, "joint_states stopped"))
+            snap = await _snapshot_or_wait(port, params)
+            if snap is None:
+                return await _safe(port, params, fail(OutcomeCode.STALE_JOINT_STATES, (
+                    f"joint_states stopped for more than retry_wait ({params.retry_wait:g} s)")))
             problem = _not_safe(snap, params)
             if problem:
                 return await _safe(port, params, fail(OutcomeCode.NOT_SAFE, problem))
@@ -432,6 +430,17 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         return await _safe(port, params, fail(OutcomeCode.INTERNAL_ERROR, f"{type(e).__name__}: {e}"))
     finally:
         out.elapsed = port.now() - t0
+
+
+async def _snapshot_or_wait(port: RobotPort, params: SequencerParams) -> Snapshot | None:
+    """A fresh snapshot; after a gap in joint_states (every brake is engaged in SETTLE and VERIFY,
+    so a gap endangers nothing), the first newer one within ``retry_wait``, or None."""
+    snap = port.snapshot()
+    if snap is not None and snap.age <= params.joint_state_timeout:
+        return snap
+    port.warn(f"joint_states {'not received' if snap is None else f'{snap.age:.3f} s old'}: "
+              f"waiting up to retry_wait ({params.retry_wait:g} s) for them")
+    return await _fresh_snapshot(port, params, params.retry_wait)
 
 
 async def _fresh_snapshot(port: RobotPort, params: SequencerParams, wait: float) -> Snapshot | None:
