@@ -10,8 +10,7 @@ sequencer as processes, and one process spinning on a core beside them (of two):
 
 It reports the goals run, failed and retried (a move that stale joint_states ended and the
 sequencer took up again), the largest joint_states gap the controller saw and the largest
-publishing gap of the sim (from their /diagnostics), the bench's own largest arrival gap, and
-the controller's safe-state events with their causes (its log). Target: no goal failed.
+publishing gap of the sim (wall clock; from their /diagnostics), and the controller's safe-state events with their causes (its log). Target: no goal failed.
 """
 
 from __future__ import annotations
@@ -110,7 +109,6 @@ def main() -> int:
         took = time.monotonic() - t0
         diags = s.client.messages("/diagnostics")
         ctl, sim = diag_values(diags, "controller"), diag_values(diags, "sim")
-        stamps = [m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec for m in s.client.messages("/joint_states")]
         log = s.proc("controller").output()
         safe = [line for line in log.splitlines() if "[ERROR]" in line]
     finally:
@@ -123,10 +121,7 @@ def main() -> int:
           f"{links} link moves): {failed} failed, {retried} moves retried")
     print(f"largest joint_states gap seen by the controller: {largest(ctl.get('joint_states_gap', [])) * 1e3:.1f} ms; "
           f"its largest timer gap (its own stalls): {largest(ctl.get('tick_gap', [])) * 1e3:.1f} ms")
-    print(f"largest publishing gap of the sim: {largest(sim.get('publish_gap', [])) * 1e3:.1f} ms; "
-          f"largest stamp gap the bench received: "
-          f"{max((b - a_ for a_, b in zip(stamps, stamps[1:])), default=math.nan) * 1e3:.1f} ms "
-          f"(of the last {len(stamps)} samples)")
+    print(f"largest publishing gap of the sim (wall clock): {largest(sim.get('publish_gap', [])) * 1e3:.1f} ms")
     print(f"controller safe-state events and errors: {len(safe)}")
     for line in safe[:20]:
         print(f"    {line[:200]}")

@@ -166,6 +166,8 @@ class SimNode(Node):
         self._step = 0                 # physics steps done
         self._pending = collections.deque()   # delayed joint_states: (release_ns, msg)
         self._last_diag: list[str] = []
+        self._published_at: float | None = None   # wall clock of the last joint_states
+        self._publish_gap = 0.0
         self._last_brakes: dict[str, bool] | None = None
         self._stop = threading.Event()
 
@@ -444,6 +446,10 @@ class SimNode(Node):
         if msg is None:
             return None
         self._js_pub.publish(msg)
+        wall = time.monotonic()     # the largest wall-clock gap between two publications
+        if self._published_at is not None and not self.fast:
+            self._publish_gap = max(self._publish_gap, wall - self._published_at)
+        self._published_at = wall
         return stamp_to_ns(msg.header.stamp)
 
     def _publish_brakes(self, force: bool = False) -> None:
@@ -470,7 +476,8 @@ class SimNode(Node):
         st = DiagnosticStatus(name="gravsnake/sim", hardware_id=self.desc.name)
         st.level = DiagnosticStatus.ERROR if problems else DiagnosticStatus.OK
         st.message = "; ".join(problems) if problems else "ok"
-        st.values = [KeyValue(key="sim_time", value=f"{self._step * self._dt_ns * 1e-9:.3f}")]
+        st.values = [KeyValue(key="sim_time", value=f"{self._step * self._dt_ns * 1e-9:.3f}"),
+                     KeyValue(key="publish_gap", value=f"{self._publish_gap:.4f}")]
         arr.status = [st]
         self._diag_pub.publish(arr)
 
