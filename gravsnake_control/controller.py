@@ -78,11 +78,11 @@ class ControllerConfig:
 SETTINGS = (
     ("k", "Scale factor of law (11)/(22): |sin tilt| <= 1/k, so k bounds the tilt. Must be at "
      "least 1", 1.0, 1e4),
-    ("k1", "Stiffness gain (the virtual spring is k1/k). Must be > 0", 0.0, 100.0),
-    ("k2", "Damping gain, s (the virtual damper is k2/k). Must be > 0", 0.0, 100.0),
+    ("k1", "Stiffness gain (the virtual spring is k1/k). Must be > 0", 1e-6, 100.0),
+    ("k2", "Damping gain, s (the virtual damper is k2/k). Must be > 0", 1e-6, 100.0),
     ("tf1", "Duration of the sigmoidal reference (21), s; 0 = step reference (law (11))", 0.0, 600.0),
-    ("tilt_limit", "Largest tilt setpoint, rad (default 1.5 deg); at most the servo's reach", 0.0,
-     math.pi / 2),
+    ("tilt_limit", "Largest tilt setpoint, rad (default 1.5 deg); at most the servo's reach (the "
+     "range's top, from the description)", 1e-6, math.pi / 2),
     ("position_tolerance", "A move has arrived within this, rad (the paper's law leaves about "
      "0.5 deg to friction)", 1e-5, 0.5),
     ("velocity_tolerance", "... and below this speed, rad/s", 1e-5, 1.0),
@@ -262,6 +262,11 @@ class Controller:
         self.stats = Stats()
 
     # ---------------------------------------------------------------- settings
+    def parameter_range(self, name: str) -> tuple[float, float]:
+        """The range a setting's descriptor states: exactly what :meth:`check_parameter` accepts."""
+        lo, hi = next((lo, hi) for n, _, lo, hi in SETTINGS if n == name)
+        return (lo, self.servo_reach) if name == "tilt_limit" else (lo, hi)
+
     def check_parameter(self, name: str, value) -> str | None:
         """Why a new value of a setting is refused (None: accepted)."""
         if isinstance(value, float) and not math.isfinite(value):
@@ -270,12 +275,16 @@ class Controller:
             return f"Parameter 'k' with the value {value} must be at least 1 (|sin tilt| <= 1/k)"
         if name == "law" and value not in LAWS:
             return f"Parameter 'law' with the value '{value}' must be one of {sorted(LAWS)}"
-        if name in ("k1", "k2") and value <= 0.0:
-            return f"Parameter '{name}' with the value {value} must be greater than 0"
-        if name == "tilt_limit" and not 0.0 < value <= self.servo_reach:
+        if name in ("k1", "k2") and not 1e-6 <= value <= 100.0:
+            return f"Parameter '{name}' with the value {value} must be in [1e-06, 100] (greater than 0)"
+        if name == "tilt_limit" and not 1e-6 <= value <= self.servo_reach:
             return (f"Parameter 'tilt_limit' with the value {value} rad ({value / DEG:.2f} deg) must "
                     f"be in (0, {self.servo_reach:.4f}] rad: the tilt servo cannot reach beyond "
                     f"{self.servo_reach / DEG:.2f} deg")
+        if isinstance(value, (int, float)) and any(n == name for n, *_ in SETTINGS):
+            lo, hi = self.parameter_range(name)
+            if not lo <= value <= hi:
+                return f"Parameter '{name}' with the value {value} must be in [{lo:g}, {hi:g}]"
         return None
 
     def configure(self, **changes) -> None:

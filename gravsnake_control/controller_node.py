@@ -51,9 +51,9 @@ class ControllerNode(Node):
             desc = load_description(self.get_parameter("robot_description").value)
         except DescriptionError as e:
             raise RuntimeError(str(e)) from None
-        defaults = ControllerConfig()
-        for name, text, lo, hi in core.SETTINGS:
-            float_param(self, name, getattr(defaults, name), text, lo, hi)
+        defaults, probe = ControllerConfig(), Controller(desc)
+        for name, text, _, _ in core.SETTINGS:
+            float_param(self, name, getattr(defaults, name), text, *probe.parameter_range(name))
         float_param(self, "command_rate", defaults.command_rate, "Repeat rate of the commands when "
                     "joint_states stop, Hz", 1.0, 1000.0, read_only=True)
         other_param(self, "law", defaults.law, ParameterType.PARAMETER_STRING,

@@ -274,6 +274,45 @@ def plan_deploy(desc: RobotDescription, q: Sequence[float], joints: Sequence[str
     return plans
 
 
+class Progress:
+    """``fraction_done`` and ``time_left`` of one link: time_left never grows, fraction_done never
+    shrinks, and DONE is 1 done and 0 left.
+
+    time_left is what the phases still to come take by the plan's own estimate: the move's
+    (``plan.expected_time``, from the linearised law) less the time it has run, then
+    ``settle_time``, the lock and ``verify_time``. A move that runs longer than its estimate holds
+    time_left at what the later phases take. fraction_done = elapsed / (elapsed + time_left).
+    """
+
+    LOCK_TIME = 0.1      # s: a brake's confirmation, nominally
+
+    def __init__(self, plan: Plan, params: SequencerParams, t0: float):
+        self.plan, self.params, self.t0 = plan, params, t0
+        self.left, self.done = math.inf, 0.0
+        self._since: dict[SequencerPhase, float] = {}
+
+    def update(self, phase: SequencerPhase, now: float) -> tuple[float, float]:
+        p = self.params
+        since = self._since.setdefault(phase, now)
+        later = {SequencerPhase.VERIFY: 0.0, SequencerPhase.LOCK: p.verify_time}
+        later[SequencerPhase.SETTLE] = later[SequencerPhase.LOCK] + self.LOCK_TIME
+        later[SequencerPhase.MOVE] = later[SequencerPhase.SETTLE] + p.settle_time
+        own = {SequencerPhase.MOVE: self.plan.expected_time, SequencerPhase.SETTLE: p.settle_time,
+               SequencerPhase.LOCK: self.LOCK_TIME, SequencerPhase.VERIFY: p.verify_time}
+        if phase in (SequencerPhase.DONE, SequencerPhase.SAFE):
+            self.left, self.done = 0.0, 1.0 if phase == SequencerPhase.DONE else self.done
+            return self.done, self.left
+        if phase in own:
+            est = max(own[phase] - (now - since), 0.0) + later[phase]
+        else:                              # CHECK, RELEASE: the whole move is still to come
+            est = self.plan.expected_time + later[SequencerPhase.MOVE]
+        self.left = min(self.left, est)
+        elapsed = now - self.t0
+        if elapsed + self.left > 0:
+            self.done = max(self.done, min(elapsed / (elapsed + self.left), 1.0))
+        return self.done, self.left
+
+
 # ------------------------------------------------------------------------ the state machine
 async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
                       desc: RobotDescription | None = None) -> LinkOutcome:
@@ -297,14 +336,16 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         snap = port.snapshot()
         return snap.positions.get(joint, math.nan) if snap else math.nan
 
-    def report(phase: SequencerPhase, reference: float, tilt: float, fraction: float) -> None:
-        left = max(plan.expected_time - (port.now() - t0), 0.0) if fraction < 1 else 0.0
-        port.feedback(phase, joint, angle(), reference, tilt, fraction, left, out.retries)
+    progress = Progress(plan, params, t0)
+
+    def report(phase: SequencerPhase, reference: float, tilt: float, fraction: float = 0.0) -> None:
+        done, left = progress.update(phase, port.now())
+        port.feedback(phase, joint, angle(), reference, tilt, done, left, out.retries)
 
     try:
         # CHECK
         out.phase = SequencerPhase.CHECK
-        report(SequencerPhase.CHECK, plan.start, 0.0, 0.0)
+        report(SequencerPhase.CHECK, plan.start, 0.0)
         # planning (or a loaded machine) may have kept joint_states from this node for a while
         snap0 = await _snapshot_or_wait(port, params) or port.snapshot()
         problem = _not_safe(snap0, params)
@@ -318,22 +359,18 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
             out.error = out.final_angle - plan.target
             out.message = (f"{joint} already at {out.final_angle / DEG:.3f} deg, within "
                            f"{plan.tolerance / DEG:.3f} deg of the target: skipped")
-            report(SequencerPhase.DONE, plan.target, 0.0, 1.0)
+            report(SequencerPhase.DONE, plan.target, 0.0)
             return out
         # RELEASE, MOVE
         out.phase = SequencerPhase.RELEASE
-        report(SequencerPhase.RELEASE, plan.start, 0.0, 0.0)
+        report(SequencerPhase.RELEASE, plan.start, 0.0)
         if port.cancel_requested():
             return await _safe(port, params, fail(OutcomeCode.CANCELED, "canceled before the move"))
-        start = plan.start
-
         def on_move_feedback(phase, angle_, reference, tilt):
             if phase not in (MovePhase.ADMISSION, MovePhase.RELEASE):
                 out.phase = SequencerPhase.MOVE
-            span = plan.target - start
-            frac = min(max((angle_ - start) / span, 0.0), 1.0) if span else 1.0
-            port.feedback(out.phase, joint, angle_, reference, tilt, frac,
-                          max(plan.expected_time - (port.now() - t0), 0.0), out.retries)
+            done, left = progress.update(out.phase, port.now())
+            port.feedback(out.phase, joint, angle_, reference, tilt, done, left, out.retries)
 
         move_plan = plan
         while True:
@@ -383,11 +420,11 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
                     f"{joint} still moving at {snap.velocities.get(joint, 0.0) / DEG:.3f} deg/s")))
             if port.cancel_requested():
                 return await _safe(port, params, fail(OutcomeCode.CANCELED, "canceled while settling"))
-            report(SequencerPhase.SETTLE, plan.target, snap.tilt_setpoint or 0.0, 1.0 - 1e-9)
+            report(SequencerPhase.SETTLE, plan.target, snap.tilt_setpoint or 0.0)
             await port.sleep(0.02)
         # LOCK
         out.phase = SequencerPhase.LOCK
-        report(SequencerPhase.LOCK, plan.target, 0.0, 1.0 - 1e-9)
+        report(SequencerPhase.LOCK, plan.target, 0.0)
         ok, code, msg = await port.set_brakes({joint: True}, params.brake_timeout)
         if not ok:
             return await _safe(port, params, fail(code, msg))
@@ -396,7 +433,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         locked = angle()
         end = port.now() + params.verify_time
         while port.now() < end:
-            report(SequencerPhase.VERIFY, plan.target, 0.0, 1.0 - 1e-9)
+            report(SequencerPhase.VERIFY, plan.target, 0.0)
             await port.sleep(min(0.05, max(end - port.now(), 0.0)) or 0.01)
             snap = await _snapshot_or_wait(port, params)
             if snap is None:
@@ -424,7 +461,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         if not -plan.tolerance - params.encoder_resolution <= out.error <= plan.tolerance:
             out.code = OutcomeCode.GOAL_TOLERANCE_VIOLATED
             out.message += f", outside the tolerance {plan.tolerance / DEG:.3f} deg"
-        report(SequencerPhase.DONE, plan.target, 0.0, 1.0)
+        report(SequencerPhase.DONE, plan.target, 0.0)
         return out
     except Exception as e:  # noqa: BLE001 - any surprise still ends in the safe state
         return await _safe(port, params, fail(OutcomeCode.INTERNAL_ERROR, f"{type(e).__name__}: {e}"))

@@ -439,8 +439,13 @@ class SequencerNode(Node):
             order = [p.joint for p in plans]
             self.get_logger().info(f"deploy {g.configuration or 'goal'}: {' -> '.join(order)}")
 
-            def extra(fb, joint):
-                fb.link_index, fb.link_count = order.index(joint) if joint in order else 0, len(order)
+            later = params.settle_time + sq.Progress.LOCK_TIME + params.verify_time
+
+            def extra(fb, joint):   # fraction_done and time_left of the whole deployment
+                i = order.index(joint) if joint in order else 0
+                fb.link_index, fb.link_count = i, len(order)
+                fb.fraction_done = (i + fb.fraction_done) / len(order)
+                fb.time_left += sum(p.expected_time + later for p in plans[i + 1:] if not p.skip)
 
             port = self._port = RosPort(self, goal_handle, self._feedback(goal_handle, Deploy.Feedback, extra))
             outs = await sq.deploy(port, plans, params, self.desc)

@@ -453,3 +453,14 @@ def test_a_late_tick_with_no_samples_queued_still_ends_in_the_safe_state(rig):
     rig.tick(dt_ms=20)
     assert rig.of(core.MoveFinished)[0].result.code == OutcomeCode.STALE_JOINT_STATES
     assert rig.safe() and rig.c.stats.safe_states == 1
+
+
+@pytest.mark.parametrize("name", [n for n, *_ in core.SETTINGS])
+def test_a_settings_descriptor_range_is_what_its_check_accepts(name):
+    c = Controller(DESC)
+    lo, hi = c.parameter_range(name)
+    assert c.check_parameter(name, lo) is None and c.check_parameter(name, hi) is None
+    if name in ("k", "k1", "k2", "tilt_limit"):
+        assert c.check_parameter(name, lo * (1 - 1e-3) if lo > 0 else -1e-3)
+    if name == "tilt_limit":
+        assert hi == pytest.approx(5 * DEG) and c.check_parameter(name, hi * (1 + 1e-6))

@@ -157,7 +157,7 @@ def test_cancel_mid_move_stops_safely_and_says_where():
 
     def feedback(*args):
         port.events.append(args)
-        if args[0] == "MOVE" and args[5] > 0.3:
+        if args[0] == "MOVE" and args[2] > 40 * D:
             port.cancel = True
 
     port.feedback = feedback
@@ -245,3 +245,17 @@ def test_retries_are_bounded():
     assert out.phase in (sq.SequencerPhase.MOVE, sq.SequencerPhase.RELEASE)
     port.loop.run_for(1.0)                   # the tilt servo's ramp to 0
     assert_safe(port)
+
+
+def test_progress_is_monotone_and_ends_at_one_done_nothing_left():
+    desc, port = port_at("prototype", [35, 30])
+    _, out = run_link(desc, port, "joint_2", 50 * D)
+    assert out.success
+    fb = [e for e in port.events if e[0] != "WARN"]
+    done, left = [e[5] for e in fb], [e[6] for e in fb]
+    assert all(b >= a for a, b in zip(done, done[1:])) and all(b <= a for a, b in zip(left, left[1:]))
+    assert done[-1] == 1.0 and left[-1] == 0.0 and fb[-1][0] == sq.SequencerPhase.DONE
+    verify = [e[6] for e in fb if e[0] == sq.SequencerPhase.VERIFY]
+    assert verify and max(verify) <= PARAMS.verify_time
+    moving = [e[5] for e in fb if e[0] == sq.SequencerPhase.MOVE]
+    assert moving and max(moving) < 1.0           # not done while the move runs

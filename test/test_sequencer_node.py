@@ -136,7 +136,7 @@ def test_cancel_mid_move_stops_safely(system):
     s = system([35 * D, 30 * D], sim_params=FAST)
     fb = []
     gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
-    wait_until(lambda: any(f.phase == "MOVE" and f.fraction_done > 0.3 for f in fb), 60, "the move under way")
+    wait_until(lambda: any(f.phase == "MOVE" and f.angle > 40 * D for f in fb), 60, "the move under way")
     s.client.cancel(gh)
     status, res = s.client.result(gh, 60)
     assert status == GoalStatus.STATUS_CANCELED and not res.success
@@ -170,7 +170,7 @@ def test_a_joint_states_gap_mid_move_is_taken_up_again_in_real_time(system):
     s = system([35 * D, 30 * D], fast=False)
     fb = []
     gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
-    wait_until(lambda: any(f.phase == "MOVE" and f.fraction_done > 0.3 for f in fb), 60, "the move under way")
+    wait_until(lambda: any(f.phase == "MOVE" and f.angle > 40 * D for f in fb), 60, "the move under way")
     n = len(s.client.messages("/brakes/state"))
     assert s.client.set_parameters("sim", {"fault_encoder_dropout": True})[0].successful
     wait_until(lambda: any(all(m.engaged) for m in s.client.messages("/brakes/state")[n:]), 10,
