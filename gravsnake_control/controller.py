@@ -457,6 +457,8 @@ class Controller:
             return OutcomeCode.NOT_SAFE, (
                 f"at most one passive joint may be released at a time; asked for {released}")
         if any(self.brake_cmd[j] for j in released):
+            if self.writers_problem:
+                return OutcomeCode.NOT_SAFE, f"{self.writers_problem}: no release"
             if not self.fresh(now):
                 return OutcomeCode.STALE_JOINT_STATES, "joint_states are not fresh: no release"
             if self.running():
@@ -706,3 +708,43 @@ class Controller:
         if move.result is None or not move.result.success:
             self.safe_state(move.result.message if move.result else "move ended", out)
         out.events.append(MoveFinished(move.result))
+
+    # --------------------------------------------------------------- other writers
+    writers_problem: str = ""        # who else writes the actuator topics ("" when nobody)
+
+    def check_writers(self, writers: dict[str, list[str]], own_name: str) -> Output:
+        """Guards the actuator topics against a second writer: ``writers`` has, per topic, the
+        distinct names of the nodes that publish it (the node's graph watch, at 2 Hz). A node
+        other than ``own_name`` aborts a running move (NOT_SAFE) into the safe state, engages a
+        brake left released, and refuses releases while it lasts (:meth:`check_release`).
+        A rogue that takes the controller's own name is not seen (that needs SROS2)."""
+        out = Output()
+        others = {t: [n for n in names if n != own_name] for t, names in writers.items()}
+        problem = "; ".join(f"{', '.join(o)} also publish{'es' if len(o) == 1 else ''} {t}"
+                            for t, o in others.items() if o)
+        if problem != self.writers_problem:
+            if problem:
+                self.log.error(f"another writer of the actuator commands: {problem}")
+            else:
+                self.log.info(f"the controller ({own_name}) is again the only writer of the actuator commands")
+            self.writers_problem = problem
+        move = self.move
+        if problem and move is not None and move.phase != MovePhase.DONE:
+            msg = (f"{problem}: the move of {move.spec.joint} aborted at {move.angle / DEG:.3f} deg, "
+                   "tilt 0, brakes engaged")
+            self.log.error(msg)
+            self.safe_state(problem, out)
+            self._say_now = True
+            move.abort(move.last, OutcomeCode.NOT_SAFE, msg)
+            self._end_move(move, self._js_stamp, out)
+        elif problem and not all(self.brake_cmd.values()):
+            self.safe_state(f"{problem} with a brake released", out)
+            self._say_now = True
+        return out
+
+    def writers_status(self) -> tuple[str, dict]:
+        """The graph watch's status for /diagnostics: (problem or "", values from :attr:`stats`)."""
+        s = self.stats
+        return self.writers_problem, {
+            "joint_states_gap": s.joint_states_gap_ns * 1e-9, "tick_gap": s.tick_gap,
+            "safe_states": s.safe_states, "last_safe_reason": s.last_safe_reason}

@@ -12,6 +12,8 @@ import time
 from typing import Callable, Sequence
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
 from rclpy.signals import SignalHandlerOptions
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -26,6 +28,9 @@ CONTROLLER_MOVE = "/controller/move_link"
 CONTROLLER_SET_BRAKES = "/controller/set_brakes"
 SEQUENCER_DEPLOY_LINK = "/sequencer/deploy_link"
 SEQUENCER_DEPLOY = "/sequencer/deploy"
+ACTUATOR_TOPICS = (TILT_SETPOINT, BRAKES_COMMAND)
+WRITER_WATCH_PERIOD = 0.5   # s (steady clock) between two looks at who writes ACTUATOR_TOPICS
+UNNAMED = "<unnamed node>"
 
 # Control traffic: reliable, shallow (the newest sample is the one that matters).
 CONTROL_QOS = QoSProfile(
@@ -89,6 +94,42 @@ def stamp_to_ns(stamp) -> int:
 
 def ns_to_stamp(ns: int, msg_stamp) -> None:
     msg_stamp.sec, msg_stamp.nanosec = divmod(int(ns), 1_000_000_000)
+
+
+def writer_names(node, topic: str) -> list[str]:
+    """The nodes that publish ``topic`` (fully qualified names, sorted, each once).
+
+    Distinct names, not endpoints: a node killed by SIGKILL leaves its DDS writer in the graph
+    until its participant's lease runs out, and its restart, under the same name, is not a
+    second writer. A writer whose node has not been named by discovery yet (for a second or
+    two after it appears) is ``<unnamed node>``, another node."""
+    return sorted({UNNAMED if info.node_name == "_NODE_NAME_UNKNOWN_" else
+                   info.node_namespace.rstrip("/") + "/" + info.node_name
+                   for info in node.get_publishers_info_by_topic(topic)})
+
+
+def diagnostic_status(name: str, problem: str, values: dict, hardware_id: str = "") -> DiagnosticStatus:
+    """A status ``name``: ERROR with ``problem`` as its message, or OK ("ok") when it is ""."""
+    return DiagnosticStatus(
+        name=name, hardware_id=hardware_id, message=problem or "ok",
+        level=DiagnosticStatus.ERROR if problem else DiagnosticStatus.OK,
+        values=[KeyValue(key=k, value=f"{v:.4g}" if isinstance(v, float) else str(v)) for k, v in values.items()])
+
+
+def watch_writers(node, name: str, status: Callable[[], tuple[str, dict]],
+                  on_writers: Callable[[dict[str, list[str]]], None]):
+    """Every WRITER_WATCH_PERIOD s of the steady clock: ``on_writers`` gets each actuator
+    topic's :func:`writer_names`, then ``status()`` (problem, values) goes out on /diagnostics
+    as the status ``name`` (:func:`diagnostic_status`). Returns the timer."""
+    pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+
+    def look():
+        on_writers({t: writer_names(node, t) for t in ACTUATOR_TOPICS})
+        arr = DiagnosticArray(status=[diagnostic_status(name, *status())])
+        arr.header.stamp = node.get_clock().now().to_msg()
+        pub.publish(arr)
+
+    return node.create_timer(WRITER_WATCH_PERIOD, look, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
 _stop_signals: list[int] = []
