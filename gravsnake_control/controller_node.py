@@ -34,8 +34,7 @@ from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros_util import (
     BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES,
     JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_SETPOINT, float_param, other_param,
-    run_node, stamp_to_ns,
-)
+    run_node, stamp_to_ns, watch_writers)
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
 
@@ -90,6 +89,8 @@ class ControllerNode(Node):
         # judges is on the node's clock.
         self.create_timer(1.0 / config.command_rate, self._on_timer,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
+        watch_writers(self, "controller: actuator writers", self.core.writers_status,  # 2 Hz: another writer
+                      lambda w: self._handle(self.core.check_writers(w, self.get_fully_qualified_name())))
         self._brake_action = ActionServer(
             self, SetBrakes, CONTROLLER_SET_BRAKES, execute_callback=self._on_set_brakes,
             goal_callback=lambda goal: GoalResponse.ACCEPT,

@@ -29,7 +29,10 @@ Inputs
 ------
 Commands stamped in the future or older than the drive's ``cmd_timeout`` are ignored, as
 are non-finite or out-of-limit setpoints and brake commands naming unknown joints; each
-kind of bad input is logged at once, repeats of that kind at most every 2 s.
+kind of bad input is logged at once, repeats of that kind at most every 2 s. While more than
+one node publishes ``/tilt/setpoint`` or ``/brakes/command`` (the graph, looked at every
+0.5 s), every actuator command is ignored and the safe state held (tilt 0, every brake
+engaged); an ERROR status on ``/diagnostics`` names the writers.
 """
 
 from __future__ import annotations
@@ -46,15 +49,17 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
+from rclpy.clock import Clock as RosClock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.ros_util import (
-    BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, JOINT_STATES_WRITER_QOS, LATCHED_QOS,
-    TILT_SETPOINT,
-    float_param, int_param, ns_to_stamp, other_param, run_node, stamp_to_ns, stop_signals,
+    ACTUATOR_TOPICS, BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, JOINT_STATES_WRITER_QOS,
+    LATCHED_QOS, TILT_SETPOINT, WRITER_WATCH_PERIOD,
+    diagnostic_status, float_param, int_param, ns_to_stamp, other_param, run_node, stamp_to_ns,
+    stop_signals, writer_names,
 )
 from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 from gravsnake_sim.plant import Faults, PlantInputError
@@ -167,6 +172,9 @@ class SimNode(Node):
         self._pending = collections.deque()   # delayed joint_states: (release_ns, msg)
         self._last_diag: list[str] = []
         self._last_brakes: dict[str, bool] | None = None
+        self._writers: dict[str, list[str]] = {t: [] for t in ACTUATOR_TOPICS}
+        self._writers_problem = ""     # "" while each actuator topic has one writer at most
+        self._diag_now = False         # publish /diagnostics at the next step
         self._stop = threading.Event()
 
         cmd_group = MutuallyExclusiveCallbackGroup()
@@ -184,6 +192,11 @@ class SimNode(Node):
             f"{p('mode')} mode, step {p('physics_step') * 1e3:.2f} ms, joint_states at "
             f"{p('joint_state_rate'):.0f} Hz, starting at {np.degrees(q0).round(2).tolist()} deg")
         self._publish_brakes(force=True)
+        # The graph watch: a timer, so that it runs wherever the loop serves callbacks (pacing
+        # in real time, waiting for the answer in lock-step); it changes nothing while each
+        # actuator topic has one writer, so the lock-step trajectory does not depend on it.
+        self.create_timer(WRITER_WATCH_PERIOD, self._watch_writers,
+                          clock=RosClock(clock_type=ClockType.STEADY_TIME))
 
     def _initial_positions(self, positions, configuration: str) -> np.ndarray:
         """``initial_positions`` (one angle per passive joint) or the named configuration."""
@@ -224,8 +237,35 @@ class SimNode(Node):
         return None
 
     # ----------------------------------------------------------------- inputs
+    def _watch_writers(self) -> None:
+        """More than one node writing an actuator topic: ignore the commands, hold the safe state."""
+        self._writers = {t: writer_names(self, t) for t in ACTUATOR_TOPICS}
+        problem = "; ".join(f"{len(w)} writers on {t}: {', '.join(w)}"
+                            for t, w in self._writers.items() if len(w) > 1)
+        if problem == self._writers_problem:
+            return
+        if problem:
+            self.get_logger().error(f"{problem}: ignoring actuator commands; tilt 0, brakes engaged")
+            self._hold_safe("tilt")
+            self._hold_safe("brakes")
+        else:
+            self.get_logger().info("one writer per actuator topic again: taking commands")
+        self._writers_problem, self._diag_now = problem, True
+
+    def _hold_safe(self, what: str) -> None:
+        """In place of a command while there is more than one writer: tilt 0 with no
+        feed-forward, or every brake engaged (the drive's ramp and the brake delays apply)."""
+        if what == "tilt":
+            self.plant.command_tilt(0.0, 0.0, 0.0)
+        else:
+            self.plant.command_brakes({j: True for j in self.desc.passive_joint_names})
+
     def _on_tilt(self, msg: TiltSetpoint) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
+        if self._writers_problem:
+            self._hold_safe("tilt")
+            self._note_answer("tilt", stamp)
+            return
         problem = self._stamp_problem(stamp, "tilt setpoint")
         if problem:
             if self._news(problem):
@@ -242,6 +282,9 @@ class SimNode(Node):
     def _on_brakes(self, msg: Brakes) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
         self._note_answer("brakes", stamp)
+        if self._writers_problem:
+            self._hold_safe("brakes")
+            return
         problem = self._stamp_problem(stamp, "brake command")
         if problem:
             if self._news(problem):
@@ -459,8 +502,9 @@ class SimNode(Node):
 
     def _publish_diagnostics(self) -> None:
         problems = self.plant.diagnostics()
-        if problems == self._last_diag and self._step % 1000:
+        if problems == self._last_diag and self._step % 1000 and not self._diag_now:
             return
+        self._diag_now = False
         if problems != self._last_diag:
             for p in problems:
                 self.get_logger().error(f"plant: {p}")
@@ -471,7 +515,9 @@ class SimNode(Node):
         st.level = DiagnosticStatus.ERROR if problems else DiagnosticStatus.OK
         st.message = "; ".join(problems) if problems else "ok"
         st.values = [KeyValue(key="sim_time", value=f"{self._step * self._dt_ns * 1e-9:.3f}")]
-        arr.status = [st]
+        arr.status = [st, diagnostic_status(
+            "gravsnake/sim: actuator writers", self._writers_problem,
+            {t: ", ".join(w) or "none" for t, w in self._writers.items()}, self.desc.name)]
         self._diag_pub.publish(arr)
 
     def stop(self) -> None:
