@@ -121,9 +121,10 @@ def test_a_rogue_writer_is_reported_ignored_and_aborts_the_goal(tmp_path):
 
     ERROR, OK = DiagnosticStatus.ERROR, DiagnosticStatus.OK
     ns = lambda s: s.sec * 1_000_000_000 + s.nanosec  # noqa: E731
-    # Real time (the sim paces itself), so that the controller can be paused without the
-    # lock-step waiting for it; the controller on the sim's clock, as always.
-    sim = NodeProcess("sim", {"mode": "realtime", "dynamics": "reduced", "use_sim_time": True,
+    # Lock-step: the controller's clock never runs ahead of the states it has answered, so a
+    # loaded machine cannot make joint_states look stale (in real time it did, once in ~10 runs).
+    # lockstep_timeout 30 s: a controller starved of the CPU for seconds (load 15 seen) keeps the lock.
+    sim = NodeProcess("sim", {"mode": "fast", "dynamics": "reduced", "use_sim_time": True, "lockstep_timeout": 30.0,
                               "initial_positions": [35 * DEG, 30 * DEG]}, tmp_path)
     ctl = NodeProcess("controller", {"use_sim_time": True}, tmp_path)
     client = Client("test_writers", use_sim_time=True)
@@ -132,12 +133,14 @@ def test_a_rogue_writer_is_reported_ignored_and_aborts_the_goal(tmp_path):
         client.record(JointState, "/joint_states", keep=20000)
         client.record(Brakes, "/brakes/state", qos=LATCHED_QOS)
         client.record(DiagnosticArray, "/diagnostics")
-        client.record(TiltSetpoint, "/tilt/setpoint", keep=2000)
-        wait_until(lambda: _reports(client, SIM_STATUS, OK) and _reports(client, CTL_STATUS, OK), 30,
+        client.record(TiltSetpoint, "/tilt/setpoint")
+        # 60 s: the start-up of two processes on a loaded 2-core machine (seen: 17 s at load 10)
+        wait_until(lambda: _reports(client, SIM_STATUS, OK) and _reports(client, CTL_STATUS, OK), 60,
                    "both nodes reporting one writer")
         stamps = lambda: {ns(m.header.stamp) for m in client.messages("/joint_states")[-200:]}  # noqa: E731
         wait_until(lambda: (t := client.last("/tilt/setpoint")) is not None and ns(t.header.stamp) in stamps(),
                    30, "the controller answering joint_states")
+        wait_until(lambda: "in lock-step with the controller" in sim.output(), 30, "the lock-step")
         brakes = client.action_client(SetBrakes, "/controller/set_brakes")
         moves = client.action_client(MoveLink, "/controller/move_link")
 
@@ -148,8 +151,10 @@ def test_a_rogue_writer_is_reported_ignored_and_aborts_the_goal(tmp_path):
         res = set_brakes(name=["joint_2"], engaged=[False])
         assert res.success, res.outcome.message
         feedback = []
-        gh = client.send_goal(moves, MoveLink.Goal(joint="joint_2", target=50 * DEG, timeout=60.0),
-                              feedback=feedback)
+        # a 30 s sigmoidal reference: still running however long discovery takes to show the rogue
+        goal = MoveLink.Goal(joint="joint_2", target=50 * DEG, reference=MoveLink.Goal.REFERENCE_SIGMOID,
+                             duration=30.0, timeout=60.0)
+        gh = client.send_goal(moves, goal, feedback=feedback)
         assert gh.accepted
         wait_until(lambda: any(f.phase in ("MOVING", "ESCAPE") for f in feedback), 30, "the move running")
 
@@ -159,13 +164,16 @@ def test_a_rogue_writer_is_reported_ignored_and_aborts_the_goal(tmp_path):
         rclpy.init(context=rogue_ctx)
         rogue = Node("rogue", context=rogue_ctx)
         pub = rogue.create_publisher(Brakes, "/brakes/command", CONTROL_QOS)
+        tilt_pub = rogue.create_publisher(TiltSetpoint, "/tilt/setpoint", CONTROL_QOS)
         wait_until(lambda: _reports(client, SIM_STATUS, ERROR), 10, "the sim reporting a second writer")
         t_any = time.monotonic() - t0
         wait_until(lambda: _reports(client, SIM_STATUS, ERROR, "/rogue"), 10, "the sim reporting /rogue")
         t_sim = time.monotonic() - t0
         wait_until(lambda: _reports(client, CTL_STATUS, ERROR, "/rogue"), 10, "the controller reporting /rogue")
         t_ctl = time.monotonic() - t0
-        assert "2 writers on /brakes/command: /controller, /rogue" in _status(client, SIM_STATUS).message
+        wait_until(lambda: "2 writers on /brakes/command: /controller, /rogue" in _status(client, SIM_STATUS).message
+                   and "2 writers on /tilt/setpoint: /controller, /rogue" in _status(client, SIM_STATUS).message,
+                   10, "the sim naming /rogue on both topics")
         status, result = client.result(gh, 30)
         # (named /rogue, or still <unnamed node> if it came before discovery named it)
         assert result.outcome.code == Outcome.NOT_SAFE, result.outcome.message
@@ -175,25 +183,31 @@ def test_a_rogue_writer_is_reported_ignored_and_aborts_the_goal(tmp_path):
         assert refused.outcome.code == Outcome.NOT_SAFE and "/rogue" in refused.outcome.message
         wait_until(lambda: all(client.last("/brakes/state").engaged), 10, "every brake engaged")
 
-        # The controller paused (its writer stays in the graph): the rogue alone commands,
-        # a release stamped with the newest joint_states, as the drive takes it.
+        # The controller paused (its writers stay in the graph): the rogue alone commands, a
+        # release and a tilt stamped with the newest joint_states, as the drive takes them; its
+        # answers keep the lock-step going.
         ctl.proc.send_signal(signal.SIGSTOP)
         try:
-            wait_until(lambda: pub.get_subscription_count() > 0, 10, "the sim hearing the rogue")
+            wait_until(lambda: pub.get_subscription_count() > 0 and tilt_pub.get_subscription_count() > 0, 10,
+                       "the sim hearing the rogue")
             start = ns(client.last("/joint_states").header.stamp)
             sent = 0
             msg = Brakes(name=["joint_2", "joint_3"], engaged=[False, True])
+            tilt = TiltSetpoint(position=1.0 * DEG)
 
             def rogue_release():
                 nonlocal sent
                 js = client.last("/joint_states")
-                msg.header.stamp = js.header.stamp
+                msg.header.stamp = tilt.header.stamp = js.header.stamp
                 pub.publish(msg)
+                tilt_pub.publish(tilt)
                 sent += 1
                 return sum(ns(m.header.stamp) > start for m in client.messages("/joint_states")[-300:]) >= 100
             wait_until(rogue_release, 20, "100 joint_states while the rogue commands a release", poll=0.002)
             after = [m for m in client.messages("/brakes/state") if ns(m.header.stamp) >= start]
             assert after and all(all(m.engaged) for m in after), "a brake released on the rogue's command"
+            tilts = [m.position[0] for m in client.messages("/joint_states") if ns(m.header.stamp) > start]
+            assert max(abs(x) for x in tilts) < 0.1 * DEG, "the tilt followed the rogue"
         finally:
             ctl.proc.send_signal(signal.SIGCONT)
 
@@ -205,6 +219,9 @@ def test_a_rogue_writer_is_reported_ignored_and_aborts_the_goal(tmp_path):
         t_sim_ok = time.monotonic() - t1
         wait_until(lambda: _reports(client, CTL_STATUS, OK), 10, "the controller back to one writer")
         t_ctl_ok = time.monotonic() - t1
+        n = len(client.messages("/tilt/setpoint"))
+        wait_until(lambda: any(ns(t.header.stamp) in stamps() for t in client.messages("/tilt/setpoint")[n:]),
+                   30, "the resumed controller answering joint_states")
         res = set_brakes(name=["joint_2"], engaged=[False])
         assert res.success, res.outcome.message
         assert set_brakes(engage_all=True).success
