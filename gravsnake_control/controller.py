@@ -26,8 +26,9 @@ move is admitted or running (BUSY, same method); goal validation and the certifi
 (:meth:`Controller.check_goal`, :func:`gravsnake_control.move.admit`); stale joint_states
 (:meth:`Controller.check_stale`); the release lease (:meth:`Controller.check_lease`); a slipping
 brake (:meth:`Controller.check_slip`); the tilt limit and non-finite setpoints
-(:meth:`Controller.limit_tilt`). Every fault ends in :meth:`Controller.safe_state`: tilt 0 and
-every brake engaged.
+(:meth:`Controller.limit_tilt`); a goal's own release (:meth:`Controller.check_arming`); another
+node writing the actuator topics (:meth:`Controller.check_writers`). Every fault ends in
+:meth:`Controller.safe_state`: tilt 0 and every brake engaged.
 """
 
 from __future__ import annotations

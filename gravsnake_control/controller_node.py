@@ -7,11 +7,12 @@
   message (stamped with that message's time), repeated at ``command_rate`` when joint_states
   stop, because the drive and the fail-safe brakes treat silence as loss of command.
 * Serves ``/controller/move_link`` (MoveLink) and ``/controller/set_brakes`` (SetBrakes,
-  answered once ``/brakes/state`` confirms).
+  answered once ``/brakes/state`` confirms); watches the actuator topics' writers and reports
+  on ``/diagnostics`` at 2 Hz.
 
-Every interlock and every domain decision is the core's (:mod:`gravsnake_control.controller`);
-this node declares the parameters, converts messages and runs the actions. A goal's admission
-runs in :class:`gravsnake_control.admission.AdmissionWorker`, off the executor thread.
+Every interlock and domain decision is the core's (:mod:`gravsnake_control.controller`); this
+node declares the parameters, converts messages, runs the actions and admits goals off its
+thread (:class:`gravsnake_control.admission.AdmissionWorker`).
 """
 
 from __future__ import annotations
