@@ -142,6 +142,9 @@ class SimNode(Node):
         self._steps_per_clock = max(1, int(round(1.0 / (p("clock_rate") * p("physics_step")))))
         self._lockstep_timeout = p("lockstep_timeout")
         self._cmd_timeout_ns = int(round(self.desc.servo.cmd_timeout * 1e9))
+        # real time: a command may be stamped a little ahead of the step it arrives in (the sender's
+        # clock read after this step was due); fast mode's stamps are exact
+        self._skew_ns = 0 if self.fast else 50_000_000
         self._rng = random.Random(p("seed"))
         self.faults = Faults()
         self._dropout = False
@@ -169,6 +172,10 @@ class SimNode(Node):
         self._heard = {"tilt": 0, "brakes": 0}
         self._unlocked_at = 0
         self._step = 0                 # physics steps done
+        # Stamps: in fast mode simulated time from 0 (the lock-step's clock, /clock); in real time
+        # the node's clock (system time unless use_sim_time), as a real drive stamps, so every
+        # node agrees with or without use_sim_time. The physics' own time is step x dt.
+        self._epoch_ns = 0 if self.fast else self.get_clock().now().nanoseconds
         self._pending = collections.deque()   # delayed joint_states: (release_ns, msg)
         self._last_diag: list[str] = []
         self._published_at: float | None = None   # wall clock of the last joint_states
@@ -227,10 +234,14 @@ class SimNode(Node):
         self._complained[kind] = now
         return True
 
+    def _now_ns(self) -> int:
+        """The stamp of the current step, ns."""
+        return self._epoch_ns + self._step * self._dt_ns
+
     def _stamp_problem(self, stamp: int, what: str) -> str | None:
         """Why a command stamped ``stamp`` (ns) is not taken, or None if it is fresh."""
-        now = self._step * self._dt_ns
-        if stamp > now:
+        now = self._now_ns()
+        if stamp > now + self._skew_ns:
             return (f"ignoring a {what} stamped {stamp * 1e-9:.3f} s, in the future of sim time "
                     f"{now * 1e-9:.3f} s")
         if now - stamp > self._cmd_timeout_ns:
@@ -376,7 +387,7 @@ class SimNode(Node):
         return self.count_publishers(TILT_SETPOINT) > 0
 
     def _note_answer(self, topic: str, stamp: int) -> None:
-        if stamp > self._step * self._dt_ns:     # one from the future answers nothing
+        if stamp > self._now_ns():     # one from the future answers nothing
             return
         self._answered_at[topic] = max(self._answered_at[topic], stamp)
         if stamp % self._js_period_ns == 0:
@@ -408,7 +419,7 @@ class SimNode(Node):
                 log.info(f"fast mode: in lock-step with the controller from sim time {last_sent * 1e-9:.3f} s")
             self.plant.step(self._steps_per_msg)
             before, self._step = self._step, self._step + self._steps_per_msg
-            now = self._step * self._dt_ns
+            now = self._now_ns()
             clock_due = (self._clock_pub is not None
                          and before // self._steps_per_clock != self._step // self._steps_per_clock)
             sent = self._publish_joint_states(now)
@@ -446,8 +457,11 @@ class SimNode(Node):
                     executor.spin_once(timeout_sec=min(left, 0.1))
                 if time.monotonic() - due > 0.1:
                     # Far behind (an overloaded machine, a stopped process): drop the backlog
-                    # instead of racing to catch up.
-                    wall0, sim0 = time.monotonic(), now
+                    # instead of racing to catch up; the stamps keep to the clock.
+                    lag = int((time.monotonic() - due) * 1e9)
+                    if not self.fast:
+                        self._epoch_ns += lag
+                    wall0, sim0 = time.monotonic(), now + (0 if self.fast else lag)
 
     def _wait_for_answer(self, executor, sent: int) -> bool:
         """Serve callbacks until both answers to joint_states ``sent`` are in (False: timed out)."""
@@ -500,7 +514,7 @@ class SimNode(Node):
         periodic = self._step % (self._steps_per_msg * 10) == 0
         if force or periodic or state != self._last_brakes:
             msg = Brakes()
-            ns_to_stamp(self._step * self._dt_ns, msg.header.stamp)
+            ns_to_stamp(self._now_ns(), msg.header.stamp)
             msg.name = list(state)
             msg.engaged = [bool(v) for v in state.values()]
             self._brake_pub.publish(msg)
@@ -516,7 +530,7 @@ class SimNode(Node):
                 self.get_logger().error(f"plant: {p}")
         self._last_diag = problems
         arr = DiagnosticArray()
-        ns_to_stamp(self._step * self._dt_ns, arr.header.stamp)
+        ns_to_stamp(self._now_ns(), arr.header.stamp)
         st = DiagnosticStatus(name="gravsnake/sim", hardware_id=self.desc.name)
         st.level = DiagnosticStatus.ERROR if problems else DiagnosticStatus.OK
         st.message = "; ".join(problems) if problems else "ok"

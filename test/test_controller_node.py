@@ -311,9 +311,12 @@ def _check_parameters(rig: Rig) -> None:
     assert "1.5 deg" in by["tilt_limit"].description
     assert by["tf1"].floating_point_range[0].from_value == 0.0 and "step" in by["tf1"].description
     reach = min(-DESC.links[0].lower, DESC.links[0].upper)
-    for name, value, words in [("k", 0.5, ["k", "0.5"]), ("k1", 0.0, ["k1", "greater than 0"]),
+    # the descriptors' ranges are what the controller accepts: rclpy refuses outside them
+    assert by["tilt_limit"].floating_point_range[0].to_value == pytest.approx(reach)
+    assert by["k1"].floating_point_range[0].from_value > 0.0
+    for name, value, words in [("k", 0.5, ["k", "0.5"]), ("k1", 0.0, ["k1", "out of range"]),
                                ("k2", -1.0, ["k2", "-1"]), ("k", math.nan, ["k", "nan"]),
-                               ("tilt_limit", reach + 1 * DEG, ["tilt_limit", "servo", f"{reach / DEG:.2f} deg"])]:
+                               ("tilt_limit", reach + 1 * DEG, ["tilt_limit", "out of range"])]:
         (r,) = rig.set_params(**{name: value})
         assert not r.successful, (name, value)
         for w in words:
