@@ -409,7 +409,7 @@ class SimNode(Node):
         no lock is needed and no executor thread competes with the physics for the GIL.
         """
         log = self.get_logger()
-        wall0, sim0 = time.monotonic(), 0
+        wall0, sim0 = time.monotonic(), self._now_ns()
         peers, peers_checked = False, -1.0
         locked = False           # fast mode: in lock-step with a controller
         last_sent = None         # stamp of the newest joint_states published

@@ -181,3 +181,23 @@ def test_a_joint_states_gap_mid_move_is_taken_up_again_in_real_time(system):
     assert res.report.retries == 1 and abs(res.report.error) <= TOL, res.report
     assert max(f.retries for f in fb) == 1
     s.assert_safe()
+
+
+def test_real_time_runs_on_one_clock(system):
+    """The README's real-time commands (no use_sim_time anywhere): the sim stamps with the system
+    clock, as a drive does, so it takes every command the controller sends, its keep-alives and
+    its safe-state commands after a cancel included."""
+    import time
+    s = system([35 * D, 30 * D], fast=False)
+    stamp = s.client.last("/joint_states").header.stamp
+    assert abs(stamp.sec + 1e-9 * stamp.nanosec - time.time()) < 1.0
+    fb = []
+    gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
+    wait_until(lambda: any(f.phase == "MOVE" and f.angle > 40 * D for f in fb), 60, "the move under way")
+    s.client.cancel(gh)
+    status, res = s.client.result(gh, 60)
+    assert status == GoalStatus.STATUS_CANCELED
+    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=45 * D))
+    assert res.success, res.outcome.message
+    log = s.proc("sim").output()
+    assert "in the future" not in log and "ignoring" not in log, log[-2000:]
