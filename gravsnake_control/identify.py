@@ -604,3 +604,232 @@ def fit_experiment(exp: Experiment, desc: RobotDescription, *, breakaway_counts:
                viscous=float(p[3]) * hii, viscous_std=float(sd[3]) * hii,
                residual=math.sqrt(float(r @ r) / len(Y)), samples=len(Y), hops=nh,
                tilt_lag=tilt_lag, tilt_rms=tilt_rms)
+
+
+# --------------------------------------------------------------------------- identify()
+@dataclass
+class IdentifyResult:
+    """One joint's identification: its fits per configuration, and the experiments behind them."""
+
+    joint: str
+    description: str
+    fits: list            # of (q: ndarray, Fit)
+    experiments: list     # of Experiment
+
+
+def identify(port_or_loop, joint: str, configurations=None, *, plan: ExcitationPlan | None = None,
+             desc: RobotDescription | None = None, **fit_kwargs) -> IdentifyResult:
+    """Excite ``joint`` and fit (10) plus friction, at the plant's present configuration.
+
+    Parameters
+    ----------
+    port_or_loop : Plant or ClosedLoop
+        A plant (the Plant interface) or a :class:`~gravsnake_sim.closed_loop.ClosedLoop`, whose
+        plant is driven directly (the experiment commands an open-loop tilt profile, which the
+        controller core cannot; on the robot the sequencer would run it through an action).
+    joint : str
+        The passive joint.
+    configurations : sequence of array_like, optional
+        Passive configurations to identify at. Moving the locked joints there is the sequencer's
+        job: each must match the plant's present configuration (the locked joints within 0.5 deg),
+        else :class:`CalibrationError`. Default: the present one.
+    plan : ExcitationPlan, optional
+        Default :func:`excitation_plan` for the description's encoder.
+    desc : RobotDescription, optional
+        The *nominal* description (the controller's); default the plant's. The torques use its Hii.
+    **fit_kwargs
+        Passed to :func:`fit_experiment`.
+    """
+    plant = getattr(port_or_loop, "plant", port_or_loop)
+    desc = desc or plant.desc
+    idx = desc.joint_index(joint)
+    plan = plan or excitation_plan(resolution=desc.encoder.resolution)
+    q_now = np.asarray(plant.measure()[0][1:], float)
+    if configurations is None:
+        configurations = [q_now]
+    fits, exps = [], []
+    for q in configurations:
+        q = np.asarray(q, float)
+        locked = [k for k in range(desc.n - 1) if k != idx - 1]
+        if q.shape != q_now.shape or np.any(np.abs(q[locked] - q_now[locked]) > 0.5 * DEG):
+            raise CalibrationError(
+                f"identify {joint}: the plant is at {np.degrees(q_now).round(2).tolist()} deg, not at the "
+                f"configuration {np.degrees(q).round(2).tolist()} deg (move the locked joints there first)")
+        exp = run_excitation(plant, joint, plan)
+        fits.append((exp.q.copy(), fit_experiment(exp, desc, **fit_kwargs)))
+        exps.append(exp)
+    return IdentifyResult(joint, desc.name, fits, exps)
+
+
+# --------------------------------------------------------------------------- calibration files
+@dataclass(frozen=True)
+class CalibrationEntry:
+    """One identified (joint, configuration): SI units, angles rad."""
+
+    joint: str
+    configuration: tuple          # passive angles, rad
+    A: float
+    A_std: float
+    alpha: float
+    offset: float
+    offset_std: float
+    coulomb_acc: float            # rad/s^2 (what (10) identifies)
+    coulomb_acc_std: float
+    coulomb: float                # N m = coulomb_acc x the description's Hii
+    viscous_acc: float            # 1/s
+    viscous: float                # N m s
+    residual: float               # rad rms
+    hii: float                    # kg m^2, the description's, used for the torques
+
+
+@dataclass
+class Calibration:
+    """The contents of a calibration file."""
+
+    description: str
+    date: str
+    entries: list                 # of CalibrationEntry
+
+    def for_joint(self, joint: str) -> list:
+        return [e for e in self.entries if e.joint == joint]
+
+
+_ENTRY_KEYS = ("A", "A_std", "alpha", "offset", "offset_std", "coulomb_acc", "coulomb_acc_std", "coulomb",
+               "viscous_acc", "viscous", "residual", "hii")
+
+
+def _entry_of(joint: str, q, f: Fit) -> CalibrationEntry:
+    return CalibrationEntry(joint, tuple(float(x) for x in q), f.A, f.A_std, f.alpha, f.offset, f.offset_std,
+                            f.coulomb_acc, f.coulomb_acc_std, f.coulomb, f.viscous_acc, f.viscous,
+                            f.residual, f.hii)
+
+
+def write_calibration(path, results: Sequence[IdentifyResult] | IdentifyResult, *,
+                      date: str | None = None) -> Calibration:
+    """Write identification results as a calibration YAML file; return what was written.
+
+    The file stores, per joint and configuration, A (s^-2), alpha and offset (rad), Coulomb
+    friction both as the identified acceleration ``coulomb_acc`` (rad/s^2) and as the torque
+    ``coulomb`` (N m, with the description's ``hii``), viscous likewise, their standard
+    deviations and the residual (rad rms).
+    """
+    if isinstance(results, IdentifyResult):
+        results = [results]
+    if not results:
+        raise CalibrationError("write_calibration: no results")
+    names = {r.description for r in results}
+    if len(names) != 1:
+        raise CalibrationError(f"write_calibration: results of several descriptions {sorted(names)}")
+    entries = [_entry_of(r.joint, q, f) for r in results for q, f in r.fits]
+    cal = Calibration(names.pop(), date or _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                      entries)
+    data = {"format": FORMAT, "description": cal.description, "date": cal.date, "joints": {}}
+    for e in entries:
+        d = {"configuration": [float(x) for x in e.configuration]}
+        d.update({k: float(getattr(e, k)) for k in _ENTRY_KEYS})
+        data["joints"].setdefault(e.joint, []).append(d)
+    Path(path).write_text("# gravsnake calibration: reduced model (10) + friction, identified "
+                          "(gravsnake_control.identify). SI units, angles rad.\n"
+                          + yaml.safe_dump(data, sort_keys=False))
+    return cal
+
+
+def _num(d: Mapping, key: str, where: str) -> float:
+    if key not in d:
+        raise CalibrationError(f"{where}: missing '{key}'")
+    try:
+        v = float(d[key])
+    except (TypeError, ValueError):
+        raise CalibrationError(f"{where}.{key}: '{d[key]}' is not a number") from None
+    if not math.isfinite(v):
+        raise CalibrationError(f"{where}.{key}: {v} is not finite")
+    return v
+
+
+def load_calibration(path, desc: RobotDescription | None = None) -> Calibration:
+    """Read a calibration file; with ``desc``, check its joints and configurations against it.
+
+    Raises
+    ------
+    CalibrationError
+        Naming the file and the field that is missing, not finite or unknown.
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as e:
+        raise CalibrationError(f"cannot read calibration '{path}': {e.strerror}") from None
+    except yaml.YAMLError as e:
+        raise CalibrationError(f"{path}: not valid YAML: {e}") from None
+    if not isinstance(data, Mapping):
+        raise CalibrationError(f"{path}: the top level must be a mapping")
+    if data.get("format") != FORMAT:
+        raise CalibrationError(f"{path}: 'format' is {data.get('format')!r}, expected '{FORMAT}'")
+    for k in ("description", "date", "joints"):
+        if k not in data:
+            raise CalibrationError(f"{path}: missing '{k}'")
+    if not isinstance(data["joints"], Mapping) or not data["joints"]:
+        raise CalibrationError(f"{path}: 'joints' must map joint names to lists of entries")
+    entries = []
+    for joint, lst in data["joints"].items():
+        if desc is not None:
+            if joint not in desc.passive_joint_names:
+                raise CalibrationError(f"{path}: unknown joint '{joint}'; the passive joints of "
+                                       f"'{desc.name}' are {', '.join(desc.passive_joint_names)}")
+        if not isinstance(lst, list) or not lst:
+            raise CalibrationError(f"{path}: joints.{joint} must be a non-empty list")
+        for k, d in enumerate(lst):
+            where = f"{path}: joints.{joint}[{k}]"
+            if not isinstance(d, Mapping):
+                raise CalibrationError(f"{where} must be a mapping")
+            if "configuration" not in d:
+                raise CalibrationError(f"{where}: missing 'configuration'")
+            try:
+                q = np.asarray(d["configuration"], float)
+            except (TypeError, ValueError):
+                raise CalibrationError(f"{where}.configuration: {d['configuration']!r} is not a list of numbers") from None
+            if q.ndim != 1 or not np.all(np.isfinite(q)):
+                raise CalibrationError(f"{where}.configuration: {d['configuration']!r} must be finite numbers")
+            if desc is not None and q.shape != (desc.n - 1,):
+                raise CalibrationError(f"{where}.configuration: {q.size} angles, '{desc.name}' has {desc.n - 1} "
+                                       f"passive joints")
+            vals = {key: _num(d, key, where) for key in _ENTRY_KEYS}
+            if vals["A"] <= 0:
+                raise CalibrationError(f"{where}.A: {vals['A']} must be > 0")
+            entries.append(CalibrationEntry(str(joint), tuple(map(float, q)), **vals))
+    return Calibration(str(data["description"]), str(data["date"]), entries)
+
+
+def calibrated_model(desc: RobotDescription, calibration: Calibration | str | os.PathLike) -> Callable:
+    """A ``model(desc, q, joint) -> (A, alpha, offset)`` that uses the calibration.
+
+    The correction of the nearest identified configuration of the joint (nearest in the *locked*
+    joints' angles; A and alpha do not depend on the free joint's own) is applied to the
+    description's values at ``q``: ``A = A_desc(q) x A_cal / A_desc(q_cal)`` and ``alpha =
+    alpha_desc(q) + (alpha_cal - alpha_desc(q_cal))``. This keeps the description's
+    configuration dependence and corrects its scale and direction; at an identified
+    configuration it returns the identified values. Joints without an entry get the
+    description's values.
+    """
+    cal = calibration if isinstance(calibration, Calibration) else load_calibration(calibration, desc)
+    corr: dict[str, list] = {}
+    for e in cal.entries:
+        i = desc.joint_index(e.joint)
+        q = np.asarray(e.configuration, float)
+        rp = reduced_parameters(desc, q, e.joint)
+        corr.setdefault(e.joint, []).append((i, q, e.A / rp.A, _wrap(e.alpha - rp.alpha)))
+
+    def model(d, q, joint):
+        name = d.joint_names[joint] if not isinstance(joint, str) else joint
+        A, alpha, offset = reduced_parameters(d, q, joint)
+        if name not in corr:
+            return type(reduced_parameters(d, q, joint))(A, alpha, offset)
+        q = np.asarray(q, float)
+        i = corr[name][0][0]
+        mask = np.ones(len(q), bool)
+        mask[i - 1] = False
+        best = min(corr[name], key=lambda c: float(np.sum((c[1][mask] - q[mask]) ** 2)))
+        _, _, ratio, dal = best
+        return type(reduced_parameters(d, q, joint))(A * ratio, _wrap(alpha + dal), _wrap(offset + dal))
+
+    return model
