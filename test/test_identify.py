@@ -113,8 +113,8 @@ def test_calibration_round_trip(tmp_path):
     assert back.description == DESC.name and back.date == cal.date
     assert back.entries == cal.entries
     model = calibrated_model(DESC, back)
-    A, alpha, offset = model(DESC, q, "joint_2")
     e = back.entries[0]
+    A, alpha, offset = model(DESC, np.array(e.configuration), "joint_2")
     assert A == pytest.approx(e.A, rel=1e-12)
     assert alpha == pytest.approx(e.alpha, abs=1e-12)
     # joint_3 has no entry: the description's values
