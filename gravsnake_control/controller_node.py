@@ -39,6 +39,7 @@ from gravsnake_control.ros_util import (
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
 
+
 class ControllerNode(Node):
     """Runs the Roy-Asada law on each joint_states message of the moving joint."""
 
@@ -100,10 +101,8 @@ class ControllerNode(Node):
         self._action = ActionServer(
             self, MoveLink, CONTROLLER_MOVE, execute_callback=self._execute,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
-        c = config
-        self.get_logger().info(
-            f"controller for '{desc.name}' ready: k={c.k:g} k1={c.k1:g} k2={c.k2:g} tf1={c.tf1:g} "
-            f"tilt_limit={c.tilt_limit / DEG:.2f} deg")
+        self.get_logger().info(f"controller for '{desc.name}' ready: k={config.k:g} k1={config.k1:g} k2="
+                               f"{config.k2:g} tf1={config.tf1:g} tilt_limit={config.tilt_limit / DEG:.2f} deg")
 
     def _now(self) -> int:
         return self.get_clock().now().nanoseconds
