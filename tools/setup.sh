@@ -8,7 +8,9 @@
 #   wheels      the pinned ROS and Python wheels of requirements.lock, then the repair of
 #               their CMake exports (tools/fix_ros_cmake.py)
 #   interfaces  gravsnake_interfaces, built with CMake into the venv prefix
-#   package     gravsnake (editable) and the ROS layout: lib/gravsnake/<exe>, ament index
+#   package     gravsnake (editable) and the ROS layout: lib/gravsnake/<exe>, ament index,
+#               share/gravsnake/{config,launch}, setup.bash (its LD_LIBRARY_PATH lists the
+#               wheels' library directories, so the step is redone when the wheels change)
 # A second run on an unchanged tree does no step, says so, and takes well under a second.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -111,9 +113,9 @@ else
 fi
 
 # 3. gravsnake itself (editable) and the ROS layout ros2 run expects.
-h_pkg="$(printf '%s %s' "$venv_id" "$(hash_of "$ROOT/setup.py" "$ROOT/setup.cfg" "$ROOT/package.xml" \
+h_pkg="$(printf '%s %s %s' "$venv_id" "$h_req" "$(hash_of "$ROOT/setup.py" "$ROOT/setup.cfg" "$ROOT/package.xml" \
           "$ROOT/resource/gravsnake" "$ROOT/tools/install_ros_layout.py")" | sha256sum | cut -d' ' -f1)"
-if fresh package "$h_pkg" && [ -x "$VENV/lib/gravsnake/controller" ]; then
+if fresh package "$h_pkg" && [ -x "$VENV/lib/gravsnake/controller" ] && [ -f "$VENV/setup.bash" ]; then
   skipped+=(package)
 else
   say "installing gravsnake (editable) and lib/gravsnake executables"
@@ -127,4 +129,4 @@ fi
 if [ ${#skipped[@]} -gt 0 ]; then
   say "up to date, skipped: ${skipped[*]}"
 fi
-say "ready: $VENV"
+say "ready: $VENV; for ROS commands in a shell: source ${VENV#"$PWD"/}/setup.bash"
