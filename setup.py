@@ -11,7 +11,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob("config/*.yaml")),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),   # robot descriptions
+        ("share/" + package_name + "/config/params", glob("config/params/*.yaml")),  # one a node
     ],
     install_requires=["setuptools"],
     zip_safe=True,

@@ -117,3 +117,90 @@ def test_sourcing_twice_adds_nothing(env_scripts, shell):
         assert len(parts) == len(set(parts)), f"{name} has duplicates: {once[name]}"
     assert once["AMENT_PREFIX_PATH"] == f"{prefix}:/opt/ros/jazzy"
 
+
+# ------------------------------------------------------------------- parameter files
+def _file_params(path: Path) -> dict:
+    data = yaml.safe_load(path.read_text())
+    assert list(data) == ["/**"] and list(data["/**"]) == ["ros__parameters"], \
+        f"{path.name}: not in the /**: ros__parameters: form"
+    return data["/**"]["ros__parameters"]
+
+
+def _start(exe: str, log_dir: Path, params_file: Path | None = None) -> NodeProcess:
+    """rostools.NodeProcess, with ``--params-file`` added to its command line."""
+    if params_file is None:
+        return NodeProcess(exe, log_dir=log_dir)
+    popen = subprocess.Popen
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(subprocess, "Popen",
+                  lambda args, **kw: popen([*args, "--params-file", str(params_file)], **kw))
+        return NodeProcess(exe, log_dir=log_dir)
+
+
+def _parameters(client: Client, proc: NodeProcess, names: list[str] | None = None) -> dict:
+    """The node's parameters (all it declares, or ``names``) and their values; stops the node."""
+    from rcl_interfaces.srv import ListParameters
+
+    try:
+        if names is None:
+            names = list(client.call(ListParameters, f"/{proc.name}/list_parameters",
+                                     ListParameters.Request(), timeout=30).result.names)
+        values = client.get_parameters(proc.name, names, timeout=30)
+    finally:
+        code = proc.stop()
+    assert code == 0 and "Traceback" not in proc.output(), proc.output()[-3000:]
+    values = [parameter_value_to_python(v) for v in values]
+    return {n: v if isinstance(v, (bool, int, float, str)) else list(v) for n, v in zip(names, values)}
+
+
+@pytest.fixture(scope="module")
+def client():
+    c = Client("test_bringup")
+    yield c
+    c.close()
+
+
+@pytest.fixture(scope="module")
+def declared(client, tmp_path_factory) -> dict[str, dict]:
+    """Every parameter each node declares, at its default (each started once, no file)."""
+    logs = tmp_path_factory.mktemp("declared")
+    return {exe: _parameters(client, _start(exe, logs)) for exe in NODES}
+
+
+@pytest.mark.parametrize("exe", NODES)
+def test_params_file_holds_every_declared_parameter_at_its_default(exe, declared):
+    """Every parameter in the file is declared, every declared one (but LEFT_OUT) is in the
+    file, with the node's default value and type (a 12 where the node wants 12.0 would stop
+    the node at start-up)."""
+    file = _file_params(PARAMS / f"{exe}.yaml")
+    defaults = {n: v for n, v in declared[exe].items() if n not in LEFT_OUT}
+    assert sorted(set(file) - set(defaults)) == [], "in the file, not declared by the node"
+    assert sorted(set(defaults) - set(file)) == [], "declared by the node, not in the file"
+    differ = {n: (file[n], defaults[n]) for n in file
+              if file[n] != defaults[n] or type(file[n]) is not type(defaults[n])}
+    assert differ == {}, "(file, default) of the parameters whose default is another"
+
+
+@pytest.mark.parametrize("exe", NODES)
+def test_node_started_with_params_file_has_its_values(exe, client, tmp_path):
+    """Each node with ``--params-file`` (a copy with CHANGED's value) has every value of it."""
+    name, value = CHANGED[exe]
+    data = yaml.safe_load((PARAMS / f"{exe}.yaml").read_text())
+    params = data["/**"]["ros__parameters"]
+    assert params[name] != value
+    params[name] = value
+    copy_file = tmp_path / f"{exe}.yaml"
+    copy_file.write_text(yaml.safe_dump(data))
+    got = _parameters(client, _start(exe, tmp_path, copy_file), list(params))
+    assert got == params
+
+
+def test_parameter_files_are_not_robot_descriptions():
+    """They live in config/params/, which no description name reaches; config/*.yaml (the
+    descriptions, all of which setup.py installs to share/gravsnake/config) holds none."""
+    from gravsnake_control.description import description_path
+
+    assert sorted(p.stem for p in PARAMS.glob("*.yaml")) == sorted(NODES)
+    assert not set(NODES) & {p.stem for p in (ROOT / "config").glob("*.yaml")}
+    for exe in NODES:
+        assert description_path(exe) != PARAMS / f"{exe}.yaml"

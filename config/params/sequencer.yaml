@@ -1,0 +1,48 @@
+# Parameters of the sequencer node (gravsnake_control/sequencer_node.py), with their
+# defaults. SI units, angles in rad. `ros2 run gravsnake sequencer --ros-args --params-file
+# sequencer.yaml`; the launch files give this file, then the launch arguments. Left out:
+# use_sim_time (the launch files' mode) and start_type_description_service (rclpy's own).
+# test/test_bringup.py checks that this file and the node's declarations agree.
+/**:
+  ros__parameters:
+    # Robot description: a name in config/ or a YAML path. Read-only.
+    robot_description: prototype
+    # k of step moves (law (11)), >= 1.
+    k: 12.0
+    # k1 of step moves, > 0.
+    k1: 1.2
+    # k2 of all moves, s, > 0.
+    k2: 0.2
+    # k of sigmoid moves (law (22)), >= 1.
+    sigmoid_k: 5.0
+    # k1 of sigmoid moves, > 0.
+    sigmoid_k1: 1.0
+    # Average speed of sigmoid moves, rad/s (5 deg/s; tf1 = distance / nominal_speed).
+    nominal_speed: 0.08726646259971647
+    # Largest tilt a planned move may ask for, rad (1.5 deg).
+    tilt_limit: 0.026179938779914945
+    # A link within this of its target is done (and skipped if it starts there), rad (1 deg).
+    position_tolerance: 0.017453292519943295
+    # SETTLE: speed under this, rad/s (0.5 deg/s) ...
+    velocity_tolerance: 0.008726646259971648
+    # ... for this long, s.
+    settle_time: 0.3
+    # VERIFY: no drift for this long after locking, s.
+    verify_time: 0.5
+    # joint_states older than this are stale, s.
+    joint_state_timeout: 0.1
+    # Wait this long for a brake confirmation, s.
+    brake_timeout: 1.0
+    # Longest move of one link, s.
+    move_timeout: 120.0
+    # Moves of one link that stale joint_states ended, taken up again from where it locked.
+    move_retries: 3
+    # Wait this long for joint_states to come back before a retry, s.
+    retry_wait: 5.0
+    # The controller's law for the moves: "" (the controller's parameter), paper or precise.
+    law: ""
+    # Wait this long for the controller's actions to answer, s (wall clock).
+    controller_timeout: 5.0
+    # A move whose feedback (10 Hz) stops this long while joint_states keep coming has lost
+    # its controller, s.
+    controller_silence: 1.0
