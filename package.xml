@@ -35,6 +35,10 @@
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
   <!-- publishes the TF tree of the URDF that `ros2 run gravsnake urdf` writes -->
   <exec_depend>robot_state_publisher</exec_depend>
+  <!-- launch/gravsnake.launch.{xml,py} (ros2 launch; not in the wheels, docs/install.md) -->
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>launch_xml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>

@@ -13,6 +13,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),   # robot descriptions
         ("share/" + package_name + "/config/params", glob("config/params/*.yaml")),  # one a node
+        ("share/" + package_name + "/launch", glob("launch/*.launch.*")),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

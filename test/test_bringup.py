@@ -204,3 +204,132 @@ def test_parameter_files_are_not_robot_descriptions():
     assert not set(NODES) & {p.stem for p in (ROOT / "config").glob("*.yaml")}
     for exe in NODES:
         assert description_path(exe) != PARAMS / f"{exe}.yaml"
+
+
+# ---------------------------------------------------------------------- launch files
+def _with_mode(expr: str, mode: str) -> bool:
+    """Evaluate a use_sim_time expression with ``mode`` put in, as launch's eval would."""
+    return bool(eval(expr.replace("$(var mode)", mode)))  # noqa: S307 - our own file
+
+
+def _xml_launch() -> tuple[dict, dict, dict]:
+    """(arguments -> default, lets -> value, nodes: exec -> {pkg, name, files, params})."""
+    root = ET.parse(LAUNCH / "gravsnake.launch.xml").getroot()
+    assert root.tag == "launch"
+    args = {a.get("name"): a.get("default") for a in root.iter("arg")}
+    lets = {a.get("name"): a.get("value") for a in root.iter("let")}
+    nodes = {}
+    for n in root.iter("node"):
+        params = {p.get("name"): p.get("value") for p in n.iter("param") if p.get("name")}
+        files = [p.get("from") for p in n.iter("param") if p.get("from")]
+        nodes[n.get("exec")] = {"pkg": n.get("pkg"), "name": n.get("name"), "files": files,
+                                "params": params}
+    return args, lets, nodes
+
+
+def _py_launch() -> tuple[dict, dict]:
+    """(arguments -> default, and use_sim_time's expression; nodes: executable -> {pkg, name,
+    files, params}) of the Python launch file, read with ast (``launch`` is not installed)."""
+    tree = ast.parse((LAUNCH / "gravsnake.launch.py").read_text())
+    const = lambda node: node.value if isinstance(node, ast.Constant) else ast.unparse(node)  # noqa: E731
+    args, nodes = {}, {}
+    for assign in ast.walk(tree):   # use_sim_time = PythonExpression([...]), as one string
+        if isinstance(assign, ast.Assign) and ast.unparse(assign.targets[0]) == "use_sim_time":
+            parts = assign.value.args[0].elts
+            args["use_sim_time"] = "".join(const(p) if isinstance(p, ast.Constant) else f"$(var {p.id})"
+                                           for p in parts)
+    for call in ast.walk(tree):
+        if not isinstance(call, ast.Call) or not isinstance(call.func, ast.Name):
+            continue
+        kw = {k.arg: k.value for k in call.keywords}
+        if call.func.id == "DeclareLaunchArgument":
+            args[const(call.args[0])] = const(kw["default_value"])
+        elif call.func.id == "Node":
+            files, params = [], {}
+            for item in kw["parameters"].elts:
+                if isinstance(item, ast.Dict):
+                    params.update({const(k): ast.unparse(v) for k, v in zip(item.keys, item.values)})
+                else:   # params_file("<node>")
+                    files.append(const(item.args[0]))
+            nodes[const(kw["executable"])] = {"pkg": const(kw["package"]), "name": const(kw["name"]),
+                                              "files": files, "params": params}
+    return args, nodes
+
+
+def test_launch_xml_names_what_exists(declared):
+    args, lets, nodes = _xml_launch()
+    assert args == LAUNCH_ARGS
+    assert sorted(nodes) == sorted(NODES)
+    share = "$(find-pkg-share gravsnake)/"
+    for exe, node in nodes.items():
+        assert node["pkg"] == "gravsnake" and node["name"] == exe
+        assert (LIB / exe).is_file(), f"no executable {LIB / exe}"
+        assert node["files"] == [f"{share}config/params/{exe}.yaml"]
+        assert (ROOT / node["files"][0].removeprefix(share)).is_file()
+        for name, value in node["params"].items():
+            assert name in declared[exe], f"{exe} declares no parameter {name}"
+            var = value.removeprefix("$(var ").removesuffix(")")
+            assert var in args or var in lets, f"{exe}.{name}: {value} names no argument"
+    # the launch argument defaults are the parameter files' values
+    sim = _file_params(PARAMS / "sim.yaml")
+    assert {a: sim[a] for a in args} == args
+    # use_sim_time is true in fast mode only
+    expr = lets["use_sim_time"].removeprefix("$(eval '").removesuffix("')").replace("\\'", "'")
+    assert [_with_mode(expr, m) for m in ("realtime", "fast")] == [False, True]
+    assert nodes["controller"]["params"]["use_sim_time"] == "$(var use_sim_time)"
+    assert nodes["sequencer"]["params"]["use_sim_time"] == "$(var use_sim_time)"
+
+
+def test_launch_py_is_the_xml_in_python():
+    xml_args, _, xml_nodes = _xml_launch()
+    args, nodes = _py_launch()
+    expr = args.pop("use_sim_time")
+    assert [_with_mode(expr, m) for m in ("realtime", "fast")] == [False, True]
+    assert args == xml_args
+    assert sorted(nodes) == sorted(xml_nodes)
+    for exe, node in nodes.items():
+        xml_node = xml_nodes[exe]
+        assert (node["pkg"], node["name"]) == (xml_node["pkg"], xml_node["name"])
+        assert node["files"] == [exe]
+        assert sorted(node["params"]) == sorted(xml_node["params"])
+        for name, value in node["params"].items():   # the same argument, by name
+            var = xml_node["params"][name].removeprefix("$(var ").removesuffix(")")
+            assert value == var, f"{exe}.{name}: {value} in Python, {var} in XML"
+
+
+def test_package_xml_declares_the_launch_packages():
+    from catkin_pkg.package import parse_package
+
+    run = {d.name for d in parse_package(str(ROOT / "package.xml")).exec_depends}
+    tree = ast.parse((LAUNCH / "gravsnake.launch.py").read_text())
+    imported = {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    assert imported == {"launch", "launch_ros"}
+    assert imported | {"launch_xml"} <= run
+
+
+def test_setup_py_installs_params_and_launch_files():
+    import setuptools  # noqa: F401 - first: its distutils
+    from distutils.core import run_setup
+
+    cwd = os.getcwd()
+    os.chdir(ROOT)
+    try:
+        dist = run_setup("setup.py", stop_after="init")
+    finally:
+        os.chdir(cwd)
+    files = {f"{d}/{Path(f).name}" for d, fs in dist.data_files for f in fs}
+    want = {f"share/gravsnake/config/params/{exe}.yaml" for exe in NODES}
+    want |= {f"share/gravsnake/launch/gravsnake.launch.{ext}" for ext in ("xml", "py")}
+    assert want <= files
+    assert not {f"share/gravsnake/config/{exe}.yaml" for exe in NODES} & files
+
+
+def test_venv_share_holds_params_and_launch_files():
+    venv = ROOT / ".venv"
+    if Path(sys.prefix) != venv:
+        pytest.skip(f"the tests run from {sys.prefix}, whose share/gravsnake is another checkout's")
+    share = venv / "share" / "gravsnake"
+    for exe in NODES:
+        assert (share / "config" / "params" / f"{exe}.yaml").is_file()
+    for ext in ("xml", "py"):
+        assert (share / "launch" / f"gravsnake.launch.{ext}").is_file()

@@ -1,0 +1,39 @@
+"""The prototype's three nodes: ``ros2 launch gravsnake gravsnake.launch.py mode:=fast``.
+
+The same as gravsnake.launch.xml: each node gets its file in share/gravsnake/config/params/,
+then the arguments. test/test_bringup.py checks the names without importing launch.
+"""
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, PythonExpression
+from launch_ros.actions import Node
+from launch_ros.substitutions import FindPackageShare
+
+
+def params_file(node: str):
+    return PathJoinSubstitution([FindPackageShare("gravsnake"), "config", "params", node + ".yaml"])
+
+
+def generate_launch_description():
+    dynamics = LaunchConfiguration("dynamics")
+    mode = LaunchConfiguration("mode")
+    robot_description = LaunchConfiguration("robot_description")
+    use_sim_time = PythonExpression(["'", mode, "' == 'fast'"])
+    return LaunchDescription([
+        DeclareLaunchArgument("dynamics", default_value="full",
+                              description="sim plant: full (MuJoCo) or reduced (the paper's model (10))"),
+        DeclareLaunchArgument("mode", default_value="realtime",
+                              description="realtime, or fast: lock-step, use_sim_time on controller and sequencer"),
+        DeclareLaunchArgument("robot_description", default_value="prototype",
+                              description="a description in config/ or a YAML path"),
+        Node(package="gravsnake", executable="sim", name="sim", output="screen",
+             parameters=[params_file("sim"), {"dynamics": dynamics, "mode": mode,
+                                              "robot_description": robot_description}]),
+        Node(package="gravsnake", executable="controller", name="controller", output="screen",
+             parameters=[params_file("controller"), {"robot_description": robot_description,
+                                                     "use_sim_time": use_sim_time}]),
+        Node(package="gravsnake", executable="sequencer", name="sequencer", output="screen",
+             parameters=[params_file("sequencer"), {"robot_description": robot_description,
+                                                    "use_sim_time": use_sim_time}]),
+    ])

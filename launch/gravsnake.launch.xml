@@ -1,0 +1,27 @@
+<?xml version="1.0"?>
+<!-- The prototype's three nodes: `ros2 launch gravsnake gravsnake.launch.xml mode:=fast`.
+     Each node gets its file in share/gravsnake/config/params/, then the arguments.
+     gravsnake.launch.py is the same in Python; test/test_bringup.py checks both. -->
+<launch>
+  <arg name="dynamics" default="full" description="sim plant: full (MuJoCo) or reduced (the paper's model (10))"/>
+  <arg name="mode" default="realtime" description="realtime, or fast: lock-step, use_sim_time on controller and sequencer"/>
+  <arg name="robot_description" default="prototype" description="a description in config/ or a YAML path"/>
+  <let name="use_sim_time" value="$(eval '\'$(var mode)\' == \'fast\'')"/>
+
+  <node pkg="gravsnake" exec="sim" name="sim" output="screen">
+    <param from="$(find-pkg-share gravsnake)/config/params/sim.yaml"/>
+    <param name="dynamics" value="$(var dynamics)"/>
+    <param name="mode" value="$(var mode)"/>
+    <param name="robot_description" value="$(var robot_description)"/>
+  </node>
+  <node pkg="gravsnake" exec="controller" name="controller" output="screen">
+    <param from="$(find-pkg-share gravsnake)/config/params/controller.yaml"/>
+    <param name="robot_description" value="$(var robot_description)"/>
+    <param name="use_sim_time" value="$(var use_sim_time)"/>
+  </node>
+  <node pkg="gravsnake" exec="sequencer" name="sequencer" output="screen">
+    <param from="$(find-pkg-share gravsnake)/config/params/sequencer.yaml"/>
+    <param name="robot_description" value="$(var robot_description)"/>
+    <param name="use_sim_time" value="$(var use_sim_time)"/>
+  </node>
+</launch>
