@@ -308,8 +308,7 @@ def test_package_xml_declares_the_launch_packages():
 
 
 def test_setup_py_installs_params_and_launch_files():
-    import setuptools  # noqa: F401 - first: its distutils
-    from distutils.core import run_setup
+    from distutils.core import run_setup   # runs setup.py to where setup() has its arguments
 
     cwd = os.getcwd()
     os.chdir(ROOT)
