@@ -240,7 +240,9 @@ class SimNode(Node):
 
     def _stamp_problem(self, stamp: int, what: str) -> str | None:
         """Why a command stamped ``stamp`` (ns) is not taken, or None if it is fresh."""
-        now = self._now_ns()
+        # real time: judged on the node's clock, as a drive judges them (the steps may lag it
+        # while they catch up); fast mode: on the lock-step's own time
+        now = self._now_ns() if self.fast else self.get_clock().now().nanoseconds
         if stamp > now + self._skew_ns:
             return (f"ignoring a {what} stamped {stamp * 1e-9:.3f} s, in the future of sim time "
                     f"{now * 1e-9:.3f} s")

@@ -464,3 +464,55 @@ def test_a_settings_descriptor_range_is_what_its_check_accepts(name):
         assert c.check_parameter(name, lo * (1 - 1e-3) if lo > 0 else -1e-3)
     if name == "tilt_limit":
         assert hi == pytest.approx(5 * DEG) and c.check_parameter(name, hi * (1 + 1e-6))
+
+
+# ------------------------------------------------------------------ a goal that releases
+def admit_releasing(rig: Rig, **goal) -> MoveGoal:
+    """A MoveLink goal with ``release``: admitted with every brake engaged, then started."""
+    g = MoveGoal("joint_2", 50 * DEG, release=True, **goal)
+    assert rig.c.accept_goal()
+    move = make_move(rig.c.admission_request(g, rig.now))
+    assert all(rig.c.brake_cmd.values())                 # nothing released during the admission
+    rig.c.start_move(g, move, rig.now)
+    return g
+
+
+def test_a_releasing_goal_is_admitted_braked_and_moves_once_the_release_is_confirmed(rig):
+    admit_releasing(rig)
+    out = rig.sample()
+    assert out.commands.brakes == [False, True] and out.commands.tilt == (0.0, 0.0, 0.0)
+    assert not rig.c.move.started                        # no sample for the move yet
+    assert rig.of(core.MoveFeedback)[-1].phase == "RELEASE"
+    rig.confirm_brakes()
+    rig.sample()
+    assert rig.c.move.started and rig.sample().commands.tilt[0] != 0.0
+
+
+def test_a_releasing_goal_whose_release_is_not_confirmed_ends_in_the_safe_state(rig):
+    admit_releasing(rig)
+    for _ in range(60):                                  # 1.2 s: brake_timeout is 1 s
+        rig.sample(dt_ms=20)
+        rig.tick(dt_ms=0)
+    done = rig.of(core.MoveFinished)
+    assert done and done[0].result.code == OutcomeCode.BRAKE_FAULT and "did not confirm" in done[0].result.message
+    assert rig.safe()
+
+
+def test_a_releasing_goal_canceled_before_its_release_ends_at_once(rig):
+    admit_releasing(rig)
+    rig.sample()
+    out = rig.c.cancel(rig.now)
+    assert out.events and out.events[-1].result.code == OutcomeCode.CANCELED
+    assert rig.sample().commands.brakes == [True, True]
+
+
+def test_a_releasing_goal_needs_what_a_release_needs(rig):
+    rig.c.tilt = (0.5 * DEG, 0.0, 0.0)
+    with pytest.raises(GoalRejected) as e:
+        rig.c.admission_request(MoveGoal("joint_2", 50 * DEG, release=True), rig.now)
+    assert e.value.code == OutcomeCode.NOT_SAFE
+    rig.c.tilt = (0.0, 0.0, 0.0)
+    rig.tick(dt_ms=60)
+    with pytest.raises(GoalRejected) as e:
+        rig.c.admission_request(MoveGoal("joint_2", 50 * DEG, release=True), rig.now)
+    assert e.value.code == OutcomeCode.STALE_JOINT_STATES

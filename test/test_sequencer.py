@@ -233,7 +233,26 @@ def test_a_joint_states_gap_mid_move_is_taken_up_again_and_the_link_arrives():
     warnings = [e[1] for e in port.events if e[0] == "WARN"]
     assert len(warnings) == 1 and "joint_states stopped" in warnings[0] and "retry 1 of 3" in warnings[0]
     assert [e[7] for e in port.events if e[0] == sq.SequencerPhase.DONE] == [1]   # in the feedback
+    left = [e[6] for e in port.events if e[0] != "WARN"]
+    assert all(b <= a for a, b in zip(left, left[1:]))   # time_left never grows, a retry included
     assert_safe(port)
+
+
+def test_a_joint_states_gap_in_verify_is_waited_out():
+    """Every brake is engaged in VERIFY: a 200 ms gap there costs a pause, not the goal."""
+    desc, port = port_at("prototype", [35, 30])
+    seen = []
+
+    def feedback(*args):
+        port.events.append(args)
+        if args[0] == sq.SequencerPhase.VERIFY and not seen:
+            seen.append(port.plant.t)
+            port.loop.withheld = [(port.plant.t, port.plant.t + 0.2)]
+
+    port.feedback = feedback
+    _, out = run_link(desc, port, "joint_2", 50 * D)
+    assert seen and out.success, out
+    assert any(e[0] == "WARN" and "waiting up to retry_wait" in e[1] for e in port.events)
 
 
 def test_retries_are_bounded():

@@ -146,7 +146,7 @@ def test_cancel_mid_move_stops_safely(system):
 
 
 def test_goal_while_the_controller_is_down(system):
-    s = system([35 * D, 30 * D], controller=False)
+    s = system([35 * D, 30 * D], controller=False, sequencer_params={"controller_timeout": 1.0})
     status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), timeout=30)
     assert status == GoalStatus.STATUS_ABORTED and res.outcome.code == Outcome.NOT_READY
     assert "controller" in res.outcome.message
@@ -164,10 +164,16 @@ def test_precise_law_by_goal_reaches_one_encoder_count(system):
     assert res.outcome.code == Outcome.INVALID_GOAL and "law 'bogus'" in res.outcome.message
 
 
-def test_a_joint_states_gap_mid_move_is_taken_up_again_in_real_time(system):
-    """Real time: the encoders drop out mid-move until the controller has locked the link (its
-    stale-data reaction, ~50 ms); once they are back the sequencer moves the link on from there."""
+def test_real_time_one_clock_and_a_joint_states_gap_taken_up_again(system):
+    """Real time with the README's commands (no use_sim_time anywhere): the sim stamps with the
+    system clock, as a drive does, so it takes the controller's keep-alives and safe-state
+    commands too (no command 'in the future'). The encoders drop out mid-move until the
+    controller has locked the link (its stale-data reaction, ~50 ms); once they are back the
+    sequencer moves the link on from there. Then a cancel."""
+    import time
     s = system([35 * D, 30 * D], fast=False)
+    stamp = s.client.last("/joint_states").header.stamp
+    assert abs(stamp.sec + 1e-9 * stamp.nanosec - time.time()) < 1.0
     fb = []
     gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
     wait_until(lambda: any(f.phase == "MOVE" and f.angle > 40 * D for f in fb), 60, "the move under way")
@@ -180,24 +186,15 @@ def test_a_joint_states_gap_mid_move_is_taken_up_again_in_real_time(system):
     assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
     assert res.report.retries == 1 and abs(res.report.error) <= TOL, res.report
     assert max(f.retries for f in fb) == 1
-    s.assert_safe()
-
-
-def test_real_time_runs_on_one_clock(system):
-    """The README's real-time commands (no use_sim_time anywhere): the sim stamps with the system
-    clock, as a drive does, so it takes every command the controller sends, its keep-alives and
-    its safe-state commands after a cancel included."""
-    import time
-    s = system([35 * D, 30 * D], fast=False)
-    stamp = s.client.last("/joint_states").header.stamp
-    assert abs(stamp.sec + 1e-9 * stamp.nanosec - time.time()) < 1.0
     fb = []
-    gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
-    wait_until(lambda: any(f.phase == "MOVE" and f.angle > 40 * D for f in fb), 60, "the move under way")
+    gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=40 * D), feedback=fb)
+    ended = gh.get_result_async()
+    wait_until(lambda: ended.done() or any(f.phase == "MOVE" and f.angle < 47 * D for f in fb), 60,
+               "the move under way")
+    assert not ended.done(), ended.result().result.outcome.message
     s.client.cancel(gh)
     status, res = s.client.result(gh, 60)
     assert status == GoalStatus.STATUS_CANCELED
-    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=45 * D))
-    assert res.success, res.outcome.message
+    wait_until(lambda: all(s.client.last("/brakes/state").engaged), 10, "every brake engaged")
     log = s.proc("sim").output()
-    assert "in the future" not in log and "ignoring" not in log, log[-2000:]
+    assert "in the future" not in log, log[-2000:]

@@ -99,9 +99,10 @@ class InProcess:
         assert not alive, "the sim loop did not stop"
 
 
-@pytest.fixture(params=["reduced", "full"])
-def system(request):
-    s = InProcess(request.param)
+@pytest.fixture
+def system():
+    # the reduced plant: the plumbing is under test (every process test runs the full dynamics)
+    s = InProcess("reduced")
     yield s
     s.close()
 
