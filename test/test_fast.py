@@ -1,0 +1,112 @@
+"""The time-optimal bound and the fast law (gravsnake_control/fast.py)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from gravsnake_control.description import load_description
+from gravsnake_control.fast import minimum_time, minimum_time_of, move_time, perturbed_description
+from gravsnake_control.model import reduced_parameters
+
+DEG = math.pi / 180.0
+LIMIT = 1.5 * DEG
+
+
+def _bang_bang(th0, thf, A, limit, dt=1e-5):
+    """Brute force: full tilt towards thf until G = G(thf)/2, then full braking tilt; RK4 on (10)
+    until the link stops. Returns (time, angle at rest)."""
+    s = math.copysign(1.0, thf - th0)
+    sig = math.copysign(1.0, math.sin(th0))
+    Gf = abs(math.cos(th0) - math.cos(thf))
+    th, w, t = th0, 0.0, 0.0
+    braking = False
+
+    def acc(x, tilt):
+        return A * math.sin(x) * math.sin(tilt)
+
+    while True:
+        if not braking and abs(math.cos(th0) - math.cos(th)) >= 0.5 * Gf:
+            braking = True
+        tilt = (-1.0 if braking else 1.0) * s * sig * limit
+        k1x, k1v = w, acc(th, tilt)
+        k2x, k2v = w + 0.5 * dt * k1v, acc(th + 0.5 * dt * k1x, tilt)
+        k3x, k3v = w + 0.5 * dt * k2v, acc(th + 0.5 * dt * k2x, tilt)
+        k4x, k4v = w + dt * k3v, acc(th + dt * k3x, tilt)
+        wn = w + dt / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
+        thn = th + dt / 6 * (k1x + 2 * k2x + 2 * k3x + k4x)
+        if braking and s * wn <= 0:
+            frac = w / (w - wn) if w != wn else 1.0
+            return t + frac * dt, th + frac * (thn - th)
+        th, w, t = thn, wn, t + dt
+
+
+def test_experiment_1_bound():
+    """Experiment 1 (joint_2 35 -> 50 deg, link 3 at 30 deg, A = 32.8, alpha = -3.2 deg): ~1.4 s."""
+    desc = load_description("prototype")
+    q = desc.configuration("experiment_1")
+    A, alpha, off = reduced_parameters(desc, q, "joint_2")
+    assert A == pytest.approx(32.8, abs=0.05) and alpha == pytest.approx(-3.2 * DEG, abs=0.05 * DEG)
+    T = minimum_time_of(desc, q, "joint_2", 50 * DEG, LIMIT)
+    assert T == pytest.approx(1.40, abs=0.02)
+    assert T == pytest.approx(minimum_time(35 * DEG + off, 50 * DEG + off, A, LIMIT))
+
+
+@pytest.mark.parametrize("th0, thf, A", [(31.8, 46.8, 32.8), (60.0, 15.0, 20.0), (-80.0, -12.0, 32.8),
+                                         (100.0, 170.0, 10.0), (-150.0, -140.0, 40.0)])
+def test_agrees_with_brute_force(th0, thf, A):
+    T = minimum_time(th0 * DEG, thf * DEG, A, LIMIT)
+    t_sim, th_end = _bang_bang(th0 * DEG, thf * DEG, A, LIMIT)
+    assert t_sim == pytest.approx(T, rel=0.01)
+    assert th_end == pytest.approx(thf * DEG, abs=0.01 * DEG)
+
+
+@pytest.mark.parametrize("th0, thf", [(31.8, 46.8), (12.0, 80.0), (-70.0, -20.0), (95.0, 175.0)])
+def test_reverse_move_same_time(th0, thf):
+    a = minimum_time(th0 * DEG, thf * DEG, 32.8, LIMIT)
+    b = minimum_time(thf * DEG, th0 * DEG, 32.8, LIMIT)
+    assert a == pytest.approx(b, rel=1e-9)
+
+
+def test_monotonic_in_tilt_limit():
+    limits = np.radians([0.25, 0.5, 1.0, 1.5, 3.0, 10.0, 45.0, 90.0])
+    times = [minimum_time(31.8 * DEG, 46.8 * DEG, 32.8, float(lim)) for lim in limits]
+    assert all(a > b for a, b in zip(times, times[1:]))
+    # small tilts: T ~ 1 / sqrt(sin(limit))
+    assert times[0] / times[3] == pytest.approx(math.sqrt(math.sin(limits[3]) / math.sin(limits[0])), rel=1e-9)
+
+
+def test_zero_move_and_errors():
+    assert minimum_time(0.5, 0.5, 32.8, LIMIT) == 0.0
+    with pytest.raises(ValueError, match="crosses"):
+        minimum_time(-10 * DEG, 10 * DEG, 32.8, LIMIT)
+    with pytest.raises(ValueError, match="crosses"):
+        minimum_time(170 * DEG, 190 * DEG, 32.8, LIMIT)
+    with pytest.raises(ValueError, match="gravity-free"):
+        minimum_time(0.0, 10 * DEG, 32.8, LIMIT)
+    with pytest.raises(ValueError, match="gravity-free"):
+        minimum_time(10 * DEG, math.pi, 32.8, LIMIT)
+    with pytest.raises(ValueError, match="A = "):
+        minimum_time(0.3, 0.5, -1.0, LIMIT)
+    with pytest.raises(ValueError, match="tilt_limit"):
+        minimum_time(0.3, 0.5, 32.8, 0.0)
+    with pytest.raises(ValueError, match="finite"):
+        minimum_time(float("nan"), 0.5, 32.8, LIMIT)
+
+
+def test_move_time_from_trace():
+    t = np.arange(0.0, 1.0, 0.01)
+    sp = np.where(t >= 0.1, 0.02, 0.0)
+    assert move_time(t, sp, 0.8) == pytest.approx(0.7)
+    assert math.isnan(move_time(t, np.zeros_like(t), 0.8))
+
+
+def test_perturbed_description_bounds():
+    desc = load_description("prototype")
+    for seed in range(5):
+        p = perturbed_description(desc, seed, mass=0.1, com=0.01)
+        for a, b in zip(desc.links, p.links):
+            assert 0.9 <= b.mass / a.mass <= 1.1
+            assert np.all(np.abs(b.com - a.com) <= 0.01 + 1e-12)
+            np.testing.assert_allclose(b.inertia, a.inertia * (b.mass / a.mass))
+    assert perturbed_description(desc, 3).links[1].mass == perturbed_description(desc, 3).links[1].mass
