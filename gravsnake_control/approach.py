@@ -722,3 +722,4 @@ def simulate_move(plant, joint: str, target: float, gains: Gains, *, law: str = 
         last = 0.0
     return RunOutcome(result, true_err, float(np.max(np.abs(tr["tilt"]))) if len(tr["t"]) else 0.0, last,
                       tr, trace.move)
+import gravsnake_control.fast as _fast  # noqa: E402,F401 - registers LAWS["fast"] (FastLinkMove)

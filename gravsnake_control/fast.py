@@ -37,10 +37,13 @@ import math
 
 import numpy as np
 
-from gravsnake_control.law import DesiredTilt
-from gravsnake_control.move import SUCCESSFUL, TIMEOUT, MovePhase
+from dataclasses import dataclass
 
-__all__ = ["minimum_time", "minimum_time_of", "perturbed_description", "move_time"]
+from gravsnake_control.approach import LAWS, PreciseLinkMove
+from gravsnake_control.law import DesiredTilt
+from gravsnake_control.move import TIMEOUT, MovePhase
+
+__all__ = ["minimum_time", "minimum_time_of", "FastLinkMove", "perturbed_description", "move_time"]
 
 
 def _check_band(th0: float, thf: float) -> None:
@@ -181,3 +184,185 @@ def perturbed_description(desc, seed: int, mass: float = 0.10, com: float = 0.01
         links.append(dataclasses.replace(link, mass=link.mass * f, com=np.asarray(link.com, float) + dc,
                                          inertia=np.asarray(link.inertia, float) * f))
     return dataclasses.replace(desc, links=tuple(links), name=f"{desc.name} (perturbed, seed {seed})")
+
+
+@dataclass
+class FastLinkMove(PreciseLinkMove):
+    """Law ``'fast'``: time-optimal bang-bang in the phase plane, then the precise law's approach.
+
+    A :class:`~gravsnake_control.approach.PreciseLinkMove` (same constructor and interface; its
+    APPROACH, friction handling and one-count end) whose main phase (MOVING) is:
+
+    * *accelerate*: the tilt at ``+-bang_margin x tilt_limit``, the sign that accelerates the link
+      towards the target, until the state predicted ``switch_lag`` ahead (the tilt servo needs that
+      long to reverse; the velocity estimate lags as well) reaches the braking curve
+      ``w^2 = 2 brake_fraction U (G(thf) - G(th))``, ``U = A sin(bang_margin x tilt_limit)``: a
+      switch on the measured angle and speed, not a timed pulse;
+    * *brake*: along that curve, as feedback: the tilt whose deceleration ``A |sin th| sin theta1``
+      stops the predicted state exactly at the target, ``sin theta1 = w^2 / (2 A (G(thf) - G(th)))``
+      (saturated at the limit). Braking for a fraction of the full deceleration leaves room for what
+      the law does not know: friction (it decelerates the link as well, and the feedback then asks
+      for less tilt), A's error (a weaker real A shows as a speed above the curve, and the tilt
+      grows into the reserve), the servo's lag (in the prediction);
+    * hand over to APPROACH (the precise law's stick-slip approach, with the spring's push taken
+      away at once when the link is inside the target's count) when the link is inside the target's
+      count, past it, or about to stop (predicted speed 0).
+
+    No friction value is used: friction only makes the link slower than the model and the feedback
+    switches and brakes later; a link that friction stops short is the approach's to finish.
+
+    Parameters
+    ----------
+    bang_margin : float
+        Fraction of tilt_limit commanded at full tilt (the servo tracks a step without overshoot).
+    brake_fraction : float
+        Fraction of the full-tilt deceleration the braking curve is drawn for.
+    switch_lag : float
+        Prediction horizon of the switch and of the braking law, s (servo ~0.07 s, velocity
+        estimate ~0.03 s).
+
+    Attributes
+    ----------
+    arrived_at : float
+        Time from the move's first sample at which it arrived (the lock command), s; NaN before.
+    switched_at : float
+        Time of the switch to braking, s from the first sample.
+    """
+
+    bang_margin: float = 0.98
+    brake_fraction: float = 0.8
+    switch_lag: float = 0.07
+    observer_bandwidth: float = 20.0
+    stage: str = ""               # "accelerate", "brake", "done" ("" before the first MOVING sample)
+    arrived_at: float = float("nan")
+    switched_at: float = float("nan")
+    handed_over_at: float = float("nan")
+    disturbance: float = 0.0      # observer's acceleration the model does not explain, rad/s^2
+    _s: float = 0.0
+    _coast_since: float = 0.0
+    handover_reason: str = ""
+    log: list | None = None       # a list: (t, stage, th, v, d, D_p, tilt estimate) per sample
+    _x: float = float("nan")      # observer: angle (law coordinate), rate
+    _v: float = 0.0
+    _tilt_est: float = 0.0        # the servo's tilt, modelled as a first-order lag of the setpoint
+    _t_obs: float = float("nan")
+
+    def update(self, t: float, angle: float, velocity: float) -> DesiredTilt:
+        """One sample of the moving joint (time s, angle rad, rate rad/s) -> the tilt setpoint."""
+        if self.phase != MovePhase.MOVING or self.stage == "done":
+            out = super().update(t, angle, velocity)
+        else:
+            out = self._bang(t, angle, velocity)
+        if self.arrived and not math.isfinite(self.arrived_at):
+            self.arrived_at = t - self.t0
+        return out
+
+    def _remaining(self, th: float) -> float:
+        """G(thf) - G(th): what the braking curve's energy per U is at th (negative past thf)."""
+        s = self.spec
+        return self._s * math.copysign(1.0, math.sin(s.thf)) * (math.cos(th) - math.cos(s.thf))
+
+    def _observe_state(self, t: float, y: float) -> None:
+        """Observer of angle, rate and an acceleration disturbance (friction, A's error).
+
+        Between samples the model ``th'' = A sin th sin theta1 + d`` (theta1 the servo's tilt, a
+        first-order lag ``servo_lag`` of the setpoint) predicts; the count (plus half a count)
+        corrects with a triple pole at ``observer_bandwidth``. Smoother than the drive's
+        differenced counts (0.08 rad/s steps) and without their 30 ms lag; ``d`` is friction and
+        the model's error, measured in motion.
+        """
+        if not math.isfinite(self._x):
+            self._x, self._v, self._t_obs = y, 0.0, t
+            return
+        dt = t - self._t_obs
+        self._t_obs = t
+        if dt <= 0:
+            return
+        a = self.spec.A * math.sin(self._x) * math.sin(self._tilt_est) + self.disturbance
+        self._x += self._v * dt + 0.5 * a * dt * dt
+        self._v += a * dt
+        self._tilt_est += (self.tilt - self._tilt_est) * min(1.0, dt / self.servo_lag)
+        w = self.observer_bandwidth
+        r = y - self._x
+        self._x += min(1.0, 3.0 * w * dt) * r
+        self._v += 3.0 * w * w * dt * r
+        self.disturbance += w * w * w * dt * r
+
+    def _bang(self, t: float, angle: float, velocity: float) -> DesiredTilt:
+        s = self.spec
+        if self.t0 is None:
+            self.t0 = self._ref_t0 = t
+        self.last, self.angle, self.velocity = t, angle, velocity
+        self.samples += 1
+        self._observe(t, angle, velocity)
+        if s.timeout > 0 and t - self.t0 > s.timeout:
+            self.stop(t, TIMEOUT, f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
+            return self._finish(self._stopping(t))
+        res = self.resolution
+        self._observe_state(t, angle + s.offset + 0.5 * res)
+        if not self.stage:
+            self.stage = "accelerate"
+            self._s = math.copysign(1.0, s.thf - (angle + s.offset))
+        th, v = self._x, self._v
+        sig = math.copysign(1.0, math.sin(th))
+        lim = self.bang_margin * s.tilt_limit
+        e = s.target - (angle + 0.5 * res)
+        L = self.switch_lag
+        a_now = s.A * math.sin(th) * math.sin(self._tilt_est) + self.disturbance
+        v_p = v + a_now * L
+        th_p = th + v * L + 0.5 * a_now * L * L
+        D_p = self._remaining(th_p)
+        vt = self._s * v_p                                      # predicted speed towards the target
+        self.reference = s.target
+        if self.log is not None:
+            self.log.append((t - self.t0, self.stage, th, v, self.disturbance, D_p, self._tilt_est))
+        if abs(e) <= 0.5 * res and self.stage != "coast":
+            return self._hand_over(t, "inside the target's count")
+        if self._s * e < 0:
+            return self._hand_over(t, "past the target")
+        U = s.A * math.sin(lim)
+        sin_p = max(abs(math.sin(th_p)), 1e-3)
+        a_b = self.brake_fraction * U * sin_p             # the curve's deceleration here
+        tau = self.servo_lag
+        # the curve ends a coast short of the target: released at speed a_b tau, the servo's
+        # return to 0 (first order, tau) brakes the link to rest over a_b tau^2
+        D_c = D_p - 0.5 * a_b * tau * tau * sin_p
+        if self.stage == "accelerate" and (D_c <= 0 or (vt > 0 and vt * vt >= 2 * self.brake_fraction * U * D_c)):
+            self.stage = "brake"
+            self.switched_at = t - self.t0
+        if self.stage == "brake" and vt <= 0:
+            # release: the servo's return to 0 (and friction) take the rest of the speed
+            self.stage = "coast"
+            self._coast_since = t
+        if self.stage == "coast":
+            if self._s * v <= 0.2 * a_b * tau or t - self._coast_since > 3.0 * tau:
+                return self._hand_over(t, "coasted to rest")
+            theta1 = 0.0
+        elif self.stage == "accelerate":
+            theta1 = self._s * sig * lim
+        else:
+            # the deceleration that stops the predicted state where the coast begins, less what
+            # the disturbance (friction) already gives
+            x = vt * vt / (2.0 * s.A * D_c) if D_c > 0 else 1.0
+            x += self._s * self.disturbance / (s.A * sin_p)
+            sl = math.sin(lim)
+            theta1 = -self._s * sig * math.asin(max(-sl, min(x, sl)))
+        return self._finish(DesiredTilt(theta1, 0.0, 0.0))
+
+    def _gravity_decel(self, th: float) -> float:
+        """Deceleration (towards rest) the servo's present tilt gives, rad/s^2."""
+        return -self._s * self.spec.A * math.sin(th) * math.sin(self._tilt_est)
+
+    def _hand_over(self, t: float, why: str = "") -> DesiredTilt:
+        self.handover_reason = why
+        self.stage = "done"
+        self.handed_over_at = t - self.t0
+        self.phase = MovePhase.APPROACH
+        self.approach_since = t
+        self._I = 0.0
+        self._inside = False
+        self._fw.clear()
+        return self._finish(self._approach(t))
+
+
+LAWS["fast"] = FastLinkMove     # approach.py imports this module at its end, so 'fast' is always there
