@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Seeded campaign: the paper's law against the precise law, on the full dynamics.
+"""Seeded campaign: the paper's law, the precise law and the fast law, on the full dynamics.
 
 Moves of joint_2 and joint_3 of the prototype, spread over the workspace (start and target in the
 same band of the law's coordinate ``th = angle + offset``, at least 12 deg from a gravity-free
@@ -20,7 +20,20 @@ noise, so its move runs into the timeout; the paper's time is taken as the small
 (the time the true link last moved + the stop rule LinkMove applies then: settle_time inside the
 tolerance, rest_time outside), i.e. LinkMove's ending with a noise-proof rest detector.
 
+The fast law (:class:`~gravsnake_control.fast.FastLinkMove`) runs every move a third time, on a
+plant that is not the controller's description: the plant is built from
+:func:`~gravsnake_control.fast.perturbed_description` (every link's mass x U[0.9, 1.1], its centre
+of mass moved by U[-1, 1] cm per axis, seeded by the move's seed), the friction scale and encoder
+noise as above, while the controller admits and runs with the nominal description (no further A or
+alpha error). Its targets: every move within 0.1 deg of the target (true angle), the tilt setpoint
+never above tilt_limit, the true tilt never above it by more than one encoder count, and the move
+time (first non-zero tilt setpoint to the lock command) over :func:`~gravsnake_control.fast.minimum_time`
+(of the plant's own reduced parameters) at most 2.0 on every move and 1.5 in the median. The paper's
+and the precise law keep their plant (unperturbed, model error as above); ``--perturb-all`` runs them
+on the perturbed plant as well (their columns then differ from the default run).
+
     .venv/bin/python bench/bench_campaign.py [--moves 50] [--seed 2024] [--out out/bench]
+                                             [--fast-only] [--perturb-all]
 
 Prints a table (median / p95 / max of |final error| (true), largest tilt (true), time; fractions
 within 0.1 deg and no later) and writes ``campaign.csv``, ``campaign.md`` and ``campaign.png``.
@@ -49,6 +62,7 @@ import numpy as np  # noqa: E402
 from gravsnake_control import move as mv  # noqa: E402
 from gravsnake_control.approach import simulate_move  # noqa: E402
 from gravsnake_control.description import load_description  # noqa: E402
+from gravsnake_control.fast import minimum_time_of, move_time, perturbed_description  # noqa: E402
 from gravsnake_control.law import Gains  # noqa: E402
 from gravsnake_control.lyapunov import is_certified, smallest_k  # noqa: E402
 from gravsnake_control.model import reduced_parameters  # noqa: E402
@@ -58,6 +72,8 @@ TILT_LIMIT = 1.5 * DEG
 GOAL_ERROR = 0.1 * DEG
 TOL = 0.1 * DEG
 COMPARABLE = 1.0   # deg: the time comparison counts where the paper's law ends this close
+RATIO_MEDIAN, RATIO_MAX = 1.5, 2.0   # fast law: move time / minimum time
+MASS, COM = 0.10, 0.01               # the fast law's plant: mass +-10 %, centre of mass +-1 cm
 
 
 @dataclass
@@ -114,14 +130,49 @@ def goal_gains(desc, m: Move) -> tuple[Gains, str]:
     return Gains(5.0, 1.0, 0.2, tf1), "22"
 
 
-def run_one(desc, m: Move, law_name: str, gains: Gains):
+def run_one(desc, m: Move, law_name: str, gains: Gains, perturb: bool = False):
+    """One move; ``perturb``: on the perturbed plant, the controller with the nominal description."""
     from gravsnake_sim.full import FullDynamics
     from gravsnake_sim.plant import Faults
-    plant = FullDynamics(desc, q0=list(m.q0), seed=m.seed,
+    plant_desc = perturbed_description(desc, m.seed, MASS, COM) if perturb else desc
+    plant = FullDynamics(plant_desc, q0=list(m.q0), seed=m.seed,
                          faults=Faults(friction_scale=m.friction, encoder_noise=m.noise))
+    if perturb:
+        return simulate_move(plant, m.joint, m.target, gains, law=law_name, tilt_limit=TILT_LIMIT,
+                             position_tolerance=TOL, auto_k=True, timeout=60.0,
+                             model=lambda _d, q, j: reduced_parameters(desc, q, j))
     return simulate_move(plant, m.joint, m.target, gains, law=law_name, tilt_limit=TILT_LIMIT,
                          position_tolerance=TOL, auto_k=True, timeout=60.0,
                          model_error=(m.dA, m.dalpha))
+
+
+def arrival(out) -> float:
+    """Move time of a run: first non-zero tilt setpoint to the lock command (NaN if it never arrived)."""
+    mv_ = out.move
+    if not out.result.success or not math.isfinite(getattr(mv_, "_stop_t", math.nan)):
+        return math.nan
+    return move_time(out.trace["t"], out.trace["tilt_setpoint"], mv_._stop_t - mv_.t0)
+
+
+def fast_row(desc, m: Move, perturb: bool = True) -> dict:
+    """The fast law's run of a move and its measures (true angle, true tilt, times)."""
+    nominal = Move(**{**m.__dict__, "dA": 0.0, "dalpha": 0.0}) if perturb else m
+    gains, _ = goal_gains(desc, nominal)
+    f = run_one(desc, m, "fast", gains, perturb)
+    plant_desc = perturbed_description(desc, m.seed, MASS, COM) if perturb else desc
+    i = desc.joint_index(m.joint)
+    T = minimum_time_of(plant_desc, list(m.q0), m.joint, m.target, TILT_LIMIT)
+    mt = arrival(f)
+    res = desc.encoder.resolution
+    row = dict(fast_err=f.true_final_error / DEG, fast_meas=f.result.final_error / DEG,
+               fast_tilt=f.max_true_tilt / DEG,
+               fast_setpoint=float(np.max(np.abs(f.trace["tilt_setpoint"]))) / DEG,
+               fast_time=f.result.elapsed, fast_move_time=mt, fast_min_time=T, fast_ratio=mt / T,
+               fast_code=f.result.code, fast_pulses=f.move.breakaways, fast_handover=f.move.handover_reason)
+    row["fast_ok"] = bool(abs(row["fast_err"]) <= 0.1 and row["fast_setpoint"] <= TILT_LIMIT / DEG + 1e-9
+                          and row["fast_tilt"] <= (TILT_LIMIT + res) / DEG and row["fast_ratio"] <= RATIO_MAX)
+    _ = i
+    return row
 
 
 def paper_time(out, settle_time=0.3, rest_time=2.0) -> float:
@@ -143,6 +194,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "out" / "bench"))
     ap.add_argument("--robot", default="prototype")
     ap.add_argument("--only", type=int, nargs="*", help="run only these move indices (debugging)")
+    ap.add_argument("--fast-only", action="store_true", help="run only the fast law (tuning)")
+    ap.add_argument("--perturb-all", action="store_true",
+                    help="run the paper's and the precise law on the perturbed plant as well")
     args = ap.parse_args(argv)
     desc = load_description(args.robot)
     out_dir = Path(args.out)
@@ -152,14 +206,20 @@ def main(argv=None) -> int:
         moves = [m for m in moves if m.index in args.only]
     rows = []
     t_wall = time.monotonic()
+    if args.fast_only:
+        return fast_only(desc, moves)
     print(" #  joint    start  target  fric   dA     dal  noise law | paper: err   tilt   time | "
-          "precise: err  tilt   time  pulses | ok", flush=True)
+          "precise: err  tilt   time  pulses | fast: err  tilt   time  T_min ratio | ok", flush=True)
     for m in moves:
-        gains, which = goal_gains(desc, m)
         i = desc.joint_index(m.joint)
+        if args.perturb_all:
+            gains, which = goal_gains(desc, Move(**{**m.__dict__, "dA": 0.0, "dalpha": 0.0}))
+        else:
+            gains, which = goal_gains(desc, m)
         try:
-            p = run_one(desc, m, "paper", gains)
-            q = run_one(desc, m, "precise", gains)
+            p = run_one(desc, m, "paper", gains, args.perturb_all)
+            q = run_one(desc, m, "precise", gains, args.perturb_all)
+            fr = fast_row(desc, m)
         except mv.GoalRejected as e:
             print(f"{m.index:2d} rejected: {e}", flush=True)
             rows.append(dict(index=m.index, rejected=str(e)))
@@ -173,6 +233,13 @@ def main(argv=None) -> int:
                    precise_meas=q.result.final_error / DEG, precise_tilt=q.max_true_tilt / DEG,
                    precise_time=q.result.elapsed, precise_code=q.result.code,
                    pulses=q.move.breakaways, rung=q.move.level, rejected="")
+        T = fr["fast_min_time"]
+        row.update(paper_setpoint=float(np.max(np.abs(p.trace["tilt_setpoint"]))) / DEG,
+                   precise_setpoint=float(np.max(np.abs(q.trace["tilt_setpoint"]))) / DEG,
+                   paper_move_time=arrival(p), precise_move_time=arrival(q))
+        row["paper_ratio"] = row["paper_move_time"] / T
+        row["precise_ratio"] = row["precise_move_time"] / T
+        row.update(fr)
         row["no_later"] = row["precise_time"] <= tp + 1e-9
         row["ok"] = (abs(row["precise_err"]) <= 0.1 and row["precise_tilt"] <= 1.5
                      and (row["no_later"] or abs(row["paper_err"]) > COMPARABLE))
@@ -180,8 +247,10 @@ def main(argv=None) -> int:
         print(f"{m.index:2d} {m.joint} {row['start']:7.1f} {row['target']:7.1f} {m.friction:5.2f} "
               f"{m.dA:+.2f} {m.dalpha:+.2f} {m.noise:4.2f}  {which} | {row['paper_err']:+6.3f} "
               f"{row['paper_tilt']:5.2f} {tp:6.1f} | {row['precise_err']:+6.3f} {row['precise_tilt']:5.2f} "
-              f"{row['precise_time']:6.1f} {row['pulses']:4d}   | "
-              f"{('ok' if row['no_later'] else 'ok (later; paper short)') if row['ok'] else 'MISS'}", flush=True)
+              f"{row['precise_time']:6.1f} {row['pulses']:4d}   | {row['fast_err']:+6.3f} {row['fast_tilt']:5.2f} "
+              f"{row['fast_move_time']:5.2f} {T:5.2f} {row['fast_ratio']:5.2f} | "
+              f"{('ok' if row['no_later'] else 'ok (later; paper short)') if row['ok'] else 'MISS'}"
+              f"{'' if row['fast_ok'] else ' FAST MISS'}", flush=True)
     done = [r for r in rows if not r["rejected"]]
     keys = [k for k in done[0]] if done else []
     with open(out_dir / "campaign.csv", "w", newline="") as f:
@@ -195,8 +264,11 @@ def main(argv=None) -> int:
     figure(done, out_dir / "campaign.png")
     print(f"wrote {out_dir / 'campaign.csv'}, campaign.md, campaign.png ({time.monotonic() - t_wall:.0f} s)")
     misses = [r["index"] for r in done if not r["ok"]]
+    fast_fail = fast_verdict(done)
     if misses or len(done) < len(rows):
         print(f"FAIL: the precise law misses on moves {misses} ({len(rows) - len(done)} rejected)")
+        return 1
+    if fast_fail:
         return 1
     later = [r["index"] for r in done if not r["no_later"]]
     print(f"PASS: all {len(done)} moves within 0.1 deg and 1.5 deg, no later than the paper's law where "
@@ -204,36 +276,88 @@ def main(argv=None) -> int:
     return 0
 
 
+def fast_verdict(rows) -> list:
+    """Print the fast law's verdict; the failed targets (empty: all met)."""
+    fail = []
+    bad = [r["index"] for r in rows if not r["fast_ok"]]
+    if bad:
+        fail.append(f"moves {bad} miss 0.1 deg, the tilt limit or the ratio {RATIO_MAX:g}")
+    x = np.asarray([r["fast_ratio"] for r in rows], float)
+    med = float(np.median(np.where(np.isfinite(x), x, np.inf))) if len(x) else math.nan
+    if not med <= RATIO_MEDIAN:
+        fail.append(f"median ratio {med:.2f} > {RATIO_MEDIAN:g}")
+    if fail:
+        print("FAIL (fast law): " + "; ".join(fail))
+    else:
+        print(f"PASS (fast law): all {len(rows)} moves within 0.1 deg, setpoint <= the limit, tilt <= the limit "
+              f"+ 1 count, ratio median {med:.2f} <= {RATIO_MEDIAN:g}, max {np.max(x):.2f} <= {RATIO_MAX:g}")
+    return fail
+
+
+def fast_only(desc, moves) -> int:
+    """Only the fast law's runs (for tuning): a line per move and the verdict."""
+    print(" #  joint    start  target  fric  noise | err     meas  tilt   sp    time  T_min ratio pulses handover",
+          flush=True)
+    rows = []
+    for m in moves:
+        i = desc.joint_index(m.joint)
+        try:
+            r = fast_row(desc, m)
+        except mv.GoalRejected as e:
+            print(f"{m.index:2d} rejected: {e}", flush=True)
+            continue
+        r["index"] = m.index
+        rows.append(r)
+        print(f"{m.index:2d} {m.joint} {m.q0[i - 1] / DEG:7.1f} {m.target / DEG:7.1f} {m.friction:5.2f} {m.noise:4.2f} | "
+              f"{r['fast_err']:+6.3f} {r['fast_meas']:+6.3f} {r['fast_tilt']:5.3f} {r['fast_setpoint']:5.3f} "
+              f"{r['fast_move_time']:5.2f} {r['fast_min_time']:5.2f} {r['fast_ratio']:5.2f} {r['fast_pulses']:3d} "
+              f"{r['fast_handover']}{'' if r['fast_ok'] else '  MISS'}", flush=True)
+    return 1 if fast_verdict(rows) else 0
+
+
 def summary_table(rows, rejected: int) -> str:
     n = len(rows)
     lines = [f"{n} moves on the full dynamics ({rejected} rejected by admission); "
              f"true final error, true largest tilt, move time",
              "",
-             "| | paper's law (LinkMove) | precise law (PreciseLinkMove) |",
-             "|---|---|---|"]
+             "| | paper's law (LinkMove) | precise law (PreciseLinkMove) | fast law (FastLinkMove, perturbed plant) |",
+             "|---|---|---|---|"]
     for key, name, unit in (("err", "abs final error", "deg"), ("tilt", "largest tilt", "deg"),
                             ("time", "time", "s")):
-        vals = {law: [abs(r[f"{law}_{key}"]) for r in rows] for law in ("paper", "precise")}
+        vals = {law: [abs(r[f"{law}_{key}"]) for r in rows] for law in ("paper", "precise", "fast")}
         cells = []
-        for law in ("paper", "precise"):
+        for law in ("paper", "precise", "fast"):
             md, p95, mx = stats(vals[law])
             cells.append(f"{md:.3f} / {p95:.3f} / {mx:.3f}" if key != "time" else f"{md:.1f} / {p95:.1f} / {mx:.1f}")
-        lines.append(f"| {name} ({unit}), median / p95 / max | {cells[0]} | {cells[1]} |")
+        lines.append(f"| {name} ({unit}), median / p95 / max | {cells[0]} | {cells[1]} | {cells[2]} |")
     fp = np.mean([abs(r["paper_err"]) <= 0.1 for r in rows])
     fq = np.mean([abs(r["precise_err"]) <= 0.1 for r in rows])
     tp = np.mean([r["paper_tilt"] <= 1.5 for r in rows])
     tq = np.mean([r["precise_tilt"] <= 1.5 for r in rows])
     nl = np.mean([r["precise_time"] <= r["paper_time"] + 1e-9 for r in rows])
-    lines.append(f"| fraction within 0.1 deg | {fp:.2f} | {fq:.2f} |")
-    lines.append(f"| fraction with tilt <= 1.5 deg | {tp:.2f} | {tq:.2f} |")
-    lines.append(f"| fraction finishing no later than the paper's law | - | {nl:.2f} |")
+    ff = np.mean([abs(r["fast_err"]) <= 0.1 for r in rows])
+    tf = np.mean([r["fast_tilt"] <= 1.5 for r in rows])
+    lines.append(f"| fraction within 0.1 deg | {fp:.2f} | {fq:.2f} | {ff:.2f} |")
+    lines.append(f"| fraction with tilt <= 1.5 deg | {tp:.2f} | {tq:.2f} | {tf:.2f} |")
+    sp = [max(r[f"{law}_setpoint"] for r in rows) for law in ("paper", "precise", "fast")]
+    lines.append(f"| largest tilt setpoint (deg) | {sp[0]:.3f} | {sp[1]:.3f} | {sp[2]:.3f} |")
+    rt = []
+    for law in ("paper", "precise", "fast"):
+        x = np.asarray([r[f"{law}_ratio"] for r in rows], float)
+        ok = np.isfinite(x)
+        rt.append(f"{np.median(np.where(ok, x, np.inf)):.2f} / {np.max(np.where(ok, x, np.inf)):.2f}"
+                  + (f" ({int((~ok).sum())} not arrived)" if (~ok).any() else ""))
+    lines.append(f"| move time / minimum time, median / max | {rt[0]} | {rt[1]} | {rt[2]} |")
+    mt = [np.nanmedian([r[f"{law}_move_time"] for r in rows]) for law in ("paper", "precise", "fast")]
+    lines.append(f"| move time (s, first tilt to lock), median | {mt[0]:.2f} | {mt[1]:.2f} | {mt[2]:.2f} |")
+    lines.append(f"| fraction finishing no later than the paper's law | - | {nl:.2f} | - |")
     for lim in (COMPARABLE, 0.1):
         comp = [r for r in rows if abs(r["paper_err"]) <= lim]
         if comp:
             nlc = np.mean([r["precise_time"] <= r["paper_time"] + 1e-9 for r in comp])
-            lines.append(f"| same, among the {len(comp)} moves the paper's law ends within {lim:g} deg | - | {nlc:.2f} |")
+            lines.append(f"| same, among the {len(comp)} moves the paper's law ends within {lim:g} deg | - | {nlc:.2f} | - |")
     ratio = np.median([r["precise_time"] / max(r["paper_time"], 1e-9) for r in rows])
-    lines.append(f"| median time ratio precise / paper | - | {ratio:.2f} |")
+    lines.append(f"| median time ratio precise / paper | - | {ratio:.2f} | - |")
     return "\n".join(lines)
 
 

@@ -233,6 +233,7 @@ class FastLinkMove(PreciseLinkMove):
     brake_fraction: float = 0.8
     switch_lag: float = 0.07
     observer_bandwidth: float = 20.0
+    landing_time: float = 0.25
     stage: str = ""               # "accelerate", "brake", "done" ("" before the first MOVING sample)
     arrived_at: float = float("nan")
     switched_at: float = float("nan")
@@ -322,32 +323,55 @@ class FastLinkMove(PreciseLinkMove):
             return self._hand_over(t, "past the target")
         U = s.A * math.sin(lim)
         sin_p = max(abs(math.sin(th_p)), 1e-3)
-        a_b = self.brake_fraction * U * sin_p             # the curve's deceleration here
-        tau = self.servo_lag
-        # the curve ends a coast short of the target: released at speed a_b tau, the servo's
-        # return to 0 (first order, tau) brakes the link to rest over a_b tau^2
-        D_c = D_p - 0.5 * a_b * tau * tau * sin_p
+        a_b = self.brake_fraction * U * sin_p             # the curve's deceleration here, rad/s^2
+        T = self.landing_time
+        # The curve ends in a landing: from the speed a_b T / 2 the deceleration falls linearly to 0
+        # over T (the servo tracks that ramp; a step back to 0 would leave the tilt braking, and the
+        # link reversing, after it stops). The landing needs a_b T^2 / 6 of angle, the constant
+        # deceleration a_b T^2 / 8 from that speed: the curve aims a_b T^2 / 24 short.
+        D_c = D_p - a_b * T * T / 24.0 * sin_p
         if self.stage == "accelerate" and (D_c <= 0 or (vt > 0 and vt * vt >= 2 * self.brake_fraction * U * D_c)):
             self.stage = "brake"
             self.switched_at = t - self.t0
-        if self.stage == "brake" and vt <= 0:
-            # release: the servo's return to 0 (and friction) take the rest of the speed
-            self.stage = "coast"
+        if self.stage == "brake" and (vt <= 0.5 * a_b * T or D_c <= 0):
+            self.stage = "land"
             self._coast_since = t
+        dtheta1 = 0.0
         if self.stage == "coast":
-            if self._s * v <= 0.2 * a_b * tau or t - self._coast_since > 3.0 * tau:
+            if self._s * v <= 0.05 * a_b * T or t - self._coast_since > 0.3:
                 return self._hand_over(t, "coasted to rest")
             theta1 = 0.0
         elif self.stage == "accelerate":
             theta1 = self._s * sig * lim
         else:
-            # the deceleration that stops the predicted state where the coast begins, less what
-            # the disturbance (friction) already gives
-            x = vt * vt / (2.0 * s.A * D_c) if D_c > 0 else 1.0
-            x += self._s * self.disturbance / (s.A * sin_p)
             sl = math.sin(lim)
+            if self.stage == "brake":
+                # the deceleration that brings the predicted state onto the landing, less what
+                # the disturbance (friction) already gives
+                x = vt * vt / (2.0 * s.A * D_c) if D_c > 0 else 1.0
+            else:
+                # landing: deceleration 2 v^2 / (3 D) falling linearly to 0 in 3 D / v
+                # (the present state, not the predicted one: the servo tracks the ramp with its
+                # rate fed forward)
+                sin_n = max(abs(math.sin(th)), 1e-3)
+                D_ang = self._remaining(th) / sin_n
+                v_n = self._s * v
+                if v_n <= 0 or D_ang <= 0:
+                    self.stage = "coast"
+                    return self._finish(DesiredTilt(0.0, 0.0, 0.0))
+                x = 2.0 * v_n * v_n / (3.0 * D_ang) / (s.A * sin_n)
+                left = 3.0 * D_ang / v_n
+            x += self._s * self.disturbance / (s.A * (sin_p if self.stage == "brake" else sin_n))
             theta1 = -self._s * sig * math.asin(max(-sl, min(x, sl)))
-        return self._finish(DesiredTilt(theta1, 0.0, 0.0))
+            if self.stage == "land":
+                if abs(x) >= sl:
+                    pass              # saturated: no ramp to feed forward
+                elif left < 0.02:
+                    self.stage = "coast"
+                    theta1 = 0.0
+                else:
+                    dtheta1 = -theta1 / left
+        return self._finish(DesiredTilt(theta1, dtheta1, 0.0))
 
     def _gravity_decel(self, th: float) -> float:
         """Deceleration (towards rest) the servo's present tilt gives, rad/s^2."""
