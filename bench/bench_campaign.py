@@ -74,6 +74,7 @@ TOL = 0.1 * DEG
 COMPARABLE = 1.0   # deg: the time comparison counts where the paper's law ends this close
 RATIO_MEDIAN, RATIO_MAX = 1.5, 2.0   # fast law: move time / minimum time
 MASS, COM = 0.10, 0.01               # the fast law's plant: mass +-10 %, centre of mass +-1 cm
+FAST_KWARGS: dict = {}               # --fast-kw: FastLinkMove settings (tuning)
 
 
 @dataclass
@@ -130,7 +131,7 @@ def goal_gains(desc, m: Move) -> tuple[Gains, str]:
     return Gains(5.0, 1.0, 0.2, tf1), "22"
 
 
-def run_one(desc, m: Move, law_name: str, gains: Gains, perturb: bool = False):
+def run_one(desc, m: Move, law_name: str, gains: Gains, perturb: bool = False, **kw):
     """One move; ``perturb``: on the perturbed plant, the controller with the nominal description."""
     from gravsnake_sim.full import FullDynamics
     from gravsnake_sim.plant import Faults
@@ -140,10 +141,10 @@ def run_one(desc, m: Move, law_name: str, gains: Gains, perturb: bool = False):
     if perturb:
         return simulate_move(plant, m.joint, m.target, gains, law=law_name, tilt_limit=TILT_LIMIT,
                              position_tolerance=TOL, auto_k=True, timeout=60.0,
-                             model=lambda _d, q, j: reduced_parameters(desc, q, j))
+                             model=lambda _d, q, j: reduced_parameters(desc, q, j), **kw)
     return simulate_move(plant, m.joint, m.target, gains, law=law_name, tilt_limit=TILT_LIMIT,
                          position_tolerance=TOL, auto_k=True, timeout=60.0,
-                         model_error=(m.dA, m.dalpha))
+                         model_error=(m.dA, m.dalpha), **kw)
 
 
 def arrival(out) -> float:
@@ -158,7 +159,7 @@ def fast_row(desc, m: Move, perturb: bool = True) -> dict:
     """The fast law's run of a move and its measures (true angle, true tilt, times)."""
     nominal = Move(**{**m.__dict__, "dA": 0.0, "dalpha": 0.0}) if perturb else m
     gains, _ = goal_gains(desc, nominal)
-    f = run_one(desc, m, "fast", gains, perturb)
+    f = run_one(desc, m, "fast", gains, perturb, **FAST_KWARGS)
     plant_desc = perturbed_description(desc, m.seed, MASS, COM) if perturb else desc
     i = desc.joint_index(m.joint)
     T = minimum_time_of(plant_desc, list(m.q0), m.joint, m.target, TILT_LIMIT)
@@ -197,7 +198,11 @@ def main(argv=None) -> int:
     ap.add_argument("--fast-only", action="store_true", help="run only the fast law (tuning)")
     ap.add_argument("--perturb-all", action="store_true",
                     help="run the paper's and the precise law on the perturbed plant as well")
+    ap.add_argument("--fast-kw", nargs="*", default=[], metavar="NAME=VALUE",
+                    help="FastLinkMove settings, e.g. brake_fraction=0.75 (tuning)")
     args = ap.parse_args(argv)
+    import ast
+    FAST_KWARGS.update({k: ast.literal_eval(v) for k, v in (a.split("=", 1) for a in args.fast_kw)})
     desc = load_description(args.robot)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -234,6 +234,16 @@ class FastLinkMove(PreciseLinkMove):
     switch_lag: float = 0.07
     observer_bandwidth: float = 20.0
     landing_time: float = 0.25
+    use_disturbance: bool = True
+    adapt: bool = True
+    authority_time: float = 0.1
+    authority: float = 1.0        # measured acceleration at full tilt / the model's (accelerating)
+    feed_forward: bool = True
+    handover_speed: float = 0.25
+    disturbance_filter: float = 0.1
+    reversal_time: float = 0.2
+    _d_law: float = 0.0
+    _t_law: float = float("nan")
     stage: str = ""               # "accelerate", "brake", "done" ("" before the first MOVING sample)
     arrived_at: float = float("nan")
     switched_at: float = float("nan")
@@ -279,7 +289,7 @@ class FastLinkMove(PreciseLinkMove):
         self._t_obs = t
         if dt <= 0:
             return
-        a = self.spec.A * math.sin(self._x) * math.sin(self._tilt_est) + self.disturbance
+        a = self.authority * self.spec.A * math.sin(self._x) * math.sin(self._tilt_est) + self.disturbance
         self._x += self._v * dt + 0.5 * a * dt * dt
         self._v += a * dt
         self._tilt_est += (self.tilt - self._tilt_est) * min(1.0, dt / self.servo_lag)
@@ -309,7 +319,7 @@ class FastLinkMove(PreciseLinkMove):
         lim = self.bang_margin * s.tilt_limit
         e = s.target - (angle + 0.5 * res)
         L = self.switch_lag
-        a_now = s.A * math.sin(th) * math.sin(self._tilt_est) + self.disturbance
+        a_now = self.authority * s.A * math.sin(th) * math.sin(self._tilt_est) + self.disturbance
         v_p = v + a_now * L
         th_p = th + v * L + 0.5 * a_now * L * L
         D_p = self._remaining(th_p)
@@ -317,20 +327,33 @@ class FastLinkMove(PreciseLinkMove):
         self.reference = s.target
         if self.log is not None:
             self.log.append((t - self.t0, self.stage, th, v, self.disturbance, D_p, self._tilt_est))
-        if abs(e) <= 0.5 * res and self.stage != "coast":
-            return self._hand_over(t, "inside the target's count")
-        if self._s * e < 0:
-            return self._hand_over(t, "past the target")
         U = s.A * math.sin(lim)
         sin_p = max(abs(math.sin(th_p)), 1e-3)
-        a_b = self.brake_fraction * U * sin_p             # the curve's deceleration here, rad/s^2
+        a_b = self.brake_fraction * self.authority * U * sin_p   # the curve's deceleration here
+        if self._s * e < 0:
+            return self._hand_over(t, "past the target")
+        if abs(e) <= 0.5 * res and self.stage != "coast" and self._s * v <= self.handover_speed * a_b * self.landing_time:
+            return self._hand_over(t, "inside the target's count")
+        # the disturbance the law uses: low-passed, and not from the tilt's reversal (its inertial
+        # coupling pushes the link and gives the push back when the tilt's rate returns to 0)
+        dt = t - self._t_law if math.isfinite(self._t_law) else 0.0
+        self._t_law = t
+        if not (self.stage == "brake" and t - self.t0 - self.switched_at < self.reversal_time):
+            self._d_law += (self.disturbance - self._d_law) * min(1.0, dt / self.disturbance_filter)
+        if self.adapt and self.stage == "accelerate" and t - self.t0 > self.reversal_time \
+                and abs(self._tilt_est) > 0.7 * lim:
+            # Authority: the acceleration seen at full tilt over the model's. Friction counts in it
+            # too (it cannot be told apart in one phase), which only brakes earlier and harder.
+            # (an integrator: the observer's model carries the authority, so d is what is left)
+            g = self._s * self._d_law / (s.A * abs(math.sin(th) * math.sin(self._tilt_est)))
+            self.authority = min(max(self.authority + g * min(1.0, dt / self.authority_time), 0.4), 1.6)
         T = self.landing_time
         # The curve ends in a landing: from the speed a_b T / 2 the deceleration falls linearly to 0
         # over T (the servo tracks that ramp; a step back to 0 would leave the tilt braking, and the
         # link reversing, after it stops). The landing needs a_b T^2 / 6 of angle, the constant
         # deceleration a_b T^2 / 8 from that speed: the curve aims a_b T^2 / 24 short.
         D_c = D_p - a_b * T * T / 24.0 * sin_p
-        if self.stage == "accelerate" and (D_c <= 0 or (vt > 0 and vt * vt >= 2 * self.brake_fraction * U * D_c)):
+        if self.stage == "accelerate" and (D_c <= 0 or (vt > 0 and vt * vt >= 2 * self.brake_fraction * self.authority * U * D_c)):
             self.stage = "brake"
             self.switched_at = t - self.t0
         if self.stage == "brake" and (vt <= 0.5 * a_b * T or D_c <= 0):
@@ -361,7 +384,9 @@ class FastLinkMove(PreciseLinkMove):
                     return self._finish(DesiredTilt(0.0, 0.0, 0.0))
                 x = 2.0 * v_n * v_n / (3.0 * D_ang) / (s.A * sin_n)
                 left = 3.0 * D_ang / v_n
-            x += self._s * self.disturbance / (s.A * (sin_p if self.stage == "brake" else sin_n))
+            x /= self.authority
+            if self.use_disturbance:
+                x += self._s * self._d_law / (self.authority * s.A * (sin_p if self.stage == "brake" else sin_n))
             theta1 = -self._s * sig * math.asin(max(-sl, min(x, sl)))
             if self.stage == "land":
                 if abs(x) >= sl:
@@ -369,7 +394,7 @@ class FastLinkMove(PreciseLinkMove):
                 elif left < 0.02:
                     self.stage = "coast"
                     theta1 = 0.0
-                else:
+                elif self.feed_forward:
                     dtheta1 = -theta1 / left
         return self._finish(DesiredTilt(theta1, dtheta1, 0.0))
 
