@@ -234,6 +234,8 @@ class FastLinkMove(PreciseLinkMove):
     switch_lag: float = 0.07
     observer_bandwidth: float = 20.0
     landing_time: float = 0.25
+    landing_fraction: float = 0.25
+    done_time: float = 0.15
     use_disturbance: bool = True
     adapt: bool = True
     authority_time: float = 0.1
@@ -243,6 +245,8 @@ class FastLinkMove(PreciseLinkMove):
     disturbance_filter: float = 0.1
     reversal_time: float = 0.2
     _d_law: float = 0.0
+    bound: float = float("nan")   # minimum_time of the move on the model, s
+    _landing: float = 0.25
     _t_law: float = float("nan")
     stage: str = ""               # "accelerate", "brake", "done" ("" before the first MOVING sample)
     arrived_at: float = float("nan")
@@ -313,7 +317,14 @@ class FastLinkMove(PreciseLinkMove):
         self._observe_state(t, angle + s.offset + 0.5 * res)
         if not self.stage:
             self.stage = "accelerate"
-            self._s = math.copysign(1.0, s.thf - (angle + s.offset))
+            th0 = angle + s.offset + 0.5 * self.resolution
+            self._s = math.copysign(1.0, s.thf - th0)
+            try:
+                self.bound = minimum_time(th0, s.thf, s.A, self.bang_margin * s.tilt_limit)
+            except ValueError:
+                self.bound = math.inf
+            # short moves land faster (the landing is a fixed cost otherwise)
+            self._landing = min(self.landing_time, self.landing_fraction * self.bound)
         th, v = self._x, self._v
         sig = math.copysign(1.0, math.sin(th))
         lim = self.bang_margin * s.tilt_limit
@@ -332,7 +343,7 @@ class FastLinkMove(PreciseLinkMove):
         a_b = self.brake_fraction * self.authority * U * sin_p   # the curve's deceleration here
         if self._s * e < 0:
             return self._hand_over(t, "past the target")
-        if abs(e) <= 0.5 * res and self.stage != "coast" and self._s * v <= self.handover_speed * a_b * self.landing_time:
+        if abs(e) <= 0.5 * res and self.stage != "coast" and self._s * v <= self.handover_speed * a_b * self._landing:
             return self._hand_over(t, "inside the target's count")
         # the disturbance the law uses: low-passed, and not from the tilt's reversal (its inertial
         # coupling pushes the link and gives the push back when the tilt's rate returns to 0)
@@ -347,7 +358,7 @@ class FastLinkMove(PreciseLinkMove):
             # (an integrator: the observer's model carries the authority, so d is what is left)
             g = self._s * self._d_law / (s.A * abs(math.sin(th) * math.sin(self._tilt_est)))
             self.authority = min(max(self.authority + g * min(1.0, dt / self.authority_time), 0.4), 1.6)
-        T = self.landing_time
+        T = self._landing
         # The curve ends in a landing: from the speed a_b T / 2 the deceleration falls linearly to 0
         # over T (the servo tracks that ramp; a step back to 0 would leave the tilt braking, and the
         # link reversing, after it stops). The landing needs a_b T^2 / 6 of angle, the constant
