@@ -110,3 +110,28 @@ def test_perturbed_description_bounds():
             assert np.all(np.abs(b.com - a.com) <= 0.01 + 1e-12)
             np.testing.assert_allclose(b.inertia, a.inertia * (b.mass / a.mass))
     assert perturbed_description(desc, 3).links[1].mass == perturbed_description(desc, 3).links[1].mass
+
+
+def test_fast_is_a_law():
+    from gravsnake_control.approach import LAWS, move_class
+    from gravsnake_control.fast import FastLinkMove
+    assert move_class("fast") is FastLinkMove and LAWS["fast"] is FastLinkMove
+
+
+@pytest.mark.parametrize("friction, model_error", [(0.5, (0.0, 0.0)), (1.0, (0.1, -0.1)), (2.0, (-0.1, 0.1))])
+def test_fast_experiment_1(friction, model_error):
+    """Experiment 1 on the full dynamics: within one count, tilt within the limit, near the bound."""
+    from gravsnake_control.approach import simulate_move
+    from gravsnake_control.law import Gains
+    from gravsnake_sim.full import FullDynamics
+    from gravsnake_sim.plant import Faults
+    desc = load_description("prototype")
+    q = desc.configuration("experiment_1")
+    plant = FullDynamics(desc, q0=list(q), seed=1, faults=Faults(friction_scale=friction, encoder_noise=0.2))
+    out = simulate_move(plant, "joint_2", 50 * DEG, Gains(12.0, 1.2, 0.2), law="fast", model_error=model_error)
+    assert out.result.success, out.result.message
+    assert abs(out.true_final_error) <= 0.1 * DEG
+    assert np.max(np.abs(out.trace["tilt_setpoint"])) <= LIMIT
+    assert out.max_true_tilt <= LIMIT + desc.encoder.resolution
+    T = minimum_time_of(desc, q, "joint_2", 50 * DEG, LIMIT)
+    assert move_time(out.trace["t"], out.trace["tilt_setpoint"], out.move.arrived_at) <= 2.0 * T
