@@ -242,7 +242,9 @@ def main(argv=None) -> int:
         row.update(paper_setpoint=float(np.max(np.abs(p.trace["tilt_setpoint"]))) / DEG,
                    precise_setpoint=float(np.max(np.abs(q.trace["tilt_setpoint"]))) / DEG,
                    paper_move_time=arrival(p), precise_move_time=arrival(q))
-        row["paper_ratio"] = row["paper_move_time"] / T
+        # the paper's law rarely passes its rest test with encoder noise (module docstring): its
+        # ratio uses its noise-proof time (paper_time) instead
+        row["paper_ratio"] = tp / T
         row["precise_ratio"] = row["precise_move_time"] / T
         row.update(fr)
         row["no_later"] = row["precise_time"] <= tp + 1e-9
@@ -352,8 +354,9 @@ def summary_table(rows, rejected: int) -> str:
         ok = np.isfinite(x)
         rt.append(f"{np.median(np.where(ok, x, np.inf)):.2f} / {np.max(np.where(ok, x, np.inf)):.2f}"
                   + (f" ({int((~ok).sum())} not arrived)" if (~ok).any() else ""))
-    lines.append(f"| move time / minimum time, median / max | {rt[0]} | {rt[1]} | {rt[2]} |")
-    mt = [np.nanmedian([r[f"{law}_move_time"] for r in rows]) for law in ("paper", "precise", "fast")]
+    lines.append(f"| move time / minimum time, median / max (paper's: its time above) | {rt[0]} | {rt[1]} | {rt[2]} |")
+    mt = [np.nanmedian([r["paper_time"] if law == "paper" else r[f"{law}_move_time"] for r in rows])
+          for law in ("paper", "precise", "fast")]
     lines.append(f"| move time (s, first tilt to lock), median | {mt[0]:.2f} | {mt[1]:.2f} | {mt[2]:.2f} |")
     lines.append(f"| fraction finishing no later than the paper's law | - | {nl:.2f} | - |")
     for lim in (COMPARABLE, 0.1):

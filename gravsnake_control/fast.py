@@ -231,7 +231,7 @@ class FastLinkMove(PreciseLinkMove):
 
     bang_margin: float = 0.98
     brake_fraction: float = 0.8
-    switch_lag: float = 0.07
+    switch_lag: float = 0.1
     observer_bandwidth: float = 20.0
     landing_time: float = 0.25
     landing_fraction: float = 0.25
