@@ -191,25 +191,35 @@ class FastLinkMove(PreciseLinkMove):
     """Law ``'fast'``: time-optimal bang-bang in the phase plane, then the precise law's approach.
 
     A :class:`~gravsnake_control.approach.PreciseLinkMove` (same constructor and interface; its
-    APPROACH, friction handling and one-count end) whose main phase (MOVING) is:
+    APPROACH, friction handling and one-count end) whose main phase (MOVING) runs in stages
+    (``stage``) on an observer's state:
 
-    * *accelerate*: the tilt at ``+-bang_margin x tilt_limit``, the sign that accelerates the link
-      towards the target, until the state predicted ``switch_lag`` ahead (the tilt servo needs that
-      long to reverse; the velocity estimate lags as well) reaches the braking curve
-      ``w^2 = 2 brake_fraction U (G(thf) - G(th))``, ``U = A sin(bang_margin x tilt_limit)``: a
-      switch on the measured angle and speed, not a timed pulse;
-    * *brake*: along that curve, as feedback: the tilt whose deceleration ``A |sin th| sin theta1``
-      stops the predicted state exactly at the target, ``sin theta1 = w^2 / (2 A (G(thf) - G(th)))``
-      (saturated at the limit). Braking for a fraction of the full deceleration leaves room for what
-      the law does not know: friction (it decelerates the link as well, and the feedback then asks
-      for less tilt), A's error (a weaker real A shows as a speed above the curve, and the tilt
-      grows into the reserve), the servo's lag (in the prediction);
-    * hand over to APPROACH (the precise law's stick-slip approach, with the spring's push taken
-      away at once when the link is inside the target's count) when the link is inside the target's
-      count, past it, or about to stop (predicted speed 0).
+    * *observer*: angle, rate and an acceleration disturbance ``d`` from the counts, with the model
+      ``th'' = a A sin th sin theta1 + d`` (theta1 the servo's tilt as a first-order lag
+      ``servo_lag`` of the setpoint, ``a`` the authority below); triple pole at
+      ``observer_bandwidth``. Smoother than the drive's differenced counts and without their lag.
+    * *accelerate*: the tilt at ``+-bang_margin x tilt_limit`` towards the target, until the state
+      predicted ``switch_lag`` ahead (the servo needs about that long to reverse) reaches the
+      braking curve ``w^2 = 2 brake_fraction a U (G(thf) - G(th) - landing)``,
+      ``U = A sin(bang_margin x tilt_limit)``: a switch on the measured angle and speed, not a
+      timed pulse. Meanwhile the *authority* ``a`` (acceleration seen at full tilt / the model's)
+      is learned: A's error, the offset's error and friction all show in it.
+    * *brake*: along that curve, as feedback: the tilt whose deceleration stops the predicted state
+      where the landing starts, ``sin theta1 = w^2 / (2 a A (G(thf) - G(th) - landing))`` less the
+      low-passed disturbance (friction decelerates the link as well), saturated at the limit; the
+      disturbance is not taken from the first ``reversal_time`` after the switch (the tilt's
+      reversal couples inertially into the link). Braking at a fraction of the full deceleration
+      leaves room for what the law does not know.
+    * *land*: from the speed ``a_b T / 2`` the deceleration falls linearly to 0 over the landing
+      time ``T`` (``min(landing_time, landing_fraction x minimum time)``), with the tilt's rate fed
+      forward, as feedback ``2 w^2 / (3 (thf - th))``: the tilt is back near 0 when the link stops
+      (a step to 0 would leave the lagging tilt braking and the link reversing).
+    * hand over to APPROACH (the precise law's stick-slip approach, the spring's push taken away
+      when inside the target's count) once inside the target's count and slow, past the target,
+      or at the landing's end (``handover_reason``).
 
-    No friction value is used: friction only makes the link slower than the model and the feedback
-    switches and brakes later; a link that friction stops short is the approach's to finish.
+    No friction or servo value is measured off-line: friction and model error come from the
+    motion (``d``, ``a``); the servo's lag is the precise law's nominal ``servo_lag``.
 
     Parameters
     ----------
@@ -218,15 +228,21 @@ class FastLinkMove(PreciseLinkMove):
     brake_fraction : float
         Fraction of the full-tilt deceleration the braking curve is drawn for.
     switch_lag : float
-        Prediction horizon of the switch and of the braking law, s (servo ~0.07 s, velocity
-        estimate ~0.03 s).
+        Prediction horizon of the switch and of the braking law, s.
+    landing_time, landing_fraction : float
+        The landing's duration: at most ``landing_time``, and ``landing_fraction`` of the move's
+        minimum time on short moves.
+    done_time : float
+        The approach's rest time before the end (0.15 s here; 0.25 s in the precise law).
 
     Attributes
     ----------
     arrived_at : float
         Time from the move's first sample at which it arrived (the lock command), s; NaN before.
-    switched_at : float
-        Time of the switch to braking, s from the first sample.
+    switched_at, handed_over_at : float
+        Times of the switch to braking and of the hand-over to APPROACH, s from the first sample.
+    bound : float
+        :func:`minimum_time` of the move on the controller's model, s.
     """
 
     bang_margin: float = 0.98
