@@ -74,9 +74,9 @@ def test_seeded_campaign_moves(index):
 
 def test_law_selection():
     assert move_class("paper") is mv.LinkMove and move_class("precise") is PreciseLinkMove
-    assert set(LAWS) == {"paper", "precise"}
+    assert set(LAWS) == {"paper", "precise", "fast"}
     with pytest.raises(ValueError):
-        move_class("fast")
+        move_class("fastest")
 
 
 def test_ladder_rungs_are_certified_and_tilt_safe():
