@@ -35,7 +35,7 @@ def make_move(request: AdmissionRequest, **move_kwargs) -> mv.LinkMove:
     """
     spec = mv.admit(*request.args, **request.kwargs)
     cls = move_class(request.law)
-    if cls is PreciseLinkMove:
+    if issubclass(cls, PreciseLinkMove):
         move_kwargs.setdefault("resolution", request.resolution)
     return cls(spec, **move_kwargs)
 

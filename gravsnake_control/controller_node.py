@@ -58,9 +58,9 @@ class ControllerNode(Node):
         float_param(self, "command_rate", defaults.command_rate, "Repeat rate of the commands when "
                     "joint_states stop, Hz", 1.0, 1000.0, read_only=True)
         other_param(self, "law", defaults.law, ParameterType.PARAMETER_STRING,
-                    "Law of a move whose goal names none: 'paper' (Roy and Asada's (11)/(22), "
-                    "unchanged) or 'precise' (ends within one encoder count: docs/precision.md)",
-                    constraints="paper | precise")
+                    "Law of a move whose goal names none: 'paper' (Roy and Asada's (11)/(22)), "
+                    "'precise' (one encoder count: docs/precision.md) or 'fast' (docs/fast.md)",
+                    constraints="paper | precise | fast")
         names = [n for n, *_ in core.SETTINGS] + ["command_rate", "law"]
         config = ControllerConfig(**{n: self.get_parameter(n).value for n in names})
         self.core = Controller(desc, config, log=self.get_logger())

@@ -42,6 +42,6 @@
     slip_tolerance: 0.017453292519943295
     # Repeat rate of the commands when joint_states stop, Hz. Read-only.
     command_rate: 50.0
-    # Law of a move whose goal names none: paper (Roy and Asada's (11)/(22)) or precise
-    # (docs/precision.md).
+    # Law of a move whose goal names none: paper (Roy and Asada's (11)/(22)), precise
+    # (docs/precision.md) or fast (docs/fast.md).
     law: paper

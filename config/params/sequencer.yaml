@@ -39,7 +39,7 @@
     move_retries: 3
     # Wait this long for joint_states to come back before a retry, s.
     retry_wait: 5.0
-    # The controller's law for the moves: "" (the controller's parameter), paper or precise.
+    # The controller's law for the moves: "" (the controller's parameter), paper, precise or fast.
     law: ""
     # Wait this long for the controller's actions to answer, s (wall clock).
     controller_timeout: 5.0
