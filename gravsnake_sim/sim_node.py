@@ -240,10 +240,11 @@ class SimNode(Node):
 
     def _stamp_problem(self, stamp: int, what: str) -> str | None:
         """Why a command stamped ``stamp`` (ns) is not taken, or None if it is fresh."""
-        # real time: judged on the node's clock, as a drive judges them (the steps may lag it
-        # while they catch up); fast mode: on the lock-step's own time
-        now = self._now_ns() if self.fast else self.get_clock().now().nanoseconds
-        if stamp > now + self._skew_ns:
+        now = self._now_ns()
+        # in real time "the future" is the node's clock's (the steps may lag it while they
+        # catch up; the controller's keep-alives carry that clock); age is the step's
+        ahead = now if self.fast else self.get_clock().now().nanoseconds + self._skew_ns
+        if stamp > ahead:
             return (f"ignoring a {what} stamped {stamp * 1e-9:.3f} s, in the future of sim time "
                     f"{now * 1e-9:.3f} s")
         if now - stamp > self._cmd_timeout_ns:
@@ -411,6 +412,8 @@ class SimNode(Node):
         no lock is needed and no executor thread competes with the physics for the GIL.
         """
         log = self.get_logger()
+        if not self.fast:       # the stamps start at the clock's time when the pacing starts
+            self._epoch_ns = self.get_clock().now().nanoseconds - self._step * self._dt_ns
         wall0, sim0 = time.monotonic(), self._now_ns()
         peers, peers_checked = False, -1.0
         locked = False           # fast mode: in lock-step with a controller
