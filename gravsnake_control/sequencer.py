@@ -385,6 +385,9 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
             out.retries += 1
             port.warn(f"{joint}: {msg}; retry {out.retries} of {params.move_retries} once "
                       "joint_states are back")
+            # a pause that grows with the retries: a controller whose joint_states reader has not
+            # matched the driver's writer yet (just started) needs time, not a quick repeat
+            await port.sleep(0.5 * out.retries)
             snap = await _fresh_snapshot(port, params, params.retry_wait)
             if snap is None:
                 return await _safe(port, params, fail(code, f"{msg}; joint_states did not come back "
