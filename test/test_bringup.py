@@ -103,11 +103,16 @@ def test_setup_bash_sets_the_hooks_library_path(env_scripts):
     assert got["ROS_DISTRO"] == "jazzy"
 
 
-@pytest.mark.parametrize("shell", ["bash", "sh", "zsh"])
+def test_setup_zsh_sources_the_posix_script(env_scripts):
+    """zsh is not on every machine: its script is the POSIX one, which the shells below run."""
+    _, folder = env_scripts
+    lines = [x for x in (folder / "setup.zsh").read_text().splitlines() if x and not x.startswith("#")]
+    assert lines == [f". '{folder / 'setup.sh'}'"]
+
+
+@pytest.mark.parametrize("shell", ["bash", "sh"])
 def test_sourcing_twice_adds_nothing(env_scripts, shell):
     prefix, folder = env_scripts
-    if shutil.which(shell) is None:
-        pytest.skip(f"no {shell} here")
     script = folder / ("setup.sh" if shell == "sh" else f"setup.{shell}")
     env = _clean_env(AMENT_PREFIX_PATH="/opt/ros/jazzy")
     once = _sourced([shell, "-c"], script, 1, env)

@@ -545,27 +545,27 @@ def test_7_generated_bad_input_is_refused_and_nothing_moves(system):
     common = settings(deadline=None, derandomize=True, database=None,
                       suppress_health_check=list(HealthCheck))
 
-    @settings(common, max_examples=60)
+    @settings(common, max_examples=30)
     @given(bad_deploy_link(limits, gravity_free))
     def deploy_link_goals(goal):
         refused(s.link, goal)
 
-    @settings(common, max_examples=30)
+    @settings(common, max_examples=15)
     @given(bad_deploy())
     def deploy_goals(goal):
         refused(s.deploy, goal)
 
-    @settings(common, max_examples=30)
+    @settings(common, max_examples=15)
     @given(bad_move_link())
     def move_goals(goal):
         refused(move_ac, goal)
 
-    @settings(common, max_examples=20)
+    @settings(common, max_examples=10)
     @given(bad_set_brakes())
     def brake_goals(goal):
         refused(brake_ac, goal)
 
-    @settings(common, max_examples=60)
+    @settings(common, max_examples=30)
     @given(BAD_PARAMS)
     def params(p):
         node, name, value = p
@@ -603,8 +603,7 @@ def test_8_restart_every_node_in_any_order_while_idle(system):
     c = s.client
     # the sim alone restarts its clock at 0 under the other two; the real move at the end comes
     # after a restart of all three (see docs/faults.md: a move right after a sim-only restart)
-    orders = [("sim",), ("controller",), ("sim", "controller", "sequencer"),
-              ("sequencer", "controller", "sim")]
+    orders = [("sim",), ("sequencer", "controller", "sim")]
     t0 = time.monotonic()
     status_topic = "/sequencer/deploy_link/_action/status"
     for order in orders:

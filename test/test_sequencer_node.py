@@ -73,9 +73,11 @@ def test_deploy_link_experiment_2_uses_the_sigmoid(system):
     s.assert_safe()
 
 
-def test_deploy_and_fold_the_prototype(system):
+def test_deploy_the_prototype(system):
+    # folded -> working through the nodes (folding back, distal to proximal, is the core's test:
+    # test_sequencer's test_deploy_and_fold_the_whole_arm)
     s = system(sim_params=FAST)   # folded
-    for config in ("working", "folded"):
+    for config in ("working",):
         fb = []
         status, res = s.run(s.deploy, Deploy.Goal(configuration=config), feedback=fb)
         assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
