@@ -400,12 +400,9 @@ class PreciseLinkMove(LinkMove):
             if escaping and self.phase == MovePhase.MOVING:      # handed over to the sigmoid
                 self._ref_tf1 *= self._compression
             return out
-        self.last, self.angle, self.velocity = t, angle, velocity
-        self.samples += 1
-        self._observe(t, angle, velocity)
-        if s.timeout > 0 and t - self.t0 > s.timeout:
-            self.stop(t, TIMEOUT, f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
-            return self._finish(self._stopping(t))
+        ended = self._take_sample(t, angle, velocity)
+        if ended is not None:
+            return ended
         th_f = s.thf
         limit = self.tilt_margin * s.tilt_limit
         if self.phase in (MovePhase.MOVING, MovePhase.SETTLING):
@@ -442,6 +439,18 @@ class PreciseLinkMove(LinkMove):
         if self.phase == MovePhase.APPROACH:
             out = self._approach(t)
         return self._finish(out)
+
+    def _take_sample(self, t: float, angle: float, velocity: float) -> DesiredTilt | None:
+        """One sample of the main phase into the move's state and filters; the stopping tilt once
+        the move's timeout has passed, else None."""
+        s = self.spec
+        self.last, self.angle, self.velocity = t, angle, velocity
+        self.samples += 1
+        self._observe(t, angle, velocity)
+        if s.timeout > 0 and t - self.t0 > s.timeout:
+            self.stop(t, TIMEOUT, f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
+            return self._finish(self._stopping(t))
+        return None
 
     def _finish(self, out: DesiredTilt) -> DesiredTilt:
         self.tilt = out.theta1d

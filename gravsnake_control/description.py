@@ -23,6 +23,7 @@ Conventions (see ``docs/model.md``)
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass, field
@@ -370,3 +371,21 @@ def load_description(name_or_path: str | os.PathLike = "prototype") -> RobotDesc
     except yaml.YAMLError as e:
         raise DescriptionError(f"{path}: not valid YAML: {e}") from None
     return parse_description(data, str(path))
+
+
+def perturbed_description(desc: RobotDescription, seed: int, mass: float = 0.10,
+                          com: float = 0.01) -> RobotDescription:
+    """``desc`` with every link's mass scaled by U[1-mass, 1+mass] and its centre of mass moved
+    by U[-com, com] m per axis (seeded); the inertia about the centre of mass scales with the
+    mass (same shape, different density). A plant that is not the controller's description.
+    """
+    if not (0 <= mass < 1 and com >= 0):
+        raise ValueError(f"mass = {mass} must be in [0, 1) and com = {com} m >= 0")
+    rng = np.random.default_rng(seed)
+    links = []
+    for link in desc.links:
+        f = float(rng.uniform(1.0 - mass, 1.0 + mass))
+        dc = rng.uniform(-com, com, 3)
+        links.append(dataclasses.replace(link, mass=link.mass * f, com=np.asarray(link.com, float) + dc,
+                                         inertia=np.asarray(link.inertia, float) * f))
+    return dataclasses.replace(desc, links=tuple(links), name=f"{desc.name} (perturbed, seed {seed})")

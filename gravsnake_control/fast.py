@@ -32,7 +32,6 @@ thf swaps the two integrals: a move and its reverse take the same time.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -40,8 +39,9 @@ import numpy as np
 from dataclasses import dataclass
 
 from gravsnake_control.approach import LAWS, PreciseLinkMove
+from gravsnake_control.description import perturbed_description  # noqa: F401 - part of this module's API
 from gravsnake_control.law import DesiredTilt
-from gravsnake_control.move import TIMEOUT, MovePhase
+from gravsnake_control.move import MovePhase
 
 __all__ = ["minimum_time", "minimum_time_of", "FastLinkMove", "perturbed_description", "move_time"]
 
@@ -167,23 +167,6 @@ def move_time(trace_t, tilt_setpoint, arrived_at: float) -> float:
     if not nz.size:
         return float("nan")
     return float(arrived_at - t[nz[0]])
-
-
-def perturbed_description(desc, seed: int, mass: float = 0.10, com: float = 0.01):
-    """``desc`` with every link's mass scaled by U[1-mass, 1+mass] and its centre of mass moved
-    by U[-com, com] m per axis (seeded); the inertia about the centre of mass scales with the
-    mass (same shape, different density). A plant that is not the controller's description.
-    """
-    if not (0 <= mass < 1 and com >= 0):
-        raise ValueError(f"mass = {mass} must be in [0, 1) and com = {com} m >= 0")
-    rng = np.random.default_rng(seed)
-    links = []
-    for link in desc.links:
-        f = float(rng.uniform(1.0 - mass, 1.0 + mass))
-        dc = rng.uniform(-com, com, 3)
-        links.append(dataclasses.replace(link, mass=link.mass * f, com=np.asarray(link.com, float) + dc,
-                                         inertia=np.asarray(link.inertia, float) * f))
-    return dataclasses.replace(desc, links=tuple(links), name=f"{desc.name} (perturbed, seed {seed})")
 
 
 @dataclass
@@ -323,12 +306,9 @@ class FastLinkMove(PreciseLinkMove):
         s = self.spec
         if self.t0 is None:
             self.t0 = self._ref_t0 = t
-        self.last, self.angle, self.velocity = t, angle, velocity
-        self.samples += 1
-        self._observe(t, angle, velocity)
-        if s.timeout > 0 and t - self.t0 > s.timeout:
-            self.stop(t, TIMEOUT, f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
-            return self._finish(self._stopping(t))
+        ended = self._take_sample(t, angle, velocity)
+        if ended is not None:
+            return ended
         res = self.resolution
         self._observe_state(t, angle + s.offset + 0.5 * res)
         if not self.stage:

@@ -35,7 +35,6 @@ alpha, offset)`` callable the controller's core takes.
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as _dt
 import math
 import os
@@ -47,7 +46,7 @@ import numpy as np
 import yaml
 from scipy.signal import savgol_filter
 
-from .description import DescriptionError, RobotDescription
+from .description import DescriptionError, RobotDescription, perturbed_description  # noqa: F401
 from .model import mass_matrix, modulating_coefficients, reduced_parameters
 
 __all__ = [
@@ -66,25 +65,6 @@ class CalibrationError(ValueError):
 
 def _wrap(x: float) -> float:
     return (x + math.pi) % (2 * math.pi) - math.pi
-
-
-def perturbed_description(desc: RobotDescription, seed: int, mass: float = 0.10, com: float = 0.01):
-    """``desc`` with every link's mass scaled by U[1-mass, 1+mass] and its centre of mass moved
-    by U[-com, com] m per axis (seeded); the inertia about the centre of mass scales with the
-    mass (same shape, different density). A plant that is not the controller's description.
-
-    (The same function as ``gravsnake_control.fast.perturbed_description`` on branch ``fast``.)
-    """
-    if not (0 <= mass < 1 and com >= 0):
-        raise ValueError(f"mass = {mass} must be in [0, 1) and com = {com} m >= 0")
-    rng = np.random.default_rng(seed)
-    links = []
-    for link in desc.links:
-        f = float(rng.uniform(1.0 - mass, 1.0 + mass))
-        dc = rng.uniform(-com, com, 3)
-        links.append(dataclasses.replace(link, mass=link.mass * f, com=np.asarray(link.com, float) + dc,
-                                         inertia=np.asarray(link.inertia, float) * f))
-    return dataclasses.replace(desc, links=tuple(links), name=f"{desc.name} (perturbed, seed {seed})")
 
 
 # --------------------------------------------------------------------------- the excitation

@@ -10,27 +10,18 @@ works again.
 from __future__ import annotations
 
 import math
-import threading
 
 import pytest
 
 from gravsnake_control import controller as core
 from gravsnake_control.errors import OutcomeCode
 from gravsnake_control.ros_util import BRAKES_COMMAND, TILT_SETPOINT
-from test_controller import Rig
+from test_controller import rig  # noqa: F401 - the controller tests' rig fixture
 
 DEG = math.pi / 180
 ME = "/controller"
 ALONE = {TILT_SETPOINT: [ME], BRAKES_COMMAND: [ME]}
 ROGUE = {TILT_SETPOINT: [ME], BRAKES_COMMAND: [ME, "/rogue"]}
-
-
-@pytest.fixture
-def rig() -> Rig:
-    r = Rig()
-    r.sample()
-    r.confirm_brakes()
-    return r
 
 
 def test_a_second_writer_aborts_a_running_move_into_the_safe_state(rig):
