@@ -8,7 +8,6 @@ from __future__ import annotations
 import gc
 import math
 import signal
-import time
 from typing import Callable, Sequence
 
 import rclpy

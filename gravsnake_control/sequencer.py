@@ -27,7 +27,7 @@ report names the phase that failed and why.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 from typing import Awaitable, Callable, Protocol, Sequence
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import ast
 import os
-import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -46,8 +45,7 @@ def env_scripts(request, tmp_path) -> tuple[Path, Path]:
     of its own still tests the generator)."""
     if request.param == "repo-venv":
         venv = ROOT / ".venv"
-        if not venv.is_dir() and Path(sys.prefix) != venv:
-            pytest.skip(f"{venv} is not set up (make setup) and the tests run from another venv")
+        assert venv.is_dir(), f"{venv} is not set up: run the tests with make test (it sets it up)"
         return venv, venv
     sys.path.insert(0, str(ROOT / "tools"))
     try:
@@ -330,8 +328,8 @@ def test_setup_py_installs_params_and_launch_files():
 
 def test_venv_share_holds_params_and_launch_files():
     venv = ROOT / ".venv"
-    if Path(sys.prefix) != venv:
-        pytest.skip(f"the tests run from {sys.prefix}, whose share/gravsnake is another checkout's")
+    assert Path(sys.prefix) == venv, \
+        f"the tests run from {sys.prefix}, not this checkout's {venv}: run them with make test"
     share = venv / "share" / "gravsnake"
     for exe in NODES:
         assert (share / "config" / "params" / f"{exe}.yaml").is_file()

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from action_msgs.msg import GoalStatus
 
-from gravsnake_control.description import load_description
 from gravsnake_interfaces.action import Deploy, DeployLink
 from gravsnake_interfaces.msg import Outcome
 from rostools import System, wait_until
