@@ -377,15 +377,16 @@ def test_rejections_auto_k_busy_and_cancel(client):
         assert "joint_7" in r.outcome.message
         assert rig.brake_state() == {"joint_2": False, "joint_3": True}
 
+        # auto_k under the lowered limit, BUSY while it is admitted and while it runs, then a
+        # cancel mid-move (the unit tests in test_controller cover each rule; this proves the wiring)
+        assert rig.set_params(tilt_return_rate=0.02)[0].successful
         settings = move_settings(rig)
         assert settings["tilt_limit"] == low
         spec = admitted(q, start, 50 * DEG, gains, settings, auto_k=True)
-        exp, _ = expected(Q_EXP1, 50 * DEG, gains, settings, auto_k=True)
         fb = []
         gh = rig.send(rig.goal(50 * DEG, auto_k=True), feedback=fb)
         assert gh.accepted
         wait_until(lambda: fb, 30.0, "feedback")
-        # busy, while it is admitted and while it runs: a second goal is REJECTED, no release
         for phase in ("admitted", "running"):
             if phase == "running":
                 wait_until(lambda: fb[-1].phase != "ADMISSION", 30.0, "the move running")
@@ -393,28 +394,21 @@ def test_rejections_auto_k_busy_and_cancel(client):
             assert not other.accepted, phase
             status, r = rig.set_brakes(["joint_2", "joint_3"], [True, False])
             assert status == GoalStatus.STATUS_ABORTED and r.outcome.code == Outcome.BUSY, phase
-        status, res = client.result(gh, 90.0)
-        rig.sync()
-        agree(res, exp, Gains(spec.gains.k, 1.2, 0.2, 0.0))
+        res = _cancel(rig, gh, fb)
         assert res.k == pytest.approx(spec.gains.k) and res.k > 12.0
-        assert status == (GoalStatus.STATUS_SUCCEEDED if exp.success else GoalStatus.STATUS_ABORTED)
+        assert (res.k1, res.k2, res.tf1) == (1.2, 0.2, 0.0)
         rig.setpoints_within(low)
 
-        # cancel mid-move
-        assert rig.set_params(tilt_limit=LIMIT, tilt_return_rate=0.02)[0].successful
         # a move ends with every brake engaged (locked at arrival, or the safe state)
-        rig.release()
-        _cancel(rig)
+        assert rig.set_params(tilt_limit=LIMIT)[0].successful
         _engage_all_mid_move(rig)
     finally:
         rig.stop()
 
 
-def _cancel(rig: Rig) -> None:
+def _cancel(rig: Rig, gh, fb: list) -> MoveLink.Result:
+    """Cancel the running goal ``gh``: CANCELED, then the tilt ramps to 0 at tilt_return_rate."""
     c = rig.c
-    fb = []
-    gh = rig.send(rig.goal(rig.joint() - 12 * DEG, auto_k=True), feedback=fb)
-    assert gh.accepted
     wait_until(lambda: fb and fb[-1].elapsed > 0.5, 30.0, "the move under way")
     resp = c.wait_for_future(gh.cancel_goal_async(), 10.0, "cancel response")
     assert resp.goals_canceling
@@ -440,6 +434,7 @@ def _cancel(rig: Rig) -> None:
     # brake engaged from the cancel on
     assert all(m.engaged[m.name.index("joint_2")] for m in c.messages("/brakes/command")
                if ns(m.header.stamp) >= first)
+    return res
 
 
 def _engage_all_mid_move(rig: Rig) -> None:
