@@ -202,6 +202,8 @@ class SequencerNode(Node):
                     constraints="'' | paper | precise | fast")
         float_param(self, "controller_timeout", 5.0, "Wait this long for the controller's actions "
                     "to answer, s (wall clock)", 0.1, 60.0)
+        float_param(self, "ready_timeout", 15.0, "A goal sent before fresh joint_states and the "
+                    "brake state arrive (start-up) waits this long for them, s (wall clock)", 0.1, 300.0)
         float_param(self, "controller_silence", 1.0, "A move whose feedback (10 Hz) stops this "
                     "long while joint_states keep coming has lost its controller, s", 0.2, 60.0)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)   # wall-clock waits and watchdogs
@@ -326,19 +328,31 @@ class SequencerNode(Node):
             port.move_handle.cancel_goal_async()   # the controller brakes and returns the tilt to 0
         return CancelResponse.ACCEPT
 
-    async def _configuration(self) -> list[float]:
-        """The passive joints now; waits up to controller_timeout for fresh joint_states and
-        the first /brakes/state (a goal sent right after start-up may arrive before either)."""
-        deadline = time.monotonic() + self.p("controller_timeout")
-        while time.monotonic() < deadline and not (self._fresh() and self.brakes):
+    async def _configuration(self, waiting=None) -> list[float]:
+        """The passive joints now. A goal sent right after start-up may arrive before fresh
+        joint_states and the first /brakes/state: it waits up to ready_timeout for them, with
+        ``waiting(seconds_left)`` called every 0.5 s (CHECK feedback)."""
+        deadline = time.monotonic() + self.p("ready_timeout")
+        told = -math.inf
+        while (left := deadline - time.monotonic()) > 0 and not (self._fresh() and self.brakes):
+            if waiting is not None and time.monotonic() - told >= 0.5:
+                waiting(left)
+                told = time.monotonic()
             await self.sleep(0.02)
         q = [self.positions.get(j, math.nan) for j in self.desc.passive_joint_names]
         if self.js_received is None or not all(math.isfinite(x) for x in q):
-            raise GoalRejected(mv.NOT_READY, "no joint_states yet: is the robot (or the simulator) running?")
+            raise GoalRejected(mv.NOT_READY, f"no joint_states after ready_timeout ({self.p('ready_timeout'):g} s):"
+                               " is the robot (or the simulator) running?")
         age = self.get_clock().now().nanoseconds * 1e-9 - self.js_received
         if age > self.p("joint_state_timeout"):
             raise GoalRejected(mv.STALE_JOINT_STATES, f"joint_states are {age:.2f} s old: is the robot running?")
         return q
+
+    def _waiting(self, goal_handle, fb_type, joint: str, target: float):
+        """CHECK feedback while a goal waits for the robot: nothing done, the wait's bound left."""
+        send = self._feedback(goal_handle, fb_type)
+        return lambda left: send(sq.SequencerPhase.CHECK, joint, self.positions.get(joint, math.nan),
+                                 target, 0.0, 0.0, left)
 
     def _fresh(self) -> bool:
         if self.js_received is None or any(j not in self.positions for j in self.desc.joint_names):
@@ -383,7 +397,7 @@ class SequencerNode(Node):
         result = DeployLink.Result()
         try:
             params = self.params()
-            q = await self._configuration()
+            q = await self._configuration(self._waiting(goal_handle, DeployLink.Feedback, g.joint, g.target))
             plan = sq.plan_link(self.desc, q, g.joint, g.target, params, reference=g.reference,
                                 duration=g.duration, tolerance=g.tolerance, auto_k=g.auto_k, law=g.law)
             await self._controller_ready()
@@ -419,7 +433,7 @@ class SequencerNode(Node):
         result = Deploy.Result()
         try:
             params = self.params()
-            q = await self._configuration()
+            q = await self._configuration(self._waiting(goal_handle, Deploy.Feedback, "", math.nan))
             fold = g.configuration == "folded"
             if g.configuration:
                 if g.joints or g.targets:

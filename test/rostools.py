@@ -252,10 +252,16 @@ class Client:
 
 
 class System:
-    """sim + controller + sequencer processes (``ros2 run`` style) and a client."""
+    """sim + controller + sequencer processes (``ros2 run`` style) and a client.
+
+    Returns once joint_states flow and the controller answers them. ``wait=False`` starts the
+    sequencer alone and returns the moment its action servers are discovered; ``start_robot()``
+    then starts the sim and the controller (a goal sent in between precedes every joint_states).
+    """
 
     def __init__(self, tmp_path, q0=None, description="prototype", controller=True, sim_params=None,
-                 controller_params=None, sequencer_params=None, fast=True, record_commands=False):
+                 controller_params=None, sequencer_params=None, fast=True, record_commands=False,
+                 wait=True):
         from gravsnake_control.description import load_description
         from gravsnake_control.ros_util import LATCHED_QOS
         from gravsnake_interfaces.action import Deploy, DeployLink
@@ -271,10 +277,10 @@ class System:
             sim["initial_positions"] = [float(x) for x in q0]
         self.params = {"sim": sim, "controller": {**common, **(controller_params or {})},
                        "sequencer": {**common, **(sequencer_params or {})}}
-        self.procs = [NodeProcess("sim", sim, tmp_path)]
-        if controller:
-            self.procs.append(NodeProcess("controller", self.params["controller"], tmp_path))
-        self.procs.append(NodeProcess("sequencer", self.params["sequencer"], tmp_path))
+        self.procs = [NodeProcess("sequencer", self.params["sequencer"], tmp_path)]
+        self._robot = ["sim", "controller"] if controller else ["sim"]
+        if wait:
+            self.start_robot()
         self.client = Client(use_sim_time=fast)
         self.client.record(JointState, "/joint_states", keep=20000)
         self.client.record(TiltSetpoint, "/tilt/setpoint", keep=200000)
@@ -283,15 +289,24 @@ class System:
         self.client.record(Brakes, "/brakes/state", qos=LATCHED_QOS)
         self.link = self.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
         self.deploy = self.client.action_client(Deploy, "/sequencer/deploy", timeout=30)
+        if wait:
+            self.wait_ready()
+
+    def start_robot(self) -> None:
+        """Start the sim and the controller (``wait=False``: after the sequencer)."""
+        self.procs += [NodeProcess(name, self.params[name], self.tmp_path) for name in self._robot]
+
+    def wait_ready(self) -> None:
+        """Wait until joint_states flow and the controller answers them."""
         wait_until(lambda: self.client.last("/joint_states") is not None, 30, "joint_states")
-        if controller:   # the controller answers joint_states (its stamps are theirs)
+        if "controller" in self._robot:   # the controller answers joint_states (its stamps are theirs)
             js_stamps = lambda: {m.header.stamp.sec * 10**9 + m.header.stamp.nanosec  # noqa: E731
                                  for m in self.client.messages("/joint_states")[-200:]}
             wait_until(lambda: (t := self.client.last("/tilt/setpoint")) is not None and
                        t.header.stamp.sec * 10**9 + t.header.stamp.nanosec in js_stamps(), 30,
                        "the controller answering joint_states")
-            if fast:   # a repeat stamped with /clock can match a stamp too: the sim knows for sure
-                sim = self.procs[0]
+            if self.params["sim"]["mode"] == "fast":   # a repeat stamped with /clock can match a
+                sim = self.proc("sim")                    # stamp too: the sim knows for sure
                 wait_until(lambda: "in lock-step with the controller" in sim.output(), 30,
                            "the sim in lock-step with the controller")
 

@@ -43,10 +43,18 @@ def assert_tilts_within_limit(s, limit=1.5 * D):
     assert max(abs(t) for t in tilts) <= limit + 1e-12
 
 
-def test_deploy_link_experiment_1(system):
-    s = system([35 * D, 30 * D], sim_params=FAST)
+def test_deploy_link_experiment_1_sent_the_moment_the_nodes_start(system):
+    # the goal goes out before the sim and the controller start: the sequencer waits (bounded by
+    # ready_timeout, with CHECK feedback) for fresh joint_states and the brake state, then deploys
+    s = system([35 * D, 30 * D], sim_params=FAST, wait=False)
     fb = []
-    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
+    gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
+    assert gh.accepted
+    wait_until(lambda: fb, 10, "feedback while the sequencer waits for the robot")
+    assert fb[0].phase == "CHECK" and fb[0].fraction_done == 0.0 and 0 < fb[0].time_left <= 15.0
+    assert s.client.last("/joint_states") is None
+    s.start_robot()
+    status, res = s.client.result(gh, 240)
     assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
     assert res.outcome.code == Outcome.SUCCESSFUL
     r = res.report

@@ -43,6 +43,9 @@
     law: ""
     # Wait this long for the controller's actions to answer, s (wall clock).
     controller_timeout: 5.0
+    # A goal sent before fresh joint_states and the brake state arrive (start-up) waits this
+    # long for them, s (wall clock).
+    ready_timeout: 15.0
     # A move whose feedback (10 Hz) stops this long while joint_states keep coming has lost
     # its controller, s.
     controller_silence: 1.0
