@@ -584,7 +584,8 @@ class Demo:
             self.report.figures.append(str(path))
             self._traces[(exp.key, dynamics)] = trace
         self.console.say(f"{label}: {'ok' if row.ok else 'FAILED'}: final {_fmt(row.final)} deg, error "
-                         f"{_fmt(row.error, '+.2f')} deg, largest tilt {_fmt(row.tilt)} deg, within "
+                         f"{_fmt(row.error, '+.2f')} deg, largest tilt {_fmt(row.tilt_setpoint, '.3f')} deg commanded "
+                         f"({_fmt(row.tilt)} measured, to one encoder count), within "
                          f"tolerance after {_fmt(row.time, '.1f', 'never')} s ({row.wall:.1f} s wall)")
 
     def deployment(self, number: str) -> None:
