@@ -1,0 +1,653 @@
+"""The reach planner: a work point in the wing box -> azimuth and passive targets, and the moves.
+
+Pure Python (no rclpy). For a work point ``(x, y)`` in the box's plan (and optionally the tool's
+heading) :class:`ReachPlanner` chooses the final configuration and an order of moves from the
+current one such that
+
+* every move's swept region (:func:`gravsnake_control.wing_box.sweep_of`) keeps ``margin`` from
+  every wall and obstacle (passive moves also :func:`~gravsnake_control.wing_box.tilt_allowance`);
+* every passive move is one the sequencer admits (:func:`gravsnake_control.sequencer.plan_link`:
+  the certificate or the sigmoid's tilt) and stays in its gravity band (no ``sin th = 0`` on the
+  way, :mod:`gravsnake_control.fast`);
+* links leave the fold proximal first and enter it distal first (the nested channels);
+* the estimated total time is the smallest among the candidates it evaluates.
+
+Moves are azimuth turns (every brake engaged, tilt 0: the arm turns rigidly about the base) and
+single passive-link moves (the others locked). Candidates: the final configurations that put the
+tool on the point (azimuth on a grid, both elbows; the current azimuth too) times the orders of
+moves, directly or through a fold of the distal links (to ``folded``) before an azimuth turn.
+A cheap lower bound of each passive move's time orders them (the step's or the sigmoid's estimate
+of ``plan_link``, whichever it could choose; ``fast.minimum_time`` for the fast law); the clear
+ones are then timed by ``plan_link`` itself, in that order, until the bound of the rest exceeds
+the best time found (at most ``max_exact`` timings).
+
+A point that cannot be reached gets :class:`~gravsnake_control.wing_box.ReachRefused` with a
+:class:`~gravsnake_control.wing_box.ReachCode` and a reason naming the wall, the limit or the
+joint; no plan.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+from gravsnake_control import fast
+from gravsnake_control import sequencer as seq
+from gravsnake_control.description import RobotDescription
+from gravsnake_control.errors import GoalRejected
+from gravsnake_control.law import Gains
+from gravsnake_control.lyapunov import initial_tilt
+from gravsnake_control.model import reduced_parameters
+from gravsnake_control.wing_box import (AZIMUTH, DEFAULT_MARGIN, Clearance, ReachCode, ReachRefused, Sweep,
+                                        WingBox, check_height, clearance, configuration_clearance, joint_pivots,
+                                        plan_obstacles, sweep_of, tilt_allowance, tool_pose)
+
+DEG = math.pi / 180.0
+AZIMUTH_LIMITS = (-90.0 * DEG, 90.0 * DEG)   # rad, when the description has no azimuth block
+AZIMUTH_SPEED = 0.5                          # rad/s, likewise
+TOOL_TOLERANCE = 0.002                       # m: the predicted tool point must be this close
+# move.admit refuses a target this close to sin th = 0; the estimate drops such candidates early
+# (plan_link, which decides, costs up to a second a move)
+ADMIT_TARGET_MARGIN = 2.0 * DEG
+MAX_REFUSED = 8                              # plan_link refusals before the search gives up
+
+
+@dataclass(frozen=True)
+class ArmState:
+    """The arm in the plan view: azimuth and the passive angles (rad), tilt 0, brakes engaged."""
+
+    azimuth: float
+    q: tuple[float, ...]
+
+    def with_joint(self, desc: RobotDescription, joint: str, value: float) -> "ArmState":
+        if joint == AZIMUTH:
+            return ArmState(float(value), self.q)
+        q = list(self.q)
+        q[desc.joint_index(joint) - 1] = float(value)
+        return ArmState(self.azimuth, tuple(q))
+
+    def value(self, desc: RobotDescription, joint: str) -> float:
+        return self.azimuth if joint == AZIMUTH else self.q[desc.joint_index(joint) - 1]
+
+
+@dataclass
+class Step:
+    """One move of a plan.
+
+    Attributes
+    ----------
+    kind : str
+        ``"azimuth"`` or ``"passive"``.
+    joint : str
+        ``azimuth`` or the passive joint.
+    start, target : float
+        rad.
+    time : float
+        Estimated duration, s (a passive move's includes the sequencer's settle, lock, verify).
+    sweep : Sweep
+        The region each link sweeps.
+    clearance : Clearance
+        Its smallest distance to a wall or obstacle.
+    plan : sequencer.Plan or None
+        The sequencer's admitted plan of a passive move (reference, gains, tf1).
+    """
+
+    kind: str
+    joint: str
+    start: float
+    target: float
+    time: float
+    sweep: Sweep
+    clearance: Clearance
+    plan: seq.Plan | None = None
+
+
+@dataclass
+class ReachPlan:
+    """The answer of :meth:`ReachPlanner.plan`.
+
+    Attributes
+    ----------
+    target : tuple
+        The requested ``(x, y)``, m, box frame; ``heading`` the requested tool heading (rad) or None.
+    start, final : ArmState
+    steps : list of Step
+        In order.
+    total_time : float
+        Sum of the steps' estimates, s.
+    tool : tuple
+        The predicted tool point and heading ``(x, y, heading)`` at ``final`` (forward kinematics).
+    error : float
+        Distance from the predicted tool point to the requested one, m.
+    error_bound : float
+        How far the tool may land from ``tool`` when each passive joint ends within its tolerance
+        (sum of tolerance x distance from its axis to the tool), m.
+    candidates : int
+        Candidates (final configuration x order) that passed the cheap checks.
+    timed : int
+        Of those, how many were timed with the sequencer's admissions.
+    fastest : bool
+        Whether no other candidate can be faster (the search ran until the lower bound of the
+        rest exceeded this plan's time, within ``max_exact`` timings).
+    """
+
+    target: tuple[float, float]
+    heading: float | None
+    start: ArmState
+    final: ArmState
+    steps: list[Step]
+    total_time: float
+    tool: tuple[float, float, float]
+    error: float
+    error_bound: float
+    candidates: int = 0
+    timed: int = 0
+    fastest: bool = False
+
+    @property
+    def moves(self) -> list[tuple[str, float]]:
+        """``[(joint, target), ...]``: what :func:`~gravsnake_control.wing_box.check_moves` takes."""
+        return [(s.joint, s.target) for s in self.steps]
+
+    def summary(self) -> str:
+        lines = [f"reach ({self.target[0]:.3f}, {self.target[1]:.3f}) m: {len(self.steps)} moves, "
+                 f"{self.total_time:.1f} s, tool at ({self.tool[0]:.4f}, {self.tool[1]:.4f}) m, "
+                 f"error {self.error * 1000:.3f} mm (bound {self.error_bound * 1000:.1f} mm)"]
+        for s in self.steps:
+            lines.append(f"  {s.joint:<8} {s.start / DEG:8.2f} -> {s.target / DEG:8.2f} deg  {s.time:6.1f} s  "
+                         f"clearance {s.clearance.distance * 1000:5.0f} mm ({s.clearance.link}, "
+                         f"{s.clearance.obstacle})")
+        return "\n".join(lines)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def azimuth_settings(desc: RobotDescription, limits=None, speed=None) -> tuple[tuple[float, float], float]:
+    """Azimuth limits (rad) and speed (rad/s): the arguments, else the description's ``azimuth``
+    (attributes ``lower``, ``upper``, ``max_speed``), else ±90 deg and 0.5 rad/s."""
+    az = getattr(desc, "azimuth", None)
+    if limits is None:
+        lo, hi = getattr(az, "lower", None), getattr(az, "upper", None)
+        limits = (lo, hi) if lo is not None and hi is not None else AZIMUTH_LIMITS
+    if speed is None:
+        speed = getattr(az, "max_speed", None) or AZIMUTH_SPEED
+    lo, hi = float(limits[0]), float(limits[1])
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi and hi - lo < 2 * math.pi):
+        raise ReachRefused(ReachCode.INVALID, f"azimuth limits [{lo}, {hi}] rad must be finite, lower < upper, "
+                           "less than a turn apart")
+    if not (math.isfinite(speed) and speed > 0):
+        raise ReachRefused(ReachCode.INVALID, f"azimuth speed {speed} rad/s must be > 0")
+    return (lo, hi), float(speed)
+
+
+class ReachPlanner:
+    """Plans reaches for one arm in one wing box; keeps the sequencer's admissions between calls.
+
+    Parameters
+    ----------
+    desc : RobotDescription
+    box : WingBox
+    params : SequencerParams, optional
+        The sequencer's settings: gains, tilt limit, tolerances, ``law`` (``"fast"`` times the
+        passive moves with :func:`gravsnake_control.fast.minimum_time`).
+    azimuth_limits : (float, float), optional
+        rad; default from the description, else ±90 deg.
+    azimuth_speed : float, optional
+        rad/s; default from the description, else 0.5.
+    margin : float
+        m kept from every wall and obstacle.
+    azimuth_step : float
+        rad between the azimuths tried for a point given without heading.
+    max_exact : int
+        At most this many clear candidates are timed with ``plan_link`` (up to a second a move).
+    folds : bool
+        Whether orders through the fold are tried (False: direct orders only).
+    """
+
+    def __init__(self, desc: RobotDescription, box: WingBox, params: seq.SequencerParams | None = None,
+                 azimuth_limits=None, azimuth_speed=None, margin: float = DEFAULT_MARGIN,
+                 azimuth_step: float = 2.0 * DEG, max_exact: int = 12, folds: bool = True):
+        self.desc, self.box = desc, box
+        self.params = params or seq.SequencerParams()
+        (self.az_lo, self.az_hi), self.az_speed = azimuth_settings(desc, azimuth_limits, azimuth_speed)
+        if not (math.isfinite(margin) and margin >= 0):
+            raise ReachRefused(ReachCode.INVALID, f"margin {margin} m must be >= 0")
+        self.margin, self.azimuth_step, self.max_exact = float(margin), float(azimuth_step), int(max_exact)
+        self.folds = bool(folds)
+        tilt = self.params.tilt_limit
+        self.obstacles = plan_obstacles(desc, box, tilt, self.margin)
+        self.allowance = tilt_allowance(desc, tilt)
+        self.joint_tolerance = (seq.PRECISE_TOLERANCE if self.params.law == "precise"
+                                else self.params.position_tolerance)
+        self.folded = desc.configurations.get("folded")
+        self.fold_tolerance = desc.configuration_tolerances.get("folded", self.params.position_tolerance)
+        self._reduced: dict = {}
+        self._admitted: dict = {}
+        self._clear: dict = {}
+
+    # ------------------------------------------------------------------ pieces
+    def _rp(self, q: tuple, joint: str):
+        key = (joint, tuple(round(x, 12) for x in q))
+        if key not in self._reduced:
+            self._reduced[key] = reduced_parameters(self.desc, q, joint)
+        return self._reduced[key]
+
+    def _is_folded(self, q: tuple, k: int) -> bool:
+        return self.folded is not None and abs(q[k] - self.folded[k]) <= self.fold_tolerance
+
+    def _nesting(self, state: ArmState, joint: str, target: float) -> str:
+        """Why the nested channels forbid this move ('' if they do not)."""
+        if self.folded is None:
+            return ""
+        k = self.desc.joint_index(joint) - 1
+        folded_before = [self.desc.passive_joint_names[i] for i in range(k) if self._is_folded(state.q, i)]
+        if folded_before:
+            return f"{joint} cannot move while {folded_before[0]} is folded (links leave the fold proximal first)"
+        if abs(target - self.folded[k]) <= self.fold_tolerance:
+            out = [self.desc.passive_joint_names[i] for i in range(k + 1, len(state.q))
+                   if not self._is_folded(state.q, i)]
+            if out:
+                return f"{joint} cannot fold while {out[0]} is out of the fold (links enter it distal first)"
+        return ""
+
+    def _floor(self, state: ArmState, joint: str, target: float) -> float:
+        """A lower bound of the time :meth:`_admit` gives a passive move, cheaply (it orders and
+        ends the search); ValueError when the move leaves its gravity band (crosses or ends at
+        sin th = 0) or ends where move.admit refuses a target.
+
+        plan_link's time is the step's estimate when the step is admitted, else the sigmoid's
+        (tf1 from the nominal speed, longer on retries): the smaller of the two bounds it, and the
+        step is out when its initial tilt (20) exceeds the limit or it starts near sin th = 0.
+        """
+        p = self.params
+        A, _alpha, offset = self._rp(state.q, joint)
+        th0, thf = state.value(self.desc, joint) + offset, target + offset
+        fast._check_band(th0, thf)
+        if abs(math.sin(thf)) < math.sin(ADMIT_TARGET_MARGIN):
+            raise ValueError(f"the target {target / DEG:.2f} deg is within {ADMIT_TARGET_MARGIN / DEG:g} deg of a "
+                             f"gravity-free direction (th = {thf / DEG:.2f} deg)")
+        if p.law == "fast":
+            return fast.minimum_time(th0, thf, A, p.tilt_limit) + self._overhead()
+        tf1 = max(abs(thf - th0) / p.nominal_speed, 2.0)
+        t = tf1 + seq._expected_time(Gains(p.sigmoid_k, p.sigmoid_k1, p.k2, tf1), A, thf)
+        step = Gains(p.k, p.k1, p.k2)
+        if abs(math.sin(th0)) >= math.sin(p.escape_angle) and abs(initial_tilt(th0, thf, step)) <= p.tilt_limit:
+            t = min(t, seq._expected_time(step, A, thf))
+        return t + self._overhead()
+
+    def _overhead(self) -> float:
+        p = self.params
+        return p.settle_time + seq.Progress.LOCK_TIME + p.verify_time
+
+    def _admit(self, state: ArmState, joint: str, target: float) -> tuple[seq.Plan, float]:
+        """The sequencer's plan of a passive move and its time; GoalRejected if refused."""
+        key = (joint, tuple(round(x, 12) for x in state.q), round(target, 12))
+        if key not in self._admitted:
+            try:
+                plan = seq.plan_link(self.desc, list(state.q), joint, target, self.params,
+                                     tolerance=self.joint_tolerance)
+                if plan.skip:
+                    t = 0.0
+                elif self.params.law == "fast":
+                    A, _a, off = self._rp(state.q, joint)
+                    t = fast.minimum_time(plan.start + off, target + off, A, self.params.tilt_limit) + self._overhead()
+                else:
+                    t = plan.expected_time + self._overhead()
+                self._admitted[key] = (plan, t)
+            except GoalRejected as e:
+                self._admitted[key] = e
+        out = self._admitted[key]
+        if isinstance(out, GoalRejected):
+            raise out
+        return out
+
+    def _sweep_clear(self, state: ArmState, joint: str, target: float) -> tuple[Sweep, Clearance, float]:
+        """The move's sweep, its clearance (exact under the distance it needs) and that distance."""
+        key = (joint, round(state.azimuth, 12), tuple(round(x, 12) for x in state.q), round(target, 12))
+        if key not in self._clear:
+            passive = joint != AZIMUTH
+            sw = sweep_of(self.desc, self.box, state.azimuth, state.q, joint, target,
+                          self.joint_tolerance if passive else 0.0)
+            need = self.margin + (self.allowance if passive else 0.0)
+            self._clear[key] = (sw, clearance(sw.links, self.obstacles, below=need), need)
+        sw, c, need = self._clear[key]
+        return sw, c, need
+
+    # ---------------------------------------------------------------- kinematics
+    def _planar_chain(self) -> tuple[tuple[float, float], list[float]]:
+        """``v1`` (frame 1's origin in the base plane) and the passive links' lengths ``a_i``:
+        the plan view of the DH chain at tilt 0 (d of a passive link is vertical)."""
+        l1 = self.desc.links[0]
+        return (l1.a, -l1.d), [l.a for l in self.desc.links[1:]]
+
+    def _solutions(self, x: float, y: float, heading: float | None, start: ArmState) -> list[ArmState]:
+        """Configurations (azimuth within limits, passive within limits) whose planar chain puts the
+        tool on (x, y) [with the heading]. The last two passive joints solve the point; any
+        proximal ones keep the start's values or a named configuration's."""
+        desc, box = self.desc, self.box
+        v1, a = self._planar_chain()
+        m = len(a)
+        bx, by = box.base[0], box.base[1]
+        held_options = {tuple(start.q[: m - 2])}
+        for qc in desc.configurations.values():
+            held_options.add(tuple(float(v) for v in qc[: m - 2]))
+        out = []
+        for held in sorted(held_options):
+            # the rigid part up to joint n-1, in link 1's frame: v1 + the held links
+            cx, cy, ang = v1[0], v1[1], 0.0
+            for qi, ai in zip(held, a[: m - 2]):
+                ang += qi
+                cx, cy = cx + ai * math.cos(ang), cy + ai * math.sin(ang)
+            a1, a2 = a[m - 2], a[m - 1]
+            if heading is None:
+                azs = self._azimuth_grid(start.azimuth)
+                for az in azs:
+                    psi1 = box.heading + az
+                    jx = bx + cx * math.cos(psi1) - cy * math.sin(psi1)
+                    jy = by + cx * math.sin(psi1) + cy * math.cos(psi1)
+                    out += self._two_link(az, held, psi1 + ang, jx, jy, x, y, a1, a2)
+            else:
+                wx, wy = x - a2 * math.cos(heading), y - a2 * math.sin(heading)
+                rc = math.hypot(cx, cy)
+                for jx, jy in _circle_meets(bx, by, rc, wx, wy, a1):
+                    az = _wrap(math.atan2(jy - by, jx - bx) - math.atan2(cy, cx) - box.heading)
+                    if not self.az_lo <= az <= self.az_hi:
+                        continue
+                    psi_prev = box.heading + az + ang
+                    psi_a = math.atan2(wy - jy, wx - jx)
+                    q = held + (_wrap(psi_a - psi_prev), _wrap(heading - psi_a))
+                    out.append(ArmState(az, tuple(q)))
+        lim = [(l.lower, l.upper) for l in desc.links[1:]]
+        return [s for s in out if all(lo <= qi <= hi for qi, (lo, hi) in zip(s.q, lim))]
+
+    def _azimuth_grid(self, current: float) -> list[float]:
+        n = max(int(math.ceil((self.az_hi - self.az_lo) / self.azimuth_step)), 1)
+        grid = [self.az_lo + k * (self.az_hi - self.az_lo) / n for k in range(n + 1)]
+        if self.az_lo <= current <= self.az_hi:
+            grid.append(current)          # no azimuth turn at all
+        return grid
+
+    @staticmethod
+    def _two_link(az, held, psi_prev, jx, jy, x, y, a1, a2) -> list[ArmState]:
+        dx, dy = x - jx, y - jy
+        D = math.hypot(dx, dy)
+        if D > a1 + a2 or D < abs(a1 - a2) or D == 0.0:
+            return []
+        cb = max(-1.0, min(1.0, (a1 * a1 + D * D - a2 * a2) / (2 * a1 * D)))
+        g, b = math.atan2(dy, dx), math.acos(cb)
+        out = []
+        for psi_a in {g + b, g - b}:
+            ex, ey = jx + a1 * math.cos(psi_a), jy + a1 * math.sin(psi_a)
+            psi_b = math.atan2(y - ey, x - ex)
+            out.append(ArmState(az, held + (_wrap(psi_a - psi_prev), _wrap(psi_b - psi_a))))
+        return out
+
+    # ------------------------------------------------------------------- orders
+    def _orders(self, start: ArmState, final: ArmState) -> list[list[tuple[str, float]]]:
+        """Move lists from ``start`` to ``final``: the orders of the direct moves (:func:`_orderings`),
+        and the same after folding the last one, two, ... links (distal first) to ``folded``."""
+        desc = self.desc
+        names = desc.passive_joint_names
+        seen, out = set(), []
+        folds = [[]]
+        if self.folded is not None and self.folds:
+            for k in range(len(names) - 1, -1, -1):
+                folds.append(folds[-1] + [(names[k], float(self.folded[k]))])
+        for fold in folds:
+            state, prefix = start, []
+            for j, t in fold:
+                if abs(state.value(desc, j) - t) > self.fold_tolerance:
+                    prefix.append((j, t))
+                    state = state.with_joint(desc, j, t)
+            rest = [(j, final.value(desc, j)) for j in [AZIMUTH] + names
+                    if abs(final.value(desc, j) - state.value(desc, j)) > 1e-9]
+            for perm in _orderings(rest):
+                moves = tuple(prefix) + perm
+                if moves not in seen:
+                    seen.add(moves)
+                    out.append(list(moves))
+        return out
+
+    # --------------------------------------------------------------------- plan
+    def plan(self, x: float, y: float, heading: float | None = None, start: ArmState | None = None,
+             tolerance: float = TOOL_TOLERANCE) -> ReachPlan:
+        """Plan the moves that bring the tool point to ``(x, y)`` (box frame, m).
+
+        Parameters
+        ----------
+        x, y : float
+            The work point in the box's plan, m.
+        heading : float, optional
+            The last link's direction in the box frame, rad; free when None.
+        start : ArmState, optional
+            The arm now (azimuth, passive angles); default azimuth 0, folded.
+        tolerance : float
+            The predicted tool point must be this close to ``(x, y)``, m.
+
+        Returns
+        -------
+        ReachPlan
+
+        Raises
+        ------
+        ReachRefused
+            With the code and a reason naming the wall, the link or the joint; no plan.
+        """
+        desc, box = self.desc, self.box
+        if start is None:
+            q0 = self.folded if self.folded is not None else [0.0] * (desc.n - 1)
+            start = ArmState(0.0, tuple(float(v) for v in q0))
+        start = ArmState(float(start.azimuth), tuple(float(v) for v in start.q))
+        values = [x, y, start.azimuth, *start.q] + ([heading] if heading is not None else [])
+        if not all(math.isfinite(v) for v in values) or len(start.q) != desc.n - 1:
+            raise ReachRefused(ReachCode.INVALID, f"point ({x}, {y}), heading {heading}, start {start}: need finite "
+                               f"numbers and {desc.n - 1} passive angles")
+        if not self.az_lo <= start.azimuth <= self.az_hi:
+            raise ReachRefused(ReachCode.INVALID, f"the start azimuth {start.azimuth / DEG:.2f} deg is outside the "
+                               f"limits [{self.az_lo / DEG:.1f}, {self.az_hi / DEG:.1f}] deg")
+        for link, v in zip(desc.links[1:], start.q):
+            if not link.lower <= v <= link.upper:
+                raise ReachRefused(ReachCode.INVALID, f"the start {link.joint} = {v / DEG:.2f} deg is outside its "
+                                   f"limits [{link.lower / DEG:.1f}, {link.upper / DEG:.1f}] deg")
+        check_height(desc, box, self.params.tilt_limit, self.margin)
+        if not box.inside(x, y):
+            raise ReachRefused(ReachCode.OUTSIDE_BOX, _outside(box, x, y))
+        for ob in self.obstacles[-1]:             # the tool is at the last link's tip
+            if ob.footprint.contains((x, y)):
+                raise ReachRefused(ReachCode.IN_OBSTACLE, f"({x:.3f}, {y:.3f}) m is inside the {ob.name}",
+                                   obstacle=ob.name)
+        here = configuration_clearance(desc, box, start.azimuth, start.q, self.params.tilt_limit, self.margin)
+        if here.distance < self.margin:
+            raise ReachRefused(ReachCode.START_BLOCKED, (
+                f"the arm now ({_state_text(desc, start)}) is {here.distance * 1000:.0f} mm from the "
+                f"{here.obstacle} ({here.link}), under the margin of {self.margin * 1000:.0f} mm"),
+                here.link, here.obstacle)
+        heading = None if heading is None else _wrap(float(heading))
+        finals = self._solutions(x, y, heading, start)
+        if not finals:
+            raise ReachRefused(ReachCode.BEYOND_REACH, self._beyond(x, y, heading))
+        clear_finals, static_hits = [], Counter()
+        for f in finals:
+            tx, ty, th = tool_pose(desc, box, f.azimuth, f.q)
+            if math.hypot(tx - x, ty - y) > tolerance:
+                continue
+            c = configuration_clearance(desc, box, f.azimuth, f.q, self.params.tilt_limit, self.margin)
+            if c.distance < self.margin:
+                static_hits[(c.link, c.obstacle)] += 1
+            else:
+                clear_finals.append(f)
+        if not clear_finals:
+            (link, ob), _ = static_hits.most_common(1)[0]
+            raise ReachRefused(ReachCode.BLOCKED, (
+                f"every configuration that puts the tool on ({x:.3f}, {y:.3f}) m brings a link within the "
+                f"margin ({self.margin * 1000:.0f} mm) of a wall or obstacle; most often {link} and the {ob}"),
+                link, ob)
+        return self._search(x, y, heading, start, clear_finals, tolerance)
+
+    def _search(self, x, y, heading, start, finals, tolerance) -> ReachPlan:
+        desc = self.desc
+        ranked, refusals = [], {"band": Counter(), "nesting": Counter()}
+        for final in finals:
+            for moves in self._orders(start, final):
+                state, est, why = start, 0.0, ""
+                for joint, target in moves:
+                    if joint == AZIMUTH:
+                        est += abs(target - state.azimuth) / self.az_speed
+                    else:
+                        why = self._nesting(state, joint, target)
+                        if why:
+                            refusals["nesting"][why] += 1
+                            break
+                        try:
+                            est += self._floor(state, joint, target)
+                        except ValueError as e:
+                            why = f"{joint} {state.value(desc, joint) / DEG:.1f} -> {target / DEG:.1f} deg: {e}"
+                            refusals["band"][why] += 1
+                            break
+                    state = state.with_joint(desc, joint, target)
+                if not why:
+                    ranked.append((est, len(ranked), final, moves))
+        if not ranked:
+            kind = "band" if refusals["band"] else "nesting"
+            raise ReachRefused(ReachCode.NOT_ADMISSIBLE, (
+                f"no order of moves to ({x:.3f}, {y:.3f}) m is admissible "
+                + ("(every one needs a passive move the gravity field cannot make)" if kind == "band" else
+                   "(the nested links leave the fold proximal first)")
+                + f", e.g. {refusals[kind].most_common(1)[0][0]}"))
+        ranked.sort(key=lambda r: (r[0], r[1]))
+        best, timed, hits, rejected, proven = None, 0, Counter(), Counter(), True
+        for floor, _, final, moves in ranked:
+            if best is not None and floor >= best.total_time:
+                break                     # no candidate left can be faster
+            if timed >= self.max_exact or sum(rejected.values()) >= MAX_REFUSED:
+                proven = False
+                break
+            blocked = self._first_collision(start, moves)
+            if blocked:
+                hits[blocked] += 1
+                continue
+            timed += 1
+            try:
+                plan = self._timed(x, y, heading, start, final, moves, tolerance)
+            except GoalRejected as e:
+                rejected[str(e)] += 1
+                continue
+            if plan is not None and (best is None or plan.total_time < best.total_time):
+                best = plan
+        if best is not None:
+            best.candidates, best.timed, best.fastest = len(ranked), timed, proven
+            return best
+        if hits:
+            (kind, joint, link, ob), n = hits.most_common(1)[0]
+            what = "azimuth turns" if kind == "azimuth" else f"moves of {joint}"
+            raise ReachRefused(ReachCode.BLOCKED, (
+                f"every order of moves to ({x:.3f}, {y:.3f}) m collides ({sum(hits.values())} tried, directly and "
+                f"through the fold); most often the {what} bring {link} within the margin of the {ob}"), link, ob)
+        raise ReachRefused(ReachCode.NOT_ADMISSIBLE, (
+            f"the sequencer refuses every clear order of moves to ({x:.3f}, {y:.3f}) m: "
+            f"{rejected.most_common(1)[0][0] if rejected else 'the tool would miss the point'}"))
+
+    def _first_collision(self, start: ArmState, moves) -> tuple | None:
+        state = start
+        for joint, target in moves:
+            sw, c, need = self._sweep_clear(state, joint, target)
+            if c.distance < need:
+                return (sw.kind, joint, c.link, c.obstacle)
+            state = state.with_joint(self.desc, joint, target)
+        return None
+
+    def _timed(self, x, y, heading, start, final, moves, tolerance) -> ReachPlan | None:
+        """The plan of one clear candidate with the sequencer's own admissions and times."""
+        desc, box = self.desc, self.box
+        state, steps = start, []
+        for joint, target in moves:
+            plan = None
+            if joint == AZIMUTH:
+                t = abs(target - state.azimuth) / self.az_speed
+            else:
+                plan, t = self._admit(state, joint, target)
+                if plan.skip:     # within the tolerance: the sequencer leaves the joint where it is
+                    continue
+            sw, c, need = self._sweep_clear(state, joint, target)    # again: a skip changes the states
+            if c.distance < need:
+                return None
+            c = clearance(sw.links, self.obstacles)          # the exact clearance, for the report
+            steps.append(Step(sw.kind, joint, state.value(desc, joint), target, t, sw, c, plan))
+            state = state.with_joint(desc, joint, target)
+        tx, ty, th = tool_pose(desc, box, state.azimuth, state.q)
+        err = math.hypot(tx - x, ty - y)
+        if err > tolerance or (heading is not None and abs(_wrap(th - heading)) > 1e-6):
+            return None
+        return ReachPlan((x, y), heading, start, state, steps, sum(s.time for s in steps), (tx, ty, th), err,
+                         self._error_bound(state, (tx, ty)))
+
+    def _error_bound(self, state: ArmState, tool) -> float:
+        piv = joint_pivots(self.desc, self.box, state.azimuth, state.q)
+        return sum(self.joint_tolerance * math.hypot(tool[0] - piv[j][0], tool[1] - piv[j][1])
+                   for j in self.desc.passive_joint_names)
+
+    def _beyond(self, x: float, y: float, heading) -> str:
+        v1, a = self._planar_chain()
+        bx, by = self.box.base[0], self.box.base[1]
+        r = math.hypot(x - bx, y - by)
+        reach = math.hypot(*v1) + sum(a)
+        if r > reach:
+            return (f"({x:.3f}, {y:.3f}) m is {r:.3f} m from the arm's base; the arm ({self.desc.name}) reaches "
+                    f"{reach:.3f} m")
+        bearing = _wrap(math.atan2(y - by, x - bx) - self.box.heading) / DEG
+        return (f"({x:.3f}, {y:.3f}) m ({r:.3f} m from the base, bearing {bearing:.1f} deg) needs an azimuth or "
+                f"joint angle outside the limits (azimuth [{self.az_lo / DEG:.0f}, {self.az_hi / DEG:.0f}] deg"
+                + (", with that tool heading" if heading is not None else "") + ")")
+
+
+def _orderings(moves: list) -> list[tuple]:
+    """Every order of up to three moves; of more, the passive moves proximal first (the list's
+    order) with the azimuth turn at any place (720 orders of six moves would be too many)."""
+    if len(moves) <= 3:
+        return list(itertools.permutations(moves))
+    az = [m for m in moves if m[0] == AZIMUTH]
+    passive = tuple(m for m in moves if m[0] != AZIMUTH)
+    if not az:
+        return [passive]
+    return [passive[:k] + (az[0],) + passive[k:] for k in range(len(passive) + 1)]
+
+
+def _circle_meets(x0, y0, r0, x1, y1, r1) -> list[tuple[float, float]]:
+    """Intersections of two circles (0, 1 or 2 points)."""
+    dx, dy = x1 - x0, y1 - y0
+    d = math.hypot(dx, dy)
+    if d == 0.0 or d > r0 + r1 or d < abs(r0 - r1):
+        return []
+    a = (r0 * r0 - r1 * r1 + d * d) / (2 * d)
+    h = math.sqrt(max(r0 * r0 - a * a, 0.0))
+    mx, my = x0 + a * dx / d, y0 + a * dy / d
+    return list({(mx - h * dy / d, my + h * dx / d), (mx + h * dy / d, my - h * dx / d)})
+
+
+def _outside(box: WingBox, x: float, y: float) -> str:
+    why = []
+    if x < 0:
+        why.append("behind the porthole wall (x = 0)")
+    if x > box.length:
+        why.append(f"beyond the far wall (x = {box.length:.3f} m)")
+    if y < 0:
+        why.append("beyond the right wall (y = 0)")
+    if y > box.depth:
+        why.append(f"beyond the left wall (y = {box.depth:.3f} m)")
+    return f"({x:.3f}, {y:.3f}) m is outside the box '{box.name}': " + " and ".join(why)
+
+
+def _state_text(desc: RobotDescription, s: ArmState) -> str:
+    return f"azimuth {s.azimuth / DEG:.1f} deg, " + ", ".join(
+        f"{j} {v / DEG:.1f} deg" for j, v in zip(desc.passive_joint_names, s.q))
+
+
+def plan_reach(desc: RobotDescription, box: WingBox, x: float, y: float, heading: float | None = None,
+               start: ArmState | None = None, **options) -> ReachPlan:
+    """:meth:`ReachPlanner.plan` with a planner made for the call (``options`` go to it:
+    params, azimuth_limits, azimuth_speed, margin, azimuth_step, max_exact)."""
+    return ReachPlanner(desc, box, **options).plan(x, y, heading, start)
