@@ -12,6 +12,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", glob("config/*.yaml")),   # robot descriptions
+        ("share/" + package_name + "/config/wing_boxes", glob("config/wing_boxes/*.yaml")),
         ("share/" + package_name + "/config/params", glob("config/params/*.yaml")),  # one a node
         ("share/" + package_name + "/launch", glob("launch/*.launch.*")),
     ],

@@ -18,7 +18,7 @@ from matplotlib.patches import Polygon as PolygonPatch  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 from gravsnake_control.description import RobotDescription  # noqa: E402
-from gravsnake_control.plane import Polygon, Swept  # noqa: E402
+from gravsnake_control.plane import Polygon  # noqa: E402
 from gravsnake_control.wing_box import WingBox, footprints, plan_obstacles  # noqa: E402
 
 STEP_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",

@@ -253,12 +253,6 @@ class Swept:
         beta = math.atan2(y[1] - P[1], y[0] - P[0])
         return Arc(P, rho, beta, self.sweep).covers(math.atan2(p[1] - P[1], p[0] - P[0]))
 
-    def area(self) -> float:
-        """``sweep / 2 (rb^2 - ra^2)``: each radius is swept through the same angle."""
-        P = self.pivot
-        ra, rb = math.hypot(*_sub(self.a, P)), math.hypot(*_sub(self.b, P))
-        return 0.5 * abs(self.sweep) * (rb * rb - ra * ra)
-
 
 def _split_at_foot(pivot: Point, a: Point, b: Point) -> list[tuple[Point, Point]]:
     """``ab`` cut where it comes closest to ``pivot``, each part oriented away from the pivot."""

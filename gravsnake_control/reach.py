@@ -38,7 +38,7 @@ from gravsnake_control import sequencer as seq
 from gravsnake_control.description import RobotDescription
 from gravsnake_control.errors import GoalRejected
 from gravsnake_control.law import Gains
-from gravsnake_control.lyapunov import initial_tilt
+from gravsnake_control.lyapunov import band_shift, in_omega, initial_tilt
 from gravsnake_control.model import reduced_parameters
 from gravsnake_control.wing_box import (AZIMUTH, DEFAULT_MARGIN, Clearance, ReachCode, ReachRefused, Sweep,
                                         WingBox, check_height, clearance, configuration_clearance, joint_pivots,
@@ -257,12 +257,7 @@ class ReachPlanner:
     def _floor(self, state: ArmState, joint: str, target: float) -> float:
         """A lower bound of the time :meth:`_admit` gives a passive move, cheaply (it orders and
         ends the search); ValueError when the move leaves its gravity band (crosses or ends at
-        sin th = 0) or ends where move.admit refuses a target.
-
-        plan_link's time is the step's estimate when the step is admitted, else the sigmoid's
-        (tf1 from the nominal speed, longer on retries): the smaller of the two bounds it, and the
-        step is out when its initial tilt (20) exceeds the limit or it starts near sin th = 0.
-        """
+        sin th = 0) or ends where move.admit refuses a target."""
         p = self.params
         A, _alpha, offset = self._rp(state.q, joint)
         th0, thf = state.value(self.desc, joint) + offset, target + offset
@@ -272,34 +267,68 @@ class ReachPlanner:
                              f"gravity-free direction (th = {thf / DEG:.2f} deg)")
         if p.law == "fast":
             return fast.minimum_time(th0, thf, A, p.tilt_limit) + self._overhead()
+        return min(t for t in self._estimates(state, joint, target) if t is not None) + self._overhead()
+
+    def _estimates(self, state: ArmState, joint: str, target: float) -> tuple[float, float | None]:
+        """plan_link's time estimates of the sigmoid (its first tf1, from the nominal speed) and of
+        the step (None where :meth:`_step_possible` rules it out), s."""
+        p = self.params
+        A, _alpha, offset = self._rp(state.q, joint)
+        th0, thf = state.value(self.desc, joint) + offset, target + offset
         tf1 = max(abs(thf - th0) / p.nominal_speed, 2.0)
-        t = tf1 + seq._expected_time(Gains(p.sigmoid_k, p.sigmoid_k1, p.k2, tf1), A, thf)
+        sigmoid = tf1 + seq._expected_time(Gains(p.sigmoid_k, p.sigmoid_k1, p.k2, tf1), A, thf)
+        step = seq._expected_time(Gains(p.k, p.k1, p.k2), A, thf) if self._step_possible(th0, thf) else None
+        return sigmoid, step
+
+    def _step_possible(self, th0: float, thf: float) -> bool:
+        """The necessary conditions of move.admit for a step, the cheap ones: not near sin th = 0,
+        in the target's band and in Omega (the certificate's first tests), initial tilt (20)
+        under the limit."""
+        p = self.params
         step = Gains(p.k, p.k1, p.k2)
-        if abs(math.sin(th0)) >= math.sin(p.escape_angle) and abs(initial_tilt(th0, thf, step)) <= p.tilt_limit:
-            t = min(t, seq._expected_time(step, A, thf))
-        return t + self._overhead()
+        if abs(math.sin(th0)) < math.sin(p.escape_angle) or abs(initial_tilt(th0, thf, step)) > p.tilt_limit:
+            return False
+        th0s, thfs, _m, crosses = band_shift(th0, thf)
+        return not crosses and bool(in_omega(th0s, 0.0, thfs, p.k1, p.k2))
 
     def _overhead(self) -> float:
         p = self.params
         return p.settle_time + seq.Progress.LOCK_TIME + p.verify_time
 
     def _admit(self, state: ArmState, joint: str, target: float) -> tuple[seq.Plan, float]:
-        """The sequencer's plan of a passive move and its time; GoalRejected if refused."""
+        """The sequencer's plan of a passive move (plan_link) and its time; GoalRejected if refused.
+
+        The reference the sequencer estimates faster goes first (plan_link's AUTO would take a
+        slower step over a faster sigmoid); the other if that one is refused. The fast law's
+        time is :func:`fast.minimum_time`, whatever the reference.
+        """
         key = (joint, tuple(round(x, 12) for x in state.q), round(target, 12))
         if key not in self._admitted:
-            try:
-                plan = seq.plan_link(self.desc, list(state.q), joint, target, self.params,
-                                     tolerance=self.joint_tolerance)
+            p = self.params
+            if p.law == "fast":
+                refs = [seq.AUTO]
+            else:
+                sigmoid, step = self._estimates(state, joint, target)
+                refs = ([seq.SIGMOID] if step is None else
+                        [seq.STEP, seq.SIGMOID] if step <= sigmoid else [seq.SIGMOID, seq.STEP])
+            out = None
+            for ref in refs:
+                try:
+                    plan = seq.plan_link(self.desc, list(state.q), joint, target, p, reference=ref,
+                                         tolerance=self.joint_tolerance)
+                except GoalRejected as e:
+                    out = out or e
+                    continue
                 if plan.skip:
                     t = 0.0
-                elif self.params.law == "fast":
+                elif p.law == "fast":
                     A, _a, off = self._rp(state.q, joint)
-                    t = fast.minimum_time(plan.start + off, target + off, A, self.params.tilt_limit) + self._overhead()
+                    t = fast.minimum_time(plan.start + off, target + off, A, p.tilt_limit) + self._overhead()
                 else:
                     t = plan.expected_time + self._overhead()
-                self._admitted[key] = (plan, t)
-            except GoalRejected as e:
-                self._admitted[key] = e
+                out = (plan, t)
+                break
+            self._admitted[key] = out
         out = self._admitted[key]
         if isinstance(out, GoalRejected):
             raise out

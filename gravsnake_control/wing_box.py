@@ -36,7 +36,7 @@ import yaml
 
 from gravsnake_control.description import DescriptionError, RobotDescription, _number, config_dir
 from gravsnake_control.model import forward_kinematics, link_box_corners
-from gravsnake_control.plane import Polygon, Region, rotate, swept_polygon
+from gravsnake_control.plane import Polygon, Region, swept_polygon
 
 AZIMUTH = "azimuth"            # the joint name of the azimuth turn
 DEFAULT_MARGIN = 0.01          # m kept between any link and any wall or obstacle
