@@ -7,19 +7,19 @@ current one such that
 * every move's swept region (:func:`gravsnake_control.wing_box.sweep_of`) keeps ``margin`` from
   every wall and obstacle (passive moves also :func:`~gravsnake_control.wing_box.tilt_allowance`);
 * every passive move is one the sequencer admits (:func:`gravsnake_control.sequencer.plan_link`:
-  the certificate or the sigmoid's tilt) and stays in its gravity band (no ``sin th = 0`` on the
-  way, :mod:`gravsnake_control.fast`);
+  the certificate or the sigmoid's tilt; the reference it estimates faster first) and stays in
+  its gravity band (no ``sin th = 0`` on the way, :mod:`gravsnake_control.fast`);
 * links leave the fold proximal first and enter it distal first (the nested channels);
-* the estimated total time is the smallest among the candidates it evaluates.
+* the estimated total time is the smallest among the candidates.
 
 Moves are azimuth turns (every brake engaged, tilt 0: the arm turns rigidly about the base) and
 single passive-link moves (the others locked). Candidates: the final configurations that put the
 tool on the point (azimuth on a grid, both elbows; the current azimuth too) times the orders of
-moves, directly or through a fold of the distal links (to ``folded``) before an azimuth turn.
-A cheap lower bound of each passive move's time orders them (the step's or the sigmoid's estimate
-of ``plan_link``, whichever it could choose; ``fast.minimum_time`` for the fast law); the clear
-ones are then timed by ``plan_link`` itself, in that order, until the bound of the rest exceeds
-the best time found (at most ``max_exact`` timings).
+moves, directly or after folding the last one or more links (to ``folded``). A cheap lower bound
+of each passive move's time orders them (plan_link's estimate for the step or the sigmoid,
+whichever it could admit; ``fast.minimum_time`` for the fast law); the clear ones are then timed
+by ``plan_link`` itself, in that order, until the bound of the rest reaches the best time found
+(at most ``max_exact`` timings).
 
 A point that cannot be reached gets :class:`~gravsnake_control.wing_box.ReachRefused` with a
 :class:`~gravsnake_control.wing_box.ReachCode` and a reason naming the wall, the limit or the
@@ -32,6 +32,7 @@ import itertools
 import math
 from collections import Counter
 from dataclasses import dataclass
+from typing import Sequence
 
 from gravsnake_control import fast
 from gravsnake_control import sequencer as seq
@@ -74,34 +75,30 @@ class ArmState:
 
 @dataclass
 class Step:
-    """One move of a plan.
+    """One move of a plan: ``kind``, ``joint``, ``start`` and ``target`` are its sweep's.
 
     Attributes
     ----------
-    kind : str
-        ``"azimuth"`` or ``"passive"``.
-    joint : str
-        ``azimuth`` or the passive joint.
-    start, target : float
-        rad.
     time : float
         Estimated duration, s (a passive move's includes the sequencer's settle, lock, verify).
     sweep : Sweep
-        The region each link sweeps.
+        The move (``azimuth`` or a passive joint, start and target in rad) and the region each
+        link sweeps.
     clearance : Clearance
         Its smallest distance to a wall or obstacle.
     plan : sequencer.Plan or None
         The sequencer's admitted plan of a passive move (reference, gains, tf1).
     """
 
-    kind: str
-    joint: str
-    start: float
-    target: float
     time: float
     sweep: Sweep
     clearance: Clearance
     plan: seq.Plan | None = None
+
+    kind = property(lambda self: self.sweep.kind)
+    joint = property(lambda self: self.sweep.joint)
+    start = property(lambda self: self.sweep.start)
+    target = property(lambda self: self.sweep.target)
 
 
 @dataclass
@@ -605,7 +602,7 @@ class ReachPlanner:
             if c.distance < need:
                 return None
             c = clearance(sw.links, self.obstacles)          # the exact clearance, for the report
-            steps.append(Step(sw.kind, joint, state.value(desc, joint), target, t, sw, c, plan))
+            steps.append(Step(t, sw, c, plan))
             state = state.with_joint(desc, joint, target)
         tx, ty, th = tool_pose(desc, box, state.azimuth, state.q)
         err = math.hypot(tx - x, ty - y)
@@ -680,3 +677,39 @@ def plan_reach(desc: RobotDescription, box: WingBox, x: float, y: float, heading
     """:meth:`ReachPlanner.plan` with a planner made for the call (``options`` go to it:
     params, azimuth_limits, azimuth_speed, margin, azimuth_step, max_exact)."""
     return ReachPlanner(desc, box, **options).plan(x, y, heading, start)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m gravsnake_control.reach [--box small_wing] [--robot prototype] X Y [HEADING_DEG]``."""
+    import argparse
+    import sys
+
+    from gravsnake_control.description import DescriptionError, load_description
+    from gravsnake_control.wing_box import load_wing_box
+
+    ap = argparse.ArgumentParser(prog="python -m gravsnake_control.reach", description="Plan a reach in a wing box.")
+    ap.add_argument("x", type=float, help="work point, m (box frame)")
+    ap.add_argument("y", type=float)
+    ap.add_argument("heading", type=float, nargs="?", help="tool heading, deg (free if absent)")
+    ap.add_argument("--box", default="small_wing", help="wing box: a name in config/wing_boxes/ or a path")
+    ap.add_argument("--robot", default="prototype", help="robot description")
+    ap.add_argument("--start", default="folded", help="a configuration of the description (azimuth 0)")
+    ap.add_argument("--png", help="write the plan view to this PNG")
+    args = ap.parse_args(argv)
+    try:
+        desc, box = load_description(args.robot), load_wing_box(args.box)
+        start = ArmState(0.0, tuple(float(v) for v in desc.configuration(args.start)))
+        plan = ReachPlanner(desc, box).plan(args.x, args.y, None if args.heading is None else args.heading * DEG,
+                                            start)
+    except (DescriptionError, ReachRefused) as e:
+        print(f"refused: {e}", file=sys.stderr)
+        return 1
+    print(plan.summary())
+    if args.png:
+        from gravsnake_control.plan_view import plan_figure
+        plan_figure(desc, box, plan, args.png)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
