@@ -307,11 +307,15 @@ def footprints(desc: RobotDescription, box: WingBox, azimuth: float, q: Sequence
 
 # --------------------------------------------------------------------------- heights
 def reach_bounds(desc: RobotDescription) -> list[float]:
-    """Per link, a bound of the horizontal distance of its box from the base, m."""
+    """Per link, a bound of the horizontal distance of its box from the base, m.
+
+    A box corner ``c`` (DH frame k+1) lies ``(a + cx, cy)`` from joint k in the passive plane
+    (x and y of frame k+1 are horizontal at tilt 0); link 1's ``d`` is horizontal too (along Z0).
+    """
     out, joint = [], 0.0
     for k, link in enumerate(desc.links):
         far = max(float(np.hypot(*c[:2])) for c in link_box_corners(desc, k) + [link.a, 0, 0])
-        out.append(joint + far)
+        out.append(joint + far + (abs(link.d) if k == 0 else 0.0))
         joint += math.hypot(link.a, link.d)
     return out
 
