@@ -18,6 +18,7 @@
   <depend>builtin_interfaces</depend>
   <depend>rosgraph_msgs</depend>
   <depend>diagnostic_msgs</depend>
+  <depend>visualization_msgs</depend>
   <depend>action_msgs</depend>
   <depend>rcl_interfaces</depend>
   <depend>ament_index_python</depend>

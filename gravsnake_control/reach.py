@@ -37,7 +37,7 @@ from typing import Sequence
 from gravsnake_control import fast
 from gravsnake_control import sequencer as seq
 from gravsnake_control.description import RobotDescription
-from gravsnake_control.errors import GoalRejected
+from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.law import Gains
 from gravsnake_control.lyapunov import band_shift, in_omega, initial_tilt
 from gravsnake_control.model import reduced_parameters
@@ -677,6 +677,107 @@ def plan_reach(desc: RobotDescription, box: WingBox, x: float, y: float, heading
     """:meth:`ReachPlanner.plan` with a planner made for the call (``options`` go to it:
     params, azimuth_limits, azimuth_speed, margin, azimuth_step, max_exact)."""
     return ReachPlanner(desc, box, **options).plan(x, y, heading, start)
+
+
+@dataclass
+class ReachOutcome:
+    """What a run of a :class:`ReachPlan` did (the Reach action's result).
+
+    Attributes
+    ----------
+    code, message : int, str
+        An :class:`~gravsnake_control.errors.OutcomeCode` and what happened.
+    links : list of sequencer.LinkOutcome
+        One per passive step run.
+    steps_done : int
+        Steps that ended as planned.
+    final : ArmState or None
+        The arm at the end, as measured.
+    tool : tuple or None
+        The measured tool point and heading ``(x, y, heading)`` (forward kinematics of ``final``).
+    error : float
+        Distance from ``tool`` to the requested point, m (nan without a measurement).
+    """
+
+    code: int
+    message: str
+    links: list
+    steps_done: int
+    final: ArmState | None = None
+    tool: tuple[float, float, float] | None = None
+    error: float = math.nan
+
+    @property
+    def success(self) -> bool:
+        return self.code == OutcomeCode.SUCCESSFUL
+
+
+def measured_state(desc: RobotDescription, snap) -> ArmState | None:
+    """The arm of a sequencer :class:`~gravsnake_control.sequencer.Snapshot` (None if incomplete)."""
+    if snap is None or any(j not in snap.positions for j in (AZIMUTH, *desc.passive_joint_names)):
+        return None
+    return ArmState(snap.positions[AZIMUTH], tuple(snap.positions[j] for j in desc.passive_joint_names))
+
+
+async def execute(port, desc: RobotDescription, box: WingBox, plan: ReachPlan, params: seq.SequencerParams,
+                  law: str = "", on_step=None, margin: float = DEFAULT_MARGIN) -> ReachOutcome:
+    """Run ``plan`` through a sequencer :class:`~gravsnake_control.sequencer.RobotPort`.
+
+    Each passive step is planned again from the measured configuration (the one before it ended
+    within its tolerance, not exactly on the plan) and checked against the box before it runs
+    (:func:`~gravsnake_control.wing_box.check_moves`), then deployed as a DeployLink; each
+    azimuth step is the controller's turn (``port.rotate_azimuth``). The first step that fails
+    ends the run, the arm in the safe state. ``on_step(index, step)`` is called as each starts.
+    Passive moves use ``law`` (default the sequencer's, else ``precise``) with the precise law's
+    tolerance, since the tool point is the sum of every joint's error.
+    """
+    from gravsnake_control.wing_box import check_moves
+
+    law = law or params.law or "precise"
+    tolerance = seq.PRECISE_TOLERANCE if law != "paper" else 0.0
+    links: list = []
+
+    def ended(code, message, done) -> ReachOutcome:
+        out = ReachOutcome(int(code), message, links, done, measured_state(desc, port.snapshot()))
+        if out.final is not None:
+            out.tool = tool_pose(desc, box, out.final.azimuth, out.final.q)
+            out.error = math.hypot(out.tool[0] - plan.target[0], out.tool[1] - plan.target[1])
+        return out
+
+    for i, step in enumerate(plan.steps):
+        if port.cancel_requested():
+            return ended(OutcomeCode.CANCELED, f"canceled before step {i + 1} of {len(plan.steps)}", i)
+        now = measured_state(desc, port.snapshot())
+        if now is None:
+            return ended(OutcomeCode.NOT_READY, "no joint_states with the azimuth and every passive joint", i)
+        if on_step is not None:
+            on_step(i, step)
+        what = f"step {i + 1} of {len(plan.steps)} ({step.joint} -> {step.target / DEG:.2f} deg)"
+        try:
+            check_moves(desc, box, now.q, [(step.joint, step.target)], azimuth=now.azimuth, margin=margin,
+                        tilt_limit=params.tilt_limit)
+        except ReachRefused as e:
+            return ended(OutcomeCode.NOT_SAFE, f"{what}: {e}", i)
+        if step.joint == AZIMUTH:
+            code, message = await port.rotate_azimuth(step.target)
+            if code != OutcomeCode.SUCCESSFUL:
+                return ended(code, f"{what}: {message}", i)
+            continue
+        reference = step.plan.reference if step.plan is not None else seq.AUTO
+        try:
+            p = seq.plan_link(desc, now.q, step.joint, step.target, params, reference=reference,
+                              tolerance=tolerance, law=law)
+        except GoalRejected as e:
+            return ended(e.code, f"{what}: {e}", i)
+        out = await seq.deploy_link(port, p, params, desc)
+        links.append(out)
+        if not out.success:
+            return ended(out.code, f"{what}: {out.message}", i)
+    out = ended(OutcomeCode.SUCCESSFUL, "", len(plan.steps))
+    if out.tool is not None:
+        out.message = (f"tool at ({out.tool[0]:.4f}, {out.tool[1]:.4f}) m, {out.error * 1000:.2f} mm from "
+                       f"({plan.target[0]:.4f}, {plan.target[1]:.4f}) m after {len(plan.steps)} moves")
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -38,6 +38,7 @@ IMPORT_KEYS = {
     "std_msgs": "std_msgs",
     "sensor_msgs": "sensor_msgs",
     "diagnostic_msgs": "diagnostic_msgs",
+    "visualization_msgs": "visualization_msgs",
     "rosgraph_msgs": "rosgraph_msgs",
     "geometry_msgs": "geometry_msgs",
     "ament_index_python": "ament_index_python",
