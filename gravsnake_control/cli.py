@@ -5,6 +5,7 @@
     gravsnake deploy joint_2 50deg            # one link (DeployLink); angles in deg or rad
     gravsnake deploy --config working         # a named configuration (Deploy), link by link
     gravsnake fold                            # Deploy to 'folded', distal to proximal
+    gravsnake reach 0.60 0.40 --png plan.png  # the tool to a point of the wing box (Reach)
     gravsnake analyze certify joint_2 35deg 50deg --locked joint_3=30deg
     gravsnake analyze level                   # l0 of Omega_l0 (default: the paper's Fig. 5)
     gravsnake analyze smallest-k joint_2 35deg 50deg --tilt-limit 1.5deg
@@ -195,7 +196,9 @@ class GoalOutcome:
 
 
 def _nothing_moved(result) -> bool:
-    """The sequencer refused the goal before anything moved (its CHECK)."""
+    """The sequencer refused the goal before anything moved (its CHECK, or a Reach's plan)."""
+    if hasattr(result, "planned_time"):
+        return result.planned_time == 0.0
     report = getattr(result, "report", None)
     if report is not None:
         return report.phase == "CHECK"
@@ -402,6 +405,79 @@ def cmd_fold(args) -> int:
     return cmd_deploy(args)
 
 
+def _arm_now(session: "RosSession", desc, timeout: float):
+    """The azimuth and passive angles from the first /joint_states within ``timeout`` s (or None)."""
+    from sensor_msgs.msg import JointState
+
+    from gravsnake_control.reach import ArmState
+    from gravsnake_control.ros_util import JOINT_STATES, JOINT_STATES_READER_QOS
+
+    got = []
+    sub = session.node.create_subscription(JointState, JOINT_STATES, got.append, JOINT_STATES_READER_QOS)
+    try:
+        session.spin_until(lambda: got, timeout, stop=lambda: session.interrupted)
+    finally:
+        session.node.destroy_subscription(sub)
+    if not got:
+        return None
+    pos = dict(zip(got[-1].name, got[-1].position))
+    if any(j not in pos for j in ("azimuth", *desc.passive_joint_names)):
+        return None
+    return ArmState(pos["azimuth"], tuple(pos[j] for j in desc.passive_joint_names))
+
+
+def cmd_reach(args) -> int:
+    """Plan (here, as the sequencer does, for the printout and the figure), send Reach, report."""
+    from rclpy.action import ActionClient
+
+    from gravsnake_control.description import load_description
+    from gravsnake_control.reach import ReachPlanner
+    from gravsnake_control.wing_box import ReachRefused, load_wing_box
+    from gravsnake_interfaces.action import Reach
+
+    desc, box = load_description(args.description), load_wing_box(args.box)
+    session = RosSession("gravsnake_cli")
+    try:
+        start = _arm_now(session, desc, args.wait)
+        if start is None:
+            print(f"error: no /joint_states with the azimuth and {', '.join(desc.passive_joint_names)} within "
+                  f"{args.wait:g} s: is the robot (or the simulator) running?", file=sys.stderr)
+            return EXIT_NO_SERVER
+        heading = None if args.heading is None else args.heading
+        try:
+            plan = ReachPlanner(desc, box).plan(args.x, args.y, heading, start)
+            print(plan.summary(), flush=True)
+        except ReachRefused as e:       # the sequencer refuses it too, and says so below
+            plan = None
+            print(f"the planner refuses: {e}", flush=True)
+        name = "/sequencer/reach"
+        client = ActionClient(session.node, Reach, name)
+        goal = Reach.Goal(wing_box=args.box, x=float(args.x), y=float(args.y), law=args.law or "",
+                          use_heading=heading is not None, heading=float(heading or 0.0))
+        last = [None]
+
+        def progress(fb):
+            key = (fb.step, fb.phase)
+            if key != last[0]:
+                last[0] = key
+                print(f"  step {fb.step + 1}/{fb.step_count} {fb.joint:<8} {fb.phase:<8} "
+                      f"{100 * fb.fraction_done:5.1f}%  ~{fb.time_left:5.1f} s left", flush=True)
+
+        outcome = run_goal(session, client, goal, on_feedback=progress, server_timeout=args.wait, name=name)
+        print_summary(outcome)
+        res = outcome.result
+        if res is not None and len(res.tool) >= 2:
+            print(f"  tool at ({res.tool[0]:.4f}, {res.tool[1]:.4f}) m, {res.error_mm:.2f} mm from "
+                  f"({args.x:.4f}, {args.y:.4f}) m; azimuth {res.azimuth / DEG:.2f} deg")
+        if args.png and plan is not None:
+            from gravsnake_control.plan_view import plan_figure
+            plan_figure(desc, box, plan, args.png)
+            print(f"  plan view: {args.png}")
+        return outcome.exit_code
+    finally:
+        session.close()
+
+
 # -------------------------------------------------------------------------------- analyze
 def _move_inputs(args):
     """A, offset, th0, thf of a move of ``args.joint`` from the description (or --A/--alpha)."""
@@ -542,7 +618,7 @@ def _parser() -> argparse.ArgumentParser:
                     "paper's Lyapunov tools. Angles: 50deg, 50°, 0.87rad or 0.87 (radians).",
         epilog="exit codes of deploy/fold: 0 success, 1 no sequencer, 2 bad command line, "
                "3 rejected (nothing moved), 4 aborted (safe state), 5 canceled")
-    sub = ap.add_subparsers(dest="command", required=True, metavar="{deploy,fold,analyze}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="{deploy,fold,reach,analyze}")
 
     def goal_options(p):
         ref = p.add_mutually_exclusive_group()
@@ -566,6 +642,19 @@ def _parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fold", help="fold the arm (Deploy to 'folded', distal to proximal)")
     goal_options(f)
     f.set_defaults(func=cmd_fold, order=None)
+
+    r = sub.add_parser("reach", help="put the tool point on a work point of the wing box (Reach)",
+                       description="Plan and run a reach: 'reach 0.60 0.40' (m, the box's frame: "
+                                   "docs/wing_box.md); prints the plan and writes its plan view.")
+    r.add_argument("x", type=float, help="m")
+    r.add_argument("y", type=float, help="m")
+    r.add_argument("--heading", type=_angle_arg, help="the last link's direction in the box frame")
+    r.add_argument("--box", default="small_wing", help="a name in config/wing_boxes/ or a YAML path")
+    r.add_argument("--description", default="prototype", help="the robot description (as the sequencer's)")
+    r.add_argument("--law", choices=("paper", "precise", "fast"), help="default: the sequencer's")
+    r.add_argument("--png", help="write the plan view (box, footprints, swept regions) here")
+    r.add_argument("--wait", type=_positive, default=10.0, help="seconds to wait for the robot and the sequencer")
+    r.set_defaults(func=cmd_reach)
 
     an = sub.add_parser("analyze", help="the Lyapunov tools (no ROS needed)")
     asub = an.add_subparsers(dest="tool", required=True, metavar="{certify,level,smallest-k,figures}")
