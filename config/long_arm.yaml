@@ -17,6 +17,18 @@ servo:
   motor_speed_rpm: 3000.0
   bandwidth: 30.0
   cmd_timeout: 0.1
+azimuth:
+  # Turns the whole arm about the vertical axis through the base, every brake on; the larger
+  # drive of the tilt (about 60 kg m^2 about the vertical when deployed).
+  joint: azimuth
+  limits: {lower_deg: -90.0, upper_deg: 90.0}
+  max_speed: 0.3            # rad/s
+  max_accel: 0.3            # rad/s^2 (test_full: the brakes hold its inertial torques)
+  bandwidth: 10.0
+  cmd_timeout: 0.1
+  gear_ratio: 200.0
+  motor_torque: 2.4
+  motor_speed_rpm: 3000.0
 encoder:
   pulses_per_rev: 1000
   decoding: 4

@@ -30,6 +30,20 @@ servo:
   # (1.6 mrad) asks only lambda^2 * 1.6e-3 * H11 ~ 2.6 N m of the 64 N m available.
   bandwidth: 30.0
   cmd_timeout: 0.1          # s without a setpoint -> the drive returns the tilt to 0
+azimuth:
+  # The azimuth mechanism (paper Sec. V): the same drive as the tilt's, outside the wing box;
+  # it turns the whole deployed arm about the vertical axis through the base, every brake on.
+  joint: azimuth
+  limits: {lower_deg: -90.0, upper_deg: 90.0}
+  max_speed: 0.5            # rad/s
+  # rad/s^2; the inertial torque it puts on the engaged brakes stays under a sixth of their
+  # holding torque (test_full checks it at every configuration of this file)
+  max_accel: 1.0
+  bandwidth: 10.0           # rad/s, lambda of the drive's position loop
+  cmd_timeout: 0.1          # s without a setpoint -> the drive stops at max_accel and holds
+  gear_ratio: 100.0
+  motor_torque: 0.64
+  motor_speed_rpm: 3000.0
 encoder:
   pulses_per_rev: 1000
   decoding: 4               # quadrature x4 -> 0.09 deg per count

@@ -17,6 +17,9 @@ Conventions (see ``docs/model.md``)
 * Centre of mass and inertia of link i are given in frame i; inertia is the
   tensor about the centre of mass, element by element as in URDF (so the
   paper's product of inertia Ixy is ``-ixy`` here).
+* The azimuth (``azimuth:`` block, :class:`Azimuth`) turns the whole arm about the vertical
+  axis through the tilt axis' origin (the base): positive counter-clockwise seen from above,
+  0 = the base's orientation. It is used only with every brake engaged and the tilt at 0.
 * SI units and radians throughout; the YAML may give angles in degrees only
   where a key ends in ``_deg``.
 """
@@ -118,6 +121,46 @@ class Servo:
 
 
 @dataclass(frozen=True)
+class Azimuth:
+    """The azimuth drive: turns the whole arm about the vertical axis through the base.
+
+    Attributes
+    ----------
+    joint : str
+        Its name in joint_states and the URDF (``azimuth``).
+    lower, upper : float
+        Limits, rad (0 is within them: the base's orientation).
+    max_speed : float
+        Largest speed the drive runs at, rad/s (at most the motor's speed at the output).
+    max_accel : float
+        Largest acceleration, rad/s^2: the controller's ramp and the drive's stop. The engaged
+        brakes hold the inertial torques it puts on the passive joints.
+    bandwidth : float
+        lambda of the drive's position loop, rad/s.
+    cmd_timeout : float
+        No setpoint for this long: the drive stops (at ``max_accel``) and holds, s.
+    gear_ratio, motor_torque, motor_speed : float
+        The drive (as :class:`Servo`): reduction, rated motor torque (N m), speed (rad/s).
+    """
+
+    joint: str
+    lower: float
+    upper: float
+    max_speed: float
+    max_accel: float
+    bandwidth: float
+    cmd_timeout: float
+    gear_ratio: float
+    motor_torque: float
+    motor_speed: float
+
+    @property
+    def max_torque(self) -> float:
+        """Largest torque at the output, N m."""
+        return self.motor_torque * self.gear_ratio
+
+
+@dataclass(frozen=True)
 class Encoder:
     """Incremental joint encoder: ``pulses_per_rev`` lines decoded ``decoding`` times."""
 
@@ -139,6 +182,7 @@ class RobotDescription:
     links: tuple[Link, ...]
     servo: Servo
     encoder: Encoder
+    azimuth: Azimuth
     configurations: Mapping[str, np.ndarray] = field(default_factory=dict)
     source: str = ""
     # Per configuration, how close counts as there (rad); absent: the sequencer's tolerance.
@@ -248,6 +292,36 @@ def _inertia(d: Mapping, where: str) -> np.ndarray:
     return inertia
 
 
+def _parse_azimuth(ad, source: str, joints: Sequence[str]) -> Azimuth:
+    where = f"{source}: azimuth"
+    if not isinstance(ad, Mapping):
+        raise DescriptionError(f"{where}: missing (a mapping with joint, limits, max_speed, max_accel, "
+                               "bandwidth, cmd_timeout, gear_ratio, motor_torque, motor_speed_rpm)")
+    joint = str(ad.get("joint", "azimuth"))
+    if joint in joints:
+        raise DescriptionError(f"{where}.joint: '{joint}' is already a link's joint")
+    lim = ad.get("limits", {})
+    lower, upper = _angle(lim, "lower", f"{where}.limits"), _angle(lim, "upper", f"{where}.limits")
+    if not lower <= 0.0 <= upper or lower == upper:
+        raise DescriptionError(f"{where}.limits: [{math.degrees(lower):g}, {math.degrees(upper):g}] deg "
+                               "must contain 0 (the base's orientation) and not be empty")
+    az = Azimuth(
+        joint=joint, lower=lower, upper=upper,
+        max_speed=_number(ad, "max_speed", where, positive=True),
+        max_accel=_number(ad, "max_accel", where, positive=True),
+        bandwidth=_number(ad, "bandwidth", where, positive=True),
+        cmd_timeout=_number(ad, "cmd_timeout", where, positive=True),
+        gear_ratio=_number(ad, "gear_ratio", where, positive=True),
+        motor_torque=_number(ad, "motor_torque", where, positive=True),
+        motor_speed=_number(ad, "motor_speed_rpm", where, positive=True) * 2 * math.pi / 60,
+    )
+    reach = az.motor_speed / az.gear_ratio
+    if az.max_speed > reach:
+        raise DescriptionError(f"{where}.max_speed: {az.max_speed:g} rad/s is beyond the drive's "
+                               f"{reach:.3f} rad/s (motor_speed_rpm / gear_ratio)")
+    return az
+
+
 def parse_description(data: Mapping, source: str = "<dict>") -> RobotDescription:
     """Build a :class:`RobotDescription` from the YAML's mapping.
 
@@ -317,6 +391,7 @@ def parse_description(data: Mapping, source: str = "<dict>") -> RobotDescription
         bandwidth=_number(sd, "bandwidth", f"{source}: servo", positive=True),
         cmd_timeout=_number(sd, "cmd_timeout", f"{source}: servo", positive=True),
     )
+    azimuth = _parse_azimuth(data.get("azimuth"), source, names)
     ed = data.get("encoder", {})
     encoder = Encoder(
         pulses_per_rev=int(_number(ed, "pulses_per_rev", f"{source}: encoder", positive=True)),
@@ -347,6 +422,7 @@ def parse_description(data: Mapping, source: str = "<dict>") -> RobotDescription
         links=tuple(links),
         servo=servo,
         encoder=encoder,
+        azimuth=azimuth,
         configurations=configurations,
         source=source,
         configuration_tolerances=tolerances,

@@ -2,9 +2,12 @@
 
 Frames
 ------
-* ``base_link`` is the ROS world frame (z up). ``joint_1`` (the tilt) sits at its origin
-  with ``rpy = (pi/2, 0, 0)``, so its joint frame is the paper's frame 0 (X0 = x, Y0 = z,
-  Z0 = -y) and its axis ``(0 0 1)`` is the world's -y.
+* ``base_link`` is the ROS world frame (z up), fixed. The revolute ``azimuth`` joint at its
+  origin, axis ``(0 0 1)`` (the vertical; positive counter-clockwise seen from above, 0 = the
+  base's orientation), turns the massless ``azimuth_link`` and the whole arm with it.
+  ``joint_1`` (the tilt) sits at the origin of ``azimuth_link`` with ``rpy = (pi/2, 0, 0)``,
+  so at azimuth 0 its joint frame is the paper's frame 0 (X0 = x, Y0 = z, Z0 = -y) and its
+  axis ``(0 0 1)`` is the world's -y.
 * URDF link ``link_i`` has its frame at joint i: it is DH frame i-1 turned by theta_i about
   Z_{i-1}, i.e. ``T_{i-1} Rz(theta_i)``. The DH frame i of link i is that frame times the
   fixed ``Tz(d_i) Tx(a_i) Rx(alpha_i)``, which is also the origin of ``joint_{i+1}`` (and of
@@ -29,6 +32,8 @@ from .model import box_center
 
 #: Velocity limit written for the passive joints (they have no drive; URDF wants one), rad/s.
 PASSIVE_VELOCITY_LIMIT = 10.0
+#: The link the azimuth joint turns (massless): the parent of the tilt joint.
+AZIMUTH_LINK = "azimuth_link"
 
 
 def _f(x: float) -> str:
@@ -56,8 +61,9 @@ def urdf_from_description(desc: RobotDescription) -> str:
     Returns
     -------
     str
-        A ``<robot>`` with ``base_link``, ``link_1..link_n`` (inertial and visual boxes;
-        no collision geometry), revolute joints ``joint_1..joint_n`` (limits; damping =
+        A ``<robot>`` with ``base_link``, ``azimuth_link``, ``link_1..link_n`` (inertial and
+        visual boxes; no collision geometry), the revolute ``azimuth`` joint (its limits, the
+        drive's torque and ``max_speed``), revolute joints ``joint_1..joint_n`` (limits; damping =
         viscous friction, friction = Coulomb friction) and a fixed ``tool0`` frame (DH
         frame n). Passive joints' effort limit is the brake's holding torque.
     """
@@ -68,6 +74,7 @@ def urdf_from_description(desc: RobotDescription) -> str:
         '  <material name="aluminium"><color rgba="0.75 0.77 0.80 1"/></material>',
         '  <material name="tilt"><color rgba="0.35 0.45 0.65 1"/></material>',
         '  <link name="base_link"/>',
+        f'  <link name="{AZIMUTH_LINK}"/>',
     ]
     for k, link in enumerate(desc.links):
         F = _fixed_part(link)
@@ -97,9 +104,20 @@ def urdf_from_description(desc: RobotDescription) -> str:
                 "    </visual>",
             ]
         out.append("  </link>")
+    az = desc.azimuth
+    out += [
+        f'  <joint name={quoteattr(az.joint)} type="revolute">',
+        '    <parent link="base_link"/>',
+        f'    <child link="{AZIMUTH_LINK}"/>',
+        '    <origin xyz="0 0 0" rpy="0 0 0"/>',
+        '    <axis xyz="0 0 1"/>',
+        f'    <limit lower="{_f(az.lower)}" upper="{_f(az.upper)}" effort="{_f(az.max_torque)}" '
+        f'velocity="{_f(az.max_speed)}"/>',
+        "  </joint>",
+    ]
     for k, link in enumerate(desc.links):
         if k == 0:
-            parent, xyz, rpy = "base_link", "0 0 0", f"{_f(math.pi / 2)} 0 0"
+            parent, xyz, rpy = AZIMUTH_LINK, "0 0 0", f"{_f(math.pi / 2)} 0 0"
             effort, velocity = desc.servo.max_torque, desc.servo.max_speed
         else:
             prev = desc.links[k - 1]

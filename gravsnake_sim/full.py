@@ -6,9 +6,11 @@ link i), placed in its parent (frame i-1) at ``Tz(d) Tx(a) Rx(alpha)``, so that 
 joint i, the z axis of frame i-1, sits at ``-R^T p`` along ``R^T z`` in body coordinates.
 With that, MuJoCo's ``qpos[i-1]`` is exactly the DH ``theta_i`` of the description and the
 analytic model, and the link's ``<inertial pos fullinertia>`` are the description's
-COM and URDF inertia elements unchanged.  A fixed body ``frame_0`` carries the paper's
-frame 0 (X0 = world x, Y0 = world z, Z0 = world -y, a rotation of +90 deg about x), so the
-tilt hinge is along world -y and the passive hinges are vertical at tilt 0.
+COM and URDF inertia elements unchanged.  The body ``frame_0`` carries the paper's frame 0
+(X0 = world x, Y0 = world z, Z0 = world -y, a rotation of +90 deg about x), so the tilt hinge
+is along world -y and the passive hinges are vertical at tilt 0; it turns about the world's
+vertical through its origin on the hinge ``azimuth`` (MuJoCo's ``qpos[0]``; the joints of
+the description follow, ``qpos[i]`` = DH ``theta_i``), with a negligible hub inertia of its own.
 
 Integrator: ``implicitfast`` at ``dt``.  It treats the joint damping (viscous friction)
 implicitly, is stable with the stiff friction constraints below, and, unlike RK4, lets the
@@ -28,6 +30,12 @@ Tilt servo: the computed-torque law (23) with the full model: desired tilt accel
 with the locked joints' accelerations 0 and the released ones following the arm's dynamics:
 ``tau1 = (H11 - H1f Hff^-1 Hf1) a + b1 - H1f Hff^-1 bf`` (f = released joints, b = MuJoCo's
 ``qfrc_bias``; friction is not modelled by the drive), clipped to ``servo.max_torque``.
+
+Azimuth drive: the same computed-torque law over both driven axes ``s = (azimuth, tilt)``,
+``tau_s = (H_ss - H_sf Hff^-1 H_fs) a_s + b_s - H_sf Hff^-1 b_f``, with the azimuth's desired
+acceleration from its reference (:mod:`gravsnake_sim.plant`), bandwidth, acceleration and speed
+limits, clipped to ``azimuth.max_torque``.  A turn's inertial torques on the passive joints are
+simulated: the engaged brakes (friction loss at the holding torque) hold them.
 """
 
 from __future__ import annotations
@@ -45,6 +53,7 @@ __all__ = ["FullDynamics", "mjcf_from_description"]
 
 NOSLIP_ITERATIONS = 20
 NOSLIP_TOLERANCE = 1e-12
+HUB_MASS, HUB_INERTIA = 1e-3, 1e-6     # kg, kg m^2: frame 0's own (MuJoCo needs one to move it)
 
 
 def _f(x) -> str:
@@ -62,6 +71,7 @@ def _rx(alpha: float) -> np.ndarray:
 
 def mjcf_from_description(desc: RobotDescription, dt: float = 1e-3) -> str:
     """The MJCF (XML string) of the arm: bodies = DH frames, joint i angle = DH theta_i."""
+    az = desc.azimuth
     s = [
         f'<mujoco model="{desc.name}">',
         '  <compiler angle="radian" autolimits="true"/>',
@@ -71,6 +81,10 @@ def mjcf_from_description(desc: RobotDescription, dt: float = 1e-3) -> str:
         "  </option>",
         "  <worldbody>",
         f'    <body name="frame_0" quat="{_f(math.cos(math.pi / 4))} {_f(math.sin(math.pi / 4))} 0 0">',
+        f'      <inertial pos="0 0 0" mass="{_f(HUB_MASS)}" diaginertia="{_fs([HUB_INERTIA] * 3)}"/>',
+        # the world's vertical is frame 0's Y0
+        f'      <joint name="{az.joint}" type="hinge" pos="0 0 0" axis="0 1 0" '
+        f'range="{_f(az.lower)} {_f(az.upper)}" damping="0" frictionloss="0"/>',
     ]
     indent = "      "
     for L in desc.links:
@@ -100,6 +114,7 @@ def mjcf_from_description(desc: RobotDescription, dt: float = 1e-3) -> str:
         "    </body>",
         "  </worldbody>",
         "  <actuator>",
+        f'    <motor name="azimuth" joint="{az.joint}" ctrlrange="{_f(-az.max_torque)} {_f(az.max_torque)}"/>',
         f'    <motor name="tilt" joint="{desc.tilt_joint}" ctrlrange="{_f(-desc.servo.max_torque)} '
         f'{_f(desc.servo.max_torque)}"/>',
         "  </actuator>",
@@ -114,7 +129,8 @@ class FullDynamics(Plant):
     Attributes
     ----------
     model, data : mujoco.MjModel, mujoco.MjData
-        Exposed for viewers and analysis; do not step them directly.
+        Exposed for viewers and analysis; do not step them directly. Their dof 0 is the
+        azimuth, dof i the description's joint i - 1.
     """
 
     def __init__(self, desc: RobotDescription, dt: float = 1e-3, q0=None, seed: int = 0,
@@ -122,32 +138,51 @@ class FullDynamics(Plant):
         self.model = mujoco.MjModel.from_xml_string(mjcf_from_description(desc, dt))
         self.model.opt.timestep = dt
         self.data = mujoco.MjData(self.model)
-        self._M = np.zeros((desc.n, desc.n))
+        self._M = np.zeros((desc.n + 1, desc.n + 1))
         self._free: list[int] = []
         self._saturated = 0
+        self._az_saturated = 0
+        self._az_held: float | None = None     # the setpoint the drive holds at, if it holds
         self._aux = mujoco.MjData(self.model)
         super().__init__(desc, dt, q0, seed, faults, **kw)
 
     # ---------------------------------------------------------------- hooks
     def _init_state(self, pos):
-        self.data.qpos[:] = pos
+        self.data.qpos[0] = self._az
+        self.data.qpos[1:] = pos
         self.data.qvel[:] = 0.0
         mujoco.mj_forward(self.model, self.data)
 
     def _snapshot(self):
-        return self.data.qpos.copy()
+        return self.data.qpos[1:].copy()
 
     def _tilt_state(self):
+        return float(self.data.qpos[1]), float(self.data.qvel[1])
+
+    def _az_state(self):
         return float(self.data.qpos[0]), float(self.data.qvel[0])
+
+    def _az_holding(self) -> bool:
+        """The drive holds from when it is at rest (within 1e-9) on a constant setpoint until
+        the setpoint changes (under its holding friction the dof creeps by ~1e-8 rad/s)."""
+        phi, w = self._az_state()
+        p = self._az_hold
+        c0, c1, c2 = self._az_c
+        constant = self._k >= self._az_kend or (c1 == 0.0 and c2 == 0.0 and c0 == p)
+        if not constant or (self._az_held is not None and p != self._az_held):
+            self._az_held = None
+        elif self._az_held is None and abs(w) < 1e-9 and abs(phi - p) < 1e-9:
+            self._az_held = p
+        return self._az_held is not None
 
     def _on_discrete_change(self):
         fl = self.model.dof_frictionloss
         free = []
         for i in range(1, self.n):
-            fl[i] = self._friction_level(i)
+            fl[i + 1] = self._friction_level(i)
             if not self._actual[self.desc.links[i].joint]:
-                free.append(i)
-        fl[0] = self._coulomb(0)
+                free.append(i + 1)
+        fl[1] = self._coulomb(0)
         self._free = free
 
     def _integrate(self, m: int) -> None:
@@ -156,7 +191,11 @@ class FullDynamics(Plant):
         M = self._M
         dt, lam, vmax, tmax = self.dt, self._lam, self._vmax, self._tau_max
         lam2 = lam * lam
+        az = self.desc.azimuth
+        alam, aamax, avmax, atmax = az.bandwidth, az.max_accel, az.max_speed, az.max_torque
+        aref = self._az_reference
         hist, hl = self._hist, self._hlen
+        azh = self._az_hist
         free = self._free
         nfree = len(free)
         j = free[0] if nfree == 1 else -1
@@ -166,61 +205,102 @@ class FullDynamics(Plant):
         k = self._k
         k0 = self._ref_k0
         step1, step2, fullM = mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_fullM
-        sat = 0
+        sat = asat = 0
+        # A drive at rest on a constant setpoint holds stiffly (its loop is far stiffer than the
+        # arm's reactions): friction loss at its torque, as a brake; driven otherwise.
+        held = self._az_holding()
+        mdl.dof_frictionloss[0] = atmax if held else 0.0
         for _ in range(m):
             if hold:
                 p, v, a = self._ref_hold, 0.0, 0.0
             else:
                 p, v, a = segment_point(coef, (k - k0) * dt, lo, hi)
             step1(mdl, d)
-            th, thd = qpos[0], qvel[0]
+            th, thd = qpos[1], qvel[1]
             acc = a - 2.0 * lam * (thd - v) - lam2 * (th - p)
             vn = thd + acc * dt
             if vn > vmax:
                 acc = (vmax - thd) / dt
             elif vn < -vmax:
                 acc = (-vmax - thd) / dt
+            if held:
+                acc0 = 0.0
+            else:  # the azimuth's desired acceleration: its loop, then its limits
+                pa, va, aa = aref(k)
+                phi, w = qpos[0], qvel[0]
+                acc0 = aa - 2.0 * alam * (w - va) - alam * alam * (phi - pa)
+                acc0 = min(max(acc0, -aamax), aamax)
+                wn = w + acc0 * dt
+                if wn > avmax:
+                    acc0 = (avmax - w) / dt
+                elif wn < -avmax:
+                    acc0 = (-avmax - w) / dt
             fullM(mdl, d, M)
             if nfree == 0:
-                tq = M[0, 0] * acc + bias[0]
+                tq = M[1, 1] * acc + M[1, 0] * acc0 + bias[1]
+                tq0 = M[0, 0] * acc0 + M[0, 1] * acc + bias[0]
             elif nfree == 1:
-                r = M[0, j] / M[j, j]
-                tq = (M[0, 0] - r * M[j, 0]) * acc + bias[0] - r * bias[j]
+                r, r0 = M[1, j] / M[j, j], M[0, j] / M[j, j]
+                tq = (M[1, 1] - r * M[j, 1]) * acc + (M[1, 0] - r * M[j, 0]) * acc0 + bias[1] - r * bias[j]
+                tq0 = (M[0, 0] - r0 * M[j, 0]) * acc0 + (M[0, 1] - r0 * M[j, 1]) * acc + bias[0] - r0 * bias[j]
             else:
                 Hff = M[np.ix_(free, free)]
-                h1f = M[0, free]
-                x = np.linalg.solve(Hff, np.stack([M[free, 0], bias[free]], axis=1))
-                tq = (M[0, 0] - h1f @ x[:, 0]) * acc + bias[0] - h1f @ x[:, 1]
+                x = np.linalg.solve(Hff, np.stack([M[free, 0], M[free, 1], bias[free]], axis=1))
+                h1f, h0f = M[1, free], M[0, free]
+                tq = ((M[1, 1] - h1f @ x[:, 1]) * acc + (M[1, 0] - h1f @ x[:, 0]) * acc0
+                      + bias[1] - h1f @ x[:, 2])
+                tq0 = ((M[0, 0] - h0f @ x[:, 0]) * acc0 + (M[0, 1] - h0f @ x[:, 1]) * acc
+                       + bias[0] - h0f @ x[:, 2])
             if tq > tmax:
                 tq = tmax
                 sat += 1
             elif tq < -tmax:
                 tq = -tmax
                 sat += 1
-            ctrl[0] = tq
+            if held:
+                tq0 = 0.0
+            elif tq0 > atmax:
+                tq0 = atmax
+                asat += 1
+            elif tq0 < -atmax:
+                tq0 = -atmax
+                asat += 1
+            ctrl[0] = tq0
+            ctrl[1] = tq
             step2(mdl, d)
             k += 1
-            hist[k % hl] = qpos
+            hist[k % hl] = qpos[1:]
+            azh[k % hl] = qpos[0]
         self._k = k
         self._saturated = sat
+        self._az_saturated = asat
 
     def _extra_diagnostics(self):
+        out = []
         if self._saturated:
-            return [f"tilt servo: torque saturated at {self._tau_max:g} N m in {self._saturated} steps of the last call"]
-        return []
+            out.append(f"tilt servo: torque saturated at {self._tau_max:g} N m in {self._saturated} steps of the last call")
+        if self._az_saturated:
+            out.append(f"azimuth drive: torque saturated at {self.desc.azimuth.max_torque:g} N m in "
+                       f"{self._az_saturated} steps of the last call")
+        return out
 
     # ---------------------------------------------------------------- state
     @property
     def positions(self) -> np.ndarray:
-        return self.data.qpos.copy()
+        return self.data.qpos[1:].copy()
 
     @property
     def velocities(self) -> np.ndarray:
-        return self.data.qvel.copy()
+        return self.data.qvel[1:].copy()
 
     @property
     def tilt_torque(self) -> float:
         """The servo torque applied in the last step, N m."""
+        return float(self.data.ctrl[1])
+
+    @property
+    def azimuth_torque(self) -> float:
+        """The azimuth drive's torque applied in the last step, N m."""
         return float(self.data.ctrl[0])
 
     def acceleration_contributions(self, joint) -> dict[str, float]:
@@ -237,14 +317,15 @@ class FullDynamics(Plant):
         aux.qpos[:] = self.data.qpos
         aux.qvel[:] = 0.0
         mujoco.mj_forward(mdl, aux)
+        i += 1                                   # MuJoCo's dof (0 is the azimuth, 1 the tilt)
         grav = float(aux.qfrc_bias[i])
-        M = np.zeros((self.n, self.n))
+        M = np.zeros((self.n + 1, self.n + 1))
         mujoco.mj_fullM(mdl, aux, M)
         aux.qvel[:] = self.data.qvel
         mujoco.mj_forward(mdl, aux)
         Hii = M[i, i]
         return {
-            "inertial": float(-M[i, 0] * self.data.qacc[0] / Hii),
+            "inertial": float(-M[i, 1] * self.data.qacc[1] / Hii),
             "centrifugal": float(-(aux.qfrc_bias[i] - grav) / Hii),
             "gravity": float(-grav / Hii),
         }

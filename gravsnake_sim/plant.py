@@ -29,6 +29,19 @@ drive's speed limit and a 1 rad/s^2 acceleration (a few N m on the prototype, fa
 64 N m limit), and then holds 0 until a fresh command arrives.  The plant starts in that
 state (no command yet): it holds 0, or returns to 0 if ``q0`` had a tilt.
 
+Azimuth
+-------
+``command_azimuth(p, v, a)`` streams the azimuth drive's setpoint as ``command_tilt`` does the
+tilt's (extrapolated for one command period, then held; clamped to the azimuth's limits). The
+drive follows it with the error dynamics of its own bandwidth, its speed limit and its
+acceleration limit ``max_accel``, and stops dead at the limits. If no setpoint arrives for
+``azimuth.cmd_timeout`` it stops as it would at a quick stop, decelerating at ``max_accel``
+from the speed it has, and holds where it came to rest: turning back to a remembered angle
+would move the arm inside the wing box with nobody commanding it. It starts in that state,
+holding its initial angle. Gravity never acts about the vertical axis; how the turn couples to
+the links is the subclass' (the reduced plant treats the azimuth as a servo state of its own).
+Its encoder is quantised and differenced like the joints' (:meth:`Plant.measure_azimuth`).
+
 Brakes
 ------
 ``True`` = engaged.  All brakes start engaged.  A commanded change takes effect
@@ -181,6 +194,8 @@ class Plant:
     faults : Faults, optional
     velocity_window, velocity_filter : float
         The encoder velocity estimator (see the module docstring), s.
+    azimuth : float
+        Initial azimuth, rad (within its limits; default 0, the base's orientation).
     """
 
     def __init__(
@@ -193,6 +208,7 @@ class Plant:
         *,
         velocity_window: float = 0.02,
         velocity_filter: float = 0.02,
+        azimuth: float = 0.0,
     ):
         dt = _finite(dt, "dt")
         if dt <= 0:
@@ -221,6 +237,11 @@ class Plant:
                         f"q0: {link.joint} = {math.degrees(qi):.3f} deg outside its limits "
                         f"[{math.degrees(link.lower):.3f}, {math.degrees(link.upper):.3f}] deg"
                     )
+        az = desc.azimuth
+        az0 = _finite(azimuth, "azimuth")
+        if not az.lower <= az0 <= az.upper:
+            raise PlantInputError(f"azimuth {math.degrees(az0):.3f} deg outside its limits "
+                                  f"[{math.degrees(az.lower):.3f}, {math.degrees(az.upper):.3f}] deg")
         self.faults = faults if faults is not None else Faults()
         self._k = 0
         self._timeout_steps = max(1, steps_for(desc.servo.cmd_timeout, dt))
@@ -250,6 +271,17 @@ class Plant:
         self._ref_c = [0.0] * 6
         self._ref_kend: int | None = None
         self._ref_hold = 0.0
+        # azimuth drive: reference c0 + c1 tau + c2 tau^2 from step _az_k0 until _az_kend, then
+        # _az_hold; the plants' state _az, _az_v (the full plant keeps them in MuJoCo)
+        self._az_lower, self._az_upper = az.lower, az.upper
+        self._az_timeout_steps = max(1, steps_for(az.cmd_timeout, dt))
+        self._az_last: int | None = None
+        self._az_period = 0
+        self._az_timed_out = True
+        self._az_k0, self._az_kend = 0, 0
+        self._az_c = (az0, 0.0, 0.0)
+        self._az_hold = az0
+        self._az, self._az_v = az0, 0.0
         self._brakes_dirty = True
         self._fault_sig = None
         self._stale = True
@@ -270,7 +302,9 @@ class Plant:
         comb[: nf] -= w
         comb *= self._res / (self._vw * dt)
         self._vage = np.ascontiguousarray(comb[::-1])   # weights by age, newest first
-        self._noise = np.random.default_rng(seed).standard_normal((_NOISE_TABLE, n))
+        rng = np.random.default_rng(seed)
+        self._noise = rng.standard_normal((_NOISE_TABLE, n))
+        self._az_noise = rng.standard_normal(_NOISE_TABLE)
 
         self._init_state(pos)
         self._hist = np.empty((self._hlen, n))
@@ -280,6 +314,8 @@ class Plant:
         self._harange = np.arange(self._hlen)
         self._age_rows = [(r - self._harange) % self._hlen for r in range(self._hlen)]
         self._mbuf = np.empty((self._hlen, n))
+        self._az_hist = np.full(self._hlen, az0)
+        self._az_hist_until = 0      # step until which the azimuth history still changes
         if pos[0] != 0.0:
             self._start_return()
         self._refresh_events()
@@ -350,6 +386,29 @@ class Plant:
             nxt = k + h
         if nxt < self._next_event:
             self._next_event = nxt
+
+    def command_azimuth(self, position, velocity=0.0, acceleration=0.0) -> None:
+        """Set the azimuth drive's setpoint (rad) with its rate and acceleration as feed-forward."""
+        p = _finite(position, "azimuth position")
+        v = _finite(velocity, "azimuth velocity")
+        a = _finite(acceleration, "azimuth acceleration")
+        if not self._az_lower <= p <= self._az_upper:
+            raise PlantInputError(
+                f"azimuth position {math.degrees(p):.4f} deg outside the limits of "
+                f"{self.desc.azimuth.joint} [{math.degrees(self._az_lower):.4f}, "
+                f"{math.degrees(self._az_upper):.4f}] deg")
+        k = self._k
+        fresh = self._az_last is None or self._az_timed_out
+        self._az_period = 0 if fresh else k - self._az_last
+        self._az_last = k
+        self._az_timed_out = False
+        h = min(self._az_period, self._az_timeout_steps)
+        ht = h * self.dt
+        self._az_k0, self._az_kend = k, k + h
+        self._az_c = (p, v, 0.5 * a)
+        self._az_hold = min(max(p + v * ht + 0.5 * a * ht * ht, self._az_lower), self._az_upper)
+        if k + self._az_timeout_steps < self._next_event:
+            self._next_event = k + self._az_timeout_steps
 
     def command_brakes(self, engaged: Mapping[str, bool]) -> None:
         """Command brakes (True = engaged) of the named passive joints; others keep their command."""
@@ -424,6 +483,36 @@ class Plant:
         x -= newest
         return newest * self._res, self._vage @ x
 
+    def measure_azimuth(self) -> tuple[float, float]:
+        """The azimuth encoder's position and velocity estimate, as :meth:`measure` does the joints'."""
+        hl, k = self._hlen, self._k
+        x = self._az_hist[self._age_rows[k % hl]] * (1.0 / self._res)
+        std = float(self.faults.encoder_noise)
+        if std > 0:
+            x += std * self._az_noise[(k - self._harange) % _NOISE_TABLE]
+        np.floor(x, out=x)
+        newest = float(x[0])
+        x -= newest
+        return newest * self._res, float(self._vage @ x)
+
+    @property
+    def azimuth(self) -> float:
+        """The true azimuth, rad."""
+        return self._az_state()[0]
+
+    @property
+    def azimuth_velocity(self) -> float:
+        return self._az_state()[1]
+
+    @property
+    def azimuth_timed_out(self) -> bool:
+        """The azimuth drive has had no setpoint for its cmd_timeout: it stops and holds."""
+        return self._az_timed_out
+
+    def azimuth_reference(self) -> tuple[float, float, float]:
+        """The azimuth drive's current desired angle, rate, acceleration."""
+        return self._az_reference(self._k)
+
     def brake_state(self) -> dict[str, bool]:
         """Actual brake states after delays and faults, True = engaged."""
         return dict(self._actual)
@@ -450,6 +539,9 @@ class Plant:
         out = []
         if self._tilt_timed_out and self._tilt_last is not None:
             out.append(f"tilt drive: no setpoint for {self.desc.servo.cmd_timeout:g} s, returning to / holding 0")
+        if self._az_timed_out and self._az_last is not None:
+            out.append(f"azimuth drive: no setpoint for {self.desc.azimuth.cmd_timeout:g} s, stopped, "
+                       f"holding {math.degrees(self._az_hold):.3f} deg")
         if self._brake_failsafe:
             out.append(f"brakes: no command for {self.desc.servo.cmd_timeout:g} s, all commanded engaged")
         for j, target in self._failed.items():
@@ -473,6 +565,69 @@ class Plant:
         if self._ref_kend is not None and k >= self._ref_kend:
             return self._ref_hold, 0.0, 0.0
         return segment_point(self._ref_c, (k - self._ref_k0) * self.dt, self._tilt_lower, self._tilt_upper)
+
+    def _az_state(self) -> tuple[float, float]:
+        return self._az, self._az_v
+
+    def _az_reference(self, k: int) -> tuple[float, float, float]:
+        if k >= self._az_kend:
+            return self._az_hold, 0.0, 0.0
+        c0, c1, c2 = self._az_c
+        tau = (k - self._az_k0) * self.dt
+        p = c0 + tau * (c1 + tau * c2)
+        if p > self._az_upper:
+            return self._az_upper, 0.0, 0.0
+        if p < self._az_lower:
+            return self._az_lower, 0.0, 0.0
+        return p, c1 + 2.0 * c2 * tau, 2.0 * c2
+
+    def _az_idle(self) -> bool:
+        """At rest on a constant reference equal to its angle: nothing to integrate."""
+        phi, w = self._az_state()
+        if w != 0.0 or phi != self._az_hold:
+            return False
+        c0, c1, c2 = self._az_c
+        return self._k >= self._az_kend or (c1 == 0.0 and c2 == 0.0 and c0 == phi)
+
+    def _az_stop(self) -> None:
+        """The quick stop of a drive that lost its setpoints: decelerate at max_accel, hold."""
+        phi, w = self._az_state()
+        amax = self.desc.azimuth.max_accel
+        nT = int(abs(w) / amax / self.dt)
+        self._az_k0, self._az_kend = self._k, self._k + nT
+        self._az_c = (phi, w, -0.5 * math.copysign(amax, w))
+        self._az_hold = min(max(phi + w * abs(w) / (2.0 * amax), self._az_lower), self._az_upper)
+
+    def _integrate_azimuth(self, k: int, m: int) -> None:
+        """Steps k+1 .. k+m of the ideal azimuth drive, a servo state of its own (the reduced
+        plant): error dynamics (24) with its bandwidth, acceleration and speed limits, dead stops
+        at the limits; its encoder history."""
+        hist, hl = self._az_hist, self._hlen
+        if self._az_idle():
+            if k < self._az_hist_until:
+                for kk in range(k + 1, k + m + 1):
+                    hist[kk % hl] = self._az
+            return
+        az = self.desc.azimuth
+        dt, lam, amax, vmax = self.dt, az.bandwidth, az.max_accel, az.max_speed
+        lo, hi = self._az_lower, self._az_upper
+        phi, w = self._az, self._az_v
+        ref = self._az_reference
+        for kk in range(k, k + m):
+            p, v, a = ref(kk)
+            acc = a - 2.0 * lam * (w - v) - lam * lam * (phi - p)
+            acc = min(max(acc, -amax), amax)
+            w = min(max(w + dt * acc, -vmax), vmax)
+            phi += dt * w
+            if phi > hi:
+                phi, w = hi, 0.0
+            elif phi < lo:
+                phi, w = lo, 0.0
+            hist[(kk + 1) % hl] = phi
+        if abs(phi - p) < 1e-12 and abs(w) < 1e-12 and v == 0.0 and a == 0.0:
+            phi, w = p, 0.0          # arrived: exactly at rest (the idle test above holds)
+        self._az, self._az_v = phi, w
+        self._az_hist_until = k + m + hl + 1
 
     def _start_return(self) -> None:
         p0, v0 = self._tilt_state()
@@ -509,6 +664,10 @@ class Plant:
                     if self._actual[j] != target:
                         self._actual[j] = target
                         changed = True
+        # azimuth watchdog
+        if not self._az_timed_out and self._az_last is not None and k >= self._az_last + self._az_timeout_steps:
+            self._az_timed_out = True
+            self._az_stop()
         # tilt watchdog
         if not self._tilt_timed_out and self._tilt_last is not None and k >= self._tilt_last + self._timeout_steps:
             self._tilt_timed_out = True
@@ -526,6 +685,8 @@ class Plant:
             nxt.append(self._tilt_last + self._timeout_steps)
         if self._ref_kend is not None and self._ref_kend > k:
             nxt.append(self._ref_kend)
+        if not self._az_timed_out and self._az_last is not None:
+            nxt.append(self._az_last + self._az_timeout_steps)
         return min(nxt) if nxt else None
 
     # helpers for the subclasses

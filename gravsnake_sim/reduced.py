@@ -17,6 +17,9 @@
   (scaled by ``Faults.holding_scale``) is below the largest gravity torque the tilt range can
   put on its joint is watched every step; if the load exceeds it the joint slips with kinetic
   friction = the scaled holding torque, and sticks again when it stops.
+* The azimuth drive is a servo state of its own (:meth:`~gravsnake_sim.plant.Plant._integrate_azimuth`):
+  gravity has no moment about the vertical axis, and the engaged brakes hold the inertial
+  torques a turn puts on the links (the full plant simulates them), so the links do not see it.
 * More than one passive joint free (two brakes released, or a slip while another is
   released) is outside the model: every passive joint is held still and
   :meth:`~gravsnake_sim.plant.Plant.diagnostics` reports a modelling error.
@@ -237,6 +240,7 @@ class ReducedDynamics(Plant):
         if mov >= 0:
             v[mov] = vm
         self._mov = mov
+        self._integrate_azimuth(self._k, m)
         self._k = k
 
     def _extra_diagnostics(self):

@@ -27,22 +27,26 @@ def test_mujoco_matches_analytic_model(name):
     desc = _desc(name)
     m = mujoco.MjModel.from_xml_string(mjcf_from_description(desc))
     d = mujoco.MjData(m)
-    assert m.nq == m.nv == desc.n
-    assert [m.joint(i).name for i in range(m.njnt)] == desc.joint_names
+    assert m.nq == m.nv == desc.n + 1
+    assert [m.joint(i).name for i in range(m.njnt)] == [desc.azimuth.joint, *desc.joint_names]
     rng = np.random.default_rng(42)
-    M = np.zeros((desc.n, desc.n))
+    Mfull = np.zeros((desc.n + 1, desc.n + 1))
     for _ in range(20):
         th1 = rng.uniform(desc.links[0].lower, desc.links[0].upper)
         q = np.array([rng.uniform(l.lower, l.upper) for l in desc.links[1:]])
         dth1, dq = rng.normal(0, 0.5), rng.normal(0, 1.0, desc.n - 1)
-        d.qpos[:] = [th1, *q]
-        d.qvel[:] = [dth1, *dq]
+        d.qpos[:] = [0.0, th1, *q]             # the azimuth (dof 0) still: the analytic model's
+        d.qvel[:] = [0.0, dth1, *dq]
         mujoco.mj_forward(m, d)
-        mujoco.mj_fullM(m, d, M)
+        mujoco.mj_fullM(m, d, Mfull)
+        M = Mfull[1:, 1:]
         H = am.mass_matrix(desc, q)
         assert np.allclose(M, H, rtol=1e-10, atol=1e-12 * np.abs(H).max())
         b = am.bias_forces(desc, th1, q, dth1, dq)
-        assert np.allclose(d.qfrc_bias, b, rtol=1e-9, atol=1e-10 * max(1.0, np.abs(b).max()))
+        assert np.allclose(d.qfrc_bias[1:], b, rtol=1e-9, atol=1e-10 * max(1.0, np.abs(b).max()))
+        d.qvel[:] = 0.0
+        mujoco.mj_forward(m, d)
+        assert abs(d.qfrc_bias[0]) < 1e-12 * np.abs(d.qfrc_bias).max()   # no gravity about the vertical
         # joint i position is DH theta_i: body frames = DH frames
         T = am.forward_kinematics(desc, th1, q)
         for i in range(1, desc.n + 1):
@@ -55,8 +59,10 @@ def test_axes_in_the_world():
     m = mujoco.MjModel.from_xml_string(mjcf_from_description(DESC))
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
-    assert np.allclose(d.xaxis[0], [0, -1, 0], atol=1e-15)  # tilt hinge along world -y
-    for i in range(1, DESC.n):
+    assert np.allclose(d.xaxis[0], [0, 0, 1], atol=1e-15)  # azimuth hinge vertical, at the base
+    assert np.allclose(d.xanchor[0], [0, 0, 0], atol=1e-15)
+    assert np.allclose(d.xaxis[1], [0, -1, 0], atol=1e-15)  # tilt hinge along world -y
+    for i in range(2, DESC.n + 1):
         assert np.allclose(d.xaxis[i], [0, 0, 1], atol=1e-15)  # passive hinges vertical at tilt 0
     assert np.allclose(m.opt.gravity, [0, 0, -DESC.gravity])
 
@@ -166,5 +172,5 @@ def test_acceleration_contributions():
     assert set(c) == {"inertial", "centrifugal", "gravity"}
     total = c["inertial"] + c["centrifugal"] + c["gravity"]
     visc = DESC.links[1].viscous * p.velocities[1] / am.mass_matrix(DESC, p.positions[1:])[1, 1]
-    assert total - visc == pytest.approx(p.data.qacc[1], rel=0.05, abs=1e-3)
+    assert total - visc == pytest.approx(p.data.qacc[2], rel=0.05, abs=1e-3)
     assert abs(c["gravity"]) > abs(c["inertial"]) and abs(c["gravity"]) > abs(c["centrifugal"])

@@ -49,12 +49,12 @@ def parsed(request):
 def test_joint_names_types_and_limits(parsed):
     desc, robot = parsed
     joints = {j.name: j for j in robot.joints}
-    assert [j.name for j in robot.joints if j.type == "revolute"] == desc.joint_names
+    assert [j.name for j in robot.joints if j.type == "revolute"] == ["azimuth", *desc.joint_names]
     assert joints["tool0_joint"].type == "fixed"
     for k, link in enumerate(desc.links):
         j = joints[link.joint]
         assert j.child == link.name
-        assert j.parent == ("base_link" if k == 0 else desc.links[k - 1].name)
+        assert j.parent == (U.AZIMUTH_LINK if k == 0 else desc.links[k - 1].name)
         assert j.limit.lower == pytest.approx(link.lower)
         assert j.limit.upper == pytest.approx(link.upper)
         assert j.dynamics.damping == pytest.approx(link.viscous)
@@ -64,6 +64,19 @@ def test_joint_names_types_and_limits(parsed):
     assert joints["joint_1"].limit.velocity == pytest.approx(desc.servo.max_speed)
     for link in desc.links[1:]:
         assert joints[link.joint].limit.effort == pytest.approx(link.brake.holding_torque)
+
+
+def test_azimuth_joint(parsed):
+    """Between the fixed base and the tilt joint: vertical, at the base's origin, its limits."""
+    desc, robot = parsed
+    az = {j.name: j for j in robot.joints}[desc.azimuth.joint]
+    assert (az.parent, az.child) == ("base_link", U.AZIMUTH_LINK)
+    np.testing.assert_allclose(az.axis, [0, 0, 1])
+    np.testing.assert_allclose(pose(az.origin), np.eye(4), atol=1e-15)
+    assert (az.limit.lower, az.limit.upper) == pytest.approx((-math.pi / 2, math.pi / 2))
+    assert az.limit.effort == pytest.approx(desc.azimuth.max_torque)
+    assert az.limit.velocity == pytest.approx(desc.azimuth.max_speed)
+    assert robot.get_root() == "base_link"
 
 
 def test_joint_origins(parsed):
@@ -97,11 +110,13 @@ def test_masses_coms_and_inertias(parsed):
     assert links["tool0"].inertial is None
 
 
-def urdf_dh_frames(desc, robot, theta1, q):
-    """DH frames 0..n in the world from the parsed URDF."""
+def urdf_dh_frames(desc, robot, theta1, q, azimuth=0.0):
+    """DH frames 0..n in the world from the parsed URDF, walked from the root."""
     joints = {j.name: j for j in robot.joints}
     angles = dict(zip(desc.joint_names, [theta1, *q]))
-    frames, T = [], np.eye(4)
+    az = joints[desc.azimuth.joint]
+    T = pose(az.origin) @ axis_rotation(az.axis, azimuth)
+    frames = []
     names = desc.joint_names + ["tool0_joint"]
     for k, name in enumerate(names):
         j = joints[name]
@@ -120,6 +135,20 @@ def test_forward_kinematics_from_urdf_equals_model(parsed):
         for t1 in (0.0, math.radians(1.5), -0.07):
             np.testing.assert_allclose(urdf_dh_frames(desc, robot, t1, q),
                                        M.forward_kinematics(desc, t1, q), atol=1e-12)
+
+
+def test_azimuth_turns_the_whole_arm_about_the_vertical(parsed):
+    """Counter-clockwise seen from above: every DH frame turned by Rz(azimuth) in the world."""
+    desc, robot = parsed
+    q = desc.configuration("working")
+    for az, t1 in ((math.radians(30.0), 0.0), (-math.pi / 2, 0.02)):
+        Rz = axis_rotation([0, 0, 1], az)
+        np.testing.assert_allclose(urdf_dh_frames(desc, robot, t1, q, az),
+                                   Rz @ M.forward_kinematics(desc, t1, q), atol=1e-12)
+    # +90 deg takes the arm's reach, along world x at azimuth 0, to world +y
+    tip = urdf_dh_frames(desc, robot, 0.0, q, math.pi / 2)[-1][:3, 3]
+    tip0 = urdf_dh_frames(desc, robot, 0.0, q)[-1][:3, 3]
+    np.testing.assert_allclose(tip, [-tip0[1], tip0[0], tip0[2]], atol=1e-12)
 
 
 def test_tilt_axis_is_world_minus_y_and_passive_axes_are_link_1_z(parsed):
