@@ -10,10 +10,12 @@ Inputs
     :meth:`Controller.on_joint_states` (every sample; answered with commands),
     :meth:`Controller.on_brake_state`, :meth:`Controller.tick` (the timer: watchdogs, repeats),
     :meth:`Controller.request_brakes`, :meth:`Controller.admission_request` /
-    :meth:`Controller.start_move` (a MoveLink goal), :meth:`Controller.cancel`.
+    :meth:`Controller.start_move` (a MoveLink goal), :meth:`Controller.cancel`,
+    :meth:`Controller.start_azimuth` / :meth:`Controller.cancel_azimuth` (a RotateAzimuth goal).
 Outputs
     :class:`Output`: the :class:`Commands` to publish now (or None) and a list of events,
-    :class:`MoveFeedback`, :class:`MoveFinished`, :class:`BrakesAnswered`, :class:`SafeState`.
+    :class:`MoveFeedback`, :class:`MoveFinished`, :class:`BrakesAnswered`, :class:`SafeState`,
+    :class:`AzimuthFeedback`, :class:`AzimuthFinished`.
 
 Time: ``now`` is the node's clock in ns (simulated time under ``use_sim_time``), ``wall`` the
 monotonic wall clock in s. Joint-state ages and brake timeouts count on the node's clock; the
@@ -27,8 +29,12 @@ move is admitted or running (BUSY, same method); goal validation and the certifi
 (:meth:`Controller.check_stale`); the release lease (:meth:`Controller.check_lease`); a slipping
 brake (:meth:`Controller.check_slip`); the tilt limit and non-finite setpoints
 (:meth:`Controller.limit_tilt`); a goal's own release (:meth:`Controller.check_arming`); another
-node writing the actuator topics (:meth:`Controller.check_writers`). Every fault ends in
-:meth:`Controller.safe_state`: tilt 0 and every brake engaged.
+node writing the actuator topics (:meth:`Controller.check_writers`); a turn of the azimuth only
+with every brake engaged, the tilt at 0 and nothing else running (:meth:`Controller.check_azimuth`),
+and while it turns no release and no move (BUSY, :meth:`Controller.check_release`,
+:meth:`Controller.check_goal`), a brake reported released ends it (:meth:`Controller.check_turn`).
+Every fault ends in :meth:`Controller.safe_state`: tilt 0, every brake engaged, and the azimuth
+stopped where it is (:meth:`Controller.halt_azimuth`).
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Callable, Sequence
 
+from gravsnake_control import azimuth as az
 from gravsnake_control import move as mv
 from gravsnake_control.approach import LAWS
 from gravsnake_control.description import RobotDescription
@@ -73,6 +80,7 @@ class ControllerConfig:
     slip_tolerance: float = 1.0 * DEG
     law: str = "paper"
     command_rate: float = 50.0
+    azimuth_tolerance: float = 0.2 * DEG
 
 
 # The numeric settings as ROS parameters: name, description, range (defaults: ControllerConfig).
@@ -102,6 +110,8 @@ SETTINGS = (
      "folded) begin with an escape phase, rad", 0.0, 0.5),
     ("slip_tolerance", "A locked joint that moves more than this during a move has a slipping "
      "brake: the move ends in the safe state, rad", 0.1 * DEG, 0.5),
+    ("azimuth_tolerance", "A turn of the azimuth has arrived within this (and below "
+     "velocity_tolerance), rad", 1e-4, 0.1),
 )
 
 
@@ -141,11 +151,56 @@ class AdmissionRequest:
 
 @dataclass
 class Commands:
-    """The actuator commands: the tilt setpoint with its feed-forward, and every brake."""
+    """The actuator commands: the tilt setpoint with its feed-forward, every brake, and the
+    azimuth setpoint with its feed-forward (None until joint_states have told where it is)."""
 
     stamp: int                       # ns: the joint_states sample they answer, or the clock
     tilt: tuple[float, float, float]  # rad, rad/s, rad/s^2
     brakes: list[bool]               # engaged, in the description's passive-joint order
+    azimuth: tuple[float, float, float] | None = None   # rad, rad/s, rad/s^2
+
+
+@dataclass
+class AzimuthGoal:
+    """A RotateAzimuth goal as plain data (0 = the default)."""
+
+    target: float                    # rad
+    speed: float = 0.0               # rad/s; 0 = the description's max_speed
+    timeout: float = 0.0             # s; 0 = none
+
+
+@dataclass
+class AzimuthResult:
+    success: bool
+    code: OutcomeCode
+    message: str
+    final_angle: float               # rad, measured
+    error: float                     # final_angle - target, rad
+    elapsed: float                   # s
+
+
+@dataclass
+class AzimuthFeedback:
+    angle: float                     # rad, measured
+    elapsed: float
+
+
+@dataclass
+class AzimuthFinished:
+    result: AzimuthResult
+
+
+@dataclass
+class Turn:
+    """A running turn of the azimuth: its goal, when it started (s, stamp time; None until the
+    first sample), and once it is being stopped, why (code, message)."""
+
+    goal: AzimuthGoal
+    speed: float
+    t0: float | None = None
+    stopping: tuple[OutcomeCode, str] | None = None
+    result: AzimuthResult | None = None
+    feedback_due: float = 0.0
 
 
 @dataclass
@@ -261,6 +316,14 @@ class Controller:
         self._arming: int | None = None      # deadline (ns) of the release a starting move waits for
         self._stale_seen = False
         self.stats = Stats()
+        # the azimuth: measured (nan until a sample carries it), its setpoint profile (starting
+        # at _az_t0, s of stamp time), the time of the setpoint last sent, the turn running
+        self.azimuth, self.azimuth_velocity = math.nan, 0.0
+        self._az_profile: az.Profile | None = None
+        self._az_t0: float | None = None
+        self._az_t = 0.0
+        self.turn: Turn | None = None
+        self.turn_busy = False           # a RotateAzimuth goal is accepted (one at a time)
 
     # ---------------------------------------------------------------- settings
     def parameter_range(self, name: str) -> tuple[float, float]:
@@ -317,15 +380,22 @@ class Controller:
         return self.move is not None and self.move.phase != MovePhase.DONE
 
     def on_joint_states(self, now: int, stamp: int, positions: Sequence[float],
-                        velocities: Sequence[float], t: float | None = None) -> Output:
+                        velocities: Sequence[float], t: float | None = None,
+                        azimuth: tuple[float, float] | None = None) -> Output:
         """A joint_states sample (every joint, the description's order): run the move, answer.
 
         ``stamp`` (ns) is the sample's; the commands carry it, so that the drive can tell
         which sample they answer. ``t`` is the sample's time for the law, s (default
-        ``stamp * 1e-9``; a simulated plant gives its own clock).
+        ``stamp * 1e-9``; a simulated plant gives its own clock). ``azimuth``: the sample's
+        (position, velocity) of the azimuth, if it carries one.
         """
         self.positions[:] = positions
         self.velocities[:] = velocities
+        if azimuth is not None:
+            self.azimuth, self.azimuth_velocity = azimuth
+            if self._az_profile is None and math.isfinite(self.azimuth):
+                # the first word of where it is: hold there (the drive holds itself till now)
+                self._az_hold(stamp * 1e-9, self.azimuth)
         self._js_stamp = stamp
         if self._js_received is not None and now - self._js_received > self.stats.joint_states_gap_ns:
             self.stats.joint_states_gap_ns = now - self._js_received
@@ -352,6 +422,8 @@ class Controller:
                 self._feedback_due = stamp * 1e-9 + 0.1
                 out.events.append(MoveFeedback(MovePhase.RELEASE.value, x, v, x) if self._arming is not None
                                   else self._feedback(move))
+        if self.turn is not None:
+            self._run_turn(stamp * 1e-9, out)
         out.commands = self._commands(stamp)
         return out
 
@@ -361,6 +433,7 @@ class Controller:
         out = Output()
         self._answer_brake_waiters(now, out)
         self.check_arming(now, out)
+        self.check_turn(out)
         return out
 
     def tick(self, now: int, wall: float) -> Output:
@@ -384,6 +457,7 @@ class Controller:
         self.check_stale(now, out, late)
         self.check_lease(now, wall, out)
         self.check_arming(now, out)
+        self._emit_turn(out)
         if self._say_now or self._last_cmd_ns is None or now - self._last_cmd_ns >= self._repeat_ns:
             # Stamped with the clock (simulated time under use_sim_time), so a simulator that
             # still runs takes the command as fresh.
@@ -431,6 +505,13 @@ class Controller:
             self.log.error("joint_states stale with a brake released: engaging all brakes")
             self.safe_state(f"joint_states stale ({age}) with a brake released", out)
             self._say_now = True
+        if self.turn is not None and self.turn.result is None:
+            msg = (f"joint_states stopped ({age}, joint_state_timeout {self.config.joint_state_timeout:g} s) "
+                   f"during the turn of the azimuth: stopped at {self.azimuth / DEG:.3f} deg (last measured)")
+            self.log.error(msg)
+            self.halt_azimuth(OutcomeCode.STALE_JOINT_STATES, msg)
+            self._say_now = True
+            self._emit_turn(out)
 
     def check_lease(self, now: int, wall: float, out: Output) -> None:
         """Guards against a brake left released: with no move running, a released brake is
@@ -486,7 +567,8 @@ class Controller:
 
     def check_release(self, now: int, wanted: dict[str, bool]) -> tuple[OutcomeCode, str] | None:
         """Guards a brake change: at most one passive joint released; a new release only with
-        fresh joint_states, no move admitted or running (BUSY) and the tilt setpoint at 0.
+        fresh joint_states, no move admitted or running and the azimuth not turning (BUSY), and
+        the tilt setpoint at 0.
         Returns (code, reason) of a refusal, or None."""
         released = [j for j, e in wanted.items() if not e]
         if len(released) > 1:
@@ -495,6 +577,8 @@ class Controller:
         if any(self.brake_cmd[j] for j in released):
             if self.writers_problem:
                 return OutcomeCode.NOT_SAFE, f"{self.writers_problem}: no release"
+            if self.turn is not None or self._az_moving():
+                return OutcomeCode.BUSY, "the azimuth is turning: every brake stays engaged"
             if not self.fresh(now):
                 return OutcomeCode.STALE_JOINT_STATES, "joint_states are not fresh: no release"
             if self.running():
@@ -507,7 +591,8 @@ class Controller:
 
     def check_goal(self, goal: MoveGoal, now: int) -> AdmissionRequest:
         """Guards a MoveLink goal's start: a known passive joint, finite values, the target in
-        the joint's limits, a valid reference and law, fresh joint_states, and its joint the one
+        the joint's limits, a valid reference and law, the azimuth not turning (BUSY), fresh
+        joint_states, and its joint the one
         released joint (as /brakes/state confirms). Returns the admission's arguments
         (the certificate is checked by :func:`gravsnake_control.move.admit` with them), or
         raises GoalRejected."""
@@ -533,6 +618,8 @@ class Controller:
         if goal.law and goal.law not in LAWS:
             raise GoalRejected(OutcomeCode.INVALID_GOAL, f"law '{goal.law}' must be one of "
                                f"{sorted(LAWS)} (or empty for the parameter 'law')")
+        if self.turn is not None or self._az_moving():
+            raise GoalRejected(OutcomeCode.BUSY, "the azimuth is turning: no move until it has stopped")
         if not self.fresh(now):
             raise GoalRejected(OutcomeCode.STALE_JOINT_STATES, "joint_states are not arriving: cannot move")
         released = [j for j, e in self.brake_cmd.items() if not e]
@@ -704,6 +791,186 @@ class Controller:
                 keep.append((ticket, deadline, timeout))
         self._brake_waiters = keep
 
+    # --------------------------------------------------------------- the azimuth
+    def accept_azimuth(self) -> bool:
+        """One RotateAzimuth goal at a time: True (and reserved) if none is running."""
+        if self.turn_busy:
+            return False
+        self.turn_busy = True
+        return True
+
+    def check_azimuth(self, goal: AzimuthGoal, now: int) -> float:
+        """Guards a turn of the azimuth: finite values, the target within the azimuth's limits
+        and the speed within its ``max_speed``; nothing else running (BUSY: a turn, or a
+        MoveLink goal accepted, admitted or moving); no second writer; fresh joint_states that
+        carry the azimuth; every passive brake commanded engaged and reported engaged by
+        /brakes/state; the tilt at 0, its setpoint exactly and its measurement within one
+        encoder count. Returns the ramp's speed (rad/s), or raises GoalRejected."""
+        A = self.desc.azimuth
+        for name in ("target", "speed", "timeout"):
+            v = getattr(goal, name)
+            if not math.isfinite(v) or (name != "target" and v < 0):
+                raise GoalRejected(OutcomeCode.INVALID_GOAL, f"goal {name} {v} must be a finite number"
+                                   + ("" if name == "target" else " >= 0"))
+        if not A.lower <= goal.target <= A.upper:
+            raise GoalRejected(OutcomeCode.INVALID_GOAL, (
+                f"target {goal.target / DEG:.2f} deg is outside the azimuth's limits "
+                f"[{A.lower / DEG:.2f}, {A.upper / DEG:.2f}] deg"))
+        if goal.speed > A.max_speed:
+            raise GoalRejected(OutcomeCode.INVALID_GOAL, (
+                f"speed {goal.speed:g} rad/s is above the azimuth's max_speed {A.max_speed:g} rad/s"))
+        if self.turn is not None or self._az_moving():
+            raise GoalRejected(OutcomeCode.BUSY, "the azimuth is already turning or stopping")
+        if self.busy or self.admitting is not None or self.running():
+            joint = self.move.spec.joint if self.running() else self.admitting
+            raise GoalRejected(OutcomeCode.BUSY, "a MoveLink goal" + (f" of {joint}" if joint else "")
+                               + " is running: the azimuth turns only with every link locked")
+        if self.writers_problem:
+            raise GoalRejected(OutcomeCode.NOT_SAFE, f"{self.writers_problem}: no turn")
+        if not self.fresh(now):
+            raise GoalRejected(OutcomeCode.STALE_JOINT_STATES, "joint_states are not arriving: cannot turn")
+        if not math.isfinite(self.azimuth):
+            raise GoalRejected(OutcomeCode.NOT_READY, (
+                f"joint_states carry no '{A.joint}' joint: where the azimuth is is not known"))
+        loose = [j for j in self.passive if not (self.brake_cmd[j] and self.brake_state.get(j) is True)]
+        if loose:
+            raise GoalRejected(OutcomeCode.NOT_SAFE, "the azimuth turns only with every passive brake "
+                               "engaged: " + ", ".join(
+                                   f"{j}'s brake {_brake_word(self.brake_state.get(j))} (/brakes/state)"
+                                   + ("" if self.brake_cmd[j] else ", commanded released") for j in loose))
+        if self.tilt[0] != 0.0:
+            raise GoalRejected(OutcomeCode.NOT_SAFE, (
+                f"tilt setpoint is {self.tilt[0] / DEG:.3f} deg, not 0: the azimuth turns only at tilt 0"))
+        tilt, res = self.positions[0], self.desc.encoder.resolution
+        if not abs(tilt) <= res:
+            raise GoalRejected(OutcomeCode.NOT_SAFE, (
+                f"the tilt measures {tilt / DEG:.3f} deg, more than one encoder count "
+                f"({res / DEG:.3f} deg) from 0: the azimuth turns only at tilt 0"))
+        return goal.speed or A.max_speed
+
+    def start_azimuth(self, goal: AzimuthGoal, now: int) -> None:
+        """Start a turn (after :meth:`check_azimuth`, which raises GoalRejected): the setpoint
+        ramps from where it holds to the target at the goal's speed and ``max_accel``, from the
+        next joint_states sample on; :class:`AzimuthFeedback` at 10 Hz, then one
+        :class:`AzimuthFinished`."""
+        speed = self.check_azimuth(goal, now)
+        start = self._az_setpoint(self._az_t)[0]
+        self._az_profile = az.ramp(start, goal.target, speed, self.desc.azimuth.max_accel)
+        self._az_t0 = None                  # its time starts with the first sample it acts on
+        self.turn = Turn(goal, speed)
+        self.log.info(f"turning the azimuth {start / DEG:.2f} -> {goal.target / DEG:.2f} deg at "
+                      f"{speed:g} rad/s ({self._az_profile.end:.2f} s)")
+
+    def cancel_azimuth(self, now: int = 0) -> Output:
+        """Cancel the turn: the azimuth stops where it is (decelerating at ``max_accel``) and holds;
+        the goal ends (CANCELED) once the setpoint is at rest."""
+        out = Output()
+        turn = self.turn
+        if turn is not None and turn.result is None and turn.stopping is None:
+            msg = f"canceled at {self.azimuth / DEG:.3f} deg"
+            if turn.t0 is None:
+                self.halt_azimuth(OutcomeCode.CANCELED, "canceled before the turn started")
+            else:
+                self.halt_azimuth(OutcomeCode.CANCELED, msg, wait=True)
+        self._emit_turn(out)
+        return out
+
+    def check_turn(self, out: Output) -> None:
+        """Guards a running turn: every brake stays engaged as /brakes/state reports. One that
+        reports anything else ends the turn (BRAKE_FAULT) in the safe state, the azimuth stopped."""
+        turn = self.turn
+        if turn is None or turn.result is not None:
+            return
+        loose = [j for j in self.passive if self.brake_state.get(j) is not True]
+        if loose:
+            msg = (f"during the turn of the azimuth {', '.join(loose)}'s brake "
+                   f"{_brake_word(self.brake_state.get(loose[0]))} (/brakes/state): azimuth stopped at "
+                   f"{self.azimuth / DEG:.3f} deg, tilt 0, brakes engaged")
+            self.log.error(msg)
+            self.halt_azimuth(OutcomeCode.BRAKE_FAULT, msg)
+            self.safe_state(msg, out)
+            self._say_now = True
+
+    def halt_azimuth(self, code: OutcomeCode, message: str, wait: bool = False) -> None:
+        """Stop the azimuth where it is: its setpoint decelerates at ``max_accel`` from where it
+        is now and holds there. A running turn ends with ``code`` and ``message``, at once or
+        (``wait``) once the setpoint is at rest."""
+        if self._az_profile is not None:
+            p, v, _ = self._az_setpoint(self._az_t)
+            self._az_profile = az.stop(p, v, self.desc.azimuth.max_accel)
+            self._az_t0 = self._az_t
+        turn = self.turn
+        if turn is not None and turn.result is None and turn.stopping is None:
+            if wait:
+                turn.stopping = (code, message)
+            else:
+                self._finish_turn(code, message)
+
+    def azimuth_goal_ended(self, now: int) -> Output:
+        """The RotateAzimuth goal is over (answered, or its coroutine failed): a turn still
+        running stops where it is, and the next goal may come."""
+        out = Output()
+        if self.turn is not None and self.turn.result is None:
+            self.halt_azimuth(OutcomeCode.INTERNAL_ERROR, "the turn's goal ended")
+        self.turn, self.turn_busy = None, False
+        return out
+
+    def _az_hold(self, t: float, position: float) -> None:
+        self._az_profile = az.Profile([az.Piece(0.0, position, 0.0, 0.0)], 0.0)
+        self._az_t0 = self._az_t = t
+
+    def _az_setpoint(self, t: float) -> tuple[float, float, float] | None:
+        """The azimuth setpoint at ``t`` (s, stamp time), or None while it is not known."""
+        if self._az_profile is None:
+            return None
+        self._az_t = t
+        return self._az_profile.at(0.0 if self._az_t0 is None else t - self._az_t0)
+
+    def _az_moving(self) -> bool:
+        return (self._az_profile is not None and self._az_t0 is not None
+                and self._az_t - self._az_t0 < self._az_profile.end)
+
+    def _run_turn(self, t: float, out: Output) -> None:
+        """A sample during a turn (``t``: its time, s): start the ramp, end the turn."""
+        turn = self.turn
+        if turn.result is None:
+            self._az_t = t
+            if turn.t0 is None and turn.stopping is None:
+                turn.t0 = self._az_t0 = t
+            ramp_over = t - self._az_t0 >= self._az_profile.end
+            c = self.config
+            if turn.stopping is not None:
+                if ramp_over:
+                    self._finish_turn(*turn.stopping)
+            elif turn.goal.timeout > 0 and t - turn.t0 > turn.goal.timeout:
+                self.halt_azimuth(OutcomeCode.TIMEOUT, f"not there within the timeout {turn.goal.timeout:g} s "
+                                  f"(at {self.azimuth / DEG:.3f} deg)", wait=True)
+            elif ramp_over:
+                err = self.azimuth - turn.goal.target
+                if abs(err) <= c.azimuth_tolerance and abs(self.azimuth_velocity) <= c.velocity_tolerance:
+                    self._finish_turn(OutcomeCode.SUCCESSFUL, f"at {self.azimuth / DEG:.3f} deg")
+                elif t - self._az_t0 - self._az_profile.end > c.rest_time:
+                    self._finish_turn(OutcomeCode.GOAL_TOLERANCE_VIOLATED, (
+                        f"at {self.azimuth / DEG:.3f} deg, {err / DEG:+.3f} deg from the target "
+                        f"(azimuth_tolerance {c.azimuth_tolerance / DEG:.2f} deg) {c.rest_time:g} s "
+                        "after the ramp ended"))
+            if turn.result is None and turn.t0 is not None and t >= turn.feedback_due:
+                turn.feedback_due = t + 0.1
+                out.events.append(AzimuthFeedback(self.azimuth, t - turn.t0))
+        self._emit_turn(out)
+
+    def _finish_turn(self, code: OutcomeCode, message: str) -> None:
+        turn = self.turn
+        x = self.azimuth
+        elapsed = 0.0 if turn.t0 is None else max(0.0, self._az_t - turn.t0)
+        turn.result = AzimuthResult(code == OutcomeCode.SUCCESSFUL, code, message, x,
+                                    x - turn.goal.target, elapsed)
+
+    def _emit_turn(self, out: Output) -> None:
+        if self.turn is not None and self.turn.result is not None:
+            out.events.append(AzimuthFinished(self.turn.result))
+            self.turn = None
+
     # --------------------------------------------------------------- the safe state
     def safe_state(self, reason: str, out: Output | None) -> None:
         """Tilt 0 and every brake engaged; ``reason`` goes out as a :class:`SafeState` event."""
@@ -714,7 +981,9 @@ class Controller:
         for j in self.brake_cmd:
             self.brake_cmd[j] = True
         self._released_since = None
+        self.halt_azimuth(OutcomeCode.NOT_SAFE, reason)
         if out is not None:
+            self._emit_turn(out)
             out.events.append(SafeState(reason))
 
     def shutdown(self, now: int) -> Commands:
@@ -732,7 +1001,8 @@ class Controller:
 
     # --------------------------------------------------------------- internals
     def _commands(self, stamp: int) -> Commands:
-        return Commands(stamp, self.limit_tilt(self.tilt), [self.brake_cmd[j] for j in self.passive])
+        return Commands(stamp, self.limit_tilt(self.tilt), [self.brake_cmd[j] for j in self.passive],
+                        self._az_setpoint(stamp * 1e-9))
 
     def _feedback(self, move: mv.LinkMove) -> MoveFeedback:
         ref = move.reference if math.isfinite(move.reference) else move.spec.start
@@ -791,6 +1061,9 @@ class Controller:
             self._end_move(move, self._js_stamp, out)
         elif problem and not all(self.brake_cmd.values()):
             self.safe_state(f"{problem} with a brake released", out)
+            self._say_now = True
+        elif problem and self.turn is not None:
+            self.safe_state(f"{problem} during the turn of the azimuth", out)
             self._say_now = True
         return out
 

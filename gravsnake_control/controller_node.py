@@ -3,12 +3,12 @@
 ``ros2 run gravsnake controller``
 
 * Subscribes ``/joint_states`` and ``/brakes/state``.
-* Publishes ``/tilt/setpoint`` and ``/brakes/command``: an answer to every joint_states
-  message (stamped with that message's time), repeated at ``command_rate`` when joint_states
-  stop, because the drive and the fail-safe brakes treat silence as loss of command.
-* Serves ``/controller/move_link`` (MoveLink) and ``/controller/set_brakes`` (SetBrakes,
-  answered once ``/brakes/state`` confirms); watches the actuator topics' writers and reports
-  on ``/diagnostics`` at 2 Hz.
+* Publishes ``/tilt/setpoint``, ``/brakes/command`` and ``/azimuth/setpoint``: an answer to
+  every joint_states message (stamped with that message's time), repeated at ``command_rate``
+  when joint_states stop, because the drives and the fail-safe brakes treat silence as loss.
+* Serves ``/controller/move_link`` (MoveLink), ``/controller/set_brakes`` (SetBrakes, answered
+  once ``/brakes/state`` confirms), ``/controller/rotate_azimuth`` (RotateAzimuth: module
+  azimuth_action); watches the actuator topics' writers, on ``/diagnostics`` at 2 Hz.
 
 Every interlock and domain decision is the core's (:mod:`gravsnake_control.controller`); this
 node declares the parameters, converts messages, runs the actions and admits goals off its
@@ -29,6 +29,7 @@ from sensor_msgs.msg import JointState
 
 from gravsnake_control import controller as core
 from gravsnake_control.admission import AdmissionWorker, answer, make_move
+from gravsnake_control.azimuth_action import AzimuthAction
 from gravsnake_control.controller import DEG, Controller, ControllerConfig, MoveGoal
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
@@ -69,14 +70,11 @@ class ControllerNode(Node):
         self.add_post_set_parameters_callback(self._parameters_set)
 
         # One thread (rclpy's EventsExecutor) runs every callback: no locks. The slow callbacks
-        # (the MoveLink and SetBrakes actions) are coroutines that await futures.
+        # (the actions) are coroutines that await futures.
         self._index = {n: i for i, n in enumerate(desc.joint_names)}
-        self._js_names: list[str] | None = None
-        self._js_map: list[int] | None = None
-        self._pos = [math.nan] * desc.n
-        self._vel = [0.0] * desc.n
-        self._goal_handle = None
-        self._move_done: Future | None = None
+        self._js_names = self._js_map = None    # the joint_states names, and where each goes
+        self._pos, self._vel = [math.nan] * desc.n, [0.0] * desc.n
+        self._goal_handle = self._move_done = None
         self._brake_answers: dict[int, Future] = {}
         self._work = None                       # (cf.Future, Future) of the admission running
         self._worker = AdmissionWorker()
@@ -101,6 +99,7 @@ class ControllerNode(Node):
         self._action = ActionServer(
             self, MoveLink, CONTROLLER_MOVE, execute_callback=self._execute,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
+        self._azimuth = AzimuthAction(self)
         self.get_logger().info(f"controller for '{desc.name}' ready: k={config.k:g} k1={config.k1:g} k2="
                                f"{config.k2:g} tf1={config.tf1:g} tilt_limit={config.tilt_limit / DEG:.2f} deg")
 
@@ -109,11 +108,8 @@ class ControllerNode(Node):
 
     # ---------------------------------------------------------------- parameters
     def _validate_parameters(self, params) -> SetParametersResult:
-        for p in params:
-            why = self.core.check_parameter(p.name, p.value)
-            if why:
-                return SetParametersResult(successful=False, reason=why)
-        return SetParametersResult(successful=True)
+        why = next((w for p in params if (w := self.core.check_parameter(p.name, p.value))), "")
+        return SetParametersResult(successful=not why, reason=why)
 
     def _parameters_set(self, params) -> None:
         known = {f for f in ControllerConfig.__dataclass_fields__} - {"command_rate"}
@@ -125,14 +121,14 @@ class ControllerNode(Node):
             self._map_names(msg)
         if self._js_map is None or len(msg.position) != len(msg.name):
             return
-        pos, vel, m = msg.position, msg.velocity, self._js_map
+        pos, vel, m, a = msg.position, msg.velocity, self._js_map, self._js_az
         has_vel = len(vel) == len(msg.name)
         for k, i in enumerate(m):
             if i >= 0:
                 self._pos[i] = pos[k]
                 self._vel[i] = vel[k] if has_vel else 0.0
-        self._handle(self.core.on_joint_states(self._now(), stamp_to_ns(msg.header.stamp),
-                                               self._pos, self._vel))
+        self._handle(self.core.on_joint_states(self._now(), stamp_to_ns(msg.header.stamp), self._pos, self._vel,
+                                               azimuth=(pos[a], vel[a] if has_vel else 0.0) if a >= 0 else None))
 
     def _map_names(self, msg: JointState) -> None:
         self._js_names = list(msg.name)
@@ -142,6 +138,7 @@ class ControllerNode(Node):
             self._js_map = None
             return
         self._js_map = [self._index.get(n, -1) for n in msg.name]
+        self._js_az = msg.name.index(self.desc.azimuth.joint) if self.desc.azimuth.joint in msg.name else -1
 
     def _on_brake_state(self, msg: Brakes) -> None:
         self._handle(self.core.on_brake_state(self._now(), dict(zip(msg.name, map(bool, msg.engaged)))))
@@ -159,6 +156,8 @@ class ControllerNode(Node):
         if out.commands is not None:
             self._publish(out.commands)
         for e in out.events:
+            if self._azimuth.on_event(e):
+                continue
             if isinstance(e, core.MoveFeedback):
                 if self._goal_handle is not None:
                     self._goal_handle.publish_feedback(MoveLink.Feedback(
@@ -182,6 +181,7 @@ class ControllerNode(Node):
         b.engaged = c.brakes
         self._brake_pub.publish(b)
         self._tilt_pub.publish(t)
+        self._azimuth.publish(c)
 
     def safe_shutdown(self) -> None:
         """On the way out: command the safe state once more while the publishers still work."""

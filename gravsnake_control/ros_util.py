@@ -21,13 +21,15 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 JOINT_STATES = "/joint_states"
 TILT_SETPOINT = "/tilt/setpoint"
+AZIMUTH_SETPOINT = "/azimuth/setpoint"
 BRAKES_COMMAND = "/brakes/command"
 BRAKES_STATE = "/brakes/state"
 CONTROLLER_MOVE = "/controller/move_link"
 CONTROLLER_SET_BRAKES = "/controller/set_brakes"
+CONTROLLER_ROTATE_AZIMUTH = "/controller/rotate_azimuth"
 SEQUENCER_DEPLOY_LINK = "/sequencer/deploy_link"
 SEQUENCER_DEPLOY = "/sequencer/deploy"
-ACTUATOR_TOPICS = (TILT_SETPOINT, BRAKES_COMMAND)
+ACTUATOR_TOPICS = (TILT_SETPOINT, BRAKES_COMMAND, AZIMUTH_SETPOINT)
 WRITER_WATCH_PERIOD = 0.5   # s (steady clock) between two looks at who writes ACTUATOR_TOPICS
 UNNAMED = "<unnamed node>"
 

@@ -11,10 +11,12 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Brakes.msg"
   "msg/Outcome.msg"
   "msg/LinkReport.msg"
+  "msg/AzimuthSetpoint.msg"
   "action/MoveLink.action"
   "action/DeployLink.action"
   "action/Deploy.action"
   "action/SetBrakes.action"
+  "action/RotateAzimuth.action"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

@@ -89,7 +89,7 @@ class ClosedLoop:
         events = []
         if not any(a <= plant.t < b for a, b in self.withheld):
             pos, vel = plant.measure()
-            out = c.on_joint_states(now, now, pos, vel, t=plant.t)
+            out = c.on_joint_states(now, now, pos, vel, t=plant.t, azimuth=plant.measure_azimuth())
             self.js_time = plant.t
             self._apply(out.commands)
             events += out.events
@@ -107,6 +107,8 @@ class ClosedLoop:
     def _apply(self, cmd: core.Commands) -> None:
         self.plant.command_tilt(*cmd.tilt)
         self.plant.command_brakes(dict(zip(self.passive, cmd.brakes)))
+        if cmd.azimuth is not None:
+            self.plant.command_azimuth(*cmd.azimuth)
 
     def step(self) -> list:
         """One joint_states period: the plant advances, the controller answers; its events."""
@@ -175,6 +177,33 @@ class ClosedLoop:
                 events = pending + self.step()
         finally:
             c.goal_ended(round(plant.t * 1e9))
+
+
+    def turn(self, goal: core.AzimuthGoal, cancel=lambda: False, on_feedback=None) -> core.AzimuthResult:
+        """Run a RotateAzimuth goal to its end; its result.
+
+        Raises
+        ------
+        GoalRejected
+            If the controller refuses the goal (nothing moved).
+        """
+        c = self.controller
+        assert c.accept_azimuth(), "a RotateAzimuth goal is already running"
+        try:
+            c.start_azimuth(goal, round(self.plant.t * 1e9))
+            canceled = False
+            while True:
+                events = self.step()
+                if cancel() and not canceled:
+                    canceled = True
+                    events += c.cancel_azimuth(round(self.plant.t * 1e9)).events
+                for e in events:
+                    if isinstance(e, core.AzimuthFinished):
+                        return e.result
+                    if on_feedback is not None and isinstance(e, core.AzimuthFeedback):
+                        on_feedback(e)
+        finally:
+            c.azimuth_goal_ended(round(self.plant.t * 1e9))
 
 
 def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: float = math.radians(1.5),

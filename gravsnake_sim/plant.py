@@ -410,6 +410,13 @@ class Plant:
         if k + self._az_timeout_steps < self._next_event:
             self._next_event = k + self._az_timeout_steps
 
+    def stop_azimuth(self) -> None:
+        """Stop the azimuth drive as at a loss of setpoints (decelerate at ``max_accel``, hold),
+        now; the next setpoint starts a new stream."""
+        self._az_last = None
+        self._az_timed_out = True
+        self._az_stop()
+
     def command_brakes(self, engaged: Mapping[str, bool]) -> None:
         """Command brakes (True = engaged) of the named passive joints; others keep their command."""
         if not isinstance(engaged, Mapping):

@@ -2,8 +2,9 @@
 
 ``ros2 run gravsnake sim --ros-args -p dynamics:=full -p mode:=fast``
 
-Publishes ``/joint_states``, ``/brakes/state``, ``/clock``, ``/diagnostics``; subscribes
-``/tilt/setpoint`` and ``/brakes/command``. The physics is in :mod:`gravsnake_sim.full`
+Publishes ``/joint_states`` (every joint of the description, then the azimuth),
+``/brakes/state``, ``/clock``, ``/diagnostics``; subscribes ``/tilt/setpoint``,
+``/brakes/command`` and ``/azimuth/setpoint``. The physics is in :mod:`gravsnake_sim.full`
 (MuJoCo) and :mod:`gravsnake_sim.reduced` (the paper's model (10)); this node only moves
 messages in and out and keeps time.
 
@@ -11,8 +12,9 @@ Time
 ----
 ``mode: realtime``  the physics is paced by the wall clock (demos, rehearsal).
 ``mode: fast``      lock-step: after each joint_states message the simulator waits until
-                    the controller has answered that very message (a tilt setpoint and a
-                    brake command stamped with its time) and only then steps on. The
+                    the controller has answered that very message (a tilt setpoint, a brake
+                    command and an azimuth setpoint stamped with its time) and only then
+                    steps on. The
                     trajectory is therefore a function of the inputs alone, whatever the
                     machine's load, and runs as fast as the controller answers. The lock is
                     taken when a /tilt/setpoint publisher answers the newest joint_states
@@ -30,9 +32,9 @@ Inputs
 Commands stamped in the future or older than the drive's ``cmd_timeout`` are ignored, as
 are non-finite or out-of-limit setpoints and brake commands naming unknown joints; each
 kind of bad input is logged at once, repeats of that kind at most every 2 s. While more than
-one node publishes ``/tilt/setpoint`` or ``/brakes/command`` (the graph, looked at every
-0.5 s), every actuator command is ignored and the safe state held (tilt 0, every brake
-engaged); an ERROR status on ``/diagnostics`` names the writers.
+one node publishes an actuator topic (the graph, looked at every 0.5 s), every actuator
+command is ignored and the safe state held (tilt 0, every brake engaged, the azimuth stopped
+where it is); an ERROR status on ``/diagnostics`` names the writers.
 """
 
 from __future__ import annotations
@@ -56,12 +58,12 @@ from sensor_msgs.msg import JointState
 
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.ros_util import (
-    ACTUATOR_TOPICS, BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, JOINT_STATES_WRITER_QOS,
+    ACTUATOR_TOPICS, AZIMUTH_SETPOINT, BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, JOINT_STATES_WRITER_QOS,
     LATCHED_QOS, TILT_SETPOINT, WRITER_WATCH_PERIOD,
     diagnostic_status, float_param, int_param, ns_to_stamp, other_param, run_node, stamp_to_ns,
     stop_signals, writer_names,
 )
-from gravsnake_interfaces.msg import Brakes, TiltSetpoint
+from gravsnake_interfaces.msg import AzimuthSetpoint, Brakes, TiltSetpoint
 from gravsnake_sim.plant import Faults, PlantInputError
 
 MODES = ("realtime", "fast")
@@ -163,13 +165,13 @@ class SimNode(Node):
         self._complained: dict[str, float] = {}
 
         # per command topic, the newest stamp (ns) it has answered
-        self._answered_at = {"tilt": -1, "brakes": -1}
+        self._answered_at = {"tilt": -1, "brakes": -1, "azimuth": -1}
         # Fast mode, for taking the lock: the newest tilt and brake commands stamped with a
         # joint_states stamp (a multiple of the message period; unlocked, /clock runs 1 ns off
         # them, so only a controller that has heard joint_states can send one), and the
         # joint_states stamp at which the lock was last dropped (older answers do not count).
         self._js_period_ns = self._steps_per_msg * self._dt_ns
-        self._heard = {"tilt": 0, "brakes": 0}
+        self._heard = {"tilt": 0, "brakes": 0, "azimuth": 0}
         self._unlocked_at = 0
         self._step = 0                 # physics steps done
         # Stamps: in fast mode simulated time from 0 (the lock-step's clock, /clock); in real time
@@ -191,11 +193,13 @@ class SimNode(Node):
                                  callback_group=cmd_group)
         self.create_subscription(Brakes, BRAKES_COMMAND, self._on_brakes, CONTROL_QOS,
                                  callback_group=cmd_group)
+        self.create_subscription(AzimuthSetpoint, AZIMUTH_SETPOINT, self._on_azimuth, CONTROL_QOS,
+                                 callback_group=cmd_group)
         self._js_pub = self.create_publisher(JointState, JOINT_STATES, JOINT_STATES_WRITER_QOS)
         self._brake_pub = self.create_publisher(Brakes, BRAKES_STATE, LATCHED_QOS)
         self._clock_pub = self.create_publisher(Clock, "/clock", 10) if p("publish_clock") else None
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._joint_names = self.desc.joint_names
+        self._joint_names = [*self.desc.joint_names, self.desc.azimuth.joint]
         self.get_logger().info(
             f"simulating '{self.desc.name}' ({self.desc.n} links) with {p('dynamics')} dynamics, "
             f"{p('mode')} mode, step {p('physics_step') * 1e3:.2f} ms, joint_states at "
@@ -261,18 +265,22 @@ class SimNode(Node):
         if problem == self._writers_problem:
             return
         if problem:
-            self.get_logger().error(f"{problem}: ignoring actuator commands; tilt 0, brakes engaged")
-            self._hold_safe("tilt")
-            self._hold_safe("brakes")
+            self.get_logger().error(f"{problem}: ignoring actuator commands; tilt 0, brakes engaged, "
+                                    "azimuth stopped")
+            for what in ("tilt", "brakes", "azimuth"):
+                self._hold_safe(what)
         else:
             self.get_logger().info("one writer per actuator topic again: taking commands")
         self._writers_problem, self._diag_now = problem, True
 
     def _hold_safe(self, what: str) -> None:
         """In place of a command while there is more than one writer: tilt 0 with no
-        feed-forward, or every brake engaged (the drive's ramp and the brake delays apply)."""
+        feed-forward, every brake engaged (the drive's ramp and the brake delays apply), or the
+        azimuth stopped where it is."""
         if what == "tilt":
             self.plant.command_tilt(0.0, 0.0, 0.0)
+        elif what == "azimuth":
+            self.plant.stop_azimuth()
         else:
             self.plant.command_brakes({j: True for j in self.desc.passive_joint_names})
 
@@ -294,6 +302,22 @@ class SimNode(Node):
                 if self._news(text):
                     self.get_logger().error(text)
         self._note_answer("tilt", stamp)
+
+    def _on_azimuth(self, msg: AzimuthSetpoint) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if self._writers_problem:
+            self._hold_safe("azimuth")
+        elif problem := self._stamp_problem(stamp, "azimuth setpoint"):
+            if self._news(problem):
+                self.get_logger().warn(problem)
+        else:
+            try:
+                self.plant.command_azimuth(msg.position, msg.velocity, msg.acceleration)
+            except PlantInputError as e:
+                text = f"rejected azimuth setpoint: {e}; the drive keeps its previous setpoint"
+                if self._news(text):
+                    self.get_logger().error(text)
+        self._note_answer("azimuth", stamp)
 
     def _on_brakes(self, msg: Brakes) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
@@ -489,11 +513,12 @@ class SimNode(Node):
     def _publish_joint_states(self, now: int):
         """Publish this step's joint_states (or a delayed one); returns the stamp sent or None."""
         pos, vel = self.plant.measure()
+        apos, avel = self.plant.measure_azimuth()
         msg = JointState()
         ns_to_stamp(now, msg.header.stamp)
         msg.name = self._joint_names
-        msg.position = [float(x) for x in pos]
-        msg.velocity = [float(x) for x in vel]
+        msg.position = [*(float(x) for x in pos), apos]
+        msg.velocity = [*(float(x) for x in vel), avel]
         if self._dropout:
             self._pending.clear()
             return None

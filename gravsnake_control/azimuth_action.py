@@ -1,0 +1,100 @@
+"""The controller node's azimuth: ``/azimuth/setpoint`` out, ``/controller/rotate_azimuth`` in.
+
+A part of :class:`gravsnake_control.controller_node.ControllerNode`, kept apart to keep that
+file short: it only converts messages. Every decision (the interlocks of a turn, its ramp, when
+it ends) is the core's (:meth:`gravsnake_control.controller.Controller.check_azimuth` and
+after).
+"""
+
+from __future__ import annotations
+
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.task import Future
+
+from gravsnake_control import controller as core
+from gravsnake_control.controller import DEG, AzimuthGoal
+from gravsnake_control.errors import GoalRejected, OutcomeCode
+from gravsnake_control.ros_util import AZIMUTH_SETPOINT, CONTROL_QOS, CONTROLLER_ROTATE_AZIMUTH
+from gravsnake_interfaces.action import RotateAzimuth
+from gravsnake_interfaces.msg import AzimuthSetpoint, Outcome
+
+
+class AzimuthAction:
+    """The azimuth setpoint's publisher and the RotateAzimuth action server of ``node`` (which
+    has ``core``, ``_now()`` and ``_handle(output)``)."""
+
+    def __init__(self, node):
+        self.node, self.core = node, node.core
+        self._msg = AzimuthSetpoint()
+        self._pub = node.create_publisher(AzimuthSetpoint, AZIMUTH_SETPOINT, CONTROL_QOS)
+        self._goal_handle = None
+        self._done: Future | None = None
+        self._server = ActionServer(node, RotateAzimuth, CONTROLLER_ROTATE_AZIMUTH,
+                                    execute_callback=self._execute, goal_callback=self._on_goal,
+                                    cancel_callback=self._on_cancel)
+
+    def publish(self, c: core.Commands) -> None:
+        """The azimuth setpoint of ``c``, stamped as the other commands (none while unknown)."""
+        if c.azimuth is None:
+            return
+        m = self._msg
+        m.header.stamp.sec, m.header.stamp.nanosec = divmod(c.stamp, 1_000_000_000)
+        m.position, m.velocity, m.acceleration = c.azimuth
+        self._pub.publish(m)
+
+    def on_event(self, e) -> bool:
+        """Act on a core event of the turn; False if it is not one."""
+        if isinstance(e, core.AzimuthFeedback):
+            if self._goal_handle is not None:
+                self._goal_handle.publish_feedback(
+                    RotateAzimuth.Feedback(angle=float(e.angle), elapsed=float(e.elapsed)))
+            return True
+        if isinstance(e, core.AzimuthFinished):
+            if self._done is not None and not self._done.done():
+                self._done.set_result(e.result)
+            return True
+        return False
+
+    def _on_goal(self, goal) -> GoalResponse:
+        if not self.core.accept_azimuth():
+            self.node.get_logger().warn("rejecting RotateAzimuth goal: busy with another")
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
+
+    def _on_cancel(self, goal_handle) -> CancelResponse:
+        self.node._handle(self.core.cancel_azimuth(self.node._now()))
+        return CancelResponse.ACCEPT
+
+    async def _execute(self, goal_handle) -> RotateAzimuth.Result:
+        r = goal_handle.request
+        goal = AzimuthGoal(r.target, r.speed, r.timeout)
+        log = self.node.get_logger()
+        self._goal_handle, self._done = goal_handle, Future()
+        try:
+            self.core.start_azimuth(goal, self.node._now())
+            res = await self._done
+        except GoalRejected as e:
+            x = self.core.azimuth
+            res = core.AzimuthResult(False, e.code, str(e), x, x - goal.target, 0.0)
+        except Exception as e:  # noqa: BLE001 - never leave a goal unanswered or the arm unsafe
+            log.error(f"RotateAzimuth failed: {type(e).__name__}: {e}; safe state")
+            self.core.safe_state(f"RotateAzimuth failed: {e}", None)
+            res = core.AzimuthResult(False, OutcomeCode.INTERNAL_ERROR, f"{type(e).__name__}: {e}",
+                                     self.core.azimuth, 0.0, 0.0)
+        finally:
+            self.node._handle(self.core.azimuth_goal_ended(self.node._now()))
+            self._goal_handle = self._done = None
+        text = f"turn of the azimuth to {goal.target / DEG:.2f} deg: {res.message} ({res.elapsed:.2f} s)"
+        if res.success:       # one severity per call site (rclpy's rule)
+            log.info(text)
+        else:
+            log.warn(text)
+        if res.code == OutcomeCode.CANCELED and goal_handle.is_cancel_requested:
+            goal_handle.canceled()
+        elif res.success:
+            goal_handle.succeed()
+        else:
+            goal_handle.abort()
+        return RotateAzimuth.Result(
+            success=res.success, outcome=Outcome(code=int(res.code), message=res.message),
+            final_angle=float(res.final_angle), error=float(res.error), elapsed=float(res.elapsed))
