@@ -36,8 +36,8 @@ azimuth:
   joint: azimuth
   limits: {lower_deg: -90.0, upper_deg: 90.0}
   max_speed: 0.5            # rad/s
-  # rad/s^2; the inertial torque it puts on the engaged brakes stays under a sixth of their
-  # holding torque (test_full checks it at every configuration of this file)
+  # rad/s^2; the inertial torques of a turn on the engaged brakes stay under a third of their
+  # holding torque (test_full checks a margin of 2)
   max_accel: 1.0
   bandwidth: 10.0           # rad/s, lambda of the drive's position loop
   cmd_timeout: 0.1          # s without a setpoint -> the drive stops at max_accel and holds

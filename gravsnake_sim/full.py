@@ -33,8 +33,7 @@ with the locked joints' accelerations 0 and the released ones following the arm'
 
 Azimuth drive: the same computed-torque law over both driven axes ``s = (azimuth, tilt)``,
 ``tau_s = (H_ss - H_sf Hff^-1 H_fs) a_s + b_s - H_sf Hff^-1 b_f``, with the azimuth's desired
-acceleration from its reference (:mod:`gravsnake_sim.plant`), bandwidth, acceleration and speed
-limits, clipped to ``azimuth.max_torque``.  A turn's inertial torques on the passive joints are
+acceleration :func:`~gravsnake_sim.plant.azimuth_acceleration`, clipped to ``azimuth.max_torque``.  A turn's inertial torques on the passive joints are
 simulated: the engaged brakes (friction loss at the holding torque) hold them.
 """
 
@@ -47,7 +46,7 @@ import numpy as np
 
 from gravsnake_control.description import RobotDescription
 
-from .plant import Faults, Plant, segment_point
+from .plant import Faults, Plant, azimuth_acceleration, segment_point
 
 __all__ = ["FullDynamics", "mjcf_from_description"]
 
@@ -192,7 +191,7 @@ class FullDynamics(Plant):
         dt, lam, vmax, tmax = self.dt, self._lam, self._vmax, self._tau_max
         lam2 = lam * lam
         az = self.desc.azimuth
-        alam, aamax, avmax, atmax = az.bandwidth, az.max_accel, az.max_speed, az.max_torque
+        atmax = az.max_torque
         aref = self._az_reference
         hist, hl = self._hist, self._hlen
         azh = self._az_hist
@@ -223,18 +222,7 @@ class FullDynamics(Plant):
                 acc = (vmax - thd) / dt
             elif vn < -vmax:
                 acc = (-vmax - thd) / dt
-            if held:
-                acc0 = 0.0
-            else:  # the azimuth's desired acceleration: its loop, then its limits
-                pa, va, aa = aref(k)
-                phi, w = qpos[0], qvel[0]
-                acc0 = aa - 2.0 * alam * (w - va) - alam * alam * (phi - pa)
-                acc0 = min(max(acc0, -aamax), aamax)
-                wn = w + acc0 * dt
-                if wn > avmax:
-                    acc0 = (avmax - w) / dt
-                elif wn < -avmax:
-                    acc0 = (-avmax - w) / dt
+            acc0 = 0.0 if held else azimuth_acceleration(qpos[0], qvel[0], aref(k), az, dt)
             fullM(mdl, d, M)
             if nfree == 0:
                 tq = M[1, 1] * acc + M[1, 0] * acc0 + bias[1]

@@ -75,7 +75,7 @@ import numpy as np
 
 from gravsnake_control.description import RobotDescription
 
-__all__ = ["Faults", "Plant", "PlantInputError", "segment_point", "steps_for"]
+__all__ = ["Faults", "Plant", "PlantInputError", "azimuth_acceleration", "segment_point", "steps_for"]
 
 _NOISE_TABLE = 1 << 14
 _RAMP_ACCEL = 1.0  # rad/s^2, return-to-zero ramp
@@ -176,6 +176,28 @@ def segment_point(c, tau: float, lower: float, upper: float) -> tuple[float, flo
     if p < lower:
         return lower, 0.0, 0.0
     return p, v, a
+
+
+def azimuth_acceleration(phi: float, w: float, ref: tuple[float, float, float], az, dt: float) -> float:
+    """The azimuth drive's acceleration command for one step of ``dt``.
+
+    The loop ``a_ref - 2 lambda (w - v_ref) - lambda^2 (phi - p_ref)`` with its bandwidth, held
+    within ``max_accel``; then the drive's own limits: never faster than ``max_speed``, and
+    never faster towards a limit than it can brake from at ``max_accel`` (it stops at a limit,
+    not in the stop). ``az`` is the description's :class:`~gravsnake_control.description.Azimuth`.
+    """
+    p, v, a = ref
+    lam, amax = az.bandwidth, az.max_accel
+    acc = a - 2.0 * lam * (w - v) - lam * lam * (phi - p)
+    acc = min(max(acc, -amax), amax)
+    hi = min(az.max_speed, math.sqrt(2.0 * amax * max(az.upper - phi, 0.0)))
+    lo = -min(az.max_speed, math.sqrt(2.0 * amax * max(phi - az.lower, 0.0)))
+    wn = w + dt * acc
+    if wn > hi:
+        acc = max((hi - w) / dt, -amax) if w <= az.max_speed else (hi - w) / dt
+    elif wn < lo:
+        acc = min((lo - w) / dt, amax) if w >= -az.max_speed else (lo - w) / dt
+    return acc
 
 
 class Plant:
@@ -607,8 +629,8 @@ class Plant:
 
     def _integrate_azimuth(self, k: int, m: int) -> None:
         """Steps k+1 .. k+m of the ideal azimuth drive, a servo state of its own (the reduced
-        plant): error dynamics (24) with its bandwidth, acceleration and speed limits, dead stops
-        at the limits; its encoder history."""
+        plant): :func:`azimuth_acceleration`, semi-implicit Euler, dead stops at the limits; its
+        encoder history."""
         hist, hl = self._az_hist, self._hlen
         if self._az_idle():
             if k < self._az_hist_until:
@@ -616,15 +638,13 @@ class Plant:
                     hist[kk % hl] = self._az
             return
         az = self.desc.azimuth
-        dt, lam, amax, vmax = self.dt, az.bandwidth, az.max_accel, az.max_speed
+        dt = self.dt
         lo, hi = self._az_lower, self._az_upper
         phi, w = self._az, self._az_v
         ref = self._az_reference
         for kk in range(k, k + m):
-            p, v, a = ref(kk)
-            acc = a - 2.0 * lam * (w - v) - lam * lam * (phi - p)
-            acc = min(max(acc, -amax), amax)
-            w = min(max(w + dt * acc, -vmax), vmax)
+            p, v, a = r = ref(kk)
+            w += dt * azimuth_acceleration(phi, w, r, az, dt)
             phi += dt * w
             if phi > hi:
                 phi, w = hi, 0.0

@@ -291,3 +291,49 @@ def test_a_turn_through_the_core_against_the_plant(plant):
     assert np.abs(loop.plant.positions[1:] - q0).max() < RES
     assert abs(loop.plant.positions[0]) < 1e-6
     assert loop.plant.diagnostics() == []
+
+
+def test_another_writer_of_the_azimuth_setpoint_is_seen(rig):
+    from gravsnake_control.ros_util import ACTUATOR_TOPICS, AZIMUTH_SETPOINT
+
+    assert AZIMUTH_SETPOINT in ACTUATOR_TOPICS          # the graph watch looks at it
+    rig.c.check_writers({AZIMUTH_SETPOINT: ["/controller", "/rogue"]}, "/controller")
+    assert "/rogue also publishes /azimuth/setpoint" in rig.c.writers_problem
+    assert refusal(rig).code == OutcomeCode.NOT_SAFE
+
+
+# --------------------------------------------------------------- through the real nodes
+@pytest.mark.ros
+@pytest.mark.slow
+def test_rotate_azimuth_through_the_nodes(tmp_path):
+    """sim + controller + sequencer (fast lock-step, full dynamics, 100 Hz joint_states): with
+    every brake engaged the arm turns to 20 deg; with joint_2 released the turn is refused,
+    naming the brake, and nothing moves."""
+    from gravsnake_interfaces.action import RotateAzimuth, SetBrakes
+    from gravsnake_interfaces.msg import AzimuthSetpoint, Outcome
+    from rostools import System, wait_until
+
+    s = System(tmp_path, sim_params={"joint_state_rate": 100.0})
+    try:
+        s.client.record(AzimuthSetpoint, "/azimuth/setpoint")
+        rotate = s.client.action_client(RotateAzimuth, "/controller/rotate_azimuth")
+        feedback = []
+        status, res = s.run(rotate, RotateAzimuth.Goal(target=20 * DEG), timeout=60, feedback=feedback)
+        assert res.success and res.outcome.code == Outcome.SUCCESSFUL, res.outcome.message
+        assert abs(res.error) <= 0.2 * DEG and res.elapsed > 20 * DEG / AZ.max_speed
+        assert feedback and feedback[-1].angle > 10 * DEG
+        wait_until(lambda: abs(s.positions()["azimuth"] - 20 * DEG) <= RES, 10, "joint_states at 20 deg")
+        assert s.client.last("/azimuth/setpoint").position == pytest.approx(20 * DEG)
+        q = s.positions()
+        assert abs(q["joint_2"] - DESC.configuration("folded")[0]) <= RES
+
+        brakes = s.client.action_client(SetBrakes, "/controller/set_brakes")
+        assert s.run(brakes, SetBrakes.Goal(name=["joint_2"], engaged=[False]))[1].success
+        status, res = s.run(rotate, RotateAzimuth.Goal(target=-10 * DEG), timeout=30)
+        assert not res.success and res.outcome.code == Outcome.NOT_SAFE
+        assert "joint_2's brake is released" in res.outcome.message, res.outcome.message
+        assert abs(res.final_angle - 20 * DEG) <= RES and s.client.last("/azimuth/setpoint").position == \
+            pytest.approx(20 * DEG)
+        assert s.run(brakes, SetBrakes.Goal(engage_all=True))[1].success
+    finally:
+        s.close()

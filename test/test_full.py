@@ -174,3 +174,52 @@ def test_acceleration_contributions():
     visc = DESC.links[1].viscous * p.velocities[1] / am.mass_matrix(DESC, p.positions[1:])[1, 1]
     assert total - visc == pytest.approx(p.data.qacc[2], rel=0.05, abs=1e-3)
     assert abs(c["gravity"]) > abs(c["inertial"]) and abs(c["gravity"]) > abs(c["centrifugal"])
+
+
+# ------------------------------------------------------------------------------ the azimuth
+def _turn(p, target):
+    """Stream the controller's ramp to ``target`` (tilt 0, every brake engaged) and 0.5 s of
+    rest; the largest friction torque each brake had to hold, N m."""
+    from gravsnake_control import azimuth as A
+
+    az = p.desc.azimuth
+    prof = A.ramp(p.azimuth, target, az.max_speed, az.max_accel)
+    brakes = {j: True for j in p.desc.passive_joint_names}
+    worst = np.zeros(p.n - 1)
+    t0 = p.t
+    while p.t - t0 < prof.end + 0.5:
+        p.command_azimuth(*prof.at(p.t - t0))
+        p.command_tilt(0.0)
+        p.command_brakes(brakes)
+        p.step(2)
+        worst = np.maximum(worst, np.abs(p.data.qfrc_constraint[2:]))
+    return worst
+
+
+@pytest.mark.parametrize("name,configs", [("prototype", ["folded", "experiment_1", "working"]),
+                                          ("long_arm", ["straight", "working"])])
+def test_a_turn_with_every_brake_engaged_leaves_the_links_where_they_are(name, configs):
+    """Gravity has no moment about the vertical: a turn changes no passive joint and no tilt;
+    the engaged brakes hold its inertial torques with a margin of 2 at least."""
+    desc = _desc(name)
+    hold = np.array([l.brake.holding_torque for l in desc.links[1:]])
+    for config in configs:
+        q0 = desc.configuration(config)
+        p = FullDynamics(desc, q0=q0)
+        worst = _turn(p, desc.azimuth.upper)
+        assert p.azimuth == pytest.approx(desc.azimuth.upper, abs=1e-4), config
+        assert np.abs(p.positions[1:] - q0).max() < 0.5 * desc.encoder.resolution, config
+        assert abs(p.positions[0]) < 1e-6 and p.diagnostics() == [], config
+        assert np.all(worst < 0.5 * hold), (config, worst / hold)
+
+
+def test_the_azimuth_holds_still_while_a_link_moves():
+    """At rest on its setpoint the drive holds stiffly: a link's swing does not turn the base."""
+    p = FullDynamics(DESC, q0=DESC.configuration("experiment_1"))
+    for k in range(200):          # the controller streams its hold setpoint: the start's
+        p.command_azimuth(0.0)
+        p.command_tilt(1.0 * DEG * min(1.0, k / 100))
+        p.command_brakes({"joint_2": False})
+        p.step(10)
+    assert abs(p.positions[1] - DESC.configuration("experiment_1")[0]) > 1 * DEG     # it swung
+    assert abs(p.azimuth) < 1e-6

@@ -265,3 +265,111 @@ def test_step_splitting_does_not_matter(cls):
     assert np.array_equal(p.positions, q.positions)
     assert np.array_equal(p.velocities, q.velocities)
     assert all(np.array_equal(a, b) for a, b in zip(p.measure(), q.measure()))
+
+
+# ------------------------------------------------------------------------------ the azimuth
+AZ = DESC.azimuth
+BRAKED = {"joint_2": True, "joint_3": True}
+
+
+def stream_azimuth(p, seconds, setpoint, rate=500.0):
+    """Azimuth setpoints setpoint(t) -> (p, v, a) at ``rate`` Hz (tilt 0, brakes engaged);
+    the true (angle, speed) after each period."""
+    chunk = int(round(1.0 / (rate * p.dt)))
+    out = []
+    for _ in range(int(round(seconds / (chunk * p.dt)))):
+        if setpoint is not None:
+            p.command_azimuth(*setpoint(p.t))
+        p.command_tilt(0.0)
+        p.command_brakes(BRAKED)
+        p.step(chunk)
+        out.append((p.azimuth, p.azimuth_velocity))
+    return np.array(out)
+
+
+def constant_speed(t):
+    return min(AZ.upper, 0.1 + AZ.max_speed * t), AZ.max_speed, 0.0
+
+
+@pytest.mark.parametrize("cls", PLANTS)
+def test_azimuth_bad_setpoints_raise_and_change_nothing(cls):
+    p = cls(DESC, q0=DESC.configuration("working"))
+    for bad in (math.nan, AZ.upper + 1e-6, AZ.lower - 1e-6, "abc"):
+        with pytest.raises(PlantInputError):
+            p.command_azimuth(bad)
+    with pytest.raises(PlantInputError):
+        p.command_azimuth(0.0, math.inf)
+    with pytest.raises(PlantInputError, match="azimuth 100.000 deg outside its limits"):
+        cls(DESC, azimuth=100 * DEG)
+    assert p.azimuth == 0.0 and p.azimuth_timed_out
+
+
+@pytest.mark.parametrize("cls", PLANTS)
+def test_azimuth_keeps_to_its_speed_and_acceleration_limits(cls):
+    p = cls(DESC, q0=DESC.configuration("working"))
+    x = stream_azimuth(p, 6.0, lambda t: (60 * DEG, 0.0, 0.0))     # a step of 60 deg
+    assert np.max(np.abs(x[:, 1])) <= AZ.max_speed * (1 + 1e-6)
+    assert np.max(np.abs(x[:, 1])) == pytest.approx(AZ.max_speed)
+    assert np.max(np.abs(np.diff(x[:, 1]))) <= AZ.max_accel * 0.002 * (1 + 1e-6)
+    assert np.max(x[:, 0]) < 62 * DEG and x[-1, 0] == pytest.approx(60 * DEG, abs=1e-5)
+
+
+@pytest.mark.parametrize("cls", PLANTS)
+def test_azimuth_stops_dead_at_its_limits(cls):
+    p = cls(DESC, q0=DESC.configuration("working"), azimuth=85 * DEG)
+    x = stream_azimuth(p, 2.0, lambda t: (AZ.upper, AZ.max_speed, 0.0))   # pushing beyond
+    assert np.max(x[:, 0]) <= AZ.upper + 0.1 * DESC.encoder.resolution     # (MuJoCo's stop gives)
+    assert x[-1, 0] == pytest.approx(AZ.upper, abs=1e-6) and abs(x[-1, 1]) < 1e-3
+
+
+@pytest.mark.parametrize("cls", PLANTS)
+def test_azimuth_command_timeout_stops_it_and_holds_where_it_came_to_rest(cls):
+    """No setpoint for cmd_timeout mid-turn: the drive decelerates at max_accel (no turning
+    back to the last setpoint) and holds where it stopped; a new stream takes over again."""
+    p = cls(DESC, q0=DESC.configuration("working"))
+    stream_azimuth(p, 1.0, constant_speed)
+    a0, w0 = p.azimuth, p.azimuth_velocity
+    assert w0 == pytest.approx(AZ.max_speed, rel=1e-3)
+    x = stream_azimuth(p, 2.0, None)
+    k_out = int(AZ.cmd_timeout / 0.002)
+    coast = a0 + AZ.max_speed * AZ.cmd_timeout                  # the last setpoint's extrapolation
+    assert p.azimuth_timed_out and abs(p.azimuth_velocity) < 1e-6
+    assert any("azimuth drive: no setpoint" in d for d in p.diagnostics())
+    assert np.all(np.diff(x[:, 0]) >= 0.0)                      # never back
+    stop = coast + AZ.max_speed ** 2 / (2 * AZ.max_accel)
+    assert x[-1, 0] == pytest.approx(stop, abs=0.3 * DEG)
+    held = stream_azimuth(p, 1.0, None)
+    assert np.all(held[:, 0] == x[-1, 0]) or np.ptp(held[:, 0]) < 1e-7    # holds
+    assert x[k_out - 5, 1] == pytest.approx(AZ.max_speed, rel=1e-3)    # before: at speed
+    stream_azimuth(p, 1.0, lambda t: (0.0, 0.0, 0.0))
+    assert not p.azimuth_timed_out and not any("azimuth" in d for d in p.diagnostics())
+
+
+@pytest.mark.parametrize("cls", PLANTS)
+def test_azimuth_encoder_is_quantised_and_split_steps_change_nothing(cls):
+    runs = []
+    for chunks in ((2,) * 500, (1, 3) * 250):
+        p = cls(DESC, q0=DESC.configuration("working"), faults=Faults(encoder_noise=0.3), seed=4)
+        rec = []
+        for c in chunks:
+            p.command_azimuth(*constant_speed(p.t))
+            p.command_tilt(0.0)
+            p.command_brakes(BRAKED)
+            p.step(c)
+            if p._k % 4 == 0:
+                rec.append((*p.measure_azimuth(), *p.measure()[0]))
+        runs.append(np.array(rec))
+    a, b = runs
+    assert np.array_equal(a, b)
+    counts = a[:, 0] / DESC.encoder.resolution
+    assert np.allclose(counts, np.round(counts), atol=1e-9)
+    assert a[-1, 1] == pytest.approx(AZ.max_speed, rel=0.1)   # the velocity estimate
+
+
+def test_stop_azimuth_stops_a_turn_at_once():
+    p = ReducedDynamics(DESC, q0=DESC.configuration("working"))
+    stream_azimuth(p, 1.0, constant_speed)
+    p.stop_azimuth()
+    x = stream_azimuth(p, 1.0, None)
+    assert abs(x[-1, 1]) < 1e-3 and p.diagnostics() == []
+    assert x[-1, 0] == pytest.approx(x[0, 0] + AZ.max_speed ** 2 / (2 * AZ.max_accel), abs=0.2 * DEG)

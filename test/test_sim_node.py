@@ -258,9 +258,9 @@ class TestRealtime:
         t0 = latest_js(rec)
         wait_sim_time(rec, t0 + 200_000_000, 10)
         msgs = js_between(rec, 0, latest_js(rec))
-        names = [f"joint_{i}" for i in range(1, PROTO.n + 1)]
+        names = [f"joint_{i}" for i in range(1, PROTO.n + 1)] + ["azimuth"]
         assert all(list(m.name) == names for m in msgs)
-        assert all(len(m.position) == PROTO.n and len(m.velocity) == PROTO.n for m in msgs)
+        assert all(len(m.position) == PROTO.n + 1 and len(m.velocity) == PROTO.n + 1 for m in msgs)
         stamps = np.array([ns(m.header.stamp) for m in msgs])
         # one every 1/joint_state_rate of sim time, none lost (the first ones may go out
         # before discovery has matched the recorder: joint_states are VOLATILE)
@@ -270,8 +270,9 @@ class TestRealtime:
         q0 = PROTO.configuration("folded")
         for m in msgs:
             assert abs(m.position[0]) <= RES
-            assert np.all(np.abs(np.asarray(m.position[1:]) - q0) <= RES)
-            assert list(m.velocity) == [0.0] * PROTO.n
+            assert np.all(np.abs(np.asarray(m.position[1:PROTO.n]) - q0) <= RES)
+            assert m.position[PROTO.n] == 0.0           # the azimuth: the base's orientation
+            assert list(m.velocity) == [0.0] * (PROTO.n + 1)
 
     def test_brake_state_latched_all_engaged(self, rt):
         sim, client, rec = rt
@@ -317,7 +318,7 @@ class TestRealtime:
         q0 = PROTO.configuration("folded")
         for m in js_between(rec, fresh, latest_js(rec)):
             assert abs(m.position[0]) <= RES, "the tilt moved on a bad setpoint"
-            assert np.all(np.abs(np.asarray(m.position[1:]) - q0) <= RES)
+            assert np.all(np.abs(np.asarray(m.position[1:PROTO.n]) - q0) <= RES)
 
     def test_bad_brake_commands_ignored(self, rt):
         sim, client, rec = rt
@@ -429,9 +430,9 @@ class TestLongArmReduced:
     def test_contract_and_initial_positions(self, long_reduced):
         sim, client, rec = long_reduced
         m = rec.last("/joint_states")
-        assert list(m.name) == [f"joint_{i}" for i in range(1, 7)]
+        assert list(m.name) == [f"joint_{i}" for i in range(1, 7)] + ["azimuth"]
         assert abs(m.position[0]) <= RES
-        assert np.all(np.abs(np.asarray(m.position[1:]) - LONG_Q0) <= RES), "initial_positions not used"
+        assert np.all(np.abs(np.asarray(m.position[1:LONG.n]) - LONG_Q0) <= RES), "initial_positions not used"
         assert list(m.velocity) == [0.0] * 6
         b = rec.last("/brakes/state")
         assert list(b.name) == LONG.passive_joint_names and all(b.engaged)
@@ -455,7 +456,7 @@ class TestLongArmReduced:
             # the tilt follows its setpoint; no passive joint moves
             assert any(abs(m.position[0] - 1.0 * DEG) <= RES for m in during), "the tilt did not follow"
             for m in during:
-                assert np.all(np.abs(np.asarray(m.position[1:]) - LONG_Q0) <= RES), "a passive joint moved"
+                assert np.all(np.abs(np.asarray(m.position[1:LONG.n]) - LONG_Q0) <= RES), "a passive joint moved"
             states = [m for m in rec.messages("/brakes/state") if ns(m.header.stamp) >= t1]
             assert any(list(m.engaged) == [True, False, False, True, True] for m in states)
         finally:
@@ -620,8 +621,9 @@ def test_lockstep_is_deterministic(tmp_path):
         if not np.array_equal(traj, tr0):
             diff = np.argwhere(traj != tr0)
             i, j = diff[0]
-            col = ("position" if j < PROTO.n else "velocity") + f" of joint_{j % PROTO.n + 1}"
-            same_pos = np.array_equal(traj[:, :PROTO.n], tr0[:, :PROTO.n])
+            names = [*PROTO.joint_names, PROTO.azimuth.joint]      # as joint_states has them
+            col = ("position" if j < len(names) else "velocity") + f" of {names[j % len(names)]}"
+            same_pos = np.array_equal(traj[:, :len(names)], tr0[:, :len(names)])
             raise AssertionError(
                 f"joint_states differ in {len(diff)} values (positions {'identical' if same_pos else 'too'}, "
                 f"largest difference {np.abs(traj - tr0).max():.3g}), the first {rel[i] * 1e-9:+.3f} s "

@@ -40,6 +40,8 @@
     escape_angle: 0.08726646259971647
     # A locked joint moving more than this during a move has a slipping brake, rad (1 deg).
     slip_tolerance: 0.017453292519943295
+    # A turn of the azimuth has arrived within this, rad (0.2 deg), below velocity_tolerance.
+    azimuth_tolerance: 0.003490658503988659
     # Repeat rate of the commands when joint_states stop, Hz. Read-only.
     command_rate: 50.0
     # Law of a move whose goal names none: paper (Roy and Asada's (11)/(22)), precise

@@ -10,6 +10,7 @@
           <topics publish="ALLOW">
             <topic>/tilt/setpoint</topic>
             <topic>/brakes/command</topic>
+            <topic>/azimuth/setpoint</topic>
             <topic>/diagnostics</topic>
             <topic>/rosout</topic>
             <topic>/parameter_events</topic>
@@ -23,6 +24,7 @@
           <actions execute="ALLOW">
             <action>/controller/move_link</action>
             <action>/controller/set_brakes</action>
+            <action>/controller/rotate_azimuth</action>
           </actions>
           <services reply="ALLOW">
             <service>~describe_parameters</service>
@@ -51,6 +53,7 @@
           <topics subscribe="ALLOW">
             <topic>/tilt/setpoint</topic>
             <topic>/brakes/command</topic>
+            <topic>/azimuth/setpoint</topic>
             <topic>/parameter_events</topic>
           </topics>
           <services reply="ALLOW">
