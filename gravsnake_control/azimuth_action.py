@@ -34,12 +34,11 @@ class AzimuthAction:
                                     cancel_callback=self._on_cancel)
 
     def publish(self, c: core.Commands) -> None:
-        """The azimuth setpoint of ``c``, stamped as the other commands (none while unknown)."""
-        if c.azimuth is None:
-            return
+        """The azimuth setpoint of ``c``, stamped as the other commands (``hold`` when None)."""
         m = self._msg
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(c.stamp, 1_000_000_000)
-        m.position, m.velocity, m.acceleration = c.azimuth
+        m.hold = c.azimuth is None
+        m.position, m.velocity, m.acceleration = c.azimuth or (0.0, 0.0, 0.0)
         self._pub.publish(m)
 
     def on_event(self, e) -> bool:

@@ -152,7 +152,8 @@ class AdmissionRequest:
 @dataclass
 class Commands:
     """The actuator commands: the tilt setpoint with its feed-forward, every brake, and the
-    azimuth setpoint with its feed-forward (None until joint_states have told where it is)."""
+    azimuth setpoint with its feed-forward (None: "hold where you are", until the first turn:
+    a setpoint taken from the encoder would move the arm by up to a count)."""
 
     stamp: int                       # ns: the joint_states sample they answer, or the clock
     tilt: tuple[float, float, float]  # rad, rad/s, rad/s^2
@@ -393,9 +394,6 @@ class Controller:
         self.velocities[:] = velocities
         if azimuth is not None:
             self.azimuth, self.azimuth_velocity = azimuth
-            if self._az_profile is None and math.isfinite(self.azimuth):
-                # the first word of where it is: hold there (the drive holds itself till now)
-                self._az_hold(stamp * 1e-9, self.azimuth)
         self._js_stamp = stamp
         if self._js_received is not None and now - self._js_received > self.stats.joint_states_gap_ns:
             self.stats.joint_states_gap_ns = now - self._js_received
@@ -854,7 +852,11 @@ class Controller:
         next joint_states sample on; :class:`AzimuthFeedback` at 10 Hz, then one
         :class:`AzimuthFinished`."""
         speed = self.check_azimuth(goal, now)
-        start = self._az_setpoint(self._az_t)[0]
+        if self._az_profile is not None:
+            start = self._az_setpoint(self._az_t)[0]
+        else:   # the drive holds where it is: the centre of the encoder's count
+            A = self.desc.azimuth
+            start = min(max(self.azimuth + 0.5 * self.desc.encoder.resolution, A.lower), A.upper)
         self._az_profile = az.ramp(start, goal.target, speed, self.desc.azimuth.max_accel)
         self._az_t0 = None                  # its time starts with the first sample it acts on
         self.turn = Turn(goal, speed)
@@ -915,15 +917,11 @@ class Controller:
         self.turn, self.turn_busy = None, False
         return out
 
-    def _az_hold(self, t: float, position: float) -> None:
-        self._az_profile = az.Profile([az.Piece(0.0, position, 0.0, 0.0)], 0.0)
-        self._az_t0 = self._az_t = t
-
     def _az_setpoint(self, t: float) -> tuple[float, float, float] | None:
-        """The azimuth setpoint at ``t`` (s, stamp time), or None while it is not known."""
+        """The azimuth setpoint at ``t`` (s, stamp time); None: hold where you are."""
+        self._az_t = t
         if self._az_profile is None:
             return None
-        self._az_t = t
         return self._az_profile.at(0.0 if self._az_t0 is None else t - self._az_t0)
 
     def _az_moving(self) -> bool:

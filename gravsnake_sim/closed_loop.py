@@ -107,7 +107,9 @@ class ClosedLoop:
     def _apply(self, cmd: core.Commands) -> None:
         self.plant.command_tilt(*cmd.tilt)
         self.plant.command_brakes(dict(zip(self.passive, cmd.brakes)))
-        if cmd.azimuth is not None:
+        if cmd.azimuth is None:
+            self.plant.hold_azimuth()
+        else:
             self.plant.command_azimuth(*cmd.azimuth)
 
     def step(self) -> list:

@@ -53,6 +53,7 @@ __all__ = ["FullDynamics", "mjcf_from_description"]
 NOSLIP_ITERATIONS = 20
 NOSLIP_TOLERANCE = 1e-12
 HUB_MASS, HUB_INERTIA = 1e-3, 1e-6     # kg, kg m^2: frame 0's own (MuJoCo needs one to move it)
+AZ_HOLD_TOLERANCE = 1e-6               # rad, rad/s: the azimuth drive at rest on its setpoint
 
 
 def _f(x) -> str:
@@ -162,15 +163,17 @@ class FullDynamics(Plant):
         return float(self.data.qpos[0]), float(self.data.qvel[0])
 
     def _az_holding(self) -> bool:
-        """The drive holds from when it is at rest (within 1e-9) on a constant setpoint until
-        the setpoint changes (under its holding friction the dof creeps by ~1e-8 rad/s)."""
+        """The drive holds from when it is at rest on a constant setpoint (both within
+        AZ_HOLD_TOLERANCE) while the setpoint stays there (within it too: under its holding
+        friction the dof creeps by ~1e-8 rad/s, and a drive that stops plans from where it is)."""
         phi, w = self._az_state()
         p = self._az_hold
         c0, c1, c2 = self._az_c
         constant = self._k >= self._az_kend or (c1 == 0.0 and c2 == 0.0 and c0 == p)
-        if not constant or (self._az_held is not None and p != self._az_held):
+        tol = AZ_HOLD_TOLERANCE
+        if not constant or (self._az_held is not None and abs(p - self._az_held) > tol):
             self._az_held = None
-        elif self._az_held is None and abs(w) < 1e-9 and abs(phi - p) < 1e-9:
+        elif self._az_held is None and abs(w) < tol and abs(phi - p) < tol:
             self._az_held = p
         return self._az_held is not None
 

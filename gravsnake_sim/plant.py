@@ -32,7 +32,8 @@ state (no command yet): it holds 0, or returns to 0 if ``q0`` had a tilt.
 Azimuth
 -------
 ``command_azimuth(p, v, a)`` streams the azimuth drive's setpoint as ``command_tilt`` does the
-tilt's (extrapolated for one command period, then held; clamped to the azimuth's limits). The
+tilt's (extrapolated for one command period, then held; clamped to the azimuth's limits), or
+``hold_azimuth()`` a setpoint "hold where you are" (a drive at rest does not move). The
 drive follows it with the error dynamics of its own bandwidth, its speed limit and its
 acceleration limit ``max_accel``, and stops dead at the limits. If no setpoint arrives for
 ``azimuth.cmd_timeout`` it stops as it would at a quick stop, decelerating at ``max_accel``
@@ -303,6 +304,7 @@ class Plant:
         self._az_k0, self._az_kend = 0, 0
         self._az_c = (az0, 0.0, 0.0)
         self._az_hold = az0
+        self._az_stopped = True        # holding where it stopped (not following setpoints)
         self._az, self._az_v = az0, 0.0
         self._brakes_dirty = True
         self._fault_sig = None
@@ -420,6 +422,7 @@ class Plant:
                 f"{self.desc.azimuth.joint} [{math.degrees(self._az_lower):.4f}, "
                 f"{math.degrees(self._az_upper):.4f}] deg")
         k = self._k
+        self._az_stopped = False
         fresh = self._az_last is None or self._az_timed_out
         self._az_period = 0 if fresh else k - self._az_last
         self._az_last = k
@@ -429,6 +432,16 @@ class Plant:
         self._az_k0, self._az_kend = k, k + h
         self._az_c = (p, v, 0.5 * a)
         self._az_hold = min(max(p + v * ht + 0.5 * a * ht * ht, self._az_lower), self._az_upper)
+        if k + self._az_timeout_steps < self._next_event:
+            self._next_event = k + self._az_timeout_steps
+
+    def hold_azimuth(self) -> None:
+        """A setpoint that says "hold where you are": a drive already holding (or stopping)
+        keeps at it, and one that followed setpoints stops at ``max_accel`` and holds."""
+        k = self._k
+        if not self._az_stopped:
+            self._az_stop()
+        self._az_last, self._az_timed_out = k, False
         if k + self._az_timeout_steps < self._next_event:
             self._next_event = k + self._az_timeout_steps
 
@@ -626,6 +639,7 @@ class Plant:
         self._az_k0, self._az_kend = self._k, self._k + nT
         self._az_c = (phi, w, -0.5 * math.copysign(amax, w))
         self._az_hold = min(max(phi + w * abs(w) / (2.0 * amax), self._az_lower), self._az_upper)
+        self._az_stopped = True
 
     def _integrate_azimuth(self, k: int, m: int) -> None:
         """Steps k+1 .. k+m of the ideal azimuth drive, a servo state of its own (the reduced

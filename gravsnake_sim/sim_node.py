@@ -312,7 +312,10 @@ class SimNode(Node):
                 self.get_logger().warn(problem)
         else:
             try:
-                self.plant.command_azimuth(msg.position, msg.velocity, msg.acceleration)
+                if msg.hold:
+                    self.plant.hold_azimuth()
+                else:
+                    self.plant.command_azimuth(msg.position, msg.velocity, msg.acceleration)
             except PlantInputError as e:
                 text = f"rejected azimuth setpoint: {e}; the drive keeps its previous setpoint"
                 if self._news(text):

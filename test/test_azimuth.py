@@ -81,16 +81,22 @@ def refusal(rig: AzRig, target: float = 30 * DEG, **goal) -> GoalRejected:
 
 
 # ------------------------------------------------------------------------------ admission
-def test_the_first_azimuth_measured_is_the_setpoint_held(rig):
-    assert rig.last.azimuth == (0.0, 0.0, 0.0)
-    r = AzRig()
-    r.az = 0.3
-    r.sample()
-    r.az = 0.31               # later readings do not move the hold
-    assert r.sample().commands.azimuth == (0.3, 0.0, 0.0)
+def test_hold_until_the_first_turn_which_starts_at_the_centre_of_the_count(rig):
+    """Until a turn the setpoint is "hold where you are" (one from the encoder would move the arm
+    by up to a count); the first ramp starts from the measured count's centre."""
+    rig.az = 0.3
+    assert rig.sample().commands.azimuth is None and rig.tick(dt_ms=20).commands.azimuth is None
+    rig.sample()
+    rig.turn(0.4)
+    first = rig.sample().commands.azimuth
+    assert first[0] == pytest.approx(0.3 + RES / 2) and first[1] == 0.0 and first[2] == AZ.max_accel
+    assert rig.run(5.0)[0].success
+    for _ in range(10):
+        rig.sample()
+    assert rig.last.azimuth == (0.4, 0.0, 0.0)          # then the target, exactly
 
 
-def test_no_azimuth_in_joint_states_no_setpoint_and_no_turn():
+def test_no_azimuth_in_joint_states_no_turn():
     r = Rig()
     r.sample()
     r.confirm_brakes()

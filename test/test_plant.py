@@ -373,3 +373,21 @@ def test_stop_azimuth_stops_a_turn_at_once():
     x = stream_azimuth(p, 1.0, None)
     assert abs(x[-1, 1]) < 1e-3 and p.diagnostics() == []
     assert x[-1, 0] == pytest.approx(x[0, 0] + AZ.max_speed ** 2 / (2 * AZ.max_accel), abs=0.2 * DEG)
+
+
+@pytest.mark.parametrize("cls", PLANTS)
+def test_hold_azimuth_keeps_a_drive_at_rest_still_and_stops_a_moving_one(cls):
+    p = cls(DESC, q0=DESC.configuration("working"), azimuth=0.2)
+    for _ in range(250):                     # the controller's setpoint before its first turn
+        p.hold_azimuth()
+        p.command_brakes(BRAKED)
+        p.step(2)
+    assert p.azimuth == 0.2 and not p.azimuth_timed_out and p.diagnostics() == []
+    stream_azimuth(p, 0.5, lambda t: (min(AZ.upper, 0.2 + AZ.max_speed * (t - 0.5)), AZ.max_speed, 0.0))
+    a0 = p.azimuth
+    for _ in range(500):
+        p.hold_azimuth()
+        p.command_brakes(BRAKED)
+        p.step(2)
+    assert abs(p.azimuth_velocity) < 1e-3 and p.azimuth > a0
+    assert p.azimuth == pytest.approx(a0 + AZ.max_speed ** 2 / (2 * AZ.max_accel), abs=0.5 * DEG)

@@ -433,7 +433,7 @@ class TestLongArmReduced:
         assert list(m.name) == [f"joint_{i}" for i in range(1, 7)] + ["azimuth"]
         assert abs(m.position[0]) <= RES
         assert np.all(np.abs(np.asarray(m.position[1:LONG.n]) - LONG_Q0) <= RES), "initial_positions not used"
-        assert list(m.velocity) == [0.0] * 6
+        assert list(m.velocity) == [0.0] * 7 and m.position[LONG.n] == 0.0
         b = rec.last("/brakes/state")
         assert list(b.name) == LONG.passive_joint_names and all(b.engaged)
         assert "with reduced dynamics" in sim.output() and "'long_arm' (6 links)" in sim.output()

@@ -107,7 +107,7 @@ def test_a_rogue_writer_is_reported_ignored_and_aborts_the_goal(tmp_path):
 
     from gravsnake_control.ros_util import CONTROL_QOS, LATCHED_QOS
     from gravsnake_interfaces.action import MoveLink, SetBrakes
-    from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
+    from gravsnake_interfaces.msg import AzimuthSetpoint, Brakes, Outcome, TiltSetpoint
     from rostools import Client, NodeProcess, wait_until
 
     ERROR, OK = DiagnosticStatus.ERROR, DiagnosticStatus.OK
@@ -175,23 +175,26 @@ def test_a_rogue_writer_is_reported_ignored_and_aborts_the_goal(tmp_path):
         wait_until(lambda: all(client.last("/brakes/state").engaged), 10, "every brake engaged")
 
         # The controller paused (its writers stay in the graph): the rogue alone commands, a
-        # release and a tilt stamped with the newest joint_states, as the drive takes them; its
-        # answers keep the lock-step going.
+        # release, a tilt and a turn stamped with the newest joint_states, as the drives take
+        # them; its answers keep the lock-step going.
         ctl.proc.send_signal(signal.SIGSTOP)
         try:
-            wait_until(lambda: pub.get_subscription_count() > 0 and tilt_pub.get_subscription_count() > 0, 10,
+            az_pub = rogue.create_publisher(AzimuthSetpoint, "/azimuth/setpoint", CONTROL_QOS)
+            wait_until(lambda: min(x.get_subscription_count() for x in (pub, tilt_pub, az_pub)) > 0, 10,
                        "the sim hearing the rogue")
             start = ns(client.last("/joint_states").header.stamp)
             sent = 0
             msg = Brakes(name=["joint_2", "joint_3"], engaged=[False, True])
             tilt = TiltSetpoint(position=1.0 * DEG)
+            turn = AzimuthSetpoint(position=10.0 * DEG, velocity=0.5)
 
             def rogue_release():
                 nonlocal sent
                 js = client.last("/joint_states")
-                msg.header.stamp = tilt.header.stamp = js.header.stamp
+                msg.header.stamp = tilt.header.stamp = turn.header.stamp = js.header.stamp
                 pub.publish(msg)
                 tilt_pub.publish(tilt)
+                az_pub.publish(turn)
                 sent += 1
                 return sum(ns(m.header.stamp) > start for m in client.messages("/joint_states")[-300:]) >= 100
             wait_until(rogue_release, 20, "100 joint_states while the rogue commands a release", poll=0.002)
@@ -199,6 +202,9 @@ def test_a_rogue_writer_is_reported_ignored_and_aborts_the_goal(tmp_path):
             assert after and all(all(m.engaged) for m in after), "a brake released on the rogue's command"
             tilts = [m.position[0] for m in client.messages("/joint_states") if ns(m.header.stamp) > start]
             assert max(abs(x) for x in tilts) < 0.1 * DEG, "the tilt followed the rogue"
+            turned = [dict(zip(m.name, m.position))["azimuth"] for m in client.messages("/joint_states")
+                      if ns(m.header.stamp) > start]
+            assert max(abs(x) for x in turned) < 0.1 * DEG, "the azimuth followed the rogue"
         finally:
             ctl.proc.send_signal(signal.SIGCONT)
 

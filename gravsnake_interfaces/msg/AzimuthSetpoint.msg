@@ -4,3 +4,5 @@ std_msgs/Header header
 float64 position      # rad, positive counter-clockwise seen from above
 float64 velocity      # rad/s
 float64 acceleration  # rad/s^2
+bool hold             # true: hold where it is (the fields above unused); the controller's
+                      # setpoint until its first turn
