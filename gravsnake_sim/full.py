@@ -209,7 +209,8 @@ class FullDynamics(Plant):
         step1, step2, fullM = mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_fullM
         sat = asat = 0
         # A drive at rest on a constant setpoint holds stiffly (its loop is far stiffer than the
-        # arm's reactions): friction loss at its torque, as a brake; driven otherwise.
+        # arm's reactions): it asks for no acceleration, and friction loss at its torque, as a
+        # brake, takes what the computed torque does not model (the free links' friction).
         held = self._az_holding()
         mdl.dof_frictionloss[0] = atmax if held else 0.0
         for _ in range(m):
@@ -248,9 +249,7 @@ class FullDynamics(Plant):
             elif tq < -tmax:
                 tq = -tmax
                 sat += 1
-            if held:
-                tq0 = 0.0
-            elif tq0 > atmax:
+            if tq0 > atmax:
                 tq0 = atmax
                 asat += 1
             elif tq0 < -atmax:
