@@ -11,11 +11,13 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Brakes.msg"
   "msg/Outcome.msg"
   "msg/LinkReport.msg"
+  "msg/AzimuthSetpoint.msg"
   "action/MoveLink.action"
   "action/DeployLink.action"
   "action/Deploy.action"
   "action/SetBrakes.action"
   "action/Reach.action"
+  "action/RotateAzimuth.action"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 
