@@ -154,6 +154,8 @@ class RobotPort(Protocol):
     def move(self, plan: Plan, on_feedback: Callable) -> Awaitable[tuple[int, str, float, float, float, float]]:
         """A MoveLink goal that releases the link's brake once admitted (every brake engaged
         before); ``on_feedback(phase, angle, reference, tilt)`` with the controller's phase."""
+    def rotate_azimuth(self, target: float) -> Awaitable[tuple[int, str]]:
+        """The controller's RotateAzimuth to ``target`` (rad): its (outcome code, message)."""
 
 
 # ------------------------------------------------------------------------------ planning

@@ -30,11 +30,13 @@ from gravsnake_control import sequencer as sq
 from gravsnake_control.approach import LAWS
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected
+from gravsnake_control.reach_node import ReachServer
 from gravsnake_control.ros_util import (
-    BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, JOINT_STATES, LATCHED_QOS,
-    SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK, float_param, int_param, other_param, run_node,
+    BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_ROTATE_AZIMUTH, CONTROLLER_SET_BRAKES,
+    JOINT_STATES, LATCHED_QOS,
+    SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK, SEQUENCER_REACH, float_param, int_param, other_param, run_node,
 )
-from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, SetBrakes
+from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, RotateAzimuth, SetBrakes
 from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome
 
 DEG = math.pi / 180.0
@@ -92,6 +94,25 @@ class RosPort:
             return False, mv.NOT_READY, f"no result from {CONTROLLER_SET_BRAKES} in {wait:g} s"
         res = res.result
         return res.success, res.outcome.code, res.outcome.message
+
+    async def rotate_azimuth(self, target: float):
+        client = self.node.azimuth_client
+        wait = self.node.p("controller_timeout")
+        if not await self.node.server_ready(client, wait):
+            return mv.NOT_READY, f"the controller's {CONTROLLER_ROTATE_AZIMUTH} is not answering (waited {wait:g} s)"
+        handle = await self.node.wait_future(client.send_goal_async(RotateAzimuth.Goal(target=float(target))), wait)
+        if handle is None:
+            return mv.NOT_READY, f"the controller did not answer {CONTROLLER_ROTATE_AZIMUTH} in {wait:g} s"
+        if not handle.accepted:
+            return mv.BUSY, "the controller rejected the turn (busy)"
+        self.move_handle = handle        # a cancel of our goal is forwarded to the turn
+        if self.cancel_requested():
+            handle.cancel_goal_async()
+        res = await self.node.wait_future(handle.get_result_async(), self.node.p("move_timeout") + wait)
+        self.move_handle = None
+        if res is None:
+            return mv.NOT_READY, f"no result from {CONTROLLER_ROTATE_AZIMUTH} in {self.node.p('move_timeout') + wait:g} s"
+        return res.result.outcome.code, res.result.outcome.message
 
     async def move(self, plan: sq.Plan, on_feedback):
         client = self.node.move_client
@@ -222,14 +243,17 @@ class SequencerNode(Node):
         self.create_subscription(Brakes, BRAKES_STATE, self._on_brakes, LATCHED_QOS)
         self.brake_client = ActionClient(self, SetBrakes, CONTROLLER_SET_BRAKES)
         self.move_client = ActionClient(self, MoveLink, CONTROLLER_MOVE)
+        self.azimuth_client = ActionClient(self, RotateAzimuth, CONTROLLER_ROTATE_AZIMUTH)
         self._link_server = ActionServer(
             self, DeployLink, SEQUENCER_DEPLOY_LINK, execute_callback=self._execute_link,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
         self._deploy_server = ActionServer(
             self, Deploy, SEQUENCER_DEPLOY, execute_callback=self._execute_deploy,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
+        self.wing_box = ReachServer(self)
         self.get_logger().info(f"sequencer for '{self.desc.name}' ready: {SEQUENCER_DEPLOY_LINK}, "
-                               f"{SEQUENCER_DEPLOY}")
+                               f"{SEQUENCER_DEPLOY}, {SEQUENCER_REACH}"
+                               + (f"; wing box '{self.wing_box.box.name}'" if self.wing_box.box else ""))
 
     def _validate_parameters(self, params) -> SetParametersResult:
         """What the descriptors' ranges cannot say (rclpy checks ranges, types, read-only)."""
@@ -400,6 +424,7 @@ class SequencerNode(Node):
             q = await self._configuration(self._waiting(goal_handle, DeployLink.Feedback, g.joint, g.target))
             plan = sq.plan_link(self.desc, q, g.joint, g.target, params, reference=g.reference,
                                 duration=g.duration, tolerance=g.tolerance, auto_k=g.auto_k, law=g.law)
+            self.wing_box.check_plans([plan])
             await self._controller_ready()
             self.get_logger().info(f"deploy_link {g.joint} -> {g.target / DEG:.2f} deg: "
                                    f"{'skip' if plan.skip else ('sigmoid tf1 = %.1f s' % plan.tf1 if plan.tf1 else 'step')}")
@@ -449,6 +474,7 @@ class SequencerNode(Node):
             plans = sq.plan_deploy(self.desc, q, joints, targets, params, order=list(g.order), fold=fold,
                                    reference=g.reference, duration=g.duration, tolerance=tolerance,
                                    auto_k=g.auto_k, law=g.law)
+            self.wing_box.check_plans(plans)
             await self._controller_ready()
             order = [p.joint for p in plans]
             self.get_logger().info(f"deploy {g.configuration or 'goal'}: {' -> '.join(order)}")

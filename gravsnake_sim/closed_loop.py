@@ -293,8 +293,9 @@ class PlantPort:
         from gravsnake_control.sequencer import Snapshot
         pos, vel = self.plant.measure()
         names = self.plant.desc.joint_names
-        return Snapshot(age=self.plant.t - self.loop.js_time, positions=dict(zip(names, map(float, pos))),
-                        velocities=dict(zip(names, map(float, vel))),
+        positions, velocities = dict(zip(names, map(float, pos))), dict(zip(names, map(float, vel)))
+        positions["azimuth"], velocities["azimuth"] = map(float, self.plant.measure_azimuth())
+        return Snapshot(age=self.plant.t - self.loop.js_time, positions=positions, velocities=velocities,
                         brakes=self.plant.brake_state(), tilt_setpoint=self.loop.controller.tilt[0])
 
     def cancel_requested(self) -> bool:
@@ -312,6 +313,14 @@ class PlantPort:
 
     def warn(self, text: str) -> None:
         self.events.append(("WARN", text))
+
+    async def rotate_azimuth(self, target: float):
+        """The controller's turn of the azimuth (every brake engaged): (code, message)."""
+        try:
+            r = self.loop.turn(core.AzimuthGoal(target=float(target)), cancel=lambda: self.cancel)
+        except GoalRejected as e:
+            return e.code, str(e)
+        return r.code, r.message
 
     async def move(self, plan, on_feedback):
         goal = goal_of(plan.joint, plan.target, plan.gains, plan.auto_k, plan.law or "paper")
