@@ -19,6 +19,7 @@
   <depend>rosgraph_msgs</depend>
   <depend>diagnostic_msgs</depend>
   <depend>visualization_msgs</depend>
+  <depend>geometry_msgs</depend>
   <depend>action_msgs</depend>
   <depend>rcl_interfaces</depend>
   <depend>ament_index_python</depend>

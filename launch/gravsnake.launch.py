@@ -19,6 +19,7 @@ def generate_launch_description():
     dynamics = LaunchConfiguration("dynamics")
     mode = LaunchConfiguration("mode")
     robot_description = LaunchConfiguration("robot_description")
+    wing_box = LaunchConfiguration("wing_box")
     use_sim_time = PythonExpression(["'", mode, "' == 'fast'"])
     return LaunchDescription([
         DeclareLaunchArgument("dynamics", default_value="full",
@@ -27,6 +28,8 @@ def generate_launch_description():
                               description="realtime, or fast: lock-step, use_sim_time on controller and sequencer"),
         DeclareLaunchArgument("robot_description", default_value="prototype",
                               description="a description in config/ or a YAML path"),
+        DeclareLaunchArgument("wing_box", default_value="",
+                              description="the sequencer's wing box: a name in config/wing_boxes/, a YAML path, or none"),
         Node(package="gravsnake", executable="sim", name="sim", output="screen",
              parameters=[params_file("sim"), {"dynamics": dynamics, "mode": mode,
                                               "robot_description": robot_description}]),
@@ -35,5 +38,5 @@ def generate_launch_description():
                                                      "use_sim_time": use_sim_time}]),
         Node(package="gravsnake", executable="sequencer", name="sequencer", output="screen",
              parameters=[params_file("sequencer"), {"robot_description": robot_description,
-                                                    "use_sim_time": use_sim_time}]),
+                                                    "use_sim_time": use_sim_time, "wing_box": wing_box}]),
     ])

@@ -6,6 +6,7 @@
   <arg name="dynamics" default="full" description="sim plant: full (MuJoCo) or reduced (the paper's model (10))"/>
   <arg name="mode" default="realtime" description="realtime, or fast: lock-step, use_sim_time on controller and sequencer"/>
   <arg name="robot_description" default="prototype" description="a description in config/ or a YAML path"/>
+  <arg name="wing_box" default="" description="the sequencer's wing box: a name in config/wing_boxes/, a YAML path, or none"/>
   <let name="use_sim_time" value="$(eval '\'$(var mode)\' == \'fast\'')"/>
 
   <node pkg="gravsnake" exec="sim" name="sim" output="screen">
@@ -23,5 +24,6 @@
     <param from="$(find-pkg-share gravsnake)/config/params/sequencer.yaml"/>
     <param name="robot_description" value="$(var robot_description)"/>
     <param name="use_sim_time" value="$(var use_sim_time)"/>
+    <param name="wing_box" value="$(var wing_box)"/>
   </node>
 </launch>

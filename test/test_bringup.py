@@ -34,7 +34,7 @@ LAUNCH = ROOT / "launch"
 LEFT_OUT = {"use_sim_time", "start_type_description_service"}
 # One value a node's copy of its file changes, to show the file is what the node reads.
 CHANGED = {"sim": ("seed", 7), "controller": ("k", 10.0), "sequencer": ("settle_time", 0.5)}
-LAUNCH_ARGS = {"dynamics": "full", "mode": "realtime", "robot_description": "prototype"}
+LAUNCH_ARGS = {"dynamics": "full", "mode": "realtime", "robot_description": "prototype", "wing_box": ""}
 
 
 # ------------------------------------------------------------------------ setup.bash
@@ -274,8 +274,8 @@ def test_launch_xml_names_what_exists(declared):
             var = value.removeprefix("$(var ").removesuffix(")")
             assert var in args or var in lets, f"{exe}.{name}: {value} names no argument"
     # the launch argument defaults are the parameter files' values
-    sim = _file_params(PARAMS / "sim.yaml")
-    assert {a: sim[a] for a in args} == args
+    files = {**_file_params(PARAMS / "sim.yaml"), **_file_params(PARAMS / "sequencer.yaml")}
+    assert {a: files[a] for a in args} == args
     # use_sim_time is true in fast mode only
     expr = lets["use_sim_time"].removeprefix("$(eval '").removesuffix("')").replace("\\'", "'")
     assert [_with_mode(expr, m) for m in ("realtime", "fast")] == [False, True]

@@ -43,6 +43,11 @@
     law: ""
     # Wait this long for the controller's actions to answer, s (wall clock).
     controller_timeout: 5.0
+    # The wing box the arm works in: a name in config/wing_boxes/ or a YAML path; "" = none
+    # (Deploy goals are then not checked against walls).
+    wing_box: ""
+    # Distance every link keeps from the box's walls and obstacles, m.
+    wall_margin: 0.01
     # A goal sent before fresh joint_states and the brake state arrive (start-up) waits this
     # long for them, s (wall clock).
     ready_timeout: 15.0
