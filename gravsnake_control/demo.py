@@ -72,6 +72,8 @@ EXPERIMENTS = (
                dict(final=69.7, error=-0.3, tilt=1.1, time=12.0, time_text="<= 12 (69.7 at 12 s)")),
 )
 DEPLOY_STAGES = ("working", "folded")
+WING_BOX = "small_wing"
+REACH_POINTS = ((0.60, 0.40), (0.50, 0.85))    # m, the small wing box's frame (docs/wing_box.md)
 
 
 class StepFailed(RuntimeError):
@@ -116,6 +118,8 @@ class Console:
 
 
 def _feedback_text(fb) -> str:
+    if hasattr(fb, "step_count"):       # Reach
+        return f"step {fb.step + 1}/{fb.step_count} {fb.joint} {fb.phase:<7} {100 * fb.fraction_done:5.1f}%"
     link = f"link {fb.link_index + 1}/{fb.link_count} " if getattr(fb, "link_count", 0) else ""
     return (f"{link}{fb.joint} {fb.phase:<7} angle {fb.angle / DEG:7.2f} deg (ref {fb.reference / DEG:7.2f}) "
             f"tilt {fb.tilt / DEG:+6.3f} deg {100 * fb.fraction_done:5.1f}%")
@@ -126,7 +130,7 @@ class Stack:
     """sim + controller + sequencer, each a process started as ``ros2 run gravsnake <exe>`` does."""
 
     def __init__(self, logs: Path, name: str, dynamics: str, q0=None, description: str = "prototype",
-                 without: tuple[str, ...] = ()):
+                 without: tuple[str, ...] = (), sequencer: dict | None = None):
         common = {"use_sim_time": True, "robot_description": description}
         sim = {**common, "mode": "fast", "dynamics": dynamics}
         if q0 is not None:
@@ -135,7 +139,7 @@ class Stack:
         self.logs: dict[str, Path] = {}
         self._files = []
         logs.mkdir(parents=True, exist_ok=True)
-        for exe, params in (("sim", sim), ("controller", common), ("sequencer", common)):
+        for exe, params in (("sim", sim), ("controller", common), ("sequencer", {**common, **(sequencer or {})})):
             if exe in without:
                 continue
             args = [str(LIB / exe), "--ros-args"]
@@ -231,11 +235,23 @@ class DeployRow:
 
 
 @dataclass
+class ReachRow:
+    point: tuple
+    ok: bool
+    moves: int
+    planned_time: float     # s, the plan's estimate
+    move_time: float        # s, the passive moves' elapsed
+    error_mm: float
+    message: str
+
+
+@dataclass
 class DemoReport:
     out: Path
     rows: list[MoveRow] = field(default_factory=list)
     deploy: list[DeployRow] = field(default_factory=list)
     deploy_messages: list[str] = field(default_factory=list)
+    reach: list[ReachRow] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
     figures: list[str] = field(default_factory=list)
     cpu: dict = field(default_factory=dict)       # step -> process -> CPU s
@@ -404,7 +420,7 @@ class Demo:
         from gravsnake_control.description import load_description
         from gravsnake_control.recorder import McapWriter, TopicRecorder
         from gravsnake_control.ros_util import CONTROL_QOS, LATCHED_QOS
-        from gravsnake_interfaces.action import Deploy, DeployLink
+        from gravsnake_interfaces.action import Deploy, DeployLink, Reach
         from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 
         self.args, self.console = args, console
@@ -428,6 +444,7 @@ class Demo:
         self.rec = TopicRecorder(self.session.node, self.writer, topics)
         self.link_client = ActionClient(self.session.node, DeployLink, "/sequencer/deploy_link")
         self.deploy_client = ActionClient(self.session.node, Deploy, "/sequencer/deploy")
+        self.reach_client = ActionClient(self.session.node, Reach, "/sequencer/reach")
         self.DeployLink, self.Deploy = DeployLink, Deploy
         self.segment_index = 0
         self._cpu0 = time.process_time()
@@ -435,7 +452,7 @@ class Demo:
         self.feedback = []
 
     # -------------------------------------------------------------- segments
-    def _segment(self, name: str, dynamics: str, q0=None) -> Stack:
+    def _segment(self, name: str, dynamics: str, q0=None, sequencer: dict | None = None) -> Stack:
         """A fresh stack; recording offset so that this segment's log times follow the last one's."""
         self.rec.enabled = False
         self.rec.clear()
@@ -447,7 +464,8 @@ class Demo:
             "initial_positions_deg": "" if q0 is None else ", ".join(f"{x / DEG:g}" for x in q0)})
         self.segment_index += 1
         self.rec.enabled = True
-        stack = Stack(self.out / "logs", name, dynamics, q0, without=tuple(self.args.without or ()))
+        stack = Stack(self.out / "logs", name, dynamics, q0, without=tuple(self.args.without or ()),
+                      sequencer=sequencer)
         self._wait_ready(stack, name)
         return stack
 
@@ -494,7 +512,7 @@ class Demo:
         from gravsnake_control.cli import run_goal
 
         def fb(f):
-            self.feedback.append((self.rec.latest, f.phase, f.joint, f.reference))
+            self.feedback.append((self.rec.latest, f.phase, f.joint, getattr(f, "reference", math.nan)))
             self.console.live(f"{label}: {_feedback_text(f)}", key=(f.joint, f.phase))
 
         outcome = run_goal(self.session, client, goal, on_feedback=fb, server_timeout=10.0,
@@ -643,6 +661,66 @@ class Demo:
         figures.deployment_figure(trace, path)
         self.report.figures.append(str(path))
 
+    def reach(self, number: str) -> None:
+        """From folded, the tool to two work points of the small wing box, then fold; a plan
+        view of each reach (planned here from the measured arm, as the sequencer plans it)."""
+        from gravsnake_control.plan_view import plan_figure
+        from gravsnake_control.reach import ArmState, ReachPlanner
+        from gravsnake_control.wing_box import AZIMUTH, ReachRefused, load_wing_box
+        from gravsnake_interfaces.action import Reach
+
+        label = "reach-full"
+        self.console.say(f"{number} Reaching two work points in the wing box '{WING_BOX}' (full dynamics), "
+                         "then folding")
+        box = load_wing_box(WING_BOX)
+        planner = ReachPlanner(self.desc, box)
+        stack = None
+
+        def arm_now():      # the newest recorded joint_states
+            js = self.rec.messages("/joint_states")
+            pos = dict(zip(js[-1][1].name, js[-1][1].position)) if js else {}
+            if any(j not in pos for j in (AZIMUTH, *self.desc.passive_joint_names)):
+                return None
+            return ArmState(pos[AZIMUTH], tuple(pos[j] for j in self.desc.passive_joint_names))
+
+        try:
+            stack = self._segment(label, "full", sequencer={"wing_box": WING_BOX})
+            for k, (x, y) in enumerate(REACH_POINTS, 1):
+                start = arm_now()
+                plan = None
+                try:
+                    plan = planner.plan(x, y, None, start) if start is not None else None
+                except ReachRefused as e:
+                    self.console.say(f"{label}: the planner refuses ({x}, {y}): {e}")
+                outcome = self._run_goal(self.reach_client, Reach.Goal(x=x, y=y), f"{label} point {k}")
+                res = outcome.result
+                ok = outcome.kind == "succeeded"
+                row = ReachRow((x, y), ok, len(plan.steps) if plan else 0,
+                               res.planned_time if res is not None else math.nan,
+                               sum(r.elapsed for r in res.links) if res is not None else math.nan,
+                               res.error_mm if res is not None and len(res.tool) else math.nan,
+                               outcome.message)
+                self.report.reach.append(row)
+                if not ok:
+                    self.fail(f"{label} point {k}: {outcome.kind}: {outcome.message}")
+                    break
+                self.console.say(f"{label}: point {k} ({x}, {y}) m reached, {row.error_mm:.2f} mm off "
+                                 f"({row.moves} moves, planned {row.planned_time:.1f} s)")
+                if plan is not None and not self.args.no_figures:
+                    path = self.out / f"reach_{k}.png"
+                    plan_figure(self.desc, box, plan, path)
+                    self.report.figures.append(str(path))
+            else:
+                outcome = self._run_goal(self.deploy_client, self.Deploy.Goal(configuration="folded"),
+                                         f"{label} -> folded")
+                if outcome.kind != "succeeded":
+                    self.fail(f"{label} -> folded: {outcome.kind}: {outcome.message}")
+        except StepFailed as e:
+            self.fail(f"{label}: {e}")
+        finally:
+            if stack is not None:
+                self._finish_segment(stack, label)
+
     def model_figures(self) -> None:
         from gravsnake_control import figures
         from gravsnake_control.law import Gains
@@ -675,10 +753,10 @@ class Demo:
     # -------------------------------------------------------------- whole run
     def run(self) -> DemoReport:
         dyns = self.args.dynamics
-        only = self.args.only or (["exp1"] if self.args.quick else ["exp1", "exp2", "deploy"])
+        only = self.args.only or (["exp1"] if self.args.quick else ["exp1", "exp2", "deploy", "reach"])
         steps = [(e, d) for e in EXPERIMENTS if e.key in only for d in dyns]
-        deploy = "deploy" in only
-        total = len(steps) + deploy
+        deploy, reach = "deploy" in only, "reach" in only
+        total = len(steps) + deploy + reach
         n = 0
         for exp, dyn in steps:
             n += 1
@@ -686,6 +764,9 @@ class Demo:
         if deploy:
             n += 1
             self.deployment(f"[{n}/{total}]")
+        if reach:
+            n += 1
+            self.reach(f"[{n}/{total}]")
         self.rec.destroy()
         self.writer.close()
         self.report.mcap = str(self.writer.path)
@@ -713,10 +794,23 @@ def _default_out() -> Path:
 def write_report(report: DemoReport, table: str) -> None:
     (report.out / "table.txt").write_text(table)
     data = dict(rows=[asdict(r) for r in report.rows], deploy=[asdict(r) for r in report.deploy],
+                reach=[asdict(r) for r in report.reach],
                 deploy_messages=report.deploy_messages, failures=report.failures, figures=report.figures,
                 mcap=report.mcap, mcap_counts=report.mcap_counts, wall=report.wall, cpu=report.cpu,
                 paper={e.key: e.paper for e in EXPERIMENTS})
     (report.out / "results.json").write_text(json.dumps(data, indent=2, default=str))
+
+
+def reach_table(report: DemoReport) -> str:
+    if not report.reach:
+        return ""
+    lines = [f"Reaching work points in the wing box '{WING_BOX}' (full dynamics), from folded",
+             f"  {'point [m]':<14}{'moves':>6}{'planned':>9}{'moves':>8}{'error':>8}  outcome",
+             f"  {'':<20}{'[s]':>9}{'[s]':>8}{'[mm]':>8}"]
+    for r in report.reach:
+        lines.append(f"  ({r.point[0]:.2f}, {r.point[1]:.2f}){r.moves:>8}{r.planned_time:9.1f}{r.move_time:8.1f}"
+                     f"{r.error_mm:8.2f}  {'ok' if r.ok else r.message}")
+    return "\n".join(lines) + "\n"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -728,7 +822,7 @@ def _parser() -> argparse.ArgumentParser:
                     type=lambda s: [d.strip() for d in s.split(",") if d.strip()],
                     help="comma-separated list of simulator dynamics (default full,reduced)")
     ap.add_argument("--only", type=lambda s: [x.strip() for x in s.split(",") if x.strip()],
-                    help="comma-separated steps to run: exp1, exp2, deploy (default all; --quick: exp1)")
+                    help="comma-separated steps to run: exp1, exp2, deploy, reach (default all; --quick: exp1)")
     ap.add_argument("--no-figures", action="store_true", help="no PNG figures")
     ap.add_argument("--without", action="append", choices=("sim", "controller", "sequencer"),
                     help="do not start this node (shows how a failing step is reported)")
@@ -739,8 +833,8 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    if args.only and set(args.only) - {"exp1", "exp2", "deploy"}:
-        print(f"error: --only takes exp1, exp2 and/or deploy, not {args.only}", file=sys.stderr)
+    if args.only and set(args.only) - {"exp1", "exp2", "deploy", "reach"}:
+        print(f"error: --only takes exp1, exp2, deploy and/or reach, not {args.only}", file=sys.stderr)
         return 2
     bad = [d for d in args.dynamics if d not in ("full", "reduced")]
     if bad or not args.dynamics:
@@ -773,7 +867,7 @@ def main(argv=None) -> int:
     finally:
         reservation.__exit__(None, None, None)
     report.wall = console.elapsed()
-    table = experiment_table(report, args.dynamics) + "\n" + deploy_table(report)
+    table = experiment_table(report, args.dynamics) + "\n" + deploy_table(report) + "\n" + reach_table(report)
     write_report(report, table)
     print()
     print(table)
