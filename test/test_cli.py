@@ -193,6 +193,16 @@ def test_rejected_goal_prints_the_reason(nodes):
 
 
 @pytest.mark.ros
+def test_reach_outside_the_box_is_refused_with_the_reason(nodes):
+    before = joint(nodes, "joint_2")
+    code, out = finish(gravsnake("reach", "1.5", "0.5", "--box", "small_wing"))
+    assert code == cli.EXIT_REJECTED, out
+    assert "the planner refuses:" in out and "REJECTED: reach (1.500, 0.500) m in 'small_wing'" in out
+    assert "outside" in out and "(outcome code -1; nothing moved)" in out
+    assert joint(nodes, "joint_2") == before
+
+
+@pytest.mark.ros
 def test_ctrl_c_cancels_and_waits_for_the_safe_stop(nodes):
     proc = gravsnake("deploy", "joint_2", "30deg", "--sigmoid", "--duration", "30")
     lines = []
