@@ -360,7 +360,7 @@ def analyse_move(rec, desc, exp: Experiment, dynamics: str, t_goal: int, result,
     keep = t_sp >= t0 - 500_000_000
     ts = t_sp[keep]
     k = np.clip(np.searchsorted(t_js, ts), 0, t_js.size - 1)
-    q_lock = pos[np.searchsorted(t_js, t0).clip(0, t_js.size - 1), 1:]
+    q_lock = pos[np.searchsorted(t_js, t0).clip(0, t_js.size - 1), [names.index(j) for j in desc.passive_joint_names]]
     c = contributions(desc, q_lock, exp.joint, pos[k, i], sp_p[keep], sp_v[keep], sp_a[keep])
     start_angle = float(pos[np.searchsorted(t_js, t0).clip(0, t_js.size - 1), i])
     fb = [(ft, r) for ft, phase, j, r in feedback if phase == "MOVE" and j == exp.joint and ft >= t0]

@@ -98,7 +98,7 @@ def test_quick_demo_recording_reads_back(quick):
         assert recorder.same_message(deserialize_message(raw[k], TiltSetpoint), decoded[k]) == []
     assert max(abs(m.position) for m in decoded) > 0.5 * D
     js = next(m.ros_msg for m in read_ros2_messages(str(path), topics=["/joint_states"]))
-    assert list(js.name) == ["joint_1", "joint_2", "joint_3"]
+    assert list(js.name) == ["joint_1", "joint_2", "joint_3", "azimuth"]
     assert abs(js.position[1] - 35 * D) < 0.2 * D
     # log times increase across the two segments (each simulator starts at t = 0)
     with open(path, "rb") as f:
