@@ -339,10 +339,15 @@ class Plant:
         self._age_rows = [(r - self._harange) % self._hlen for r in range(self._hlen)]
         self._mbuf = np.empty((self._hlen, n))
         self._az_hist = np.full(self._hlen, az0)
-        self._az_hist_until = 0      # step until which the azimuth history still changes
+        # step until which the azimuth history may still differ from one row to the next (the
+        # full plant writes every step: never)
+        self._az_hist_until = 0 if self._az_idle_history else _NEVER
         if pos[0] != 0.0:
             self._start_return()
         self._refresh_events()
+
+    #: The subclass keeps ``_az_hist_until`` (the reduced plant); else every row is read.
+    _az_idle_history = False
 
     # ---------------------------------------------------------------- subclass hooks
     def _init_state(self, pos: np.ndarray) -> None:
@@ -528,8 +533,10 @@ class Plant:
     def measure_azimuth(self) -> tuple[float, float]:
         """The azimuth encoder's position and velocity estimate, as :meth:`measure` does the joints'."""
         hl, k = self._hlen, self._k
-        x = self._az_hist[self._age_rows[k % hl]] * (1.0 / self._res)
         std = float(self.faults.encoder_noise)
+        if std == 0.0 and k >= self._az_hist_until:     # a history all alike: at rest
+            return math.floor(self._az_hist[0] * (1.0 / self._res)) * self._res, 0.0
+        x = self._az_hist[self._age_rows[k % hl]] * (1.0 / self._res)
         if std > 0:
             x += std * self._az_noise[(k - self._harange) % _NOISE_TABLE]
         np.floor(x, out=x)

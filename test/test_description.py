@@ -176,3 +176,35 @@ def test_missing_servo_field(proto_data):
     del data["servo"]["bandwidth"]
     with pytest.raises(DescriptionError, match="servo.*'bandwidth'"):
         _parse(data)
+
+
+def test_the_azimuth_block():
+    """The azimuth: the whole arm about the vertical through the base, +-90 deg (paper Sec. V:
+    the same drive as the tilt's on the prototype)."""
+    for robot in ("prototype", "long_arm"):
+        az = load_description(robot).azimuth
+        assert az.joint == "azimuth"
+        assert (az.lower, az.upper) == (pytest.approx(-math.pi / 2), pytest.approx(math.pi / 2))
+        assert 0 < az.max_speed <= az.motor_speed / az.gear_ratio and az.max_accel > 0
+        assert az.cmd_timeout == 0.1 and az.bandwidth > 0
+    az = load_description("prototype").azimuth
+    assert az.max_speed == 0.5 and az.max_torque == pytest.approx(64.0)
+
+
+@pytest.mark.parametrize("change,words", [
+    (None, r"azimuth: missing \(a mapping with joint, limits, max_speed"),
+    (lambda a: a.pop("max_accel"), r"azimuth: missing 'max_accel'"),
+    (lambda a: a.update(limits={"lower_deg": 10.0, "upper_deg": 90.0}),
+     r"azimuth\.limits: \[10, 90\] deg must contain 0"),
+    (lambda a: a.update(max_speed=4.0), r"azimuth\.max_speed: 4 rad/s is beyond the drive's 3\.142 rad/s"),
+    (lambda a: a.update(cmd_timeout=0.0), r"azimuth\.cmd_timeout: 0\.0 must be > 0"),
+    (lambda a: a.update(joint="joint_2"), r"azimuth\.joint: 'joint_2' is already a link's joint"),
+])
+def test_a_bad_azimuth_block_names_the_field(proto_data, change, words):
+    data = copy.deepcopy(proto_data)
+    if change is None:
+        del data["azimuth"]
+    else:
+        change(data["azimuth"])
+    with pytest.raises(DescriptionError, match=words):
+        _parse(data)
