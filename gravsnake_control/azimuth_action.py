@@ -14,7 +14,7 @@ from rclpy.task import Future
 from gravsnake_control import controller as core
 from gravsnake_control.controller import DEG, AzimuthGoal
 from gravsnake_control.errors import GoalRejected, OutcomeCode
-from gravsnake_control.ros_util import AZIMUTH_SETPOINT, CONTROL_QOS, CONTROLLER_ROTATE_AZIMUTH
+from gravsnake_control.ros_util import AZIMUTH_SETPOINT, CONTROL_QOS, CONTROLLER_ROTATE_AZIMUTH, finish_goal
 from gravsnake_interfaces.action import RotateAzimuth
 from gravsnake_interfaces.msg import AzimuthSetpoint, Outcome
 
@@ -83,17 +83,8 @@ class AzimuthAction:
         finally:
             self.node._handle(self.core.azimuth_goal_ended(self.node._now()))
             self._goal_handle = self._done = None
-        text = f"turn of the azimuth to {goal.target / DEG:.2f} deg: {res.message} ({res.elapsed:.2f} s)"
-        if res.success:       # one severity per call site (rclpy's rule)
-            log.info(text)
-        else:
-            log.warn(text)
-        if res.code == OutcomeCode.CANCELED and goal_handle.is_cancel_requested:
-            goal_handle.canceled()
-        elif res.success:
-            goal_handle.succeed()
-        else:
-            goal_handle.abort()
+        finish_goal(log, goal_handle, res.success, res.code == OutcomeCode.CANCELED,
+                    f"turn of the azimuth to {goal.target / DEG:.2f} deg: {res.message} ({res.elapsed:.2f} s)")
         return RotateAzimuth.Result(
             success=res.success, outcome=Outcome(code=int(res.code), message=res.message),
             final_angle=float(res.final_angle), error=float(res.error), elapsed=float(res.elapsed))

@@ -35,8 +35,8 @@ from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros_util import (
     BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES,
-    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_SETPOINT, float_param, other_param,
-    run_node, stamp_to_ns, watch_writers)
+    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_SETPOINT, finish_goal, float_param,
+    other_param, run_node, stamp_to_ns, watch_writers)
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
 
@@ -255,16 +255,7 @@ class ControllerNode(Node):
             result.k, result.k1, result.k2, result.tf1 = g.k, g.k1, g.k2, g.tf1
             summary = (f"move of {spec.joint}: {res.message or 'done'} (max tilt "
                        f"{res.max_tilt / DEG:.3f} deg, {res.elapsed:.2f} s)")
-            if res.success:     # one severity per call site (rclpy's rule)
-                self.get_logger().info(summary)
-            else:
-                self.get_logger().warn(summary)
-            if res.code == OutcomeCode.CANCELED and goal_handle.is_cancel_requested:
-                goal_handle.canceled()
-            elif res.success:
-                goal_handle.succeed()
-            else:
-                goal_handle.abort()
+            finish_goal(self.get_logger(), goal_handle, res.success, res.code == OutcomeCode.CANCELED, summary)
             return result
         except GoalRejected as e:
             self.get_logger().warn(f"MoveLink goal for '{goal.joint}' refused: {e}")

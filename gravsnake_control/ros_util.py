@@ -109,6 +109,21 @@ def writer_names(node, topic: str) -> list[str]:
                    for info in node.get_publishers_info_by_topic(topic)})
 
 
+def finish_goal(logger, goal_handle, success: bool, canceled: bool, text: str) -> None:
+    """End an action goal: ``text`` logged (info on success, else a warning) and its status set,
+    canceled (when ``canceled`` and a cancel was asked for), succeeded or aborted."""
+    if success:     # one severity per call site (rclpy's rule)
+        logger.info(text)
+    else:
+        logger.warn(text)
+    if canceled and goal_handle.is_cancel_requested:
+        goal_handle.canceled()
+    elif success:
+        goal_handle.succeed()
+    else:
+        goal_handle.abort()
+
+
 def diagnostic_status(name: str, problem: str, values: dict, hardware_id: str = "") -> DiagnosticStatus:
     """A status ``name``: ERROR with ``problem`` as its message, or OK ("ok") when it is ""."""
     return DiagnosticStatus(

@@ -243,17 +243,11 @@ class FullDynamics(Plant):
                       + bias[1] - h1f @ x[:, 2])
                 tq0 = ((M[0, 0] - h0f @ x[:, 0]) * acc0 + (M[0, 1] - h0f @ x[:, 1]) * acc
                        + bias[0] - h0f @ x[:, 2])
-            if tq > tmax:
-                tq = tmax
+            if tq > tmax or tq < -tmax:
+                tq = tmax if tq > 0 else -tmax
                 sat += 1
-            elif tq < -tmax:
-                tq = -tmax
-                sat += 1
-            if tq0 > atmax:
-                tq0 = atmax
-                asat += 1
-            elif tq0 < -atmax:
-                tq0 = -atmax
+            if tq0 > atmax or tq0 < -atmax:
+                tq0 = atmax if tq0 > 0 else -atmax
                 asat += 1
             ctrl[0] = tq0
             ctrl[1] = tq

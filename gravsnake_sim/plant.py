@@ -129,6 +129,19 @@ def _finite(value, what: str) -> float:
     return v
 
 
+def _setpoint(what: str, joint: str, lower: float, upper: float, position, velocity,
+              acceleration) -> tuple[float, float, float]:
+    """A drive's setpoint checked: finite, its position within ``[lower, upper]``."""
+    p = _finite(position, f"{what} position")
+    v = _finite(velocity, f"{what} velocity")
+    a = _finite(acceleration, f"{what} acceleration")
+    if not lower <= p <= upper:
+        raise PlantInputError(
+            f"{what} position {math.degrees(p):.4f} deg outside the limits of {joint} "
+            f"[{math.degrees(lower):.4f}, {math.degrees(upper):.4f}] deg")
+    return p, v, a
+
+
 def quintic_to_rest(p0: float, v0: float, duration: float) -> list[float]:
     """Coefficients c0..c5 of the quintic from (p0, v0, acc 0) to (0, 0, 0) in ``duration``."""
     T = duration
@@ -388,14 +401,8 @@ class Plant:
 
     def command_tilt(self, position, velocity=0.0, acceleration=0.0) -> None:
         """Set the desired tilt (rad) with its rate and acceleration as feed-forward."""
-        p = _finite(position, "tilt position")
-        v = _finite(velocity, "tilt velocity")
-        a = _finite(acceleration, "tilt acceleration")
-        if not self._tilt_lower <= p <= self._tilt_upper:
-            raise PlantInputError(
-                f"tilt position {math.degrees(p):.4f} deg outside the limits of {self.desc.tilt_joint} "
-                f"[{math.degrees(self._tilt_lower):.4f}, {math.degrees(self._tilt_upper):.4f}] deg"
-            )
+        p, v, a = _setpoint("tilt", self.desc.tilt_joint, self._tilt_lower, self._tilt_upper,
+                            position, velocity, acceleration)
         k = self._k
         if self._tilt_last is not None and k > self._tilt_last:
             self._tilt_period = k - self._tilt_last
@@ -418,14 +425,8 @@ class Plant:
 
     def command_azimuth(self, position, velocity=0.0, acceleration=0.0) -> None:
         """Set the azimuth drive's setpoint (rad) with its rate and acceleration as feed-forward."""
-        p = _finite(position, "azimuth position")
-        v = _finite(velocity, "azimuth velocity")
-        a = _finite(acceleration, "azimuth acceleration")
-        if not self._az_lower <= p <= self._az_upper:
-            raise PlantInputError(
-                f"azimuth position {math.degrees(p):.4f} deg outside the limits of "
-                f"{self.desc.azimuth.joint} [{math.degrees(self._az_lower):.4f}, "
-                f"{math.degrees(self._az_upper):.4f}] deg")
+        p, v, a = _setpoint("azimuth", self.desc.azimuth.joint, self._az_lower, self._az_upper,
+                            position, velocity, acceleration)
         k = self._k
         self._az_stopped = False
         fresh = self._az_last is None or self._az_timed_out

@@ -285,42 +285,31 @@ class SimNode(Node):
             self.plant.command_brakes({j: True for j in self.desc.passive_joint_names})
 
     def _on_tilt(self, msg: TiltSetpoint) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
-        if self._writers_problem:
-            self._hold_safe("tilt")
-            self._note_answer("tilt", stamp)
-            return
-        problem = self._stamp_problem(stamp, "tilt setpoint")
-        if problem:
-            if self._news(problem):
-                self.get_logger().warn(problem)
-        else:
-            try:
-                self.plant.command_tilt(msg.position, msg.velocity, msg.acceleration)
-            except PlantInputError as e:
-                text = f"rejected tilt setpoint: {e}; the drive keeps its previous setpoint"
-                if self._news(text):
-                    self.get_logger().error(text)
-        self._note_answer("tilt", stamp)
+        self._take_setpoint("tilt", msg, lambda: self.plant.command_tilt(msg.position, msg.velocity,
+                                                                         msg.acceleration))
 
     def _on_azimuth(self, msg: AzimuthSetpoint) -> None:
+        self._take_setpoint("azimuth", msg, self.plant.hold_azimuth if msg.hold else lambda: (
+            self.plant.command_azimuth(msg.position, msg.velocity, msg.acceleration)))
+
+    def _take_setpoint(self, what: str, msg, apply) -> None:
+        """A drive's setpoint, ``apply``-ed when it is fresh and valid (else logged: the drive keeps
+        its previous one); while there is a second writer the safe hold instead. Either way it
+        is an answer to the joint_states of its stamp."""
         stamp = stamp_to_ns(msg.header.stamp)
         if self._writers_problem:
-            self._hold_safe("azimuth")
-        elif problem := self._stamp_problem(stamp, "azimuth setpoint"):
+            self._hold_safe(what)
+        elif problem := self._stamp_problem(stamp, f"{what} setpoint"):
             if self._news(problem):
                 self.get_logger().warn(problem)
         else:
             try:
-                if msg.hold:
-                    self.plant.hold_azimuth()
-                else:
-                    self.plant.command_azimuth(msg.position, msg.velocity, msg.acceleration)
+                apply()
             except PlantInputError as e:
-                text = f"rejected azimuth setpoint: {e}; the drive keeps its previous setpoint"
+                text = f"rejected {what} setpoint: {e}; the drive keeps its previous setpoint"
                 if self._news(text):
                     self.get_logger().error(text)
-        self._note_answer("azimuth", stamp)
+        self._note_answer(what, stamp)
 
     def _on_brakes(self, msg: Brakes) -> None:
         stamp = stamp_to_ns(msg.header.stamp)

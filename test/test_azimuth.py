@@ -15,7 +15,6 @@ import pytest
 
 from gravsnake_control import azimuth as az
 from gravsnake_control import controller as core
-from gravsnake_control.admission import make_move
 from gravsnake_control.controller import AzimuthGoal, MoveGoal
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_sim.closed_loop import ClosedLoop
