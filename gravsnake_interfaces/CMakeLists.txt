@@ -16,6 +16,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "action/DeployLink.action"
   "action/Deploy.action"
   "action/SetBrakes.action"
+  "action/Reach.action"
   "action/RotateAzimuth.action"
   DEPENDENCIES std_msgs builtin_interfaces
 )
