@@ -190,6 +190,7 @@ class FullDynamics(Plant):
     def _integrate(self, m: int) -> None:
         mdl, d = self.model, self.data
         qpos, qvel, ctrl, bias = d.qpos, d.qvel, d.ctrl, d.qfrc_bias
+        joints = qpos[1:]                     # a view: the description's joints
         M = self._M
         dt, lam, vmax, tmax = self.dt, self._lam, self._vmax, self._tau_max
         lam2 = lam * lam
@@ -208,6 +209,7 @@ class FullDynamics(Plant):
         k0 = self._ref_k0
         step1, step2, fullM = mujoco.mj_step1, mujoco.mj_step2, mujoco.mj_fullM
         sat = asat = 0
+        a_last, until = qpos[0], self._az_hist_until
         # A drive at rest on a constant setpoint holds stiffly (its loop is far stiffer than the
         # arm's reactions): it asks for no acceleration, and friction loss at its torque, as a
         # brake, takes what the computed torque does not model (the free links' friction).
@@ -228,13 +230,18 @@ class FullDynamics(Plant):
                 acc = (-vmax - thd) / dt
             acc0 = 0.0 if held else azimuth_acceleration(qpos[0], qvel[0], aref(k), az, dt)
             fullM(mdl, d, M)
+            if nfree < 2:      # Python floats: a scalar numpy index costs as much as the sum
+                Ml = M.tolist()
+                (m00, m01, *_), (m10, m11, *_) = Ml[0], Ml[1]
+                b = bias.tolist()
             if nfree == 0:
-                tq = M[1, 1] * acc + M[1, 0] * acc0 + bias[1]
-                tq0 = M[0, 0] * acc0 + M[0, 1] * acc + bias[0]
+                tq = m11 * acc + m10 * acc0 + b[1]
+                tq0 = m00 * acc0 + m01 * acc + b[0]
             elif nfree == 1:
-                r, r0 = M[1, j] / M[j, j], M[0, j] / M[j, j]
-                tq = (M[1, 1] - r * M[j, 1]) * acc + (M[1, 0] - r * M[j, 0]) * acc0 + bias[1] - r * bias[j]
-                tq0 = (M[0, 0] - r0 * M[j, 0]) * acc0 + (M[0, 1] - r0 * M[j, 1]) * acc + bias[0] - r0 * bias[j]
+                mj = Ml[j]
+                r, r0 = Ml[1][j] / mj[j], Ml[0][j] / mj[j]
+                tq = (m11 - r * mj[1]) * acc + (m10 - r * mj[0]) * acc0 + b[1] - r * b[j]
+                tq0 = (m00 - r0 * mj[0]) * acc0 + (m01 - r0 * mj[1]) * acc + b[0] - r0 * b[j]
             else:
                 Hff = M[np.ix_(free, free)]
                 x = np.linalg.solve(Hff, np.stack([M[free, 0], M[free, 1], bias[free]], axis=1))
@@ -253,9 +260,13 @@ class FullDynamics(Plant):
             ctrl[1] = tq
             step2(mdl, d)
             k += 1
-            hist[k % hl] = qpos[1:]
-            azh[k % hl] = qpos[0]
+            hist[k % hl] = joints
+            a = qpos[0]
+            azh[k % hl] = a
+            if a != a_last:                   # the azimuth's history changes for hl steps
+                a_last, until = a, k + hl + 1
         self._k = k
+        self._az_hist_until = until
         self._saturated = sat
         self._az_saturated = asat
 

@@ -352,15 +352,11 @@ class Plant:
         self._age_rows = [(r - self._harange) % self._hlen for r in range(self._hlen)]
         self._mbuf = np.empty((self._hlen, n))
         self._az_hist = np.full(self._hlen, az0)
-        # step until which the azimuth history may still differ from one row to the next (the
-        # full plant writes every step: never)
-        self._az_hist_until = 0 if self._az_idle_history else _NEVER
+        # step until which the rows of the azimuth's history may still differ (kept by _integrate)
+        self._az_hist_until = 0
         if pos[0] != 0.0:
             self._start_return()
         self._refresh_events()
-
-    #: The subclass keeps ``_az_hist_until`` (the reduced plant); else every row is read.
-    _az_idle_history = False
 
     # ---------------------------------------------------------------- subclass hooks
     def _init_state(self, pos: np.ndarray) -> None:
@@ -379,7 +375,9 @@ class Plant:
 
     def _integrate(self, m: int) -> None:
         """Advance ``m`` steps; update ``self._k``; after each step write the true positions
-        to ``self._hist[k % self._hlen]`` (the encoder history, an (hlen, n) array)."""
+        to ``self._hist[k % self._hlen]`` (the encoder history, an (hlen, n) array) and the
+        azimuth to ``self._az_hist``, keeping ``self._az_hist_until`` (the step from which all
+        its rows are alike)."""
         raise NotImplementedError
 
     def _extra_diagnostics(self) -> list[str]:

@@ -42,8 +42,6 @@ __all__ = ["ReducedDynamics"]
 class ReducedDynamics(Plant):
     """The reduced model (10) behind the :class:`~gravsnake_sim.plant.Plant` interface."""
 
-    _az_idle_history = True
-
     def __init__(self, desc: RobotDescription, dt: float = 1e-3, q0=None, seed: int = 0,
                  faults: Faults | None = None, **kw):
         self._cache: dict[int, tuple[tuple, tuple[float, float, float]]] = {}
