@@ -129,6 +129,19 @@ def _finite(value, what: str) -> float:
     return v
 
 
+def _setpoint(what: str, joint: str, lower: float, upper: float, position, velocity,
+              acceleration) -> tuple[float, float, float]:
+    """A drive's setpoint checked: finite, its position within ``[lower, upper]``."""
+    p = _finite(position, f"{what} position")
+    v = _finite(velocity, f"{what} velocity")
+    a = _finite(acceleration, f"{what} acceleration")
+    if not lower <= p <= upper:
+        raise PlantInputError(
+            f"{what} position {math.degrees(p):.4f} deg outside the limits of {joint} "
+            f"[{math.degrees(lower):.4f}, {math.degrees(upper):.4f}] deg")
+    return p, v, a
+
+
 def quintic_to_rest(p0: float, v0: float, duration: float) -> list[float]:
     """Coefficients c0..c5 of the quintic from (p0, v0, acc 0) to (0, 0, 0) in ``duration``."""
     T = duration
@@ -339,7 +352,8 @@ class Plant:
         self._age_rows = [(r - self._harange) % self._hlen for r in range(self._hlen)]
         self._mbuf = np.empty((self._hlen, n))
         self._az_hist = np.full(self._hlen, az0)
-        self._az_hist_until = 0      # step until which the azimuth history still changes
+        # step until which the rows of the azimuth's history may still differ (kept by _integrate)
+        self._az_hist_until = 0
         if pos[0] != 0.0:
             self._start_return()
         self._refresh_events()
@@ -361,7 +375,9 @@ class Plant:
 
     def _integrate(self, m: int) -> None:
         """Advance ``m`` steps; update ``self._k``; after each step write the true positions
-        to ``self._hist[k % self._hlen]`` (the encoder history, an (hlen, n) array)."""
+        to ``self._hist[k % self._hlen]`` (the encoder history, an (hlen, n) array) and the
+        azimuth to ``self._az_hist``, keeping ``self._az_hist_until`` (the step from which all
+        its rows are alike)."""
         raise NotImplementedError
 
     def _extra_diagnostics(self) -> list[str]:
@@ -383,14 +399,8 @@ class Plant:
 
     def command_tilt(self, position, velocity=0.0, acceleration=0.0) -> None:
         """Set the desired tilt (rad) with its rate and acceleration as feed-forward."""
-        p = _finite(position, "tilt position")
-        v = _finite(velocity, "tilt velocity")
-        a = _finite(acceleration, "tilt acceleration")
-        if not self._tilt_lower <= p <= self._tilt_upper:
-            raise PlantInputError(
-                f"tilt position {math.degrees(p):.4f} deg outside the limits of {self.desc.tilt_joint} "
-                f"[{math.degrees(self._tilt_lower):.4f}, {math.degrees(self._tilt_upper):.4f}] deg"
-            )
+        p, v, a = _setpoint("tilt", self.desc.tilt_joint, self._tilt_lower, self._tilt_upper,
+                            position, velocity, acceleration)
         k = self._k
         if self._tilt_last is not None and k > self._tilt_last:
             self._tilt_period = k - self._tilt_last
@@ -413,14 +423,8 @@ class Plant:
 
     def command_azimuth(self, position, velocity=0.0, acceleration=0.0) -> None:
         """Set the azimuth drive's setpoint (rad) with its rate and acceleration as feed-forward."""
-        p = _finite(position, "azimuth position")
-        v = _finite(velocity, "azimuth velocity")
-        a = _finite(acceleration, "azimuth acceleration")
-        if not self._az_lower <= p <= self._az_upper:
-            raise PlantInputError(
-                f"azimuth position {math.degrees(p):.4f} deg outside the limits of "
-                f"{self.desc.azimuth.joint} [{math.degrees(self._az_lower):.4f}, "
-                f"{math.degrees(self._az_upper):.4f}] deg")
+        p, v, a = _setpoint("azimuth", self.desc.azimuth.joint, self._az_lower, self._az_upper,
+                            position, velocity, acceleration)
         k = self._k
         self._az_stopped = False
         fresh = self._az_last is None or self._az_timed_out
@@ -528,8 +532,10 @@ class Plant:
     def measure_azimuth(self) -> tuple[float, float]:
         """The azimuth encoder's position and velocity estimate, as :meth:`measure` does the joints'."""
         hl, k = self._hlen, self._k
-        x = self._az_hist[self._age_rows[k % hl]] * (1.0 / self._res)
         std = float(self.faults.encoder_noise)
+        if std == 0.0 and k >= self._az_hist_until:     # a history all alike: at rest
+            return math.floor(self._az_hist[0] * (1.0 / self._res)) * self._res, 0.0
+        x = self._az_hist[self._age_rows[k % hl]] * (1.0 / self._res)
         if std > 0:
             x += std * self._az_noise[(k - self._harange) % _NOISE_TABLE]
         np.floor(x, out=x)
