@@ -12,6 +12,7 @@ import pytest
 
 from gravsnake_control import controller as core
 from gravsnake_control.admission import make_move
+from gravsnake_control.approach import LAWS
 from gravsnake_control.controller import Controller, ControllerConfig, MoveGoal
 from gravsnake_control.description import load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
@@ -375,7 +376,7 @@ BAD_GOALS = st.one_of(
               st.one_of(NONFINITE, st.floats(-1e6, -1e-9))),
     st.builds(lambda r: MoveGoal("joint_2", 45 * DEG, reference=r), st.integers(2, 255)),
     st.builds(lambda law: MoveGoal("joint_2", 45 * DEG, law=law),
-              st.text(min_size=1, max_size=10).filter(lambda x: x not in ("paper", "precise"))),
+              st.text(min_size=1, max_size=10).filter(lambda x: x not in LAWS)),
     st.builds(lambda j: MoveGoal(j, 45 * DEG), st.just("joint_3")),     # not the released joint
 )
 BAD_BRAKES = st.one_of(
@@ -422,7 +423,7 @@ def test_generated_bad_brake_requests_are_refused_and_nothing_changes(request):
     st.tuples(st.just("k"), st.one_of(NONFINITE, st.floats(-1e6, 0.999))),
     st.tuples(st.sampled_from(["k1", "k2"]), st.one_of(NONFINITE, st.floats(-1e6, 0.0))),
     st.tuples(st.just("tilt_limit"), st.one_of(NONFINITE, st.floats(-1.0, 0.0), st.floats(0.0873, 1e6))),
-    st.tuples(st.just("law"), st.text(max_size=8).filter(lambda x: x not in ("paper", "precise"))),
+    st.tuples(st.just("law"), st.text(max_size=8).filter(lambda x: x not in LAWS)),
 ))
 def test_generated_bad_settings_are_refused(p):
     name, value = p

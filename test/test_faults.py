@@ -24,6 +24,7 @@ from action_msgs.msg import GoalStatus
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from gravsnake_control.approach import LAWS
 from gravsnake_control.model import reduced_parameters
 from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Outcome
@@ -455,7 +456,7 @@ def bad_deploy_link(limits, gravity_free):
         st.builds(lambda j, t, v: dict(joint=j, target=t, tolerance=v), ok_joint, ok_target,
                   st.one_of(NONFINITE, st.floats(-1e6, -1e-9))),
         st.builds(lambda j, t, law: dict(joint=j, target=t, law=law), ok_joint, ok_target,
-                  st.text(alphabet=ROS_TEXT, min_size=1, max_size=10).filter(lambda x: x not in ("paper", "precise"))),
+                  st.text(alphabet=ROS_TEXT, min_size=1, max_size=10).filter(lambda x: x not in LAWS)),
     )
     return wrong.map(lambda kw: DeployLink.Goal(**kw))
 
@@ -500,13 +501,13 @@ BAD_PARAMS = st.one_of(
     st.tuples(st.just("controller"), st.sampled_from(["k1", "k2"]), st.one_of(NONFINITE, st.floats(-1e6, 0.0))),
     st.tuples(st.just("controller"), st.just("tilt_limit"), st.one_of(NONFINITE, st.floats(-1.0, 0.0),
                                                                        st.floats(1.0, 1e6))),
-    st.tuples(st.just("controller"), st.just("law"), st.text(alphabet=ROS_TEXT, max_size=8).filter(lambda x: x not in ("paper", "precise"))),
+    st.tuples(st.just("controller"), st.just("law"), st.text(alphabet=ROS_TEXT, max_size=8).filter(lambda x: x not in LAWS)),
     st.tuples(st.just("controller"), st.sampled_from(["k", "tilt_limit", "joint_state_timeout"]), st.text(alphabet=ROS_TEXT, max_size=5)),
     st.tuples(st.just("sequencer"), st.sampled_from(["k", "sigmoid_k"]), st.one_of(NONFINITE, st.floats(-1e6, 0.999))),
     st.tuples(st.just("sequencer"), st.sampled_from(["k1", "k2", "nominal_speed"]),
               st.one_of(NONFINITE, st.floats(-1e6, 0.0))),
     st.tuples(st.just("sequencer"), st.just("law"), st.text(alphabet=ROS_TEXT, min_size=1, max_size=8).filter(
-        lambda x: x not in ("paper", "precise"))),
+        lambda x: x not in LAWS)),
     st.tuples(st.just("sim"), st.just("fault_joint_states_loss"), st.one_of(NONFINITE, st.floats(1.0001, 1e6),
                                                                              st.floats(-1e6, -1e-9))),
     st.tuples(st.just("sim"), st.just("fault_holding_scale"), st.one_of(
