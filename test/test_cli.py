@@ -203,6 +203,7 @@ def test_reach_outside_the_box_is_refused_with_the_reason(nodes):
 
 
 @pytest.mark.ros
+@pytest.mark.slow
 def test_ctrl_c_cancels_and_waits_for_the_safe_stop(nodes):
     proc = gravsnake("deploy", "joint_2", "30deg", "--sigmoid", "--duration", "30")
     lines = []

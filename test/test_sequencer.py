@@ -187,7 +187,8 @@ def test_plan_deploy_validates_every_link_first():
         sq.plan_deploy(desc, q, ["joint_2"], [50 * D, 10 * D], PARAMS)
 
 
-@pytest.mark.parametrize("name", ["prototype", pytest.param("long_arm", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["prototype", "long_arm"])
 def test_deploy_and_fold_the_whole_arm(name):
     desc, port = port_at(name, config="folded")
     for config, fold in (("working", False), ("folded", True)):
