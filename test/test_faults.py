@@ -238,6 +238,21 @@ def test_2_controller_killed_mid_move(system):
         max_tilt_after(s, t_kill), excursion, 0, outcome(res))
 
 
+def answered_by_the_new_server(s, attempts: int = 5) -> None:
+    """Until a refused probe goal's response reaches this client. A just-started server can take
+    a goal before its response writer has matched this client's reader (discovery is per
+    endpoint) and the response is lost; a probe (an unknown joint: refused at once, nothing
+    moves) is harmless to send again."""
+    for _ in range(attempts):
+        try:
+            gh = s.client.send_goal(s.link, DeployLink.Goal(joint="probe", target=0.0), timeout=3.0)
+        except AssertionError:
+            continue
+        s.client.result(gh, 10)
+        return
+    raise AssertionError(f"the restarted sequencer answered none of {attempts} probe goals")
+
+
 # ------------------------------------------------------------------- 3. sequencer killed
 def test_3_sequencer_killed_mid_deployment(system):
     s = system(Q_EXP1)
@@ -263,6 +278,7 @@ def test_3_sequencer_killed_mid_deployment(system):
     assert all(abs(said[j] - now[j]) <= 0.001 * D for j in said), (said, now)
     # the killed sequencer still looks ready until its lease ends: wait for the new one
     wait_until(lambda: s.client.publisher_gids(status_topic) - old, 30, "the restarted sequencer on the graph")
+    answered_by_the_new_server(s)
     status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=45 * D), timeout=120)
     assert status == GoalStatus.STATUS_SUCCEEDED and res.success, outcome(res)
     s.assert_safe()
@@ -621,6 +637,7 @@ def test_8_restart_every_node_in_any_order_while_idle(system):
         if "sequencer" in order:
             wait_until(lambda: c.publisher_gids(status_topic) - old and s.link.server_is_ready(), 30,
                        f"the restarted sequencer ({order})")
+            answered_by_the_new_server(s)
         here = s.positions()["joint_2"]
         status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=here), 60)
         assert status == GoalStatus.STATUS_SUCCEEDED and res.report.skipped, (order, outcome(res))
