@@ -64,7 +64,7 @@ def test_each_step_is_checked_against_the_box_before_it_runs():
 @pytest.mark.slow
 def test_reach_and_the_wall_check_through_the_nodes(tmp_path):
     from gravsnake_control.ros_util import LATCHED_QOS
-    from gravsnake_interfaces.action import DeployLink, Reach, RotateAzimuth
+    from gravsnake_interfaces.action import Deploy, DeployLink, Reach, RotateAzimuth
     from gravsnake_interfaces.msg import Outcome
     from rostools import System, wait_until
     from visualization_msgs.msg import MarkerArray
@@ -89,6 +89,10 @@ def test_reach_and_the_wall_check_through_the_nodes(tmp_path):
         status, res = s.run(s.link, DeployLink.Goal(joint="joint_3", target=-30 * D), timeout=60)
         assert status == GoalStatus.STATUS_ABORTED and res.outcome.code == Outcome.NOT_SAFE, res.outcome.message
         assert "spar stiffener" in res.outcome.message and "link_3" in res.outcome.message
+        status, res = s.run(s.deploy, Deploy.Goal(joints=["joint_2", "joint_3"], targets=[working[0], -30 * D]),
+                            timeout=60)
+        assert status == GoalStatus.STATUS_ABORTED and res.outcome.code == Outcome.NOT_SAFE, res.outcome.message
+        assert "spar stiffener" in res.outcome.message
         assert arm() == before
 
         # a point outside the box: refused with the reason
