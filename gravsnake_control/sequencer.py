@@ -106,6 +106,8 @@ class Plan:
     expected_time: float
     skip: bool = False
     law: str = ""
+    velocity_tolerance: float = 0.0   # of the MoveLink goal; 0 = the controller's parameter
+    timeout: float = 0.0              # of the MoveLink goal; 0 = the sequencer's move_timeout
 
 
 @dataclass
@@ -154,26 +156,34 @@ class RobotPort(Protocol):
     def move(self, plan: Plan, on_feedback: Callable) -> Awaitable[tuple[int, str, float, float, float, float]]:
         """A MoveLink goal that releases the link's brake once admitted (every brake engaged
         before); ``on_feedback(phase, angle, reference, tilt)`` with the controller's phase."""
+    def record(self, recorder) -> None:
+        """From now on hand every joint_states sample to ``recorder.sample(t, positions,
+        velocities)`` and every tilt setpoint to ``recorder.setpoint(t, p, v, a)`` (stamps, s);
+        None stops (:class:`gravsnake_control.identify.Recorder`)."""
 
 
 # ------------------------------------------------------------------------------ planning
 def plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: float, params: SequencerParams,
               reference: int = AUTO, duration: float = 0.0, tolerance: float = 0.0,
-              auto_k: bool = False, law: str = "") -> Plan:
-    """Validate one link's goal (see below) and choose its reference; the plan keeps ``law``."""
+              auto_k: bool = False, law: str = "", model: Callable = reduced_parameters) -> Plan:
+    """Validate one link's goal (see below) and choose its reference; the plan keeps ``law``.
+
+    ``model(desc, q, joint) -> (A, alpha, offset)`` is the reduced model the goal is admitted
+    with (:func:`gravsnake_control.calibration.model_for`: a calibration's, or the description's)."""
     from gravsnake_control.approach import LAWS
     law = law or params.law
     if law and law not in LAWS:
         raise GoalRejected(OutcomeCode.INVALID_GOAL, f"law '{law}' must be one of {sorted(LAWS)}")
     if law == "precise" and not tolerance:
         tolerance = PRECISE_TOLERANCE
-    plan = _plan_link(desc, q, joint, target, params, reference, duration, tolerance, auto_k)
+    plan = _plan_link(desc, q, joint, target, params, reference, duration, tolerance, auto_k, model)
     plan.law = law
     return plan
 
 
 def _plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: float, params: SequencerParams,
-               reference: int, duration: float, tolerance: float, auto_k: bool) -> Plan:
+               reference: int, duration: float, tolerance: float, auto_k: bool,
+               model: Callable = reduced_parameters) -> Plan:
     """Validate one link's goal at passive configuration ``q`` and choose its law.
 
     Raises :class:`~gravsnake_control.errors.GoalRejected` with a message a person can act on:
@@ -199,7 +209,7 @@ def _plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: f
     i = desc.passive_joint_names.index(joint)
     start = float(q[i])
     tol = tolerance or params.position_tolerance
-    A, _alpha, offset = reduced_parameters(desc, q, joint)
+    A, _alpha, offset = model(desc, q, joint)
     if abs(target - start) <= tol:
         return Plan(joint, start, target, STEP, 0.0, Gains(params.k, params.k1, params.k2), tol, auto_k,
                     0.0, skip=True)
@@ -315,14 +325,14 @@ class Progress:
 
 # ------------------------------------------------------------------------ the state machine
 async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
-                      desc: RobotDescription | None = None) -> LinkOutcome:
+                      desc: RobotDescription | None = None, model: Callable = reduced_parameters) -> LinkOutcome:
     """Run CHECK -> RELEASE -> MOVE -> SETTLE -> LOCK -> VERIFY -> DONE for one link.
 
     RELEASE and MOVE are one MoveLink goal: the controller admits the move with every brake
     engaged, then releases the link and moves it, so no brake waits released on the admission.
     A move that stale joint_states ended (the controller's safe state locks the link where it
     is) is taken up again once joint_states are back, from where the link is (planned again
-    with ``desc``), up to ``params.move_retries`` times.
+    with ``desc`` and ``model``), up to ``params.move_retries`` times.
     """
     out = LinkOutcome(plan.joint, plan.target)
     t0 = port.now()
@@ -348,9 +358,9 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         report(SequencerPhase.CHECK, plan.start, 0.0)
         # planning (or a loaded machine) may have kept joint_states from this node for a while
         snap0 = await _snapshot_or_wait(port, params) or port.snapshot()
-        problem = _not_safe(snap0, params)
+        problem = not_safe(snap0, params)
         if problem:
-            return await _safe(port, params, fail(OutcomeCode.NOT_SAFE, problem))
+            return await safe_stop(port, params, fail(OutcomeCode.NOT_SAFE, problem))
         # every other joint must stay where CHECK found it (VERIFY checks: no brake slipped)
         held = {j: x for j, x in snap0.positions.items() if j != joint and j in snap0.brakes}
         if plan.skip:
@@ -365,7 +375,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         out.phase = SequencerPhase.RELEASE
         report(SequencerPhase.RELEASE, plan.start, 0.0)
         if port.cancel_requested():
-            return await _safe(port, params, fail(OutcomeCode.CANCELED, "canceled before the move"))
+            return await safe_stop(port, params, fail(OutcomeCode.CANCELED, "canceled before the move"))
         def on_move_feedback(phase, angle_, reference, tilt):
             if phase not in (MovePhase.ADMISSION, MovePhase.RELEASE):
                 out.phase = SequencerPhase.MOVE
@@ -381,7 +391,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
                 break
             if code != OutcomeCode.STALE_JOINT_STATES or out.retries >= params.move_retries \
                     or port.cancel_requested():
-                return await _safe(port, params, fail(code, msg))
+                return await safe_stop(port, params, fail(code, msg))
             out.retries += 1
             port.warn(f"{joint}: {msg}; retry {out.retries} of {params.move_retries} once "
                       "joint_states are back")
@@ -390,15 +400,15 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
             await port.sleep(0.5 * out.retries)
             snap = await _fresh_snapshot(port, params, params.retry_wait)
             if snap is None:
-                return await _safe(port, params, fail(code, f"{msg}; joint_states did not come back "
+                return await safe_stop(port, params, fail(code, f"{msg}; joint_states did not come back "
                                                       f"within {params.retry_wait:g} s"))
             if desc is not None:
                 try:
                     move_plan = plan_link(desc, [snap.positions[j] for j in desc.passive_joint_names], joint,
                                           plan.target, params, tolerance=plan.tolerance, auto_k=plan.auto_k,
-                                          law=plan.law)
+                                          law=plan.law, model=model)
                 except GoalRejected as e:
-                    return await _safe(port, params, fail(e.code, f"{msg}; the move from "
+                    return await safe_stop(port, params, fail(e.code, f"{msg}; the move from "
                                                           f"{snap.positions[joint] / DEG:.3f} deg is not "
                                                           f"admissible: {e}"))
                 if move_plan.skip:       # locked within the tolerance: nothing left to move
@@ -410,7 +420,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         while True:
             snap = await _snapshot_or_wait(port, params)
             if snap is None:
-                return await _safe(port, params, fail(OutcomeCode.STALE_JOINT_STATES, (
+                return await safe_stop(port, params, fail(OutcomeCode.STALE_JOINT_STATES, (
                     f"joint_states stopped for more than retry_wait ({params.retry_wait:g} s)")))
             if abs(snap.velocities.get(joint, 0.0)) <= params.velocity_tolerance:
                 still_since = port.now() if still_since is None else still_since
@@ -419,10 +429,10 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
             else:
                 still_since = None
             if port.now() > deadline:
-                return await _safe(port, params, fail(OutcomeCode.TIMEOUT, (
+                return await safe_stop(port, params, fail(OutcomeCode.TIMEOUT, (
                     f"{joint} still moving at {snap.velocities.get(joint, 0.0) / DEG:.3f} deg/s")))
             if port.cancel_requested():
-                return await _safe(port, params, fail(OutcomeCode.CANCELED, "canceled while settling"))
+                return await safe_stop(port, params, fail(OutcomeCode.CANCELED, "canceled while settling"))
             report(SequencerPhase.SETTLE, plan.target, snap.tilt_setpoint or 0.0)
             await port.sleep(0.02)
         # LOCK
@@ -430,7 +440,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         report(SequencerPhase.LOCK, plan.target, 0.0)
         ok, code, msg = await port.set_brakes({joint: True}, params.brake_timeout)
         if not ok:
-            return await _safe(port, params, fail(code, msg))
+            return await safe_stop(port, params, fail(code, msg))
         # VERIFY
         out.phase = SequencerPhase.VERIFY
         locked = angle()
@@ -440,20 +450,20 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
             await port.sleep(min(0.05, max(end - port.now(), 0.0)) or 0.01)
             snap = await _snapshot_or_wait(port, params)
             if snap is None:
-                return await _safe(port, params, fail(OutcomeCode.STALE_JOINT_STATES, (
+                return await safe_stop(port, params, fail(OutcomeCode.STALE_JOINT_STATES, (
                     f"joint_states stopped for more than retry_wait ({params.retry_wait:g} s)")))
-            problem = _not_safe(snap, params)
+            problem = not_safe(snap, params)
             if problem:
-                return await _safe(port, params, fail(OutcomeCode.NOT_SAFE, problem))
+                return await safe_stop(port, params, fail(OutcomeCode.NOT_SAFE, problem))
             drift = snap.positions[joint] - locked
             if abs(drift) > plan.tolerance:
-                return await _safe(port, params, fail(OutcomeCode.BRAKE_FAULT, (
+                return await safe_stop(port, params, fail(OutcomeCode.BRAKE_FAULT, (
                     f"{joint} drifted {drift / DEG:+.3f} deg after locking (tolerance "
                     f"{plan.tolerance / DEG:.3f} deg): the brake slips")))
             for other, x0 in held.items():
                 drift = snap.positions.get(other, x0) - x0
                 if abs(drift) > plan.tolerance:
-                    return await _safe(port, params, fail(OutcomeCode.BRAKE_FAULT, (
+                    return await safe_stop(port, params, fail(OutcomeCode.BRAKE_FAULT, (
                         f"{other} moved {drift / DEG:+.3f} deg while {joint} was deployed (tolerance "
                         f"{plan.tolerance / DEG:.3f} deg): its brake slips")))
         out.final_angle = angle()
@@ -467,7 +477,7 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         report(SequencerPhase.DONE, plan.target, 0.0)
         return out
     except Exception as e:  # noqa: BLE001 - any surprise still ends in the safe state
-        return await _safe(port, params, fail(OutcomeCode.INTERNAL_ERROR, f"{type(e).__name__}: {e}"))
+        return await safe_stop(port, params, fail(OutcomeCode.INTERNAL_ERROR, f"{type(e).__name__}: {e}"))
     finally:
         out.elapsed = port.now() - t0
 
@@ -496,7 +506,7 @@ async def _fresh_snapshot(port: RobotPort, params: SequencerParams, wait: float)
         await port.sleep(0.02)
 
 
-def _not_safe(snap: Snapshot | None, params: SequencerParams) -> str:
+def not_safe(snap: Snapshot | None, params: SequencerParams) -> str:
     """Why the robot is not in the state a link may start from ('' if it is)."""
     if snap is None:
         return "no joint_states received yet"
@@ -518,7 +528,7 @@ def _not_safe(snap: Snapshot | None, params: SequencerParams) -> str:
 SAFE_WAIT = 2.0   # s beyond brake_timeout: the drive's command timeout (0.1 s) and its ramp to 0
 
 
-async def _safe(port: RobotPort, params: SequencerParams, out: LinkOutcome) -> LinkOutcome:
+async def safe_stop(port: RobotPort, params: SequencerParams, out: LinkOutcome) -> LinkOutcome:
     """SAFE: every brake engaged (the controller also returns the tilt to 0)."""
     failed_phase = out.phase
     ok, code, msg = await port.set_brakes(None, params.brake_timeout)
@@ -527,9 +537,9 @@ async def _safe(port: RobotPort, params: SequencerParams, out: LinkOutcome) -> L
         # The controller did not confirm (it may be gone): the drive's command timeout and the
         # fail-safe brakes still act on their own. Say whether the arm got there.
         end = port.now() + params.brake_timeout + SAFE_WAIT
-        while port.now() < end and _not_safe(port.snapshot(), params):
+        while port.now() < end and not_safe(port.snapshot(), params):
             await port.sleep(0.05)
-        problem = _not_safe(port.snapshot(), params)
+        problem = not_safe(port.snapshot(), params)
         out.message += f"; the controller did not confirm the safe state ({msg})"
         out.message += (f", and the arm is not safe: {problem}" if problem else
                         ": the arm reached it on its own (tilt 0, all brakes engaged)")
@@ -542,11 +552,11 @@ async def _safe(port: RobotPort, params: SequencerParams, out: LinkOutcome) -> L
 
 
 async def deploy(port: RobotPort, plans: Sequence[Plan], params: SequencerParams,
-                 desc: RobotDescription | None = None) -> list[LinkOutcome]:
+                 desc: RobotDescription | None = None, model: Callable = reduced_parameters) -> list[LinkOutcome]:
     """Deploy link by link; stop at the first link that fails (the arm is then SAFE)."""
     outcomes = []
     for plan in plans:
-        out = await deploy_link(port, plan, params, desc)
+        out = await deploy_link(port, plan, params, desc, model)
         outcomes.append(out)
         if not out.success or port.cancel_requested():
             break

@@ -78,6 +78,7 @@ class ClosedLoop:
         self.passive = self.controller.passive
         self.events: list = []
         self.withheld: list[tuple[float, float]] = []   # (from, until) s of plant time: no joint_states
+        self.recorder = None       # gets every sample and its answer (gravsnake_control.identify.Recorder)
         self._next_tick = 0.0
         self.js_time = plant.t               # of the newest joint_states sample the controller took
         self._exchange()
@@ -92,6 +93,9 @@ class ClosedLoop:
             out = c.on_joint_states(now, now, pos, vel, t=plant.t)
             self.js_time = plant.t
             self._apply(out.commands)
+            if self.recorder is not None:
+                self.recorder.sample(plant.t, pos, vel)
+                self.recorder.setpoint(plant.t, *out.commands.tilt)
             events += out.events
         brakes = {j: bool(e) for j, e in plant.brake_state().items()}
         events += c.on_brake_state(now, brakes).events
@@ -242,11 +246,11 @@ class PlantPort:
 
     def __init__(self, plant, js_rate: float = 500.0, tilt_limit: float = math.radians(1.5),
                  velocity_tolerance: float = math.radians(0.5), settle_time: float = 0.3,
-                 rest_time: float = 2.0):
+                 rest_time: float = 2.0, model=reduced_parameters):
         self.plant = plant
         self.loop = ClosedLoop(plant, ControllerConfig(
             tilt_limit=tilt_limit, velocity_tolerance=velocity_tolerance, settle_time=settle_time,
-            rest_time=rest_time, move_timeout=0.0), js_rate)
+            rest_time=rest_time, move_timeout=0.0), js_rate, model)
         self.events: list[tuple] = []          # feedback, for tests
         self.cancel = False
 
@@ -282,9 +286,13 @@ class PlantPort:
     def warn(self, text: str) -> None:
         self.events.append(("WARN", text))
 
+    def record(self, recorder) -> None:
+        self.loop.recorder = recorder
+
     async def move(self, plan, on_feedback):
         goal = goal_of(plan.joint, plan.target, plan.gains, plan.auto_k, plan.law or "paper")
         goal.position_tolerance, goal.release = plan.tolerance, True
+        goal.velocity_tolerance, goal.timeout = plan.velocity_tolerance, plan.timeout
         try:
             r = self.loop.move(goal, cancel=lambda: self.cancel,
                                on_feedback=lambda e: on_feedback(e.phase, e.angle, e.reference, e.tilt))
