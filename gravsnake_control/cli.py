@@ -5,14 +5,17 @@
     gravsnake deploy joint_2 50deg            # one link (DeployLink); angles in deg or rad
     gravsnake deploy --config working         # a named configuration (Deploy), link by link
     gravsnake fold                            # Deploy to 'folded', distal to proximal
+    gravsnake identify joint_2 --config experiment_1 --output cal.yaml --load
     gravsnake analyze certify joint_2 35deg 50deg --locked joint_3=30deg
     gravsnake analyze level                   # l0 of Omega_l0 (default: the paper's Fig. 5)
     gravsnake analyze smallest-k joint_2 35deg 50deg --tilt-limit 1.5deg
     gravsnake analyze figures --out figs/     # Fig. 4, 5 and 6 as PNG
 
-``deploy`` and ``fold`` are action clients of the sequencer (``/sequencer/deploy_link`` and
-``/sequencer/deploy``): they show the phase, angle and tilt as the goal runs and a summary at
-the end. Ctrl-C cancels the goal and waits for the sequencer's safe stop (tilt 0, brakes
+``deploy``, ``fold`` and ``identify`` are action clients of the sequencer
+(``/sequencer/deploy_link``, ``/sequencer/deploy``, ``/sequencer/identify``): they show the
+phase, angle and tilt as the goal runs and a summary at the end (``identify``: the table of A,
+alpha and friction per configuration; ``--load`` then sets the file as the controller's and the
+sequencer's ``calibration``). Ctrl-C cancels the goal and waits for the sequencer's safe stop (tilt 0, brakes
 engaged); a second Ctrl-C leaves without waiting. The exit code tells the outcomes apart:
 
     0  success            3  rejected: nothing moved (the sequencer's reason is printed)
@@ -196,6 +199,9 @@ class GoalOutcome:
 
 def _nothing_moved(result) -> bool:
     """The sequencer refused the goal before anything moved (its CHECK)."""
+    if hasattr(result, "residual"):       # Identify: no configuration done, nothing past CHECK
+        return not result.configurations and not result.outcome.message.startswith(
+            ("POSITION:", "EXCITE:", "FIT:"))
     report = getattr(result, "report", None)
     if report is not None:
         return report.phase == "CHECK"
@@ -268,17 +274,20 @@ class Progress:
         self._printed = -math.inf
         self._width = 0
 
+    def line(self, fb) -> str:
+        link = ""
+        if getattr(fb, "link_count", 0):
+            link = f"link {fb.link_index + 1}/{fb.link_count} "
+        return (f"{link}{fb.joint:<8} {fb.phase:<8} angle {fb.angle / DEG:8.2f} deg  "
+                f"ref {fb.reference / DEG:8.2f} deg  tilt {fb.tilt / DEG:+6.3f} deg  "
+                f"{100 * fb.fraction_done:5.1f}%  ~{fb.time_left:5.1f} s left")
+
     def __call__(self, fb) -> None:
         key = (getattr(fb, "joint", ""), fb.phase)
         now = time.monotonic()
         if not self.tty and key == self._last and now - self._printed < self.period:
             return
-        link = ""
-        if getattr(fb, "link_count", 0):
-            link = f"link {fb.link_index + 1}/{fb.link_count} "
-        line = (f"{link}{fb.joint:<8} {fb.phase:<8} angle {fb.angle / DEG:8.2f} deg  "
-                f"ref {fb.reference / DEG:8.2f} deg  tilt {fb.tilt / DEG:+6.3f} deg  "
-                f"{100 * fb.fraction_done:5.1f}%  ~{fb.time_left:5.1f} s left")
+        line = self.line(fb)
         if self.tty:
             pad = max(self._width - len(line), 0)
             self.stream.write("\r" + line + " " * pad)
@@ -305,10 +314,13 @@ def _link_line(r) -> str:
             f"{r.elapsed:6.1f} s  {status}")
 
 
+WORDS = {"succeeded": "SUCCEEDED", "rejected": "REJECTED", "aborted": "ABORTED", "canceled": "CANCELED",
+         "no_server": "ERROR"}
+
+
 def print_summary(outcome: GoalOutcome, stream=None) -> None:
     stream = stream or sys.stdout
-    words = {"succeeded": "SUCCEEDED", "rejected": "REJECTED", "aborted": "ABORTED",
-             "canceled": "CANCELED", "no_server": "ERROR"}
+    words = WORDS
     res = outcome.result
     reports = []
     if res is not None:
@@ -400,6 +412,84 @@ def cmd_deploy(args) -> int:
 def cmd_fold(args) -> int:
     args.config, args.pairs = "folded", []
     return cmd_deploy(args)
+
+
+# ------------------------------------------------------------------------------- identify
+class IdentifyProgress(Progress):
+    """Prints the Identify action's feedback."""
+
+    def line(self, fb) -> str:
+        return (f"configuration {fb.configuration_index + 1}/{fb.configuration_count} {fb.phase:<8} "
+                f"move {min(fb.move_index + 1, fb.move_count)}/{fb.move_count}  angle {fb.angle / DEG:8.2f} deg  "
+                f"tilt {fb.tilt / DEG:+6.3f} deg  {100 * fb.fraction_done:5.1f}%")
+
+
+def identify_table(res) -> list[str]:
+    """The Identify result as a table: one row per configuration, value +- standard deviation."""
+    n = len(res.a)
+    if not n:
+        return []
+    m = len(res.configurations) // n
+    rows = ["  configuration (deg)     A (s^-2)           alpha (deg)       Coulomb (mN m)   "
+            "viscous (mN m s)   residual (deg)"]
+    for k in range(n):
+        q = ", ".join(f"{x / DEG:.2f}" for x in res.configurations[k * m:(k + 1) * m])
+        rows.append(f"  {q:<22}  {res.a[k]:7.3f} +- {res.a_std[k]:<6.3f}  "
+                    f"{res.alpha[k] / DEG:+7.3f} +- {res.alpha_std[k] / DEG:<6.3f}  "
+                    f"{res.coulomb[k] * 1e3:6.3f} +- {res.coulomb_std[k] * 1e3:<6.3f}  "
+                    f"{res.viscous[k] * 1e3:6.3f} +- {res.viscous_std[k] * 1e3:<6.3f}  {res.residual[k] / DEG:.4f}")
+    return rows
+
+
+def cmd_identify(args) -> int:
+    from gravsnake_interfaces.action import Identify
+    from rclpy.action import ActionClient
+
+    configs = []
+    try:
+        if args.config:
+            from gravsnake_control.description import load_description
+            desc = load_description(args.description)
+            configs += [list(desc.configuration(name)) for name in args.config]
+        for text in args.at or []:
+            configs.append([parse_angle(a) for a in text.split(",")])
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    output = str(Path(args.output).resolve()) if args.output else ""
+    goal = Identify.Goal(joint=args.joint, configurations=[float(x) for q in configs for x in q],
+                         window=float(args.window or 0.0), step=float(args.step or 0.0),
+                         sweeps=int(args.sweeps or 0), output=output)
+    session = RosSession("gravsnake_cli")
+    progress = IdentifyProgress()
+    try:
+        name = "/sequencer/identify"
+        client = ActionClient(session.node, Identify, name)
+        print(f"identifying {args.joint} at {len(configs) or 1} configuration(s) ...", flush=True)
+
+        def canceling():
+            progress.done()
+            print("Ctrl-C: canceling; waiting for the safe stop (tilt 0, brakes engaged) ...", flush=True)
+
+        outcome = run_goal(session, client, goal, on_feedback=progress, server_timeout=args.wait,
+                           on_cancel=canceling, name=name)
+        progress.done()
+        print(f"{WORDS[outcome.kind]}: {outcome.message}")
+        res = outcome.result
+        if res is not None:
+            print("\n".join(identify_table(res)))
+            if res.output:
+                print(f"  written to {res.output}")
+        if outcome.kind == "succeeded" and args.load and res.output:
+            for node in ("controller", "sequencer"):
+                refused = session.set_parameters(node, {"calibration": res.output})
+                print(f"  {node}: " + (f"not loaded: {'; '.join(refused)}" if refused else "calibration loaded"))
+                if refused:
+                    return EXIT_ABORTED
+        return outcome.exit_code
+    finally:
+        progress.done()
+        session.close()
 
 
 # -------------------------------------------------------------------------------- analyze
@@ -540,9 +630,9 @@ def _parser() -> argparse.ArgumentParser:
         prog="gravsnake", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Deploy and fold the gravity-assisted snake arm, and check moves with the "
                     "paper's Lyapunov tools. Angles: 50deg, 50°, 0.87rad or 0.87 (radians).",
-        epilog="exit codes of deploy/fold: 0 success, 1 no sequencer, 2 bad command line, "
+        epilog="exit codes of deploy/fold/identify: 0 success, 1 no sequencer, 2 bad command line, "
                "3 rejected (nothing moved), 4 aborted (safe state), 5 canceled")
-    sub = ap.add_subparsers(dest="command", required=True, metavar="{deploy,fold,analyze}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="{deploy,fold,identify,analyze}")
 
     def goal_options(p):
         ref = p.add_mutually_exclusive_group()
@@ -566,6 +656,24 @@ def _parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fold", help="fold the arm (Deploy to 'folded', distal to proximal)")
     goal_options(f)
     f.set_defaults(func=cmd_fold, order=None)
+
+    i = sub.add_parser("identify", help="identify a joint's A, alpha and friction; write a calibration file",
+                       description="Identify the reduced model (10) plus friction of a passive joint through "
+                                   "the sequencer (docs/calibration.md), at the present configuration or at "
+                                   "each --config / --at, and write the calibration file.")
+    i.add_argument("joint", help="the passive joint, e.g. joint_2")
+    i.add_argument("--config", action="append", help="a named configuration to identify at (repeat)")
+    i.add_argument("--at", action="append", metavar="ANGLES",
+                   help="a configuration as comma-separated passive angles, e.g. 35deg,30deg (repeat)")
+    i.add_argument("--description", default="prototype", help="for --config names (default prototype)")
+    i.add_argument("--window", type=_angle_arg, help="half-width of the window (default 20deg)")
+    i.add_argument("--step", type=_angle_arg, help="length of one move (default 5deg)")
+    i.add_argument("--sweeps", type=int, help="walks across the window (default 1)")
+    i.add_argument("--output", help="calibration file to write (default: the sequencer's 'calibration')")
+    i.add_argument("--load", action="store_true",
+                   help="then load the file into the controller and the sequencer (their 'calibration')")
+    i.add_argument("--wait", type=_positive, default=10.0, help="seconds to wait for the sequencer (default 10)")
+    i.set_defaults(func=cmd_identify)
 
     an = sub.add_parser("analyze", help="the Lyapunov tools (no ROS needed)")
     asub = an.add_subparsers(dest="tool", required=True, metavar="{certify,level,smallest-k,figures}")

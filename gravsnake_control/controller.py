@@ -40,6 +40,7 @@ from typing import Callable, Sequence
 
 from gravsnake_control import move as mv
 from gravsnake_control.approach import LAWS
+from gravsnake_control.calibration import CalibrationError, model_for
 from gravsnake_control.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.law import Gains
@@ -73,6 +74,7 @@ class ControllerConfig:
     slip_tolerance: float = 1.0 * DEG
     law: str = "paper"
     command_rate: float = 50.0
+    calibration: str = ""      # a calibration file: its A and alpha admit the goals ("" = the model's)
 
 
 # The numeric settings as ROS parameters: name, description, range (defaults: ControllerConfig).
@@ -225,7 +227,8 @@ class Controller:
         Gets ``info``, ``warning`` and ``error`` lines.
     model : callable, optional
         ``model(desc, q_passive, joint) -> (A, alpha, offset)``, the reduced parameters a goal
-        is admitted with; default :func:`gravsnake_control.model.reduced_parameters`.
+        is admitted with; default :func:`gravsnake_control.model.reduced_parameters`. A
+        ``config.calibration`` file replaces it (:func:`gravsnake_control.calibration.model_for`).
     """
 
     def __init__(self, desc: RobotDescription, config: ControllerConfig | None = None, log=None,
@@ -233,7 +236,8 @@ class Controller:
         self.desc = desc
         self.config = config or ControllerConfig()
         self.log = log or logging.getLogger("gravsnake.controller")
-        self.model = model
+        self._own_model = model
+        self.model = model_for(desc, self.config.calibration) if self.config.calibration else model
         tilt = desc.links[0]
         self.servo_reach = min(-tilt.lower, tilt.upper)
         self.passive = list(desc.passive_joint_names)
@@ -276,6 +280,11 @@ class Controller:
             return f"Parameter 'k' with the value {value} must be at least 1 (|sin tilt| <= 1/k)"
         if name == "law" and value not in LAWS:
             return f"Parameter 'law' with the value '{value}' must be one of {sorted(LAWS)}"
+        if name == "calibration":
+            try:
+                model_for(self.desc, value)
+            except CalibrationError as e:
+                return f"Parameter 'calibration': {e}"
         if name in ("k1", "k2") and not 1e-6 <= value <= 100.0:
             return f"Parameter '{name}' with the value {value} must be in [1e-06, 100] (greater than 0)"
         if name == "tilt_limit" and not 1e-6 <= value <= self.servo_reach:
@@ -291,6 +300,11 @@ class Controller:
     def configure(self, **changes) -> None:
         """Take new settings (already checked); say what they apply to."""
         self.config = replace(self.config, **changes)
+        if "calibration" in changes:    # admissions from now on; a running move keeps its A
+            path = self.config.calibration
+            self.model = model_for(self.desc, path) if path else self._own_model
+            self.log.info(f"calibration '{path}': its A and alpha admit the next goals" if path else
+                          "no calibration: the description's A and alpha admit the next goals")
         said = ", ".join(f"{n} = {v:g}" for n, v in changes.items() if isinstance(v, float))
         move = self.move
         if move is not None and move.phase != MovePhase.DONE and said:

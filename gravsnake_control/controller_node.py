@@ -61,15 +61,15 @@ class ControllerNode(Node):
                     "Law of a move whose goal names none: 'paper' (Roy and Asada's (11)/(22)), "
                     "'precise' (one encoder count: docs/precision.md) or 'fast' (docs/fast.md)",
                     constraints="paper | precise | fast")
-        names = [n for n, *_ in core.SETTINGS] + ["command_rate", "law"]
+        other_param(self, "calibration", defaults.calibration, ParameterType.PARAMETER_STRING, "Calibration "
+                    "file (gravsnake identify): its A and alpha admit the goals; '' = the description's")
+        names = [n for n, *_ in core.SETTINGS] + ["command_rate", "law", "calibration"]
         config = ControllerConfig(**{n: self.get_parameter(n).value for n in names})
         self.core = Controller(desc, config, log=self.get_logger())
         self.desc = desc
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
-
-        # One thread (rclpy's EventsExecutor) runs every callback: no locks. The slow callbacks
-        # (the MoveLink and SetBrakes actions) are coroutines that await futures.
+        # One thread (the EventsExecutor) runs every callback, no locks; the actions are coroutines.
         self._index = {n: i for i, n in enumerate(desc.joint_names)}
         self._js_names: list[str] | None = None
         self._js_map: list[int] | None = None

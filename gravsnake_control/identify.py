@@ -108,7 +108,7 @@ class IdentifyPlan:
         Longest move, s.
     clearance : float
         The window keeps ``|sin(angle + offset)| >= sin(clearance)`` (gravity's authority) and
-        stays this far inside the joint's limits, rad.
+        its :meth:`reach` stays this far inside the joint's limits, rad.
     """
 
     window: float = 20.0 * DEG
@@ -134,6 +134,11 @@ class IdentifyPlan:
                 raise GoalRejected(OutcomeCode.INVALID_GOAL, f"{name} {shown} must be {rule}")
         if not (isinstance(self.sweeps, int) and 1 <= self.sweeps <= 10):
             raise GoalRejected(OutcomeCode.INVALID_GOAL, f"sweeps {self.sweeps} must be 1 to 10")
+
+    def reach(self) -> float:
+        """How far from its start the link may get, rad: the window and an overshoot of 1.5 steps
+        (law (11) overshoots a step from rest by up to 1.25 of it on the prototype)."""
+        return self.window + 1.5 * self.step
 
     def targets(self, start: float) -> list[float]:
         """The moves' targets: start -> start + window -> start - window -> start, ``sweeps`` times."""
@@ -180,11 +185,13 @@ def check_request(desc: RobotDescription, joint: str, configurations, plan: Iden
                     f"[{lk.lower / DEG:.2f}, {lk.upper / DEG:.2f}] deg)"))
         start = float(q[i - 1])
         lo, hi = start - plan.window, start + plan.window
-        if lo < link.lower + plan.clearance or hi > link.upper - plan.clearance:
+        reach = plan.reach()
+        if start - reach < link.lower + plan.clearance or start + reach > link.upper - plan.clearance:
             raise GoalRejected(OutcomeCode.INVALID_GOAL, (
-                f"{where}: the window {lo / DEG:.1f} .. {hi / DEG:.1f} deg of {joint} leaves the workspace "
-                f"({link.lower / DEG + plan.clearance / DEG:.1f} .. {link.upper / DEG - plan.clearance / DEG:.1f}"
-                " deg: its limits less the clearance); choose another start or a smaller window"))
+                f"{where}: {joint} may reach {(start - reach) / DEG:.1f} .. {(start + reach) / DEG:.1f} deg "
+                f"(the window and an overshoot), outside the workspace "
+                f"{(link.lower + plan.clearance) / DEG:.1f} .. {(link.upper - plan.clearance) / DEG:.1f} deg "
+                "(its limits less the clearance); choose another start or a smaller window"))
         offset = model(desc, q, joint).offset
         angles = np.linspace(lo, hi, 181)
         worst = float(np.min(np.abs(np.sin(angles + offset))))
@@ -401,6 +408,14 @@ class Fit:
     @property
     def coulomb(self) -> float:
         return self.coulomb_acc * self.hii
+
+    def couplings_at(self, phi) -> tuple[np.ndarray, np.ndarray]:
+        """The fitted ``Hi1/Hii`` and ``fi/Hii`` at the angles ``phi`` (the joint's angle plus the
+        proximal ones, rad): meaningful over the window only (the harmonics trade off outside)."""
+        phi = np.asarray(phi, float)
+        c, f = self.coupling, self.centrifugal
+        return (c[0] * np.sin(phi) + c[1] * np.cos(phi),
+                f[0] * np.sin(phi) + f[1] * np.cos(phi) + f[2] * np.sin(2 * phi) + f[3] * np.cos(2 * phi))
 
     @property
     def viscous(self) -> float:

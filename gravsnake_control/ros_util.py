@@ -27,6 +27,7 @@ CONTROLLER_MOVE = "/controller/move_link"
 CONTROLLER_SET_BRAKES = "/controller/set_brakes"
 SEQUENCER_DEPLOY_LINK = "/sequencer/deploy_link"
 SEQUENCER_DEPLOY = "/sequencer/deploy"
+SEQUENCER_IDENTIFY = "/sequencer/identify"
 ACTUATOR_TOPICS = (TILT_SETPOINT, BRAKES_COMMAND)
 WRITER_WATCH_PERIOD = 0.5   # s (steady clock) between two looks at who writes ACTUATOR_TOPICS
 UNNAMED = "<unnamed node>"

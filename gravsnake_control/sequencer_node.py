@@ -2,14 +2,19 @@
 
 ``ros2 run gravsnake sequencer``; ``ros2 action send_goal /sequencer/deploy_link ...`` deploys
 one link, ``/sequencer/deploy`` a whole configuration (``configuration: folded`` folds the arm,
-distal to proximal). The state machine is :mod:`gravsnake_control.sequencer`; this node only
-implements its :class:`~gravsnake_control.sequencer.RobotPort` with ROS:
+distal to proximal), ``/sequencer/identify`` identifies a joint's A, alpha and friction
+(:mod:`gravsnake_control.identify`) and writes them to a calibration file. The state machines are
+:mod:`gravsnake_control.sequencer` and :func:`gravsnake_control.identify.identify_joint`; this node
+only implements their :class:`~gravsnake_control.sequencer.RobotPort` with ROS:
 
-* observes ``/joint_states``, ``/brakes/state``, ``/tilt/setpoint``;
+* observes ``/joint_states``, ``/brakes/state``, and ``/tilt/setpoint`` while an identification
+  records;
 * asks the controller (the only writer of the actuator topics) through its actions
   ``/controller/set_brakes`` and ``/controller/move_link``.
 
-One goal at a time across both actions: a second one is rejected (busy), never queued.
+The parameter ``calibration`` (a file of ``gravsnake identify``) replaces the description's A and
+alpha in the planning (:func:`gravsnake_control.calibration.model_for`); give the controller the
+same file. One goal at a time across the actions: a second one is rejected (busy), never queued.
 """
 
 from __future__ import annotations
@@ -25,17 +30,20 @@ from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
+from gravsnake_control import identify as ident
 from gravsnake_control import move as mv
 from gravsnake_control import sequencer as sq
 from gravsnake_control.approach import LAWS
+from gravsnake_control.calibration import CalibrationError, model_for
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected
 from gravsnake_control.ros_util import (
-    BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, JOINT_STATES, LATCHED_QOS,
-    SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK, float_param, int_param, other_param, run_node,
+    BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, JOINT_STATES, JOINT_STATES_READER_QOS,
+    LATCHED_QOS, SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK, SEQUENCER_IDENTIFY, TILT_SETPOINT, float_param,
+    int_param, other_param, run_node, stamp_to_ns,
 )
-from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, SetBrakes
-from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome
+from gravsnake_interfaces.action import Deploy, DeployLink, Identify, MoveLink, SetBrakes
+from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome, TiltSetpoint
 
 DEG = math.pi / 180.0
 
@@ -66,6 +74,9 @@ class RosPort:
 
     def warn(self, text: str) -> None:
         self.node.get_logger().warn(text)
+
+    def record(self, recorder) -> None:
+        self.node.start_recording(recorder)
 
     async def sleep(self, seconds: float) -> None:
         await self.node.sleep(seconds)
@@ -99,7 +110,8 @@ class RosPort:
             return (mv.NOT_READY, f"the controller's {CONTROLLER_MOVE} is not answering", math.nan,
                     math.nan, 0.0, 0.0)
         goal = MoveLink.Goal(joint=plan.joint, target=plan.target, position_tolerance=plan.tolerance,
-                             auto_k=plan.auto_k, timeout=self.node.p("move_timeout"), release=True)
+                             velocity_tolerance=plan.velocity_tolerance, auto_k=plan.auto_k,
+                             timeout=plan.timeout or self.node.p("move_timeout"), release=True)
         goal.reference = MoveLink.Goal.REFERENCE_SIGMOID if plan.reference == sq.SIGMOID else \
             MoveLink.Goal.REFERENCE_STEP
         goal.duration = plan.tf1
@@ -161,7 +173,7 @@ class RosPort:
 
 
 class SequencerNode(Node):
-    """Serves DeployLink and Deploy; one goal at a time."""
+    """Serves DeployLink, Deploy and Identify; one goal at a time."""
 
     def __init__(self, **kwargs):
         super().__init__("sequencer", **kwargs)
@@ -204,8 +216,16 @@ class SequencerNode(Node):
                     "to answer, s (wall clock)", 0.1, 60.0)
         float_param(self, "controller_silence", 1.0, "A move whose feedback (10 Hz) stops this "
                     "long while joint_states keep coming has lost its controller, s", 0.2, 60.0)
+        other_param(self, "calibration", "", ParameterType.PARAMETER_STRING, "Calibration file "
+                    "(gravsnake identify): its A and alpha replace the description's in the planning, "
+                    "and Identify goals with no output write to it; '' = none")
+        try:
+            self.model = model_for(self.desc, self.p("calibration"))
+        except CalibrationError as e:
+            raise RuntimeError(str(e)) from None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)   # wall-clock waits and watchdogs
         self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._parameters_set)
         self.positions: dict[str, float] = {}
         self.velocities: dict[str, float] = {}
         self.brakes: dict[str, bool] = {}
@@ -213,10 +233,13 @@ class SequencerNode(Node):
         # halves this node's message load.
         self.tilt_setpoint: float | None = None
         self.js_received: float | None = None
+        self._recorder: ident.Recorder | None = None
+        self._setpoint_sub = None
         self._busy = False
         self._said_configuration = False
         self._port: RosPort | None = None
-        self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, CONTROL_QOS)
+        # a deeper reader than CONTROL_QOS: an identification records every sample
+        self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, JOINT_STATES_READER_QOS)
         self.create_subscription(Brakes, BRAKES_STATE, self._on_brakes, LATCHED_QOS)
         self.brake_client = ActionClient(self, SetBrakes, CONTROLLER_SET_BRAKES)
         self.move_client = ActionClient(self, MoveLink, CONTROLLER_MOVE)
@@ -226,8 +249,13 @@ class SequencerNode(Node):
         self._deploy_server = ActionServer(
             self, Deploy, SEQUENCER_DEPLOY, execute_callback=self._execute_deploy,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
+        self._identify_server = ActionServer(
+            self, Identify, SEQUENCER_IDENTIFY, execute_callback=self._execute_identify,
+            goal_callback=self._on_goal, cancel_callback=self._on_cancel)
+        cal = self.p("calibration")
         self.get_logger().info(f"sequencer for '{self.desc.name}' ready: {SEQUENCER_DEPLOY_LINK}, "
-                               f"{SEQUENCER_DEPLOY}")
+                               f"{SEQUENCER_DEPLOY}, {SEQUENCER_IDENTIFY}"
+                               + (f"; calibration '{cal}'" if cal else ""))
 
     def _validate_parameters(self, params) -> SetParametersResult:
         """What the descriptors' ranges cannot say (rclpy checks ranges, types, read-only)."""
@@ -236,7 +264,21 @@ class SequencerNode(Node):
                 return SetParametersResult(successful=False, reason=(
                     f"Parameter 'law' with the value '{p.value}' must be '' (the controller's "
                     f"parameter) or one of {sorted(LAWS)}"))
+            if p.name == "calibration":
+                try:
+                    model_for(self.desc, p.value)
+                except CalibrationError as e:
+                    return SetParametersResult(successful=False, reason=str(e))
         return SetParametersResult(successful=True)
+
+    def _parameters_set(self, params) -> None:
+        for p in params:
+            if p.name == "calibration":
+                self._load_calibration(p.value)
+
+    def _load_calibration(self, path: str) -> None:
+        self.model = model_for(self.desc, path)
+        self.get_logger().info(f"calibration '{path}' loaded" if path else "no calibration: the description's A, alpha")
 
     def p(self, name: str):
         return self.get_parameter(name).value
@@ -254,6 +296,26 @@ class SequencerNode(Node):
                 self.positions[name] = msg.position[k]
                 self.velocities[name] = msg.velocity[k] if has_vel else 0.0
         self.js_received = self.get_clock().now().nanoseconds * 1e-9
+        if self._recorder is not None:
+            names = self.desc.joint_names
+            self._recorder.sample(stamp_to_ns(msg.header.stamp) * 1e-9, [self.positions.get(j, math.nan) for j in names],
+                                  [self.velocities.get(j, 0.0) for j in names])
+
+    def _on_setpoint(self, msg: TiltSetpoint) -> None:
+        if self._recorder is not None:
+            self._recorder.setpoint(stamp_to_ns(msg.header.stamp) * 1e-9, msg.position, msg.velocity,
+                                    msg.acceleration)
+
+    def start_recording(self, recorder) -> None:
+        """Hand joint_states and /tilt/setpoint to ``recorder`` (None: stop; the setpoints'
+        subscription lives only while recording)."""
+        self._recorder = recorder
+        if recorder is not None and self._setpoint_sub is None:
+            self._setpoint_sub = self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_setpoint,
+                                                          JOINT_STATES_READER_QOS)
+        elif recorder is None and self._setpoint_sub is not None:
+            self.destroy_subscription(self._setpoint_sub)
+            self._setpoint_sub = None
 
     def _on_brakes(self, msg: Brakes) -> None:
         self.brakes.update(zip(msg.name, (bool(e) for e in msg.engaged)))
@@ -385,12 +447,13 @@ class SequencerNode(Node):
             params = self.params()
             q = await self._configuration()
             plan = sq.plan_link(self.desc, q, g.joint, g.target, params, reference=g.reference,
-                                duration=g.duration, tolerance=g.tolerance, auto_k=g.auto_k, law=g.law)
+                                duration=g.duration, tolerance=g.tolerance, auto_k=g.auto_k, law=g.law,
+                                model=self.model)
             await self._controller_ready()
             self.get_logger().info(f"deploy_link {g.joint} -> {g.target / DEG:.2f} deg: "
                                    f"{'skip' if plan.skip else ('sigmoid tf1 = %.1f s' % plan.tf1 if plan.tf1 else 'step')}")
             port = self._port = RosPort(self, goal_handle, self._feedback(goal_handle, DeployLink.Feedback))
-            out = await sq.deploy_link(port, plan, params, self.desc)
+            out = await sq.deploy_link(port, plan, params, self.desc, self.model)
             result.success, result.report = out.success, self._report(out)
             result.outcome = Outcome(code=out.code, message=out.message)
             if out.success:
@@ -434,7 +497,7 @@ class SequencerNode(Node):
             tolerance = g.tolerance or self.desc.configuration_tolerances.get(g.configuration, 0.0)
             plans = sq.plan_deploy(self.desc, q, joints, targets, params, order=list(g.order), fold=fold,
                                    reference=g.reference, duration=g.duration, tolerance=tolerance,
-                                   auto_k=g.auto_k, law=g.law)
+                                   auto_k=g.auto_k, law=g.law, model=self.model)
             await self._controller_ready()
             order = [p.joint for p in plans]
             self.get_logger().info(f"deploy {g.configuration or 'goal'}: {' -> '.join(order)}")
@@ -448,7 +511,7 @@ class SequencerNode(Node):
                 fb.time_left += sum(p.expected_time + later for p in plans[i + 1:] if not p.skip)
 
             port = self._port = RosPort(self, goal_handle, self._feedback(goal_handle, Deploy.Feedback, extra))
-            outs = await sq.deploy(port, plans, params, self.desc)
+            outs = await sq.deploy(port, plans, params, self.desc, self.model)
             ok = len(outs) == len(plans) and all(o.success for o in outs)
             last = outs[-1]
             code = mv.SUCCESSFUL if ok else last.code
@@ -474,6 +537,71 @@ class SequencerNode(Node):
             self._busy, self._port = False, None
             result.final_joints = self.desc.passive_joint_names
             result.final_positions = [float(self.positions.get(j, math.nan)) for j in result.final_joints]
+        return result
+
+
+    async def _execute_identify(self, goal_handle) -> Identify.Result:
+        g = goal_handle.request
+        result = Identify.Result(joint=g.joint)
+        n = self.desc.n - 1
+        at = {"ci": 0, "nc": 1, "mi": 0, "nm": 0, "fraction": 0.0}
+
+        def send(phase, angle, tilt):
+            goal_handle.publish_feedback(Identify.Feedback(
+                phase=str(phase), configuration_index=at["ci"], configuration_count=at["nc"], move_index=at["mi"],
+                move_count=at["nm"], angle=float(angle), tilt=float(tilt), fraction_done=float(at["fraction"])))
+
+        def progress(phase, ci, nc, mi, nm, angle, tilt, fraction):
+            at.update(ci=min(ci, nc - 1), nc=nc, mi=mi, nm=nm, fraction=fraction)
+            send(phase, angle, tilt)
+
+        def deploy_feedback(phase, joint, angle, reference, tilt, fraction, time_left, retries=0):
+            send(ident.IdentifyPhase.SAFE if phase == sq.SequencerPhase.SAFE else ident.IdentifyPhase.POSITION,
+                 angle, tilt)
+        try:
+            params = self.params()
+            q = await self._configuration()
+            if len(g.configurations) % n:
+                raise GoalRejected(mv.INVALID_GOAL, f"configurations: {len(g.configurations)} angles, not blocks "
+                                   f"of the {n} passive joints ({', '.join(self.desc.passive_joint_names)})")
+            configs = [list(g.configurations[k:k + n]) for k in range(0, len(g.configurations), n)]
+            given = {"window": g.window, "step": g.step, "sweeps": int(g.sweeps)}
+            plan = ident.IdentifyPlan(**{k: v for k, v in given.items() if v})
+            ident.check_request(self.desc, g.joint, configs, plan, q, self.model)
+            await self._controller_ready()
+            output = g.output or self.p("calibration")
+            self.get_logger().info(f"identify {g.joint} at {len(configs) or 1} configuration(s), window "
+                                   f"+-{plan.window / DEG:.1f} deg" + (f", into '{output}'" if output else ""))
+            port = self._port = RosPort(self, goal_handle, deploy_feedback)
+            out = await ident.identify_joint(port, self.desc, g.joint, configs, plan, params, model=self.model,
+                                             output=output, progress=progress)
+            if out.output and out.output == self.p("calibration"):
+                self._load_calibration(out.output)
+            result.success, result.outcome, result.output = out.success, Outcome(code=out.code, message=out.message), \
+                out.output
+            for e in out.entries:
+                result.configurations.extend(float(x) for x in e.configuration)
+                for name, key in (("a", "A"), ("a_std", "A_std"), ("alpha", "alpha"), ("alpha_std", "offset_std"),
+                                  ("coulomb", "coulomb"), ("coulomb_std", "coulomb_std"), ("viscous", "viscous"),
+                                  ("viscous_std", "viscous_std"), ("residual", "residual")):
+                    getattr(result, name).append(float(getattr(e, key)))
+            if out.success:     # one severity per call site (rclpy's rule)
+                self.get_logger().info(f"identify: {out.message}")
+            else:
+                self.get_logger().error(f"identify: {out.message}")
+            self._finish(goal_handle, out.success, out.code)
+        except GoalRejected as e:
+            self.get_logger().warn(f"identify goal refused: {e}")
+            result.success, result.outcome = False, Outcome(code=e.code, message=str(e))
+            goal_handle.abort()
+        except Exception as e:  # noqa: BLE001 - never leave a goal unanswered
+            self.get_logger().error(f"identify failed: {type(e).__name__}: {e}")
+            result.success = False
+            result.outcome = Outcome(code=mv.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
+            goal_handle.abort()
+        finally:
+            self.start_recording(None)
+            self._busy, self._port = False, None
         return result
 
 

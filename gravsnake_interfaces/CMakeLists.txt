@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "action/DeployLink.action"
   "action/Deploy.action"
   "action/SetBrakes.action"
+  "action/Identify.action"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 
