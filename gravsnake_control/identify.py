@@ -225,6 +225,8 @@ class Experiment:
         The move each sample belongs to.
     resolution : float
         The encoders' count, rad.
+    dropped : int
+        Moves left out because setpoints were missing.
     """
 
     joint: str
@@ -238,6 +240,7 @@ class Experiment:
     move: np.ndarray
     resolution: float
     description: str = ""
+    dropped: int = 0          # moves left out: setpoints missing (:meth:`Recorder.experiment`)
 
 
 class Recorder:
@@ -263,19 +266,27 @@ class Recorder:
 
     def experiment(self, q: Sequence[float]) -> Experiment:
         """The samples so far, each with the setpoint that answers it: the one stamped with its
-        time, else the newest earlier one extrapolated (the drive does that for a period)."""
+        time, else the newest earlier one extrapolated (the drive does that for a period). A move
+        with a sample whose setpoint is missing (older than 3 sample periods: lost on the way to
+        this recorder) is left out, since what the drive did then is unknown."""
         s = np.asarray(self._s, float).reshape(-1, 5)
         sp = np.asarray(sorted(self._sp), float).reshape(-1, 4)
-        t = s[:, 0]
+        t, move = s[:, 0], s[:, 4].astype(int)
         setpoint = np.zeros((len(t), 3))
+        age = np.full(len(t), math.inf)
         if len(sp):
             j = np.searchsorted(sp[:, 0], t, side="right") - 1
             ok = j >= 0
             tau = t[ok] - sp[j[ok], 0]
             p, v, a = sp[j[ok], 1], sp[j[ok], 2], sp[j[ok], 3]
             setpoint[ok] = np.stack([p + v * tau + 0.5 * a * tau * tau, v + a * tau, a], axis=1)
-        return Experiment(self.joint, self.index, np.asarray(q, float).copy(), t, s[:, 1], s[:, 2], s[:, 3],
-                          setpoint, s[:, 4].astype(int), self.desc.encoder.resolution, self.desc.name)
+            age[ok] = tau
+        period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+        lost = np.unique(move[age > 3 * period + 1e-9])
+        keep = ~np.isin(move, lost)
+        return Experiment(self.joint, self.index, np.asarray(q, float).copy(), t[keep], s[keep, 1], s[keep, 2],
+                          s[keep, 3], setpoint[keep], move[keep], self.desc.encoder.resolution, self.desc.name,
+                          dropped=len(lost))
 
 
 # --------------------------------------------------------------------------- the tilt
@@ -500,7 +511,8 @@ def fit_experiment(exp: Experiment, desc: RobotDescription, *, fit_viscous: bool
         raise CalibrationError(
             f"identification of {exp.joint}: {len(segs)} stretches of motion of at least {min_counts} counts "
             f"(need 4 and more count edges than twice the {npar} parameters): too little motion; use a "
-            "larger window or more sweeps")
+            "larger window or more sweeps"
+            + (f" ({exp.dropped} move(s) left out: their tilt setpoints did not all arrive)" if exp.dropped else ""))
     X, Y = np.vstack(X), np.concatenate(Y)
     b_fixed = desc.links[i].viscous / hii
     if not fit_viscous:

@@ -234,7 +234,7 @@ class SequencerNode(Node):
         self.tilt_setpoint: float | None = None
         self.js_received: float | None = None
         self._recorder: ident.Recorder | None = None
-        self._setpoint_sub = None
+        self._setpoint_sub = self._setpoint_seen = None
         self._busy = False
         self._said_configuration = False
         self._port: RosPort | None = None
@@ -302,20 +302,33 @@ class SequencerNode(Node):
                                   [self.velocities.get(j, 0.0) for j in names])
 
     def _on_setpoint(self, msg: TiltSetpoint) -> None:
+        self._setpoint_seen = msg
         if self._recorder is not None:
             self._recorder.setpoint(stamp_to_ns(msg.header.stamp) * 1e-9, msg.position, msg.velocity,
                                     msg.acceleration)
 
     def start_recording(self, recorder) -> None:
-        """Hand joint_states and /tilt/setpoint to ``recorder`` (None: stop; the setpoints'
-        subscription lives only while recording)."""
+        """Hand joint_states and /tilt/setpoint (:meth:`watch_setpoints`) to ``recorder``; None stops."""
         self._recorder = recorder
-        if recorder is not None and self._setpoint_sub is None:
-            self._setpoint_sub = self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_setpoint,
-                                                          JOINT_STATES_READER_QOS)
-        elif recorder is None and self._setpoint_sub is not None:
-            self.destroy_subscription(self._setpoint_sub)
-            self._setpoint_sub = None
+
+    async def watch_setpoints(self, on: bool) -> None:
+        """Subscribe to /tilt/setpoint (only for an identification: 500 messages a second) and
+        wait for the first one (matched with the controller), or unsubscribe; GoalRejected
+        (NOT_READY) if none comes within controller_timeout."""
+        if not on:
+            if self._setpoint_sub is not None:
+                self.destroy_subscription(self._setpoint_sub)
+            self._setpoint_sub = self._setpoint_seen = None
+            return
+        self._setpoint_seen = None
+        self._setpoint_sub = self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_setpoint,
+                                                      JOINT_STATES_READER_QOS)
+        deadline = time.monotonic() + self.p("controller_timeout")
+        while self._setpoint_seen is None:
+            if time.monotonic() > deadline:
+                raise GoalRejected(mv.NOT_READY, f"no {TILT_SETPOINT} from the controller within "
+                                   f"{self.p('controller_timeout'):g} s: is it running?")
+            await self.sleep(0.02)
 
     def _on_brakes(self, msg: Brakes) -> None:
         self.brakes.update(zip(msg.name, (bool(e) for e in msg.engaged)))
@@ -569,6 +582,7 @@ class SequencerNode(Node):
             plan = ident.IdentifyPlan(**{k: v for k, v in given.items() if v})
             ident.check_request(self.desc, g.joint, configs, plan, q, self.model)
             await self._controller_ready()
+            await self.watch_setpoints(True)
             output = g.output or self.p("calibration")
             self.get_logger().info(f"identify {g.joint} at {len(configs) or 1} configuration(s), window "
                                    f"+-{plan.window / DEG:.1f} deg" + (f", into '{output}'" if output else ""))
@@ -601,6 +615,7 @@ class SequencerNode(Node):
             goal_handle.abort()
         finally:
             self.start_recording(None)
+            await self.watch_setpoints(False)
             self._busy, self._port = False, None
         return result
 

@@ -228,3 +228,37 @@ def test_no_sequencer_on_the_domain():
         r.__exit__(None, None, None)
     assert code == cli.EXIT_NO_SERVER, out
     assert "/sequencer/deploy is not available after 1 s" in out
+
+
+# ------------------------------------------------------------------------------ identify
+@pytest.mark.ros
+@pytest.mark.slow
+def test_identify_prints_the_table_and_loads_the_file(nodes, tmp_path):
+    path = tmp_path / "cal.yaml"
+    code, out = finish(gravsnake("identify", "joint_2", "--window", "5deg", "--output", str(path), "--load"),
+                       timeout=300)
+    try:
+        assert code == cli.EXIT_OK, out
+        lines = out.strip().splitlines()
+        assert lines[0] == "identifying joint_2 at 1 configuration(s) ..."
+        assert any(" EXCITE " in ln and "move 4/4" in ln for ln in lines), out
+        i = next(k for k, ln in enumerate(lines) if ln.startswith("SUCCEEDED: joint_2 at "))
+        assert lines[i + 1].split()[:3] == ["configuration", "(deg)", "A"]
+        row = lines[i + 2].split()
+        assert abs(float(row[2]) - 32.8) < 3.0 and row[3] == "+-"        # A, s^-2 (description 32.8)
+        assert lines[i + 3] == f"  written to {path}" and path.exists()
+        assert lines[i + 4:] == ["  controller: calibration loaded", "  sequencer: calibration loaded"]
+        for node in ("controller", "sequencer"):
+            assert nodes.get_parameters(node, ["calibration"])[0].string_value == str(path)
+    finally:      # the other tests of this module admit with the description
+        for node in ("controller", "sequencer"):
+            nodes.set_parameters(node, {"calibration": ""})
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_identify_refused_prints_the_reason(nodes):
+    code, out = finish(gravsnake("identify", "joint_2", "--at", "35deg"))
+    assert code == cli.EXIT_REJECTED, out
+    assert "REJECTED: configurations: 1 angles, not blocks of the 2 passive joints" in out
+    assert cli.main(["identify", "joint_2", "--at", "35dog,30deg"]) == cli.EXIT_USAGE

@@ -70,7 +70,10 @@ def test_identification_meets_its_targets_on_the_full_dynamics(seed, fs, noise):
     true, port, out, feedback = _identified(seed, fs, noise)
     assert out.success, out.message
     e = _errors(true, fs, out)
-    print(f"seed {seed} friction x{fs} noise {noise}: " + ", ".join(f"{k} {v:+.4f}" for k, v in e.items()))
+    f = out.fits[0]
+    print(f"seed {seed} friction x{fs} noise {noise}: A {100 * e['A']:+.2f} % (sd {100 * f.A_std / f.A:.2f}), "
+          f"alpha {e['alpha']:+.3f} deg (sd {f.offset_std / DEG:.3f}), Coulomb {100 * e['coulomb']:+.1f} % "
+          f"(as identified, c/Hii: {100 * e['coulomb_acc']:+.1f} %), viscous {100 * e['viscous']:+.0f} %")
     assert abs(e["A"]) < 0.02 and abs(e["alpha"]) < 0.2 and abs(e["coulomb"]) < 0.2, e
     assert abs(e["viscous"]) < 0.5, e
     # the couplings of (3) it fitted are the plant's, on average over the window (fi/Hii ~ 1.1)
