@@ -45,3 +45,6 @@
     # Law of a move whose goal names none: paper (Roy and Asada's (11)/(22)), precise
     # (docs/precision.md) or fast (docs/fast.md).
     law: paper
+    # Calibration file of `gravsnake identify` (docs/calibration.md): its A and alpha admit the
+    # goals in place of the description's; "" = none.
+    calibration: ""

@@ -46,3 +46,6 @@
     # A move whose feedback (10 Hz) stops this long while joint_states keep coming has lost
     # its controller, s.
     controller_silence: 1.0
+    # Calibration file (as the controller's): its A and alpha plan the moves; Identify goals
+    # with no output write to it; "" = none.
+    calibration: ""
