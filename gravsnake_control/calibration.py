@@ -19,7 +19,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import yaml
 
-from .description import RobotDescription
+from .description import DescriptionError, RobotDescription, _number
 from .model import ReducedParameters, reduced_parameters
 
 __all__ = ["Calibration", "CalibrationEntry", "CalibrationError", "calibrated_model", "load_calibration",
@@ -129,15 +129,10 @@ def write_calibration(path, entries: Sequence[CalibrationEntry], description: st
 
 
 def _num(d: Mapping, key: str, where: str) -> float:
-    if key not in d:
-        raise CalibrationError(f"{where}: missing '{key}'")
     try:
-        v = float(d[key])
-    except (TypeError, ValueError):
-        raise CalibrationError(f"{where}.{key}: '{d[key]}' is not a number") from None
-    if not math.isfinite(v):
-        raise CalibrationError(f"{where}.{key}: {v} is not finite")
-    return v
+        return _number(d, key, where)      # the description's checks, this file's error
+    except DescriptionError as e:
+        raise CalibrationError(str(e)) from None
 
 
 def load_calibration(path, desc: RobotDescription | None = None) -> Calibration:

@@ -453,6 +453,25 @@ class SequencerNode(Node):
         else:
             goal_handle.abort()
 
+    def _conclude(self, goal_handle, what: str, success: bool, code: int, message: str) -> None:
+        """Log how a goal ended (one severity per call site: rclpy's rule) and end it."""
+        if success:
+            self.get_logger().info(f"{what}: {message}")
+        else:
+            self.get_logger().error(f"{what}: {message}")
+        self._finish(goal_handle, success, code)
+
+    def _refuse(self, goal_handle, result, what: str, e: Exception) -> None:
+        """Abort a goal refused before anything moved (GoalRejected) or failed (anything else)."""
+        if isinstance(e, GoalRejected):
+            self.get_logger().warn(f"{what} goal refused: {e}")
+            code, message = e.code, str(e)
+        else:
+            self.get_logger().error(f"{what} failed: {type(e).__name__}: {e}")
+            code, message = mv.INTERNAL_ERROR, f"{type(e).__name__}: {e}"
+        result.success, result.outcome = False, Outcome(code=code, message=message)
+        goal_handle.abort()
+
     async def _execute_link(self, goal_handle) -> DeployLink.Result:
         g = goal_handle.request
         result = DeployLink.Result()
@@ -469,23 +488,13 @@ class SequencerNode(Node):
             out = await sq.deploy_link(port, plan, params, self.desc, self.model)
             result.success, result.report = out.success, self._report(out)
             result.outcome = Outcome(code=out.code, message=out.message)
-            if out.success:
-                self.get_logger().info(f"deploy_link: {out.message}")
-            else:
-                self.get_logger().error(f"deploy_link: {out.message}")
-            self._finish(goal_handle, out.success, out.code)
-        except GoalRejected as e:
-            self.get_logger().warn(f"deploy_link goal refused: {e}")
-            result.success, result.outcome = False, Outcome(code=e.code, message=str(e))
-            result.report = LinkReport(joint=g.joint, phase=sq.SequencerPhase.CHECK.value, target=float(g.target),
-                                       final_angle=float(self.positions.get(g.joint, math.nan)),
-                                       outcome=result.outcome)
-            goal_handle.abort()
+            self._conclude(goal_handle, "deploy_link", out.success, out.code, out.message)
         except Exception as e:  # noqa: BLE001 - never leave a goal unanswered
-            self.get_logger().error(f"deploy_link failed: {type(e).__name__}: {e}")
-            result.success = False
-            result.outcome = Outcome(code=mv.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
-            goal_handle.abort()
+            self._refuse(goal_handle, result, "deploy_link", e)
+            if isinstance(e, GoalRejected):
+                result.report = LinkReport(joint=g.joint, phase=sq.SequencerPhase.CHECK.value, target=float(g.target),
+                                           final_angle=float(self.positions.get(g.joint, math.nan)),
+                                           outcome=result.outcome)
         finally:
             self._busy, self._port = False, None
         return result
@@ -532,20 +541,9 @@ class SequencerNode(Node):
                    else f"{last.joint}: {last.message}")
             result.success, result.outcome = ok, Outcome(code=code, message=msg)
             result.links = [self._report(o) for o in outs]
-            if ok:
-                self.get_logger().info(f"deploy: {msg}")
-            else:
-                self.get_logger().error(f"deploy: {msg}")
-            self._finish(goal_handle, ok, code)
-        except GoalRejected as e:
-            self.get_logger().warn(f"deploy goal refused: {e}")
-            result.success, result.outcome = False, Outcome(code=e.code, message=str(e))
-            goal_handle.abort()
-        except Exception as e:  # noqa: BLE001
-            self.get_logger().error(f"deploy failed: {type(e).__name__}: {e}")
-            result.success = False
-            result.outcome = Outcome(code=mv.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
-            goal_handle.abort()
+            self._conclude(goal_handle, "deploy", ok, code, msg)
+        except Exception as e:  # noqa: BLE001 - never leave a goal unanswered
+            self._refuse(goal_handle, result, "deploy", e)
         finally:
             self._busy, self._port = False, None
             result.final_joints = self.desc.passive_joint_names
@@ -599,20 +597,9 @@ class SequencerNode(Node):
                                   ("coulomb", "coulomb"), ("coulomb_std", "coulomb_std"), ("viscous", "viscous"),
                                   ("viscous_std", "viscous_std"), ("residual", "residual")):
                     getattr(result, name).append(float(getattr(e, key)))
-            if out.success:     # one severity per call site (rclpy's rule)
-                self.get_logger().info(f"identify: {out.message}")
-            else:
-                self.get_logger().error(f"identify: {out.message}")
-            self._finish(goal_handle, out.success, out.code)
-        except GoalRejected as e:
-            self.get_logger().warn(f"identify goal refused: {e}")
-            result.success, result.outcome = False, Outcome(code=e.code, message=str(e))
-            goal_handle.abort()
+            self._conclude(goal_handle, "identify", out.success, out.code, out.message)
         except Exception as e:  # noqa: BLE001 - never leave a goal unanswered
-            self.get_logger().error(f"identify failed: {type(e).__name__}: {e}")
-            result.success = False
-            result.outcome = Outcome(code=mv.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
-            goal_handle.abort()
+            self._refuse(goal_handle, result, "identify", e)
         finally:
             self.start_recording(None)
             await self.watch_setpoints(False)
