@@ -602,14 +602,16 @@ async def identify_joint(port: sq.RobotPort, desc: RobotDescription, joint: str,
     """
     out = IdentifyOutcome(joint)
     snap = port.snapshot()
-    configs = check_request(desc, joint, configurations, plan, _passive(snap, desc) if snap else
-                            np.zeros(desc.n - 1), model)
+    if snap is None:
+        raise GoalRejected(OutcomeCode.NOT_READY, "no joint_states yet: is the robot (or the simulator) running?")
+    configs = check_request(desc, joint, configurations, plan, _passive(snap, desc), model)
     i = desc.joint_index(joint)
     nc = len(configs)
     nm = len(plan.targets(0.0))
+    at = [0, 0]                  # configuration and move of the last feedback
 
     def say(phase, ci, mi, tilt=0.0):
-        out.phase = phase
+        out.phase, at[:] = phase, [ci, mi]
         if progress is not None:
             s = port.snapshot()
             angle = s.positions.get(joint, math.nan) if s else math.nan
@@ -620,7 +622,7 @@ async def identify_joint(port: sq.RobotPort, desc: RobotDescription, joint: str,
         lo = sq.LinkOutcome(joint, math.nan, code=code, message=f"{out.phase.value}: {message}")
         lo = await sq.safe_stop(port, params, lo)
         out.code, out.message = lo.code, lo.message
-        say(IdentifyPhase.SAFE, 0, 0)
+        say(IdentifyPhase.SAFE, *at)
         return out
 
     try:
