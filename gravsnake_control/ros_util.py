@@ -21,14 +21,18 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 JOINT_STATES = "/joint_states"
 TILT_SETPOINT = "/tilt/setpoint"
+AZIMUTH_SETPOINT = "/azimuth/setpoint"
 BRAKES_COMMAND = "/brakes/command"
 BRAKES_STATE = "/brakes/state"
 CONTROLLER_MOVE = "/controller/move_link"
 CONTROLLER_SET_BRAKES = "/controller/set_brakes"
+CONTROLLER_ROTATE_AZIMUTH = "/controller/rotate_azimuth"
 SEQUENCER_DEPLOY_LINK = "/sequencer/deploy_link"
 SEQUENCER_DEPLOY = "/sequencer/deploy"
 SEQUENCER_IDENTIFY = "/sequencer/identify"
-ACTUATOR_TOPICS = (TILT_SETPOINT, BRAKES_COMMAND)
+SEQUENCER_REACH = "/sequencer/reach"
+WING_BOX_MARKERS = "/wing_box/markers"
+ACTUATOR_TOPICS = (TILT_SETPOINT, BRAKES_COMMAND, AZIMUTH_SETPOINT)
 WRITER_WATCH_PERIOD = 0.5   # s (steady clock) between two looks at who writes ACTUATOR_TOPICS
 UNNAMED = "<unnamed node>"
 
@@ -106,6 +110,21 @@ def writer_names(node, topic: str) -> list[str]:
     return sorted({UNNAMED if info.node_name == "_NODE_NAME_UNKNOWN_" else
                    info.node_namespace.rstrip("/") + "/" + info.node_name
                    for info in node.get_publishers_info_by_topic(topic)})
+
+
+def finish_goal(logger, goal_handle, success: bool, canceled: bool, text: str) -> None:
+    """End an action goal: ``text`` logged (info on success, else a warning) and its status set,
+    canceled (when ``canceled`` and a cancel was asked for), succeeded or aborted."""
+    if success:     # one severity per call site (rclpy's rule)
+        logger.info(text)
+    else:
+        logger.warn(text)
+    if canceled and goal_handle.is_cancel_requested:
+        goal_handle.canceled()
+    elif success:
+        goal_handle.succeed()
+    else:
+        goal_handle.abort()
 
 
 def diagnostic_status(name: str, problem: str, values: dict, hardware_id: str = "") -> DiagnosticStatus:

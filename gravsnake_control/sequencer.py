@@ -160,6 +160,8 @@ class RobotPort(Protocol):
         """From now on hand every joint_states sample to ``recorder.sample(t, positions,
         velocities)`` and every tilt setpoint to ``recorder.setpoint(t, p, v, a)`` (stamps, s);
         None stops (:class:`gravsnake_control.identify.Recorder`)."""
+    def rotate_azimuth(self, target: float) -> Awaitable[tuple[int, str]]:
+        """The controller's RotateAzimuth to ``target`` (rad): its (outcome code, message)."""
 
 
 # ------------------------------------------------------------------------------ planning

@@ -37,12 +37,14 @@ from gravsnake_control.approach import LAWS
 from gravsnake_control.calibration import CalibrationError, model_for
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected
+from gravsnake_control.reach_node import ReachServer
 from gravsnake_control.ros_util import (
-    BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, JOINT_STATES, JOINT_STATES_READER_QOS,
-    LATCHED_QOS, SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK, SEQUENCER_IDENTIFY, TILT_SETPOINT, float_param,
-    int_param, other_param, run_node, stamp_to_ns,
+    BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_ROTATE_AZIMUTH, CONTROLLER_SET_BRAKES,
+    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK,
+    SEQUENCER_IDENTIFY, SEQUENCER_REACH, TILT_SETPOINT, float_param, int_param, other_param, run_node,
+    stamp_to_ns,
 )
-from gravsnake_interfaces.action import Deploy, DeployLink, Identify, MoveLink, SetBrakes
+from gravsnake_interfaces.action import Deploy, DeployLink, Identify, MoveLink, RotateAzimuth, SetBrakes
 from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome, TiltSetpoint
 
 DEG = math.pi / 180.0
@@ -103,6 +105,25 @@ class RosPort:
             return False, mv.NOT_READY, f"no result from {CONTROLLER_SET_BRAKES} in {wait:g} s"
         res = res.result
         return res.success, res.outcome.code, res.outcome.message
+
+    async def rotate_azimuth(self, target: float):
+        client = self.node.azimuth_client
+        wait = self.node.p("controller_timeout")
+        if not await self.node.server_ready(client, wait):
+            return mv.NOT_READY, f"the controller's {CONTROLLER_ROTATE_AZIMUTH} is not answering (waited {wait:g} s)"
+        handle = await self.node.wait_future(client.send_goal_async(RotateAzimuth.Goal(target=float(target))), wait)
+        if handle is None:
+            return mv.NOT_READY, f"the controller did not answer {CONTROLLER_ROTATE_AZIMUTH} in {wait:g} s"
+        if not handle.accepted:
+            return mv.BUSY, "the controller rejected the turn (busy)"
+        self.move_handle = handle        # a cancel of our goal is forwarded to the turn
+        if self.cancel_requested():
+            handle.cancel_goal_async()
+        res = await self.node.wait_future(handle.get_result_async(), self.node.p("move_timeout") + wait)
+        self.move_handle = None
+        if res is None:
+            return mv.NOT_READY, f"no result from {CONTROLLER_ROTATE_AZIMUTH} in {self.node.p('move_timeout') + wait:g} s"
+        return res.result.outcome.code, res.result.outcome.message
 
     async def move(self, plan: sq.Plan, on_feedback):
         client = self.node.move_client
@@ -214,6 +235,8 @@ class SequencerNode(Node):
                     constraints="'' | paper | precise | fast")
         float_param(self, "controller_timeout", 5.0, "Wait this long for the controller's actions "
                     "to answer, s (wall clock)", 0.1, 60.0)
+        float_param(self, "ready_timeout", 15.0, "A goal sent before fresh joint_states and the "
+                    "brake state arrive (start-up) waits this long for them, s (wall clock)", 0.1, 300.0)
         float_param(self, "controller_silence", 1.0, "A move whose feedback (10 Hz) stops this "
                     "long while joint_states keep coming has lost its controller, s", 0.2, 60.0)
         other_param(self, "calibration", "", ParameterType.PARAMETER_STRING, "Calibration file "
@@ -243,6 +266,7 @@ class SequencerNode(Node):
         self.create_subscription(Brakes, BRAKES_STATE, self._on_brakes, LATCHED_QOS)
         self.brake_client = ActionClient(self, SetBrakes, CONTROLLER_SET_BRAKES)
         self.move_client = ActionClient(self, MoveLink, CONTROLLER_MOVE)
+        self.azimuth_client = ActionClient(self, RotateAzimuth, CONTROLLER_ROTATE_AZIMUTH)
         self._link_server = ActionServer(
             self, DeployLink, SEQUENCER_DEPLOY_LINK, execute_callback=self._execute_link,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
@@ -252,9 +276,11 @@ class SequencerNode(Node):
         self._identify_server = ActionServer(
             self, Identify, SEQUENCER_IDENTIFY, execute_callback=self._execute_identify,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
+        self.wing_box = ReachServer(self)
         cal = self.p("calibration")
         self.get_logger().info(f"sequencer for '{self.desc.name}' ready: {SEQUENCER_DEPLOY_LINK}, "
-                               f"{SEQUENCER_DEPLOY}, {SEQUENCER_IDENTIFY}"
+                               f"{SEQUENCER_DEPLOY}, {SEQUENCER_REACH}, {SEQUENCER_IDENTIFY}"
+                               + (f"; wing box '{self.wing_box.box.name}'" if self.wing_box.box else "")
                                + (f"; calibration '{cal}'" if cal else ""))
 
     def _validate_parameters(self, params) -> SetParametersResult:
@@ -401,19 +427,31 @@ class SequencerNode(Node):
             port.move_handle.cancel_goal_async()   # the controller brakes and returns the tilt to 0
         return CancelResponse.ACCEPT
 
-    async def _configuration(self) -> list[float]:
-        """The passive joints now; waits up to controller_timeout for fresh joint_states and
-        the first /brakes/state (a goal sent right after start-up may arrive before either)."""
-        deadline = time.monotonic() + self.p("controller_timeout")
-        while time.monotonic() < deadline and not (self._fresh() and self.brakes):
+    async def _configuration(self, waiting=None) -> list[float]:
+        """The passive joints now. A goal sent right after start-up may arrive before fresh
+        joint_states and the first /brakes/state: it waits up to ready_timeout for them, with
+        ``waiting(seconds_left)`` called every 0.5 s (CHECK feedback)."""
+        deadline = time.monotonic() + self.p("ready_timeout")
+        told = -math.inf
+        while (left := deadline - time.monotonic()) > 0 and not (self._fresh() and self.brakes):
+            if waiting is not None and time.monotonic() - told >= 0.5:
+                waiting(left)
+                told = time.monotonic()
             await self.sleep(0.02)
         q = [self.positions.get(j, math.nan) for j in self.desc.passive_joint_names]
         if self.js_received is None or not all(math.isfinite(x) for x in q):
-            raise GoalRejected(mv.NOT_READY, "no joint_states yet: is the robot (or the simulator) running?")
+            raise GoalRejected(mv.NOT_READY, f"no joint_states after ready_timeout ({self.p('ready_timeout'):g} s):"
+                               " is the robot (or the simulator) running?")
         age = self.get_clock().now().nanoseconds * 1e-9 - self.js_received
         if age > self.p("joint_state_timeout"):
             raise GoalRejected(mv.STALE_JOINT_STATES, f"joint_states are {age:.2f} s old: is the robot running?")
         return q
+
+    def _waiting(self, goal_handle, fb_type, joint: str, target: float):
+        """CHECK feedback while a goal waits for the robot: nothing done, the wait's bound left."""
+        send = self._feedback(goal_handle, fb_type)
+        return lambda left: send(sq.SequencerPhase.CHECK, joint, self.positions.get(joint, math.nan),
+                                 target, 0.0, 0.0, left)
 
     def _fresh(self) -> bool:
         if self.js_received is None or any(j not in self.positions for j in self.desc.joint_names):
@@ -477,10 +515,11 @@ class SequencerNode(Node):
         result = DeployLink.Result()
         try:
             params = self.params()
-            q = await self._configuration()
+            q = await self._configuration(self._waiting(goal_handle, DeployLink.Feedback, g.joint, g.target))
             plan = sq.plan_link(self.desc, q, g.joint, g.target, params, reference=g.reference,
                                 duration=g.duration, tolerance=g.tolerance, auto_k=g.auto_k, law=g.law,
                                 model=self.model)
+            self.wing_box.check_plans([plan])
             await self._controller_ready()
             self.get_logger().info(f"deploy_link {g.joint} -> {g.target / DEG:.2f} deg: "
                                    f"{'skip' if plan.skip else ('sigmoid tf1 = %.1f s' % plan.tf1 if plan.tf1 else 'step')}")
@@ -504,7 +543,7 @@ class SequencerNode(Node):
         result = Deploy.Result()
         try:
             params = self.params()
-            q = await self._configuration()
+            q = await self._configuration(self._waiting(goal_handle, Deploy.Feedback, "", math.nan))
             fold = g.configuration == "folded"
             if g.configuration:
                 if g.joints or g.targets:
@@ -520,6 +559,7 @@ class SequencerNode(Node):
             plans = sq.plan_deploy(self.desc, q, joints, targets, params, order=list(g.order), fold=fold,
                                    reference=g.reference, duration=g.duration, tolerance=tolerance,
                                    auto_k=g.auto_k, law=g.law, model=self.model)
+            self.wing_box.check_plans(plans)
             await self._controller_ready()
             order = [p.joint for p in plans]
             self.get_logger().info(f"deploy {g.configuration or 'goal'}: {' -> '.join(order)}")

@@ -90,7 +90,7 @@ class ClosedLoop:
         events = []
         if not any(a <= plant.t < b for a, b in self.withheld):
             pos, vel = plant.measure()
-            out = c.on_joint_states(now, now, pos, vel, t=plant.t)
+            out = c.on_joint_states(now, now, pos, vel, t=plant.t, azimuth=plant.measure_azimuth())
             self.js_time = plant.t
             self._apply(out.commands)
             if self.recorder is not None:
@@ -111,6 +111,10 @@ class ClosedLoop:
     def _apply(self, cmd: core.Commands) -> None:
         self.plant.command_tilt(*cmd.tilt)
         self.plant.command_brakes(dict(zip(self.passive, cmd.brakes)))
+        if cmd.azimuth is None:
+            self.plant.hold_azimuth()
+        else:
+            self.plant.command_azimuth(*cmd.azimuth)
 
     def step(self) -> list:
         """One joint_states period: the plant advances, the controller answers; its events."""
@@ -179,6 +183,33 @@ class ClosedLoop:
                 events = pending + self.step()
         finally:
             c.goal_ended(round(plant.t * 1e9))
+
+
+    def turn(self, goal: core.AzimuthGoal, cancel=lambda: False, on_feedback=None) -> core.AzimuthResult:
+        """Run a RotateAzimuth goal to its end; its result.
+
+        Raises
+        ------
+        GoalRejected
+            If the controller refuses the goal (nothing moved).
+        """
+        c = self.controller
+        assert c.accept_azimuth(), "a RotateAzimuth goal is already running"
+        try:
+            c.start_azimuth(goal, round(self.plant.t * 1e9))
+            canceled = False
+            while True:
+                events = self.step()
+                if cancel() and not canceled:
+                    canceled = True
+                    events += c.cancel_azimuth(round(self.plant.t * 1e9)).events
+                for e in events:
+                    if isinstance(e, core.AzimuthFinished):
+                        return e.result
+                    if on_feedback is not None and isinstance(e, core.AzimuthFeedback):
+                        on_feedback(e)
+        finally:
+            c.azimuth_goal_ended(round(self.plant.t * 1e9))
 
 
 def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: float = math.radians(1.5),
@@ -266,8 +297,9 @@ class PlantPort:
         from gravsnake_control.sequencer import Snapshot
         pos, vel = self.plant.measure()
         names = self.plant.desc.joint_names
-        return Snapshot(age=self.plant.t - self.loop.js_time, positions=dict(zip(names, map(float, pos))),
-                        velocities=dict(zip(names, map(float, vel))),
+        positions, velocities = dict(zip(names, map(float, pos))), dict(zip(names, map(float, vel)))
+        positions["azimuth"], velocities["azimuth"] = map(float, self.plant.measure_azimuth())
+        return Snapshot(age=self.plant.t - self.loop.js_time, positions=positions, velocities=velocities,
                         brakes=self.plant.brake_state(), tilt_setpoint=self.loop.controller.tilt[0])
 
     def cancel_requested(self) -> bool:
@@ -288,6 +320,14 @@ class PlantPort:
 
     def record(self, recorder) -> None:
         self.loop.recorder = recorder
+
+    async def rotate_azimuth(self, target: float):
+        """The controller's turn of the azimuth (every brake engaged): (code, message)."""
+        try:
+            r = self.loop.turn(core.AzimuthGoal(target=float(target)), cancel=lambda: self.cancel)
+        except GoalRejected as e:
+            return e.code, str(e)
+        return r.code, r.message
 
     async def move(self, plan, on_feedback):
         goal = goal_of(plan.joint, plan.target, plan.gains, plan.auto_k, plan.law or "paper")
