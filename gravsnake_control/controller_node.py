@@ -62,7 +62,9 @@ class ControllerNode(Node):
                     "Law of a move whose goal names none: 'paper' (Roy and Asada's (11)/(22)), "
                     "'precise' (one encoder count: docs/precision.md) or 'fast' (docs/fast.md)",
                     constraints="paper | precise | fast")
-        names = [n for n, *_ in core.SETTINGS] + ["command_rate", "law"]
+        other_param(self, "calibration", defaults.calibration, ParameterType.PARAMETER_STRING, "Calibration "
+                    "file (gravsnake identify): its A and alpha admit the goals; '' = the description's")
+        names = [n for n, *_ in core.SETTINGS] + ["command_rate", "law", "calibration"]
         config = ControllerConfig(**{n: self.get_parameter(n).value for n in names})
         self.core = Controller(desc, config, log=self.get_logger())
         self.desc = desc

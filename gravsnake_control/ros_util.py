@@ -29,6 +29,7 @@ CONTROLLER_SET_BRAKES = "/controller/set_brakes"
 CONTROLLER_ROTATE_AZIMUTH = "/controller/rotate_azimuth"
 SEQUENCER_DEPLOY_LINK = "/sequencer/deploy_link"
 SEQUENCER_DEPLOY = "/sequencer/deploy"
+SEQUENCER_IDENTIFY = "/sequencer/identify"
 SEQUENCER_REACH = "/sequencer/reach"
 WING_BOX_MARKERS = "/wing_box/markers"
 ACTUATOR_TOPICS = (TILT_SETPOINT, BRAKES_COMMAND, AZIMUTH_SETPOINT)
