@@ -447,9 +447,12 @@ class SequencerNode(Node):
             raise GoalRejected(mv.STALE_JOINT_STATES, f"joint_states are {age:.2f} s old: is the robot running?")
         return q
 
-    def _waiting(self, goal_handle, fb_type, joint: str, target: float):
-        """CHECK feedback while a goal waits for the robot: nothing done, the wait's bound left."""
-        send = self._feedback(goal_handle, fb_type)
+    def _waiting(self, goal_handle, fb_type, joint: str, target: float, links: int = 0):
+        """CHECK feedback while a goal waits for the robot: nothing done, the wait's bound left
+        (a Deploy's: link 0 of the ``links`` it names)."""
+        def extra(fb, _joint):
+            fb.link_index, fb.link_count = 0, links
+        send = self._feedback(goal_handle, fb_type, extra if links else None)
         return lambda left: send(sq.SequencerPhase.CHECK, joint, self.positions.get(joint, math.nan),
                                  target, 0.0, 0.0, left)
 
@@ -543,7 +546,8 @@ class SequencerNode(Node):
         result = Deploy.Result()
         try:
             params = self.params()
-            q = await self._configuration(self._waiting(goal_handle, Deploy.Feedback, "", math.nan))
+            named = len(g.joints) if not g.configuration else len(self.desc.passive_joint_names)
+            q = await self._configuration(self._waiting(goal_handle, Deploy.Feedback, "", math.nan, max(named, 1)))
             fold = g.configuration == "folded"
             if g.configuration:
                 if g.joints or g.targets:
