@@ -140,8 +140,7 @@ def run_one(desc, m: Move, law_name: str, gains: Gains, perturb: bool = False, *
                          faults=Faults(friction_scale=m.friction, encoder_noise=m.noise))
     if perturb:
         return simulate_move(plant, m.joint, m.target, gains, law=law_name, tilt_limit=TILT_LIMIT,
-                             position_tolerance=TOL, auto_k=True, timeout=60.0,
-                             model=lambda _d, q, j: reduced_parameters(desc, q, j), **kw)
+                             position_tolerance=TOL, auto_k=True, timeout=60.0, controller_desc=desc, **kw)
     return simulate_move(plant, m.joint, m.target, gains, law=law_name, tilt_limit=TILT_LIMIT,
                          position_tolerance=TOL, auto_k=True, timeout=60.0,
                          model_error=(m.dA, m.dalpha), **kw)

@@ -681,7 +681,8 @@ def simulate_move(plant, joint: str, target: float, gains: Gains, *, law: str = 
                   velocity_tolerance: float = math.radians(0.5), settle_time: float = 0.3,
                   rest_time: float = 2.0, timeout: float = 60.0, auto_k: bool = False,
                   js_rate: float = 500.0, model_error: tuple[float, float] = (0.0, 0.0),
-                  motion_threshold: float = math.radians(0.01), model=None, **move_kwargs) -> RunOutcome:
+                  motion_threshold: float = math.radians(0.01), model=None, controller_desc=None,
+                  **move_kwargs) -> RunOutcome:
     """Release ``joint``, run one move with the chosen law at ``js_rate``, lock the joint.
 
     The move is :func:`gravsnake_sim.closed_loop.run_move`'s; the controller admits it with the
@@ -704,6 +705,8 @@ def simulate_move(plant, joint: str, target: float, gains: Gains, *, law: str = 
         True speed below which the link counts as at rest for ``last_motion``, rad/s.
     model : callable, optional
         The controller's reduced model ``(desc, q, joint) -> (A, alpha, offset)``; replaces ``model_error``.
+    controller_desc : RobotDescription, optional
+        The description the controller runs with (default the plant's).
     **move_kwargs
         Passed to the move class (e.g. ``ramp_rate`` for :class:`PreciseLinkMove`).
 
@@ -721,7 +724,8 @@ def simulate_move(plant, joint: str, target: float, gains: Gains, *, law: str = 
     result, trace = run_move(plant, joint, target, gains, tilt_limit=tilt_limit,
                              position_tolerance=position_tolerance, velocity_tolerance=velocity_tolerance,
                              settle_time=settle_time, rest_time=rest_time, timeout=timeout, auto_k=auto_k,
-                             js_rate=js_rate, law=law, model=model or perturbed_model(*model_error), **move_kwargs)
+                             js_rate=js_rate, law=law, model=model or perturbed_model(*model_error),
+                             controller_desc=controller_desc, **move_kwargs)
     idx = plant.desc.joint_index(joint)
     true_err = float(plant.positions[idx]) - target
     tr = trace.arrays()

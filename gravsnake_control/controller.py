@@ -44,7 +44,7 @@ from gravsnake_control.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.law import Gains
 from gravsnake_control.move import MovePhase
-from gravsnake_control.model import reduced_parameters
+from gravsnake_control.model import centrifugal_coefficients, reduced_parameters
 
 DEG = math.pi / 180.0
 REFERENCE_STEP, REFERENCE_SIGMOID = 0, 1      # MoveLink.Goal.REFERENCE_*
@@ -565,7 +565,8 @@ class Controller:
             position_tolerance=goal.position_tolerance or c.position_tolerance,
             velocity_tolerance=goal.velocity_tolerance or c.velocity_tolerance,
             settle_time=c.settle_time, rest_time=c.rest_time, timeout=goal.timeout or c.move_timeout,
-            tilt_return_rate=c.tilt_return_rate, escape_angle=c.escape_angle)
+            tilt_return_rate=c.tilt_return_rate, escape_angle=c.escape_angle,
+            centrifugal=centrifugal_coefficients(self.desc, q, joint))
         return AdmissionRequest(args, kwargs, goal.law or c.law, self.desc.encoder.resolution)
 
     # --------------------------------------------------------------- requests

@@ -531,6 +531,44 @@ def reduced_parameters(desc: RobotDescription, q: Sequence[float], joint) -> Red
                              offset=_wrap(alpha + float(np.sum(q[: i - 1]))))
 
 
+def centrifugal_coefficients(desc: RobotDescription, q: Sequence[float], joint) -> tuple[float, float, float, float]:
+    """The free link's centrifugal coupling to the tilt rate, as a function of its own angle.
+
+    With the other passive joints locked at ``q``, the free joint ``i`` feels
+    ``theta_i'' = ... + c(theta_i) theta1'^2`` from the tilt's rate (the ``-fi theta1'^2 / Hii``
+    of (3), ``fi = -dH11/dtheta_i / 2``): a tilt that moves fast pushes the link towards the
+    configurations where the arm's inertia about the tilt axis is larger. H11 is a trigonometric
+    polynomial of degree 2 in ``theta_i`` (rigid bodies about fixed axes) and Hii does not
+    depend on it, so ``c = a1 cos + b1 sin + a2 cos 2 + b2 sin 2`` of ``theta_i`` exactly.
+
+    Parameters
+    ----------
+    desc : RobotDescription
+    q : array_like, shape (n-1,)
+        Passive configuration (the free joint's own entry is not used), rad.
+    joint : str or int
+        The free passive joint.
+
+    Returns
+    -------
+    tuple of float
+        ``(a1, b1, a2, b2)``, s^0 (rad/s^2 per (rad/s)^2).
+    """
+    i = _free_index(desc, joint)
+    ang = np.linspace(0.0, 2.0 * math.pi, 8, endpoint=False)
+    h11 = np.empty(ang.size)
+    hii = 0.0
+    for k, a in enumerate(ang):
+        qk = np.array(q, dtype=float)
+        qk[i - 1] = a
+        H = mass_matrix(desc, qk)
+        h11[k], hii = H[0, 0], H[i, i]
+    basis = np.column_stack([np.ones_like(ang), np.cos(ang), np.sin(ang), np.cos(2 * ang), np.sin(2 * ang)])
+    h = np.linalg.lstsq(basis, h11, rcond=None)[0]
+    # c = (dH11/dtheta_i) / (2 Hii)
+    return (float(h[2] / (2 * hii)), float(-h[1] / (2 * hii)), float(h[4] / hii), float(-h[3] / hii))
+
+
 class ModulatingCoefficients(NamedTuple):
     """The coefficients of (3) over an array of the free joint's angles (paper, Fig. 4).
 

@@ -87,6 +87,9 @@ class MoveSpec:
     lock_hold: float = 0.1          # s the tilt is held after an arrival, while the brake engages
     escape_angle: float = math.radians(5.0)
     escape_tilt: float = 0.0       # rad; 0 = 0.8 tilt_limit
+    # the free link's centrifugal coupling to the tilt rate, (a1, b1, a2, b2) of
+    # :func:`gravsnake_control.model.centrifugal_coefficients` (empty: not known)
+    centrifugal: tuple = ()
 
     @property
     def th0(self) -> float:

@@ -68,12 +68,16 @@ class ClosedLoop:
         joint_states rate, Hz.
     model : callable, optional
         The reduced model the controller admits goals with (see :func:`perturbed_model`).
+    desc : RobotDescription, optional
+        The description the controller runs with (its models come from it); default the plant's.
+        Another one (the nominal arm against a :func:`~gravsnake_control.description.perturbed_description`
+        plant) makes a controller that does not know the plant exactly.
     """
 
     def __init__(self, plant, config: ControllerConfig | None = None, js_rate: float = 500.0,
-                 model=reduced_parameters):
+                 model=reduced_parameters, desc=None):
         self.plant = plant
-        self.controller = Controller(plant.desc, config, model=model)
+        self.controller = Controller(desc or plant.desc, config, model=model)
         self.n = max(1, int(round(1.0 / (js_rate * plant.dt))))
         self.passive = self.controller.passive
         self.events: list = []
@@ -182,7 +186,7 @@ def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: floa
              settle_time: float = 0.3, rest_time: float = 2.0, timeout: float = 120.0,
              auto_k: bool = False, js_rate: float = 500.0, lock_at_end: bool = True, law: str = "paper",
              tilt_return_rate: float = 0.05, escape_angle: float = math.radians(5.0),
-             model=reduced_parameters, **move_kwargs) -> tuple:
+             model=reduced_parameters, controller_desc=None, **move_kwargs) -> tuple:
     """Release ``joint``, move it to ``target`` through the controller's core, lock it.
 
     Parameters
@@ -200,6 +204,8 @@ def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: floa
         The move's law.
     model : callable
         The reduced model the controller admits with (:func:`perturbed_model` for a wrong one).
+    controller_desc : RobotDescription, optional
+        The controller's description (default the plant's; see :class:`ClosedLoop`).
 
     Returns
     -------
@@ -215,7 +221,7 @@ def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: floa
                               position_tolerance=position_tolerance, velocity_tolerance=velocity_tolerance,
                               settle_time=settle_time, rest_time=rest_time, move_timeout=timeout, law=law,
                               tilt_return_rate=tilt_return_rate, escape_angle=escape_angle)
-    loop = ClosedLoop(plant, config, js_rate, model)
+    loop = ClosedLoop(plant, config, js_rate, model, controller_desc)
     if not loop.set_brakes({joint: False}, timeout=2.0).ok:
         raise GoalRejected(OutcomeCode.BRAKE_FAULT, f"{joint}'s brake did not release")
     trace = Trace()
