@@ -42,6 +42,7 @@ from gravsnake_control import move as mv
 from gravsnake_control.approach import LAWS
 from gravsnake_control.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
+from gravsnake_control.fast import minimum_time_of_spec
 from gravsnake_control.law import Gains
 from gravsnake_control.move import MovePhase
 from gravsnake_control.model import centrifugal_coefficients, reduced_parameters
@@ -260,6 +261,7 @@ class Controller:
         self._last_tick_wall: float | None = None
         self._arming: int | None = None      # deadline (ns) of the release a starting move waits for
         self._stale_seen = False
+        self._timing = [math.nan] * 3        # the running move's first tilt, lock (law time, s), bound
         self.stats = Stats()
 
     # ---------------------------------------------------------------- settings
@@ -341,11 +343,15 @@ class Controller:
             elif self._arming is not None:
                 pass                         # its brake is not released yet: no sample for it
             elif math.isfinite(x) and math.isfinite(v):
-                self.tilt = tuple(move.update(stamp * 1e-9 if t is None else t, x, v))
+                t_law = stamp * 1e-9 if t is None else t
+                self.tilt = tuple(move.update(t_law, x, v))
+                if self.tilt[0] != 0.0 and math.isnan(self._timing[0]):
+                    self._timing[0] = t_law          # the move's time starts with its first tilt
                 if move.arrived and not self.brake_cmd[move.spec.joint]:
                     # At rest at the target: lock it now, while the tilt still holds it, and
                     # only then let the tilt return to 0 (gravity off).
                     self.brake_cmd[move.spec.joint] = True
+                    self._timing[1] = t_law
             if move.phase == MovePhase.DONE:
                 self._end_move(move, now, out)
             elif stamp * 1e-9 >= self._feedback_due:
@@ -600,6 +606,7 @@ class Controller:
             self.brake_cmd[spec.joint] = False
             self._arming = now + int(self.config.brake_timeout * 1e9)
         move.angle = spec.start           # its time starts with the first sample it acts on
+        self._timing = [math.nan, math.nan, minimum_time_of_spec(spec)]   # first tilt, lock, bound
         # where the locked joints are: a brake that lets one move (slip) ends the move
         self._locked_at = {j: self.position(j) for j in self.passive if j != spec.joint}
         self.move, self._feedback_due = move, 0.0
@@ -760,6 +767,9 @@ class Controller:
         failure ends in the safe state."""
         if move.result is None or not move.result.success:
             self.safe_state(move.result.message if move.result else "move ended", out)
+        if move.result is not None:
+            move.result.move_time = self._timing[1] - self._timing[0]
+            move.result.minimum_time = self._timing[2]
         out.events.append(MoveFinished(move.result))
 
     # --------------------------------------------------------------- other writers

@@ -235,7 +235,7 @@ class ControllerNode(Node):
 
     async def _execute(self, goal_handle) -> MoveLink.Result:
         goal = MoveGoal.from_msg(goal_handle.request)
-        result = MoveLink.Result()
+        result = MoveLink.Result(move_time=math.nan, minimum_time=math.nan)   # NaN: no move, no lock
         self._goal_handle = goal_handle
         try:
             move = await self._admit(goal)
@@ -249,8 +249,8 @@ class ControllerNode(Node):
             spec = move.spec
             result.success = res.success
             result.outcome = Outcome(code=int(res.code), message=res.message)
-            result.final_angle, result.final_error = res.final_angle, res.final_error
-            result.max_tilt, result.elapsed = res.max_tilt, res.elapsed
+            for name in ("final_angle", "final_error", "max_tilt", "elapsed", "move_time", "minimum_time"):
+                setattr(result, name, float(getattr(res, name)))
             g = spec.gains
             result.k, result.k1, result.k2, result.tf1 = g.k, g.k1, g.k2, g.tf1
             summary = (f"move of {spec.joint}: {res.message or 'done'} (max tilt "

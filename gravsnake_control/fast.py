@@ -43,7 +43,8 @@ from gravsnake_control.description import perturbed_description  # noqa: F401 - 
 from gravsnake_control.law import DesiredTilt
 from gravsnake_control.move import SUCCESSFUL, MovePhase
 
-__all__ = ["minimum_time", "minimum_time_of", "FastLinkMove", "perturbed_description", "move_time"]
+__all__ = ["minimum_time", "minimum_time_of", "minimum_time_of_spec", "FastLinkMove", "perturbed_description",
+           "move_time"]
 
 
 def _check_band(th0: float, thf: float) -> None:
@@ -145,6 +146,15 @@ def minimum_time_of(desc, q, joint: str, target: float, tilt_limit: float) -> fl
     A, _, off = reduced_parameters(desc, q, joint)
     i = desc.joint_index(joint)
     return minimum_time(float(q[i - 1]) + off, float(target) + off, A, tilt_limit)
+
+
+def minimum_time_of_spec(spec) -> float:
+    """:func:`minimum_time` of an admitted move (its A, start, target and tilt limit), s; NaN where
+    there is none (the move starts, ends or passes at sin th = 0)."""
+    try:
+        return minimum_time(spec.th0, spec.thf, spec.A, spec.tilt_limit)
+    except ValueError:
+        return math.nan
 
 
 def move_time(trace_t, tilt_setpoint, arrived_at: float) -> float:
@@ -249,13 +259,14 @@ class FastLinkMove(PreciseLinkMove):
     tilt_accel: float = 30.0
     reversal_accel: float = 10.0
     tilt_gain: float = 40.0        # 1/s: the reference's linear zone near its target
+    landing_rate: float = 0.2      # rad/s: the reference's largest rate from the landing on (the kick)
     observer_bandwidth: float = 20.0
     dead_zone: float = 0.4         # counts: landing, the observer takes any position in the count
     lead: float = 0.02             # s: the braking law acts on the state this far ahead
     landing_time: float = 0.25
     landing_fraction: float = 0.25
     stop_room: float = 0.1         # counts: near and past the aim the landing stops within this
-    lock_speed: float = math.radians(1.0)
+    lock_speed: float = math.radians(1.5)
     lock_lead: float = 0.03
     lock_margin: float = 0.4
     lock_samples: int = 3
@@ -265,6 +276,7 @@ class FastLinkMove(PreciseLinkMove):
     creep_ramp: float = 2.0        # rad/s^3: its push grows this fast while the link sticks
     creep_tilt: float = 0.5        # of the full tilt, at most
     creep_timeout: float = 1.0
+    creep_range: float = 4.0       # counts: farther off, a new bang-bang instead of a creep
     speed_gain: float = 15.0       # 1/s: the creep's speed feedback
     done_time: float = 0.15
     adapt: bool = True
@@ -282,6 +294,7 @@ class FastLinkMove(PreciseLinkMove):
     handed_over_at: float = float("nan")
     handover_reason: str = ""
     creeps: int = 0
+    restarts: int = 0
     log: list | None = None       # a list: (t, stage, th, v, d, distance to the aim, tilt reference)
     _s: float = 0.0               # direction of the move in th
     _landing: float = 0.25
@@ -295,6 +308,7 @@ class FastLinkMove(PreciseLinkMove):
     _rw: float = 0.0
     _ra: float = 0.0
     _t_ref: float = float("nan")
+    _dt: float = 0.002            # the last sample period, s
     _in_count: int = 0
     _creep_since: float = 0.0
     _creep_dir: float = 0.0
@@ -314,21 +328,25 @@ class FastLinkMove(PreciseLinkMove):
             self.arrived_at = t - self.t0
         return out
 
-    def _start(self, angle: float) -> None:
-        """The first sample of the main phase: the bound, the landing, the reference's start."""
+    def _start(self, angle: float, again: bool = False) -> None:
+        """The first sample of the main phase (``again``: a new bang-bang from rest, far from the
+        target): the bound, the landing, the reference's start."""
         s = self.spec
         th0 = angle + s.offset + 0.5 * self.resolution
         self._s = math.copysign(1.0, s.thf - th0)
         try:
-            self.bound = minimum_time(th0, s.thf, s.A, self.bang_margin * s.tilt_limit)
+            bound = minimum_time(th0, s.thf, s.A, self.bang_margin * s.tilt_limit)
         except ValueError:
             # through or at sin th = 0 gravity cannot carry the link: no bang-bang, the precise law
-            self.bound = math.inf
-            self.stage, self.handover_reason = "done", "no bound"
-            return
+            bound = math.inf
+        if not again:
+            self.bound = bound
+            self._r = self.tilt        # from where the escape left the tilt (0 otherwise)
+            if not math.isfinite(bound):
+                self.stage, self.handover_reason = "done", "no bound"
+                return
         self.stage = "accelerate"
-        self._landing = min(self.landing_time, self.landing_fraction * self.bound)
-        self._r = self.tilt            # from where the escape left the tilt (0 otherwise)
+        self._landing = min(self.landing_time, self.landing_fraction * bound)
 
     # ------------------------------------------------------------ the tilt reference
     def _advance_reference(self, t: float) -> tuple[float, float]:
@@ -338,6 +356,7 @@ class FastLinkMove(PreciseLinkMove):
         self._t_ref = t
         mean, w2 = self._r, self._rw * self._rw
         if dt > 0:
+            self._dt = dt
             mean = self._r + 0.5 * self._rw * dt + self._ra * dt * dt / 6.0
             w2 = self._rw * self._rw + self._rw * self._ra * dt + self._ra * self._ra * dt * dt / 3.0
             self._r += self._rw * dt + 0.5 * self._ra * dt * dt
@@ -347,14 +366,15 @@ class FastLinkMove(PreciseLinkMove):
                 self._r, self._rw = math.copysign(top, self._r), 0.0
         return mean, w2
 
-    def _steer(self, target: float, accel: float = 0.0) -> DesiredTilt:
+    def _steer(self, target: float, accel: float = 0.0, rate: float = math.inf) -> DesiredTilt:
         """The setpoint: the reference, its acceleration towards ``target`` for the next period
         (time-optimal under ``accel``, default ``tilt_accel``; critically damped near it)."""
-        e = self._r - target
+        e = self._r + self._rw * self._dt - target          # where the period would leave it
         acc = accel or self.tilt_accel
         k = self.tilt_gain
-        w_d = -math.copysign(min(k * abs(e), math.sqrt(1.6 * acc * abs(e))), e)
-        self._ra = max(-acc, min(acc, 4.0 * k * (w_d - self._rw)))
+        w_d = -math.copysign(min(k * abs(e), math.sqrt(1.6 * acc * abs(e)), rate), e)
+        gain = min(4.0 * k, 1.0 / self._dt)      # deadbeat on the rate at slow sample rates
+        self._ra = max(-acc, min(acc, gain * (w_d - self._rw)))
         return self._finish(DesiredTilt(self._r, self._rw, self._ra))
 
     def _reversal(self, a: float, b: float) -> float:
@@ -371,9 +391,10 @@ class FastLinkMove(PreciseLinkMove):
 
     # ------------------------------------------------------------ the state
     def _aim(self) -> float:
-        """The centre of the target's count, law coordinate."""
+        """Halfway from the centre of the target's count to the target, law coordinate: a link that
+        ends near it is well inside the count (the estimate's criterion) and near the target."""
         s, res = self.spec, self.resolution
-        return (math.floor(s.target / res) + 0.5) * res + s.offset
+        return 0.5 * ((math.floor(s.target / res) + 0.5) * res + s.target) + s.offset
 
     def _remaining(self, th: float, aim: float) -> float:
         """G(aim) - G(th): the braking curve's energy per U at th (negative past the aim)."""
@@ -470,7 +491,7 @@ class FastLinkMove(PreciseLinkMove):
             a_req = (vt * vt - v_L * v_L) / (2.0 * R_p) * sin_p
         else:
             self.stage = "land"
-            if self._s * v <= 0.0:
+            if self._s * v <= 0.1 * self.lock_speed:
                 self.stage = "settle"
                 return self._settle(t)
             # deceleration falling linearly to 0 over 3 D / v; at and past the aim within stop_room
@@ -494,7 +515,8 @@ class FastLinkMove(PreciseLinkMove):
         sl = math.sin(lim)
         theta1 = -self._s * sig * math.asin(max(-sl, min(x, sl)))
         reversing = t - self.t0 - self.switched_at < self._reversal(lim, -lim) + 0.02
-        return self._steer(theta1, self.reversal_accel if reversing else 0.0)
+        return self._steer(theta1, self.reversal_accel if reversing else 0.0,
+                           self.landing_rate if self.stage == "land" else math.inf)
 
     def _can_lock(self, angle: float, aim: float) -> bool:
         """The readings show the target's count, the link is slow and within ``lock_margin``
@@ -528,15 +550,21 @@ class FastLinkMove(PreciseLinkMove):
     def _settle(self, t: float) -> DesiredTilt:
         """Stopped: tilt to 0; at rest in the target's count the move arrives, elsewhere it creeps."""
         s, res = self.spec, self.resolution
-        if self._still(t, self.settle_time):
+        if self._s * self._v > self.lock_speed:
+            self.stage = "land"            # still moving on (the observer was behind): brake again
+        elif self._still(t, self.settle_time) and abs(self._v) <= self.lock_speed:
             if abs(s.target - self.estimate) <= 0.5 * res + 1e-12:
                 self._end_main(t, "crept" if self.creeps else "landed")
                 self._final_count = self.estimate
                 return self._arrive(t, "at rest")
-            self.stage = "creep"
-            self._creep_since, self._creep_dir, self._push = t, 0.0, 0.0
-            self.creeps += 1
-        return self._steer(0.0)
+            if abs(self._aim() - self._x) > self.creep_range * res and self.restarts < 2:
+                self.restarts += 1             # far off: a new bang-bang from here
+                self._start(self.angle, again=True)
+            else:
+                self.stage = "creep"
+                self._creep_since, self._creep_dir, self._push = t, 0.0, 0.0
+                self.creeps += 1
+        return self._steer(0.0, rate=self.landing_rate)
 
     def _creep(self, t: float, th: float, v: float, aim: float, dt: float) -> DesiredTilt:
         """Towards the aim at ``creep_speed``, slowing into it: feedback on the observer's speed,

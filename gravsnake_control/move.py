@@ -108,6 +108,8 @@ class MoveResult:
     final_error: float
     max_tilt: float
     elapsed: float
+    move_time: float = math.nan      # s, first non-zero tilt setpoint to the lock command (NaN: no lock)
+    minimum_time: float = math.nan   # s, the bang-bang bound of the move on the controller's model
 
     @property
     def success(self) -> bool:

@@ -9,7 +9,7 @@ implement it on a simulated plant directly. Per link::
       |
     RELEASE  one MoveLink goal (``release``): the controller admits the move with every brake
       |      engaged, then releases the link's brake and waits for the confirmation
-    MOVE     ... and moves it (law (11) or (22), or the precise law); its feedback is relayed.
+    MOVE     ... and moves it (law (11) or (22), the precise or the fast law); its feedback is relayed.
       |      A move that stale joint_states ended is taken up again from where the link
       |      locked, once they are back (``move_retries``)
     SETTLE   speed under tolerance for settle_time
@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
-from typing import Awaitable, Callable, Protocol, Sequence
+from typing import Awaitable, Callable, NamedTuple, Protocol, Sequence
 
 from gravsnake_control import move as mv
 from gravsnake_control.description import RobotDescription
@@ -85,7 +85,7 @@ class SequencerParams:
     sigmoid_k: float = 5.0             # the paper's experiment 2 gains for sigmoid moves
     sigmoid_k1: float = 1.0
     escape_angle: float = 5.0 * DEG
-    law: str = ""                      # the controller's law: "" = its parameter, "paper", "precise"
+    law: str = "fast"                  # the controller's law: "" = its parameter, "paper", "precise", "fast"
     encoder_resolution: float = 0.0    # rad per count (from the robot description)
     move_retries: int = 3              # moves of one link that stale joint_states ended, taken up again
     retry_wait: float = 5.0            # s to wait for joint_states to come back before a retry
@@ -123,6 +123,8 @@ class LinkOutcome:
     max_tilt: float = 0.0
     elapsed: float = 0.0
     retries: int = 0            # moves taken up again after joint_states stopped
+    move_time: float = math.nan     # s, of its (last) move: first tilt to the lock command
+    minimum_time: float = math.nan  # s, that move's bang-bang bound (docs/fast.md)
 
     @property
     def success(self) -> bool:
@@ -140,6 +142,19 @@ class Snapshot:
     tilt_setpoint: float | None
 
 
+class MoveAnswer(NamedTuple):
+    """The end of a port's move (the MoveLink result's fields)."""
+
+    code: int
+    message: str
+    final_angle: float
+    final_error: float
+    max_tilt: float = 0.0
+    elapsed: float = 0.0
+    move_time: float = math.nan
+    minimum_time: float = math.nan
+
+
 class RobotPort(Protocol):
     """What the sequencer needs from the robot (ROS node or simulator)."""
 
@@ -151,7 +166,7 @@ class RobotPort(Protocol):
     def warn(self, text: str) -> None: ...
     def sleep(self, seconds: float) -> Awaitable[None]: ...
     def set_brakes(self, joints: dict[str, bool] | None, timeout: float) -> Awaitable[tuple[bool, int, str]]: ...
-    def move(self, plan: Plan, on_feedback: Callable) -> Awaitable[tuple[int, str, float, float, float, float]]:
+    def move(self, plan: Plan, on_feedback: Callable) -> Awaitable[MoveAnswer]:
         """A MoveLink goal that releases the link's brake once admitted (every brake engaged
         before); ``on_feedback(phase, angle, reference, tilt)`` with the controller's phase."""
 
@@ -374,9 +389,11 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
 
         move_plan = plan
         while True:
-            code, msg, final, err, max_tilt, _elapsed = await port.move(move_plan, on_move_feedback)
-            out.max_tilt = max(out.max_tilt, max_tilt)
-            out.final_angle, out.error = final, err
+            answer = await port.move(move_plan, on_move_feedback)
+            code, msg = answer.code, answer.message
+            out.max_tilt = max(out.max_tilt, answer.max_tilt)
+            out.final_angle, out.error = answer.final_angle, answer.final_error
+            out.move_time, out.minimum_time = answer.move_time, answer.minimum_time
             if code == OutcomeCode.SUCCESSFUL:
                 break
             if code != OutcomeCode.STALE_JOINT_STATES or out.retries >= params.move_retries \

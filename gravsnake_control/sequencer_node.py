@@ -96,8 +96,8 @@ class RosPort:
     async def move(self, plan: sq.Plan, on_feedback):
         client = self.node.move_client
         if not await self.node.server_ready(client, self.node.p("controller_timeout")):
-            return (mv.NOT_READY, f"the controller's {CONTROLLER_MOVE} is not answering", math.nan,
-                    math.nan, 0.0, 0.0)
+            return sq.MoveAnswer(mv.NOT_READY, f"the controller's {CONTROLLER_MOVE} is not answering",
+                                 math.nan, math.nan)
         goal = MoveLink.Goal(joint=plan.joint, target=plan.target, position_tolerance=plan.tolerance,
                              auto_k=plan.auto_k, timeout=self.node.p("move_timeout"), release=True)
         goal.reference = MoveLink.Goal.REFERENCE_SIGMOID if plan.reference == sq.SIGMOID else \
@@ -118,10 +118,10 @@ class RosPort:
         wait = self.node.p("controller_timeout")
         handle = await self.node.wait_future(client.send_goal_async(goal, feedback_callback=feedback), wait)
         if handle is None:
-            return mv.NOT_READY, f"the controller did not answer {CONTROLLER_MOVE} in {wait:g} s", \
-                math.nan, math.nan, 0.0, 0.0
+            return sq.MoveAnswer(mv.NOT_READY, f"the controller did not answer {CONTROLLER_MOVE} in {wait:g} s",
+                                 math.nan, math.nan)
         if not handle.accepted:
-            return mv.BUSY, "the controller rejected the move (busy)", math.nan, math.nan, 0.0, 0.0
+            return sq.MoveAnswer(mv.BUSY, "the controller rejected the move (busy)", math.nan, math.nan)
         self.move_handle = handle
         if self.cancel_requested():          # canceled while the goal was on its way
             handle.cancel_goal_async()
@@ -151,13 +151,13 @@ class RosPort:
             else:
                 self.move_handle = None
                 angle = snap.positions.get(plan.joint, math.nan) if snap else math.nan
-                return (mv.NOT_READY, f"the controller went silent during the move (no {CONTROLLER_MOVE} "
-                        f"feedback for {silent:g} s) with {plan.joint} at {angle / DEG:.3f} deg",
-                        angle, angle - plan.target, 0.0, 0.0)
+                return sq.MoveAnswer(mv.NOT_READY, f"the controller went silent during the move (no "
+                                     f"{CONTROLLER_MOVE} feedback for {silent:g} s) with {plan.joint} at "
+                                     f"{angle / DEG:.3f} deg", angle, angle - plan.target)
         res = result.result().result
         self.move_handle = None
-        return (res.outcome.code, res.outcome.message, res.final_angle, res.final_error, res.max_tilt,
-                res.elapsed)
+        return sq.MoveAnswer(res.outcome.code, res.outcome.message, res.final_angle, res.final_error,
+                             res.max_tilt, res.elapsed, res.move_time, res.minimum_time)
 
 
 class SequencerNode(Node):
@@ -197,8 +197,8 @@ class SequencerNode(Node):
                   "ended, taken up again from where the link locked", 0, 10)
         float_param(self, "retry_wait", d.retry_wait, "Wait this long for joint_states to come back "
                     "before a retry, s", 0.1, 60.0)
-        other_param(self, "law", "", ParameterType.PARAMETER_STRING, "The controller's law for the "
-                    "moves: '' (the controller's parameter), 'paper', 'precise' or 'fast'",
+        other_param(self, "law", d.law, ParameterType.PARAMETER_STRING, "The controller's law for the "
+                    "moves: 'fast' (the default), 'paper', 'precise' or '' (the controller's parameter)",
                     constraints="'' | paper | precise | fast")
         float_param(self, "controller_timeout", 5.0, "Wait this long for the controller's actions "
                     "to answer, s (wall clock)", 0.1, 60.0)
@@ -368,6 +368,7 @@ class SequencerNode(Node):
         return LinkReport(joint=o.joint, skipped=o.skipped, phase=o.phase.value, target=float(o.target),
                           final_angle=float(o.final_angle), error=float(o.error),
                           max_tilt=float(o.max_tilt), elapsed=float(o.elapsed), retries=int(o.retries),
+                          move_time=float(o.move_time), minimum_time=float(o.minimum_time),
                           outcome=Outcome(code=o.code, message=o.message))
 
     def _finish(self, goal_handle, success: bool, code: int) -> None:

@@ -289,6 +289,7 @@ class PlantPort:
         self.events.append(("WARN", text))
 
     async def move(self, plan, on_feedback):
+        from gravsnake_control.sequencer import MoveAnswer
         goal = goal_of(plan.joint, plan.target, plan.gains, plan.auto_k, plan.law or "paper")
         goal.position_tolerance, goal.release = plan.tolerance, True
         try:
@@ -296,5 +297,6 @@ class PlantPort:
                                on_feedback=lambda e: on_feedback(e.phase, e.angle, e.reference, e.tilt))
         except GoalRejected as e:
             x = self.loop.controller.position(plan.joint)
-            return e.code, str(e), float(x), float(x) - plan.target, 0.0, 0.0
-        return r.code, r.message, r.final_angle, r.final_error, r.max_tilt, r.elapsed
+            return MoveAnswer(e.code, str(e), float(x), float(x) - plan.target)
+        return MoveAnswer(r.code, r.message, r.final_angle, r.final_error, r.max_tilt, r.elapsed, r.move_time,
+                          r.minimum_time)

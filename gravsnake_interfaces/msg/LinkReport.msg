@@ -7,5 +7,7 @@ float64 final_angle   # rad
 float64 error         # final_angle - target, rad
 float64 max_tilt      # largest |tilt| during its move, rad
 float64 elapsed       # s
+float64 move_time     # s, its move's first non-zero tilt setpoint to the lock command (NaN: none)
+float64 minimum_time  # s, the bang-bang bound of its move (docs/fast.md; NaN: none)
 uint32 retries        # moves taken up again after joint_states stopped (sequencer move_retries)
 Outcome outcome
