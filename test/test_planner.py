@@ -32,7 +32,8 @@ def box():
 
 @pytest.fixture(scope="module")
 def planner(proto, box):
-    return R.ReachPlanner(proto, box)
+    # timed with plan_link's estimates (the paper's law); the fast law's times: test below
+    return R.ReachPlanner(proto, box, params=S.SequencerParams(law="paper"))
 
 
 @pytest.fixture(scope="module")

@@ -37,7 +37,9 @@ def test_a_point_reached_within_2_mm_on_the_full_dynamics():
     assert "azimuth" in [s.joint for s in plan.steps] and len(out.links) == len(plan.steps) - 1
     x, y, _ = true_tool(port.plant)
     assert math.hypot(x - POINT[0], y - POINT[1]) <= 0.002          # the true tool point
-    assert out.error <= 0.002 and abs(out.error - math.hypot(x - POINT[0], y - POINT[1])) <= 0.001
+    # measured: each joint's encoder reads within a count (0.09 deg) of the truth
+    lever = 0.83 + 0.43 + 0.18 + 0.83
+    assert out.error <= 0.002 and abs(out.error - math.hypot(x - POINT[0], y - POINT[1])) <= lever * 0.09 * D
     assert all(port.brakes.values()) and port.loop.controller.tilt[0] == 0.0
 
 

@@ -225,7 +225,7 @@ def test_a_joint_states_gap_mid_move_is_taken_up_again_and_the_link_arrives():
     desc, port = port_at("prototype", [35, 30])
     t = port.plant.t
     port.loop.withheld = [(t + 3.0, t + 3.1)]
-    plan, out = run_link(desc, port, "joint_2", 50 * D)
+    plan, out = run_link(desc, port, "joint_2", 50 * D, law="paper")     # still moving at 3 s
     assert out.success and out.retries == 1, out
     assert abs(out.error) <= PARAMS.position_tolerance
     ends = [e.result for e in port.loop.events if isinstance(e, MoveFinished)]
