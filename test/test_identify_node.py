@@ -21,7 +21,8 @@ Q1 = [35 * D, 30 * D]
 
 @pytest.fixture
 def system(tmp_path):
-    s = System(tmp_path, Q1, sim_params={"joint_state_rate": 100.0})
+    # a long lock-step timeout: a controller starved of the CPU for a few seconds must not lose the lock
+    s = System(tmp_path, Q1, sim_params={"joint_state_rate": 100.0, "lockstep_timeout": 30.0})
     s.identify = s.client.action_client(Identify, "/sequencer/identify", timeout=30)
     yield s
     s.close()
