@@ -438,15 +438,20 @@ def load_description(name_or_path: str | os.PathLike = "prototype") -> RobotDesc
         If the file is missing, is not YAML, or any field is wrong.
     """
     path = description_path(name_or_path)
+    return parse_description(read_yaml(path, "robot description"), str(path))
+
+
+def read_yaml(path: Path, what: str, error: type[DescriptionError] = DescriptionError):
+    """The YAML document of ``path``; ``error`` naming ``what`` and the path if it cannot be read
+    or is not YAML (the loaders of the robot description and the wing boxes)."""
     try:
         text = path.read_text()
     except OSError as e:
-        raise DescriptionError(f"cannot read robot description '{path}': {e.strerror}") from None
+        raise error(f"cannot read {what} '{path}': {e.strerror}") from None
     try:
-        data = yaml.safe_load(text)
+        return yaml.safe_load(text)
     except yaml.YAMLError as e:
-        raise DescriptionError(f"{path}: not valid YAML: {e}") from None
-    return parse_description(data, str(path))
+        raise error(f"{path}: not valid YAML: {e}") from None
 
 
 def perturbed_description(desc: RobotDescription, seed: int, mass: float = 0.10,

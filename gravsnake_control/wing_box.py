@@ -32,9 +32,8 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
-import yaml
 
-from gravsnake_control.description import DescriptionError, RobotDescription, _number, config_dir
+from gravsnake_control.description import DescriptionError, RobotDescription, _number, config_dir, read_yaml
 from gravsnake_control.model import forward_kinematics, link_box_corners
 from gravsnake_control.plane import Polygon, Region, swept_polygon
 
@@ -249,15 +248,7 @@ def load_wing_box(name_or_path: str | os.PathLike = "small_wing") -> WingBox:
         If the file is missing, is not YAML, or a key is missing, unknown or wrong (named).
     """
     path = wing_box_path(name_or_path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise WingBoxError(f"cannot read wing box '{path}': {e.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise WingBoxError(f"{path}: not valid YAML: {e}") from None
-    return parse_wing_box(data, str(path))
+    return parse_wing_box(read_yaml(path, "wing box", WingBoxError), str(path))
 
 
 # ------------------------------------------------------------------------- kinematics
