@@ -295,6 +295,9 @@ class FastLinkMove(PreciseLinkMove):
     handover_reason: str = ""
     creeps: int = 0
     restarts: int = 0
+    brake_gain: float = 10.0       # 1/s: after a lock on the fly, the tilt brakes what motion is left
+    brake_time: float = 1.0        # s, at most
+    _flying: bool = False
     log: list | None = None       # a list: (t, stage, th, v, d, distance to the aim, tilt reference)
     _s: float = 0.0               # direction of the move in th
     _landing: float = 0.25
@@ -320,7 +323,9 @@ class FastLinkMove(PreciseLinkMove):
             self.t0 = self._ref_t0 = t
         if self.phase == MovePhase.MOVING and not self.stage:
             self._start(angle)
-        if self.phase != MovePhase.MOVING or self.stage == "done":
+        if self.phase == MovePhase.STOPPING and self._flying:
+            out = self._brake_to_rest(t, angle, velocity)
+        elif self.phase != MovePhase.MOVING or self.stage == "done":
             out = super().update(t, angle, velocity)
         else:
             out = self._bang(t, angle, velocity)
@@ -534,12 +539,39 @@ class FastLinkMove(PreciseLinkMove):
         """Arrived: the brake locks the link in the target's count (the result's angle its centre)."""
         self._end_main(t, "crept" if self.creeps else "landed")
         self._final_count = angle + 0.5 * self.resolution
-        return self._arrive(t, "locked in the target's count")
+        self._flying = True
+        self.stop(t, SUCCESSFUL, self._arrival_message("locked in the target's count"))
+        return self._brake_to_rest(t, angle, self.velocity)
+
+    def _brake_to_rest(self, t: float, angle: float, velocity: float) -> DesiredTilt:
+        """After a lock on the fly (STOPPING): the tilt brakes what motion the observer still sees
+        (none once the brake holds), then returns to 0; should the brake not engage, the link comes
+        to rest instead of being thrown back by a braking tilt held over its stop."""
+        s = self.spec
+        if t > self.last:
+            self.last, self.velocity = t, velocity
+            self.samples += 1
+            self._observe(t, angle, velocity)
+            self._observe_state(t, angle + s.offset + 0.5 * self.resolution, *self._advance_reference(t))
+        v, lim = self._v, self.bang_margin * s.tilt_limit
+        target = 0.0
+        if abs(v) > 0.2 * self.lock_speed and t - self._stop_t < self.brake_time \
+                and not self._still(t, 2.0 * self.settle_time):        # (held, the count stands still)
+            x = self.brake_gain * abs(v) / (self.authority * s.A * max(abs(math.sin(self._x)), 1e-3))
+            target = -math.copysign(1.0, v * math.sin(self._x)) * math.asin(min(x, math.sin(lim)))
+        elif abs(self._r) < 1e-6 and abs(self._rw) < 1e-5:
+            self._flying = False            # tilt back at 0: the move ends (after lock_hold)
+            self._stop_from = 0.0
+            return self._stopping(t)
+        return self._steer(target, rate=self.landing_rate)
+
+    def _arrival_message(self, how: str) -> str:
+        s = self.spec
+        return (f"{s.joint} {how} at {math.degrees(self._final_count):.3f} deg (estimated error "
+                f"{math.degrees(self._final_count - s.target):+.3f} deg), {self.handover_reason}")
 
     def _arrive(self, t: float, how: str) -> DesiredTilt:
-        s = self.spec
-        self.stop(t, SUCCESSFUL, f"{s.joint} {how} at {math.degrees(self._final_count):.3f} deg (estimated "
-                  f"error {math.degrees(self._final_count - s.target):+.3f} deg), {self.handover_reason}")
+        self.stop(t, SUCCESSFUL, self._arrival_message(how))
         return self._stopping(t)
 
     def _end_main(self, t: float, why: str) -> None:

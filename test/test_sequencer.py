@@ -222,8 +222,13 @@ def test_a_joint_states_gap_mid_move_is_taken_up_again_and_the_link_arrives():
     is, and the sequencer moves it on from there once joint_states are back."""
     from gravsnake_control.controller import MoveFinished
     desc, port = port_at("prototype", [35, 30])
-    t = port.plant.t
-    port.loop.withheld = [(t + 3.0, t + 3.1)]
+
+    def feedback(*args):
+        port.events.append(args)
+        if args[0] == sq.SequencerPhase.MOVE and not port.loop.withheld:   # 0.3 s into the move
+            port.loop.withheld = [(port.plant.t + 0.3, port.plant.t + 0.4)]
+
+    port.feedback = feedback
     plan, out = run_link(desc, port, "joint_2", 50 * D)
     assert out.success and out.retries == 1, out
     assert abs(out.error) <= PARAMS.position_tolerance
