@@ -5,14 +5,18 @@
     gravsnake deploy joint_2 50deg            # one link (DeployLink); angles in deg or rad
     gravsnake deploy --config working         # a named configuration (Deploy), link by link
     gravsnake fold                            # Deploy to 'folded', distal to proximal
+    gravsnake identify joint_2 --config experiment_1 --output cal.yaml --load
+    gravsnake reach 0.60 0.40 --png plan.png  # the tool to a point of the wing box (Reach)
     gravsnake analyze certify joint_2 35deg 50deg --locked joint_3=30deg
     gravsnake analyze level                   # l0 of Omega_l0 (default: the paper's Fig. 5)
     gravsnake analyze smallest-k joint_2 35deg 50deg --tilt-limit 1.5deg
     gravsnake analyze figures --out figs/     # Fig. 4, 5 and 6 as PNG
 
-``deploy`` and ``fold`` are action clients of the sequencer (``/sequencer/deploy_link`` and
-``/sequencer/deploy``): they show the phase, angle and tilt as the goal runs and a summary at
-the end. Ctrl-C cancels the goal and waits for the sequencer's safe stop (tilt 0, brakes
+``deploy``, ``fold`` and ``identify`` are action clients of the sequencer
+(``/sequencer/deploy_link``, ``/sequencer/deploy``, ``/sequencer/identify``): they show the
+phase, angle and tilt as the goal runs and a summary at the end (``identify``: the table of A,
+alpha and friction per configuration; ``--load`` then sets the file as the controller's and the
+sequencer's ``calibration``). Ctrl-C cancels the goal and waits for the sequencer's safe stop (tilt 0, brakes
 engaged); a second Ctrl-C leaves without waiting. The exit code tells the outcomes apart:
 
     0  success            3  rejected: nothing moved (the sequencer's reason is printed)
@@ -195,7 +199,12 @@ class GoalOutcome:
 
 
 def _nothing_moved(result) -> bool:
-    """The sequencer refused the goal before anything moved (its CHECK)."""
+    """The sequencer refused the goal before anything moved (its CHECK, or a Reach's plan)."""
+    if hasattr(result, "planned_time"):
+        return result.planned_time == 0.0
+    if hasattr(result, "residual"):       # Identify: no configuration done, nothing past CHECK
+        return not result.configurations and not result.outcome.message.startswith(
+            ("POSITION:", "EXCITE:", "FIT:"))
     report = getattr(result, "report", None)
     if report is not None:
         return report.phase == "CHECK"
@@ -268,17 +277,20 @@ class Progress:
         self._printed = -math.inf
         self._width = 0
 
+    def line(self, fb) -> str:
+        link = ""
+        if getattr(fb, "link_count", 0):
+            link = f"link {fb.link_index + 1}/{fb.link_count} "
+        return (f"{link}{fb.joint:<8} {fb.phase:<8} angle {fb.angle / DEG:8.2f} deg  "
+                f"ref {fb.reference / DEG:8.2f} deg  tilt {fb.tilt / DEG:+6.3f} deg  "
+                f"{100 * fb.fraction_done:5.1f}%  ~{fb.time_left:5.1f} s left")
+
     def __call__(self, fb) -> None:
         key = (getattr(fb, "joint", ""), fb.phase)
         now = time.monotonic()
         if not self.tty and key == self._last and now - self._printed < self.period:
             return
-        link = ""
-        if getattr(fb, "link_count", 0):
-            link = f"link {fb.link_index + 1}/{fb.link_count} "
-        line = (f"{link}{fb.joint:<8} {fb.phase:<8} angle {fb.angle / DEG:8.2f} deg  "
-                f"ref {fb.reference / DEG:8.2f} deg  tilt {fb.tilt / DEG:+6.3f} deg  "
-                f"{100 * fb.fraction_done:5.1f}%  ~{fb.time_left:5.1f} s left")
+        line = self.line(fb)
         if self.tty:
             pad = max(self._width - len(line), 0)
             self.stream.write("\r" + line + " " * pad)
@@ -305,10 +317,13 @@ def _link_line(r) -> str:
             f"{r.elapsed:6.1f} s  {status}")
 
 
+WORDS = {"succeeded": "SUCCEEDED", "rejected": "REJECTED", "aborted": "ABORTED", "canceled": "CANCELED",
+         "no_server": "ERROR"}
+
+
 def print_summary(outcome: GoalOutcome, stream=None) -> None:
     stream = stream or sys.stdout
-    words = {"succeeded": "SUCCEEDED", "rejected": "REJECTED", "aborted": "ABORTED",
-             "canceled": "CANCELED", "no_server": "ERROR"}
+    words = WORDS
     res = outcome.result
     reports = []
     if res is not None:
@@ -400,6 +415,157 @@ def cmd_deploy(args) -> int:
 def cmd_fold(args) -> int:
     args.config, args.pairs = "folded", []
     return cmd_deploy(args)
+
+
+# ------------------------------------------------------------------------------- identify
+class IdentifyProgress(Progress):
+    """Prints the Identify action's feedback."""
+
+    def line(self, fb) -> str:
+        return (f"configuration {fb.configuration_index + 1}/{fb.configuration_count} {fb.phase:<8} "
+                f"move {min(fb.move_index + 1, fb.move_count)}/{fb.move_count}  angle {fb.angle / DEG:8.2f} deg  "
+                f"tilt {fb.tilt / DEG:+6.3f} deg  {100 * fb.fraction_done:5.1f}%")
+
+
+def identify_table(res) -> list[str]:
+    """The Identify result as a table: one row per configuration, value +- standard deviation."""
+    n = len(res.a)
+    if not n:
+        return []
+    m = len(res.configurations) // n
+    rows = ["  configuration (deg)     A (s^-2)           alpha (deg)       Coulomb (mN m)   "
+            "viscous (mN m s)   residual (deg)"]
+    for k in range(n):
+        q = ", ".join(f"{x / DEG:.2f}" for x in res.configurations[k * m:(k + 1) * m])
+        rows.append(f"  {q:<22}  {res.a[k]:7.3f} +- {res.a_std[k]:<6.3f}  "
+                    f"{res.alpha[k] / DEG:+7.3f} +- {res.alpha_std[k] / DEG:<6.3f}  "
+                    f"{res.coulomb[k] * 1e3:6.3f} +- {res.coulomb_std[k] * 1e3:<6.3f}  "
+                    f"{res.viscous[k] * 1e3:6.3f} +- {res.viscous_std[k] * 1e3:<6.3f}  {res.residual[k] / DEG:.4f}")
+    return rows
+
+
+def cmd_identify(args) -> int:
+    from gravsnake_interfaces.action import Identify
+    from rclpy.action import ActionClient
+
+    configs = []
+    try:
+        if args.config:
+            from gravsnake_control.description import load_description
+            desc = load_description(args.description)
+            configs += [list(desc.configuration(name)) for name in args.config]
+        for text in args.at or []:
+            configs.append([parse_angle(a) for a in text.split(",")])
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    output = str(Path(args.output).resolve()) if args.output else ""
+    goal = Identify.Goal(joint=args.joint, configurations=[float(x) for q in configs for x in q],
+                         window=float(args.window or 0.0), step=float(args.step or 0.0),
+                         sweeps=int(args.sweeps or 0), output=output)
+    session = RosSession("gravsnake_cli")
+    progress = IdentifyProgress()
+    try:
+        name = "/sequencer/identify"
+        client = ActionClient(session.node, Identify, name)
+        print(f"identifying {args.joint} at {len(configs) or 1} configuration(s) ...", flush=True)
+
+        def canceling():
+            progress.done()
+            print("Ctrl-C: canceling; waiting for the safe stop (tilt 0, brakes engaged) ...", flush=True)
+
+        outcome = run_goal(session, client, goal, on_feedback=progress, server_timeout=args.wait,
+                           on_cancel=canceling, name=name)
+        progress.done()
+        print(f"{WORDS[outcome.kind]}: {outcome.message}")
+        res = outcome.result
+        if res is not None:
+            print("\n".join(identify_table(res)))
+            if res.output:
+                print(f"  written to {res.output}")
+        if outcome.kind == "succeeded" and args.load and res.output:
+            for node in ("controller", "sequencer"):
+                refused = session.set_parameters(node, {"calibration": res.output})
+                print(f"  {node}: " + (f"not loaded: {'; '.join(refused)}" if refused else "calibration loaded"))
+                if refused:
+                    return EXIT_ABORTED
+        return outcome.exit_code
+    finally:
+        progress.done()
+        session.close()
+
+
+def _arm_now(session: "RosSession", desc, timeout: float):
+    """The azimuth and passive angles from the first /joint_states within ``timeout`` s (or None)."""
+    from sensor_msgs.msg import JointState
+
+    from gravsnake_control.reach import ArmState
+    from gravsnake_control.ros_util import JOINT_STATES, JOINT_STATES_READER_QOS
+
+    got = []
+    sub = session.node.create_subscription(JointState, JOINT_STATES, got.append, JOINT_STATES_READER_QOS)
+    try:
+        session.spin_until(lambda: got, timeout, stop=lambda: session.interrupted)
+    finally:
+        session.node.destroy_subscription(sub)
+    if not got:
+        return None
+    pos = dict(zip(got[-1].name, got[-1].position))
+    if any(j not in pos for j in ("azimuth", *desc.passive_joint_names)):
+        return None
+    return ArmState(pos["azimuth"], tuple(pos[j] for j in desc.passive_joint_names))
+
+
+def cmd_reach(args) -> int:
+    """Plan (here, as the sequencer does, for the printout and the figure), send Reach, report."""
+    from rclpy.action import ActionClient
+
+    from gravsnake_control.description import load_description
+    from gravsnake_control.reach import ReachPlanner
+    from gravsnake_control.wing_box import ReachRefused, load_wing_box
+    from gravsnake_interfaces.action import Reach
+
+    desc, box = load_description(args.description), load_wing_box(args.box)
+    session = RosSession("gravsnake_cli")
+    try:
+        start = _arm_now(session, desc, args.wait)
+        if start is None:
+            print(f"error: no /joint_states with the azimuth and {', '.join(desc.passive_joint_names)} within "
+                  f"{args.wait:g} s: is the robot (or the simulator) running?", file=sys.stderr)
+            return EXIT_NO_SERVER
+        heading = None if args.heading is None else args.heading
+        try:
+            plan = ReachPlanner(desc, box).plan(args.x, args.y, heading, start)
+            print(plan.summary(), flush=True)
+        except ReachRefused as e:       # the sequencer refuses it too, and says so below
+            plan = None
+            print(f"the planner refuses: {e}", flush=True)
+        name = "/sequencer/reach"
+        client = ActionClient(session.node, Reach, name)
+        goal = Reach.Goal(wing_box=args.box, x=float(args.x), y=float(args.y), law=args.law or "",
+                          use_heading=heading is not None, heading=float(heading or 0.0))
+        last = [None]
+
+        def progress(fb):
+            key = (fb.step, fb.phase)
+            if key != last[0]:
+                last[0] = key
+                print(f"  step {fb.step + 1}/{fb.step_count} {fb.joint:<8} {fb.phase:<8} "
+                      f"{100 * fb.fraction_done:5.1f}%  ~{fb.time_left:5.1f} s left", flush=True)
+
+        outcome = run_goal(session, client, goal, on_feedback=progress, server_timeout=args.wait, name=name)
+        print_summary(outcome)
+        res = outcome.result
+        if res is not None and len(res.tool) >= 2:
+            print(f"  tool at ({res.tool[0]:.4f}, {res.tool[1]:.4f}) m, {res.error_mm:.2f} mm from "
+                  f"({args.x:.4f}, {args.y:.4f}) m; azimuth {res.azimuth / DEG:.2f} deg")
+        if args.png and plan is not None:
+            from gravsnake_control.plan_view import plan_figure
+            plan_figure(desc, box, plan, args.png)
+            print(f"  plan view: {args.png}")
+        return outcome.exit_code
+    finally:
+        session.close()
 
 
 # -------------------------------------------------------------------------------- analyze
@@ -540,9 +706,9 @@ def _parser() -> argparse.ArgumentParser:
         prog="gravsnake", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Deploy and fold the gravity-assisted snake arm, and check moves with the "
                     "paper's Lyapunov tools. Angles: 50deg, 50°, 0.87rad or 0.87 (radians).",
-        epilog="exit codes of deploy/fold: 0 success, 1 no sequencer, 2 bad command line, "
+        epilog="exit codes of deploy/fold/identify: 0 success, 1 no sequencer, 2 bad command line, "
                "3 rejected (nothing moved), 4 aborted (safe state), 5 canceled")
-    sub = ap.add_subparsers(dest="command", required=True, metavar="{deploy,fold,analyze}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="{deploy,fold,reach,identify,analyze}")
 
     def goal_options(p):
         ref = p.add_mutually_exclusive_group()
@@ -566,6 +732,36 @@ def _parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fold", help="fold the arm (Deploy to 'folded', distal to proximal)")
     goal_options(f)
     f.set_defaults(func=cmd_fold, order=None)
+
+    i = sub.add_parser("identify", help="identify a joint's A, alpha and friction; write a calibration file",
+                       description="Identify the reduced model (10) plus friction of a passive joint through "
+                                   "the sequencer (docs/calibration.md), at the present configuration or at "
+                                   "each --config / --at, and write the calibration file.")
+    i.add_argument("joint", help="the passive joint, e.g. joint_2")
+    i.add_argument("--config", action="append", help="a named configuration to identify at (repeat)")
+    i.add_argument("--at", action="append", metavar="ANGLES",
+                   help="a configuration as comma-separated passive angles, e.g. 35deg,30deg (repeat)")
+    i.add_argument("--description", default="prototype", help="for --config names (default prototype)")
+    i.add_argument("--window", type=_angle_arg, help="half-width of the window (default 20deg)")
+    i.add_argument("--step", type=_angle_arg, help="length of one move (default 5deg)")
+    i.add_argument("--sweeps", type=int, help="walks across the window (default 1)")
+    i.add_argument("--output", help="calibration file to write (default: the sequencer's 'calibration')")
+    i.add_argument("--load", action="store_true",
+                   help="then load the file into the controller and the sequencer (their 'calibration')")
+    i.add_argument("--wait", type=_positive, default=10.0, help="seconds to wait for the sequencer (default 10)")
+    i.set_defaults(func=cmd_identify)
+    r = sub.add_parser("reach", help="put the tool point on a work point of the wing box (Reach)",
+                       description="Plan and run a reach: 'reach 0.60 0.40' (m, the box's frame: "
+                                   "docs/wing_box.md); prints the plan and writes its plan view.")
+    r.add_argument("x", type=float, help="m")
+    r.add_argument("y", type=float, help="m")
+    r.add_argument("--heading", type=_angle_arg, help="the last link's direction in the box frame")
+    r.add_argument("--box", default="small_wing", help="a name in config/wing_boxes/ or a YAML path")
+    r.add_argument("--description", default="prototype", help="the robot description (as the sequencer's)")
+    r.add_argument("--law", choices=("paper", "precise", "fast"), help="default: the sequencer's")
+    r.add_argument("--png", help="write the plan view (box, footprints, swept regions) here")
+    r.add_argument("--wait", type=_positive, default=10.0, help="seconds to wait for the robot and the sequencer")
+    r.set_defaults(func=cmd_reach)
 
     an = sub.add_parser("analyze", help="the Lyapunov tools (no ROS needed)")
     asub = an.add_subparsers(dest="tool", required=True, metavar="{certify,level,smallest-k,figures}")

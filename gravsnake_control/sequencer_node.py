@@ -2,14 +2,19 @@
 
 ``ros2 run gravsnake sequencer``; ``ros2 action send_goal /sequencer/deploy_link ...`` deploys
 one link, ``/sequencer/deploy`` a whole configuration (``configuration: folded`` folds the arm,
-distal to proximal). The state machine is :mod:`gravsnake_control.sequencer`; this node only
-implements its :class:`~gravsnake_control.sequencer.RobotPort` with ROS:
+distal to proximal), ``/sequencer/identify`` identifies a joint's A, alpha and friction
+(:mod:`gravsnake_control.identify`) and writes them to a calibration file. The state machines are
+:mod:`gravsnake_control.sequencer` and :func:`gravsnake_control.identify.identify_joint`; this node
+only implements their :class:`~gravsnake_control.sequencer.RobotPort` with ROS:
 
-* observes ``/joint_states``, ``/brakes/state``, ``/tilt/setpoint``;
+* observes ``/joint_states``, ``/brakes/state``, and ``/tilt/setpoint`` while an identification
+  records;
 * asks the controller (the only writer of the actuator topics) through its actions
   ``/controller/set_brakes`` and ``/controller/move_link``.
 
-One goal at a time across both actions: a second one is rejected (busy), never queued.
+The parameter ``calibration`` (a file of ``gravsnake identify``) replaces the description's A and
+alpha in the planning (:func:`gravsnake_control.calibration.model_for`); give the controller the
+same file. One goal at a time across the actions: a second one is rejected (busy), never queued.
 """
 
 from __future__ import annotations
@@ -25,17 +30,22 @@ from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
+from gravsnake_control import identify as ident
 from gravsnake_control import move as mv
 from gravsnake_control import sequencer as sq
 from gravsnake_control.approach import LAWS
+from gravsnake_control.calibration import CalibrationError, model_for
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected
+from gravsnake_control.reach_node import ReachServer
 from gravsnake_control.ros_util import (
-    BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, JOINT_STATES, LATCHED_QOS,
-    SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK, float_param, int_param, other_param, run_node,
+    BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_ROTATE_AZIMUTH, CONTROLLER_SET_BRAKES,
+    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK,
+    SEQUENCER_IDENTIFY, SEQUENCER_REACH, TILT_SETPOINT, float_param, int_param, other_param, run_node,
+    stamp_to_ns,
 )
-from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, SetBrakes
-from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome
+from gravsnake_interfaces.action import Deploy, DeployLink, Identify, MoveLink, RotateAzimuth, SetBrakes
+from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome, TiltSetpoint
 
 DEG = math.pi / 180.0
 
@@ -67,6 +77,9 @@ class RosPort:
     def warn(self, text: str) -> None:
         self.node.get_logger().warn(text)
 
+    def record(self, recorder) -> None:
+        self.node.start_recording(recorder)
+
     async def sleep(self, seconds: float) -> None:
         await self.node.sleep(seconds)
 
@@ -93,13 +106,33 @@ class RosPort:
         res = res.result
         return res.success, res.outcome.code, res.outcome.message
 
+    async def rotate_azimuth(self, target: float):
+        client = self.node.azimuth_client
+        wait = self.node.p("controller_timeout")
+        if not await self.node.server_ready(client, wait):
+            return mv.NOT_READY, f"the controller's {CONTROLLER_ROTATE_AZIMUTH} is not answering (waited {wait:g} s)"
+        handle = await self.node.wait_future(client.send_goal_async(RotateAzimuth.Goal(target=float(target))), wait)
+        if handle is None:
+            return mv.NOT_READY, f"the controller did not answer {CONTROLLER_ROTATE_AZIMUTH} in {wait:g} s"
+        if not handle.accepted:
+            return mv.BUSY, "the controller rejected the turn (busy)"
+        self.move_handle = handle        # a cancel of our goal is forwarded to the turn
+        if self.cancel_requested():
+            handle.cancel_goal_async()
+        res = await self.node.wait_future(handle.get_result_async(), self.node.p("move_timeout") + wait)
+        self.move_handle = None
+        if res is None:
+            return mv.NOT_READY, f"no result from {CONTROLLER_ROTATE_AZIMUTH} in {self.node.p('move_timeout') + wait:g} s"
+        return res.result.outcome.code, res.result.outcome.message
+
     async def move(self, plan: sq.Plan, on_feedback):
         client = self.node.move_client
         if not await self.node.server_ready(client, self.node.p("controller_timeout")):
             return sq.MoveAnswer(mv.NOT_READY, f"the controller's {CONTROLLER_MOVE} is not answering",
                                  math.nan, math.nan)
         goal = MoveLink.Goal(joint=plan.joint, target=plan.target, position_tolerance=plan.tolerance,
-                             auto_k=plan.auto_k, timeout=self.node.p("move_timeout"), release=True)
+                             velocity_tolerance=plan.velocity_tolerance, auto_k=plan.auto_k,
+                             timeout=plan.timeout or self.node.p("move_timeout"), release=True)
         goal.reference = MoveLink.Goal.REFERENCE_SIGMOID if plan.reference == sq.SIGMOID else \
             MoveLink.Goal.REFERENCE_STEP
         goal.duration = plan.tf1
@@ -161,7 +194,7 @@ class RosPort:
 
 
 class SequencerNode(Node):
-    """Serves DeployLink and Deploy; one goal at a time."""
+    """Serves DeployLink, Deploy and Identify; one goal at a time."""
 
     def __init__(self, **kwargs):
         super().__init__("sequencer", **kwargs)
@@ -202,10 +235,20 @@ class SequencerNode(Node):
                     constraints="'' | paper | precise | fast")
         float_param(self, "controller_timeout", 5.0, "Wait this long for the controller's actions "
                     "to answer, s (wall clock)", 0.1, 60.0)
+        float_param(self, "ready_timeout", 15.0, "A goal sent before fresh joint_states and the "
+                    "brake state arrive (start-up) waits this long for them, s (wall clock)", 0.1, 300.0)
         float_param(self, "controller_silence", 1.0, "A move whose feedback (10 Hz) stops this "
                     "long while joint_states keep coming has lost its controller, s", 0.2, 60.0)
+        other_param(self, "calibration", "", ParameterType.PARAMETER_STRING, "Calibration file "
+                    "(gravsnake identify): its A and alpha replace the description's in the planning, "
+                    "and Identify goals with no output write to it; '' = none")
+        try:
+            self.model = model_for(self.desc, self.p("calibration"))
+        except CalibrationError as e:
+            raise RuntimeError(str(e)) from None
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)   # wall-clock waits and watchdogs
         self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._parameters_set)
         self.positions: dict[str, float] = {}
         self.velocities: dict[str, float] = {}
         self.brakes: dict[str, bool] = {}
@@ -213,21 +256,32 @@ class SequencerNode(Node):
         # halves this node's message load.
         self.tilt_setpoint: float | None = None
         self.js_received: float | None = None
+        self._recorder: ident.Recorder | None = None
+        self._setpoint_sub = self._setpoint_seen = None
         self._busy = False
         self._said_configuration = False
         self._port: RosPort | None = None
-        self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, CONTROL_QOS)
+        # a deeper reader than CONTROL_QOS: an identification records every sample
+        self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, JOINT_STATES_READER_QOS)
         self.create_subscription(Brakes, BRAKES_STATE, self._on_brakes, LATCHED_QOS)
         self.brake_client = ActionClient(self, SetBrakes, CONTROLLER_SET_BRAKES)
         self.move_client = ActionClient(self, MoveLink, CONTROLLER_MOVE)
+        self.azimuth_client = ActionClient(self, RotateAzimuth, CONTROLLER_ROTATE_AZIMUTH)
         self._link_server = ActionServer(
             self, DeployLink, SEQUENCER_DEPLOY_LINK, execute_callback=self._execute_link,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
         self._deploy_server = ActionServer(
             self, Deploy, SEQUENCER_DEPLOY, execute_callback=self._execute_deploy,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
+        self._identify_server = ActionServer(
+            self, Identify, SEQUENCER_IDENTIFY, execute_callback=self._execute_identify,
+            goal_callback=self._on_goal, cancel_callback=self._on_cancel)
+        self.wing_box = ReachServer(self)
+        cal = self.p("calibration")
         self.get_logger().info(f"sequencer for '{self.desc.name}' ready: {SEQUENCER_DEPLOY_LINK}, "
-                               f"{SEQUENCER_DEPLOY}")
+                               f"{SEQUENCER_DEPLOY}, {SEQUENCER_REACH}, {SEQUENCER_IDENTIFY}"
+                               + (f"; wing box '{self.wing_box.box.name}'" if self.wing_box.box else "")
+                               + (f"; calibration '{cal}'" if cal else ""))
 
     def _validate_parameters(self, params) -> SetParametersResult:
         """What the descriptors' ranges cannot say (rclpy checks ranges, types, read-only)."""
@@ -236,7 +290,21 @@ class SequencerNode(Node):
                 return SetParametersResult(successful=False, reason=(
                     f"Parameter 'law' with the value '{p.value}' must be '' (the controller's "
                     f"parameter) or one of {sorted(LAWS)}"))
+            if p.name == "calibration":
+                try:
+                    model_for(self.desc, p.value)
+                except CalibrationError as e:
+                    return SetParametersResult(successful=False, reason=str(e))
         return SetParametersResult(successful=True)
+
+    def _parameters_set(self, params) -> None:
+        for p in params:
+            if p.name == "calibration":
+                self._load_calibration(p.value)
+
+    def _load_calibration(self, path: str) -> None:
+        self.model = model_for(self.desc, path)
+        self.get_logger().info(f"calibration '{path}' loaded" if path else "no calibration: the description's A, alpha")
 
     def p(self, name: str):
         return self.get_parameter(name).value
@@ -254,6 +322,39 @@ class SequencerNode(Node):
                 self.positions[name] = msg.position[k]
                 self.velocities[name] = msg.velocity[k] if has_vel else 0.0
         self.js_received = self.get_clock().now().nanoseconds * 1e-9
+        if self._recorder is not None:
+            names = self.desc.joint_names
+            self._recorder.sample(stamp_to_ns(msg.header.stamp) * 1e-9, [self.positions.get(j, math.nan) for j in names],
+                                  [self.velocities.get(j, 0.0) for j in names])
+
+    def _on_setpoint(self, msg: TiltSetpoint) -> None:
+        self._setpoint_seen = msg
+        if self._recorder is not None:
+            self._recorder.setpoint(stamp_to_ns(msg.header.stamp) * 1e-9, msg.position, msg.velocity,
+                                    msg.acceleration)
+
+    def start_recording(self, recorder) -> None:
+        """Hand joint_states and /tilt/setpoint (:meth:`watch_setpoints`) to ``recorder``; None stops."""
+        self._recorder = recorder
+
+    async def watch_setpoints(self, on: bool) -> None:
+        """Subscribe to /tilt/setpoint (only for an identification: 500 messages a second) and
+        wait for the first one (matched with the controller), or unsubscribe; GoalRejected
+        (NOT_READY) if none comes within controller_timeout."""
+        if not on:
+            if self._setpoint_sub is not None:
+                self.destroy_subscription(self._setpoint_sub)
+            self._setpoint_sub = self._setpoint_seen = None
+            return
+        self._setpoint_seen = None
+        self._setpoint_sub = self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_setpoint,
+                                                      JOINT_STATES_READER_QOS)
+        deadline = time.monotonic() + self.p("controller_timeout")
+        while self._setpoint_seen is None:
+            if time.monotonic() > deadline:
+                raise GoalRejected(mv.NOT_READY, f"no {TILT_SETPOINT} from the controller within "
+                                   f"{self.p('controller_timeout'):g} s: is it running?")
+            await self.sleep(0.02)
 
     def _on_brakes(self, msg: Brakes) -> None:
         self.brakes.update(zip(msg.name, (bool(e) for e in msg.engaged)))
@@ -326,19 +427,34 @@ class SequencerNode(Node):
             port.move_handle.cancel_goal_async()   # the controller brakes and returns the tilt to 0
         return CancelResponse.ACCEPT
 
-    async def _configuration(self) -> list[float]:
-        """The passive joints now; waits up to controller_timeout for fresh joint_states and
-        the first /brakes/state (a goal sent right after start-up may arrive before either)."""
-        deadline = time.monotonic() + self.p("controller_timeout")
-        while time.monotonic() < deadline and not (self._fresh() and self.brakes):
+    async def _configuration(self, waiting=None) -> list[float]:
+        """The passive joints now. A goal sent right after start-up may arrive before fresh
+        joint_states and the first /brakes/state: it waits up to ready_timeout for them, with
+        ``waiting(seconds_left)`` called every 0.5 s (CHECK feedback)."""
+        deadline = time.monotonic() + self.p("ready_timeout")
+        told = -math.inf
+        while (left := deadline - time.monotonic()) > 0 and not (self._fresh() and self.brakes):
+            if waiting is not None and time.monotonic() - told >= 0.5:
+                waiting(left)
+                told = time.monotonic()
             await self.sleep(0.02)
         q = [self.positions.get(j, math.nan) for j in self.desc.passive_joint_names]
         if self.js_received is None or not all(math.isfinite(x) for x in q):
-            raise GoalRejected(mv.NOT_READY, "no joint_states yet: is the robot (or the simulator) running?")
+            raise GoalRejected(mv.NOT_READY, f"no joint_states after ready_timeout ({self.p('ready_timeout'):g} s):"
+                               " is the robot (or the simulator) running?")
         age = self.get_clock().now().nanoseconds * 1e-9 - self.js_received
         if age > self.p("joint_state_timeout"):
             raise GoalRejected(mv.STALE_JOINT_STATES, f"joint_states are {age:.2f} s old: is the robot running?")
         return q
+
+    def _waiting(self, goal_handle, fb_type, joint: str, target: float, links: int = 0):
+        """CHECK feedback while a goal waits for the robot: nothing done, the wait's bound left
+        (a Deploy's: link 0 of the ``links`` it names)."""
+        def extra(fb, _joint):
+            fb.link_index, fb.link_count = 0, links
+        send = self._feedback(goal_handle, fb_type, extra if links else None)
+        return lambda left: send(sq.SequencerPhase.CHECK, joint, self.positions.get(joint, math.nan),
+                                 target, 0.0, 0.0, left)
 
     def _fresh(self) -> bool:
         if self.js_received is None or any(j not in self.positions for j in self.desc.joint_names):
@@ -379,38 +495,49 @@ class SequencerNode(Node):
         else:
             goal_handle.abort()
 
+    def _conclude(self, goal_handle, what: str, success: bool, code: int, message: str) -> None:
+        """Log how a goal ended (one severity per call site: rclpy's rule) and end it."""
+        if success:
+            self.get_logger().info(f"{what}: {message}")
+        else:
+            self.get_logger().error(f"{what}: {message}")
+        self._finish(goal_handle, success, code)
+
+    def _refuse(self, goal_handle, result, what: str, e: Exception) -> None:
+        """Abort a goal refused before anything moved (GoalRejected) or failed (anything else)."""
+        if isinstance(e, GoalRejected):
+            self.get_logger().warn(f"{what} goal refused: {e}")
+            code, message = e.code, str(e)
+        else:
+            self.get_logger().error(f"{what} failed: {type(e).__name__}: {e}")
+            code, message = mv.INTERNAL_ERROR, f"{type(e).__name__}: {e}"
+        result.success, result.outcome = False, Outcome(code=code, message=message)
+        goal_handle.abort()
+
     async def _execute_link(self, goal_handle) -> DeployLink.Result:
         g = goal_handle.request
         result = DeployLink.Result()
         try:
             params = self.params()
-            q = await self._configuration()
+            q = await self._configuration(self._waiting(goal_handle, DeployLink.Feedback, g.joint, g.target))
             plan = sq.plan_link(self.desc, q, g.joint, g.target, params, reference=g.reference,
-                                duration=g.duration, tolerance=g.tolerance, auto_k=g.auto_k, law=g.law)
+                                duration=g.duration, tolerance=g.tolerance, auto_k=g.auto_k, law=g.law,
+                                model=self.model)
+            self.wing_box.check_plans([plan])
             await self._controller_ready()
             self.get_logger().info(f"deploy_link {g.joint} -> {g.target / DEG:.2f} deg: "
                                    f"{'skip' if plan.skip else ('sigmoid tf1 = %.1f s' % plan.tf1 if plan.tf1 else 'step')}")
             port = self._port = RosPort(self, goal_handle, self._feedback(goal_handle, DeployLink.Feedback))
-            out = await sq.deploy_link(port, plan, params, self.desc)
+            out = await sq.deploy_link(port, plan, params, self.desc, self.model)
             result.success, result.report = out.success, self._report(out)
             result.outcome = Outcome(code=out.code, message=out.message)
-            if out.success:
-                self.get_logger().info(f"deploy_link: {out.message}")
-            else:
-                self.get_logger().error(f"deploy_link: {out.message}")
-            self._finish(goal_handle, out.success, out.code)
-        except GoalRejected as e:
-            self.get_logger().warn(f"deploy_link goal refused: {e}")
-            result.success, result.outcome = False, Outcome(code=e.code, message=str(e))
-            result.report = LinkReport(joint=g.joint, phase=sq.SequencerPhase.CHECK.value, target=float(g.target),
-                                       final_angle=float(self.positions.get(g.joint, math.nan)),
-                                       outcome=result.outcome)
-            goal_handle.abort()
+            self._conclude(goal_handle, "deploy_link", out.success, out.code, out.message)
         except Exception as e:  # noqa: BLE001 - never leave a goal unanswered
-            self.get_logger().error(f"deploy_link failed: {type(e).__name__}: {e}")
-            result.success = False
-            result.outcome = Outcome(code=mv.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
-            goal_handle.abort()
+            self._refuse(goal_handle, result, "deploy_link", e)
+            if isinstance(e, GoalRejected):
+                result.report = LinkReport(joint=g.joint, phase=sq.SequencerPhase.CHECK.value, target=float(g.target),
+                                           final_angle=float(self.positions.get(g.joint, math.nan)),
+                                           outcome=result.outcome)
         finally:
             self._busy, self._port = False, None
         return result
@@ -420,7 +547,8 @@ class SequencerNode(Node):
         result = Deploy.Result()
         try:
             params = self.params()
-            q = await self._configuration()
+            named = len(g.joints) if not g.configuration else len(self.desc.passive_joint_names)
+            q = await self._configuration(self._waiting(goal_handle, Deploy.Feedback, "", math.nan, max(named, 1)))
             fold = g.configuration == "folded"
             if g.configuration:
                 if g.joints or g.targets:
@@ -435,7 +563,8 @@ class SequencerNode(Node):
             tolerance = g.tolerance or self.desc.configuration_tolerances.get(g.configuration, 0.0)
             plans = sq.plan_deploy(self.desc, q, joints, targets, params, order=list(g.order), fold=fold,
                                    reference=g.reference, duration=g.duration, tolerance=tolerance,
-                                   auto_k=g.auto_k, law=g.law)
+                                   auto_k=g.auto_k, law=g.law, model=self.model)
+            self.wing_box.check_plans(plans)
             await self._controller_ready()
             order = [p.joint for p in plans]
             self.get_logger().info(f"deploy {g.configuration or 'goal'}: {' -> '.join(order)}")
@@ -449,7 +578,7 @@ class SequencerNode(Node):
                 fb.time_left += sum(p.expected_time + later for p in plans[i + 1:] if not p.skip)
 
             port = self._port = RosPort(self, goal_handle, self._feedback(goal_handle, Deploy.Feedback, extra))
-            outs = await sq.deploy(port, plans, params, self.desc)
+            outs = await sq.deploy(port, plans, params, self.desc, self.model)
             ok = len(outs) == len(plans) and all(o.success for o in outs)
             last = outs[-1]
             code = mv.SUCCESSFUL if ok else last.code
@@ -457,24 +586,69 @@ class SequencerNode(Node):
                    else f"{last.joint}: {last.message}")
             result.success, result.outcome = ok, Outcome(code=code, message=msg)
             result.links = [self._report(o) for o in outs]
-            if ok:
-                self.get_logger().info(f"deploy: {msg}")
-            else:
-                self.get_logger().error(f"deploy: {msg}")
-            self._finish(goal_handle, ok, code)
-        except GoalRejected as e:
-            self.get_logger().warn(f"deploy goal refused: {e}")
-            result.success, result.outcome = False, Outcome(code=e.code, message=str(e))
-            goal_handle.abort()
-        except Exception as e:  # noqa: BLE001
-            self.get_logger().error(f"deploy failed: {type(e).__name__}: {e}")
-            result.success = False
-            result.outcome = Outcome(code=mv.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
-            goal_handle.abort()
+            self._conclude(goal_handle, "deploy", ok, code, msg)
+        except Exception as e:  # noqa: BLE001 - never leave a goal unanswered
+            self._refuse(goal_handle, result, "deploy", e)
         finally:
             self._busy, self._port = False, None
             result.final_joints = self.desc.passive_joint_names
             result.final_positions = [float(self.positions.get(j, math.nan)) for j in result.final_joints]
+        return result
+
+
+    async def _execute_identify(self, goal_handle) -> Identify.Result:
+        g = goal_handle.request
+        result = Identify.Result(joint=g.joint)
+        n = self.desc.n - 1
+        at = {"ci": 0, "nc": 1, "mi": 0, "nm": 0, "fraction": 0.0}
+
+        def send(phase, angle, tilt):
+            goal_handle.publish_feedback(Identify.Feedback(
+                phase=str(phase), configuration_index=at["ci"], configuration_count=at["nc"], move_index=at["mi"],
+                move_count=at["nm"], angle=float(angle), tilt=float(tilt), fraction_done=float(at["fraction"])))
+
+        def progress(phase, ci, nc, mi, nm, angle, tilt, fraction):
+            at.update(ci=min(ci, nc - 1), nc=nc, mi=mi, nm=nm, fraction=fraction)
+            send(phase, angle, tilt)
+
+        def deploy_feedback(phase, joint, angle, reference, tilt, fraction, time_left, retries=0):
+            send(ident.IdentifyPhase.SAFE if phase == sq.SequencerPhase.SAFE else ident.IdentifyPhase.POSITION,
+                 angle, tilt)
+        try:
+            params = self.params()
+            q = await self._configuration()
+            if len(g.configurations) % n:
+                raise GoalRejected(mv.INVALID_GOAL, f"configurations: {len(g.configurations)} angles, not blocks "
+                                   f"of the {n} passive joints ({', '.join(self.desc.passive_joint_names)})")
+            configs = [list(g.configurations[k:k + n]) for k in range(0, len(g.configurations), n)]
+            given = {"window": g.window, "step": g.step, "sweeps": int(g.sweeps)}
+            plan = ident.IdentifyPlan(**{k: v for k, v in given.items() if v})
+            ident.check_request(self.desc, g.joint, configs, plan, q, self.model)
+            await self._controller_ready()
+            await self.watch_setpoints(True)
+            output = g.output or self.p("calibration")
+            self.get_logger().info(f"identify {g.joint} at {len(configs) or 1} configuration(s), window "
+                                   f"+-{plan.window / DEG:.1f} deg" + (f", into '{output}'" if output else ""))
+            port = self._port = RosPort(self, goal_handle, deploy_feedback)
+            out = await ident.identify_joint(port, self.desc, g.joint, configs, plan, params, model=self.model,
+                                             output=output, progress=progress)
+            if out.output and out.output == self.p("calibration"):
+                self._load_calibration(out.output)
+            result.success, result.outcome, result.output = out.success, Outcome(code=out.code, message=out.message), \
+                out.output
+            for e in out.entries:
+                result.configurations.extend(float(x) for x in e.configuration)
+                for name, key in (("a", "A"), ("a_std", "A_std"), ("alpha", "alpha"), ("alpha_std", "offset_std"),
+                                  ("coulomb", "coulomb"), ("coulomb_std", "coulomb_std"), ("viscous", "viscous"),
+                                  ("viscous_std", "viscous_std"), ("residual", "residual")):
+                    getattr(result, name).append(float(getattr(e, key)))
+            self._conclude(goal_handle, "identify", out.success, out.code, out.message)
+        except Exception as e:  # noqa: BLE001 - never leave a goal unanswered
+            self._refuse(goal_handle, result, "identify", e)
+        finally:
+            self.start_recording(None)
+            await self.watch_setpoints(False)
+            self._busy, self._port = False, None
         return result
 
 

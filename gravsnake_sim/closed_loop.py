@@ -82,6 +82,7 @@ class ClosedLoop:
         self.passive = self.controller.passive
         self.events: list = []
         self.withheld: list[tuple[float, float]] = []   # (from, until) s of plant time: no joint_states
+        self.recorder = None       # gets every sample and its answer (gravsnake_control.identify.Recorder)
         self._next_tick = 0.0
         self.js_time = plant.t               # of the newest joint_states sample the controller took
         self._exchange()
@@ -93,9 +94,12 @@ class ClosedLoop:
         events = []
         if not any(a <= plant.t < b for a, b in self.withheld):
             pos, vel = plant.measure()
-            out = c.on_joint_states(now, now, pos, vel, t=plant.t)
+            out = c.on_joint_states(now, now, pos, vel, t=plant.t, azimuth=plant.measure_azimuth())
             self.js_time = plant.t
             self._apply(out.commands)
+            if self.recorder is not None:
+                self.recorder.sample(plant.t, pos, vel)
+                self.recorder.setpoint(plant.t, *out.commands.tilt)
             events += out.events
         brakes = {j: bool(e) for j, e in plant.brake_state().items()}
         events += c.on_brake_state(now, brakes).events
@@ -111,6 +115,10 @@ class ClosedLoop:
     def _apply(self, cmd: core.Commands) -> None:
         self.plant.command_tilt(*cmd.tilt)
         self.plant.command_brakes(dict(zip(self.passive, cmd.brakes)))
+        if cmd.azimuth is None:
+            self.plant.hold_azimuth()
+        else:
+            self.plant.command_azimuth(*cmd.azimuth)
 
     def step(self) -> list:
         """One joint_states period: the plant advances, the controller answers; its events."""
@@ -181,6 +189,33 @@ class ClosedLoop:
             c.goal_ended(round(plant.t * 1e9))
 
 
+    def turn(self, goal: core.AzimuthGoal, cancel=lambda: False, on_feedback=None) -> core.AzimuthResult:
+        """Run a RotateAzimuth goal to its end; its result.
+
+        Raises
+        ------
+        GoalRejected
+            If the controller refuses the goal (nothing moved).
+        """
+        c = self.controller
+        assert c.accept_azimuth(), "a RotateAzimuth goal is already running"
+        try:
+            c.start_azimuth(goal, round(self.plant.t * 1e9))
+            canceled = False
+            while True:
+                events = self.step()
+                if cancel() and not canceled:
+                    canceled = True
+                    events += c.cancel_azimuth(round(self.plant.t * 1e9)).events
+                for e in events:
+                    if isinstance(e, core.AzimuthFinished):
+                        return e.result
+                    if on_feedback is not None and isinstance(e, core.AzimuthFeedback):
+                        on_feedback(e)
+        finally:
+            c.azimuth_goal_ended(round(self.plant.t * 1e9))
+
+
 def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: float = math.radians(1.5),
              position_tolerance: float = math.radians(0.5), velocity_tolerance: float = math.radians(0.5),
              settle_time: float = 0.3, rest_time: float = 2.0, timeout: float = 120.0,
@@ -248,11 +283,11 @@ class PlantPort:
 
     def __init__(self, plant, js_rate: float = 500.0, tilt_limit: float = math.radians(1.5),
                  velocity_tolerance: float = math.radians(0.5), settle_time: float = 0.3,
-                 rest_time: float = 2.0):
+                 rest_time: float = 2.0, model=reduced_parameters):
         self.plant = plant
         self.loop = ClosedLoop(plant, ControllerConfig(
             tilt_limit=tilt_limit, velocity_tolerance=velocity_tolerance, settle_time=settle_time,
-            rest_time=rest_time, move_timeout=0.0), js_rate)
+            rest_time=rest_time, move_timeout=0.0), js_rate, model)
         self.events: list[tuple] = []          # feedback, for tests
         self.cancel = False
 
@@ -268,8 +303,9 @@ class PlantPort:
         from gravsnake_control.sequencer import Snapshot
         pos, vel = self.plant.measure()
         names = self.plant.desc.joint_names
-        return Snapshot(age=self.plant.t - self.loop.js_time, positions=dict(zip(names, map(float, pos))),
-                        velocities=dict(zip(names, map(float, vel))),
+        positions, velocities = dict(zip(names, map(float, pos))), dict(zip(names, map(float, vel)))
+        positions["azimuth"], velocities["azimuth"] = map(float, self.plant.measure_azimuth())
+        return Snapshot(age=self.plant.t - self.loop.js_time, positions=positions, velocities=velocities,
                         brakes=self.plant.brake_state(), tilt_setpoint=self.loop.controller.tilt[0])
 
     def cancel_requested(self) -> bool:
@@ -288,10 +324,22 @@ class PlantPort:
     def warn(self, text: str) -> None:
         self.events.append(("WARN", text))
 
+    def record(self, recorder) -> None:
+        self.loop.recorder = recorder
+
+    async def rotate_azimuth(self, target: float):
+        """The controller's turn of the azimuth (every brake engaged): (code, message)."""
+        try:
+            r = self.loop.turn(core.AzimuthGoal(target=float(target)), cancel=lambda: self.cancel)
+        except GoalRejected as e:
+            return e.code, str(e)
+        return r.code, r.message
+
     async def move(self, plan, on_feedback):
         from gravsnake_control.sequencer import MoveAnswer
         goal = goal_of(plan.joint, plan.target, plan.gains, plan.auto_k, plan.law or "paper")
         goal.position_tolerance, goal.release = plan.tolerance, True
+        goal.velocity_tolerance, goal.timeout = plan.velocity_tolerance, plan.timeout
         try:
             r = self.loop.move(goal, cancel=lambda: self.cancel,
                                on_feedback=lambda e: on_feedback(e.phase, e.angle, e.reference, e.tilt))

@@ -24,6 +24,7 @@ from action_msgs.msg import GoalStatus
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from gravsnake_control.approach import LAWS
 from gravsnake_control.model import reduced_parameters
 from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Outcome
@@ -237,6 +238,21 @@ def test_2_controller_killed_mid_move(system):
         max_tilt_after(s, t_kill), excursion, 0, outcome(res))
 
 
+def answered_by_the_new_server(s, attempts: int = 5) -> None:
+    """Until a refused probe goal's response reaches this client. A just-started server can take
+    a goal before its response writer has matched this client's reader (discovery is per
+    endpoint) and the response is lost; a probe (an unknown joint: refused at once, nothing
+    moves) is harmless to send again."""
+    for _ in range(attempts):
+        try:
+            gh = s.client.send_goal(s.link, DeployLink.Goal(joint="probe", target=0.0), timeout=3.0)
+        except AssertionError:
+            continue
+        s.client.result(gh, 10)
+        return
+    raise AssertionError(f"the restarted sequencer answered none of {attempts} probe goals")
+
+
 # ------------------------------------------------------------------- 3. sequencer killed
 def test_3_sequencer_killed_mid_deployment(system):
     s = system(Q_EXP1)
@@ -262,6 +278,7 @@ def test_3_sequencer_killed_mid_deployment(system):
     assert all(abs(said[j] - now[j]) <= 0.001 * D for j in said), (said, now)
     # the killed sequencer still looks ready until its lease ends: wait for the new one
     wait_until(lambda: s.client.publisher_gids(status_topic) - old, 30, "the restarted sequencer on the graph")
+    answered_by_the_new_server(s)
     status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=45 * D), timeout=120)
     assert status == GoalStatus.STATUS_SUCCEEDED and res.success, outcome(res)
     s.assert_safe()
@@ -455,7 +472,7 @@ def bad_deploy_link(limits, gravity_free):
         st.builds(lambda j, t, v: dict(joint=j, target=t, tolerance=v), ok_joint, ok_target,
                   st.one_of(NONFINITE, st.floats(-1e6, -1e-9))),
         st.builds(lambda j, t, law: dict(joint=j, target=t, law=law), ok_joint, ok_target,
-                  st.text(alphabet=ROS_TEXT, min_size=1, max_size=10).filter(lambda x: x not in ("paper", "precise"))),
+                  st.text(alphabet=ROS_TEXT, min_size=1, max_size=10).filter(lambda x: x not in LAWS)),
     )
     return wrong.map(lambda kw: DeployLink.Goal(**kw))
 
@@ -500,13 +517,13 @@ BAD_PARAMS = st.one_of(
     st.tuples(st.just("controller"), st.sampled_from(["k1", "k2"]), st.one_of(NONFINITE, st.floats(-1e6, 0.0))),
     st.tuples(st.just("controller"), st.just("tilt_limit"), st.one_of(NONFINITE, st.floats(-1.0, 0.0),
                                                                        st.floats(1.0, 1e6))),
-    st.tuples(st.just("controller"), st.just("law"), st.text(alphabet=ROS_TEXT, max_size=8).filter(lambda x: x not in ("paper", "precise"))),
+    st.tuples(st.just("controller"), st.just("law"), st.text(alphabet=ROS_TEXT, max_size=8).filter(lambda x: x not in LAWS)),
     st.tuples(st.just("controller"), st.sampled_from(["k", "tilt_limit", "joint_state_timeout"]), st.text(alphabet=ROS_TEXT, max_size=5)),
     st.tuples(st.just("sequencer"), st.sampled_from(["k", "sigmoid_k"]), st.one_of(NONFINITE, st.floats(-1e6, 0.999))),
     st.tuples(st.just("sequencer"), st.sampled_from(["k1", "k2", "nominal_speed"]),
               st.one_of(NONFINITE, st.floats(-1e6, 0.0))),
     st.tuples(st.just("sequencer"), st.just("law"), st.text(alphabet=ROS_TEXT, min_size=1, max_size=8).filter(
-        lambda x: x not in ("paper", "precise"))),
+        lambda x: x not in LAWS)),
     st.tuples(st.just("sim"), st.just("fault_joint_states_loss"), st.one_of(NONFINITE, st.floats(1.0001, 1e6),
                                                                              st.floats(-1e6, -1e-9))),
     st.tuples(st.just("sim"), st.just("fault_holding_scale"), st.one_of(
@@ -620,6 +637,7 @@ def test_8_restart_every_node_in_any_order_while_idle(system):
         if "sequencer" in order:
             wait_until(lambda: c.publisher_gids(status_topic) - old and s.link.server_is_ready(), 30,
                        f"the restarted sequencer ({order})")
+            answered_by_the_new_server(s)
         here = s.positions()["joint_2"]
         status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=here), 60)
         assert status == GoalStatus.STATUS_SUCCEEDED and res.report.skipped, (order, outcome(res))

@@ -187,7 +187,8 @@ def test_plan_deploy_validates_every_link_first():
         sq.plan_deploy(desc, q, ["joint_2"], [50 * D, 10 * D], PARAMS)
 
 
-@pytest.mark.parametrize("name", ["prototype", pytest.param("long_arm", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["prototype", "long_arm"])
 def test_deploy_and_fold_the_whole_arm(name):
     desc, port = port_at(name, config="folded")
     for config, fold in (("working", False), ("folded", True)):
@@ -222,14 +223,9 @@ def test_a_joint_states_gap_mid_move_is_taken_up_again_and_the_link_arrives():
     is, and the sequencer moves it on from there once joint_states are back."""
     from gravsnake_control.controller import MoveFinished
     desc, port = port_at("prototype", [35, 30])
-
-    def feedback(*args):
-        port.events.append(args)
-        if args[0] == sq.SequencerPhase.MOVE and not port.loop.withheld:   # 0.3 s into the move
-            port.loop.withheld = [(port.plant.t + 0.3, port.plant.t + 0.4)]
-
-    port.feedback = feedback
-    plan, out = run_link(desc, port, "joint_2", 50 * D)
+    t = port.plant.t
+    port.loop.withheld = [(t + 3.0, t + 3.1)]
+    plan, out = run_link(desc, port, "joint_2", 50 * D, law="paper")     # still moving at 3 s
     assert out.success and out.retries == 1, out
     assert abs(out.error) <= PARAMS.position_tolerance
     ends = [e.result for e in port.loop.events if isinstance(e, MoveFinished)]
