@@ -62,7 +62,7 @@ import numpy as np  # noqa: E402
 from gravsnake_control import move as mv  # noqa: E402
 from gravsnake_control.approach import simulate_move  # noqa: E402
 from gravsnake_control.description import load_description  # noqa: E402
-from gravsnake_control.fast import minimum_time_of, move_time, perturbed_description  # noqa: E402
+from gravsnake_control.fast import minimum_time_of, perturbed_description  # noqa: E402
 from gravsnake_control.law import Gains  # noqa: E402
 from gravsnake_control.lyapunov import is_certified, smallest_k  # noqa: E402
 from gravsnake_control.model import reduced_parameters  # noqa: E402
@@ -147,11 +147,9 @@ def run_one(desc, m: Move, law_name: str, gains: Gains, perturb: bool = False, *
 
 
 def arrival(out) -> float:
-    """Move time of a run: first non-zero tilt setpoint to the lock command (NaN if it never arrived)."""
-    mv_ = out.move
-    if not out.result.success or not math.isfinite(getattr(mv_, "_stop_t", math.nan)):
-        return math.nan
-    return move_time(out.trace["t"], out.trace["tilt_setpoint"], mv_._stop_t - mv_.t0)
+    """Move time of a run, as the controller reports it: first non-zero tilt setpoint to the lock
+    command (NaN if the move did not succeed)."""
+    return out.result.move_time if out.result.success else math.nan
 
 
 def fast_row(desc, m: Move, perturb: bool = True) -> dict:
@@ -322,41 +320,40 @@ def fast_only(desc, moves) -> int:
 
 
 def summary_table(rows, rejected: int) -> str:
+    """The three laws side by side: error, tilt, times and time over the bound (median / p95 / max)."""
     n = len(rows)
-    lines = [f"{n} moves on the full dynamics ({rejected} rejected by admission); "
-             f"true final error, true largest tilt, move time",
+    laws = ("paper", "precise", "fast")
+    lines = [f"{n} moves on the full dynamics ({rejected} rejected by admission); true final error, true "
+             "largest tilt; move time = first non-zero tilt setpoint to the lock command (the paper's law: "
+             "its noise-proof time), over minimum_time of the plant's own reduced parameters",
              "",
-             "| | paper's law (LinkMove) | precise law (PreciseLinkMove) | fast law (FastLinkMove, perturbed plant) |",
+             "| median / p95 / max | paper's law (LinkMove) | precise law (PreciseLinkMove) | "
+             "fast law (FastLinkMove, perturbed plant) |",
              "|---|---|---|---|"]
-    for key, name, unit in (("err", "abs final error", "deg"), ("tilt", "largest tilt", "deg"),
-                            ("time", "time", "s")):
-        vals = {law: [abs(r[f"{law}_{key}"]) for r in rows] for law in ("paper", "precise", "fast")}
+
+    def cell(x, fmt):
+        x = np.asarray(x, float)
+        bad = int((~np.isfinite(x)).sum())
+        md, p95, mx = stats(np.where(np.isfinite(x), x, np.inf))
+        return " / ".join(fmt.format(v) for v in (md, p95, mx)) + (f" ({bad} not arrived)" if bad else "")
+
+    for name, key, fmt in (("abs final error (deg)", "err", "{:.3f}"), ("largest tilt (deg)", "tilt", "{:.3f}"),
+                           ("time to the end (s)", "time", "{:.2f}"),
+                           ("move time (s)", "move_time", "{:.2f}"),
+                           ("move time / minimum time", "ratio", "{:.2f}")):
         cells = []
-        for law in ("paper", "precise", "fast"):
-            md, p95, mx = stats(vals[law])
-            cells.append(f"{md:.3f} / {p95:.3f} / {mx:.3f}" if key != "time" else f"{md:.1f} / {p95:.1f} / {mx:.1f}")
-        lines.append(f"| {name} ({unit}), median / p95 / max | {cells[0]} | {cells[1]} | {cells[2]} |")
-    fp = np.mean([abs(r["paper_err"]) <= 0.1 for r in rows])
-    fq = np.mean([abs(r["precise_err"]) <= 0.1 for r in rows])
-    tp = np.mean([r["paper_tilt"] <= 1.5 for r in rows])
-    tq = np.mean([r["precise_tilt"] <= 1.5 for r in rows])
+        for law in laws:
+            k = "paper_time" if (law, key) == ("paper", "move_time") else f"{law}_{key}"
+            vals = [abs(r[k]) if key == "err" else r[k] for r in rows]
+            cells.append(cell(vals, fmt))
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    frac = {law: (np.mean([abs(r[f"{law}_err"]) <= 0.1 for r in rows]),
+                  np.mean([r[f"{law}_tilt"] <= 1.5 for r in rows]),
+                  max(r[f"{law}_setpoint"] for r in rows)) for law in laws}
+    lines.append("| fraction within 0.1 deg | " + " | ".join(f"{frac[law][0]:.2f}" for law in laws) + " |")
+    lines.append("| fraction with tilt <= 1.5 deg | " + " | ".join(f"{frac[law][1]:.2f}" for law in laws) + " |")
+    lines.append("| largest tilt setpoint (deg) | " + " | ".join(f"{frac[law][2]:.3f}" for law in laws) + " |")
     nl = np.mean([r["precise_time"] <= r["paper_time"] + 1e-9 for r in rows])
-    ff = np.mean([abs(r["fast_err"]) <= 0.1 for r in rows])
-    tf = np.mean([r["fast_tilt"] <= 1.5 for r in rows])
-    lines.append(f"| fraction within 0.1 deg | {fp:.2f} | {fq:.2f} | {ff:.2f} |")
-    lines.append(f"| fraction with tilt <= 1.5 deg | {tp:.2f} | {tq:.2f} | {tf:.2f} |")
-    sp = [max(r[f"{law}_setpoint"] for r in rows) for law in ("paper", "precise", "fast")]
-    lines.append(f"| largest tilt setpoint (deg) | {sp[0]:.3f} | {sp[1]:.3f} | {sp[2]:.3f} |")
-    rt = []
-    for law in ("paper", "precise", "fast"):
-        x = np.asarray([r[f"{law}_ratio"] for r in rows], float)
-        ok = np.isfinite(x)
-        rt.append(f"{np.median(np.where(ok, x, np.inf)):.2f} / {np.max(np.where(ok, x, np.inf)):.2f}"
-                  + (f" ({int((~ok).sum())} not arrived)" if (~ok).any() else ""))
-    lines.append(f"| move time / minimum time, median / max (paper's: its time above) | {rt[0]} | {rt[1]} | {rt[2]} |")
-    mt = [np.nanmedian([r["paper_time"] if law == "paper" else r[f"{law}_move_time"] for r in rows])
-          for law in ("paper", "precise", "fast")]
-    lines.append(f"| move time (s, first tilt to lock), median | {mt[0]:.2f} | {mt[1]:.2f} | {mt[2]:.2f} |")
     lines.append(f"| fraction finishing no later than the paper's law | - | {nl:.2f} | - |")
     for lim in (COMPARABLE, 0.1):
         comp = [r for r in rows if abs(r["paper_err"]) <= lim]
