@@ -1,9 +1,10 @@
 """The time-optimal law: bang-bang tilt with one switch on the braking curve, as feedback.
 
 Pure Python, no rclpy. :func:`minimum_time` is the bound of one rest-to-rest move on the reduced
-model (10) under the tilt limit; :class:`FastLinkMove` (law ``'fast'``) is a drop-in
-:class:`~gravsnake_control.move.LinkMove` that runs close to it and ends with the precise law's
-one-count approach; :func:`perturbed_description` makes a plant that is not the controller's
+model (10) under the tilt limit (:func:`minimum_time_of_spec`: of an admitted move, as the
+controller reports it); :class:`FastLinkMove` (law ``'fast'``) is a drop-in
+:class:`~gravsnake_control.move.LinkMove` that runs close to it and ends within the target's
+encoder count; :func:`perturbed_description` makes a plant that is not the controller's
 description, for the campaign.
 
 The bound
@@ -203,15 +204,19 @@ class FastLinkMove(PreciseLinkMove):
       as feedback; braking, the residual separates friction: ``f`` and ``a`` are corrected so
       that the accelerating phase stays explained.
     * *land*: the deceleration falls linearly to 0 over the landing time ``T``
-      (``min(landing_time, landing_fraction x minimum time)``), ``2 w^2 / (3 D)`` to the aim, the
-      centre of the target's count, less what friction gives while the link moves.
+      (``min(landing_time, landing_fraction x minimum time)``), ``2 w^2 / (3 D)`` to the aim
+      (halfway from the centre of the target's count to the target), less what friction gives
+      while the link moves; the reference's rate is held under ``landing_rate`` from here on.
     * *lock*: as soon as the readings show the target's count (``lock_samples`` in a row) and the
       observer has the link slower than ``lock_speed`` and within ``lock_margin`` counts of the
       aim, also ``lock_lead`` later, the move arrives: the brake stops the link where it is (it
-      moves at most ``lock_speed x lock_lead``, 0.03 deg, before it holds).
+      moves about ``lock_speed x lock_lead``, 0.05 deg, before it holds). Then (STOPPING) the
+      tilt brakes what motion the observer still sees and returns to 0: a brake that does not
+      engage leaves the link near the target instead of under a braking tilt.
     * *settle*: stopped elsewhere, the tilt goes to 0; at rest in the count after ``settle_time``
       the move arrives, outside it *creep*: towards the aim at ``creep_speed`` (observer speed
-      feedback, friction compensated, a push that ramps up while the link sticks) until the lock.
+      feedback, friction compensated, a push that ramps up while the link sticks) until the lock;
+      more than ``creep_range`` counts off, a new bang-bang from there (twice at most).
     * After ``creep_timeout`` of creeping the precise law's approach takes over; a move whose bound
       is infinite (it starts or passes at ``sin th = 0``) runs the precise law throughout.
 
@@ -250,8 +255,8 @@ class FastLinkMove(PreciseLinkMove):
         :func:`minimum_time` of the move on the controller's model, s.
     authority, friction : float
         The learned authority (measured over modelled acceleration) and friction (rad/s^2).
-    creeps : int
-        How often the move crept.
+    creeps, restarts : int
+        How often the move crept, and started a new bang-bang.
     """
 
     bang_margin: float = 0.98

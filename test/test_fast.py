@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from gravsnake_control.description import load_description
-from gravsnake_control.fast import minimum_time, minimum_time_of, move_time, perturbed_description
+from gravsnake_control.fast import (minimum_time, minimum_time_of, minimum_time_of_spec, move_time,
+                                    perturbed_description)
+from gravsnake_control.errors import OutcomeCode
 from gravsnake_control.model import reduced_parameters
 
 DEG = math.pi / 180.0
@@ -135,3 +137,109 @@ def test_fast_experiment_1(friction, model_error):
     assert out.max_true_tilt <= LIMIT + desc.encoder.resolution
     T = minimum_time_of(desc, q, "joint_2", 50 * DEG, LIMIT)
     assert move_time(out.trace["t"], out.trace["tilt_setpoint"], out.move.arrived_at) <= 2.0 * T
+    # the controller's result: the same move time (first non-zero setpoint to the lock command), and
+    # the bound on the model it admitted the move with
+    r = out.result
+    assert r.move_time == pytest.approx(move_time(out.trace["t"], out.trace["tilt_setpoint"], out.move.arrived_at),
+                                        abs=1e-9)
+    assert 0 < r.move_time < r.elapsed
+    assert r.minimum_time == pytest.approx(minimum_time_of_spec(out.move.spec), rel=1e-12)
+    A, _, off = reduced_parameters(desc, list(q), "joint_2")
+    assert r.minimum_time == pytest.approx(minimum_time(35 * DEG + off, 50 * DEG + off, A * (1 + model_error[0]),
+                                                        LIMIT), rel=0.05)
+    assert 1.0 < r.move_time / r.minimum_time < 2.0
+
+
+def test_bound_closed_form_at_constant_gravity():
+    """Where |sin th| is 1 to first order (a short move about th = 90 deg) gravity is constant and
+    the bound is the double integrator's: 2 sqrt(d / U), U = A sin(tilt_limit)."""
+    for d, A, limit in ((0.01, 32.8, LIMIT), (0.004, 65.7, 0.5 * LIMIT), (0.02, 10.0, 3 * LIMIT)):
+        U = A * math.sin(limit)
+        T = minimum_time(0.5 * math.pi - 0.5 * d, 0.5 * math.pi + 0.5 * d, A, limit)
+        assert T == pytest.approx(2.0 * math.sqrt(d / U), rel=1e-4)
+    # and it goes as 1 / sqrt(A) exactly, whatever the band
+    assert minimum_time(0.3, 0.9, 4 * 32.8, LIMIT) == pytest.approx(0.5 * minimum_time(0.3, 0.9, 32.8, LIMIT), rel=1e-9)
+
+
+def _fast_exp1(plant_desc, friction=1.0, **kw):
+    """Experiment 1 with the fast law, the controller on the prototype's description, on a plant
+    built from ``plant_desc``."""
+    from gravsnake_control.approach import simulate_move
+    from gravsnake_control.law import Gains
+    from gravsnake_sim.full import FullDynamics
+    from gravsnake_sim.plant import Faults
+    desc = load_description("prototype")
+    q = desc.configuration("experiment_1")
+    plant = FullDynamics(plant_desc, q0=list(q), seed=1, faults=Faults(friction_scale=friction, encoder_noise=0.2))
+    return simulate_move(plant, "joint_2", 50 * DEG, Gains(12.0, 1.2, 0.2), law="fast", controller_desc=desc, **kw)
+
+
+def test_fast_switch_is_feedback_on_the_braking_curve():
+    """The same controller (the prototype's model) on plants whose gravity, and so A, is 20 % over and
+    under the model: a timed pulse would switch at the same time; the law switches where the measured
+    state meets the braking curve, sooner where gravity accelerates the link more, and lands both."""
+    import dataclasses
+    desc = load_description("prototype")
+    runs = {f: _fast_exp1(dataclasses.replace(desc, gravity=desc.gravity * f)) for f in (1.2, 0.8)}
+    for f, out in runs.items():
+        assert out.result.success, (f, out.result.message)
+        assert abs(out.true_final_error) <= 0.1 * DEG, f
+        assert out.move.handover_reason in ("landed", "crept")
+    strong, weak = runs[1.2].move, runs[0.8].move
+    # the switch comes after about the same fraction of each plant's own time: T ~ 1 / sqrt(A)
+    assert strong.switched_at < weak.switched_at
+    assert strong.switched_at / weak.switched_at == pytest.approx(math.sqrt(0.8 / 1.2), abs=0.08)
+    # the authority learned while accelerating is the plant's A over the model's
+    assert strong.authority > 1.05 and weak.authority < 0.95
+
+
+def test_fast_without_a_bound_runs_the_precise_law():
+    """A move through th = 0 (the paper's certificate admits some) has no bang-bang: gravity has no
+    authority there. The fast law then runs the precise law from its first sample, and the
+    controller reports no minimum time."""
+    from gravsnake_control.approach import PreciseLinkMove
+    from gravsnake_control.fast import FastLinkMove
+    from gravsnake_control.law import Gains
+    from gravsnake_control import move as mv
+    desc = load_description("prototype")
+    q = desc.configuration("experiment_1")
+    A, _, off = reduced_parameters(desc, list(q), "joint_2")
+    spec = mv.admit("joint_2", -10 * DEG - off, 20 * DEG - off, A, off, Gains(12.0, 1.2, 0.2), LIMIT, False,
+                    position_tolerance=0.1 * DEG, velocity_tolerance=0.5 * DEG, settle_time=0.3)
+    assert math.isnan(minimum_time_of_spec(spec))
+    fast, precise = FastLinkMove(spec), PreciseLinkMove(spec)
+    for k in range(50):
+        t, x = 0.002 * k, spec.start + 1e-4 * k * k
+        assert tuple(fast.update(t, x, 0.0)) == tuple(precise.update(t, x, 0.0))
+    assert fast.stage == "done" and fast.handover_reason == "no bound" and fast.bound == math.inf
+
+
+def test_fast_cancel_mid_move():
+    """A cancel during the bang-bang: the brake engages at once, the tilt returns to 0, the result
+    says CANCELED, with no move time (no arrival) and the move's bound."""
+    from gravsnake_control.controller import ControllerConfig
+    from gravsnake_control.law import Gains
+    from gravsnake_sim.closed_loop import ClosedLoop, goal_of
+    from gravsnake_sim.full import FullDynamics
+    from gravsnake_sim.plant import Faults
+    desc = load_description("prototype")
+    q = desc.configuration("experiment_1")
+    plant = FullDynamics(desc, q0=list(q), seed=1, faults=Faults(encoder_noise=0.2))
+    loop = ClosedLoop(plant, ControllerConfig(law="fast"))
+    assert loop.set_brakes({"joint_2": False}, 2.0).ok
+    t_cancel = plant.t + 0.5
+    braked = []
+
+    def cancel():
+        if plant.t >= t_cancel and not braked:
+            braked.append(plant.t)
+            return True
+        return False
+
+    r = loop.move(goal_of("joint_2", 50 * DEG, Gains(12.0, 1.2, 0.2)), cancel=cancel)
+    assert r.code == OutcomeCode.CANCELED
+    assert loop.controller.brake_cmd["joint_2"] and loop.controller.tilt[0] == 0.0
+    assert math.isnan(r.move_time) and r.minimum_time == pytest.approx(1.40, abs=0.03)
+    assert 36 * DEG < r.final_angle < 49 * DEG           # stopped on the way
+    loop.run_for(0.5)
+    assert plant.brake_state()["joint_2"] and abs(plant.positions[0]) < 1e-6

@@ -50,11 +50,14 @@ def assert_safe(port):
 def test_experiment_1_goes_through_every_phase_in_order():
     desc, port = port_at("prototype", [35, 30])
     plan, out = run_link(desc, port, "joint_2", 50 * D)
-    assert plan.reference == sq.STEP and not plan.skip
+    assert plan.reference == sq.STEP and not plan.skip and plan.law == "fast"     # the default law
     assert out.success, out.message
     assert phases(port) == ["CHECK", "RELEASE", "MOVE", "SETTLE", "LOCK", "VERIFY", "DONE"]
     assert abs(out.error) <= PARAMS.position_tolerance
     assert 0 < out.max_tilt <= PARAMS.tilt_limit
+    # the move's time (first tilt to the lock) and its bound (experiment 1: 1.40 s), as the controller said
+    assert out.minimum_time == pytest.approx(1.40, abs=0.03)
+    assert out.minimum_time < out.move_time < min(2.0 * out.minimum_time, out.elapsed)
     assert_safe(port)
 
 
@@ -71,6 +74,7 @@ def test_a_link_already_there_is_skipped_and_nothing_moves():
     before = port.plant.positions.copy()
     _, out = run_link(desc, port, "joint_3", 30.1 * D)
     assert out.success and out.skipped and "skipped" in out.message
+    assert math.isnan(out.move_time) and math.isnan(out.minimum_time)     # no move
     assert phases(port) == ["CHECK", "DONE"]
     np.testing.assert_array_equal(port.plant.positions, before)
 
@@ -164,6 +168,7 @@ def test_cancel_mid_move_stops_safely_and_says_where():
     _, out = run_link(desc, port, "joint_2", 50 * D)
     assert out.code == mv.CANCELED and out.phase == "MOVE"
     assert 35 * D < out.final_angle < 55 * D
+    assert math.isnan(out.move_time) and out.minimum_time > 0      # no lock: no move time
     assert_safe(port)
 
 
