@@ -35,8 +35,10 @@ on the perturbed plant as well (their columns then differ from the default run).
     .venv/bin/python bench/bench_campaign.py [--moves 50] [--seed 2024] [--out out/bench]
                                              [--fast-only] [--perturb-all]
 
-Prints a table (median / p95 / max of |final error| (true), largest tilt (true), time; fractions
-within 0.1 deg and no later) and writes ``campaign.csv``, ``campaign.md`` and ``campaign.png``.
+Prints a table, the three laws side by side (median / p95 / max of |final error| (true), largest
+tilt (true), time to the end, move time (the controller's ``move_time``; the paper's law: its time
+above) and move time over minimum_time; fractions within 0.1 deg and no later) and writes
+``campaign.csv``, ``campaign.md`` and ``campaign.png``.
 Exits 1 if the precise law misses 0.1 deg (true final error) or 1.5 deg (true tilt) on any move,
 or the time of the paper's law on a move where the paper's law ends within ``COMPARABLE`` (1 deg)
 of the target. Where the paper's law sticks farther away it has not done the move, and its early
