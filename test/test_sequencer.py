@@ -50,14 +50,14 @@ def assert_safe(port):
 def test_experiment_1_goes_through_every_phase_in_order():
     desc, port = port_at("prototype", [35, 30])
     plan, out = run_link(desc, port, "joint_2", 50 * D)
-    assert plan.reference == sq.STEP and not plan.skip and plan.law == "fast"     # the default law
+    assert plan.reference == sq.STEP and not plan.skip
     assert out.success, out.message
     assert phases(port) == ["CHECK", "RELEASE", "MOVE", "SETTLE", "LOCK", "VERIFY", "DONE"]
     assert abs(out.error) <= PARAMS.position_tolerance
     assert 0 < out.max_tilt <= PARAMS.tilt_limit
     # the move's time (first tilt to the lock) and its bound (experiment 1: 1.40 s), as the controller said
     assert out.minimum_time == pytest.approx(1.40, abs=0.03)
-    assert out.minimum_time < out.move_time < min(2.0 * out.minimum_time, out.elapsed)
+    assert out.minimum_time < out.move_time < out.elapsed
     assert_safe(port)
 
 
@@ -221,6 +221,16 @@ def test_precise_law_through_the_state_machine():
     assert abs(true_error) <= 0.1 * D and out.max_tilt <= PARAMS.tilt_limit
     with pytest.raises(GoalRejected):
         sq.plan_link(desc, port.plant.measure()[0][1:], "joint_2", 0.6, PARAMS, law="bogus")
+
+
+def test_fast_law_through_the_state_machine():
+    desc, port = port_at("prototype", [35, 30])
+    plan, out = run_link(desc, port, "joint_2", 50 * D, law="fast")
+    assert plan.law == "fast" and out.success, out.message
+    assert abs(port.plant.positions[1] - 50 * D) <= 0.1 * D and out.max_tilt <= PARAMS.tilt_limit
+    assert out.minimum_time < out.move_time < 2.0 * out.minimum_time
+    assert phases(port) == ["CHECK", "RELEASE", "MOVE", "SETTLE", "LOCK", "VERIFY", "DONE"]
+    assert_safe(port)
 
 
 def test_a_joint_states_gap_mid_move_is_taken_up_again_and_the_link_arrives():

@@ -61,7 +61,7 @@ def test_deploy_link_experiment_1_sent_the_moment_the_nodes_start(system):
     assert r.joint == "joint_2" and r.phase == "DONE" and not r.skipped
     assert abs(r.error) <= TOL and abs(r.final_angle - 50 * D) <= TOL
     assert 0 < r.max_tilt <= 1.5 * D and r.elapsed > 0
-    # the fast law (the default): its move's time, first tilt to the lock, over the bound (1.40 s)
+    # the move's time, first tilt to the lock, and its bound (1.40 s), as the controller reported them
     assert r.minimum_time == pytest.approx(1.40, abs=0.03) and r.minimum_time < r.move_time < r.elapsed
     seen = []
     for f in fb:
