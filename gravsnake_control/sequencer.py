@@ -85,7 +85,7 @@ class SequencerParams:
     sigmoid_k: float = 5.0             # the paper's experiment 2 gains for sigmoid moves
     sigmoid_k1: float = 1.0
     escape_angle: float = 5.0 * DEG
-    law: str = ""                      # the controller's law: "" = its parameter, "paper", "precise", "fast"
+    law: str = "fast"                  # the controller's law: "" = its parameter, "paper", "precise", "fast"
     encoder_resolution: float = 0.0    # rad per count (from the robot description)
     move_retries: int = 3              # moves of one link that stale joint_states ended, taken up again
     retry_wait: float = 5.0            # s to wait for joint_states to come back before a retry

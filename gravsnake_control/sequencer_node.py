@@ -231,7 +231,7 @@ class SequencerNode(Node):
         float_param(self, "retry_wait", d.retry_wait, "Wait this long for joint_states to come back "
                     "before a retry, s", 0.1, 60.0)
         other_param(self, "law", d.law, ParameterType.PARAMETER_STRING, "The controller's law for the "
-                    "moves: '' (the controller's parameter), 'paper', 'precise' or 'fast'",
+                    "moves: 'fast' (the default), 'paper', 'precise' or '' (the controller's parameter)",
                     constraints="'' | paper | precise | fast")
         float_param(self, "controller_timeout", 5.0, "Wait this long for the controller's actions "
                     "to answer, s (wall clock)", 0.1, 60.0)

@@ -39,8 +39,8 @@
     move_retries: 3
     # Wait this long for joint_states to come back before a retry, s.
     retry_wait: 5.0
-    # The controller's law for the moves: "" (the controller's parameter), paper, precise or fast.
-    law: ""
+    # The controller's law for the moves: fast (the default), paper, precise or "" (the controller's parameter).
+    law: fast
     # Wait this long for the controller's actions to answer, s (wall clock).
     controller_timeout: 5.0
     # The wing box the arm works in: a name in config/wing_boxes/ or a YAML path; "" = none
