@@ -65,10 +65,10 @@ class Experiment:
 
 EXPERIMENTS = (
     Experiment("exp1", "Experiment 1: law (11), step reference", "joint_2", (35.0, 30.0), 50.0, STEP, 0.0,
-               dict(k=12.0, k1=1.2, k2=0.2), "k = 12, k1 = 1.2, k2 = 0.2 s",
+               dict(k=12.0, k1=1.2, k2=0.2, law="paper"), "k = 12, k1 = 1.2, k2 = 0.2 s",
                dict(final=50.5, error=0.5, tilt=1.3, time=None, time_text="not given")),
     Experiment("exp2", "Experiment 2: law (22), sigmoidal reference", "joint_2", (10.0, 0.0), 70.0, SIGMOID,
-               12.0, dict(sigmoid_k=5.0, sigmoid_k1=1.0, k2=0.2), "k = 5, k1 = 1, k2 = 0.2 s, tf1 = 12 s",
+               12.0, dict(sigmoid_k=5.0, sigmoid_k1=1.0, k2=0.2, law="paper"), "k = 5, k1 = 1, k2 = 0.2 s, tf1 = 12 s",
                dict(final=69.7, error=-0.3, tilt=1.1, time=12.0, time_text="<= 12 (69.7 at 12 s)")),
 )
 DEPLOY_STAGES = ("working", "folded")
@@ -231,6 +231,8 @@ class DeployRow:
     error: float
     tilt: float
     elapsed: float
+    move_time: float        # s, first non-zero tilt setpoint to the lock command
+    minimum_time: float     # s, the bang-bang bound of the move
     message: str
 
 
@@ -301,15 +303,25 @@ def experiment_table(report: DemoReport, dynamics: list[str]) -> str:
 
 
 def deploy_table(report: DemoReport) -> str:
+    """The deployment's moves (the sequencer's default law, ``fast``) and their time over the bound."""
     if not report.deploy and not report.deploy_messages:
         return ""
-    lines = ["Deployment of the prototype (full dynamics): folded -> working -> folded",
-             f"  {'stage':<9}{'joint':<9}{'target':>9}{'final':>9}{'error':>8}{'tilt':>7}{'time':>7}  outcome",
-             f"  {'':<18}{'[deg]':>9}{'[deg]':>9}{'[deg]':>8}{'[deg]':>7}{'[s]':>7}"]
+    lines = ["Deployment of the prototype (full dynamics, law fast): folded -> working -> folded",
+             f"  {'stage':<9}{'joint':<9}{'target':>9}{'final':>9}{'error':>8}{'tilt':>7}{'time':>7}"
+             f"{'move':>7}{'bound':>7}{'ratio':>7}  outcome",
+             f"  {'':<18}{'[deg]':>9}{'[deg]':>9}{'[deg]':>8}{'[deg]':>7}{'[s]':>7}{'[s]':>7}{'[s]':>7}"]
+    moved = [r for r in report.deploy if not r.skipped and math.isfinite(r.move_time)
+             and math.isfinite(r.minimum_time) and r.minimum_time > 0]
     for r in report.deploy:
         out = "skipped (already there)" if r.skipped else ("ok" if r.ok else r.message)
+        ratio = r.move_time / r.minimum_time if r in moved else float("nan")
         lines.append(f"  {r.stage:<9}{r.joint:<9}{r.target:9.2f}{r.final:9.2f}{r.error:+8.2f}{r.tilt:7.2f}"
-                     f"{r.elapsed:7.1f}  {out}")
+                     f"{r.elapsed:7.1f}{_fmt(r.move_time, '.2f'):>7}{_fmt(r.minimum_time, '.2f'):>7}"
+                     f"{_fmt(ratio, '.2f'):>7}  {out}")
+    if moved:
+        total, bound = sum(r.move_time for r in moved), sum(r.minimum_time for r in moved)
+        lines.append(f"  all moves: {total:.2f} s of moves against {bound:.2f} s of bounds "
+                     f"({total / bound:.2f}x); largest |error| {max(abs(r.error) for r in moved):.3f} deg")
     for m in report.deploy_messages:
         lines.append(f"  {m}")
     return "\n".join(lines) + "\n"
@@ -624,7 +636,8 @@ class Demo:
                 for r in (res.links if res is not None else []):
                     self.report.deploy.append(DeployRow(
                         stage, r.joint, r.outcome.code == 0, r.skipped, r.target / DEG, r.final_angle / DEG,
-                        r.error / DEG, r.max_tilt / DEG, r.elapsed, r.outcome.message))
+                        r.error / DEG, r.max_tilt / DEG, r.elapsed, r.move_time, r.minimum_time,
+                        r.outcome.message))
                 if outcome.kind != "succeeded":
                     self.report.deploy_messages.append(f"{stage}: {outcome.kind}: {outcome.message}")
                     self.fail(f"{label} -> {stage}: {outcome.kind}: {outcome.message}")
