@@ -478,8 +478,11 @@ class SimNode(Node):
                     executor.spin_once(timeout_sec=min(left, 0.1))
                 if time.monotonic() - due > 0.1:
                     # Far behind (an overloaded machine, a stopped process): drop the backlog
-                    # instead of racing to catch up; the stamps keep to the clock.
-                    lag = int((time.monotonic() - due) * 1e9)
+                    # instead of racing to catch up; the stamps keep to the clock. Whole
+                    # periods of both joint_states and /clock are dropped, so that the stamps
+                    # stay on their grids.
+                    grid = math.lcm(self._steps_per_msg, self._steps_per_clock) * self._dt_ns
+                    lag = -(-int((time.monotonic() - due) * 1e9) // grid) * grid
                     if not self.fast:
                         self._epoch_ns += lag
                     wall0, sim0 = time.monotonic(), now + (0 if self.fast else lag)

@@ -404,6 +404,22 @@ class TestRealtime:
         stamps = np.array([ns(m.header.stamp) for m in js_between(rec, c1 + 100_000_000, c1 + 500_000_000)])
         assert np.all(np.diff(stamps) == JS_PERIOD)
 
+    def test_a_stall_drops_whole_periods(self, rt):
+        # The simulator stopped for 0.3 s (a stalled machine) drops the backlog instead of
+        # racing through it; the stamps after it stay on the joint_states and /clock grids.
+        sim, client, rec = rt
+        c0 = ns(rec.last("/clock").clock)
+        sim.proc.send_signal(signal.SIGSTOP)
+        try:
+            time.sleep(0.3)     # the stall itself, not a synchronisation
+        finally:
+            sim.proc.send_signal(signal.SIGCONT)
+        wait_clock(rec, c0 + 500_000_000, 10)
+        stamps = np.array([ns(m.header.stamp) for m in js_between(rec, c0, latest_js(rec))])
+        ticks = np.array([ns(m.clock) for m in rec.messages("/clock") if ns(m.clock) >= c0])
+        jumps = np.diff(ticks)[np.diff(ticks) != CLOCK_PERIOD]
+        assert jumps.size >= 1 and np.all(jumps % CLOCK_PERIOD == 0), f"/clock jumps {jumps}"
+        assert np.all(stamps % JS_PERIOD == 0) and np.all(ticks % CLOCK_PERIOD == 0)
 
 # ----------------------------------------------- long_arm, reduced dynamics, given positions
 LONG_Q0 = [30.0 * DEG, 10.0 * DEG, -20.0 * DEG, 150.0 * DEG, -170.0 * DEG]
