@@ -21,6 +21,7 @@
   <depend>visualization_msgs</depend>
   <depend>geometry_msgs</depend>
   <depend>action_msgs</depend>
+  <depend>unique_identifier_msgs</depend>
   <depend>rcl_interfaces</depend>
   <depend>ament_index_python</depend>
   <!-- a ROS_DOMAIN_ID of its own for the demo and for each test session -->

@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import math
 import time
+import uuid
 
+from action_msgs.msg import GoalStatus
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
 from rclpy.action.client import ClientGoalHandle
@@ -29,6 +31,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
+from unique_identifier_msgs.msg import UUID
 
 from gravsnake_control import identify as ident
 from gravsnake_control import move as mv
@@ -83,6 +86,29 @@ class RosPort:
     async def sleep(self, seconds: float) -> None:
         await self.node.sleep(seconds)
 
+    async def send_goal(self, client: ActionClient, action, goal, wait: float, feedback=None):
+        """Send ``goal``: its handle, or None if the controller did not get it within ``wait``.
+
+        A controller that started a moment ago may accept a goal before it has matched this
+        node's response reader (the rmw then logs "failed to send response"): the goal runs
+        and its answer is lost. So each goal carries an id of ours; when no answer comes, its
+        result is asked for by that id. A goal the controller never got answers
+        ``STATUS_UNKNOWN`` (and is sent once more); any other goal is followed by a handle
+        made from the id, so that its feedback, result and cancel work as for an answered one.
+        """
+        for _ in range(2):
+            goal_id = UUID(uuid=list(uuid.uuid4().bytes))
+            handle = await self.node.wait_future(
+                client.send_goal_async(goal, feedback_callback=feedback, goal_uuid=goal_id), wait)
+            if handle is not None:
+                return handle
+            lost = ClientGoalHandle(client, goal_id, action.Impl.SendGoalService.Response(accepted=True))
+            probe = await self.node.wait_future(lost.get_result_async(), min(wait, 1.0))
+            if probe is None or probe.status != GoalStatus.STATUS_UNKNOWN:
+                self.warn(f"the controller's answer to a goal was lost; following the goal by its id")
+                return lost
+        return None
+
     async def set_brakes(self, joints, timeout: float):
         goal = SetBrakes.Goal(timeout=float(timeout))
         if joints is None:
@@ -95,7 +121,7 @@ class RosPort:
                                          f"(waited {self.node.p('controller_timeout'):g} s)")
         # Bounded waits: a controller killed a moment ago still looks ready on the graph.
         wait = self.node.p("controller_timeout") + timeout
-        handle = await self.node.wait_future(client.send_goal_async(goal), wait)
+        handle = await self.send_goal(client, SetBrakes, goal, wait)
         if handle is None:
             return False, mv.NOT_READY, f"the controller did not answer {CONTROLLER_SET_BRAKES} in {wait:g} s"
         if not handle.accepted:
@@ -111,7 +137,7 @@ class RosPort:
         wait = self.node.p("controller_timeout")
         if not await self.node.server_ready(client, wait):
             return mv.NOT_READY, f"the controller's {CONTROLLER_ROTATE_AZIMUTH} is not answering (waited {wait:g} s)"
-        handle = await self.node.wait_future(client.send_goal_async(RotateAzimuth.Goal(target=float(target))), wait)
+        handle = await self.send_goal(client, RotateAzimuth, RotateAzimuth.Goal(target=float(target)), wait)
         if handle is None:
             return mv.NOT_READY, f"the controller did not answer {CONTROLLER_ROTATE_AZIMUTH} in {wait:g} s"
         if not handle.accepted:
@@ -149,7 +175,7 @@ class RosPort:
             on_feedback(f.phase, f.angle, f.reference, f.tilt)
 
         wait = self.node.p("controller_timeout")
-        handle = await self.node.wait_future(client.send_goal_async(goal, feedback_callback=feedback), wait)
+        handle = await self.send_goal(client, MoveLink, goal, wait, feedback)
         if handle is None:
             return sq.MoveAnswer(mv.NOT_READY, f"the controller did not answer {CONTROLLER_MOVE} in {wait:g} s",
                                  math.nan, math.nan)

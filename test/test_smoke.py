@@ -184,3 +184,62 @@ def test_two_nodes_one_process_setpoint_parameter_and_move(system):
     # 4. Lock it again.
     gh = s.result_of(brakes.send_goal_async(SetBrakes.Goal(engage_all=True)), 10, "SetBrakes")
     assert s.result_of(gh.get_result_async(), 10, "SetBrakes result").result.success
+
+
+
+def test_a_lost_goal_answer_is_followed_by_the_goal_id(system):
+    # A controller that started a moment ago can accept a goal before it has matched the
+    # sequencer's response reader: the goal runs and its answer never arrives. Here the
+    # sequencer's client drops the answer (1) or the request itself (2); RosPort.send_goal
+    # (every goal of the sequencer to the controller) follows the goal by its id.
+    from rclpy.task import Future
+
+    from gravsnake_control.sequencer_node import RosPort, SequencerNode
+    from gravsnake_interfaces.action import SetBrakes
+
+    s = system
+    seq = SequencerNode(context=s.context)
+    s.executor.add_node(seq)
+    try:
+        client = seq.brake_client
+        s.spin_until(client.server_is_ready, 10, "the controller's set_brakes")
+        s.spin_until(lambda: s.sim._answered_at["tilt"] > 0, 10, "the controller answering joint_states")
+        real, lose = client.send_goal_async, []
+
+        def send(goal, feedback_callback=None, goal_uuid=None):
+            what = lose.pop(0) if lose else None
+            if what == "request":        # it never reaches the controller
+                return Future()
+            fut = real(goal, feedback_callback=feedback_callback, goal_uuid=goal_uuid)
+            if what == "answer":         # the controller gets it; its answer is dropped
+                n = next(n for n, f in client._pending_goal_requests.items() if f is fut)
+                del client._pending_goal_requests[n], client._goal_sequence_number_to_goal_id[n]
+                return Future()
+            return fut
+
+        client.send_goal_async = send
+        port = RosPort(seq, None, None)
+
+        def send_goal(goal):
+            task = s.executor.create_task(port.send_goal(client, SetBrakes, goal, 1.0))
+            return s.result_of(task, 30, "the sequencer's goal")
+
+        # 1. accepted and run, its answer lost: a handle made from the id gets the result
+        lose.append("answer")
+        gh = send_goal(SetBrakes.Goal(name=["joint_2"], engaged=[False]))
+        assert gh is not None and not lose
+        assert s.result_of(gh.get_result_async(), 10, "the result by the goal's id").result.success
+        assert s.controller.core.brake_state["joint_2"] is False
+        # 2. the request lost: the id's result is STATUS_UNKNOWN, and the goal goes out again
+        lose.append("request")
+        gh = send_goal(SetBrakes.Goal(engage_all=True))
+        assert gh is not None and gh.accepted and not lose
+        assert s.result_of(gh.get_result_async(), 10, "SetBrakes result").result.success
+        assert all(s.controller.core.brake_state.values())
+        # 3. both tries lost: None (RosPort reports NOT_READY), and nothing moved
+        lose.extend(["request", "request"])
+        assert send_goal(SetBrakes.Goal(name=["joint_2"], engaged=[False])) is None
+        assert all(s.controller.core.brake_state.values())
+    finally:
+        s.executor.remove_node(seq)
+        seq.destroy_node()

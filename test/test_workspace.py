@@ -34,6 +34,7 @@ IMPORT_KEYS = {
     "rclpy": "rclpy",
     "rcl_interfaces": "rcl_interfaces",
     "action_msgs": "action_msgs",
+    "unique_identifier_msgs": "unique_identifier_msgs",
     "builtin_interfaces": "builtin_interfaces",
     "std_msgs": "std_msgs",
     "sensor_msgs": "sensor_msgs",
