@@ -47,7 +47,6 @@ from enum import Enum
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from . import sequencer as sq
 from .calibration import CalibrationEntry, CalibrationError, write_calibration
@@ -363,6 +362,7 @@ def motion_segments(t: np.ndarray, angle: np.ndarray, move: np.ndarray, resoluti
     win = max(5, 2 * int(round(0.5 * smoothing / dt)) + 1)
     if win >= len(t):
         return []
+    from scipy.signal import savgol_filter   # here: 0.8 s of import the sequencer's start-up does not need
     v = savgol_filter(angle, win, 2, deriv=1, delta=dt)
     d = np.where(v > stop_speed, 1, np.where(v < -stop_speed, -1, 0))
     brk = np.r_[True, (np.diff(t) > 3 * dt) | (np.diff(move) != 0) | (np.diff(d) != 0)]

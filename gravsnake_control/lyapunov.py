@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-from scipy import ndimage
 
 from .law import Gains, convergence_time, law_psi, rate_of_psi, simulate_reduced_scalar, tilt_sine
 
@@ -396,6 +395,7 @@ def _domain_region_cached(thf, k1, k2, B, n, vdot_tol):
     jg = int(np.argmin(np.abs(ax - 0.0)))
 
     def component(level):
+        from scipy import ndimage   # imported here: 0.3 s that a node's start-up does not need
         lab, _ = ndimage.label(V < level)
         g = lab[ig, jg]
         if g == 0:
@@ -892,6 +892,7 @@ def lyapunov_map(thf: float, k1: float, k2: float, B: float, *, n_th: int = 241,
     TH, D = np.meshgrid(th, dth, indexing="ij")
     V = lyapunov_V(TH, D, thf, k1, k2, B)
     om = in_omega(TH, D, thf, k1, k2)
+    from scipy import ndimage
     lab, _ = ndimage.label((V < l0) & om)
     ig, jg = int(np.argmin(np.abs(th - thf))), int(np.argmin(np.abs(dth)))
     region = (lab == lab[ig, jg]) if lab[ig, jg] else np.zeros_like(om)
