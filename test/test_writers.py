@@ -226,7 +226,12 @@ def test_a_rogue_writer_is_reported_ignored_and_aborts_the_goal(tmp_path):
               f"gone after {t_sim_ok:.2f} s / {t_ctl_ok:.2f} s; {sent} rogue releases ignored")
         values = {kv.key: kv.value for kv in _status(client, CTL_STATUS).values}
         assert {"joint_states_gap", "tick_gap", "safe_states", "last_safe_reason"} <= set(values)
-        assert int(values["safe_states"]) >= 1 and "also publishes /brakes/command" in values["last_safe_reason"]
+        # the rogue's safe state in the controller's statistics (until a later one, such as the
+        # engage_all above, takes its place as the last reason)
+        reasons = [{kv.key: kv.value for kv in st.values} for arr in client.messages("/diagnostics")
+                   for st in arr.status if st.name == CTL_STATUS]
+        assert any(int(v["safe_states"]) >= 1 and "also publishes /brakes/command" in v["last_safe_reason"]
+                   for v in reasons if "safe_states" in v)
     finally:
         if rogue is not None:
             rogue.destroy_node()
