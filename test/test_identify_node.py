@@ -32,21 +32,22 @@ def test_identify_writes_a_calibration_that_the_nodes_load(system, tmp_path):
     s = system
     path = tmp_path / "cal.yaml"
     fb = []
-    status, res = s.run(s.identify, Identify.Goal(joint="joint_2", window=10 * D, output=str(path)),
+    status, res = s.run(s.identify, Identify.Goal(joint="joint_2", window=5 * D, output=str(path)),
                         timeout=600, feedback=fb)
     assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
     assert res.outcome.code == Outcome.SUCCESSFUL and res.output == str(path)
     assert res.joint == "joint_2" and len(res.a) == len(res.alpha) == len(res.coulomb) == 1
     assert np.allclose(res.configurations, Q1, atol=0.2 * D)
-    # the sim is the description itself; at 100 Hz a window of +-10 deg resolves A to 1.6 % and
-    # alpha to 0.5 deg (1 sd; at 500 Hz five times better)
+    # the sim is the description itself; the accuracy is test_identify's (500 Hz, +-20 deg): here
+    # 100 Hz and +-5 deg, four moves, enough to show the numbers are the fit's
     truth = reduced_parameters(s.desc, list(res.configurations), "joint_2")
+    print(f"A {res.a[0]:.3f} (truth {truth.A:.3f}), alpha {res.alpha[0] / D:.3f} deg (truth {truth.alpha / D:.3f})")
     assert abs(res.a[0] / truth.A - 1) < 0.06 and abs(res.alpha[0] - truth.alpha) < 1.5 * D, (res.a, res.alpha)
     assert 0.3 < res.coulomb[0] / s.desc.links[1].coulomb < 3 and res.a_std[0] > 0 and res.residual[0] > 0
     phases = [f.phase for f in fb]
     assert phases[0] == "CHECK" and "EXCITE" in phases and phases[-1] == "DONE"
-    assert all(f.move_count == 8 and f.configuration_count == 1 for f in fb) and fb[-1].fraction_done == 1.0
-    assert max(f.move_index for f in fb if f.phase == "EXCITE") == 7
+    assert all(f.move_count == 4 and f.configuration_count == 1 for f in fb) and fb[-1].fraction_done == 1.0
+    assert max(f.move_index for f in fb if f.phase == "EXCITE") == 3
     s.assert_safe()
     assert max(abs(m.position) for m in s.client.messages("/tilt/setpoint")) <= 1.5 * D + 1e-12
     cal = load_calibration(path, s.desc)
