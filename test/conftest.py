@@ -42,3 +42,19 @@ def ros_context():
     rclpy.init(context=ctx)
     yield ctx
     rclpy.try_shutdown(context=ctx)
+
+
+# ------------------------------------------------------- the robot and the wing box, read once
+@pytest.fixture(scope="session")
+def proto():
+    """The prototype's description (config/robots/prototype.yaml)."""
+    from gravsnake_control.description import load_description
+    return load_description("prototype")
+
+
+@pytest.fixture(scope="session")
+def small():
+    """The small wing box (config/wing_boxes/small_wing.yaml)."""
+    from gravsnake_control.wing_box import load_wing_box
+    return load_wing_box("small_wing")
+

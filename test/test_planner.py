@@ -21,19 +21,9 @@ FOLD_POINT = (0.55, 0.10)                    # from the working configuration on
 
 
 @pytest.fixture(scope="module")
-def proto():
-    return load_description("prototype")
-
-
-@pytest.fixture(scope="module")
-def box():
-    return W.load_wing_box("small_wing")
-
-
-@pytest.fixture(scope="module")
-def planner(proto, box):
+def planner(proto, small):
     # timed with plan_link's estimates (the paper's law); the fast law's times: test below
-    return R.ReachPlanner(proto, box, params=S.SequencerParams(law="paper"))
+    return R.ReachPlanner(proto, small, params=S.SequencerParams(law="paper"))
 
 
 @pytest.fixture(scope="module")
@@ -114,20 +104,20 @@ def assert_plan_is_clear_and_admitted(desc, box, plan, planner):
 
 
 @pytest.mark.parametrize("point", DEMO_POINTS)
-def test_demo_points_are_reached_from_the_fold(proto, box, planner, point):
+def test_demo_points_are_reached_from_the_fold(proto, small, planner, point):
     plan = planner.plan(*point)
     assert plan.start == R.ArmState(0.0, tuple(proto.configuration("folded")))
     assert plan.error < 1e-9 and plan.fastest
     assert [s.joint for s in plan.steps if s.kind == "passive"] == ["joint_2", "joint_3"]   # proximal first
     assert sum(s.kind == "azimuth" for s in plan.steps) == 1
-    assert_plan_is_clear_and_admitted(proto, box, plan, planner)
+    assert_plan_is_clear_and_admitted(proto, small, plan, planner)
     # the sequencer's check of the same moves agrees
-    W.check_moves(proto, box, plan.start.q, plan.moves, plan.start.azimuth,
+    W.check_moves(proto, small, plan.start.q, plan.moves, plan.start.azimuth,
                   angle_margin=planner.params.position_tolerance)
 
 
-def test_a_point_only_a_fold_reaches(proto, box, planner, working):
-    direct = R.ReachPlanner(proto, box, folds=False)
+def test_a_point_only_a_fold_reaches(proto, small, planner, working):
+    direct = R.ReachPlanner(proto, small, folds=False)
     with pytest.raises(R.ReachRefused) as e:
         direct.plan(*FOLD_POINT, start=working)
     assert e.value.code == R.ReachCode.BLOCKED and e.value.obstacle and e.value.link
@@ -139,10 +129,10 @@ def test_a_point_only_a_fold_reaches(proto, box, planner, working):
             if s.kind == "passive" and s.target == pytest.approx(folded[proto.joint_index(s.joint) - 1])]
     turn = [i for i, s in enumerate(plan.steps) if s.kind == "azimuth"]
     assert fold and turn and fold[0] < turn[0], kinds          # folded before it turns
-    assert_plan_is_clear_and_admitted(proto, box, plan, planner)
+    assert_plan_is_clear_and_admitted(proto, small, plan, planner)
     # the same azimuth turn without the fold hits something: check_moves says what
     with pytest.raises(W.Collision) as e:
-        W.check_moves(proto, box, working.q, [(W.AZIMUTH, plan.final.azimuth)], working.azimuth)
+        W.check_moves(proto, small, working.q, [(W.AZIMUTH, plan.final.azimuth)], working.azimuth)
     assert e.value.link and e.value.obstacle
 
 
@@ -193,15 +183,15 @@ def test_bad_starts_and_requests_are_refused(planner):
         R.plan_reach(load_description("long_arm"), planner.box, 0.5, 0.5)
 
 
-def test_a_requested_tool_heading_is_met(proto, box, planner):
+def test_a_requested_tool_heading_is_met(proto, small, planner):
     plan = planner.plan(0.60, 0.40, heading=-40 * DEG)
     assert plan.tool[2] == pytest.approx(-40 * DEG, abs=1e-9)
     assert plan.heading == pytest.approx(-40 * DEG)
-    assert_plan_is_clear_and_admitted(proto, box, plan, planner)
+    assert_plan_is_clear_and_admitted(proto, small, plan, planner)
 
 
-def test_azimuth_speed_and_the_fast_law_set_the_times(proto, box):
-    quick = R.ReachPlanner(proto, box, azimuth_speed=1.0, params=S.SequencerParams(law="fast"))
+def test_azimuth_speed_and_the_fast_law_set_the_times(proto, small):
+    quick = R.ReachPlanner(proto, small, azimuth_speed=1.0, params=S.SequencerParams(law="fast"))
     plan = quick.plan(*DEMO_POINTS[0])
     p = quick.params
     state = plan.start
@@ -214,10 +204,10 @@ def test_azimuth_speed_and_the_fast_law_set_the_times(proto, box):
         state = state.with_joint(proto, s.joint, s.target)
 
 
-def test_the_plan_view_png_is_written(proto, box, planner, working, tmp_path):
+def test_the_plan_view_png_is_written(proto, small, planner, working, tmp_path):
     plan = planner.plan(*FOLD_POINT, start=working)
     out = tmp_path / "views" / "reach.png"
-    fig = plan_figure(proto, box, plan, out)
+    fig = plan_figure(proto, small, plan, out)
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
     texts = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]

@@ -19,16 +19,6 @@ from gravsnake_control.urdf import urdf_from_description
 DEG = math.pi / 180
 
 
-@pytest.fixture(scope="module")
-def proto():
-    return load_description("prototype")
-
-
-@pytest.fixture(scope="module")
-def small():
-    return W.load_wing_box("small_wing")
-
-
 # ----------------------------------------------------------------------------- the boxes
 def test_boxes_match_the_paper_numbers():
     small, large = W.load_wing_box("small_wing"), W.load_wing_box("large_wing")
