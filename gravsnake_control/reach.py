@@ -85,7 +85,7 @@ class Step:
         The move (``azimuth`` or a passive joint, start and target in rad) and the region each
         link sweeps.
     clearance : Clearance
-        Its smallest distance to a wall or obstacle.
+        The smallest distance from a link it moves to a wall or obstacle.
     plan : sequencer.Plan or None
         The sequencer's admitted plan of a passive move (reference, gains, tf1).
     """
@@ -601,7 +601,10 @@ class ReachPlanner:
             sw, c, need = self._sweep_clear(state, joint, target)    # again: a skip changes the states
             if c.distance < need:
                 return None
-            c = clearance(sw.links, self.obstacles)          # the exact clearance, for the report
+            # The report's clearance, exact: that of the links that move (the others keep the
+            # clearance of the configuration, checked before).
+            moving = [k for k, r in enumerate(sw.links) if r.label in sw.moving]
+            c = clearance([sw.links[k] for k in moving], [self.obstacles[k] for k in moving])
             steps.append(Step(t, sw, c, plan))
             state = state.with_joint(desc, joint, target)
         tx, ty, th = tool_pose(desc, box, state.azimuth, state.q)

@@ -50,9 +50,10 @@ def _rect_gaps(verts: np.ndarray, lo, hi) -> np.ndarray:
     return np.where(apart.any(-1), np.minimum(dv, de), 0.0)
 
 
-def sampled_clearance(desc, box, state, joint, target, widen=0.0, step=0.25 * DEG):
-    """The smallest distance from any link to any wall/obstacle at its height, the arm's footprints
-    sampled every ``step`` along the move (widened by ``widen`` at both ends)."""
+def sampled_clearance(desc, box, state, joint, target, widen=0.0, step=0.25 * DEG, links=None):
+    """The smallest distance from any link (or those named in ``links``) to any wall/obstacle at
+    its height, the arm's footprints sampled every ``step`` along the move (widened by ``widen``
+    at both ends)."""
     start = state.value(desc, joint)
     s = 1.0 if target >= start else -1.0
     a, b = start - s * widen, target + s * widen
@@ -64,7 +65,8 @@ def sampled_clearance(desc, box, state, joint, target, widen=0.0, step=0.25 * DE
         polys.append([p.vertices for p in W.footprints(desc, box, st.azimuth, st.q)])
     polys = np.array(polys)                                                     # (N, link, 4, 2)
     return min(float(_rect_gaps(polys[:, k], ob.lo, ob.hi).min())
-               for k, obs in enumerate(obstacles) for ob in obs)
+               for k, obs in enumerate(obstacles) for ob in obs
+               if links is None or desc.links[k].name in links)
 
 
 def assert_plan_is_clear_and_admitted(desc, box, plan, planner):
@@ -94,7 +96,9 @@ def assert_plan_is_clear_and_admitted(desc, box, plan, planner):
             fast._check_band(step.start + off, step.target + off)        # no sin th = 0 on the way
         sampled = sampled_clearance(desc, box, state, step.joint, step.target, widen)
         assert sampled >= need
-        assert step.clearance.distance <= sampled + 1e-12               # the exact one is the smallest
+        moved = sampled_clearance(desc, box, state, step.joint, step.target, links=step.sweep.moving)
+        assert step.clearance.link in step.sweep.moving     # the clearance reported: the moving links'
+        assert step.clearance.distance <= moved + 1e-12                 # the exact one is the smallest
         state = state.with_joint(desc, step.joint, step.target)
     assert state == plan.final
     assert plan.total_time == pytest.approx(sum(s.time for s in plan.steps))
