@@ -1,0 +1,171 @@
+"""The cost of control: CPU of the controller and the sequencer against a bare subscriber
+(a printed report; exit 1 if a target is missed; not a test).
+
+    .venv/bin/python bench/bench_cpu.py [--seconds 20] [--moves 3]
+
+The three nodes as processes, the sim in real time at 500 Hz joint_states (no ``use_sim_time``),
+and beside them a bare rclpy subscriber of the same /joint_states (its own process, the same
+QoS, an ``EventsExecutor``, a callback that only counts). CPU is user + system time from
+/proc of each process and its children, as a fraction of one core, over the same window:
+
+(a) idle for ``--seconds`` (every brake engaged, tilt 0): controller <= 1.5x the bare
+    subscriber, sequencer <= 0.3x;
+(b) during moves (``--moves`` DeployLink goals of joint_2 between 40 and 50 deg, the window
+    from each MOVE feedback to the goal's result): controller <= 2x the bare subscriber.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "test"))      # rostools: System, wait_until
+
+DEG = math.pi / 180
+TICK = os.sysconf("SC_CLK_TCK")
+
+BARE_NAME = "bare_joint_states_subscriber"
+
+
+def bare_subscriber():
+    """The baseline node: /joint_states with the controller's QoS and a callback that only
+    counts. It runs as the nodes run (:func:`gravsnake_control.ros_util.run_node`: an
+    ``EventsExecutor`` spun by ``spin_once`` in a loop; its ``spin()`` polls, a whole core)."""
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+    from gravsnake_control.ros_util import JOINT_STATES, JOINT_STATES_READER_QOS
+
+    node = Node(BARE_NAME)
+    node.count = 0
+
+    def count(_msg):
+        node.count += 1
+
+    node.create_subscription(JointState, JOINT_STATES, count, JOINT_STATES_READER_QOS)
+    return node
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU of ``pid`` and its living descendants, s."""
+    total, todo = 0.0, [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            total += (int(fields[11]) + int(fields[12])) / TICK
+            with open(f"/proc/{p}/task/{p}/children") as f:
+                todo += [int(c) for c in f.read().split()]
+        except OSError:
+            continue
+    return total
+
+
+class Meter:
+    """CPU fractions of named processes over windows of wall time."""
+
+    def __init__(self, pids: dict[str, int]):
+        self.pids = pids
+        self.cpu = {n: 0.0 for n in pids}
+        self.wall = 0.0
+        self._t0 = self._c0 = None
+
+    def start(self):
+        self._t0, self._c0 = time.monotonic(), {n: cpu_seconds(p) for n, p in self.pids.items()}
+
+    def stop(self):
+        self.wall += time.monotonic() - self._t0
+        for n, p in self.pids.items():
+            self.cpu[n] += cpu_seconds(p) - self._c0[n]
+
+    def fraction(self, name: str) -> float:
+        return self.cpu[name] / self.wall
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--moves", type=int, default=3)
+    ap.add_argument("--bare", action="store_true", help="be the bare subscriber (started by the bench)")
+    a = ap.parse_args()
+    if a.bare:
+        from gravsnake_control.ros_util import run_node
+        return run_node(bare_subscriber)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if "ROS_DOMAIN_ID" not in os.environ:
+        from domain_coordinator import domain_id
+        os.environ["ROS_DOMAIN_ID"] = str(domain_id().__enter__())
+    from gravsnake_interfaces.action import DeployLink
+    from rostools import System, wait_until
+
+    print(f"gravsnake CPU bench (ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, {os.cpu_count()} cores, "
+          f"load {os.getloadavg()[0]:.1f}): real time, 500 Hz joint_states")
+    tmp = Path(tempfile.mkdtemp(prefix="gravsnake-cpu-"))
+    s = bare = None
+    try:
+        s = System(tmp, [40 * DEG, 30 * DEG], fast=False)
+        print("nodes up", flush=True)
+        bare = subprocess.Popen([sys.executable, __file__, "--bare"], cwd=ROOT)
+        wait_until(lambda: BARE_NAME in
+                   {i.node_name for i in s.client.node.get_subscriptions_info_by_topic("/joint_states")},
+                   60, "the bare subscriber on the graph")
+        pids = {"controller": s.proc("controller").proc.pid, "sequencer": s.proc("sequencer").proc.pid,
+                "sim": s.proc("sim").proc.pid, "bare subscriber": bare.pid}
+        print("bare subscriber up", flush=True)
+        time.sleep(2.0)     # let start-up work (imports, discovery) end before measuring
+        idle = Meter(pids)
+        idle.start()
+        time.sleep(a.seconds)
+        idle.stop()
+        moving = Meter(pids)
+        for i in range(a.moves):
+            fb = []
+            target = 50 * DEG if i % 2 == 0 else 40 * DEG
+            gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=target, law="precise"),
+                                    feedback=fb)
+            assert gh.accepted
+            wait_until(lambda: fb and fb[-1].phase == "MOVE" or gh.status >= 4, 60, "the move under way")
+            moving.start()      # until the link locks: the controller's move
+            wait_until(lambda: fb[-1].phase in ("LOCK", "VERIFY", "DONE") or gh.status >= 4, 120,
+                       "the link locked")
+            moving.stop()
+            status, res = s.client.result(gh, 120)
+            assert res.success, res.outcome.message
+    finally:
+        if bare is not None:
+            bare.send_signal(signal.SIGINT)
+            bare.wait(10)
+        if s is not None:
+            s.close()
+
+    base_idle, base_move = idle.fraction("bare subscriber"), moving.fraction("bare subscriber")
+    rows = [("controller, idle", idle.fraction("controller"), base_idle, 1.5),
+            ("controller, moving", moving.fraction("controller"), base_move, 2.0),
+            ("sequencer, idle", idle.fraction("sequencer"), base_idle, 0.3),
+            ("sequencer, moving (not a target)", moving.fraction("sequencer"), base_move, math.inf),
+            ("sim, idle (not a target)", idle.fraction("sim"), base_idle, math.inf),
+            ("sim, moving (not a target)", moving.fraction("sim"), base_move, math.inf)]
+    print(f"\nwindows: idle {idle.wall:.1f} s, moving {moving.wall:.1f} s ({a.moves} moves)")
+    print(f"{'process':34s} {'core':>7s} {'bare':>7s} {'ratio':>7s} {'target':>7s}")
+    missed = []
+    for name, frac, base, target in rows:
+        ratio = frac / base
+        ok = ratio <= target
+        print(f"{name:34s} {100 * frac:6.1f}% {100 * base:6.1f}% {ratio:7.2f} "
+              f"{'' if math.isinf(target) else f'<= {target:g}':>7s} {'' if ok else 'MISSED'}")
+        if not ok:
+            missed.append(name)
+    print(f"bench_cpu: {'all targets met' if not missed else 'MISSED: ' + ', '.join(missed)}")
+    return 1 if missed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
