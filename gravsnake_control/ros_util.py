@@ -5,7 +5,9 @@ The interface contract (topics, actions, frames, units) is documented in docs/in
 
 from __future__ import annotations
 
+import faulthandler
 import gc
+import inspect
 import math
 import signal
 from typing import Callable, Sequence
@@ -16,8 +18,9 @@ from rclpy.clock import Clock, ClockType
 from rclpy.signals import SignalHandlerOptions
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future, Task
 
 JOINT_STATES = "/joint_states"
 TILT_SETPOINT = "/tilt/setpoint"
@@ -151,6 +154,56 @@ def watch_writers(node, name: str, status: Callable[[], tuple[str, dict]],
     return node.create_timer(WRITER_WATCH_PERIOD, look, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
+def awaited_future(coro) -> Future | None:
+    """The rclpy Future a suspended coroutine waits for: the end of its chain of awaits
+    (None if that is anything else)."""
+    obj = coro
+    while (inner := getattr(obj, "cr_await", None) or getattr(obj, "gi_yieldfrom", None)) is not None:
+        obj = inner
+    frame = getattr(obj, "gi_frame", None)      # the generator of Future.__await__
+    if frame is not None and frame.f_code is Future.__await__.__code__:
+        return frame.f_locals.get("self")
+    return None
+
+
+class EventsExecutor(_rclpy.EventsExecutor):
+    """rclpy's EventsExecutor, whose coroutines run again only once the future they await is done.
+
+    rclpy's (Jazzy, 7.1) posts a coroutine task that awaits a pending future straight back to
+    its queue, so a node with a goal running (an execute callback awaiting its move) spins a
+    whole core. Here a coroutine task runs a step, then waits for the rclpy Future at the end of
+    its chain of awaits (:func:`awaited_future`) and runs its next step after that future's done
+    callback; one that awaits anything else runs again at once, as in rclpy. Everything else
+    (messages, timers, plain callbacks) is rclpy's, unchanged.
+    """
+
+    def __init__(self, *, context=None):
+        context = context or rclpy.get_default_context()
+        faulthandler.enable()       # as rclpy.experimental.EventsExecutor: a C++ crash shows Python's stack
+        super().__init__(context)
+        context.on_shutdown(self.wake)
+        self._post = super().create_task
+
+    def create_task(self, callback, *args, **kwargs):
+        if not (inspect.iscoroutinefunction(callback) or inspect.iscoroutine(callback)):
+            return self._post(callback, *args, **kwargs)
+        task = Task(callback, args, kwargs, executor=self)
+        self._post(self._step, task)
+        return task
+
+    def _step(self, task: Task) -> None:
+        task()
+        if task.done():
+            if task.exception() is not None:    # raised out of spin_once, as rclpy does
+                raise task.exception()
+            return
+        fut = awaited_future(task._handler)
+        if fut is None:
+            self._post(self._step, task)
+        else:
+            fut.add_done_callback(lambda _: self._post(self._step, task))
+
+
 _stop_signals: list[int] = []
 
 
@@ -188,8 +241,8 @@ def run_node(make_node: Callable[[], "rclpy.node.Node"], args: Sequence[str] | N
     code = 0
     try:
         node = make_node()
-        # "events": rclpy's EventsExecutor, a fraction of the default executors' overhead per
-        # callback (coroutine callbacks, such as action execute callbacks, run on it too);
+        # "events": rclpy's EventsExecutor (:class:`EventsExecutor`: its waiting coroutines do
+        # not spin), a fraction of the default executors' overhead per callback;
         # "single": SingleThreadedExecutor. Both run on one thread, so the nodes need no locks.
         ex = EventsExecutor() if executor == "events" else SingleThreadedExecutor()
         ex.add_node(node)
