@@ -84,6 +84,9 @@ class ControllerConfig:
     command_rate: float = 50.0
     calibration: str = ""      # a calibration file: its A and alpha admit the goals ("" = the model's)
     azimuth_tolerance: float = 0.2 * DEG
+    # Answer every joint_states sample with all three commands (a lock-stepped simulator waits
+    # for each answer: the node sets it under use_sim_time). False: see Controller.on_joint_states.
+    answer_every_sample: bool = True
 
 
 # The numeric settings as ROS parameters: name, description, range (defaults: ControllerConfig).
@@ -162,6 +165,7 @@ class Commands:
     tilt: tuple[float, float, float]  # rad, rad/s, rad/s^2
     brakes: list[bool]               # engaged, in the description's passive-joint order
     azimuth: tuple[float, float, float] | None = None   # rad, rad/s, rad/s^2
+    send: tuple[bool, bool, bool] = (True, True, True)   # which to send: tilt, brakes, azimuth
 
 
 @dataclass
@@ -317,6 +321,8 @@ class Controller:
         self._tickets = 0
         self._last_cmd_ns: int | None = None
         self._say_now = False
+        self._sent: list | None = None       # the tilt, brakes and azimuth last sent
+        self._all_sent_ns: int | None = None  # when all three last went out
         self._repeat_ns = int(0.95e9 / self.config.command_rate)   # tick jitter
         self._last_tick_wall: float | None = None
         self._arming: int | None = None      # deadline (ns) of the release a starting move waits for
@@ -405,6 +411,12 @@ class Controller:
         which sample they answer. ``t`` is the sample's time for the law, s (default
         ``stamp * 1e-9``; a simulated plant gives its own clock). ``azimuth``: the sample's
         (position, velocity) of the azimuth, if it carries one.
+
+        With ``config.answer_every_sample`` every sample gets all three commands. Without it
+        (real time: three publishes a sample are most of the node's CPU) a sample gets the tilt
+        while a move runs (its arming included), the azimuth while a turn runs, any command
+        that changed, and all three once ``command_rate``'s period has passed since they last
+        went out together; else no commands (``Commands.send`` says which).
         """
         self.positions[:] = positions
         self.velocities[:] = velocities
@@ -442,8 +454,27 @@ class Controller:
                                   else self._feedback(move))
         if self.turn is not None:
             self._run_turn(stamp * 1e-9, out)
-        out.commands = self._commands(stamp)
+        out.commands = self._answer(self._commands(stamp), now)
         return out
+
+    def _answer(self, c: Commands, now: int) -> Commands | None:
+        """The commands of a sample, with what to send of them (see :meth:`on_joint_states`)."""
+        last = self._sent
+        if self.config.answer_every_sample or last is None or now - self._all_sent_ns >= self._repeat_ns:
+            return self._sending(c, now)
+        c.send = (self.running() or c.tilt != last[0], c.brakes != last[1],
+                  self.turn is not None or c.azimuth != last[2])
+        if not any(c.send):
+            return None
+        for i, part in enumerate((c.tilt, c.brakes, c.azimuth)):
+            if c.send[i]:
+                last[i] = part
+        return c
+
+    def _sending(self, c: Commands, now: int) -> Commands:
+        """``c`` goes out whole."""
+        self._sent, self._all_sent_ns = [c.tilt, c.brakes, c.azimuth], now
+        return c
 
     def on_brake_state(self, now: int, states: dict[str, bool]) -> Output:
         """What /brakes/state reports; answers the brake requests it confirms."""
@@ -479,7 +510,7 @@ class Controller:
         if self._say_now or self._last_cmd_ns is None or now - self._last_cmd_ns >= self._repeat_ns:
             # Stamped with the clock (simulated time under use_sim_time), so a simulator that
             # still runs takes the command as fresh.
-            out.commands = self._commands(max(self._js_stamp, now))
+            out.commands = self._sending(self._commands(max(self._js_stamp, now)), now)
             self._last_cmd_ns = now
         self._say_now = False
         return out

@@ -3,9 +3,11 @@
 ``ros2 run gravsnake controller``
 
 * Subscribes ``/joint_states`` and ``/brakes/state``.
-* Publishes ``/tilt/setpoint``, ``/brakes/command`` and ``/azimuth/setpoint``: an answer to
-  every joint_states message (stamped with that message's time), repeated at ``command_rate``
-  when joint_states stop, because the drives and the fail-safe brakes treat silence as loss.
+* Publishes ``/tilt/setpoint``, ``/brakes/command`` and ``/azimuth/setpoint``, stamped with the
+  joint_states message they answer: under ``use_sim_time`` all three answer every message (a
+  lock-stepped simulator waits for them); in real time the core picks what a message gets
+  (:meth:`~gravsnake_control.controller.Controller.on_joint_states`). Repeated at
+  ``command_rate`` when joint_states stop: the drives and the fail-safe brakes treat silence as loss.
 * Serves ``/controller/move_link`` (MoveLink), ``/controller/set_brakes`` (SetBrakes, answered
   once ``/brakes/state`` confirms), ``/controller/rotate_azimuth`` (RotateAzimuth: module
   azimuth_action); watches the actuator topics' writers, on ``/diagnostics`` at 2 Hz.
@@ -65,7 +67,8 @@ class ControllerNode(Node):
         other_param(self, "calibration", defaults.calibration, ParameterType.PARAMETER_STRING, "Calibration "
                     "file (gravsnake identify): its A and alpha admit the goals; '' = the description's")
         names = [n for n, *_ in core.SETTINGS] + ["command_rate", "law", "calibration"]
-        config = ControllerConfig(**{n: self.get_parameter(n).value for n in names})
+        config = ControllerConfig(**{n: self.get_parameter(n).value for n in names},
+                                  answer_every_sample=self.get_parameter("use_sim_time").value)
         self.core = Controller(desc, config, log=self.get_logger())
         self.desc = desc
         self.add_on_set_parameters_callback(self._validate_parameters)
@@ -181,9 +184,13 @@ class ControllerNode(Node):
         t.header.stamp.nanosec = b.header.stamp.nanosec = nsec
         t.position, t.velocity, t.acceleration = c.tilt
         b.engaged = c.brakes
-        self._brake_pub.publish(b)
-        self._tilt_pub.publish(t)
-        self._azimuth.publish(c)
+        tilt, brakes, azimuth = c.send
+        if brakes:
+            self._brake_pub.publish(b)
+        if tilt:
+            self._tilt_pub.publish(t)
+        if azimuth:
+            self._azimuth.publish(c)
 
     def safe_shutdown(self) -> None:
         """On the way out: command the safe state once more while the publishers still work."""

@@ -96,10 +96,11 @@ class ClosedLoop:
             pos, vel = plant.measure()
             out = c.on_joint_states(now, now, pos, vel, t=plant.t, azimuth=plant.measure_azimuth())
             self.js_time = plant.t
-            self._apply(out.commands)
+            if out.commands is not None:
+                self._apply(out.commands)
             if self.recorder is not None:
                 self.recorder.sample(plant.t, pos, vel)
-                self.recorder.setpoint(plant.t, *out.commands.tilt)
+                self.recorder.setpoint(plant.t, *c.limit_tilt(c.tilt))
             events += out.events
         brakes = {j: bool(e) for j, e in plant.brake_state().items()}
         events += c.on_brake_state(now, brakes).events
@@ -113,11 +114,14 @@ class ClosedLoop:
         return events
 
     def _apply(self, cmd: core.Commands) -> None:
-        self.plant.command_tilt(*cmd.tilt)
-        self.plant.command_brakes(dict(zip(self.passive, cmd.brakes)))
-        if cmd.azimuth is None:
+        tilt, brakes, azimuth = cmd.send
+        if tilt:
+            self.plant.command_tilt(*cmd.tilt)
+        if brakes:
+            self.plant.command_brakes(dict(zip(self.passive, cmd.brakes)))
+        if azimuth and cmd.azimuth is None:
             self.plant.hold_azimuth()
-        else:
+        elif azimuth:
             self.plant.command_azimuth(*cmd.azimuth)
 
     def step(self) -> list:

@@ -342,3 +342,18 @@ def test_rotate_azimuth_through_the_nodes(tmp_path):
         assert s.run(brakes, SetBrakes.Goal(engage_all=True))[1].success
     finally:
         s.close()
+
+
+def test_in_real_time_a_turn_gets_the_azimuth_every_sample():
+    rig = AzRig(answer_every_sample=False)    # the node's setting without use_sim_time
+    rig.sample()
+    rig.confirm_brakes()
+    rig.turn(1 * DEG)
+    rig.follow = False                        # it lags: the setpoint reaches the target first
+    outs = [rig.sample() for _ in range(500)]
+    assert not rig.of(core.AzimuthFinished)
+    assert outs[-1].commands.azimuth == (1 * DEG, 0.0, 0.0)     # held at the target, still sent
+    assert all(o.commands is not None and o.commands.send[2] for o in outs)
+    rig.follow = True
+    assert rig.run(5.0)[-1].success
+    assert sum(rig.sample().commands is not None for _ in range(100)) == 10   # then 50 Hz

@@ -362,6 +362,52 @@ def test_commands_repeat_at_the_command_rate_when_joint_states_stop(rig):
     assert rig.tick(dt_ms=10).commands is None
 
 
+# ------------------------------------------------- real time: what a joint_states sample gets
+def realtime_rig() -> Rig:
+    r = Rig(answer_every_sample=False)      # the node's setting without use_sim_time
+    r.sample()
+    r.confirm_brakes()
+    return r
+
+
+def test_in_real_time_an_idle_controller_sends_its_commands_at_the_command_rate():
+    lockstep, rig = Rig(), realtime_rig()
+    assert all(lockstep.sample().commands.send == (True, True, True) for _ in range(100))
+    answers = [(rig.now, out.commands) for _ in range(100) if (out := rig.sample()).commands]
+    assert len(answers) == 10                        # 200 ms at 50 Hz, not 100 samples at 500 Hz
+    assert all(c.send == (True, True, True) and c.stamp == t for t, c in answers)
+    assert all(t1 - t0 == 20 * MS for (t0, _), (t1, _) in zip(answers, answers[1:]))
+    assert rig.tick(dt_ms=1).commands is None         # samples flow: the timer repeats nothing
+
+
+def test_in_real_time_a_change_goes_out_with_the_next_sample():
+    rig = realtime_rig()
+    rig.sample()
+    assert isinstance(rig.release(), int)
+    c = rig.sample().commands
+    assert c is not None and c.send == (False, True, False) and c.brakes == [False, True]
+    assert rig.sample().commands is None
+
+
+def test_in_real_time_a_move_gets_the_tilt_every_sample_until_it_ends():
+    rig = realtime_rig()
+    rig.start()
+    outs = [rig.sample() for _ in range(300)]
+    assert all(o.commands is not None and o.commands.send[0] for o in outs)
+    tilts = [o.commands.tilt for o in outs]
+    assert any(a == b for a, b in zip(tilts, tilts[1:]))   # held tilts (the limit) go out too
+    brakes = [o.commands.send[1] for o in outs]
+    assert 30 <= brakes.count(True) <= 32                  # 600 ms: repeats at 50 Hz, not every sample
+    rig.c.cancel(rig.now)
+    for _ in range(5000):
+        if not rig.c.running():
+            break
+        rig.sample()
+    assert not rig.c.running()
+    rig.sample()
+    assert sum(rig.sample().commands is not None for _ in range(100)) == 10
+
+
 # ------------------------------------------------------------------ generated bad input
 from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
 
