@@ -1,7 +1,7 @@
 """The cost of control: CPU of the controller and the sequencer against a bare subscriber
 (a printed report; exit 1 if a target is missed; not a test).
 
-    .venv/bin/python bench/bench_cpu.py [--seconds 20] [--moves 3]
+    .venv/bin/python bench/bench_cpu.py [--seconds 20] [--moves 5]
 
 The three nodes as processes, the sim in real time at 500 Hz joint_states (no ``use_sim_time``),
 and beside them a bare rclpy subscriber of the same /joint_states (its own process, the same
@@ -10,8 +10,12 @@ QoS, an ``EventsExecutor``, a callback that only counts). CPU is user + system t
 
 (a) idle for ``--seconds`` (every brake engaged, tilt 0): controller <= 1.5x the bare
     subscriber, sequencer <= 0.3x;
-(b) during moves (``--moves`` DeployLink goals of joint_2 between 40 and 50 deg, the window
-    from each MOVE feedback to the goal's result): controller <= 2x the bare subscriber.
+(b) during moves (``--moves`` DeployLink goals of joint_2 between 40 and 50 deg, the
+    sequencer's default law, the window from each MOVE feedback to the link's LOCK):
+    controller <= 2x the bare subscriber.
+
+The bench's own client records nothing during the windows: each reader of /tilt/setpoint
+in another process adds some 60 us to every publish of the controller.
 """
 
 from __future__ import annotations
@@ -93,7 +97,7 @@ class Meter:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--moves", type=int, default=3)
+    ap.add_argument("--moves", type=int, default=5)
     ap.add_argument("--bare", action="store_true", help="be the bare subscriber (started by the bench)")
     a = ap.parse_args()
     if a.bare:
@@ -104,7 +108,7 @@ def main() -> int:
         from domain_coordinator import domain_id
         os.environ["ROS_DOMAIN_ID"] = str(domain_id().__enter__())
     from gravsnake_interfaces.action import DeployLink
-    from rostools import System, wait_until
+    from rostools import Client, System, wait_until
 
     print(f"gravsnake CPU bench (ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, {os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.1f}): real time, 500 Hz joint_states")
@@ -112,6 +116,9 @@ def main() -> int:
     s = bare = None
     try:
         s = System(tmp, [40 * DEG, 30 * DEG], fast=False)
+        s.client.close()            # its recordings: readers of the topics measured
+        s.client = Client()
+        s.link = s.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
         print("nodes up", flush=True)
         bare = subprocess.Popen([sys.executable, __file__, "--bare"], cwd=ROOT)
         wait_until(lambda: BARE_NAME in
@@ -129,8 +136,7 @@ def main() -> int:
         for i in range(a.moves):
             fb = []
             target = 50 * DEG if i % 2 == 0 else 40 * DEG
-            gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=target, law="precise"),
-                                    feedback=fb)
+            gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=target), feedback=fb)
             assert gh.accepted
             wait_until(lambda: fb and fb[-1].phase == "MOVE" or gh.status >= 4, 60, "the move under way")
             moving.start()      # until the link locks: the controller's move

@@ -52,7 +52,8 @@ class ReachServer:
         self._planners: dict[str, rc.ReachPlanner] = {}
         self.box = self.load(node.p("wing_box")) if node.p("wing_box") else None
         self._markers = node.create_publisher(MarkerArray, WING_BOX_MARKERS, LATCHED_QOS)
-        if self.box is not None:
+        if self.box is not None:      # the markers show the arm: joint_states all along
+            node.want_joint_states("markers", True)
             node.create_timer(0.5, self._publish_markers)
         self._server = ActionServer(node, Reach, SEQUENCER_REACH, execute_callback=self._execute,
                                     goal_callback=node._on_goal, cancel_callback=node._on_cancel)
@@ -178,7 +179,7 @@ class ReachServer:
             result.outcome = Outcome(code=mv.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
             goal_handle.abort()
         finally:
-            n._busy, n._port = False, None
+            n.goal_ended()
             result.azimuth = float(n.positions.get(AZIMUTH, math.nan))
             result.final_joints = n.desc.passive_joint_names
             result.final_positions = [float(n.positions.get(j, math.nan)) for j in result.final_joints]

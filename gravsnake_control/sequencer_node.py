@@ -7,8 +7,9 @@ distal to proximal), ``/sequencer/identify`` identifies a joint's A, alpha and f
 :mod:`gravsnake_control.sequencer` and :func:`gravsnake_control.identify.identify_joint`; this node
 only implements their :class:`~gravsnake_control.sequencer.RobotPort` with ROS:
 
-* observes ``/joint_states``, ``/brakes/state``, and ``/tilt/setpoint`` while an identification
-  records;
+* observes ``/brakes/state``; ``/joint_states`` only while something needs them (a goal, the
+  start-up "arm configuration" line, a wing box's markers: :meth:`SequencerNode.want_joint_states`);
+  ``/tilt/setpoint`` while an identification records;
 * asks the controller (the only writer of the actuator topics) through its actions
   ``/controller/set_brakes`` and ``/controller/move_link``.
 
@@ -28,6 +29,7 @@ from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalResponse
 from rclpy.action.client import ClientGoalHandle
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
@@ -287,8 +289,9 @@ class SequencerNode(Node):
         self._busy = False
         self._said_configuration = False
         self._port: RosPort | None = None
-        # a deeper reader than CONTROL_QOS: an identification records every sample
-        self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, JOINT_STATES_READER_QOS)
+        self._js_sub = None
+        self._js_wanted: set[str] = set()
+        self.want_joint_states("start-up", True)     # until the arm configuration is said
         self.create_subscription(Brakes, BRAKES_STATE, self._on_brakes, LATCHED_QOS)
         self.brake_client = ActionClient(self, SetBrakes, CONTROLLER_SET_BRAKES)
         self.move_client = ActionClient(self, MoveLink, CONTROLLER_MOVE)
@@ -353,6 +356,20 @@ class SequencerNode(Node):
             self._recorder.sample(stamp_to_ns(msg.header.stamp) * 1e-9, [self.positions.get(j, math.nan) for j in names],
                                   [self.velocities.get(j, 0.0) for j in names])
 
+    def want_joint_states(self, why: str, on: bool) -> None:
+        """Subscribe to /joint_states while anything needs them (``why``: "goal", "start-up",
+        "markers") and unsubscribe once nothing does: 500 messages a second would be most of
+        this node's CPU while it waits for goals. A goal subscribes when it is accepted, then
+        waits for fresh joint_states (:meth:`_configuration`)."""
+        (self._js_wanted.add if on else self._js_wanted.discard)(why)
+        if self._js_wanted and self._js_sub is None:
+            # a deeper reader than CONTROL_QOS: an identification records every sample
+            self._js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_joint_states,
+                                                    JOINT_STATES_READER_QOS, event_callbacks=no_events())
+        elif not self._js_wanted and self._js_sub is not None:
+            self.destroy_subscription(self._js_sub)
+            self._js_sub = None
+
     def _on_setpoint(self, msg: TiltSetpoint) -> None:
         self._setpoint_seen = msg
         if self._recorder is not None:
@@ -374,7 +391,7 @@ class SequencerNode(Node):
             return
         self._setpoint_seen = None
         self._setpoint_sub = self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_setpoint,
-                                                      JOINT_STATES_READER_QOS)
+                                                      JOINT_STATES_READER_QOS, event_callbacks=no_events())
         deadline = time.monotonic() + self.p("controller_timeout")
         while self._setpoint_seen is None:
             if time.monotonic() > deadline:
@@ -387,6 +404,7 @@ class SequencerNode(Node):
         if not self._said_configuration and self.js_received is not None:
             # say once where the arm is: after a restart this is the real configuration
             self._said_configuration = True
+            self.want_joint_states("start-up", False)
             where = ", ".join(f"{j} {self.positions.get(j, math.nan) / DEG:.3f} deg"
                               for j in self.desc.passive_joint_names)
             released = [j for j, e in self.brakes.items() if not e]
@@ -444,7 +462,13 @@ class SequencerNode(Node):
             self.get_logger().warn("rejecting a goal: busy with another deployment")
             return GoalResponse.REJECT
         self._busy = True
+        self.want_joint_states("goal", True)
         return GoalResponse.ACCEPT
+
+    def goal_ended(self) -> None:
+        """The goal that ran is over: the next one may come, joint_states are no longer needed."""
+        self._busy, self._port = False, None
+        self.want_joint_states("goal", False)
 
     def _on_cancel(self, goal_handle) -> CancelResponse:
         self.get_logger().info("cancel requested: safe stop")
@@ -458,7 +482,7 @@ class SequencerNode(Node):
         joint_states and the first /brakes/state: it waits up to ready_timeout for them, with
         ``waiting(seconds_left)`` called every 0.5 s (CHECK feedback)."""
         deadline = time.monotonic() + self.p("ready_timeout")
-        told = -math.inf
+        told = time.monotonic()     # the first CHECK after 0.5 s: a goal's new subscription needs a moment
         while (left := deadline - time.monotonic()) > 0 and not (self._fresh() and self.brakes):
             if waiting is not None and time.monotonic() - told >= 0.5:
                 waiting(left)
@@ -565,7 +589,7 @@ class SequencerNode(Node):
                                            final_angle=float(self.positions.get(g.joint, math.nan)),
                                            outcome=result.outcome)
         finally:
-            self._busy, self._port = False, None
+            self.goal_ended()
         return result
 
     async def _execute_deploy(self, goal_handle) -> Deploy.Result:
@@ -616,7 +640,7 @@ class SequencerNode(Node):
         except Exception as e:  # noqa: BLE001 - never leave a goal unanswered
             self._refuse(goal_handle, result, "deploy", e)
         finally:
-            self._busy, self._port = False, None
+            self.goal_ended()
             result.final_joints = self.desc.passive_joint_names
             result.final_positions = [float(self.positions.get(j, math.nan)) for j in result.final_joints]
         return result
@@ -674,8 +698,14 @@ class SequencerNode(Node):
         finally:
             self.start_recording(None)
             await self.watch_setpoints(False)
-            self._busy, self._port = False, None
+            self.goal_ended()
         return result
+
+
+def no_events() -> SubscriptionEventCallbacks:
+    """No QoS event handlers: rclpy's EventsExecutor can crash when a subscription that has them
+    is destroyed while it spins (ros2/rclpy#1644); these subscriptions come and go."""
+    return SubscriptionEventCallbacks(use_default_callbacks=False)
 
 
 def main(args=None) -> int:

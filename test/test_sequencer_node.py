@@ -209,3 +209,25 @@ def test_real_time_one_clock_and_a_joint_states_gap_taken_up_again(system):
     wait_until(lambda: all(s.client.last("/brakes/state").engaged), 10, "every brake engaged")
     log = s.proc("sim").output()
     assert "in the future" not in log, log[-2000:]
+
+
+def test_the_sequencer_reads_joint_states_only_while_a_goal_needs_them(system):
+    # idle, it has no /joint_states reader; each goal subscribes, waits for fresh joint_states and
+    # unsubscribes at its end: goals in a row (each already at its target: skipped) and a move
+    s = system([35 * D, 30 * D], sim_params=FAST)
+
+    def reading() -> int:
+        return [i.node_name for i in s.client.node.get_subscriptions_info_by_topic("/joint_states")].count("sequencer")
+
+    wait_until(lambda: reading() == 0, 10, "the idle sequencer without a /joint_states reader")
+    for _ in range(20):
+        status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=35 * D), timeout=30)
+        assert status == GoalStatus.STATUS_SUCCEEDED and res.report.skipped, res.outcome.message
+    fb = []
+    gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=40 * D), feedback=fb)
+    wait_until(lambda: fb and fb[-1].phase == "MOVE", 30, "the move under way")
+    wait_until(lambda: reading() == 1, 10, "the sequencer's /joint_states reader during the goal")
+    status, res = s.client.result(gh, 60)
+    assert status == GoalStatus.STATUS_SUCCEEDED and abs(res.report.error) <= TOL, res.outcome.message
+    wait_until(lambda: reading() == 0, 10, "the reader gone with the goal")
+    assert "arm configuration:" in s.proc("sequencer").output()
