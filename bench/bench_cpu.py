@@ -1,7 +1,7 @@
 """The cost of control: CPU of the controller and the sequencer against a bare subscriber
 (a printed report; exit 1 if a target is missed; not a test).
 
-    .venv/bin/python bench/bench_cpu.py [--seconds 20] [--moves 5]
+    .venv/bin/python bench/bench_cpu.py [--seconds 20] [--moves 5] [--law fast]
 
 The three nodes as processes, the sim in real time at 500 Hz joint_states (no ``use_sim_time``),
 and beside them a bare rclpy subscriber of the same /joint_states (its own process, the same
@@ -11,7 +11,7 @@ QoS, an ``EventsExecutor``, a callback that only counts). CPU is user + system t
 (a) idle for ``--seconds`` (every brake engaged, tilt 0): controller <= 1.5x the bare
     subscriber, sequencer <= 0.3x;
 (b) during moves (``--moves`` DeployLink goals of joint_2 between 40 and 50 deg, the
-    sequencer's default law, the window from each MOVE feedback to the link's LOCK):
+    sequencer's default law or ``--law``, the window from each MOVE feedback to the link's LOCK):
     controller <= 2x the bare subscriber.
 
 The bench's own client records nothing during the windows: each reader of /tilt/setpoint
@@ -98,6 +98,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--moves", type=int, default=5)
+    ap.add_argument("--law", default="", help="the moves' law ('': the sequencer's default)")
     ap.add_argument("--bare", action="store_true", help="be the bare subscriber (started by the bench)")
     a = ap.parse_args()
     if a.bare:
@@ -136,7 +137,7 @@ def main() -> int:
         for i in range(a.moves):
             fb = []
             target = 50 * DEG if i % 2 == 0 else 40 * DEG
-            gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=target), feedback=fb)
+            gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=target, law=a.law), feedback=fb)
             assert gh.accepted
             wait_until(lambda: fb and fb[-1].phase == "MOVE" or gh.status >= 4, 60, "the move under way")
             moving.start()      # until the link locks: the controller's move
