@@ -53,7 +53,7 @@ class ReachServer:
         self.box = self.load(node.p("wing_box")) if node.p("wing_box") else None
         self._markers = node.create_publisher(MarkerArray, WING_BOX_MARKERS, LATCHED_QOS)
         if self.box is not None:      # the markers show the arm: joint_states all along
-            node.want_joint_states("markers", True)
+            node.watch_robot("markers", True)
             node.create_timer(0.5, self._publish_markers)
         self._server = ActionServer(node, Reach, SEQUENCER_REACH, execute_callback=self._execute,
                                     goal_callback=node._on_goal, cancel_callback=node._on_cancel)

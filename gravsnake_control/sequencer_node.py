@@ -7,9 +7,9 @@ distal to proximal), ``/sequencer/identify`` identifies a joint's A, alpha and f
 :mod:`gravsnake_control.sequencer` and :func:`gravsnake_control.identify.identify_joint`; this node
 only implements their :class:`~gravsnake_control.sequencer.RobotPort` with ROS:
 
-* observes ``/brakes/state``; ``/joint_states`` only while something needs them (a goal, the
-  start-up "arm configuration" line, a wing box's markers: :meth:`SequencerNode.want_joint_states`);
-  ``/tilt/setpoint`` while an identification records;
+* observes ``/joint_states`` and ``/brakes/state`` while something needs them (a goal, the
+  start-up "arm configuration" line, a wing box's markers: :meth:`SequencerNode.watch_robot`),
+  and ``/tilt/setpoint`` while an identification records;
 * asks the controller (the only writer of the actuator topics) through its actions
   ``/controller/set_brakes`` and ``/controller/move_link``.
 
@@ -289,10 +289,9 @@ class SequencerNode(Node):
         self._busy = False
         self._said_configuration = False
         self._port: RosPort | None = None
-        self._js_sub = None
-        self._js_wanted: set[str] = set()
-        self.want_joint_states("start-up", True)     # until the arm configuration is said
-        self.create_subscription(Brakes, BRAKES_STATE, self._on_brakes, LATCHED_QOS)
+        self._robot_subs: list = []
+        self._robot_wanted: set[str] = set()
+        self.watch_robot("start-up", True)     # until the arm configuration is said
         self.brake_client = ActionClient(self, SetBrakes, CONTROLLER_SET_BRAKES)
         self.move_client = ActionClient(self, MoveLink, CONTROLLER_MOVE)
         self.azimuth_client = ActionClient(self, RotateAzimuth, CONTROLLER_ROTATE_AZIMUTH)
@@ -356,19 +355,25 @@ class SequencerNode(Node):
             self._recorder.sample(stamp_to_ns(msg.header.stamp) * 1e-9, [self.positions.get(j, math.nan) for j in names],
                                   [self.velocities.get(j, 0.0) for j in names])
 
-    def want_joint_states(self, why: str, on: bool) -> None:
-        """Subscribe to /joint_states while anything needs them (``why``: "goal", "start-up",
-        "markers") and unsubscribe once nothing does: 500 messages a second would be most of
-        this node's CPU while it waits for goals. A goal subscribes when it is accepted, then
-        waits for fresh joint_states (:meth:`_configuration`)."""
-        (self._js_wanted.add if on else self._js_wanted.discard)(why)
-        if self._js_wanted and self._js_sub is None:
-            # a deeper reader than CONTROL_QOS: an identification records every sample
-            self._js_sub = self.create_subscription(JointState, JOINT_STATES, self._on_joint_states,
-                                                    JOINT_STATES_READER_QOS, event_callbacks=no_events())
-        elif not self._js_wanted and self._js_sub is not None:
-            self.destroy_subscription(self._js_sub)
-            self._js_sub = None
+    def watch_robot(self, why: str, on: bool) -> None:
+        """Subscribe to /joint_states and /brakes/state while anything needs them (``why``:
+        "goal", "start-up", "markers") and unsubscribe once nothing does: their 550 messages a
+        second would be most of this node's CPU while it waits for goals. A goal subscribes
+        when it is accepted, then waits for fresh joint_states and the (latched) brake state
+        (:meth:`_configuration`)."""
+        (self._robot_wanted.add if on else self._robot_wanted.discard)(why)
+        if self._robot_wanted and not self._robot_subs:
+            self.brakes.clear()          # what the new subscription says, not what it said before
+            self._robot_subs = [
+                # a deeper reader than CONTROL_QOS: an identification records every sample
+                self.create_subscription(JointState, JOINT_STATES, self._on_joint_states,
+                                         JOINT_STATES_READER_QOS, event_callbacks=no_events()),
+                self.create_subscription(Brakes, BRAKES_STATE, self._on_brakes, LATCHED_QOS,
+                                         event_callbacks=no_events())]
+        elif not self._robot_wanted and self._robot_subs:
+            for sub in self._robot_subs:
+                self.destroy_subscription(sub)
+            self._robot_subs = []
 
     def _on_setpoint(self, msg: TiltSetpoint) -> None:
         self._setpoint_seen = msg
@@ -404,7 +409,8 @@ class SequencerNode(Node):
         if not self._said_configuration and self.js_received is not None:
             # say once where the arm is: after a restart this is the real configuration
             self._said_configuration = True
-            self.want_joint_states("start-up", False)
+            # not from inside this subscription's own callback: at the executor's next turn
+            self.executor.create_task(self.watch_robot, "start-up", False)
             where = ", ".join(f"{j} {self.positions.get(j, math.nan) / DEG:.3f} deg"
                               for j in self.desc.passive_joint_names)
             released = [j for j, e in self.brakes.items() if not e]
@@ -462,13 +468,13 @@ class SequencerNode(Node):
             self.get_logger().warn("rejecting a goal: busy with another deployment")
             return GoalResponse.REJECT
         self._busy = True
-        self.want_joint_states("goal", True)
+        self.watch_robot("goal", True)
         return GoalResponse.ACCEPT
 
     def goal_ended(self) -> None:
         """The goal that ran is over: the next one may come, joint_states are no longer needed."""
         self._busy, self._port = False, None
-        self.want_joint_states("goal", False)
+        self.watch_robot("goal", False)
 
     def _on_cancel(self, goal_handle) -> CancelResponse:
         self.get_logger().info("cancel requested: safe stop")
