@@ -58,6 +58,8 @@ from gravsnake_control.model import centrifugal_coefficients, reduced_parameters
 DEG = math.pi / 180.0
 REFERENCE_STEP, REFERENCE_SIGMOID = 0, 1      # MoveLink.Goal.REFERENCE_*
 ADMISSION_FEEDBACK_PERIOD = 0.1               # s of wall time
+GOAL_ANSWER_LINGER = 1.0   # s (node clock) after a goal that every sample still gets the tilt: an
+                           # identification records each sample with its setpoint until it has the result
 
 
 @dataclass
@@ -323,6 +325,7 @@ class Controller:
         self._say_now = False
         self._sent: list | None = None       # the tilt, brakes and azimuth last sent
         self._all_sent_ns: int | None = None  # when all three last went out
+        self._goal_seen_ns: int | None = None  # the last sample with a MoveLink goal accepted
         self._repeat_ns = int(0.95e9 / self.config.command_rate)   # tick jitter
         self._last_tick_wall: float | None = None
         self._arming: int | None = None      # deadline (ns) of the release a starting move waits for
@@ -414,9 +417,10 @@ class Controller:
 
         With ``config.answer_every_sample`` every sample gets all three commands. Without it
         (real time: three publishes a sample are most of the node's CPU) a sample gets the tilt
-        while a move runs (its arming included), the azimuth while a turn runs, any command
-        that changed, and all three once ``command_rate``'s period has passed since they last
-        went out together; else no commands (``Commands.send`` says which).
+        from a MoveLink goal's acceptance to ``GOAL_ANSWER_LINGER`` after its end (admission,
+        arming, the move), the azimuth while a turn runs, any command that changed, and all
+        three once ``command_rate``'s period has passed since they last went out together;
+        else no commands (``Commands.send`` says which).
         """
         self.positions[:] = positions
         self.velocities[:] = velocities
@@ -460,10 +464,12 @@ class Controller:
     def _answer(self, c: Commands, now: int) -> Commands | None:
         """The commands of a sample, with what to send of them (see :meth:`on_joint_states`)."""
         last = self._sent
+        if self.busy or self.running():
+            self._goal_seen_ns = now
         if self.config.answer_every_sample or last is None or now - self._all_sent_ns >= self._repeat_ns:
             return self._sending(c, now)
-        c.send = (self.running() or c.tilt != last[0], c.brakes != last[1],
-                  self.turn is not None or c.azimuth != last[2])
+        goal = self._goal_seen_ns is not None and now - self._goal_seen_ns <= GOAL_ANSWER_LINGER * 1e9
+        c.send = (goal or c.tilt != last[0], c.brakes != last[1], self.turn is not None or c.azimuth != last[2])
         if not any(c.send):
             return None
         for i, part in enumerate((c.tilt, c.brakes, c.azimuth)):

@@ -389,8 +389,11 @@ def test_in_real_time_a_change_goes_out_with_the_next_sample():
     assert rig.sample().commands is None
 
 
-def test_in_real_time_a_move_gets_the_tilt_every_sample_until_it_ends():
+def test_in_real_time_a_goal_gets_the_tilt_every_sample_until_a_second_after_it_ends():
     rig = realtime_rig()
+    assert rig.c.accept_goal()                     # its admission: the move is not there yet
+    assert all(rig.sample().commands.send[0] for _ in range(50))
+    rig.c.goal_ended(rig.now)
     rig.start()
     outs = [rig.sample() for _ in range(300)]
     assert all(o.commands is not None and o.commands.send[0] for o in outs)
@@ -404,7 +407,11 @@ def test_in_real_time_a_move_gets_the_tilt_every_sample_until_it_ends():
             break
         rig.sample()
     assert not rig.c.running()
-    rig.sample()
+    rig.c.goal_ended(rig.now)
+    # an identification takes samples until it has the result: each still gets the tilt
+    assert all(rig.sample().commands.send[0] for _ in range(490))
+    for _ in range(20):
+        rig.sample()
     assert sum(rig.sample().commands is not None for _ in range(100)) == 10
 
 
