@@ -197,7 +197,7 @@ class EventsExecutor(_rclpy.EventsExecutor):
             if task.exception() is not None:    # raised out of spin_once, as rclpy does
                 raise task.exception()
             return
-        fut = awaited_future(task._handler)
+        fut = awaited_future(getattr(task, "_handler", None))    # rclpy 7.1's Task keeps its coroutine there
         if fut is None:
             self._post(self._step, task)
         else:
