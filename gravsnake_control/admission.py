@@ -71,16 +71,22 @@ def _worker_init() -> None:
     from gravsnake_control import lyapunov  # noqa: F401 - import (numpy) ahead of the first goal
 
 
+def parent_death_signal(sig: int = signal.SIGTERM) -> None:
+    """Have the kernel send ``sig`` to this process when its parent dies, even by SIGKILL
+    (Linux's PR_SET_PDEATHSIG; elsewhere nothing). Also a ``preexec_fn`` for child processes."""
+    try:
+        import ctypes
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, sig)
+    except (OSError, AttributeError):
+        pass
+
+
 def _exit_with_parent() -> None:
     """End this worker when the controller dies, even by SIGKILL (which runs no clean-up): the
     kernel's parent-death signal where there is one, and a watch on the parent's pid as well."""
     parent = os.getppid()
-    try:
-        import ctypes
-        PR_SET_PDEATHSIG = 1
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except (OSError, AttributeError):
-        pass
+    parent_death_signal()
 
     def watch():
         while os.getppid() == parent:

@@ -41,6 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
+from gravsnake_control.admission import parent_death_signal
+
 DEG = math.pi / 180.0
 REPO = Path(__file__).resolve().parents[1]
 LIB = Path(sys.prefix) / "lib" / "gravsnake"
@@ -153,8 +155,9 @@ class Stack:
             f = open(path, "wb")
             self._files.append(f)
             self.logs[exe] = path
+            # SIGTERM (the nodes' safe shutdown) when the demo dies, even by SIGKILL
             self.procs[exe] = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT,
-                                               stdin=subprocess.DEVNULL,
+                                               stdin=subprocess.DEVNULL, preexec_fn=parent_death_signal,
                                                env=dict(os.environ, PYTHONUNBUFFERED="1"))
 
     def dead(self) -> list[str]:
@@ -478,18 +481,24 @@ class Demo:
         self.rec.enabled = True
         stack = Stack(self.out / "logs", name, dynamics, q0, without=tuple(self.args.without or ()),
                       sequencer=sequencer)
-        self._wait_ready(stack, name)
+        try:
+            self._wait_ready(stack, name)
+        except BaseException:      # a stack that never came up is stopped here: no caller holds it
+            stack.stop()
+            raise
         return stack
 
     def _wait_ready(self, stack: Stack, name: str) -> None:
         s = self.session
         deadline = time.monotonic() + self.args.startup_timeout
 
-        listeners = {n for n in ("controller", "sequencer") if n in stack.procs}
+        # The sequencer subscribes to joint_states only while a goal needs them (and waits for
+        # them then): the controller is the listener that must be there before a goal.
+        listeners = {"controller"} & set(stack.procs)
 
         def ready():
-            # The action servers answer, joint_states flow, and the controller and the sequencer
-            # have subscribed to them (as far as this node's discovery can tell).
+            # The action servers answer, joint_states flow, and the controller has subscribed
+            # to them (as far as this node's discovery can tell).
             if not (self.link_client.server_is_ready() and self.deploy_client.server_is_ready()
                     and self.rec.buffers["/joint_states"]):
                 return False
