@@ -485,6 +485,8 @@ class SimNode(Node):
                     lag = -(-int((time.monotonic() - due) * 1e9) // grid) * grid
                     if not self.fast:
                         self._epoch_ns += lag
+                        log.warn(f"real time: {lag * 1e-6:.0f} ms behind the clock (the machine stalled); "
+                                 f"skipping {lag // self._js_period_ns} joint_states periods")
                     wall0, sim0 = time.monotonic(), now + (0 if self.fast else lag)
 
     def _wait_for_answer(self, executor, sent: int) -> bool:

@@ -235,6 +235,15 @@ def matched_publisher(client: Client, msg_type, topic: str):
 
 
 # ------------------------------------------------------------- a realtime sim, no controller
+def assert_gaps_are_logged_stalls(sim: NodeProcess, gaps: np.ndarray, period: int) -> None:
+    """Every step ``period`` apart, but where the simulator logged a stall (real time drops the
+    backlog): there a whole number of periods, at most one such gap per stall logged."""
+    long = gaps[gaps != period]
+    stalls = sim.output().count("behind the clock (the machine stalled)")
+    assert np.all(long % period == 0) and np.all(long > 0), f"steps of {long} ns, not {period}"
+    assert long.size <= stalls, f"{long.size} gaps ({long} ns) but {stalls} stalls logged"
+
+
 @pytest.fixture(scope="class")
 def rt(tmp_path_factory):
     """prototype, full dynamics, realtime, default (folded) start, nobody commanding."""
@@ -263,9 +272,10 @@ class TestRealtime:
         assert all(len(m.position) == PROTO.n + 1 and len(m.velocity) == PROTO.n + 1 for m in msgs)
         stamps = np.array([ns(m.header.stamp) for m in msgs])
         # one every 1/joint_state_rate of sim time, none lost (the first ones may go out
-        # before discovery has matched the recorder: joint_states are VOLATILE)
+        # before discovery has matched the recorder: joint_states are VOLATILE), except where
+        # the machine stalled the sim: it says so and skips whole periods
         assert np.all(stamps % JS_PERIOD == 0)
-        assert np.all(np.diff(stamps) == JS_PERIOD), "joint_states stamps not 2 ms apart"
+        assert_gaps_are_logged_stalls(sim, np.diff(stamps), JS_PERIOD)
         # positions in rad: the folded start (178, -178 deg) within one count; at rest
         q0 = PROTO.configuration("folded")
         for m in msgs:
@@ -290,7 +300,7 @@ class TestRealtime:
         sim, client, rec = rt
         wait_clock(rec, latest_js(rec) + 200_000_000, 10)
         ticks = np.array([ns(m.clock) for m in rec.messages("/clock")])
-        assert np.all(np.diff(ticks) == CLOCK_PERIOD), "/clock not at 100 Hz of sim time"
+        assert_gaps_are_logged_stalls(sim, np.diff(ticks), CLOCK_PERIOD)
         assert np.all(ticks % CLOCK_PERIOD == 0)
 
     def test_realtime_pacing(self, rt):
@@ -420,6 +430,8 @@ class TestRealtime:
         jumps = np.diff(ticks)[np.diff(ticks) != CLOCK_PERIOD]
         assert jumps.size >= 1 and np.all(jumps % CLOCK_PERIOD == 0), f"/clock jumps {jumps}"
         assert np.all(stamps % JS_PERIOD == 0) and np.all(ticks % CLOCK_PERIOD == 0)
+        wait_log(sim, re.escape("behind the clock (the machine stalled); skipping"))
+
 
 # ----------------------------------------------- long_arm, reduced dynamics, given positions
 LONG_Q0 = [30.0 * DEG, 10.0 * DEG, -20.0 * DEG, 150.0 * DEG, -170.0 * DEG]
