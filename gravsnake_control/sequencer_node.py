@@ -107,7 +107,7 @@ class RosPort:
             lost = ClientGoalHandle(client, goal_id, action.Impl.SendGoalService.Response(accepted=True))
             probe = await self.node.wait_future(lost.get_result_async(), min(wait, 1.0))
             if probe is None or probe.status != GoalStatus.STATUS_UNKNOWN:
-                self.warn(f"the controller's answer to a goal was lost; following the goal by its id")
+                self.warn("the controller's answer to a goal was lost; following the goal by its id")
                 return lost
         return None
 
