@@ -50,7 +50,6 @@ from gravsnake_control.approach import LAWS
 from gravsnake_control.calibration import CalibrationError, model_for
 from gravsnake_control.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
-from gravsnake_control.fast import minimum_time_of_spec
 from gravsnake_control.law import Gains
 from gravsnake_control.move import MovePhase
 from gravsnake_control.model import centrifugal_coefficients, reduced_parameters
@@ -742,7 +741,7 @@ class Controller:
             self.brake_cmd[spec.joint] = False
             self._arming = now + int(self.config.brake_timeout * 1e9)
         move.angle = spec.start           # its time starts with the first sample it acts on
-        self._timing = [math.nan, math.nan, minimum_time_of_spec(spec)]   # first tilt, lock, bound
+        self._timing = [math.nan, math.nan, spec.minimum_time]   # first tilt, lock, bound
         # where the locked joints are: a brake that lets one move (slip) ends the move
         self._locked_at = {j: self.position(j) for j in self.passive if j != spec.joint}
         self.move, self._feedback_due = move, 0.0

@@ -1,8 +1,8 @@
 """The time-optimal law: bang-bang tilt with one switch on the braking curve, as feedback.
 
 Pure Python, no rclpy. :func:`minimum_time` is the bound of one rest-to-rest move on the reduced
-model (10) under the tilt limit (:func:`minimum_time_of_spec`: of an admitted move, as the
-controller reports it); :class:`FastLinkMove` (law ``'fast'``) is a drop-in
+model (10) under the tilt limit (:func:`minimum_time_of_spec`: of an admitted move, computed at its
+admission and reported by the controller); :class:`FastLinkMove` (law ``'fast'``) is a drop-in
 :class:`~gravsnake_control.move.LinkMove` that runs close to it and ends within the target's
 encoder count; :func:`perturbed_description` makes a plant that is not the controller's
 description, for the campaign.
@@ -27,8 +27,12 @@ With ``dG = |sin th| dth`` and ``u = sqrt(G)`` (accelerating) or ``u = sqrt(Gf -
     T = sqrt(2 / U) [ int_0^sqrt(Gf/2) du / |sin th_a(u)| + int_0^sqrt(Gf/2) du / |sin th_b(u)| ]
 
 with ``cos th_a = cos th0 - s u^2`` and ``cos th_b = cos thf + s u^2`` (``s`` the sign of
-``cos th0 - cos thf``): smooth integrands, no singularity, for scipy's ``quad``. Swapping th0 and
-thf swaps the two integrals: a move and its reverse take the same time.
+``cos th0 - cos thf``): smooth integrands, no singularity. Swapping th0 and thf swaps the two
+integrals: a move and its reverse take the same time. The integrals are taken by tanh-sinh
+quadrature in numpy (205 fixed nodes, some 25 us): its nodes crowd towards the ends, where an
+end near sin th = 0 makes the integrand steep, and it needs no scipy import (0.5-0.8 s) on the
+thread that admits a goal. ``1 - cos^2`` is formed from half-angle sines and cosines, so an end
+within micro-radians of sin th = 0 loses no digits.
 """
 
 from __future__ import annotations
@@ -46,6 +50,13 @@ from gravsnake_control.move import SUCCESSFUL, MovePhase
 
 __all__ = ["minimum_time", "minimum_time_of", "minimum_time_of_spec", "FastLinkMove", "perturbed_description",
            "move_time"]
+
+# tanh-sinh nodes and weights on (-1, 1): x = tanh(pi/2 sinh t), t in [-3.2, 3.2] in steps of 1/32
+# (beyond, the weights are below 1e-20)
+_TS_STEP = 1.0 / 32.0
+_TS_T = np.arange(-3.2, 3.2 + 0.5 * _TS_STEP, _TS_STEP)
+_TS_X = np.tanh(0.5 * np.pi * np.sinh(_TS_T))
+_TS_W = _TS_STEP * 0.5 * np.pi * np.cosh(_TS_T) / np.cosh(0.5 * np.pi * np.sinh(_TS_T)) ** 2
 
 
 def _check_band(th0: float, thf: float) -> None:
@@ -97,8 +108,6 @@ def minimum_time(th0: float, thf: float, A: float, tilt_limit: float) -> float:
     ``u = sqrt(G(thf) - G)`` on the second removes the ``1/sqrt`` end singularities:
     ``dth / w = sqrt(2/U) du / |sin th|``.
     """
-    from scipy.integrate import quad
-
     for name, v in (("th0", th0), ("thf", thf), ("A", A), ("tilt_limit", tilt_limit)):
         if not isinstance(v, (int, float, np.floating, np.integer)) or not math.isfinite(v):
             raise ValueError(f"{name} = {v!r} is not a finite number")
@@ -110,17 +119,15 @@ def minimum_time(th0: float, thf: float, A: float, tilt_limit: float) -> float:
         return 0.0
     _check_band(th0, thf)
     U = A * math.sin(tilt_limit)
-    c0, cf = math.cos(th0), math.cos(thf)
-    s = math.copysign(1.0, c0 - cf)
-    Gf = abs(c0 - cf)
+    s = math.copysign(1.0, math.cos(th0) - math.cos(thf))
+    Gf = abs(2.0 * math.sin(0.5 * (th0 + thf)) * math.sin(0.5 * (thf - th0)))    # |cos th0 - cos thf|
     top = math.sqrt(0.5 * Gf)
-
-    def inv_sin(c):
-        return 1.0 / math.sqrt(max(1.0 - c * c, 1e-300))
-
-    ia, _ = quad(lambda u: inv_sin(c0 - s * u * u), 0.0, top, epsabs=1e-12, epsrel=1e-10)
-    ib, _ = quad(lambda u: inv_sin(cf + s * u * u), 0.0, top, epsabs=1e-12, epsrel=1e-10)
-    return math.sqrt(2.0 / U) * (ia + ib)
+    u2 = (0.5 * top * (1.0 + _TS_X)) ** 2          # the nodes on [0, top], squared
+    w = 0.5 * top * _TS_W
+    # sin^2 th = (1 - cos th)(1 + cos th), with 1 -/+ cos th0 = 2 sin^2 / 2 cos^2 (th0 / 2)
+    ia = np.sum(w / np.sqrt((2.0 * math.sin(0.5 * th0) ** 2 + s * u2) * (2.0 * math.cos(0.5 * th0) ** 2 - s * u2)))
+    ib = np.sum(w / np.sqrt((2.0 * math.sin(0.5 * thf) ** 2 - s * u2) * (2.0 * math.cos(0.5 * thf) ** 2 + s * u2)))
+    return float(math.sqrt(2.0 / U) * (ia + ib))
 
 
 def minimum_time_of(desc, q, joint: str, target: float, tilt_limit: float) -> float:

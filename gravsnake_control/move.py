@@ -26,7 +26,7 @@ first joint_states sample it acts on, in the node as in :func:`gravsnake_sim.clo
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
 
 from gravsnake_control import law
@@ -90,6 +90,9 @@ class MoveSpec:
     # the free link's centrifugal coupling to the tilt rate, (a1, b1, a2, b2) of
     # :func:`gravsnake_control.model.centrifugal_coefficients` (empty: not known)
     centrifugal: tuple = ()
+    # s, the move's bang-bang bound (:func:`gravsnake_control.fast.minimum_time`; NaN: none),
+    # computed at admission: off the controller's thread, like the certificate
+    minimum_time: float = math.nan
 
     @property
     def th0(self) -> float:
@@ -167,8 +170,10 @@ def admit(joint: str, start: float, target: float, A: float, offset: float, gain
                 f"predicted largest tilt {math.degrees(tilt):.3f} deg (initial tilt (20) "
                 f"{math.degrees(first):.3f} deg) exceeds tilt_limit {math.degrees(tilt_limit):.3f} deg "
                 f"with k = {gains.k:g}; raise k (smallest that fits: ask with auto_k) or use a sigmoid"))
-    return MoveSpec(joint=joint, start=start, target=target, A=A, offset=offset, gains=gains,
+    spec = MoveSpec(joint=joint, start=start, target=target, A=A, offset=offset, gains=gains,
                     tilt_limit=tilt_limit, **spec_kwargs)
+    from gravsnake_control.fast import minimum_time_of_spec   # fast builds on this module
+    return replace(spec, minimum_time=minimum_time_of_spec(spec))
 
 
 @dataclass

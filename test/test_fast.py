@@ -63,6 +63,23 @@ def test_agrees_with_brute_force(th0, thf, A):
     assert th_end == pytest.approx(thf * DEG, abs=0.01 * DEG)
 
 
+@pytest.mark.parametrize("th0, thf", [(31.8, 46.8), (0.06, 30.0), (-0.001, -40.0), (179.9, 100.0), (200.0, 359.0)])
+def test_bound_against_adaptive_quadrature(th0, thf):
+    """The tanh-sinh sum against scipy's adaptive quadrature of ``int dth / w`` itself (no
+    substitution; QUADPACK's extrapolation takes the 1/sqrt ends), including ends near sin th = 0."""
+    from scipy.integrate import quad
+    a, b, U = th0 * DEG, thf * DEG, 32.8 * math.sin(LIMIT)
+    G = lambda th: abs(2 * math.sin(0.5 * (a + th)) * math.sin(0.5 * (th - a)))  # noqa: E731 - |cos a - cos th|
+    Gf = G(b)
+    lo, hi = a, b                                   # the switch, G(ths) = Gf / 2, by bisection
+    for _ in range(200):
+        ths = 0.5 * (lo + hi)
+        lo, hi = (ths, hi) if G(ths) < 0.5 * Gf else (lo, ths)
+    acc, _ = quad(lambda th: 1.0 / math.sqrt(2 * U * max(G(th), 1e-300)), a, ths, epsrel=1e-12, limit=200)
+    brake, _ = quad(lambda th: 1.0 / math.sqrt(2 * U * max(Gf - G(th), 1e-300)), ths, b, epsrel=1e-12, limit=200)
+    assert minimum_time(a, b, 32.8, LIMIT) == pytest.approx(abs(acc) + abs(brake), rel=1e-8)
+
+
 @pytest.mark.parametrize("th0, thf", [(31.8, 46.8), (12.0, 80.0), (-70.0, -20.0), (95.0, 175.0)])
 def test_reverse_move_same_time(th0, thf):
     a = minimum_time(th0 * DEG, thf * DEG, 32.8, LIMIT)
@@ -143,6 +160,8 @@ def test_fast_experiment_1(friction, model_error):
     assert r.move_time == pytest.approx(move_time(out.trace["t"], out.trace["tilt_setpoint"], out.move.arrived_at),
                                         abs=1e-9)
     assert 0 < r.move_time < r.elapsed
+    # computed at admission (off the controller's thread), reported unchanged
+    assert r.minimum_time == out.move.spec.minimum_time
     assert r.minimum_time == pytest.approx(minimum_time_of_spec(out.move.spec), rel=1e-12)
     A, _, off = reduced_parameters(desc, list(q), "joint_2")
     assert r.minimum_time == pytest.approx(minimum_time(35 * DEG + off, 50 * DEG + off, A * (1 + model_error[0]),
@@ -206,7 +225,7 @@ def test_fast_without_a_bound_runs_the_precise_law():
     A, _, off = reduced_parameters(desc, list(q), "joint_2")
     spec = mv.admit("joint_2", -10 * DEG - off, 20 * DEG - off, A, off, Gains(12.0, 1.2, 0.2), LIMIT, False,
                     position_tolerance=0.1 * DEG, velocity_tolerance=0.5 * DEG, settle_time=0.3)
-    assert math.isnan(minimum_time_of_spec(spec))
+    assert math.isnan(minimum_time_of_spec(spec)) and math.isnan(spec.minimum_time)
     fast, precise = FastLinkMove(spec), PreciseLinkMove(spec)
     for k in range(50):
         t, x = 0.002 * k, spec.start + 1e-4 * k * k

@@ -11,6 +11,7 @@
 #   package     gravsnake (editable) and the ROS layout: lib/gravsnake/<exe>, ament index,
 #               share/gravsnake/{config,launch}, setup.bash (its LD_LIBRARY_PATH lists the
 #               wheels' library directories, so the step is redone when the wheels change)
+# and then, every time, the byte-code of gravsnake's modules where it is missing or stale.
 # A second run on an unchanged tree does no step, says so, and takes well under a second.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -125,6 +126,12 @@ else
   "$PY" "$ROOT/tools/install_ros_layout.py"
   stamp package "$h_pkg"
 fi
+
+# 4. Byte-code of the package's modules, where missing or stale (a second or less): every node
+#    process imports them, and a shell with PYTHONDONTWRITEBYTECODE set would otherwise compile
+#    them again at each start (some 0.15 s of CPU a node, hundreds of starts in `make test`).
+"$PY" -m compileall -q -j 0 "$ROOT/gravsnake_control" "$ROOT/gravsnake_sim" >/dev/null \
+  || die "compiling gravsnake's modules failed (a syntax error?): $PY -m compileall gravsnake_control gravsnake_sim"
 
 if [ ${#skipped[@]} -gt 0 ]; then
   say "up to date, skipped: ${skipped[*]}"
