@@ -1,7 +1,7 @@
 """The cost of control: CPU of the controller and the sequencer against a bare subscriber
 (a printed report; exit 1 if a target is missed; not a test).
 
-    .venv/bin/python bench/bench_cpu.py [--seconds 20] [--moves 5] [--law fast]
+    .venv/bin/python bench/bench_cpu.py [--seconds 20] [--moves 10] [--law fast]
 
 The three nodes as processes, the sim in real time at 500 Hz joint_states (no ``use_sim_time``),
 and beside them a bare rclpy subscriber of the same /joint_states (its own process, the same
@@ -97,7 +97,7 @@ class Meter:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--moves", type=int, default=5)
+    ap.add_argument("--moves", type=int, default=10)
     ap.add_argument("--law", default="", help="the moves' law ('': the sequencer's default)")
     ap.add_argument("--bare", action="store_true", help="be the bare subscriber (started by the bench)")
     a = ap.parse_args()

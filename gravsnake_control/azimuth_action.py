@@ -9,9 +9,11 @@ after).
 from __future__ import annotations
 
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.task import Future
 
 from gravsnake_control import controller as core
+from gravsnake_control.cdr import StampedTemplate
 from gravsnake_control.controller import DEG, AzimuthGoal
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros_util import AZIMUTH_SETPOINT, CONTROL_QOS, CONTROLLER_ROTATE_AZIMUTH, finish_goal
@@ -25,7 +27,9 @@ class AzimuthAction:
 
     def __init__(self, node):
         self.node, self.core = node, node.core
-        self._msg = AzimuthSetpoint()
+        # as bytes, as the controller's other commands (module cdr): one template per hold
+        self._raw = {hold: StampedTemplate(serialize_message, deserialize_message, AzimuthSetpoint(hold=hold),
+                                           ("position", "velocity", "acceleration")) for hold in (False, True)}
         self._pub = node.create_publisher(AzimuthSetpoint, AZIMUTH_SETPOINT, CONTROL_QOS)
         self._goal_handle = None
         self._done: Future | None = None
@@ -35,11 +39,7 @@ class AzimuthAction:
 
     def publish(self, c: core.Commands) -> None:
         """The azimuth setpoint of ``c``, stamped as the other commands (``hold`` when None)."""
-        m = self._msg
-        m.header.stamp.sec, m.header.stamp.nanosec = divmod(c.stamp, 1_000_000_000)
-        m.hold = c.azimuth is None
-        m.position, m.velocity, m.acceleration = c.azimuth or (0.0, 0.0, 0.0)
-        self._pub.publish(m)
+        self._pub.publish(self._raw[c.azimuth is None].render(c.stamp, *(c.azimuth or (0.0, 0.0, 0.0))))
 
     def on_event(self, e) -> bool:
         """Act on a core event of the turn; False if it is not one."""

@@ -26,12 +26,14 @@ from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
 from gravsnake_control import controller as core
 from gravsnake_control.admission import AdmissionWorker, answer, make_move
 from gravsnake_control.azimuth_action import AzimuthAction
+from gravsnake_control.cdr import JointStateReader, StampedTemplate, parse_joint_state
 from gravsnake_control.controller import DEG, Controller, ControllerConfig, MoveGoal
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
@@ -77,18 +79,20 @@ class ControllerNode(Node):
         # One thread (rclpy's EventsExecutor) runs every callback: no locks. The slow callbacks
         # (the actions) are coroutines that await futures.
         self._index = {n: i for i, n in enumerate(desc.joint_names)}
-        self._js_names = self._js_map = None    # the joint_states names, and where each goes
-        self._pos, self._vel = [math.nan] * desc.n, [0.0] * desc.n
+        self._js = JointStateReader(desc.joint_names, desc.azimuth.joint)
         self._goal_handle = self._move_done = None
         self._brake_answers: dict[int, Future] = {}
         self._work = None                       # (cf.Future, Future) of the admission running
         self._worker = AdmissionWorker()
 
-        self._tilt_msg = TiltSetpoint()
-        self._brake_msg = Brakes(name=list(desc.passive_joint_names))
+        self._tilt_raw = StampedTemplate(serialize_message, deserialize_message, TiltSetpoint(),
+                                         ("position", "velocity", "acceleration"))
+        self._brake_raw: dict[tuple, StampedTemplate] = {}     # per engaged pattern
         self._tilt_pub = self.create_publisher(TiltSetpoint, TILT_SETPOINT, CONTROL_QOS)
         self._brake_pub = self.create_publisher(Brakes, BRAKES_COMMAND, CONTROL_QOS)
-        self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, JOINT_STATES_READER_QOS)
+        # raw: the 500 Hz path reads the CDR bytes itself (module cdr), a tenth of rclpy's cost
+        self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, JOINT_STATES_READER_QOS,
+                                 raw=True)
         self.create_subscription(Brakes, BRAKES_STATE, self._on_brake_state, LATCHED_QOS)
         # The timer ticks on the steady clock (not on /clock's 10 ms steps); every age the core
         # judges is on the node's clock.
@@ -121,29 +125,18 @@ class ControllerNode(Node):
         self.core.configure(**{p.name: p.value for p in params if p.name in known})
 
     # ------------------------------------------------------------- messages in/out
-    def _on_joint_states(self, msg: JointState) -> None:
-        if msg.name != self._js_names:
-            self._map_names(msg)
-        if self._js_map is None or len(msg.position) != len(msg.name):
+    def _on_joint_states(self, raw: bytes) -> None:
+        try:
+            stamp, names, pos, vel = parse_joint_state(raw)
+        except ValueError:               # not plain CDR: rclpy's deserializer reads it
+            msg = deserialize_message(raw, JointState)
+            stamp, names, pos, vel = stamp_to_ns(msg.header.stamp), list(msg.name), msg.position, msg.velocity
+        js = self._js
+        if not js.read(names, pos, vel):
+            if js.missing:
+                self.get_logger().error(f"joint_states lacks {js.missing}; ignoring it", throttle_duration_sec=2.0)
             return
-        pos, vel, m, a = msg.position, msg.velocity, self._js_map, self._js_az
-        has_vel = len(vel) == len(msg.name)
-        for k, i in enumerate(m):
-            if i >= 0:
-                self._pos[i] = pos[k]
-                self._vel[i] = vel[k] if has_vel else 0.0
-        self._handle(self.core.on_joint_states(self._now(), stamp_to_ns(msg.header.stamp), self._pos, self._vel,
-                                               azimuth=(pos[a], vel[a] if has_vel else 0.0) if a >= 0 else None))
-
-    def _map_names(self, msg: JointState) -> None:
-        self._js_names = list(msg.name)
-        missing = [n for n in self.desc.joint_names if n not in msg.name]
-        if missing:
-            self.get_logger().error(f"joint_states lacks {missing}; ignoring it", throttle_duration_sec=2.0)
-            self._js_map = None
-            return
-        self._js_map = [self._index.get(n, -1) for n in msg.name]
-        self._js_az = msg.name.index(self.desc.azimuth.joint) if self.desc.azimuth.joint in msg.name else -1
+        self._handle(self.core.on_joint_states(self._now(), stamp, js.positions, js.velocities, azimuth=js.azimuth))
 
     def _on_brake_state(self, msg: Brakes) -> None:
         self._handle(self.core.on_brake_state(self._now(), dict(zip(msg.name, map(bool, msg.engaged)))))
@@ -177,18 +170,16 @@ class ControllerNode(Node):
                     fut.set_result(e)
 
     def _publish(self, c: core.Commands) -> None:
-        # one message object each, reused: publish() serialises at the call
-        t, b = self._tilt_msg, self._brake_msg
-        sec, nsec = divmod(c.stamp, 1_000_000_000)
-        t.header.stamp.sec = b.header.stamp.sec = sec
-        t.header.stamp.nanosec = b.header.stamp.nanosec = nsec
-        t.position, t.velocity, t.acceleration = c.tilt
-        b.engaged = c.brakes
+        # as bytes (module cdr): each message serialized once, then its stamp and values rewritten
         tilt, brakes, azimuth = c.send
         if brakes:
-            self._brake_pub.publish(b)
+            key = tuple(c.brakes)
+            if key not in self._brake_raw:
+                self._brake_raw[key] = StampedTemplate(serialize_message, deserialize_message, Brakes(
+                    name=list(self.desc.passive_joint_names), engaged=list(key)))
+            self._brake_pub.publish(self._brake_raw[key].render(c.stamp))
         if tilt:
-            self._tilt_pub.publish(t)
+            self._tilt_pub.publish(self._tilt_raw.render(c.stamp, *c.tilt))
         if azimuth:
             self._azimuth.publish(c)
 

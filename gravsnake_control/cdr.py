@@ -1,0 +1,198 @@
+"""CDR bytes in and out on the controller's 500 Hz path: joint_states read, setpoints written.
+
+Pure Python, no rclpy. The controller subscribes ``/joint_states`` with ``raw=True`` and reads
+the serialized message here (:func:`parse_joint_state`): the stamp, the positions and the
+velocities, with the names kept as bytes (decoded only when they change). rclpy's own path
+builds a Python ``JointState`` (its header, a ``str`` per name, three arrays) for every
+message: some 35 us a message against 4 us here. It publishes its setpoints as bytes too
+(:class:`StampedTemplate`): the message serialized once by rclpy, then only its stamp and
+float64 fields rewritten, some 20 us a publish less than rclpy's conversion.
+
+The layout is plain little-endian CDR (XCDR1 ``CDR_LE``, what ROS 2 writers send on
+little-endian machines): a 4-byte
+encapsulation header, then ``int32 sec, uint32 nanosec``, the ``frame_id`` string, the names
+(``uint32`` count, then each as ``uint32`` length with its NUL, then the bytes), and the
+position, velocity and effort sequences (``uint32`` count, the doubles at 8-byte alignment);
+alignment counts from the end of the encapsulation header. Any other encapsulation (big-endian,
+XCDR2) raises ``ValueError``: the caller then uses rclpy's deserializer.
+"""
+
+from __future__ import annotations
+
+import struct
+
+_HEADER = 4                                     # the encapsulation header
+_CDR_LE = b"\x00\x01"
+_u32 = struct.Struct("<I").unpack_from
+_stamp = struct.Struct("<iI").unpack_from
+
+
+def _align(offset: int, n: int) -> int:
+    return _HEADER + ((offset - _HEADER + n - 1) & ~(n - 1))
+
+
+def parse_joint_state(raw: bytes) -> tuple[int, bytes, tuple, tuple]:
+    """The fields of a serialized JointState the controller reads.
+
+    Parameters
+    ----------
+    raw : bytes
+        The message as a ``raw=True`` subscription delivers it.
+
+    Returns
+    -------
+    stamp : int
+        The header's stamp, ns.
+    names : bytes
+        The name sequence as serialized: equal bytes, equal names (:func:`decode_names`).
+    position, velocity : tuple of float
+        As sent (rad, rad/s); empty when the message has none.
+
+    Raises
+    ------
+    ValueError
+        An encapsulation other than CDR_LE, or bytes that end before the message does.
+    """
+    if raw[:2] != _CDR_LE:
+        raise ValueError(f"not little-endian CDR (encapsulation {raw[:2].hex()})")
+    u32 = _u32
+    try:
+        sec, nanosec = _stamp(raw, _HEADER)
+        o = _HEADER + 12 + u32(raw, _HEADER + 8)[0]              # past frame_id
+        o = _align(o, 4)
+        names_at = o
+        count = u32(raw, o)[0]
+        o += 4
+        for _ in range(count):
+            o = _align(o, 4)
+            o += 4 + u32(raw, o)[0]
+        names = raw[names_at:o]
+        arrays = []
+        for _ in range(2):                                        # position, velocity
+            o = _align(o, 4)
+            m = u32(raw, o)[0]
+            o += 4
+            if m:
+                o = _align(o, 8)
+                arrays.append(struct.unpack_from(f"<{m}d", raw, o))
+                o += 8 * m
+            else:
+                arrays.append(())
+    except struct.error as err:
+        raise ValueError(f"a JointState cut short ({len(raw)} bytes): {err}") from None
+    return sec * 1_000_000_000 + nanosec, names, arrays[0], arrays[1]
+
+
+def decode_names(names: bytes) -> list[str]:
+    """The joint names in :func:`parse_joint_state`'s ``names`` (UTF-8)."""
+    out, o = [], 4                       # the section starts 4-aligned, with the count
+    for _ in range(_u32(names, 0)[0]):
+        o = (o + 3) & ~3
+        n = _u32(names, o)[0]
+        out.append(names[o + 4:o + 3 + n].decode())   # without the NUL
+        o += 4 + n
+    return out
+
+
+class JointStateReader:
+    """joint_states samples into the description's order.
+
+    ``read`` takes a sample's names (the bytes of :func:`parse_joint_state`, or a list of str),
+    positions and velocities; the names are matched once and again only when they change.
+    After a ``read`` that returns True, ``positions`` and ``velocities`` hold every joint of the
+    description (a joint the message lacks keeps its last value; velocities 0 when the message
+    sends none) and ``azimuth`` the azimuth's (position, velocity), or None when the message
+    does not carry it.
+    """
+
+    def __init__(self, joint_names, azimuth_joint: str):
+        self.joint_names, self.azimuth_joint = list(joint_names), azimuth_joint
+        self.positions = [float("nan")] * len(self.joint_names)
+        self.velocities = [0.0] * len(self.joint_names)
+        self.azimuth: tuple[float, float] | None = None
+        self.missing: list[str] = []            # the description's joints the names lack
+        self._names = self._map = None
+        self._az = -1
+
+    def read(self, names, position, velocity) -> bool:
+        """True when the sample names every joint of the description, a position for each name."""
+        if names != self._names:
+            self._match(names)
+        m = self._map
+        if m is None or len(position) != len(m):
+            return False
+        has_vel = len(velocity) == len(m)
+        pos, vel = self.positions, self.velocities
+        for k, i in enumerate(m):
+            if i >= 0:
+                pos[i] = position[k]
+                vel[i] = velocity[k] if has_vel else 0.0
+        a = self._az
+        self.azimuth = (position[a], velocity[a] if has_vel else 0.0) if a >= 0 else None
+        return True
+
+    def _match(self, names) -> None:
+        self._names = names
+        names = decode_names(names) if isinstance(names, bytes) else list(names)
+        index = {n: i for i, n in enumerate(self.joint_names)}
+        self.missing = [n for n in self.joint_names if n not in names]
+        self._map = None if self.missing else [index.get(n, -1) for n in names]
+        self._az = names.index(self.azimuth_joint) if self.azimuth_joint in names else -1
+
+
+class StampedTemplate:
+    """A serialized message whose header stamp and named float64 fields are rewritten in place.
+
+    ``serialize`` is rclpy's ``serialize_message``; ``msg`` a message whose first field is a
+    ``std_msgs/Header``, every other field as it is to be sent. The offsets of the stamp and of
+    ``fields`` are found by serializing ``msg`` with marker values and looking for them, each
+    exactly once, and checked by reading a rendering back with ``deserialize``.
+
+    Raises
+    ------
+    ValueError
+        If a field's offset cannot be found unambiguously, or the check fails.
+    """
+
+    _MARKS = (0.7312587913347652, -0.8813735870195430, 0.5772156649015329, -0.6931471805599453)
+
+    def __init__(self, serialize, deserialize, msg, fields=()):
+        fields = list(fields)
+        if not hasattr(msg, "header"):
+            raise ValueError(f"{type(msg).__name__}: no std_msgs/Header to stamp")
+        if len(fields) > len(self._MARKS):
+            raise ValueError(f"at most {len(self._MARKS)} float64 fields, not {len(fields)}")
+        kept = [getattr(msg, f) for f in fields]
+        for f, mark in zip(fields, self._MARKS):
+            setattr(msg, f, mark)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = 0x5A3C1E2D, 0x1B2C3D4E
+        raw = serialize(msg)
+        if raw[:2] != _CDR_LE or _stamp(raw, _HEADER) != (0x5A3C1E2D, 0x1B2C3D4E):
+            raise ValueError(f"{type(msg).__name__}: no little-endian stamp at the start")
+        self.offsets = []
+        for f, mark in zip(fields, self._MARKS):
+            b = struct.pack("<d", mark)
+            at = raw.find(b)
+            if at < 0 or raw.find(b, at + 1) >= 0:
+                raise ValueError(f"{type(msg).__name__}.{f}: not found once in its serialized form")
+            self.offsets.append(at)
+        for f, v in zip(fields, kept):
+            setattr(msg, f, v)
+        self._buf = bytearray(raw)
+        self._fields = fields
+        back = deserialize(self.render(1_234_567_890_123, *[float(i + 1) for i in range(len(fields))]), type(msg))
+        if (back.header.stamp.sec, back.header.stamp.nanosec) != (1234, 567_890_123) or \
+                [getattr(back, f) for f in fields] != [float(i + 1) for i in range(len(fields))]:
+            raise ValueError(f"{type(msg).__name__}: a rendering does not read back")
+
+    def render(self, stamp: int, *values: float) -> bytes:
+        """The message stamped ``stamp`` (ns, >= 0) with ``values`` in the fields, in order."""
+        buf = self._buf
+        _pack_stamp(buf, _HEADER, *divmod(stamp, 1_000_000_000))
+        for at, v in zip(self.offsets, values):
+            _pack_double(buf, at, v)
+        return bytes(buf)
+
+
+_pack_stamp = struct.Struct("<iI").pack_into
+_pack_double = struct.Struct("<d").pack_into
