@@ -165,9 +165,11 @@ def client():
 
 @pytest.fixture(scope="module")
 def declared(client, tmp_path_factory) -> dict[str, dict]:
-    """Every parameter each node declares, at its default (each started once, no file)."""
+    """Every parameter each node declares, at its default (each started once, no file; all
+    three at once, then asked one by one)."""
     logs = tmp_path_factory.mktemp("declared")
-    return {exe: _parameters(client, _start(exe, logs)) for exe in NODES}
+    procs = {exe: _start(exe, logs) for exe in NODES}
+    return {exe: _parameters(client, proc) for exe, proc in procs.items()}
 
 
 @pytest.mark.parametrize("exe", NODES)
