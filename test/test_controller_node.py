@@ -552,3 +552,41 @@ def test_dropout_brake_fault_command_rate_and_signals(client):
         rig.ctl = None
     finally:
         rig.stop()
+
+
+def test_real_time_lease_and_command_rate_while_joint_states_flow(tmp_path):
+    """In real time, with joint_states flowing: a released brake is engaged again after
+    ``release_timeout`` (the tick's lease, through the node), and the brake command keeps its
+    ``command_rate`` between changes."""
+    client = Client("test_lease")
+    sim = ctl = None
+    try:
+        client.record(Brakes, "/brakes/state", qos=LATCHED)
+        client.record(Brakes, "/brakes/command", qos=CONTROL)
+        sim = NodeProcess("sim", {"mode": "realtime", "dynamics": "reduced",
+                                  "initial_positions": [float(x) for x in Q_EXP1]}, log_dir=tmp_path)
+        ctl = NodeProcess("controller", {"release_timeout": 1.0}, log_dir=tmp_path)
+        brake_ac = client.action_client(SetBrakes, "/controller/set_brakes", timeout=30.0)
+        wait_until(lambda: client.last("/brakes/command") is not None, 30.0, "brake commands")
+        goal = SetBrakes.Goal(name=["joint_2"], engaged=[False], timeout=0.0)
+        released_at = time.monotonic()        # the lease starts after this, at the release
+        try:         # a response lost to a server that has just started: ask again (see Rig.set_brakes)
+            gh = client.send_goal(brake_ac, goal, timeout=5.0)
+        except AssertionError:
+            gh = client.send_goal(brake_ac, goal, timeout=5.0)
+        status, res = client.result(gh, 10.0)
+        assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
+        wait_until(lambda: not dict(zip(client.last("/brakes/state").name, client.last("/brakes/state").engaged))
+                   ["joint_2"], 10.0, "joint_2 released")
+        wait_until(lambda: all(client.last("/brakes/state").engaged), 10.0, "the lease engaging joint_2 again")
+        assert time.monotonic() - released_at >= 1.0
+        assert "released brake not used for 1 s: engaging all brakes" in ctl.output()
+        # brake commands between the changes: every command_rate period (50 Hz), none missing
+        t = np.array([rx for rx, m in client.records["/brakes/command"]])
+        t = t[(t > released_at + 0.1) & (t < released_at + 0.9)]
+        assert len(t) >= 0.8 * 50 * 0.8, len(t)
+    finally:
+        for p in (ctl, sim):
+            if p is not None:
+                assert p.stop() == 0, p.output()[-2000:]
+        client.close()
