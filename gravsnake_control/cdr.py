@@ -27,6 +27,11 @@ _u32 = struct.Struct("<I").unpack_from
 _stamp = struct.Struct("<iI").unpack_from
 
 
+def is_cdr_le(raw: bytes) -> bool:
+    """True if ``raw`` is little-endian plain CDR, the encoding :func:`parse_joint_state` reads."""
+    return raw[:2] == _CDR_LE
+
+
 def _align(offset: int, n: int) -> int:
     return _HEADER + ((offset - _HEADER + n - 1) & ~(n - 1))
 
@@ -44,7 +49,8 @@ def parse_joint_state(raw: bytes) -> tuple[int, bytes, tuple, tuple]:
     stamp : int
         The header's stamp, ns.
     names : bytes
-        The name sequence as serialized: equal bytes, equal names (:func:`decode_names`).
+        The name sequence as serialized, without the padding between the strings (a writer
+        may leave anything there): equal bytes, equal names (:func:`decode_names`).
     position, velocity : tuple of float
         As sent (rad, rad/s); empty when the message has none.
 
@@ -60,13 +66,15 @@ def parse_joint_state(raw: bytes) -> tuple[int, bytes, tuple, tuple]:
         sec, nanosec = _stamp(raw, _HEADER)
         o = _HEADER + 12 + u32(raw, _HEADER + 8)[0]              # past frame_id
         o = _align(o, 4)
-        names_at = o
         count = u32(raw, o)[0]
+        parts = [raw[o:o + 4]]
         o += 4
-        for _ in range(count):
+        for _ in range(count):          # each string with its length, not the padding between
             o = _align(o, 4)
-            o += 4 + u32(raw, o)[0]
-        names = raw[names_at:o]
+            n = u32(raw, o)[0]
+            parts.append(raw[o:o + 4 + n])
+            o += 4 + n
+        names = b"".join(parts)
         arrays = []
         for _ in range(2):                                        # position, velocity
             o = _align(o, 4)
@@ -84,12 +92,12 @@ def parse_joint_state(raw: bytes) -> tuple[int, bytes, tuple, tuple]:
 
 
 def decode_names(names: bytes) -> list[str]:
-    """The joint names in :func:`parse_joint_state`'s ``names`` (UTF-8)."""
-    out, o = [], 4                       # the section starts 4-aligned, with the count
+    """The joint names in :func:`parse_joint_state`'s ``names``: as rclpy reads them, each up
+    to its first NUL, bytes that are not UTF-8 replaced."""
+    out, o = [], 4
     for _ in range(_u32(names, 0)[0]):
-        o = (o + 3) & ~3
         n = _u32(names, o)[0]
-        out.append(names[o + 4:o + 3 + n].decode())   # without the NUL
+        out.append(names[o + 4:o + 4 + n].split(b"\x00", 1)[0].decode("utf-8", "replace"))
         o += 4 + n
     return out
 
@@ -187,6 +195,8 @@ class StampedTemplate:
 
     def render(self, stamp: int, *values: float) -> bytes:
         """The message stamped ``stamp`` (ns, >= 0) with ``values`` in the fields, in order."""
+        if len(values) != len(self.offsets):
+            raise ValueError(f"{len(values)} values for the {len(self.offsets)} fields {self._fields}")
         buf = self._buf
         _pack_stamp(buf, _HEADER, *divmod(stamp, 1_000_000_000))
         for at, v in zip(self.offsets, values):

@@ -33,7 +33,7 @@ from sensor_msgs.msg import JointState
 from gravsnake_control import controller as core
 from gravsnake_control.admission import AdmissionWorker, answer, make_move
 from gravsnake_control.azimuth_action import AzimuthAction
-from gravsnake_control.cdr import JointStateReader, StampedTemplate, parse_joint_state
+from gravsnake_control.cdr import JointStateReader, StampedTemplate, is_cdr_le, parse_joint_state
 from gravsnake_control.controller import DEG, Controller, ControllerConfig, MoveGoal
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
@@ -127,10 +127,14 @@ class ControllerNode(Node):
     # ------------------------------------------------------------- messages in/out
     def _on_joint_states(self, raw: bytes) -> None:
         try:
-            stamp, names, pos, vel = parse_joint_state(raw)
-        except ValueError:               # not plain CDR: rclpy's deserializer reads it
-            msg = deserialize_message(raw, JointState)
-            stamp, names, pos, vel = stamp_to_ns(msg.header.stamp), list(msg.name), msg.position, msg.velocity
+            if is_cdr_le(raw):
+                stamp, names, pos, vel = parse_joint_state(raw)
+            else:                        # another encoding: rclpy's deserializer reads it
+                msg = deserialize_message(raw, JointState)
+                stamp, names, pos, vel = stamp_to_ns(msg.header.stamp), list(msg.name), msg.position, msg.velocity
+        except Exception as e:  # noqa: BLE001 - dropped, as DDS drops a sample it cannot read
+            self.get_logger().error(f"joint_states sample unreadable ({e}); ignoring it", throttle_duration_sec=2.0)
+            return
         js = self._js
         if not js.read(names, pos, vel):
             if js.missing:

@@ -51,10 +51,10 @@ from gravsnake_control.move import SUCCESSFUL, MovePhase
 __all__ = ["minimum_time", "minimum_time_of", "minimum_time_of_spec", "FastLinkMove", "perturbed_description",
            "move_time"]
 
-# tanh-sinh nodes and weights on (-1, 1): x = tanh(pi/2 sinh t), t in [-3.2, 3.2] in steps of 1/32
-# (beyond, the weights are below 1e-20)
+# tanh-sinh nodes and weights on [-1, 1]: x = tanh(pi/2 sinh t), t = k / 32 for |k| <= 102 (the
+# end weights are below 1e-16; the integrands are finite at the ends, where x rounds to +-1)
 _TS_STEP = 1.0 / 32.0
-_TS_T = np.arange(-3.2, 3.2 + 0.5 * _TS_STEP, _TS_STEP)
+_TS_T = np.arange(-102, 103) * _TS_STEP
 _TS_X = np.tanh(0.5 * np.pi * np.sinh(_TS_T))
 _TS_W = _TS_STEP * 0.5 * np.pi * np.cosh(_TS_T) / np.cosh(0.5 * np.pi * np.sinh(_TS_T)) ** 2
 

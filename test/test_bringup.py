@@ -169,7 +169,12 @@ def declared(client, tmp_path_factory) -> dict[str, dict]:
     three at once, then asked one by one)."""
     logs = tmp_path_factory.mktemp("declared")
     procs = {exe: _start(exe, logs) for exe in NODES}
-    return {exe: _parameters(client, proc) for exe, proc in procs.items()}
+    try:
+        return {exe: _parameters(client, proc) for exe, proc in procs.items()}
+    finally:                      # the ones a failure left running
+        for proc in procs.values():
+            if proc.alive():
+                proc.kill()
 
 
 @pytest.mark.parametrize("exe", NODES)

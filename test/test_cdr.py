@@ -28,31 +28,37 @@ def joint_state(names, position, velocity, effort=(), frame_id="", sec=0, nanose
     return m
 
 
-def big_endian(m: JointState) -> bytes:
-    """``m`` as CDR_BE, by hand (rclpy writes the machine's order): what a big-endian writer sends."""
-    out = bytearray(b"\x00\x00\x00\x00")
+def encode(m: JointState, order: str = ">", pad: bytes = b"\x00", names: list[bytes] | None = None) -> bytes:
+    """``m`` as plain CDR by hand, in byte ``order`` ('>': CDR_BE, what a big-endian writer sends;
+    rclpy writes the machine's order), with ``pad`` in every padding byte, and the names as
+    raw ``names`` bytes if given (not UTF-8, say)."""
+    out = bytearray(b"\x00\x00\x00\x00" if order == ">" else b"\x00\x01\x00\x00")
 
     def align(n):
-        out.extend(b"\x00" * (-(len(out) - 4) % n))
+        out.extend(pad * (-(len(out) - 4) % n))
 
-    def string(s):
+    def string(b: bytes):
         align(4)
-        b = s.encode() + b"\x00"
-        out.extend(struct.pack(">I", len(b)) + b)
+        out.extend(struct.pack(order + "I", len(b) + 1) + b + b"\x00")
 
-    out.extend(struct.pack(">iI", m.header.stamp.sec, m.header.stamp.nanosec))
-    string(m.header.frame_id)
+    out.extend(struct.pack(order + "iI", m.header.stamp.sec, m.header.stamp.nanosec))
+    string(m.header.frame_id.encode())
+    names = names if names is not None else [n.encode() for n in m.name]
     align(4)
-    out.extend(struct.pack(">I", len(m.name)))
-    for n in m.name:
+    out.extend(struct.pack(order + "I", len(names)))
+    for n in names:
         string(n)
     for arr in (m.position, m.velocity, m.effort):
         align(4)
-        out.extend(struct.pack(">I", len(arr)))
+        out.extend(struct.pack(order + "I", len(arr)))
         if len(arr):
             align(8)
-            out.extend(struct.pack(f">{len(arr)}d", *arr))
+            out.extend(struct.pack(f"{order}{len(arr)}d", *arr))
     return bytes(out)
+
+
+def big_endian(m: JointState) -> bytes:
+    return encode(m, ">")
 
 
 def same(a, b) -> bool:
@@ -83,11 +89,19 @@ def test_other_encodings_and_short_bytes_are_refused_by_name():
         parse_joint_state(be)
     with pytest.raises(ValueError, match="not little-endian CDR"):
         parse_joint_state(b"\x00\x07\x00\x00" + serialize_message(m)[4:])     # XCDR2
-    raw = serialize_message(m)
-    assert len(raw) == 108      # stamp 4-12, frame_id 12-21, names 24-52, position 56-76, velocity 80-100
+    raw = encode(m, "<")       # stamp 4-12, frame_id 12-21, names 24-52, position 56-76, velocity 80-100
     for cut in (3, 10, 30, 70, 92):
         with pytest.raises(ValueError, match="cut short"):
             parse_joint_state(raw[:cut])
+
+
+def test_names_as_rclpy_reads_them_whatever_the_padding():
+    m = joint_state(["a", "joint_22", "xyz"], [1.0, 2.0, 3.0], [], frame_id="q")
+    keys = {parse_joint_state(encode(m, "<", pad))[1] for pad in (b"\x00", b"\xaa", b"\x17")}
+    assert len(keys) == 1 and parse_joint_state(serialize_message(m))[1] in keys    # one name list, one key
+    odd = [b"j\xff1", b"cut\x00here", "é".encode()]      # not UTF-8; a NUL inside; UTF-8
+    raw = encode(m, "<", names=odd)
+    assert decode_names(parse_joint_state(raw)[1]) == list(deserialize_message(raw, JointState).name)
 
 
 def test_reader_maps_names_into_the_description_order():
@@ -107,7 +121,8 @@ def test_reader_maps_names_into_the_description_order():
 @pytest.mark.ros
 def test_the_controller_reads_both_byte_orders(tmp_path):
     """The real controller answers a little-endian sample (its own reader) and a big-endian one
-    (rclpy's deserializer): under use_sim_time each answer carries the sample's stamp."""
+    (rclpy's deserializer), and drops a sample cut short with an error: under use_sim_time each
+    answer carries the sample's stamp."""
     desc = load_description("prototype")
     names = list(desc.joint_names) + ([desc.azimuth.joint] if desc.azimuth.joint not in desc.joint_names else [])
     c = Client("test_cdr", use_sim_time=True)
@@ -128,7 +143,11 @@ def test_the_controller_reads_both_byte_orders(tmp_path):
 
         answered(100, serialize_message)
         answered(200, big_endian)
+        pub.publish(serialize_message(joint_state(names, [0.0] * len(names), [], sec=250))[:40])   # cut short
+        wait_until(lambda: "joint_states sample unreadable" in ctl.output(), 20, "the bad sample reported")
+        answered(300, serialize_message)         # and the next one answered
         assert "Traceback" not in ctl.output() and "lacks" not in ctl.output()
+        assert not any(t.header.stamp.sec == 250 for t in c.messages("/tilt/setpoint"))
     finally:
         if ctl is not None:
             assert ctl.stop() == 0, ctl.output()[-2000:]
@@ -155,3 +174,5 @@ def test_setpoint_templates_render_what_rclpy_reads():
         StampedTemplate(serialize_message, deserialize_message, Outcome(), ())
     with pytest.raises(ValueError, match=r"TiltSetpoint.position: not found once"):
         StampedTemplate(serialize_message, deserialize_message, TiltSetpoint(), ("position", "position"))
+    with pytest.raises(ValueError, match=r"2 values for the 3 fields"):
+        tilt.render(0, 1.0, 2.0)

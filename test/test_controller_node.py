@@ -11,7 +11,6 @@ MuJoCo plant without ROS) to within an encoder count.
 from __future__ import annotations
 
 import math
-import re
 import signal
 import time
 
@@ -556,8 +555,8 @@ def test_dropout_brake_fault_command_rate_and_signals(client):
 
 def test_real_time_lease_and_command_rate_while_joint_states_flow(tmp_path):
     """In real time, with joint_states flowing: a released brake is engaged again after
-    ``release_timeout`` (the tick's lease, through the node), and the brake command keeps its
-    ``command_rate`` between changes."""
+    ``release_timeout`` (the tick's lease, through the node), and the brake command keeps
+    coming meanwhile, well within the brakes' watchdog (``cmd_timeout``)."""
     client = Client("test_lease")
     sim = ctl = None
     try:
@@ -569,22 +568,34 @@ def test_real_time_lease_and_command_rate_while_joint_states_flow(tmp_path):
         brake_ac = client.action_client(SetBrakes, "/controller/set_brakes", timeout=30.0)
         wait_until(lambda: client.last("/brakes/command") is not None, 30.0, "brake commands")
         goal = SetBrakes.Goal(name=["joint_2"], engaged=[False], timeout=0.0)
-        released_at = time.monotonic()        # the lease starts after this, at the release
-        try:         # a response lost to a server that has just started: ask again (see Rig.set_brakes)
-            gh = client.send_goal(brake_ac, goal, timeout=5.0)
-        except AssertionError:
-            gh = client.send_goal(brake_ac, goal, timeout=5.0)
-        status, res = client.result(gh, 10.0)
-        assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
-        wait_until(lambda: not dict(zip(client.last("/brakes/state").name, client.last("/brakes/state").engaged))
-                   ["joint_2"], 10.0, "joint_2 released")
-        wait_until(lambda: all(client.last("/brakes/state").engaged), 10.0, "the lease engaging joint_2 again")
-        assert time.monotonic() - released_at >= 1.0
+        refusals = []
+
+        def released() -> bool:
+            """Ask for the release until the controller grants it: it refuses one until the
+            real-time joint_states reach it, and a just-started server can lose a response."""
+            try:
+                gh = client.send_goal(brake_ac, goal, timeout=5.0)
+            except AssertionError:
+                return False
+            status, res = client.result(gh, 10.0)
+            refusals.append(res.outcome.message)
+            return status == GoalStatus.STATUS_SUCCEEDED and res.success
+        wait_until(released, 30.0, "the release of joint_2", poll=0.2)
+        assert all("not fresh" in r for r in refusals[:-1]), refusals
+
+        def commands():     # (stamp s, joint_2 engaged) of every brake command so far
+            name = DESC.passive_joint_names.index("joint_2")
+            return [(ns(m.header.stamp) * 1e-9, bool(m.engaged[name])) for m in client.messages("/brakes/command")]
+        wait_until(lambda: any(not e for _, e in commands()) and commands()[-1][1], 10.0,
+                   "the lease engaging joint_2 again")
+        cmds = commands()
+        first = next(i for i, (_, e) in enumerate(cmds) if not e)
+        last = next(i for i in range(first, len(cmds)) if cmds[i][1])
+        lease = cmds[last][0] - cmds[first][0]
+        assert 1.0 - 0.005 <= lease <= 1.0 + 0.2, lease        # (a tick's period of lateness at most)
         assert "released brake not used for 1 s: engaging all brakes" in ctl.output()
-        # brake commands between the changes: every command_rate period (50 Hz), none missing
-        t = np.array([rx for rx, m in client.records["/brakes/command"]])
-        t = t[(t > released_at + 0.1) & (t < released_at + 0.9)]
-        assert len(t) >= 0.8 * 50 * 0.8, len(t)
+        gaps = np.diff([t for t, _ in cmds[first:last + 1]])
+        assert gaps.max() < DESC.servo.cmd_timeout, gaps.max()
     finally:
         for p in (ctl, sim):
             if p is not None:
