@@ -19,14 +19,13 @@ import argparse
 import math
 import os
 import re
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "test"))      # rostools: System, wait_until
+sys.path.insert(0, str(ROOT / "test"))      # rostools: System, cpu_burner, wait_until
 
 DEG = math.pi / 180
 
@@ -62,12 +61,12 @@ def main() -> int:
         os.environ["ROS_DOMAIN_ID"] = str(domain_id().__enter__())
     from diagnostic_msgs.msg import DiagnosticArray
     from gravsnake_interfaces.action import Deploy, DeployLink
-    from rostools import System
+    from rostools import System, cpu_burner
 
     print(f"gravsnake realtime soak (ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, {os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.1f}): {a.links} DeployLink goals, then folded -> working -> folded "
           f"for {a.minutes:g} min, {'no burner' if a.no_burner else 'one CPU burner beside the nodes'}")
-    burner = None if a.no_burner else subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    burner = None if a.no_burner else cpu_burner()
     tmp = Path(tempfile.mkdtemp(prefix="gravsnake-soak-"))
     goals = failed = retried = links = 0
     failures: list[str] = []

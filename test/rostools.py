@@ -46,6 +46,13 @@ def wait_until(predicate: Callable[[], bool], timeout: float, what: str, poll: f
 _running: set = set()
 
 
+def cpu_burner() -> subprocess.Popen:
+    """A process that spins on one core (a loaded machine); it ends with this process, even
+    when this one is killed (the parent-death signal), so a stopped test run leaves none."""
+    from gravsnake_control.admission import parent_death_signal
+    return subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=parent_death_signal)
+
+
 @atexit.register
 def _kill_leftovers():
     """Never leave node processes behind (an interrupted test run, a failed fixture)."""

@@ -15,8 +15,6 @@ import math
 import os
 import re
 import signal
-import subprocess
-import sys
 import time
 
 import pytest
@@ -28,7 +26,7 @@ from gravsnake_control.approach import LAWS
 from gravsnake_control.model import reduced_parameters
 from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Outcome
-from rostools import System, wait_until
+from rostools import System, cpu_burner, wait_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 D = math.pi / 180
@@ -383,7 +381,7 @@ class Burners:
     """Two processes spinning on the CPU (both cores of the machine)."""
 
     def __enter__(self):
-        self.procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+        self.procs = [cpu_burner() for _ in range(2)]
         return self
 
     def __exit__(self, *exc):

@@ -12,8 +12,6 @@ from __future__ import annotations
 import math
 import re
 import signal
-import subprocess
-import sys
 import threading
 import time
 
@@ -34,7 +32,7 @@ from gravsnake_control.description import load_description
 from gravsnake_control.ros_util import LATCHED_QOS
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
-from rostools import Client, NodeProcess, wait_until
+from rostools import Client, NodeProcess, cpu_burner, wait_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -595,7 +593,7 @@ def experiment_1(tmp_path, burn: bool = False):
         # can be starved of the CPU for seconds, and the lock must not give up on it then.
         sim, ctl = run_pair(tmp_path, rec, lockstep_timeout=30.0)
         if burn:
-            burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+            burners = [cpu_burner() for _ in range(2)]
         w0, s0 = time.monotonic(), latest_js(rec)
         release(client, "joint_2")
         released = latest_js(rec)
