@@ -49,8 +49,8 @@ def parse_joint_state(raw: bytes) -> tuple[int, bytes, tuple, tuple]:
     stamp : int
         The header's stamp, ns.
     names : bytes
-        The name sequence as serialized, without the padding between the strings (a writer
-        may leave anything there): equal bytes, equal names (:func:`decode_names`).
+        The name sequence as serialized: equal bytes, equal names (:func:`decode_names`; the
+        padding between the strings, which a writer may fill with anything, is part of them).
     position, velocity : tuple of float
         As sent (rad, rad/s); empty when the message has none.
 
@@ -66,15 +66,13 @@ def parse_joint_state(raw: bytes) -> tuple[int, bytes, tuple, tuple]:
         sec, nanosec = _stamp(raw, _HEADER)
         o = _HEADER + 12 + u32(raw, _HEADER + 8)[0]              # past frame_id
         o = _align(o, 4)
+        names_at = o
         count = u32(raw, o)[0]
-        parts = [raw[o:o + 4]]
         o += 4
-        for _ in range(count):          # each string with its length, not the padding between
+        for _ in range(count):
             o = _align(o, 4)
-            n = u32(raw, o)[0]
-            parts.append(raw[o:o + 4 + n])
-            o += 4 + n
-        names = b"".join(parts)
+            o += 4 + u32(raw, o)[0]
+        names = raw[names_at:o]
         arrays = []
         for _ in range(2):                                        # position, velocity
             o = _align(o, 4)
@@ -94,8 +92,9 @@ def parse_joint_state(raw: bytes) -> tuple[int, bytes, tuple, tuple]:
 def decode_names(names: bytes) -> list[str]:
     """The joint names in :func:`parse_joint_state`'s ``names``: as rclpy reads them, each up
     to its first NUL, bytes that are not UTF-8 replaced."""
-    out, o = [], 4
+    out, o = [], 4                       # the section starts 4-aligned, with the count
     for _ in range(_u32(names, 0)[0]):
+        o = (o + 3) & ~3
         n = _u32(names, o)[0]
         out.append(names[o + 4:o + 4 + n].split(b"\x00", 1)[0].decode("utf-8", "replace"))
         o += 4 + n
@@ -106,7 +105,8 @@ class JointStateReader:
     """joint_states samples into the description's order.
 
     ``read`` takes a sample's names (the bytes of :func:`parse_joint_state`, or a list of str),
-    positions and velocities; the names are matched once and again only when they change.
+    positions and velocities; the names are matched once, decoded again only when their bytes
+    change and matched again only when the names do.
     After a ``read`` that returns True, ``positions`` and ``velocities`` hold every joint of the
     description (a joint the message lacks keeps its last value; velocities 0 when the message
     sends none) and ``azimuth`` the azimuth's (position, velocity), or None when the message
@@ -119,7 +119,7 @@ class JointStateReader:
         self.velocities = [0.0] * len(self.joint_names)
         self.azimuth: tuple[float, float] | None = None
         self.missing: list[str] = []            # the description's joints the names lack
-        self._names = self._map = None
+        self._names = self._map = self._decoded = None
         self._az = -1
 
     def read(self, names, position, velocity) -> bool:
@@ -142,6 +142,9 @@ class JointStateReader:
     def _match(self, names) -> None:
         self._names = names
         names = decode_names(names) if isinstance(names, bytes) else list(names)
+        if names == self._decoded:          # the same names, other bytes (padding)
+            return
+        self._decoded = names
         index = {n: i for i, n in enumerate(self.joint_names)}
         self.missing = [n for n in self.joint_names if n not in names]
         self._map = None if self.missing else [index.get(n, -1) for n in names]

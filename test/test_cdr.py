@@ -97,8 +97,11 @@ def test_other_encodings_and_short_bytes_are_refused_by_name():
 
 def test_names_as_rclpy_reads_them_whatever_the_padding():
     m = joint_state(["a", "joint_22", "xyz"], [1.0, 2.0, 3.0], [], frame_id="q")
-    keys = {parse_joint_state(encode(m, "<", pad))[1] for pad in (b"\x00", b"\xaa", b"\x17")}
-    assert len(keys) == 1 and parse_joint_state(serialize_message(m))[1] in keys    # one name list, one key
+    r = JointStateReader(["xyz", "a", "joint_22"], "azimuth")
+    for k, pad in enumerate((b"\x00", b"\xaa", b"\x17")):     # what a writer leaves in the padding
+        _, key, p, v = parse_joint_state(encode(m, "<", pad))
+        assert decode_names(key) == ["a", "joint_22", "xyz"]
+        assert r.read(key, [x + k for x in p], v) and r.positions == [3.0 + k, 1.0 + k, 2.0 + k]
     odd = [b"j\xff1", b"cut\x00here", "é".encode()]      # not UTF-8; a NUL inside; UTF-8
     raw = encode(m, "<", names=odd)
     assert decode_names(parse_joint_state(raw)[1]) == list(deserialize_message(raw, JointState).name)
