@@ -9,12 +9,12 @@ message: some 35 us a message against 4 us here. It publishes its setpoints as b
 float64 fields rewritten, some 20 us a publish less than rclpy's conversion.
 
 The layout is plain little-endian CDR (XCDR1 ``CDR_LE``, what ROS 2 writers send on
-little-endian machines): a 4-byte
-encapsulation header, then ``int32 sec, uint32 nanosec``, the ``frame_id`` string, the names
+little-endian machines): a 4-byte encapsulation header, then ``int32 sec, uint32 nanosec``, the ``frame_id`` string, the names
 (``uint32`` count, then each as ``uint32`` length with its NUL, then the bytes), and the
 position, velocity and effort sequences (``uint32`` count, the doubles at 8-byte alignment);
 alignment counts from the end of the encapsulation header. Any other encapsulation (big-endian,
-XCDR2) raises ``ValueError``: the caller then uses rclpy's deserializer.
+XCDR2) raises ``ValueError``: the caller asks :func:`is_cdr_le` first and gives those to rclpy's
+deserializer.
 """
 
 from __future__ import annotations
@@ -59,7 +59,7 @@ def parse_joint_state(raw: bytes) -> tuple[int, bytes, tuple, tuple]:
     ValueError
         An encapsulation other than CDR_LE, or bytes that end before the message does.
     """
-    if raw[:2] != _CDR_LE:
+    if not is_cdr_le(raw):
         raise ValueError(f"not little-endian CDR (encapsulation {raw[:2].hex()})")
     u32 = _u32
     try:
@@ -155,7 +155,8 @@ class StampedTemplate:
     """A serialized message whose header stamp and named float64 fields are rewritten in place.
 
     ``serialize`` is rclpy's ``serialize_message``; ``msg`` a message whose first field is a
-    ``std_msgs/Header``, every other field as it is to be sent. The offsets of the stamp and of
+    ``std_msgs/Header``, every other field as it is to be sent (``msg`` is left with marker
+    values in ``fields`` and the stamp). The offsets of the stamp and of
     ``fields`` are found by serializing ``msg`` with marker values and looking for them, each
     exactly once, and checked by reading a rendering back with ``deserialize``.
 
@@ -173,7 +174,6 @@ class StampedTemplate:
             raise ValueError(f"{type(msg).__name__}: no std_msgs/Header to stamp")
         if len(fields) > len(self._MARKS):
             raise ValueError(f"at most {len(self._MARKS)} float64 fields, not {len(fields)}")
-        kept = [getattr(msg, f) for f in fields]
         for f, mark in zip(fields, self._MARKS):
             setattr(msg, f, mark)
         msg.header.stamp.sec, msg.header.stamp.nanosec = 0x5A3C1E2D, 0x1B2C3D4E
@@ -187,8 +187,6 @@ class StampedTemplate:
             if at < 0 or raw.find(b, at + 1) >= 0:
                 raise ValueError(f"{type(msg).__name__}.{f}: not found once in its serialized form")
             self.offsets.append(at)
-        for f, v in zip(fields, kept):
-            setattr(msg, f, v)
         self._buf = bytearray(raw)
         self._fields = fields
         back = deserialize(self.render(1_234_567_890_123, *[float(i + 1) for i in range(len(fields))]), type(msg))
