@@ -128,7 +128,7 @@ def echo_main() -> int:
     from sensor_msgs.msg import JointState
 
     from gravsnake_control.ros_util import (BRAKES_COMMAND, CONTROL_QOS, JOINT_STATES, JOINT_STATES_READER_QOS,
-                                            TILT_SETPOINT)
+                                            TILT_QOS, TILT_SETPOINT)
     from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 
     rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
@@ -136,7 +136,7 @@ def echo_main() -> int:
     signal.signal(signal.SIGINT, lambda *a: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
     node = Node("echo")
-    tilt_pub = node.create_publisher(TiltSetpoint, TILT_SETPOINT, CONTROL_QOS)
+    tilt_pub = node.create_publisher(TiltSetpoint, TILT_SETPOINT, TILT_QOS)
     brake_pub = node.create_publisher(Brakes, BRAKES_COMMAND, CONTROL_QOS)
     names = ["joint_2", "joint_3"]
 
@@ -175,7 +175,7 @@ class Driver:
         from gravsnake_control.model import reduced_parameters
         from gravsnake_control.ros_util import (
             BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS,
-            TILT_SETPOINT,
+            TILT_QOS, TILT_SETPOINT,
         )
         from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 
@@ -197,7 +197,7 @@ class Driver:
         self.js_pub = self.node.create_publisher(JointState, JOINT_STATES, CONTROL_QOS)
         self.bs_pub = self.node.create_publisher(Brakes, BRAKES_STATE, LATCHED_QOS)
         # the measuring side keeps every answer (a hiccup here is not a loss of the node's)
-        self.node.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_tilt, JOINT_STATES_READER_QOS)
+        self.node.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_tilt, TILT_QOS)
         self.node.create_subscription(Brakes, BRAKES_COMMAND, self._on_brakes, JOINT_STATES_READER_QOS)
         self.ex = EventsExecutor(context=self.ctx)
         self.ex.add_node(self.node)

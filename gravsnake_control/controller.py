@@ -433,7 +433,8 @@ class Controller:
         move = self.move
         if move is not None and move.phase != MovePhase.DONE:
             i = self._index[move.spec.joint]
-            x, v = self.positions[i], self.velocities[i]
+            # Python floats: the law's scalar arithmetic on numpy scalars costs a third more
+            x, v = float(self.positions[i]), float(self.velocities[i])
             slip = self.check_slip()
             if slip:
                 self._abort_for_slip(move, stamp, *slip, out)

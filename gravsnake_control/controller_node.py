@@ -39,7 +39,7 @@ from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros_util import (
     BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES,
-    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_SETPOINT, finish_goal, float_param,
+    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_QOS, TILT_SETPOINT, finish_goal, float_param,
     other_param, run_node, stamp_to_ns, watch_writers)
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
@@ -88,7 +88,7 @@ class ControllerNode(Node):
         self._tilt_raw = StampedTemplate(serialize_message, deserialize_message, TiltSetpoint(),
                                          ("position", "velocity", "acceleration"))
         self._brake_raw: dict[tuple, StampedTemplate] = {}     # per engaged pattern
-        self._tilt_pub = self.create_publisher(TiltSetpoint, TILT_SETPOINT, CONTROL_QOS)
+        self._tilt_pub = self.create_publisher(TiltSetpoint, TILT_SETPOINT, TILT_QOS)
         self._brake_pub = self.create_publisher(Brakes, BRAKES_COMMAND, CONTROL_QOS)
         # raw: the 500 Hz path reads the CDR bytes itself (module cdr), a tenth of rclpy's cost
         self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, JOINT_STATES_READER_QOS,
@@ -113,7 +113,10 @@ class ControllerNode(Node):
                                f"{config.k2:g} tf1={config.tf1:g} tilt_limit={config.tilt_limit / DEG:.2f} deg")
 
     def _now(self) -> int:
-        return self.get_clock().now().nanoseconds
+        # ROS time is the system clock unless use_sim_time is on; read directly, it costs a
+        # tenth of rclpy's Clock.now (8 us, once a sample)
+        clock = self.get_clock()
+        return clock.now().nanoseconds if clock.ros_time_is_active else time.time_ns()
 
     # ---------------------------------------------------------------- parameters
     def _validate_parameters(self, params) -> SetParametersResult:

@@ -434,7 +434,7 @@ class Demo:
         from gravsnake_control.cli import RosSession
         from gravsnake_control.description import load_description
         from gravsnake_control.recorder import McapWriter, TopicRecorder
-        from gravsnake_control.ros_util import CONTROL_QOS, LATCHED_QOS
+        from gravsnake_control.ros_util import CONTROL_QOS, LATCHED_QOS, TILT_QOS
         from gravsnake_interfaces.action import Deploy, DeployLink, Reach
         from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 
@@ -450,7 +450,7 @@ class Demo:
             "started": datetime.now().isoformat(timespec="seconds")}})
         rosout_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         topics = [("/joint_states", JointState, CONTROL_QOS, True),
-                  ("/tilt/setpoint", TiltSetpoint, CONTROL_QOS, True),
+                  ("/tilt/setpoint", TiltSetpoint, TILT_QOS, True),
                   ("/brakes/command", Brakes, CONTROL_QOS, True),
                   ("/brakes/state", Brakes, LATCHED_QOS, True),
                   ("/diagnostics", DiagnosticArray, 10, True),

@@ -44,9 +44,9 @@ from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected
 from gravsnake_control.reach_node import ReachServer
 from gravsnake_control.ros_util import (
-    BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_ROTATE_AZIMUTH, CONTROLLER_SET_BRAKES,
+    BRAKES_STATE, CONTROLLER_MOVE, CONTROLLER_ROTATE_AZIMUTH, CONTROLLER_SET_BRAKES,
     JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK,
-    SEQUENCER_IDENTIFY, SEQUENCER_REACH, TILT_SETPOINT, float_param, int_param, other_param, run_node,
+    SEQUENCER_IDENTIFY, SEQUENCER_REACH, TILT_QOS, TILT_SETPOINT, float_param, int_param, other_param, run_node,
     stamp_to_ns,
 )
 from gravsnake_interfaces.action import Deploy, DeployLink, Identify, MoveLink, RotateAzimuth, SetBrakes
@@ -396,7 +396,7 @@ class SequencerNode(Node):
             return
         self._setpoint_seen = None
         self._setpoint_sub = self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_setpoint,
-                                                      JOINT_STATES_READER_QOS, event_callbacks=no_events())
+                                                      TILT_QOS, event_callbacks=no_events())
         deadline = time.monotonic() + self.p("controller_timeout")
         while self._setpoint_seen is None:
             if time.monotonic() > deadline:

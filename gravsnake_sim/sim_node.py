@@ -59,7 +59,7 @@ from sensor_msgs.msg import JointState
 from gravsnake_control.description import DescriptionError, load_description
 from gravsnake_control.ros_util import (
     ACTUATOR_TOPICS, AZIMUTH_SETPOINT, BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, JOINT_STATES_WRITER_QOS,
-    LATCHED_QOS, TILT_SETPOINT, WRITER_WATCH_PERIOD,
+    LATCHED_QOS, TILT_QOS, TILT_SETPOINT, WRITER_WATCH_PERIOD,
     diagnostic_status, float_param, int_param, ns_to_stamp, other_param, run_node, stamp_to_ns,
     stop_signals, writer_names,
 )
@@ -189,7 +189,7 @@ class SimNode(Node):
         self._stop = threading.Event()
 
         cmd_group = MutuallyExclusiveCallbackGroup()
-        self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_tilt, CONTROL_QOS,
+        self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_tilt, TILT_QOS,
                                  callback_group=cmd_group)
         self.create_subscription(Brakes, BRAKES_COMMAND, self._on_brakes, CONTROL_QOS,
                                  callback_group=cmd_group)

@@ -28,6 +28,14 @@ def pytest_unconfigure(config):
         _reservation.__exit__(None, None, None)
 
 
+def pytest_collection_finish(session):
+    """Start the colcon build in the background if a selected test needs it (test_workspace.py)."""
+    for item in session.items:
+        if "colcon_ws" in getattr(item, "fixturenames", ()):
+            item.module.start_colcon_build()
+            return
+
+
 def pytest_report_header(config):
     return f"ROS_DOMAIN_ID={os.environ.get('ROS_DOMAIN_ID')} ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST"
 

@@ -43,6 +43,13 @@ def wait_until(predicate: Callable[[], bool], timeout: float, what: str, poll: f
         time.sleep(poll)
 
 
+def reader_qos(topic: str):
+    """The QoS a test reads ``topic`` with: best effort for /tilt/setpoint (the controller
+    publishes it so; a reliable reader would not match), else reliable, keep last 10."""
+    from gravsnake_control.ros_util import TILT_QOS, TILT_SETPOINT
+    return TILT_QOS if topic == TILT_SETPOINT else 10
+
+
 _running: set = set()
 
 
@@ -162,8 +169,10 @@ class Client:
             self._pause_wanted.clear()
             self._resume.set()
 
-    def record(self, msg_type, topic: str, qos=10, keep: int = 100000):
-        """Subscribe to ``topic`` and keep (receive_time, msg) in ``self.records[topic]``."""
+    def record(self, msg_type, topic: str, qos=None, keep: int = 100000):
+        """Subscribe to ``topic`` and keep (receive_time, msg) in ``self.records[topic]``.
+        ``qos`` default: :func:`reader_qos` of the topic."""
+        qos = reader_qos(topic) if qos is None else qos
         self.records[topic] = buf = []
 
         def cb(msg):

@@ -13,7 +13,7 @@ from sensor_msgs.msg import JointState
 
 from gravsnake_control.cdr import JointStateReader, decode_names, parse_joint_state
 from gravsnake_control.description import load_description
-from gravsnake_control.ros_util import CONTROL_QOS, JOINT_STATES, JOINT_STATES_WRITER_QOS
+from gravsnake_control.ros_util import JOINT_STATES, JOINT_STATES_WRITER_QOS
 from gravsnake_interfaces.msg import TiltSetpoint
 
 from rostools import Client, NodeProcess, wait_until
@@ -131,7 +131,7 @@ def test_the_controller_reads_both_byte_orders(tmp_path):
     c = Client("test_cdr", use_sim_time=True)
     ctl = None
     try:
-        c.record(TiltSetpoint, "/tilt/setpoint", qos=CONTROL_QOS)
+        c.record(TiltSetpoint, "/tilt/setpoint")
         pub = c._create(lambda: c.node.create_publisher(JointState, JOINT_STATES, JOINT_STATES_WRITER_QOS))
         ctl = NodeProcess("controller", {"use_sim_time": True}, log_dir=tmp_path)
         wait_until(lambda: pub.get_subscription_count() > 0, 30, "the controller on /joint_states")

@@ -119,12 +119,12 @@ def finish(proc, timeout=120):
     return proc.returncode, out
 
 
-def sample(client, msg_type, topic, n, timeout=60.0, qos=10):
+def sample(client, msg_type, topic, n, timeout=60.0):
     """The next ``n`` messages of ``topic`` (a subscription only while waiting: the client does
     not spend the test's CPU on 500 Hz topics the rest of the time)."""
-    from rostools import wait_until
+    from rostools import reader_qos, wait_until
     got = []
-    sub = client.node.create_subscription(msg_type, topic, got.append, qos)
+    sub = client.node.create_subscription(msg_type, topic, got.append, reader_qos(topic))
     try:
         wait_until(lambda: len(got) >= n, timeout, f"{n} messages on {topic}")
     finally:

@@ -48,6 +48,8 @@ LATCHED = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=Relia
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 CONTROL = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
+TILT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.BEST_EFFORT,
+                  durability=DurabilityPolicy.VOLATILE)      # as the controller publishes it
 
 
 def ns(stamp) -> int:
@@ -59,7 +61,7 @@ def ns(stamp) -> int:
 def client():
     c = Client("test_controller_node", use_sim_time=True)
     for topic, typ in TOPICS.items():
-        c.record(typ, topic, qos=CONTROL)
+        c.record(typ, topic, qos=TILT if topic == "/tilt/setpoint" else CONTROL)
     c.record(Brakes, "/brakes/state", qos=LATCHED)
     yield c
     c.close()

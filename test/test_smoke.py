@@ -113,7 +113,7 @@ def test_two_nodes_one_process_setpoint_parameter_and_move(system):
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
 
-    from gravsnake_control.ros_util import CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES
+    from gravsnake_control.ros_util import CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, TILT_QOS
     from gravsnake_interfaces.action import MoveLink, SetBrakes
     from gravsnake_interfaces.msg import Outcome, TiltSetpoint
 
@@ -123,7 +123,7 @@ def test_two_nodes_one_process_setpoint_parameter_and_move(system):
     node.create_subscription(
         JointState, "/joint_states",
         lambda m: js_stamps.add(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec), CONTROL_QOS)
-    node.create_subscription(TiltSetpoint, "/tilt/setpoint", setpoints.append, CONTROL_QOS)
+    node.create_subscription(TiltSetpoint, "/tilt/setpoint", setpoints.append, TILT_QOS)
 
     # 1. The exchange: the controller answers joint_states with TiltSetpoints stamped with
     #    their time, and the sim receives them (fast mode steps on each answer).

@@ -7,12 +7,14 @@
 * ``tools/setup.sh`` on an unchanged tree does no step.
 * A Jazzy user's ``colcon build --base-paths <repo> <repo>/gravsnake_interfaces`` builds both
   packages into a scratch workspace, and the controller it installs starts from
-  ``install/setup.bash`` and serves its parameters.
+  ``install/setup.bash`` and serves its parameters. The build starts with the session, in the
+  background at idle priority (conftest.py), and the colcon tests wait for it.
 """
 
 from __future__ import annotations
 
 import ast
+import atexit
 import os
 import re
 import shlex
@@ -20,6 +22,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -231,35 +234,86 @@ def _ros_env(**extra) -> dict:
     return env
 
 
+def _ignored() -> set:
+    """Untracked and ignored paths of the checkout (caches aside); empty outside a git checkout."""
+    out = subprocess.run(["git", "-C", str(ROOT), "ls-files", "--others", "--exclude-standard",
+                          "--ignored", "--directory"], capture_output=True, text=True)
+    if out.returncode != 0:   # not a git checkout (a tarball): nothing to compare
+        return set()
+    return {p for p in out.stdout.split() if not re.search(r"(__pycache__|\.pytest_cache|\.hypothesis)", p)}
+
+
+def _idle_child() -> None:
+    """preexec_fn of the build: the idle scheduling class, so that it takes only CPU time no other
+    process wants (the tests beside it keep their timing), and an end with the test run."""
+    from gravsnake_control.admission import parent_death_signal
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    parent_death_signal()
+
+
+class ColconBuild:
+    """The documented colcon build of both packages into a scratch workspace, run in the
+    background from the start of the test session (:func:`start_colcon_build`)."""
+
+    def __init__(self):
+        self.ws = Path(tempfile.mkdtemp(prefix="gravsnake-colcon-"))
+        self.before = _ignored()
+        self.cmd = ["colcon", "--log-base", str(self.ws / "log"), "build",
+                    "--base-paths", str(ROOT), str(ROOT / "gravsnake_interfaces"),
+                    "--build-base", str(self.ws / "build"), "--install-base", str(self.ws / "install"),
+                    "--cmake-args", "-DBUILD_TESTING=OFF"]
+        # MAKEFLAGS: colcon's default "-jN -lN" stops make from running jobs in parallel while the
+        # machine's load is above N, which makes a busy test run much slower.
+        env = _ros_env(COLCON_HOME=str(self.ws / ".colcon"), MAKEFLAGS=f"-j{os.cpu_count() or 2}")
+        self.out = open(self.ws / "colcon.out", "w+")
+        self.t0 = time.monotonic()
+        self.proc = subprocess.Popen(self.cmd, cwd=self.ws, env=env, stdout=self.out, stderr=subprocess.STDOUT,
+                                     preexec_fn=_idle_child)
+        atexit.register(self.close)
+
+    def wait(self, timeout: float) -> str:
+        """Wait for the build; its output. Fails the test if it fails or leaves files in the source tree."""
+        waited = time.monotonic()
+        code = self.proc.wait(timeout)
+        self.out.seek(0)
+        output = self.out.read()
+        print(f"colcon build of both packages: {time.monotonic() - self.t0:.1f} s since the session "
+              f"started it in the background, {time.monotonic() - waited:.1f} s of them waited for here")
+        assert code == 0, f"{shlex.join(self.cmd)} failed:\n{output[-6000:]}"
+        assert "Summary: 2 packages finished" in output, output[-6000:]
+        assert _ignored() == self.before, "colcon wrote into the source tree: " + str(_ignored() - self.before)
+        return output
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.out.close()
+        shutil.rmtree(self.ws, ignore_errors=True)
+
+
+_build: ColconBuild | None = None
+
+
+def start_colcon_build() -> ColconBuild:
+    """The session's colcon build, started now if it is not running yet. conftest.py starts it
+    once the tests are collected, if any of them needs it: a build takes a minute or more of
+    both cores, and in the background it uses the CPU the other tests leave idle."""
+    global _build
+    if _build is None:
+        _build = ColconBuild()
+    return _build
+
+
 @pytest.fixture(scope="module")
-def colcon_ws(tmp_path_factory):
+def colcon_ws():
     """Both packages built with colcon, the documented way, in a scratch workspace."""
-    ws = tmp_path_factory.mktemp("colcon_ws")
-
-    def ignored():
-        out = subprocess.run(["git", "-C", str(ROOT), "ls-files", "--others", "--exclude-standard",
-                              "--ignored", "--directory"], capture_output=True, text=True)
-        if out.returncode != 0:   # not a git checkout (a tarball): nothing to compare
-            return set()
-        return {p for p in out.stdout.split() if not re.search(r"(__pycache__|\.pytest_cache|\.hypothesis)", p)}
-
-    before = ignored()
-    cmd = ["colcon", "--log-base", str(ws / "log"), "build",
-           "--base-paths", str(ROOT), str(ROOT / "gravsnake_interfaces"),
-           "--build-base", str(ws / "build"), "--install-base", str(ws / "install"),
-           "--cmake-args", "-DBUILD_TESTING=OFF"]
-    t0 = time.monotonic()
-    # MAKEFLAGS: colcon's default "-jN -lN" stops make from running jobs in parallel while the
-    # machine's load is above N, which makes a busy test run much slower.
-    env = _ros_env(COLCON_HOME=str(ws / ".colcon"), MAKEFLAGS=f"-j{os.cpu_count() or 2}")
-    out = subprocess.run(cmd, cwd=ws, env=env,
-                         capture_output=True, text=True, timeout=1700)
-    took = time.monotonic() - t0
-    print(f"colcon build of both packages: {took:.1f} s")
-    assert out.returncode == 0, f"{shlex.join(cmd)} failed:\n{out.stdout[-4000:]}\n{out.stderr[-4000:]}"
-    assert "Summary: 2 packages finished" in out.stdout, out.stdout
-    assert ignored() == before, "colcon wrote into the source tree: " + str(ignored() - before)
-    return ws
+    build = start_colcon_build()
+    build.wait(timeout=1700)
+    return build.ws
 
 
 # The build is 60-100 s on two idle cores, several minutes on a loaded machine.
