@@ -14,8 +14,10 @@ setup:
 demo: setup
 	@$(PY) -m gravsnake_control.demo $(DEMO_ARGS)
 
+# Two pytest-xdist workers, one per group of test/conftest.py: the ROS process tests one at a
+# time on one, the others beside them at idle priority on the other.
 test: setup
-	@$(PY) -m pytest $(PYTEST_ARGS)
+	@$(PY) -m pytest -n 2 --dist loadgroup $(PYTEST_ARGS)
 
 # Every bench/bench_*.py, then a summary table; fails if any missed its target.
 bench: setup

@@ -28,12 +28,55 @@ def pytest_unconfigure(config):
         _reservation.__exit__(None, None, None)
 
 
+# ------------------------------------------------- two workers: `make test` runs pytest-xdist
+# with -n 2 --dist loadgroup. The tests that start ROS nodes form one group and run one at a
+# time on one worker, as they would alone: their nodes' timing is what they test. The others
+# form a second group on the other worker, in the idle scheduling class: they take the CPU the
+# first group leaves, and never hold up its nodes. Without xdist the groups mean nothing.
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+_colcon_groups: set = set()       # groups of the selected tests that need the colcon build
+_colcon_module = None
+_idle = False
+
+
+def group_of(item) -> str:
+    """The item's xdist group: its own xdist_group mark, else 'ros' for a test marked ros."""
+    marks = [m.args[0] if m.args else m.kwargs.get("name", "default") for m in item.iter_markers("xdist_group")]
+    return "_".join(sorted(map(str, marks))) if marks else ("ros" if item.get_closest_marker("ros") else "unit")
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if not any(item.iter_markers("xdist_group")):
+            item.add_marker(pytest.mark.xdist_group(group_of(item)))
+
+
 def pytest_collection_finish(session):
-    """Start the colcon build in the background if a selected test needs it (test_workspace.py)."""
+    """Find the tests that need the colcon build (test_workspace.py); outside xdist, start it now."""
+    global _colcon_module
     for item in session.items:
         if "colcon_ws" in getattr(item, "fixturenames", ()):
-            item.module.start_colcon_build()
-            return
+            _colcon_groups.add(group_of(item))
+            _colcon_module = item.module
+    if _colcon_module is not None and _WORKER is None:
+        _colcon_module.start_colcon_build()
+
+
+def pytest_runtest_setup(item):
+    global _idle
+    group = group_of(item)
+    if _WORKER is None:
+        return
+    if group in _colcon_groups:    # this worker runs the colcon tests: their build starts with it
+        _colcon_module.start_colcon_build()
+    idle = group == "unit"
+    if idle != _idle:
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE if idle else os.SCHED_OTHER, os.sched_param(0))
+        except PermissionError:
+            pytest.fail(f"{item.nodeid} (group {group}) on a worker that ran the idle group, and "
+                        "this user may not leave the idle class: run with -n 2 --dist loadgroup")
+        _idle = idle
 
 
 def pytest_report_header(config):

@@ -177,6 +177,7 @@ def declared(client, tmp_path_factory) -> dict[str, dict]:
                 proc.kill()
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("exe", NODES)
 def test_params_file_holds_every_declared_parameter_at_its_default(exe, declared):
     """Every parameter in the file is declared, every declared one (but LEFT_OUT) is in the
@@ -191,6 +192,7 @@ def test_params_file_holds_every_declared_parameter_at_its_default(exe, declared
     assert differ == {}, "(file, default) of the parameters whose default is another"
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("exe", NODES)
 def test_node_started_with_params_file_has_its_values(exe, client, tmp_path):
     """Each node with ``--params-file`` (a copy with CHANGED's value) has every value of it."""
@@ -266,6 +268,7 @@ def _py_launch() -> tuple[dict, dict]:
     return args, nodes
 
 
+@pytest.mark.ros
 def test_launch_xml_names_what_exists(declared):
     args, lets, nodes = _xml_launch()
     assert args == LAUNCH_ARGS

@@ -300,8 +300,9 @@ _build: ColconBuild | None = None
 
 def start_colcon_build() -> ColconBuild:
     """The session's colcon build, started now if it is not running yet. conftest.py starts it
-    once the tests are collected, if any of them needs it: a build takes a minute or more of
-    both cores, and in the background it uses the CPU the other tests leave idle."""
+    once the tests are collected (under xdist: with the first test of the worker that runs the
+    colcon tests), if any of them needs it: a build takes a minute or more of both cores, and in
+    the background it uses the CPU the other tests leave idle."""
     global _build
     if _build is None:
         _build = ColconBuild()
@@ -316,8 +317,10 @@ def colcon_ws():
     return build.ws
 
 
-# The build is 60-100 s on two idle cores, several minutes on a loaded machine.
+# The build is 60-100 s on two idle cores, several minutes on a loaded machine. Under xdist both
+# colcon tests run on the worker of the ROS tests, so that one build serves them.
 @pytest.mark.slow
+@pytest.mark.xdist_group("ros")
 @pytest.mark.timeout(1800)
 def test_colcon_builds_both_packages(colcon_ws):
     install = colcon_ws / "install"
