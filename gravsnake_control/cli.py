@@ -116,10 +116,13 @@ class RosSession:
         from rclpy.parameter import Parameter
         from rclpy.signals import SignalHandlerOptions
 
+        from gravsnake_control.ros_util import quick_announcements
+
         self.context = Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
-        self.node = Node(name, context=self.context,
-                         parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
+        with quick_announcements():
+            self.node = Node(name, context=self.context,
+                             parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
         # "events": rclpy's EventsExecutor, a fraction of the cost per callback (the demo records
         # 500 Hz topics); "single": the SingleThreadedExecutor.
         self.executor = (EventsExecutor(context=self.context) if executor == "events"

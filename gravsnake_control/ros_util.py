@@ -5,12 +5,14 @@ The interface contract (topics, actions, frames, units) is documented in docs/in
 
 from __future__ import annotations
 
+import contextlib
 import faulthandler
 import gc
 import inspect
 import math
+import os
 import signal
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -73,6 +75,31 @@ LATCHED_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=1,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
+
+
+# Fast DDS's default XML profile (read at a process's first participant), by either name
+PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
+@contextlib.contextmanager
+def quick_announcements() -> Iterator[None]:
+    """Around the creation of a tool's first participant (the demo, the CLI, the tests' client):
+    Fast DDS's default profile is ``config/dds/client.xml``, which announces the participant
+    every 0.25 s instead of every 3 s, so that nodes started after the tool find it at once
+    (a stack the demo starts answered it 2-3 s later). A profile the user set is left as it is;
+    the variable is removed afterwards, so the processes the tool starts keep Fast DDS's defaults.
+    Other RMW implementations ignore it."""
+    from gravsnake_control.description import config_dir
+
+    path = config_dir() / "dds" / "client.xml"
+    mine = path.is_file() and not any(v in os.environ for v in PROFILE_VARIABLES)
+    if mine:
+        os.environ[PROFILE_VARIABLES[0]] = str(path)
+    try:
+        yield
+    finally:
+        if mine:
+            os.environ.pop(PROFILE_VARIABLES[0], None)
 
 
 def float_param(node, name: str, default: float, description: str, lo: float, hi: float,

@@ -27,12 +27,10 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from gravsnake_control.ros_util import quick_announcements
+
 PREFIX = Path(sys.prefix)
 LIB = PREFIX / "lib" / "gravsnake"
-# Fast DDS reads its default XML profile at the first participant of a process
-# (test/fastdds_client.xml: the test process announces itself every 0.25 s).
-PROFILES = "FASTRTPS_DEFAULT_PROFILES_FILE"
-CLIENT_PROFILE = Path(__file__).resolve().parent / "fastdds_client.xml"
 
 
 def wait_until(predicate: Callable[[], bool], timeout: float, what: str, poll: float = 0.01):
@@ -90,10 +88,8 @@ class NodeProcess:
         log_dir.mkdir(parents=True, exist_ok=True)
         self.log_path = log_dir / f"{self.name}-{os.getpid()}-{time.monotonic_ns()}.log"
         self._log = open(self.log_path, "wb")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        if env.get(PROFILES) == str(CLIENT_PROFILE):
-            del env[PROFILES]
-        self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT, env=env)
+        self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT,
+                                     env=dict(os.environ, PYTHONUNBUFFERED="1"))
         _running.add(self.proc)
 
     def output(self) -> str:
@@ -132,15 +128,9 @@ class Client:
     def __init__(self, name: str = "test_client", use_sim_time: bool = False):
         self.context = Context()
         rclpy.init(context=self.context)
-        # The process's first participant loads the profile; the variable is not left for the
-        # processes the test starts (their nodes run with Fast DDS's defaults).
-        os.environ.setdefault(PROFILES, str(CLIENT_PROFILE))
-        try:
+        with quick_announcements():     # nodes started after this client find it at once
             self.node = Node(name, context=self.context,
                              parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
-        finally:
-            if os.environ.get(PROFILES) == str(CLIENT_PROFILE):
-                del os.environ[PROFILES]
         # EventsExecutor: keeps up with 1000 joint_states a second, where a MultiThreadedExecutor
         # falls seconds behind and takes a core doing it.
         self.executor = EventsExecutor(context=self.context)

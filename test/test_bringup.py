@@ -332,6 +332,7 @@ def test_setup_py_installs_params_and_launch_files():
     files = {f"{d}/{Path(f).name}" for d, fs in dist.data_files for f in fs}
     want = {f"share/gravsnake/config/params/{exe}.yaml" for exe in NODES}
     want |= {f"share/gravsnake/launch/gravsnake.launch.{ext}" for ext in ("xml", "py")}
+    want |= {"share/gravsnake/config/dds/client.xml"}
     assert want <= files
     assert not {f"share/gravsnake/config/{exe}.yaml" for exe in NODES} & files
 

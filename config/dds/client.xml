@@ -1,8 +1,8 @@
 <?xml version="1.0" encoding="UTF-8" ?>
-<!-- The test process's DDS participants (rostools.Client) announce themselves every 0.25 s
-     instead of Fast DDS's 3 s. A node started after the client otherwise learns of it only at
-     the client's next announcement, up to 3 s later, and every test paid that wait. The nodes
-     under test keep the defaults: rostools hands this file to the test process alone. -->
+<!-- Fast DDS profile of a tool's participant (the demo, the CLI, the tests' client), set by
+     gravsnake_control.ros_util.quick_announcements: it announces itself every 0.25 s instead of
+     Fast DDS's 3 s. A node started after the tool otherwise learns of it only at the tool's next
+     announcement, up to 3 s later. The nodes keep Fast DDS's defaults. -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="gravsnake_test_client" is_default_profile="true">
     <rtps>
