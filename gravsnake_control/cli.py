@@ -154,6 +154,15 @@ class RosSession:
             self.executor.spin_once(timeout_sec=min(0.05, max(deadline - time.monotonic(), 0.0)))
         return True
 
+    def action_client(self, action_type, name: str):
+        """An action client whose feedback reader keeps 100 messages: the sequencer reports a
+        phase at up to 50 Hz of sim time (100 Hz of wall time in lock-step), and a session held
+        up for a tenth of a second would lose a whole short phase (SETTLE) with rclpy's 10."""
+        from rclpy.action import ActionClient
+        from rclpy.qos import QoSProfile
+
+        return ActionClient(self.node, action_type, name, feedback_sub_qos_profile=QoSProfile(depth=100))
+
     def wait_future(self, future, timeout: float, stop: Callable[[], bool] | None = None):
         """The future's result, or None if it is not done within ``timeout`` s (or ``stop()``)."""
         if self.spin_until(future.done, timeout, stop):
@@ -356,7 +365,6 @@ def _reference(args) -> int:
 
 def cmd_deploy(args) -> int:
     from gravsnake_interfaces.action import Deploy, DeployLink
-    from rclpy.action import ActionClient
 
     if args.config and args.pairs:
         print("error: give either --config NAME or JOINT ANGLE pairs, not both", file=sys.stderr)
@@ -382,12 +390,12 @@ def cmd_deploy(args) -> int:
         if len(pairs) == 1:
             joint, target = pairs[0]
             name = "/sequencer/deploy_link"
-            client = ActionClient(session.node, DeployLink, name)
+            client = session.action_client(DeployLink, name)
             goal = DeployLink.Goal(joint=joint, target=float(target), **common)
             what = f"{joint} to {target / DEG:.2f} deg"
         else:
             name = "/sequencer/deploy"
-            client = ActionClient(session.node, Deploy, name)
+            client = session.action_client(Deploy, name)
             goal = Deploy.Goal(**common)
             if args.config:
                 goal.configuration = args.config
@@ -449,7 +457,6 @@ def identify_table(res) -> list[str]:
 
 def cmd_identify(args) -> int:
     from gravsnake_interfaces.action import Identify
-    from rclpy.action import ActionClient
 
     configs = []
     try:
@@ -470,7 +477,7 @@ def cmd_identify(args) -> int:
     progress = IdentifyProgress()
     try:
         name = "/sequencer/identify"
-        client = ActionClient(session.node, Identify, name)
+        client = session.action_client(Identify, name)
         print(f"identifying {args.joint} at {len(configs) or 1} configuration(s) ...", flush=True)
 
         def canceling():
@@ -521,7 +528,6 @@ def _arm_now(session: "RosSession", desc, timeout: float):
 
 def cmd_reach(args) -> int:
     """Plan (here, as the sequencer does, for the printout and the figure), send Reach, report."""
-    from rclpy.action import ActionClient
 
     from gravsnake_control.description import load_description
     from gravsnake_control.reach import ReachPlanner
@@ -544,7 +550,7 @@ def cmd_reach(args) -> int:
             plan = None
             print(f"the planner refuses: {e}", flush=True)
         name = "/sequencer/reach"
-        client = ActionClient(session.node, Reach, name)
+        client = session.action_client(Reach, name)
         goal = Reach.Goal(wing_box=args.box, x=float(args.x), y=float(args.y), law=args.law or "",
                           use_heading=heading is not None, heading=float(heading or 0.0))
         last = [None]

@@ -426,7 +426,6 @@ class Demo:
     def __init__(self, args, console: Console):
         from diagnostic_msgs.msg import DiagnosticArray
         from rcl_interfaces.msg import Log
-        from rclpy.action import ActionClient
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
@@ -457,9 +456,9 @@ class Demo:
                   ("/clock", Clock, 10, True),
                   ("/rosout", Log, rosout_qos, False)]
         self.rec = TopicRecorder(self.session.node, self.writer, topics)
-        self.link_client = ActionClient(self.session.node, DeployLink, "/sequencer/deploy_link")
-        self.deploy_client = ActionClient(self.session.node, Deploy, "/sequencer/deploy")
-        self.reach_client = ActionClient(self.session.node, Reach, "/sequencer/reach")
+        self.link_client = self.session.action_client(DeployLink, "/sequencer/deploy_link")
+        self.deploy_client = self.session.action_client(Deploy, "/sequencer/deploy")
+        self.reach_client = self.session.action_client(Reach, "/sequencer/reach")
         self.DeployLink, self.Deploy = DeployLink, Deploy
         self.segment_index = 0
         self._cpu0 = time.process_time()

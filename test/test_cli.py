@@ -173,7 +173,7 @@ def test_deploy_a_link(nodes):
     assert code == cli.EXIT_OK, out
     assert out.startswith("deploying joint_2 to 50.00 deg ...")
     for phase in ("CHECK", "RELEASE", "MOVE", "SETTLE", "LOCK", "VERIFY", "DONE"):
-        assert f"joint_2  {phase}" in out, phase
+        assert f"joint_2  {phase}" in out, f"no {phase} line in:\n{out}"
     summary = out.strip().splitlines()
     assert summary[-2].startswith("SUCCEEDED: joint_2 at ")
     assert summary[-1].split()[:3] == ["joint_2", "target", "50.00"] and summary[-1].endswith("ok")

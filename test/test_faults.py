@@ -215,11 +215,14 @@ def test_2_controller_killed_mid_move(system):
     ctl = s.proc("controller")
     workers = children(ctl.proc.pid)          # its admission worker
     assert workers, "the controller has no worker process"
-    at_kill = s.client.last("/joint_states")
     ctl.kill()
     s.procs.remove(ctl)
-    t_kill = ns(at_kill.header.stamp)
     status, res = s.client.result(gh, 60)
+    # The kill's moment: the last joint_states the controller answered (its last setpoint's
+    # stamp). This process's newest sample at the kill can lag the sim by a tenth of a second
+    # on a busy machine, which put the kill earlier than it was.
+    t_kill = ns(s.client.last("/tilt/setpoint").header.stamp)
+    at_kill = next(m for m in reversed(s.client.messages("/joint_states")) if ns(m.header.stamp) <= t_kill)
     wait_until(lambda: not any(os.path.exists(f"/proc/{w}") and not zombie(w) for w in workers), 10,
                "the killed controller's worker to exit")
     assert status == GoalStatus.STATUS_ABORTED, outcome(res)
