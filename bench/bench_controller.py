@@ -39,6 +39,7 @@ DEG = math.pi / 180
 # ------------------------------------------------------------------------- (a) compute
 def bench_compute(n: int) -> dict:
     import rclpy
+    from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
     from gravsnake_control import move as mv
@@ -56,7 +57,7 @@ def bench_compute(n: int) -> dict:
                               Gains(12.0, 1.2, 0.2))
         angles, vels = trace.angle, trace.velocity
         names = desc.joint_names
-        msgs = []
+        msgs, samples = [], []
         for i in range(n):
             m = JointState()
             t = i * 2_000_000
@@ -65,7 +66,8 @@ def bench_compute(n: int) -> dict:
             k = i % len(angles)
             m.position = [0.0, float(angles[k]), 30 * DEG]
             m.velocity = [0.0, float(vels[k]), 0.0]
-            msgs.append(m)
+            msgs.append(serialize_message(m))       # the subscription is raw: the node gets bytes
+            samples.append((float(angles[k]), float(vels[k])))
 
         def fresh_move():
             from gravsnake_control.model import reduced_parameters
@@ -104,9 +106,9 @@ def bench_compute(n: int) -> dict:
         move = node.core.move
         t = []
         pc = time.perf_counter_ns
-        for i, m in enumerate(msgs):
+        for i, (x, v) in enumerate(samples):
             t0 = pc()
-            move.update(i * 0.002, m.position[1], m.velocity[1])
+            move.update(i * 0.002, x, v)
             t.append(pc() - t0)
         t.sort()
         out["update_only"] = {"median_us": t[len(t) // 2] / 1e3, "p99_us": t[int(len(t) * 0.99)] / 1e3}
