@@ -70,7 +70,7 @@ def pytest_runtest_setup(item):
     if group in _colcon_groups:    # this worker runs the colcon tests: their build starts with it
         _colcon_module.start_colcon_build()
     idle = group == "unit"
-    if idle != _idle:
+    if idle != _idle and hasattr(os, "SCHED_IDLE"):     # Linux; elsewhere the groups just run side by side
         try:
             os.sched_setscheduler(0, os.SCHED_IDLE if idle else os.SCHED_OTHER, os.sched_param(0))
         except PermissionError:
