@@ -346,3 +346,24 @@ def test_venv_share_holds_params_and_launch_files():
         assert (share / "config" / "params" / f"{exe}.yaml").is_file()
     for ext in ("xml", "py"):
         assert (share / "launch" / f"gravsnake.launch.{ext}").is_file()
+
+
+def test_quick_announcements_are_for_the_tool_alone(monkeypatch):
+    """A tool's participant gets config/dds/client.xml (announced every 0.25 s) while it is
+    created; afterwards the variable is gone (the nodes the tool starts keep Fast DDS's defaults),
+    and a profile the user set is left as it is."""
+    from gravsnake_control.ros_util import PROFILE_VARIABLES, quick_announcements
+
+    for v in PROFILE_VARIABLES:
+        monkeypatch.delenv(v, raising=False)
+    with quick_announcements():
+        path = Path(os.environ[PROFILE_VARIABLES[0]])
+        ns = {"p": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+        lease = ET.parse(path).getroot().find("p:participant/p:rtps/p:builtin/p:discovery_config/"
+                                              "p:leaseAnnouncement", ns)
+        assert (int(lease.find("p:sec", ns).text), int(lease.find("p:nanosec", ns).text)) == (0, 250_000_000)
+    assert not any(v in os.environ for v in PROFILE_VARIABLES)
+    monkeypatch.setenv(PROFILE_VARIABLES[1], "/the/user's.xml")
+    with quick_announcements():
+        assert PROFILE_VARIABLES[0] not in os.environ
+    assert os.environ[PROFILE_VARIABLES[1]] == "/the/user's.xml"
