@@ -64,9 +64,9 @@ def pytest_collection_finish(session):
 
 def pytest_runtest_setup(item):
     global _idle
-    group = group_of(item)
     if _WORKER is None:
         return
+    group = group_of(item)
     if group in _colcon_groups:    # this worker runs the colcon tests: their build starts with it
         _colcon_module.start_colcon_build()
     idle = group == "unit"

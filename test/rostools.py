@@ -27,7 +27,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from gravsnake_control.ros_util import quick_announcements
+from gravsnake_control.ros_util import TILT_QOS, TILT_SETPOINT, quick_announcements
 
 PREFIX = Path(sys.prefix)
 LIB = PREFIX / "lib" / "gravsnake"
@@ -48,7 +48,6 @@ def wait_until(predicate: Callable[[], bool], timeout: float, what: str, poll: f
 def reader_qos(topic: str):
     """The QoS a test reads ``topic`` with: best effort for /tilt/setpoint (the controller
     publishes it so; a reliable reader would not match), else reliable, keep last 10."""
-    from gravsnake_control.ros_util import TILT_QOS, TILT_SETPOINT
     return TILT_QOS if topic == TILT_SETPOINT else 10
 
 
