@@ -12,7 +12,7 @@ setup:
 	@tools/setup.sh
 
 demo: setup
-	@$(PY) -m gravsnake_control.demo $(DEMO_ARGS)
+	@$(PY) -m gravsnake_control.app.demo $(DEMO_ARGS)
 
 # Two pytest-xdist workers, one per group of test/conftest.py: the ROS process tests one at a
 # time on one, the others beside them at idle priority on the other.

@@ -30,7 +30,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- the paper's figures (gravsnake_control/figures.py) -->
+  <!-- the paper's figures (gravsnake_control/app/figures.py) -->
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- Not in rosdep's Debian keys: from PyPI (requirements.lock; docs/install.md). -->
   <exec_depend>python3-mujoco-pip</exec_depend>

@@ -27,11 +27,11 @@ setup(
         "console_scripts": [
             # ros2 run gravsnake <name>: installed in <prefix>/lib/gravsnake (setup.cfg)
             "sim = gravsnake_sim.sim_node:main",
-            "controller = gravsnake_control.controller_node:main",
-            "sequencer = gravsnake_control.sequencer_node:main",
-            "urdf = gravsnake_control.urdf:main",
+            "controller = gravsnake_control.ros.controller_node:main",
+            "sequencer = gravsnake_control.ros.sequencer_node:main",
+            "urdf = gravsnake_control.robot.urdf:main",
             # the command-line client: gravsnake deploy / fold / analyze
-            "gravsnake = gravsnake_control.cli:main",
+            "gravsnake = gravsnake_control.app.cli:main",
         ],
     },
 )

@@ -7,8 +7,8 @@ direction and 10 deg from a band boundary th = +-90 deg mod 180), with the frict
 from U[0, 2] (x the calibrated Coulomb friction), the model's A and alpha off by U[-10 %, +10 %]
 (the plant keeps the true ones), encoder quantisation and noise (U[0.05, 0.3] counts) on. Every
 move is run twice from the same state, plant seed and faults: with
-:class:`~gravsnake_control.move.LinkMove` (the paper's law) and with
-:class:`~gravsnake_control.approach.PreciseLinkMove`.
+:class:`~gravsnake_control.laws.move.LinkMove` (the paper's law) and with
+:class:`~gravsnake_control.laws.precise.PreciseLinkMove`.
 
 Goal of a move (the same for both laws): law (11), k1 = 1.2, k2 = 0.2 s, smallest k for the tilt
 limit (auto_k), if the start is certified for it; otherwise law (22), k1 = 1, k2 = 0.2 s,
@@ -20,14 +20,14 @@ noise, so its move runs into the timeout; the paper's time is taken as the small
 (the time the true link last moved + the stop rule LinkMove applies then: settle_time inside the
 tolerance, rest_time outside), i.e. LinkMove's ending with a noise-proof rest detector.
 
-The fast law (:class:`~gravsnake_control.fast.FastLinkMove`) runs every move a third time, on a
+The fast law (:class:`~gravsnake_control.laws.fast.FastLinkMove`) runs every move a third time, on a
 plant that is not the controller's description: the plant is built from
-:func:`~gravsnake_control.fast.perturbed_description` (every link's mass x U[0.9, 1.1], its centre
+:func:`~gravsnake_control.laws.fast.perturbed_description` (every link's mass x U[0.9, 1.1], its centre
 of mass moved by U[-1, 1] cm per axis, seeded by the move's seed), the friction scale and encoder
 noise as above, while the controller admits and runs with the nominal description (no further A or
 alpha error). Its targets: every move within 0.1 deg of the target (true angle), the tilt setpoint
 never above tilt_limit, the true tilt never above it by more than one encoder count, and the move
-time (first non-zero tilt setpoint to the lock command) over :func:`~gravsnake_control.fast.minimum_time`
+time (first non-zero tilt setpoint to the lock command) over :func:`~gravsnake_control.laws.fast.minimum_time`
 (of the plant's own reduced parameters) at most 2.0 on every move and 1.5 in the median. The paper's
 and the precise law keep their plant (unperturbed, model error as above); ``--perturb-all`` runs them
 on the perturbed plant as well (their columns then differ from the default run).
@@ -61,13 +61,13 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from gravsnake_control import move as mv  # noqa: E402
-from gravsnake_control.approach import simulate_move  # noqa: E402
-from gravsnake_control.description import load_description  # noqa: E402
-from gravsnake_control.fast import minimum_time_of, perturbed_description  # noqa: E402
-from gravsnake_control.law import Gains  # noqa: E402
-from gravsnake_control.lyapunov import is_certified, smallest_k  # noqa: E402
-from gravsnake_control.model import reduced_parameters  # noqa: E402
+from gravsnake_control.laws import move as mv  # noqa: E402
+from gravsnake_control.laws.precise import simulate_move  # noqa: E402
+from gravsnake_control.robot.description import load_description  # noqa: E402
+from gravsnake_control.laws.fast import minimum_time_of, perturbed_description  # noqa: E402
+from gravsnake_control.laws.law import Gains  # noqa: E402
+from gravsnake_control.laws.lyapunov import is_certified, smallest_k  # noqa: E402
+from gravsnake_control.robot.model import reduced_parameters  # noqa: E402
 
 DEG = math.pi / 180.0
 TILT_LIMIT = 1.5 * DEG

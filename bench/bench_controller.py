@@ -42,9 +42,9 @@ def bench_compute(n: int) -> dict:
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from gravsnake_control import move as mv
-    from gravsnake_control.controller_node import ControllerNode
-    from gravsnake_control.law import Gains
+    from gravsnake_control.laws import move as mv
+    from gravsnake_control.ros.controller_node import ControllerNode
+    from gravsnake_control.laws.law import Gains
     from gravsnake_sim.closed_loop import run_move
     from gravsnake_sim.reduced import ReducedDynamics
 
@@ -70,7 +70,7 @@ def bench_compute(n: int) -> dict:
             samples.append((float(angles[k]), float(vels[k])))
 
         def fresh_move():
-            from gravsnake_control.model import reduced_parameters
+            from gravsnake_control.robot.model import reduced_parameters
             rp = reduced_parameters(desc, [35 * DEG, 30 * DEG], "joint_2")
             # tf1 long: the move stays in MOVING whatever the replayed samples do
             spec = mv.admit("joint_2", 35 * DEG, 50 * DEG, rp.A, rp.offset, Gains(12.0, 1.2, 0.2, 60.0),
@@ -129,7 +129,7 @@ def echo_main() -> int:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from gravsnake_control.ros_util import (BRAKES_COMMAND, CONTROL_QOS, JOINT_STATES, JOINT_STATES_READER_QOS,
+    from gravsnake_control.ros.ros_util import (BRAKES_COMMAND, CONTROL_QOS, JOINT_STATES, JOINT_STATES_READER_QOS,
                                             TILT_QOS, TILT_SETPOINT)
     from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 
@@ -173,9 +173,9 @@ class Driver:
         from rclpy.node import Node
         from sensor_msgs.msg import JointState
 
-        from gravsnake_control.description import load_description
-        from gravsnake_control.model import reduced_parameters
-        from gravsnake_control.ros_util import (
+        from gravsnake_control.robot.description import load_description
+        from gravsnake_control.robot.model import reduced_parameters
+        from gravsnake_control.ros.ros_util import (
             BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS,
             TILT_QOS, TILT_SETPOINT,
         )
@@ -320,7 +320,7 @@ def mover_main() -> int:
 
     from rostools import Client
 
-    from gravsnake_control.ros_util import BRAKES_STATE, LATCHED_QOS
+    from gravsnake_control.ros.ros_util import BRAKES_STATE, LATCHED_QOS
     from gravsnake_interfaces.action import MoveLink, SetBrakes
     from gravsnake_interfaces.msg import Brakes
 

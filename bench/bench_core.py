@@ -19,8 +19,8 @@ import timeit
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from gravsnake_control import lyapunov as lyap  # noqa: E402
-from gravsnake_control.law import (  # noqa: E402
+from gravsnake_control.laws import lyapunov as lyap  # noqa: E402
+from gravsnake_control.laws.law import (  # noqa: E402
     Gains,
     clip_desired_tilt,
     desired_tilt,

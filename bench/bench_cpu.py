@@ -41,11 +41,11 @@ BARE_NAME = "bare_joint_states_subscriber"
 
 def bare_subscriber():
     """The baseline node: /joint_states with the controller's QoS and a callback that only
-    counts. It runs as the nodes run (:func:`gravsnake_control.ros_util.run_node`: an
+    counts. It runs as the nodes run (:func:`gravsnake_control.ros.ros_util.run_node`: an
     ``EventsExecutor`` spun by ``spin_once`` in a loop; its ``spin()`` polls, a whole core)."""
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
-    from gravsnake_control.ros_util import JOINT_STATES, JOINT_STATES_READER_QOS
+    from gravsnake_control.ros.ros_util import JOINT_STATES, JOINT_STATES_READER_QOS
 
     node = Node(BARE_NAME)
     node.count = 0
@@ -102,7 +102,7 @@ def main() -> int:
     ap.add_argument("--bare", action="store_true", help="be the bare subscriber (started by the bench)")
     a = ap.parse_args()
     if a.bare:
-        from gravsnake_control.ros_util import run_node
+        from gravsnake_control.ros.ros_util import run_node
         return run_node(bare_subscriber)
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if "ROS_DOMAIN_ID" not in os.environ:

@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import mujoco  # noqa: E402
 
-from gravsnake_control.description import load_description  # noqa: E402
+from gravsnake_control.robot.description import load_description  # noqa: E402
 from gravsnake_sim.full import FullDynamics  # noqa: E402
 from gravsnake_sim.reduced import ReducedDynamics  # noqa: E402
 

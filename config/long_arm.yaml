@@ -6,7 +6,7 @@
 # lies inside link 1: 64 cm long, 23 x 18 cm cross-section, through the 45 x 23 cm porthole.
 # Brakes hold at least 7x the largest gravity torque at 1.5 deg tilt (arm straight:
 # 4.1, 2.3, 1.1, 0.45, 0.11 N m on joints 2..6).
-#   python -m gravsnake_control.model --check long_arm
+#   python -m gravsnake_control.robot.model --check long_arm
 name: long_arm
 gravity: 9.80665
 servo:

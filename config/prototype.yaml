@@ -1,5 +1,5 @@
 # The 3-link prototype of Roy and Asada: the single source of truth for every model.
-# SI units, radians (keys ending in _deg are degrees). Conventions: gravsnake_control/description.py
+# SI units, radians (keys ending in _deg are degrees). Conventions: gravsnake_control/robot/description.py
 # and docs/model.md (standard DH, frame i at the distal joint of link i, COM and inertia in
 # frame i, inertia about the COM with URDF element signs).
 #
@@ -16,7 +16,7 @@
 #           + tool mounting plate 0.35 kg.
 # Calibrated (joint-2 hardware mass and offset) so that experiment 1 (joint_2 = 35 deg,
 # joint_3 locked at 30 deg, link 2 free) gives the paper's A = 32.8 s^-2, alpha = -3.2 deg:
-#   python -m gravsnake_control.model --check prototype
+#   python -m gravsnake_control.robot.model --check prototype
 name: prototype
 gravity: 9.80665
 servo:

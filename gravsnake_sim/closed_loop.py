@@ -1,6 +1,6 @@
 """The one closed-loop runner: the controller's core stepped against a simulated plant, no ROS.
 
-:class:`ClosedLoop` feeds a :class:`gravsnake_control.controller.Controller` the plant's
+:class:`ClosedLoop` feeds a :class:`gravsnake_control.core.controller.Controller` the plant's
 encoder readings and brake states at the joint_states rate and applies the commands it returns,
 as the sim node and the controller node do over ROS (they are tested to agree). The campaign,
 the calibration, the figures, the sequencer's :class:`PlantPort` and the tests run their moves
@@ -14,13 +14,13 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from gravsnake_control import controller as core
-from gravsnake_control.admission import make_move
-from gravsnake_control.controller import Controller, ControllerConfig, MoveGoal
+from gravsnake_control.core import controller as core
+from gravsnake_control.core.admission import make_move
+from gravsnake_control.core.controller import Controller, ControllerConfig, MoveGoal
 from gravsnake_control.errors import GoalRejected, OutcomeCode
-from gravsnake_control.law import Gains
-from gravsnake_control.model import reduced_parameters
-from gravsnake_control.move import MoveResult
+from gravsnake_control.laws.law import Gains
+from gravsnake_control.robot.model import reduced_parameters
+from gravsnake_control.laws.move import MoveResult
 
 
 @dataclass
@@ -70,7 +70,7 @@ class ClosedLoop:
         The reduced model the controller admits goals with (see :func:`perturbed_model`).
     desc : RobotDescription, optional
         The description the controller runs with (its models come from it); default the plant's.
-        Another one (the nominal arm against a :func:`~gravsnake_control.description.perturbed_description`
+        Another one (the nominal arm against a :func:`~gravsnake_control.robot.description.perturbed_description`
         plant) makes a controller that does not know the plant exactly.
     """
 
@@ -82,7 +82,7 @@ class ClosedLoop:
         self.passive = self.controller.passive
         self.events: list = []
         self.withheld: list[tuple[float, float]] = []   # (from, until) s of plant time: no joint_states
-        self.recorder = None       # gets every sample and its answer (gravsnake_control.identify.Recorder)
+        self.recorder = None       # gets every sample and its answer (gravsnake_control.core.identify.Recorder)
         self._next_tick = 0.0
         self.js_time = plant.t               # of the newest joint_states sample the controller took
         self._exchange()
@@ -278,11 +278,11 @@ def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: floa
 
 
 class PlantPort:
-    """The sequencer's :class:`~gravsnake_control.sequencer.RobotPort` on a plant, without ROS.
+    """The sequencer's :class:`~gravsnake_control.core.sequencer.RobotPort` on a plant, without ROS.
 
     Brake requests and moves go through a :class:`ClosedLoop`'s controller, as the node's go
     through the controller node; ``sleep`` steps the loop. Every await completes at once, so
-    the sequencer's coroutines run with :func:`gravsnake_control.sequencer.run_sync`.
+    the sequencer's coroutines run with :func:`gravsnake_control.core.sequencer.run_sync`.
     """
 
     def __init__(self, plant, js_rate: float = 500.0, tilt_limit: float = math.radians(1.5),
@@ -304,7 +304,7 @@ class PlantPort:
         return dict(self.loop.controller.brake_cmd)
 
     def snapshot(self):
-        from gravsnake_control.sequencer import Snapshot
+        from gravsnake_control.core.sequencer import Snapshot
         pos, vel = self.plant.measure()
         names = self.plant.desc.joint_names
         positions, velocities = dict(zip(names, map(float, pos))), dict(zip(names, map(float, vel)))
@@ -340,7 +340,7 @@ class PlantPort:
         return r.code, r.message
 
     async def move(self, plan, on_feedback):
-        from gravsnake_control.sequencer import MoveAnswer
+        from gravsnake_control.core.sequencer import MoveAnswer
         goal = goal_of(plan.joint, plan.target, plan.gains, plan.auto_k, plan.law or "paper")
         goal.position_tolerance, goal.release = plan.tolerance, True
         goal.velocity_tolerance, goal.timeout = plan.velocity_tolerance, plan.timeout

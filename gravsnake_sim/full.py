@@ -44,7 +44,7 @@ import math
 import mujoco
 import numpy as np
 
-from gravsnake_control.description import RobotDescription
+from gravsnake_control.robot.description import RobotDescription
 
 from .plant import Faults, Plant, azimuth_acceleration, segment_point
 

@@ -74,7 +74,7 @@ from typing import Mapping
 
 import numpy as np
 
-from gravsnake_control.description import RobotDescription
+from gravsnake_control.robot.description import RobotDescription
 
 __all__ = ["Faults", "Plant", "PlantInputError", "azimuth_acceleration", "segment_point", "steps_for"]
 
@@ -198,7 +198,7 @@ def azimuth_acceleration(phi: float, w: float, ref: tuple[float, float, float], 
     The loop ``a_ref - 2 lambda (w - v_ref) - lambda^2 (phi - p_ref)`` with its bandwidth, held
     within ``max_accel``; then the drive's own limits: never faster than ``max_speed``, and
     never faster towards a limit than it can brake from at ``max_accel`` (it stops at a limit,
-    not in the stop). ``az`` is the description's :class:`~gravsnake_control.description.Azimuth`.
+    not in the stop). ``az`` is the description's :class:`~gravsnake_control.robot.description.Azimuth`.
     """
     p, v, a = ref
     lam, amax = az.bandwidth, az.max_accel

@@ -2,7 +2,7 @@
 
 * The released passive joint i moves by (10), ``th'' = A sin(th) sin(theta1)`` with
   ``th = theta_i + offset`` and ``A``, ``offset`` from
-  :func:`gravsnake_control.model.reduced_parameters` for the current locked configuration,
+  :func:`gravsnake_control.robot.model.reduced_parameters` for the current locked configuration,
   minus its viscous and Coulomb friction divided by ``Hii`` (the composite inertia of links
   i..n about joint i, ``mass_matrix[i, i]``).  Inertial and centrifugal coupling to the tilt
   are dropped, as in the paper.
@@ -31,8 +31,8 @@ import math
 
 import numpy as np
 
-from gravsnake_control import model as _model
-from gravsnake_control.description import RobotDescription
+from gravsnake_control.robot import model as _model
+from gravsnake_control.robot.description import RobotDescription
 
 from .plant import Faults, Plant, segment_point
 

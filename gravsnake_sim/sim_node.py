@@ -56,8 +56,8 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from gravsnake_control.description import DescriptionError, load_description
-from gravsnake_control.ros_util import (
+from gravsnake_control.robot.description import DescriptionError, load_description
+from gravsnake_control.ros.ros_util import (
     ACTUATOR_TOPICS, AZIMUTH_SETPOINT, BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, JOINT_STATES_WRITER_QOS,
     LATCHED_QOS, TILT_QOS, TILT_SETPOINT, WRITER_WATCH_PERIOD,
     diagnostic_status, float_param, int_param, ns_to_stamp, other_param, run_node, stamp_to_ns,

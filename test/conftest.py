@@ -99,13 +99,13 @@ def ros_context():
 @pytest.fixture(scope="session")
 def proto():
     """The prototype's description (config/robots/prototype.yaml)."""
-    from gravsnake_control.description import load_description
+    from gravsnake_control.robot.description import load_description
     return load_description("prototype")
 
 
 @pytest.fixture(scope="session")
 def small():
     """The small wing box (config/wing_boxes/small_wing.yaml)."""
-    from gravsnake_control.wing_box import load_wing_box
+    from gravsnake_control.geometry.wing_box import load_wing_box
     return load_wing_box("small_wing")
 

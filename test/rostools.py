@@ -27,7 +27,7 @@ from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from gravsnake_control.ros_util import TILT_QOS, TILT_SETPOINT, quick_announcements
+from gravsnake_control.ros.ros_util import TILT_QOS, TILT_SETPOINT, quick_announcements
 
 PREFIX = Path(sys.prefix)
 LIB = PREFIX / "lib" / "gravsnake"
@@ -57,7 +57,7 @@ _running: set = set()
 def cpu_burner() -> subprocess.Popen:
     """A process that spins on one core (a loaded machine); it ends with this process, even
     when this one is killed (the parent-death signal), so a stopped test run leaves none."""
-    from gravsnake_control.admission import parent_death_signal
+    from gravsnake_control.core.admission import parent_death_signal
     return subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=parent_death_signal)
 
 
@@ -280,8 +280,8 @@ class System:
     def __init__(self, tmp_path, q0=None, description="prototype", controller=True, sim_params=None,
                  controller_params=None, sequencer_params=None, fast=True, record_commands=False,
                  wait=True):
-        from gravsnake_control.description import load_description
-        from gravsnake_control.ros_util import LATCHED_QOS
+        from gravsnake_control.robot.description import load_description
+        from gravsnake_control.ros.ros_util import LATCHED_QOS
         from gravsnake_interfaces.action import Deploy, DeployLink
         from gravsnake_interfaces.msg import Brakes, TiltSetpoint
         from sensor_msgs.msg import JointState

@@ -1,4 +1,4 @@
-"""The precise law (gravsnake_control.approach): within 0.1 deg of the target, tilt within 1.5 deg.
+"""The precise law (gravsnake_control.laws.precise): within 0.1 deg of the target, tilt within 1.5 deg.
 
 Full dynamics (MuJoCo), encoder quantisation and noise on, the model's A and alpha off by up to
 10 % (the plant keeps the true ones), friction 0 to 2x the calibrated value. The success criterion
@@ -12,11 +12,11 @@ from pathlib import Path
 
 import pytest
 
-from gravsnake_control import move as mv
-from gravsnake_control.approach import LAWS, PreciseLinkMove, build_ladder, move_class, simulate_move
-from gravsnake_control.description import load_description
-from gravsnake_control.law import Gains
-from gravsnake_control.lyapunov import lyapunov_V
+from gravsnake_control.laws import move as mv
+from gravsnake_control.laws.precise import LAWS, PreciseLinkMove, build_ladder, move_class, simulate_move
+from gravsnake_control.robot.description import load_description
+from gravsnake_control.laws.law import Gains
+from gravsnake_control.laws.lyapunov import lyapunov_V
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "bench"))
 

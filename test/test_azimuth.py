@@ -13,9 +13,9 @@ import math
 import numpy as np
 import pytest
 
-from gravsnake_control import azimuth as az
-from gravsnake_control import controller as core
-from gravsnake_control.controller import AzimuthGoal, MoveGoal
+from gravsnake_control.core import azimuth as az
+from gravsnake_control.core import controller as core
+from gravsnake_control.core.controller import AzimuthGoal, MoveGoal
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_sim.closed_loop import ClosedLoop
 from gravsnake_sim.full import FullDynamics
@@ -299,7 +299,7 @@ def test_a_turn_through_the_core_against_the_plant(plant):
 
 
 def test_another_writer_of_the_azimuth_setpoint_is_seen(rig):
-    from gravsnake_control.ros_util import ACTUATOR_TOPICS, AZIMUTH_SETPOINT
+    from gravsnake_control.ros.ros_util import ACTUATOR_TOPICS, AZIMUTH_SETPOINT
 
     assert AZIMUTH_SETPOINT in ACTUATOR_TOPICS          # the graph watch looks at it
     rig.c.check_writers({AZIMUTH_SETPOINT: ["/controller", "/rogue"]}, "/controller")

@@ -210,7 +210,7 @@ def test_node_started_with_params_file_has_its_values(exe, client, tmp_path):
 def test_parameter_files_are_not_robot_descriptions():
     """They live in config/params/, which no description name reaches; config/*.yaml (the
     descriptions, all of which setup.py installs to share/gravsnake/config) holds none."""
-    from gravsnake_control.description import description_path
+    from gravsnake_control.robot.description import description_path
 
     assert sorted(p.stem for p in PARAMS.glob("*.yaml")) == sorted(NODES)
     assert not set(NODES) & {p.stem for p in (ROOT / "config").glob("*.yaml")}
@@ -352,7 +352,7 @@ def test_quick_announcements_are_for_the_tool_alone(monkeypatch):
     """A tool's participant gets config/dds/client.xml (announced every 0.25 s) while it is
     created; afterwards the variable is gone (the nodes the tool starts keep Fast DDS's defaults),
     and a profile the user set is left as it is."""
-    from gravsnake_control.ros_util import PROFILE_VARIABLES, quick_announcements
+    from gravsnake_control.ros.ros_util import PROFILE_VARIABLES, quick_announcements
 
     for v in PROFILE_VARIABLES:
         monkeypatch.delenv(v, raising=False)

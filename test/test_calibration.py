@@ -13,7 +13,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
 
 from calibrate_friction import CALIBRATED_COULOMB, run_experiment, with_coulomb  # noqa: E402
-from gravsnake_control.description import load_description  # noqa: E402
+from gravsnake_control.robot.description import load_description  # noqa: E402
 
 DESC = load_description("prototype")
 CAL = with_coulomb(DESC, CALIBRATED_COULOMB, joints={"joint_2"})

@@ -1,4 +1,4 @@
-"""The controller's joint_states reader (gravsnake_control.cdr): against rclpy's own
+"""The controller's joint_states reader (gravsnake_control.ros.cdr): against rclpy's own
 serializer, on the bytes a writer sends, and through the real controller, fallback included."""
 
 from __future__ import annotations
@@ -11,9 +11,9 @@ from hypothesis import given, settings, strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from gravsnake_control.cdr import JointStateReader, decode_names, parse_joint_state
-from gravsnake_control.description import load_description
-from gravsnake_control.ros_util import JOINT_STATES, JOINT_STATES_WRITER_QOS
+from gravsnake_control.ros.cdr import JointStateReader, decode_names, parse_joint_state
+from gravsnake_control.robot.description import load_description
+from gravsnake_control.ros.ros_util import JOINT_STATES, JOINT_STATES_WRITER_QOS
 from gravsnake_interfaces.msg import TiltSetpoint
 
 from rostools import Client, NodeProcess, wait_until
@@ -159,7 +159,7 @@ def test_the_controller_reads_both_byte_orders(tmp_path):
 
 def test_setpoint_templates_render_what_rclpy_reads():
     from gravsnake_interfaces.msg import AzimuthSetpoint, Brakes
-    from gravsnake_control.cdr import StampedTemplate
+    from gravsnake_control.ros.cdr import StampedTemplate
     tilt = StampedTemplate(serialize_message, deserialize_message, TiltSetpoint(), ("position", "velocity", "acceleration"))
     for stamp, values in ((0, (0.0, 0.0, 0.0)), (1_798_052_278_193_537_455, (0.026, -1e-3, math.nan)),
                           (2_000_000, (-math.inf, 5e-324, 1.5))):

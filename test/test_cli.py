@@ -2,7 +2,7 @@
 ``deploy`` against real nodes (sim, controller, sequencer as processes, reduced dynamics).
 
 ``deploy`` runs as the console script does, in its own process (``python -m
-gravsnake_control.cli``), so its exit codes and its Ctrl-C handling are what a user gets.
+gravsnake_control.app.cli``), so its exit codes and its Ctrl-C handling are what a user gets.
 """
 
 import json
@@ -16,11 +16,11 @@ import time
 
 import pytest
 
-from gravsnake_control import cli
-from gravsnake_control.description import load_description
-from gravsnake_control.law import Gains
-from gravsnake_control.lyapunov import domain_region, is_certified, smallest_k
-from gravsnake_control.model import reduced_parameters
+from gravsnake_control.app import cli
+from gravsnake_control.robot.description import load_description
+from gravsnake_control.laws.law import Gains
+from gravsnake_control.laws.lyapunov import domain_region, is_certified, smallest_k
+from gravsnake_control.robot.model import reduced_parameters
 
 D = math.pi / 180
 
@@ -109,7 +109,7 @@ def test_analyze_figures(tmp_path, capsys):
 
 # ------------------------------------------------------------------------------ deploy
 def gravsnake(*args, env=None, **kw):
-    return subprocess.Popen([sys.executable, "-m", "gravsnake_control.cli", *args], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "gravsnake_control.app.cli", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=dict(env or os.environ, PYTHONUNBUFFERED="1"),
                             **kw)
 
@@ -139,7 +139,7 @@ def nodes(tmp_path_factory):
     The sequencer's k2 is raised from the paper's 0.2 s to 1 s: more damping, the move of
     experiment 1 settles in about 4 s of simulated time instead of 11 (this tests the CLI,
     not the law)."""
-    from gravsnake_control.ros_util import LATCHED_QOS
+    from gravsnake_control.ros.ros_util import LATCHED_QOS
     from gravsnake_interfaces.action import DeployLink
     from gravsnake_interfaces.msg import Brakes, TiltSetpoint
     from rostools import Client, NodeProcess

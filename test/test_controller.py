@@ -10,11 +10,11 @@ import math
 
 import pytest
 
-from gravsnake_control import controller as core
-from gravsnake_control.admission import make_move
-from gravsnake_control.approach import LAWS
-from gravsnake_control.controller import Controller, ControllerConfig, MoveGoal
-from gravsnake_control.description import load_description
+from gravsnake_control.core import controller as core
+from gravsnake_control.core.admission import make_move
+from gravsnake_control.laws.precise import LAWS
+from gravsnake_control.core.controller import Controller, ControllerConfig, MoveGoal
+from gravsnake_control.robot.description import load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 
 DEG = math.pi / 180

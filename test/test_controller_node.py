@@ -21,11 +21,11 @@ from rcl_interfaces.srv import DescribeParameters
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from gravsnake_control import move as mv
-from gravsnake_control.description import load_description
-from gravsnake_control.law import Gains
-from gravsnake_control.lyapunov import is_certified, max_tilt_nominal
-from gravsnake_control.model import reduced_parameters
+from gravsnake_control.laws import move as mv
+from gravsnake_control.robot.description import load_description
+from gravsnake_control.laws.law import Gains
+from gravsnake_control.laws.lyapunov import is_certified, max_tilt_nominal
+from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
 from gravsnake_sim.closed_loop import run_move

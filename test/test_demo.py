@@ -1,6 +1,6 @@
 """``make demo`` (quick mode) end to end, its failure path, and the MCAP recorder.
 
-The demo runs as ``make demo`` runs it, a separate process (``python -m gravsnake_control.demo``)
+The demo runs as ``make demo`` runs it, a separate process (``python -m gravsnake_control.app.demo``)
 that starts the nodes itself on a ROS domain it reserves; these tests only read what it
 prints, its exit code and the folder it writes.
 """
@@ -13,7 +13,7 @@ import sys
 
 import pytest
 
-from gravsnake_control import recorder
+from gravsnake_control.ros import recorder
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 D = math.pi / 180
@@ -25,7 +25,7 @@ TOPICS = {"/joint_states": "sensor_msgs/msg/JointState", "/tilt/setpoint": "grav
 
 
 def run_demo(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "gravsnake_control.demo", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "gravsnake_control.app.demo", *args], capture_output=True,
                           text=True, timeout=timeout, env=dict(os.environ, PYTHONUNBUFFERED="1"))
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-from gravsnake_control.description import (
+from gravsnake_control.robot.description import (
     DescriptionError, config_dir, description_path, load_description, parse_description)
 
 
@@ -59,7 +59,7 @@ def test_prototype_hardware_numbers():
 def test_brakes_hold_well_above_gravity_at_max_tilt():
     """The holding torque beats the largest possible gravity torque at 1.5 deg tilt
     (the composite's M g r, whatever the angles) by a factor of 5 or more."""
-    from gravsnake_control import model as M
+    from gravsnake_control.robot import model as M
 
     for robot in ("prototype", "long_arm"):
         desc = load_description(robot)

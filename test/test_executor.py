@@ -9,7 +9,7 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.task import Future
 
-from gravsnake_control.ros_util import EventsExecutor, awaited_future
+from gravsnake_control.ros.ros_util import EventsExecutor, awaited_future
 from rostools import wait_until
 
 pytestmark = pytest.mark.ros

@@ -1,15 +1,15 @@
-"""The time-optimal bound and the fast law (gravsnake_control/fast.py)."""
+"""The time-optimal bound and the fast law (gravsnake_control/laws/fast.py)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from gravsnake_control.description import load_description
-from gravsnake_control.fast import (minimum_time, minimum_time_of, minimum_time_of_spec, move_time,
+from gravsnake_control.robot.description import load_description
+from gravsnake_control.laws.fast import (minimum_time, minimum_time_of, minimum_time_of_spec, move_time,
                                     perturbed_description)
 from gravsnake_control.errors import OutcomeCode
-from gravsnake_control.model import reduced_parameters
+from gravsnake_control.robot.model import reduced_parameters
 
 DEG = math.pi / 180.0
 LIMIT = 1.5 * DEG
@@ -132,16 +132,16 @@ def test_perturbed_description_bounds():
 
 
 def test_fast_is_a_law():
-    from gravsnake_control.approach import LAWS, move_class
-    from gravsnake_control.fast import FastLinkMove
+    from gravsnake_control.laws.precise import LAWS, move_class
+    from gravsnake_control.laws.fast import FastLinkMove
     assert move_class("fast") is FastLinkMove and LAWS["fast"] is FastLinkMove
 
 
 @pytest.mark.parametrize("friction, model_error", [(0.5, (0.0, 0.0)), (1.0, (0.1, -0.1)), (2.0, (-0.1, 0.1))])
 def test_fast_experiment_1(friction, model_error):
     """Experiment 1 on the full dynamics: within one count, tilt within the limit, near the bound."""
-    from gravsnake_control.approach import simulate_move
-    from gravsnake_control.law import Gains
+    from gravsnake_control.laws.precise import simulate_move
+    from gravsnake_control.laws.law import Gains
     from gravsnake_sim.full import FullDynamics
     from gravsnake_sim.plant import Faults
     desc = load_description("prototype")
@@ -183,8 +183,8 @@ def test_bound_closed_form_at_constant_gravity():
 def _fast_exp1(plant_desc, friction=1.0, **kw):
     """Experiment 1 with the fast law, the controller on the prototype's description, on a plant
     built from ``plant_desc``."""
-    from gravsnake_control.approach import simulate_move
-    from gravsnake_control.law import Gains
+    from gravsnake_control.laws.precise import simulate_move
+    from gravsnake_control.laws.law import Gains
     from gravsnake_sim.full import FullDynamics
     from gravsnake_sim.plant import Faults
     desc = load_description("prototype")
@@ -216,10 +216,10 @@ def test_fast_without_a_bound_runs_the_precise_law():
     """A move through th = 0 (the paper's certificate admits some) has no bang-bang: gravity has no
     authority there. The fast law then runs the precise law from its first sample, and the
     controller reports no minimum time."""
-    from gravsnake_control.approach import PreciseLinkMove
-    from gravsnake_control.fast import FastLinkMove
-    from gravsnake_control.law import Gains
-    from gravsnake_control import move as mv
+    from gravsnake_control.laws.precise import PreciseLinkMove
+    from gravsnake_control.laws.fast import FastLinkMove
+    from gravsnake_control.laws.law import Gains
+    from gravsnake_control.laws import move as mv
     desc = load_description("prototype")
     q = desc.configuration("experiment_1")
     A, _, off = reduced_parameters(desc, list(q), "joint_2")
@@ -236,8 +236,8 @@ def test_fast_without_a_bound_runs_the_precise_law():
 def test_fast_cancel_mid_move():
     """A cancel during the bang-bang: the brake engages at once, the tilt returns to 0, the result
     says CANCELED, with no move time (no arrival) and the move's bound."""
-    from gravsnake_control.controller import ControllerConfig
-    from gravsnake_control.law import Gains
+    from gravsnake_control.core.controller import ControllerConfig
+    from gravsnake_control.laws.law import Gains
     from gravsnake_sim.closed_loop import ClosedLoop, goal_of
     from gravsnake_sim.full import FullDynamics
     from gravsnake_sim.plant import Faults

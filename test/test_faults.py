@@ -22,8 +22,8 @@ from action_msgs.msg import GoalStatus
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gravsnake_control.approach import LAWS
-from gravsnake_control.model import reduced_parameters
+from gravsnake_control.laws.precise import LAWS
+from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Outcome
 from rostools import System, cpu_burner, wait_until

@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
-from gravsnake_control import figures
-from gravsnake_control.description import load_description
-from gravsnake_control.law import Gains
-from gravsnake_control.lyapunov import domain_level
-from gravsnake_control.model import free_link_model
+from gravsnake_control.app import figures
+from gravsnake_control.robot.description import load_description
+from gravsnake_control.laws.law import Gains
+from gravsnake_control.laws.lyapunov import domain_level
+from gravsnake_control.robot.model import free_link_model
 from gravsnake_sim.closed_loop import run_move
 from gravsnake_sim.reduced import ReducedDynamics
 

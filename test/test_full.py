@@ -8,8 +8,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from gravsnake_control import model as am
-from gravsnake_control.description import load_description
+from gravsnake_control.robot import model as am
+from gravsnake_control.robot.description import load_description
 from gravsnake_sim import Faults
 from gravsnake_sim.full import FullDynamics, mjcf_from_description
 
@@ -180,7 +180,7 @@ def test_acceleration_contributions():
 def _turn(p, target):
     """Stream the controller's ramp to ``target`` (tilt 0, every brake engaged) and 0.5 s of
     rest; the largest friction torque each brake had to hold, N m."""
-    from gravsnake_control import azimuth as A
+    from gravsnake_control.core import azimuth as A
 
     az = p.desc.azimuth
     prof = A.ramp(p.azimuth, target, az.max_speed, az.max_accel)

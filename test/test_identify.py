@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 import yaml
 
-from gravsnake_control import sequencer as sq
-from gravsnake_control.admission import make_move
-from gravsnake_control.calibration import (CalibrationError, calibrated_model, load_calibration, model_for,
+from gravsnake_control.core import sequencer as sq
+from gravsnake_control.core.admission import make_move
+from gravsnake_control.robot.calibration import (CalibrationError, calibrated_model, load_calibration, model_for,
                                            write_calibration)
-from gravsnake_control.controller import Controller, ControllerConfig, MoveGoal
-from gravsnake_control.description import load_description, perturbed_description
+from gravsnake_control.core.controller import Controller, ControllerConfig, MoveGoal
+from gravsnake_control.robot.description import load_description, perturbed_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
-from gravsnake_control.identify import IdentifyPlan, check_request, identify_joint
-from gravsnake_control.lyapunov import max_tilt_nominal
-from gravsnake_control.model import mass_matrix, modulating_coefficients, reduced_parameters
+from gravsnake_control.core.identify import IdentifyPlan, check_request, identify_joint
+from gravsnake_control.laws.lyapunov import max_tilt_nominal
+from gravsnake_control.robot.model import mass_matrix, modulating_coefficients, reduced_parameters
 from gravsnake_sim.closed_loop import PlantPort
 from gravsnake_sim.full import FullDynamics
 from gravsnake_sim.plant import Faults

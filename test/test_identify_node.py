@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from action_msgs.msg import GoalStatus
 
-from gravsnake_control.calibration import load_calibration
-from gravsnake_control.model import reduced_parameters
+from gravsnake_control.robot.calibration import load_calibration
+from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_interfaces.action import Identify
 from gravsnake_interfaces.msg import Outcome
 from rostools import System, wait_until

@@ -1,11 +1,11 @@
-"""Tests of gravsnake_control.law: gains, reference (21), laws (11)/(22), simulator."""
+"""Tests of gravsnake_control.laws.law: gains, reference (21), laws (11)/(22), simulator."""
 
 import math
 
 import numpy as np
 import pytest
 
-from gravsnake_control.law import (
+from gravsnake_control.laws.law import (
     DesiredTilt,
     GainError,
     Gains,
@@ -20,7 +20,7 @@ from gravsnake_control.law import (
     simulate_reduced_scalar,
     tilt_command,
 )
-from gravsnake_control.lyapunov import initial_tilt, max_tilt_nominal
+from gravsnake_control.laws.lyapunov import initial_tilt, max_tilt_nominal
 
 DEG = math.pi / 180.0
 A_PROTO = 32.8

@@ -1,4 +1,4 @@
-"""Tests of gravsnake_control.lyapunov: V (14)/(15), V' (16)/(17), Omega_l0, admission, maps."""
+"""Tests of gravsnake_control.laws.lyapunov: V (14)/(15), V' (16)/(17), Omega_l0, admission, maps."""
 
 import math
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from gravsnake_control.law import Gains, simulate_reduced
-from gravsnake_control.lyapunov import (
+from gravsnake_control.laws.law import Gains, simulate_reduced
+from gravsnake_control.laws.lyapunov import (
     band_of,
     band_shift,
     closed_loop_acc,

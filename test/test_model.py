@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from gravsnake_control.description import DescriptionError, load_description, parse_description
-from gravsnake_control import model as M
+from gravsnake_control.robot.description import DescriptionError, load_description, parse_description
+from gravsnake_control.robot import model as M
 
 G0 = 9.80665
 

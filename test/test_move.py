@@ -1,4 +1,4 @@
-"""gravsnake_control.move without ROS: admission, phases, escape, stop ramp, abort, results.
+"""gravsnake_control.laws.move without ROS: admission, phases, escape, stop ramp, abort, results.
 
 Synthetic samples where a rule is about the move logic alone; the reduced (and once the full)
 plant through :func:`gravsnake_sim.closed_loop.run_move` where it is about the closed loop.
@@ -13,11 +13,11 @@ import math
 import numpy as np
 import pytest
 
-from gravsnake_control import move as mv
-from gravsnake_control.description import load_description
-from gravsnake_control.law import Gains, desired_tilt
-from gravsnake_control.lyapunov import initial_tilt, is_certified, max_tilt_nominal
-from gravsnake_control.model import reduced_parameters
+from gravsnake_control.laws import move as mv
+from gravsnake_control.robot.description import load_description
+from gravsnake_control.laws.law import Gains, desired_tilt
+from gravsnake_control.laws.lyapunov import initial_tilt, is_certified, max_tilt_nominal
+from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_sim import Faults
 from gravsnake_sim.closed_loop import run_move
 from gravsnake_sim.reduced import ReducedDynamics

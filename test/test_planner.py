@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from gravsnake_control import fast
-from gravsnake_control import reach as R
-from gravsnake_control import sequencer as S
-from gravsnake_control import wing_box as W
-from gravsnake_control.description import load_description
-from gravsnake_control.model import reduced_parameters
-from gravsnake_control.plan_view import plan_figure
+from gravsnake_control.laws import fast
+from gravsnake_control.core import reach as R
+from gravsnake_control.core import sequencer as S
+from gravsnake_control.geometry import wing_box as W
+from gravsnake_control.robot.description import load_description
+from gravsnake_control.robot.model import reduced_parameters
+from gravsnake_control.app.plan_view import plan_figure
 
 DEG = math.pi / 180
 DEMO_POINTS = [(0.60, 0.40), (0.50, 0.85)]    # the demo's work points, reached from the fold

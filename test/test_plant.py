@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from gravsnake_control.description import load_description
+from gravsnake_control.robot.description import load_description
 from gravsnake_sim import Faults, PlantInputError
 from gravsnake_sim.full import FullDynamics
 from gravsnake_sim.reduced import ReducedDynamics

@@ -7,10 +7,10 @@ from types import SimpleNamespace
 import pytest
 from action_msgs.msg import GoalStatus
 
-from gravsnake_control import reach as rc
-from gravsnake_control import sequencer as sq
-from gravsnake_control.description import load_description
-from gravsnake_control.wing_box import Collision, check_moves, load_wing_box, tool_pose
+from gravsnake_control.core import reach as rc
+from gravsnake_control.core import sequencer as sq
+from gravsnake_control.robot.description import load_description
+from gravsnake_control.geometry.wing_box import Collision, check_moves, load_wing_box, tool_pose
 from gravsnake_sim.closed_loop import PlantPort
 from gravsnake_sim.full import FullDynamics
 
@@ -65,7 +65,7 @@ def test_each_step_is_checked_against_the_box_before_it_runs():
 @pytest.mark.ros
 @pytest.mark.slow
 def test_reach_and_the_wall_check_through_the_nodes(tmp_path):
-    from gravsnake_control.ros_util import LATCHED_QOS
+    from gravsnake_control.ros.ros_util import LATCHED_QOS
     from gravsnake_interfaces.action import Deploy, DeployLink, Reach, RotateAzimuth
     from gravsnake_interfaces.msg import Outcome
     from rostools import System, wait_until

@@ -1,6 +1,6 @@
 """The sequencer's state machine on the full simulated plant, without ROS (fast, exact).
 
-The same coroutine the ROS node runs (``gravsnake_control.sequencer.deploy_link``), with the
+The same coroutine the ROS node runs (``gravsnake_control.core.sequencer.deploy_link``), with the
 plant-backed port of ``gravsnake_sim.closed_loop`` in place of the controller's actions.
 """
 
@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from gravsnake_control import move as mv
-from gravsnake_control import sequencer as sq
-from gravsnake_control.description import load_description
+from gravsnake_control.laws import move as mv
+from gravsnake_control.core import sequencer as sq
+from gravsnake_control.robot.description import load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_sim.closed_loop import PlantPort
 from gravsnake_sim.full import FullDynamics
@@ -96,7 +96,7 @@ def test_bad_goals_are_refused_before_anything_moves(joint, target, code, words)
 def test_target_where_gravity_cannot_hold_is_refused():
     desc, port = port_at("prototype", [35, 30])
     q = port.plant.measure()[0][1:]
-    from gravsnake_control.model import reduced_parameters
+    from gravsnake_control.robot.model import reduced_parameters
     offset = reduced_parameters(desc, q, "joint_2").offset
     with pytest.raises(GoalRejected) as e:
         sq.plan_link(desc, q, "joint_2", -offset, PARAMS)   # th_f = 0
@@ -236,7 +236,7 @@ def test_fast_law_through_the_state_machine():
 def test_a_joint_states_gap_mid_move_is_taken_up_again_and_the_link_arrives():
     """100 ms without joint_states mid-move: the controller's safe state locks the link where it
     is, and the sequencer moves it on from there once joint_states are back."""
-    from gravsnake_control.controller import MoveFinished
+    from gravsnake_control.core.controller import MoveFinished
     desc, port = port_at("prototype", [35, 30])
     t = port.plant.t
     port.loop.withheld = [(t + 3.0, t + 3.1)]

@@ -116,7 +116,7 @@ def test_bad_goals_are_refused_with_a_reason_and_nothing_moves(system):
     status, res = s.run(s.deploy, Deploy.Goal(configuration="nowhere"), timeout=20)
     assert res.outcome.code == Outcome.INVALID_GOAL and "nowhere" in res.outcome.message
     # Gravity-free target: th_f = 0.
-    from gravsnake_control.model import reduced_parameters
+    from gravsnake_control.robot.model import reduced_parameters
     q = [before[j] for j in s.desc.passive_joint_names]
     offset = reduced_parameters(s.desc, q, "joint_2").offset
     status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=-offset), timeout=20)

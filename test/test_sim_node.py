@@ -28,8 +28,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
-from gravsnake_control.description import load_description
-from gravsnake_control.ros_util import LATCHED_QOS
+from gravsnake_control.robot.description import load_description
+from gravsnake_control.ros.ros_util import LATCHED_QOS
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
 from rostools import Client, NodeProcess, cpu_burner, wait_until

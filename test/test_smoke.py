@@ -42,7 +42,7 @@ class InProcess:
         from rclpy.node import Node
         from rclpy.parameter import Parameter
 
-        from gravsnake_control.controller_node import ControllerNode
+        from gravsnake_control.ros.controller_node import ControllerNode
         from gravsnake_sim.sim_node import SimNode
 
         self.context = Context()
@@ -113,7 +113,7 @@ def test_two_nodes_one_process_setpoint_parameter_and_move(system):
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
 
-    from gravsnake_control.ros_util import CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, TILT_QOS
+    from gravsnake_control.ros.ros_util import CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, TILT_QOS
     from gravsnake_interfaces.action import MoveLink, SetBrakes
     from gravsnake_interfaces.msg import Outcome, TiltSetpoint
 
@@ -194,7 +194,7 @@ def test_a_lost_goal_answer_is_followed_by_the_goal_id(system):
     # (every goal of the sequencer to the controller) follows the goal by its id.
     from rclpy.task import Future
 
-    from gravsnake_control.sequencer_node import RosPort, SequencerNode
+    from gravsnake_control.ros.sequencer_node import RosPort, SequencerNode
     from gravsnake_interfaces.action import SetBrakes
 
     s = system

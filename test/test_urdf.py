@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from urdf_parser_py.urdf import URDF
 
-from gravsnake_control import model as M
-from gravsnake_control import urdf as U
-from gravsnake_control.description import load_description
+from gravsnake_control.robot import model as M
+from gravsnake_control.robot import urdf as U
+from gravsnake_control.robot.description import load_description
 
 ROBOTS = ["prototype", "long_arm"]
 

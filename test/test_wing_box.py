@@ -10,11 +10,11 @@ import yaml
 from test_urdf import urdf_dh_frames
 from urdf_parser_py.urdf import URDF
 
-from gravsnake_control import plane as P
-from gravsnake_control import sequencer as S
-from gravsnake_control import wing_box as W
-from gravsnake_control.description import load_description
-from gravsnake_control.urdf import urdf_from_description
+from gravsnake_control.geometry import plane as P
+from gravsnake_control.core import sequencer as S
+from gravsnake_control.geometry import wing_box as W
+from gravsnake_control.robot.description import load_description
+from gravsnake_control.robot.urdf import urdf_from_description
 
 DEG = math.pi / 180
 

@@ -246,7 +246,7 @@ def _ignored() -> set:
 def _idle_child() -> None:
     """preexec_fn of the build: the idle scheduling class, so that it takes only CPU time no other
     process wants (the tests beside it keep their timing), and an end with the test run."""
-    from gravsnake_control.admission import parent_death_signal
+    from gravsnake_control.core.admission import parent_death_signal
     if hasattr(os, "SCHED_IDLE"):       # Linux
         os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
     parent_death_signal()

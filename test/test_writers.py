@@ -13,9 +13,9 @@ import math
 
 import pytest
 
-from gravsnake_control import controller as core
+from gravsnake_control.core import controller as core
 from gravsnake_control.errors import OutcomeCode
-from gravsnake_control.ros_util import BRAKES_COMMAND, TILT_SETPOINT
+from gravsnake_control.ros.ros_util import BRAKES_COMMAND, TILT_SETPOINT
 from test_controller import rig  # noqa: F401 - the controller tests' rig fixture
 
 DEG = math.pi / 180
@@ -105,7 +105,7 @@ def test_a_rogue_writer_is_reported_ignored_and_aborts_the_goal(tmp_path):
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from gravsnake_control.ros_util import CONTROL_QOS, LATCHED_QOS
+    from gravsnake_control.ros.ros_util import CONTROL_QOS, LATCHED_QOS
     from gravsnake_interfaces.action import MoveLink, SetBrakes
     from gravsnake_interfaces.msg import AzimuthSetpoint, Brakes, Outcome, TiltSetpoint
     from rostools import Client, NodeProcess, wait_until

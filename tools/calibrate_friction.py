@@ -31,8 +31,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from gravsnake_control.description import RobotDescription, load_description  # noqa: E402
-from gravsnake_control.law import Gains  # noqa: E402
+from gravsnake_control.robot.description import RobotDescription, load_description  # noqa: E402
+from gravsnake_control.laws.law import Gains  # noqa: E402
 from gravsnake_sim.closed_loop import run_move  # noqa: E402
 
 DEG = math.pi / 180.0

@@ -8,7 +8,7 @@ each trajectory of
 
     th'' = A sin(th) sin(theta1),  sin(theta1) = sin(k1 (thref(t) - th) - k2 th') sin(th) / k
 
-integrated with RK4 (:func:`gravsnake_control.law.simulate_reduced`, vectorised over the grid) to
+integrated with RK4 (:func:`gravsnake_control.laws.law.simulate_reduced`, vectorised over the grid) to
 ``tf1 + settle`` and classified:
 
 * ``converged``: ``|th - thf| <= tol_th`` and ``|th'| <= tol_dth`` at the end (and at the previous
@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from gravsnake_control.law import Gains, simulate_reduced  # noqa: E402
+from gravsnake_control.laws.law import Gains, simulate_reduced  # noqa: E402
 
 DEG = math.pi / 180.0
 CLASSES = ("converged", "other band", "gravity-free", "not settled")

@@ -1,5 +1,5 @@
-# Parameters of the controller node (gravsnake_control/controller_node.py; the numbers are
-# gravsnake_control/controller.py's SETTINGS), with their defaults. SI units, angles in rad.
+# Parameters of the controller node (gravsnake_control/ros/controller_node.py; the numbers are
+# gravsnake_control/core/controller.py's SETTINGS), with their defaults. SI units, angles in rad.
 # `ros2 run gravsnake controller --ros-args --params-file controller.yaml`; the launch files
 # give this file, then the launch arguments. Left out: use_sim_time (the launch files' mode)
 # and start_type_description_service (rclpy's own). test/test_bringup.py checks that this

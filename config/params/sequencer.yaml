@@ -1,4 +1,4 @@
-# Parameters of the sequencer node (gravsnake_control/sequencer_node.py), with their
+# Parameters of the sequencer node (gravsnake_control/ros/sequencer_node.py), with their
 # defaults. SI units, angles in rad. `ros2 run gravsnake sequencer --ros-args --params-file
 # sequencer.yaml`; the launch files give this file, then the launch arguments. Left out:
 # use_sim_time (the launch files' mode) and start_type_description_service (rclpy's own).

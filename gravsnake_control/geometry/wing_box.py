@@ -8,7 +8,7 @@ and a move turns some footprints about a vertical axis:
 * a passive move of ``joint_i`` turns links i..n (locked together) about joint i's axis;
 * an azimuth turn (every brake engaged, tilt 0) turns the whole arm about the base.
 
-The region each link sweeps is exact (:mod:`gravsnake_control.plane`: segments and circular
+The region each link sweeps is exact (:mod:`gravsnake_control.geometry.plane`: segments and circular
 arcs), and :func:`check_moves` names the link and the wall or obstacle a move would hit.
 
 Frames
@@ -16,7 +16,7 @@ Frames
 Box frame: x into the box (normal to the porthole wall), y along the porthole wall, z up; the
 inside is ``[0, length] x [0, depth] x [0, height]``. The arm's base (where the tilt axis meets
 the vertical azimuth axis) sits at ``base``; the arm's base frame is the URDF's ``base_link``
-(the ROS world frame of :func:`gravsnake_control.model.forward_kinematics`) turned about z by
+(the ROS world frame of :func:`gravsnake_control.robot.model.forward_kinematics`) turned about z by
 ``heading + azimuth`` (azimuth positive counter-clockwise seen from above; 0 puts link 1 along
 ``heading``, +x in the boxes shipped).
 """
@@ -33,9 +33,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from gravsnake_control.description import DescriptionError, RobotDescription, _number, config_dir, read_yaml
-from gravsnake_control.model import forward_kinematics, link_box_corners
-from gravsnake_control.plane import Polygon, Region, swept_polygon
+from gravsnake_control.robot.description import DescriptionError, RobotDescription, _number, config_dir, read_yaml
+from gravsnake_control.robot.model import forward_kinematics, link_box_corners
+from gravsnake_control.geometry.plane import Polygon, Region, swept_polygon
 
 AZIMUTH = "azimuth"            # the joint name of the azimuth turn
 DEFAULT_MARGIN = 0.01          # m kept between any link and any wall or obstacle
@@ -263,7 +263,7 @@ def base_transform(box: WingBox, azimuth: float) -> np.ndarray:
 
 def arm_frames(desc: RobotDescription, box: WingBox, azimuth: float, q: Sequence[float],
                tilt: float = 0.0) -> np.ndarray:
-    """DH frames 0..n in the box frame, (n+1, 4, 4): :func:`~gravsnake_control.model.
+    """DH frames 0..n in the box frame, (n+1, 4, 4): :func:`~gravsnake_control.robot.model.
     forward_kinematics` (the URDF's chain) behind the base's place and the azimuth."""
     return base_transform(box, azimuth) @ forward_kinematics(desc, tilt, q)
 
@@ -382,7 +382,7 @@ def check_height(desc: RobotDescription, box: WingBox, tilt_limit: float, margin
 # ----------------------------------------------------------------------------- moves
 @dataclass
 class Sweep:
-    """The region one move sweeps: per link, a :class:`~gravsnake_control.plane.Region`.
+    """The region one move sweeps: per link, a :class:`~gravsnake_control.geometry.plane.Region`.
 
     Attributes
     ----------

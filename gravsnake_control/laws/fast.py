@@ -3,7 +3,7 @@
 Pure Python, no rclpy. :func:`minimum_time` is the bound of one rest-to-rest move on the reduced
 model (10) under the tilt limit (:func:`minimum_time_of_spec`: of an admitted move, computed at its
 admission and reported by the controller); :class:`FastLinkMove` (law ``'fast'``) is a drop-in
-:class:`~gravsnake_control.move.LinkMove` that runs close to it and ends within the target's
+:class:`~gravsnake_control.laws.move.LinkMove` that runs close to it and ends within the target's
 encoder count; :func:`perturbed_description` makes a plant that is not the controller's
 description, for the campaign.
 
@@ -43,10 +43,10 @@ import numpy as np
 
 from dataclasses import dataclass
 
-from gravsnake_control.approach import LAWS, PreciseLinkMove
-from gravsnake_control.description import perturbed_description  # noqa: F401 - part of this module's API
-from gravsnake_control.law import DesiredTilt
-from gravsnake_control.move import SUCCESSFUL, MovePhase
+from gravsnake_control.laws.precise import LAWS, PreciseLinkMove
+from gravsnake_control.robot.description import perturbed_description  # noqa: F401 - part of this module's API
+from gravsnake_control.laws.law import DesiredTilt
+from gravsnake_control.laws.move import SUCCESSFUL, MovePhase
 
 __all__ = ["minimum_time", "minimum_time_of", "minimum_time_of_spec", "FastLinkMove", "perturbed_description",
            "move_time"]
@@ -148,9 +148,9 @@ def minimum_time_of(desc, q, joint: str, target: float, tilt_limit: float) -> fl
     Returns
     -------
     float
-        s, with A and the offset of :func:`gravsnake_control.model.reduced_parameters`.
+        s, with A and the offset of :func:`gravsnake_control.robot.model.reduced_parameters`.
     """
-    from gravsnake_control.model import reduced_parameters
+    from gravsnake_control.robot.model import reduced_parameters
     A, _, off = reduced_parameters(desc, q, joint)
     i = desc.joint_index(joint)
     return minimum_time(float(q[i - 1]) + off, float(target) + off, A, tilt_limit)
@@ -191,7 +191,7 @@ def move_time(trace_t, tilt_setpoint, arrived_at: float) -> float:
 class FastLinkMove(PreciseLinkMove):
     """Law ``'fast'``: bang-bang with one switch on the braking curve, landed into the brake.
 
-    A :class:`~gravsnake_control.approach.PreciseLinkMove` (same constructor and interface) whose
+    A :class:`~gravsnake_control.laws.precise.PreciseLinkMove` (same constructor and interface) whose
     main phase (MOVING) runs in stages (``stage``) on an observer's state:
 
     * *tilt reference*: the setpoint is the law's own trajectory (angle, rate and acceleration

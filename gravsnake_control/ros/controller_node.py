@@ -1,4 +1,4 @@
-"""The controller node: ROS messages in and out of :class:`gravsnake_control.controller.Controller`.
+"""The controller node: ROS messages in and out of :class:`gravsnake_control.core.controller.Controller`.
 
 ``ros2 run gravsnake controller``
 
@@ -6,15 +6,15 @@
 * Publishes ``/tilt/setpoint``, ``/brakes/command`` and ``/azimuth/setpoint``, stamped with the
   joint_states message they answer: under ``use_sim_time`` all three answer every message (a
   lock-stepped simulator waits for them); in real time the core picks what a message gets
-  (:meth:`~gravsnake_control.controller.Controller.on_joint_states`). Repeated at
+  (:meth:`~gravsnake_control.core.controller.Controller.on_joint_states`). Repeated at
   ``command_rate`` when joint_states stop: the drives and the fail-safe brakes treat silence as loss.
 * Serves ``/controller/move_link`` (MoveLink), ``/controller/set_brakes`` (SetBrakes, answered
   once ``/brakes/state`` confirms), ``/controller/rotate_azimuth`` (RotateAzimuth: module
   azimuth_action); watches the actuator topics' writers, on ``/diagnostics`` at 2 Hz.
 
-Every interlock and domain decision is the core's (:mod:`gravsnake_control.controller`); this
+Every interlock and domain decision is the core's (:mod:`gravsnake_control.core.controller`); this
 node declares the parameters, converts messages, runs the actions and admits goals off its
-thread (:class:`gravsnake_control.admission.AdmissionWorker`).
+thread (:class:`gravsnake_control.core.admission.AdmissionWorker`).
 """
 
 from __future__ import annotations
@@ -30,14 +30,14 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
-from gravsnake_control import controller as core
-from gravsnake_control.admission import AdmissionWorker, answer, make_move
-from gravsnake_control.azimuth_action import AzimuthAction
-from gravsnake_control.cdr import JointStateReader, StampedTemplate, is_cdr_le, parse_joint_state
-from gravsnake_control.controller import DEG, Controller, ControllerConfig, MoveGoal
-from gravsnake_control.description import DescriptionError, load_description
+from gravsnake_control.core import controller as core
+from gravsnake_control.core.admission import AdmissionWorker, answer, make_move
+from gravsnake_control.ros.azimuth_action import AzimuthAction
+from gravsnake_control.ros.cdr import JointStateReader, StampedTemplate, is_cdr_le, parse_joint_state
+from gravsnake_control.core.controller import DEG, Controller, ControllerConfig, MoveGoal
+from gravsnake_control.robot.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
-from gravsnake_control.ros_util import (
+from gravsnake_control.ros.ros_util import (
     BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES,
     JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_QOS, TILT_SETPOINT, finish_goal, float_param,
     other_param, run_node, stamp_to_ns, watch_writers)

@@ -1,9 +1,9 @@
 """The precise law: a link move that ends within one encoder count of its target.
 
-:class:`PreciseLinkMove` is a drop-in replacement of :class:`gravsnake_control.move.LinkMove`
+:class:`PreciseLinkMove` is a drop-in replacement of :class:`gravsnake_control.laws.move.LinkMove`
 (same constructor, same :meth:`update` / :meth:`stop` / :meth:`abort`, same phases plus one,
 ``APPROACH``), so the controller can pick the class per goal. The paper's law stays in
-:class:`~gravsnake_control.move.LinkMove`, unchanged. Pure Python, no rclpy.
+:class:`~gravsnake_control.laws.move.LinkMove`, unchanged. Pure Python, no rclpy.
 
 The physics
 -----------
@@ -84,10 +84,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from gravsnake_control import law
-from gravsnake_control.law import DesiredTilt, Gains
-from gravsnake_control.lyapunov import band_shift, domain_region, in_omega, lyapunov_V
-from gravsnake_control.move import SUCCESSFUL, TIMEOUT, LinkMove, MovePhase
+from gravsnake_control.laws import law
+from gravsnake_control.laws.law import DesiredTilt, Gains
+from gravsnake_control.laws.lyapunov import band_shift, domain_region, in_omega, lyapunov_V
+from gravsnake_control.laws.move import SUCCESSFUL, TIMEOUT, LinkMove, MovePhase
 
 __all__ = ["PreciseLinkMove", "Level", "build_ladder", "LAWS", "move_class"]
 
@@ -106,7 +106,7 @@ class Level:
         Switch into the rung only where its V is below this level: the smaller of the certified
         level l0 and the V of the nearest grid point whose tilt would exceed the limit.
     region : object
-        Its :class:`~gravsnake_control.lyapunov.DomainRegion` (None for level 0).
+        Its :class:`~gravsnake_control.laws.lyapunov.DomainRegion` (None for level 0).
     """
 
     gains: Gains
@@ -147,7 +147,7 @@ def build_ladder(thf: float, gains: Gains, A: float, tilt_limit: float, *, omega
     zeta : float
         Linearised damping ratio the rungs' k2 aims at (never below the goal's k2).
     n : int
-        Grid of :func:`~gravsnake_control.lyapunov.domain_region`.
+        Grid of :func:`~gravsnake_control.laws.lyapunov.domain_region`.
 
     Returns
     -------
@@ -191,7 +191,7 @@ def build_ladder(thf: float, gains: Gains, A: float, tilt_limit: float, *, omega
 class PreciseLinkMove(LinkMove):
     """A :class:`LinkMove` that ends within one encoder count of its target.
 
-    Same constructor and interface as :class:`~gravsnake_control.move.LinkMove`; the extra
+    Same constructor and interface as :class:`~gravsnake_control.laws.move.LinkMove`; the extra
     fields all have defaults. Phases: ESCAPE, MOVING (the goal's law, then the certified
     stiffening ladder once the reference is done), APPROACH (the stick-slip final approach),
     STOPPING, DONE.
@@ -199,7 +199,7 @@ class PreciseLinkMove(LinkMove):
     Parameters
     ----------
     spec : MoveSpec
-        As admitted by :func:`gravsnake_control.move.admit` (the admission is the paper's: the
+        As admitted by :func:`gravsnake_control.laws.move.admit` (the admission is the paper's: the
         goal's gains are certified; the stiffer rungs are certified here, lazily).
     t0 : float, optional
         Time origin; default the first sample's time.
@@ -311,7 +311,7 @@ class PreciseLinkMove(LinkMove):
         grows like 1/tf1^2, so a reference ``sqrt(nominal tilt / (0.5 limit))`` times as long
         keeps the nominal tilt near half the limit. The final approach takes care of the rest.
         """
-        from gravsnake_control.lyapunov import max_tilt_nominal
+        from gravsnake_control.laws.lyapunov import max_tilt_nominal
         s, g = self.spec, self.spec.gains
         if g.is_step or self.compress_reference is False:
             return 1.0
@@ -697,7 +697,7 @@ def simulate_move(plant, joint: str, target: float, gains: Gains, *, law: str = 
     gains : Gains
         The goal's gains (``tf1 > 0``: sigmoid law (22)).
     law : {'paper', 'precise'}
-        :class:`~gravsnake_control.move.LinkMove` or :class:`PreciseLinkMove`.
+        :class:`~gravsnake_control.laws.move.LinkMove` or :class:`PreciseLinkMove`.
     model_error : (float, float)
         Relative errors of the model's A and alpha: the spec gets ``A (1 + dA)`` and
         ``offset + dalpha * alpha``.
@@ -737,4 +737,4 @@ def simulate_move(plant, joint: str, target: float, gains: Gains, *, law: str = 
         last = 0.0
     return RunOutcome(result, true_err, float(np.max(np.abs(tr["tilt"]))) if len(tr["t"]) else 0.0, last,
                       tr, trace.move)
-import gravsnake_control.fast as _fast  # noqa: E402,F401 - registers LAWS["fast"] (FastLinkMove)
+import gravsnake_control.laws.fast as _fast  # noqa: E402,F401 - registers LAWS["fast"] (FastLinkMove)

@@ -100,15 +100,15 @@ def contributions(desc, q, joint: str, angle, theta1, dtheta1, ddtheta1) -> dict
     """The three terms of (3) for ``joint`` free, the other passive joints locked at ``q``.
 
     ``theta_i'' = -(Hi1/Hii) theta1'' - (fi/Hii) theta1'^2 - (gi/Hii) g sin(theta1)``, with
-    the coefficients of :func:`gravsnake_control.model.free_link_model` evaluated at every
-    sample's angle of the free joint (vectorised: :func:`~gravsnake_control.model.modulating_coefficients`).
+    the coefficients of :func:`gravsnake_control.robot.model.free_link_model` evaluated at every
+    sample's angle of the free joint (vectorised: :func:`~gravsnake_control.robot.model.modulating_coefficients`).
 
     Returns
     -------
     dict
         ``gravity``, ``inertial``, ``centrifugal`` (rad/s^2, each with its sign in (3)) and ``total``.
     """
-    from gravsnake_control.model import modulating_coefficients
+    from gravsnake_control.robot.model import modulating_coefficients
 
     angle = np.asarray(angle, dtype=float)
     c = modulating_coefficients(desc, q, joint, angle)
@@ -181,7 +181,7 @@ def coefficients_figure(desc, path, *, locked_deg: Sequence[float] = (0.0, 30.0,
     inertial ``Hi1/Hii`` (1) and centrifugal ``fi/Hii`` (1). Arms with more links keep
     joints beyond 3 at 0.
     """
-    from gravsnake_control.model import modulating_coefficients
+    from gravsnake_control.robot.model import modulating_coefficients
 
     n_pass = desc.n - 1
     rows = [j for j in desc.passive_joint_names[:2]]
@@ -232,7 +232,7 @@ def domain_figure(thf: float, k1: float, k2: float, B: float, path, *, start=Non
     """Fig. 5: level sets of V (15), Omega, the domain of convergence Omega_l0, and optionally a
     start state ``(th, dth)`` and trajectories, a list of ``(label, th, dth)`` (arrays, rad and
     rad/s; th = link angle + alpha)."""
-    from gravsnake_control.lyapunov import lyapunov_map, omega_dth_range
+    from gravsnake_control.laws.lyapunov import lyapunov_map, omega_dth_range
 
     dth_rng = omega_dth_range(thf, k1, k2)
     trajs = _trajectories(trajectory)
@@ -297,7 +297,7 @@ def phase_portrait_figure(thf: float, k1: float, k2: float, B: float, path, *, t
                           title: str | None = None, dth_max: float | None = None) -> Figure:
     """Fig. 6: the vector field of the closed loop (12) with its equilibria, and optionally
     trajectories, a list of ``(label, th, dth)`` (rad, rad/s)."""
-    from gravsnake_control.lyapunov import phase_portrait
+    from gravsnake_control.laws.lyapunov import phase_portrait
 
     trajs = _trajectories(trajectory)
     if dth_max is None:

@@ -2,7 +2,7 @@
 
 Pure Python (no rclpy). :class:`Controller` is stepped like a ros2_control controller: the caller
 hands it the time and the measurements and gets back the commands to send and the events to
-act on. The ROS node (:mod:`gravsnake_control.controller_node`) translates messages to these
+act on. The ROS node (:mod:`gravsnake_control.ros.controller_node`) translates messages to these
 calls; the closed-loop runner (:mod:`gravsnake_sim.closed_loop`) steps the same object against
 a simulated plant.
 
@@ -25,7 +25,7 @@ of a process that waits on the wall clock, and on the robot the two agree).
 Interlocks (each a method below): one passive brake released at most, and only with the tilt
 setpoint at 0 and fresh joint_states (:meth:`Controller.check_release`); no brake change while a
 move is admitted or running (BUSY, same method); goal validation and the certificate
-(:meth:`Controller.check_goal`, :func:`gravsnake_control.move.admit`); stale joint_states
+(:meth:`Controller.check_goal`, :func:`gravsnake_control.laws.move.admit`); stale joint_states
 (:meth:`Controller.check_stale`); the release lease (:meth:`Controller.check_lease`); a slipping
 brake (:meth:`Controller.check_slip`); the tilt limit and non-finite setpoints
 (:meth:`Controller.limit_tilt`); a goal's own release (:meth:`Controller.check_arming`); another
@@ -44,15 +44,15 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Callable, Sequence
 
-from gravsnake_control import azimuth as az
-from gravsnake_control import move as mv
-from gravsnake_control.approach import LAWS
-from gravsnake_control.calibration import CalibrationError, model_for
-from gravsnake_control.description import RobotDescription
+from gravsnake_control.core import azimuth as az
+from gravsnake_control.laws import move as mv
+from gravsnake_control.laws.precise import LAWS
+from gravsnake_control.robot.calibration import CalibrationError, model_for
+from gravsnake_control.robot.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
-from gravsnake_control.law import Gains
-from gravsnake_control.move import MovePhase
-from gravsnake_control.model import centrifugal_coefficients, reduced_parameters
+from gravsnake_control.laws.law import Gains
+from gravsnake_control.laws.move import MovePhase
+from gravsnake_control.robot.model import centrifugal_coefficients, reduced_parameters
 
 DEG = math.pi / 180.0
 REFERENCE_STEP, REFERENCE_SIGMOID = 0, 1      # MoveLink.Goal.REFERENCE_*
@@ -148,7 +148,7 @@ class MoveGoal:
 
 @dataclass(frozen=True)
 class AdmissionRequest:
-    """What :func:`gravsnake_control.admission.make_move` needs to admit a goal and build its move."""
+    """What :func:`gravsnake_control.core.admission.make_move` needs to admit a goal and build its move."""
 
     args: tuple
     kwargs: dict
@@ -289,8 +289,8 @@ class Controller:
         Gets ``info``, ``warning`` and ``error`` lines.
     model : callable, optional
         ``model(desc, q_passive, joint) -> (A, alpha, offset)``, the reduced parameters a goal
-        is admitted with; default :func:`gravsnake_control.model.reduced_parameters`. A
-        ``config.calibration`` file replaces it (:func:`gravsnake_control.calibration.model_for`).
+        is admitted with; default :func:`gravsnake_control.robot.model.reduced_parameters`. A
+        ``config.calibration`` file replaces it (:func:`gravsnake_control.robot.calibration.model_for`).
     """
 
     def __init__(self, desc: RobotDescription, config: ControllerConfig | None = None, log=None,
@@ -649,7 +649,7 @@ class Controller:
         the joint's limits, a valid reference and law, the azimuth not turning (BUSY), fresh
         joint_states, and its joint the one
         released joint (as /brakes/state confirms). Returns the admission's arguments
-        (the certificate is checked by :func:`gravsnake_control.move.admit` with them), or
+        (the certificate is checked by :func:`gravsnake_control.laws.move.admit` with them), or
         raises GoalRejected."""
         c = self.config
         joint = goal.joint

@@ -12,7 +12,7 @@ the bytes of a ``raw=True`` subscription, which are the same).
 * :class:`TopicRecorder` subscribes an rclpy node to topics and feeds a writer.
 * :func:`read_back` decodes a file with ``mcap_ros2.reader`` (the check that it opens).
 
-``python -m gravsnake_control.recorder FILE.mcap`` prints a file's topics and message counts.
+``python -m gravsnake_control.ros.recorder FILE.mcap`` prints a file's topics and message counts.
 """
 
 from __future__ import annotations
@@ -400,7 +400,7 @@ def verify(path, counts: dict[str, int], samples: dict[str, list[bytes]], types:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m gravsnake_control.recorder",
+    ap = argparse.ArgumentParser(prog="python -m gravsnake_control.ros.recorder",
                                  description="Print the topics, types and message counts of an MCAP file.")
     ap.add_argument("file", type=Path)
     a = ap.parse_args(argv)

@@ -2,8 +2,8 @@
 footprint at each step and every region a move sweeps.
 
 No pyplot state (``matplotlib.figure.Figure`` rendered by Agg), as in
-:mod:`gravsnake_control.figures`. Arcs are drawn from their exact description
-(:mod:`gravsnake_control.plane`), sampled every degree.
+:mod:`gravsnake_control.app.figures`. Arcs are drawn from their exact description
+(:mod:`gravsnake_control.geometry.plane`), sampled every degree.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Polygon as PolygonPatch  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from gravsnake_control.description import RobotDescription  # noqa: E402
-from gravsnake_control.plane import Polygon  # noqa: E402
-from gravsnake_control.wing_box import WingBox, footprints, plan_obstacles  # noqa: E402
+from gravsnake_control.robot.description import RobotDescription  # noqa: E402
+from gravsnake_control.geometry.plane import Polygon  # noqa: E402
+from gravsnake_control.geometry.wing_box import WingBox, footprints, plan_obstacles  # noqa: E402
 
 STEP_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
                "tab:olive", "tab:cyan")
@@ -43,7 +43,7 @@ def _draw_region(ax, region, color, alpha) -> None:
 
 def plan_figure(desc: RobotDescription, box: WingBox, plan, path, title: str = "",
                 tilt_limit: float = math.radians(1.5)) -> Figure:
-    """Draw a :class:`~gravsnake_control.reach.ReachPlan` in the box's plan and write a PNG.
+    """Draw a :class:`~gravsnake_control.core.reach.ReachPlan` in the box's plan and write a PNG.
 
     Parameters
     ----------

@@ -1,7 +1,7 @@
 """The sequencer's wing-box side: ``/sequencer/reach``, the wall check of Deploy goals and
 ``/wing_box/markers``.
 
-The planning and its run are :mod:`gravsnake_control.reach` (no rclpy); this module only
+The planning and its run are :mod:`gravsnake_control.core.reach` (no rclpy); this module only
 translates: the Reach action, the ``wing_box`` and ``wall_margin`` parameters, and a
 ``visualization_msgs/MarkerArray`` of the box and the arm (one fixed frame, ``wing_box``: RViz
 and Foxglove show it without TF).
@@ -17,12 +17,12 @@ from rcl_interfaces.msg import ParameterType
 from rclpy.action import ActionServer
 from visualization_msgs.msg import Marker, MarkerArray
 
-from gravsnake_control import move as mv
-from gravsnake_control import reach as rc
-from gravsnake_control.description import DescriptionError
+from gravsnake_control.laws import move as mv
+from gravsnake_control.core import reach as rc
+from gravsnake_control.robot.description import DescriptionError
 from gravsnake_control.errors import GoalRejected
-from gravsnake_control.ros_util import LATCHED_QOS, SEQUENCER_REACH, WING_BOX_MARKERS, float_param, other_param
-from gravsnake_control.wing_box import (AZIMUTH, Collision, ReachCode, ReachRefused, WingBox, check_moves,
+from gravsnake_control.ros.ros_util import LATCHED_QOS, SEQUENCER_REACH, WING_BOX_MARKERS, float_param, other_param
+from gravsnake_control.geometry.wing_box import (AZIMUTH, Collision, ReachCode, ReachRefused, WingBox, check_moves,
                                         footprints, load_wing_box)
 from gravsnake_interfaces.action import Reach
 from gravsnake_interfaces.msg import Outcome
@@ -116,7 +116,7 @@ class ReachServer:
         return answer["plan"]
 
     async def _execute(self, goal_handle) -> Reach.Result:
-        from gravsnake_control.sequencer_node import RosPort
+        from gravsnake_control.ros.sequencer_node import RosPort
 
         n, g = self.node, goal_handle.request
         result = Reach.Result()
@@ -217,5 +217,5 @@ class ReachServer:
 
 def n_snapshot(node):
     """The sequencer's latest snapshot (positions include the azimuth)."""
-    from gravsnake_control.sequencer_node import RosPort
+    from gravsnake_control.ros.sequencer_node import RosPort
     return RosPort(node, None, None).snapshot()

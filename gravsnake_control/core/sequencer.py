@@ -31,12 +31,12 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Awaitable, Callable, NamedTuple, Protocol, Sequence
 
-from gravsnake_control import move as mv
-from gravsnake_control.description import RobotDescription
+from gravsnake_control.laws import move as mv
+from gravsnake_control.robot.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
-from gravsnake_control.law import Gains, convergence_time
-from gravsnake_control.model import reduced_parameters
-from gravsnake_control.move import MovePhase
+from gravsnake_control.laws.law import Gains, convergence_time
+from gravsnake_control.robot.model import reduced_parameters
+from gravsnake_control.laws.move import MovePhase
 
 
 class SequencerPhase(str, Enum):
@@ -174,7 +174,7 @@ class RobotPort(Protocol):
     def record(self, recorder) -> None:
         """From now on hand every joint_states sample to ``recorder.sample(t, positions,
         velocities)`` and every tilt setpoint to ``recorder.setpoint(t, p, v, a)`` (stamps, s);
-        None stops (:class:`gravsnake_control.identify.Recorder`)."""
+        None stops (:class:`gravsnake_control.core.identify.Recorder`)."""
     def rotate_azimuth(self, target: float) -> Awaitable[tuple[int, str]]:
         """The controller's RotateAzimuth to ``target`` (rad): its (outcome code, message)."""
 
@@ -186,8 +186,8 @@ def plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: fl
     """Validate one link's goal (see below) and choose its reference; the plan keeps ``law``.
 
     ``model(desc, q, joint) -> (A, alpha, offset)`` is the reduced model the goal is admitted
-    with (:func:`gravsnake_control.calibration.model_for`: a calibration's, or the description's)."""
-    from gravsnake_control.approach import LAWS
+    with (:func:`gravsnake_control.robot.calibration.model_for`: a calibration's, or the description's)."""
+    from gravsnake_control.laws.precise import LAWS
     law = law or params.law
     if law and law not in LAWS:
         raise GoalRejected(OutcomeCode.INVALID_GOAL, f"law '{law}' must be one of {sorted(LAWS)}")

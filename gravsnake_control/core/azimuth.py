@@ -1,6 +1,6 @@
 """The azimuth turn's setpoint profile: a speed- and acceleration-limited ramp, and its stop.
 
-Pure Python (no rclpy). The controller (:mod:`gravsnake_control.controller`) streams the
+Pure Python (no rclpy). The controller (:mod:`gravsnake_control.core.controller`) streams the
 profile's (position, velocity, acceleration) to the azimuth drive at every command it sends; the
 interlocks that admit and stop a turn are the controller's (``Controller.check_azimuth``).
 """

@@ -1,6 +1,6 @@
 """Calibration files: identified A, alpha and friction per joint and configuration (no rclpy).
 
-:func:`gravsnake_control.identify.identify_joint` finds them; :func:`write_calibration` stores
+:func:`gravsnake_control.core.identify.identify_joint` finds them; :func:`write_calibration` stores
 them as YAML (merged with what the file already holds), :func:`load_calibration` reads and checks
 a file, and :func:`calibrated_model` (or :func:`model_for`, from a path) turns it into the
 ``model(desc, q, joint) -> (A, alpha, offset)`` callable that the controller's core and the
@@ -19,8 +19,8 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 import yaml
 
-from .description import DescriptionError, RobotDescription, _number
-from .model import ReducedParameters, reduced_parameters
+from gravsnake_control.robot.description import DescriptionError, RobotDescription, _number
+from gravsnake_control.robot.model import ReducedParameters, reduced_parameters
 
 __all__ = ["Calibration", "CalibrationEntry", "CalibrationError", "calibrated_model", "load_calibration",
            "model_for", "write_calibration"]
@@ -224,7 +224,7 @@ def calibrated_model(desc: RobotDescription, calibration: Calibration | str | os
 
 def model_for(desc: RobotDescription, path: str | os.PathLike | None) -> Callable:
     """The model of a ``calibration`` parameter: the file's (:func:`calibrated_model`), or the
-    description's own :func:`~gravsnake_control.model.reduced_parameters` for an empty path.
+    description's own :func:`~gravsnake_control.robot.model.reduced_parameters` for an empty path.
 
     Raises
     ------

@@ -1,6 +1,6 @@
 """``make demo``: the paper's two experiments and a whole deployment, against the real nodes.
 
-``python -m gravsnake_control.demo [--out DIR] [--quick] [--dynamics full,reduced]``
+``python -m gravsnake_control.app.demo [--out DIR] [--quick] [--dynamics full,reduced]``
 
 For each step the simulator (``sim``, fast lock-step mode), the ``controller`` and the
 ``sequencer`` are started as separate processes, exactly as ``ros2 run gravsnake <exe>``
@@ -18,8 +18,8 @@ its ``/sequencer/deploy_link`` and ``/sequencer/deploy`` actions.
 
 Each experiment starts with a fresh simulator at its initial configuration
 (``initial_positions``). At the end: a table side by side with the paper, PNG figures
-(:mod:`gravsnake_control.figures`) and an MCAP recording of the topics
-(:mod:`gravsnake_control.recorder`), all in one folder (default ``out/demo-<timestamp>/``
+(:mod:`gravsnake_control.app.figures`) and an MCAP recording of the topics
+(:mod:`gravsnake_control.ros.recorder`), all in one folder (default ``out/demo-<timestamp>/``
 at the repository root) named on the last line. Exit code 0 only if every step succeeded.
 See docs/demo.md.
 """
@@ -41,10 +41,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gravsnake_control.admission import parent_death_signal
+from gravsnake_control.core.admission import parent_death_signal
 
 DEG = math.pi / 180.0
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 LIB = Path(sys.prefix) / "lib" / "gravsnake"
 STEP, SIGMOID = 1, 2                    # DeployLink.Goal.REFERENCE_*
 
@@ -331,7 +331,7 @@ def deploy_table(report: DemoReport) -> str:
 
 
 def _tolerance() -> float:
-    from gravsnake_control.sequencer import SequencerParams
+    from gravsnake_control.core.sequencer import SequencerParams
     return SequencerParams().position_tolerance
 
 
@@ -344,8 +344,8 @@ def analyse_move(rec, desc, exp: Experiment, dynamics: str, t_goal: int, result,
     feedback (relayed by the sequencer, about 10 Hz; ``feedback`` holds ``(log time ns, phase,
     joint, reference)``), else the step or the sigmoid (21) computed from the start.
     """
-    from gravsnake_control.figures import MoveTrace, contributions
-    from gravsnake_control.law import sigmoid_reference
+    from gravsnake_control.app.figures import MoveTrace, contributions
+    from gravsnake_control.laws.law import sigmoid_reference
 
     js = rec.messages("/joint_states")
     sp = rec.messages("/tilt/setpoint")
@@ -430,10 +430,10 @@ class Demo:
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
 
-        from gravsnake_control.cli import RosSession
-        from gravsnake_control.description import load_description
-        from gravsnake_control.recorder import McapWriter, TopicRecorder
-        from gravsnake_control.ros_util import CONTROL_QOS, LATCHED_QOS, TILT_QOS
+        from gravsnake_control.app.cli import RosSession
+        from gravsnake_control.robot.description import load_description
+        from gravsnake_control.ros.recorder import McapWriter, TopicRecorder
+        from gravsnake_control.ros.ros_util import CONTROL_QOS, LATCHED_QOS, TILT_QOS
         from gravsnake_interfaces.action import Deploy, DeployLink, Reach
         from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 
@@ -529,7 +529,7 @@ class Demo:
             raise StepFailed("the sequencer refused parameters: " + "; ".join(refused))
 
     def _run_goal(self, client, goal, label: str):
-        from gravsnake_control.cli import run_goal
+        from gravsnake_control.app.cli import run_goal
 
         def fb(f):
             self.feedback.append((self.rec.latest, f.phase, f.joint, getattr(f, "reference", math.nan)))
@@ -576,7 +576,7 @@ class Demo:
 
     # -------------------------------------------------------------- the steps
     def experiment(self, exp: Experiment, dynamics: str, number: str) -> None:
-        from gravsnake_control import figures
+        from gravsnake_control.app import figures
 
         label = f"{exp.key}-{dynamics}"
         row = MoveRow(exp.key, dynamics)
@@ -627,8 +627,8 @@ class Demo:
                          f"tolerance after {_fmt(row.time, '.1f', 'never')} s ({row.wall:.1f} s wall)")
 
     def deployment(self, number: str) -> None:
-        from gravsnake_control import figures
-        from gravsnake_control.figures import DeploymentTrace
+        from gravsnake_control.app import figures
+        from gravsnake_control.app.figures import DeploymentTrace
 
         label = "deploy-full"
         self.console.say(f"{number} Deployment of the prototype, full dynamics: folded -> working -> folded")
@@ -685,9 +685,9 @@ class Demo:
     def reach(self, number: str) -> None:
         """From folded, the tool to two work points of the small wing box, then fold; a plan
         view of each reach (planned here from the measured arm, as the sequencer plans it)."""
-        from gravsnake_control.plan_view import plan_figure
-        from gravsnake_control.reach import ArmState, ReachPlanner
-        from gravsnake_control.wing_box import AZIMUTH, ReachRefused, load_wing_box
+        from gravsnake_control.app.plan_view import plan_figure
+        from gravsnake_control.core.reach import ArmState, ReachPlanner
+        from gravsnake_control.geometry.wing_box import AZIMUTH, ReachRefused, load_wing_box
         from gravsnake_interfaces.action import Reach
 
         label = "reach-full"
@@ -743,9 +743,9 @@ class Demo:
                 self._finish_segment(stack, label)
 
     def model_figures(self) -> None:
-        from gravsnake_control import figures
-        from gravsnake_control.law import Gains
-        from gravsnake_control.model import reduced_parameters
+        from gravsnake_control.app import figures
+        from gravsnake_control.laws.law import Gains
+        from gravsnake_control.robot.model import reduced_parameters
 
         self.console.say("figures of the model: Fig. 4 (modulating coefficients), Fig. 5 (domain of "
                          "convergence), Fig. 6 (phase portrait)")
@@ -793,7 +793,7 @@ class Demo:
         self.report.mcap = str(self.writer.path)
         self.report.mcap_counts = dict(self.writer.counts)
         self.console.say(f"checking the recording {self.writer.path.name} (reads back with mcap_ros2)")
-        from gravsnake_control.recorder import verify
+        from gravsnake_control.ros.recorder import verify
         problems = verify(self.writer.path, self.writer.counts, self.writer.samples, self.rec.types)
         for p in problems:
             self.fail(f"recording: {p}")
@@ -835,7 +835,7 @@ def reach_table(report: DemoReport) -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m gravsnake_control.demo", description=__doc__.split("\n\n")[0],
+    ap = argparse.ArgumentParser(prog="python -m gravsnake_control.app.demo", description=__doc__.split("\n\n")[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, help="output folder (default out/demo-<timestamp>/ at the repository root)")
     ap.add_argument("--quick", action="store_true", help="experiment 1 only (on each dynamics), no deployment")

@@ -1,6 +1,6 @@
 """The robot description: one YAML file in ``config/`` is the single source of truth.
 
-Every model in the package (the analytic model of :mod:`gravsnake_control.model`,
+Every model in the package (the analytic model of :mod:`gravsnake_control.robot.model`,
 the MuJoCo model of :mod:`gravsnake_sim.full`, the URDF) is generated from the
 :class:`RobotDescription` that :func:`load_description` returns.
 
@@ -226,7 +226,7 @@ class RobotDescription:
 
 def config_dir() -> Path:
     """The folder holding the robot descriptions (source tree or installed share)."""
-    here = Path(__file__).resolve().parent.parent / "config"
+    here = Path(__file__).resolve().parents[2] / "config"
     if here.is_dir():
         return here
     try:  # installed with colcon / ament: <prefix>/share/gravsnake/config

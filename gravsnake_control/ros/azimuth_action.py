@@ -1,8 +1,8 @@
 """The controller node's azimuth: ``/azimuth/setpoint`` out, ``/controller/rotate_azimuth`` in.
 
-A part of :class:`gravsnake_control.controller_node.ControllerNode`, kept apart to keep that
+A part of :class:`gravsnake_control.ros.controller_node.ControllerNode`, kept apart to keep that
 file short: it only converts messages. Every decision (the interlocks of a turn, its ramp, when
-it ends) is the core's (:meth:`gravsnake_control.controller.Controller.check_azimuth` and
+it ends) is the core's (:meth:`gravsnake_control.core.controller.Controller.check_azimuth` and
 after).
 """
 
@@ -12,11 +12,11 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.serialization import deserialize_message, serialize_message
 from rclpy.task import Future
 
-from gravsnake_control import controller as core
-from gravsnake_control.cdr import StampedTemplate
-from gravsnake_control.controller import DEG, AzimuthGoal
+from gravsnake_control.core import controller as core
+from gravsnake_control.ros.cdr import StampedTemplate
+from gravsnake_control.core.controller import DEG, AzimuthGoal
 from gravsnake_control.errors import GoalRejected, OutcomeCode
-from gravsnake_control.ros_util import AZIMUTH_SETPOINT, CONTROL_QOS, CONTROLLER_ROTATE_AZIMUTH, finish_goal
+from gravsnake_control.ros.ros_util import AZIMUTH_SETPOINT, CONTROL_QOS, CONTROLLER_ROTATE_AZIMUTH, finish_goal
 from gravsnake_interfaces.action import RotateAzimuth
 from gravsnake_interfaces.msg import AzimuthSetpoint, Outcome
 

@@ -23,11 +23,11 @@ engaged); a second Ctrl-C leaves without waiting. The exit code tells the outcom
     1  no sequencer       4  aborted: failed while moving; the arm is in the safe state
     2  bad command line   5  canceled (Ctrl-C); the safe stop was confirmed
 
-``analyze`` needs no ROS: it runs :mod:`gravsnake_control.lyapunov` on the robot description
+``analyze`` needs no ROS: it runs :mod:`gravsnake_control.laws.lyapunov` on the robot description
 (exit 0: certified / found, 1: not).
 
 The small ROS client pieces here (:class:`RosSession`, :func:`run_goal`) are shared with
-:mod:`gravsnake_control.demo`.
+:mod:`gravsnake_control.app.demo`.
 """
 
 from __future__ import annotations
@@ -116,7 +116,7 @@ class RosSession:
         from rclpy.parameter import Parameter
         from rclpy.signals import SignalHandlerOptions
 
-        from gravsnake_control.ros_util import quick_announcements
+        from gravsnake_control.ros.ros_util import quick_announcements
 
         self.context = Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
@@ -461,7 +461,7 @@ def cmd_identify(args) -> int:
     configs = []
     try:
         if args.config:
-            from gravsnake_control.description import load_description
+            from gravsnake_control.robot.description import load_description
             desc = load_description(args.description)
             configs += [list(desc.configuration(name)) for name in args.config]
         for text in args.at or []:
@@ -509,8 +509,8 @@ def _arm_now(session: "RosSession", desc, timeout: float):
     """The azimuth and passive angles from the first /joint_states within ``timeout`` s (or None)."""
     from sensor_msgs.msg import JointState
 
-    from gravsnake_control.reach import ArmState
-    from gravsnake_control.ros_util import JOINT_STATES, JOINT_STATES_READER_QOS
+    from gravsnake_control.core.reach import ArmState
+    from gravsnake_control.ros.ros_util import JOINT_STATES, JOINT_STATES_READER_QOS
 
     got = []
     sub = session.node.create_subscription(JointState, JOINT_STATES, got.append, JOINT_STATES_READER_QOS)
@@ -529,9 +529,9 @@ def _arm_now(session: "RosSession", desc, timeout: float):
 def cmd_reach(args) -> int:
     """Plan (here, as the sequencer does, for the printout and the figure), send Reach, report."""
 
-    from gravsnake_control.description import load_description
-    from gravsnake_control.reach import ReachPlanner
-    from gravsnake_control.wing_box import ReachRefused, load_wing_box
+    from gravsnake_control.robot.description import load_description
+    from gravsnake_control.core.reach import ReachPlanner
+    from gravsnake_control.geometry.wing_box import ReachRefused, load_wing_box
     from gravsnake_interfaces.action import Reach
 
     desc, box = load_description(args.description), load_wing_box(args.box)
@@ -569,7 +569,7 @@ def cmd_reach(args) -> int:
             print(f"  tool at ({res.tool[0]:.4f}, {res.tool[1]:.4f}) m, {res.error_mm:.2f} mm from "
                   f"({args.x:.4f}, {args.y:.4f}) m; azimuth {res.azimuth / DEG:.2f} deg")
         if args.png and plan is not None:
-            from gravsnake_control.plan_view import plan_figure
+            from gravsnake_control.app.plan_view import plan_figure
             plan_figure(desc, box, plan, args.png)
             print(f"  plan view: {args.png}")
         return outcome.exit_code
@@ -580,8 +580,8 @@ def cmd_reach(args) -> int:
 # -------------------------------------------------------------------------------- analyze
 def _move_inputs(args):
     """A, offset, th0, thf of a move of ``args.joint`` from the description (or --A/--alpha)."""
-    from gravsnake_control.description import load_description
-    from gravsnake_control.model import reduced_parameters
+    from gravsnake_control.robot.description import load_description
+    from gravsnake_control.robot.model import reduced_parameters
 
     desc = load_description(args.description)
     if args.joint not in desc.passive_joint_names:
@@ -612,8 +612,8 @@ def _print(data: dict, as_json: bool, lines: list[str]) -> None:
 
 
 def cmd_certify(args) -> int:
-    from gravsnake_control.law import Gains, GainError
-    from gravsnake_control.lyapunov import initial_tilt, is_certified, max_tilt_nominal
+    from gravsnake_control.laws.law import Gains, GainError
+    from gravsnake_control.laws.lyapunov import initial_tilt, is_certified, max_tilt_nominal
 
     m = _move_inputs(args)
     gains = Gains(args.k, args.k1, args.k2, args.tf1)
@@ -644,7 +644,7 @@ def cmd_certify(args) -> int:
     ]
     _print(data, args.json, lines)
     if args.figures:
-        from gravsnake_control import figures
+        from gravsnake_control.app import figures
         out = Path(args.figures)
         thf_s, th0_s = cert.thf, cert.th0
         paths = [out / "fig5_domain.png", out / "fig6_phase_portrait.png"]
@@ -659,7 +659,7 @@ def cmd_certify(args) -> int:
 
 
 def cmd_level(args) -> int:
-    from gravsnake_control.lyapunov import domain_region
+    from gravsnake_control.laws.lyapunov import domain_region
 
     B = args.B if args.B is not None else (args.A / args.k if args.A is not None else 32.0)
     reg = domain_region(args.thf, args.k1, args.k2, B)
@@ -672,7 +672,7 @@ def cmd_level(args) -> int:
              f"(th = {reg.escape_th / DEG:.1f} deg, th' = {reg.escape_dth:.3f} rad/s)"]
     _print(data, args.json, lines)
     if args.figures:
-        from gravsnake_control import figures
+        from gravsnake_control.app import figures
         out = Path(args.figures)
         figures.domain_figure(args.thf, args.k1, args.k2, B, out / "fig5_domain.png")
         figures.phase_portrait_figure(args.thf, args.k1, args.k2, B, out / "fig6_phase_portrait.png")
@@ -682,7 +682,7 @@ def cmd_level(args) -> int:
 
 
 def cmd_smallest_k(args) -> int:
-    from gravsnake_control.lyapunov import smallest_k
+    from gravsnake_control.laws.lyapunov import smallest_k
 
     m = _move_inputs(args)
     res = smallest_k(m["th0"], m["thf"], args.k1, args.k2, m["A"], args.tilt_limit, args.tf1)
@@ -699,8 +699,8 @@ def cmd_smallest_k(args) -> int:
 
 
 def cmd_figures(args) -> int:
-    from gravsnake_control import figures
-    from gravsnake_control.description import load_description
+    from gravsnake_control.app import figures
+    from gravsnake_control.robot.description import load_description
 
     desc = load_description(args.description)
     out = Path(args.out)

@@ -1,6 +1,6 @@
 """Analytic rigid-body model of the gravity-assisted snake arm (Roy & Asada).
 
-Everything here is computed from a :class:`~gravsnake_control.description.RobotDescription`;
+Everything here is computed from a :class:`~gravsnake_control.robot.description.RobotDescription`;
 see ``docs/model.md`` for the derivations, the frames and every sign convention.
 
 Coordinates
@@ -34,7 +34,7 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from .description import DescriptionError, RobotDescription, load_description
+from gravsnake_control.robot.description import DescriptionError, RobotDescription, load_description
 
 #: Rotation from the paper's frame 0 to the ROS world frame (X0 = x, Y0 = z, Z0 = -y).
 R_WORLD_0 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -694,8 +694,8 @@ def check_report(desc: RobotDescription) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m gravsnake_control.model --check prototype``."""
-    ap = argparse.ArgumentParser(prog="python -m gravsnake_control.model", description=__doc__.split("\n")[0])
+    """``python -m gravsnake_control.robot.model --check prototype``."""
+    ap = argparse.ArgumentParser(prog="python -m gravsnake_control.robot.model", description=__doc__.split("\n")[0])
     ap.add_argument("--check", metavar="ROBOT", action="append",
                     help="robot description (name or path) whose reduced parameters to print")
     args = ap.parse_args(argv)

@@ -27,7 +27,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .law import Gains, convergence_time, law_psi, rate_of_psi, simulate_reduced_scalar, tilt_sine
+from gravsnake_control.laws.law import Gains, convergence_time, law_psi, rate_of_psi, simulate_reduced_scalar, tilt_sine
 
 __all__ = [
     "lyapunov_V",

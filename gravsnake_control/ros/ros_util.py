@@ -89,7 +89,7 @@ def quick_announcements() -> Iterator[None]:
     (a stack the demo starts answered it 2-3 s later). A profile the user set is left as it is;
     the variable is removed afterwards, so the processes the tool starts keep Fast DDS's defaults.
     Other RMW implementations ignore it."""
-    from gravsnake_control.description import config_dir
+    from gravsnake_control.robot.description import config_dir
 
     path = config_dir() / "dds" / "client.xml"
     mine = path.is_file() and not any(v in os.environ for v in PROFILE_VARIABLES)

@@ -29,9 +29,9 @@ import math
 from dataclasses import dataclass, field, replace
 from enum import Enum
 
-from gravsnake_control import law
-from gravsnake_control.law import DesiredTilt, Gains
-from gravsnake_control.lyapunov import initial_tilt, is_certified, max_tilt_nominal, smallest_k
+from gravsnake_control.laws import law
+from gravsnake_control.laws.law import DesiredTilt, Gains
+from gravsnake_control.laws.lyapunov import initial_tilt, is_certified, max_tilt_nominal, smallest_k
 
 from gravsnake_control.errors import GoalRejected, OutcomeCode  # noqa: F401 - re-exported
 
@@ -88,9 +88,9 @@ class MoveSpec:
     escape_angle: float = math.radians(5.0)
     escape_tilt: float = 0.0       # rad; 0 = 0.8 tilt_limit
     # the free link's centrifugal coupling to the tilt rate, (a1, b1, a2, b2) of
-    # :func:`gravsnake_control.model.centrifugal_coefficients` (empty: not known)
+    # :func:`gravsnake_control.robot.model.centrifugal_coefficients` (empty: not known)
     centrifugal: tuple = ()
-    # s, the move's bang-bang bound (:func:`gravsnake_control.fast.minimum_time`; NaN: none),
+    # s, the move's bang-bang bound (:func:`gravsnake_control.laws.fast.minimum_time`; NaN: none),
     # computed at admission: off the controller's thread, like the certificate
     minimum_time: float = math.nan
 
@@ -172,7 +172,7 @@ def admit(joint: str, start: float, target: float, A: float, offset: float, gain
                 f"with k = {gains.k:g}; raise k (smallest that fits: ask with auto_k) or use a sigmoid"))
     spec = MoveSpec(joint=joint, start=start, target=target, A=A, offset=offset, gains=gains,
                     tilt_limit=tilt_limit, **spec_kwargs)
-    from gravsnake_control.fast import minimum_time_of_spec   # fast builds on this module
+    from gravsnake_control.laws.fast import minimum_time_of_spec   # fast builds on this module
     return replace(spec, minimum_time=minimum_time_of_spec(spec))
 
 

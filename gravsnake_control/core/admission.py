@@ -1,6 +1,6 @@
 """Goal admission off the controller's executor thread, in one worker process.
 
-Pure Python (no rclpy). :func:`gravsnake_control.move.admit` (the Lyapunov certificate,
+Pure Python (no rclpy). :func:`gravsnake_control.laws.move.admit` (the Lyapunov certificate,
 auto_k's bisection of nominal simulations) and the precise law's ladder take 30 ms to 2 s; run
 on the node's thread they would silence the commands (the drive's and the brakes' watchdogs
 trip) and make joint_states look stale to the controller itself. :class:`AdmissionWorker` runs
@@ -17,14 +17,14 @@ import signal
 import threading
 import time
 
-from gravsnake_control import move as mv
-from gravsnake_control.approach import PreciseLinkMove, move_class
-from gravsnake_control.controller import AdmissionRequest
+from gravsnake_control.laws import move as mv
+from gravsnake_control.laws.precise import PreciseLinkMove, move_class
+from gravsnake_control.core.controller import AdmissionRequest
 from gravsnake_control.errors import GoalRejected
 
 
 def make_move(request: AdmissionRequest, **move_kwargs) -> mv.LinkMove:
-    """Admit a goal (:func:`gravsnake_control.move.admit`) and build the move of its law.
+    """Admit a goal (:func:`gravsnake_control.laws.move.admit`) and build the move of its law.
 
     ``move_kwargs`` go to the move's class (e.g. ``ramp_rate`` of the precise law).
 
@@ -68,7 +68,7 @@ def _worker_init() -> None:
         os.nice(10)
     except OSError:
         pass
-    from gravsnake_control import lyapunov  # noqa: F401 - import (numpy) ahead of the first goal
+    from gravsnake_control.laws import lyapunov  # noqa: F401 - import (numpy) ahead of the first goal
 
 
 def parent_death_signal(sig: int = signal.SIGTERM) -> None:

@@ -4,11 +4,11 @@ Pure Python (no rclpy). For a work point ``(x, y)`` in the box's plan (and optio
 heading) :class:`ReachPlanner` chooses the final configuration and an order of moves from the
 current one such that
 
-* every move's swept region (:func:`gravsnake_control.wing_box.sweep_of`) keeps ``margin`` from
-  every wall and obstacle (passive moves also :func:`~gravsnake_control.wing_box.tilt_allowance`);
-* every passive move is one the sequencer admits (:func:`gravsnake_control.sequencer.plan_link`:
+* every move's swept region (:func:`gravsnake_control.geometry.wing_box.sweep_of`) keeps ``margin`` from
+  every wall and obstacle (passive moves also :func:`~gravsnake_control.geometry.wing_box.tilt_allowance`);
+* every passive move is one the sequencer admits (:func:`gravsnake_control.core.sequencer.plan_link`:
   the certificate or the sigmoid's tilt; the reference it estimates faster first) and stays in
-  its gravity band (no ``sin th = 0`` on the way, :mod:`gravsnake_control.fast`);
+  its gravity band (no ``sin th = 0`` on the way, :mod:`gravsnake_control.laws.fast`);
 * links leave the fold proximal first and enter it distal first (the nested channels);
 * the estimated total time is the smallest among the candidates.
 
@@ -21,8 +21,8 @@ whichever it could admit; ``fast.minimum_time`` for the fast law); the clear one
 by ``plan_link`` itself, in that order, until the bound of the rest reaches the best time found
 (at most ``max_exact`` timings).
 
-A point that cannot be reached gets :class:`~gravsnake_control.wing_box.ReachRefused` with a
-:class:`~gravsnake_control.wing_box.ReachCode` and a reason naming the wall, the limit or the
+A point that cannot be reached gets :class:`~gravsnake_control.geometry.wing_box.ReachRefused` with a
+:class:`~gravsnake_control.geometry.wing_box.ReachCode` and a reason naming the wall, the limit or the
 joint; no plan.
 """
 
@@ -34,14 +34,14 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Sequence
 
-from gravsnake_control import fast
-from gravsnake_control import sequencer as seq
-from gravsnake_control.description import RobotDescription
+from gravsnake_control.laws import fast
+from gravsnake_control.core import sequencer as seq
+from gravsnake_control.robot.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
-from gravsnake_control.law import Gains
-from gravsnake_control.lyapunov import band_shift, in_omega, initial_tilt
-from gravsnake_control.model import reduced_parameters
-from gravsnake_control.wing_box import (AZIMUTH, DEFAULT_MARGIN, Clearance, ReachCode, ReachRefused, Sweep,
+from gravsnake_control.laws.law import Gains
+from gravsnake_control.laws.lyapunov import band_shift, in_omega, initial_tilt
+from gravsnake_control.robot.model import reduced_parameters
+from gravsnake_control.geometry.wing_box import (AZIMUTH, DEFAULT_MARGIN, Clearance, ReachCode, ReachRefused, Sweep,
                                         WingBox, check_height, clearance, configuration_clearance, joint_pivots,
                                         plan_obstacles, sweep_of, tilt_allowance, tool_pose)
 
@@ -145,7 +145,7 @@ class ReachPlan:
 
     @property
     def moves(self) -> list[tuple[str, float]]:
-        """``[(joint, target), ...]``: what :func:`~gravsnake_control.wing_box.check_moves` takes."""
+        """``[(joint, target), ...]``: what :func:`~gravsnake_control.geometry.wing_box.check_moves` takes."""
         return [(s.joint, s.target) for s in self.steps]
 
     def summary(self) -> str:
@@ -190,7 +190,7 @@ class ReachPlanner:
     box : WingBox
     params : SequencerParams, optional
         The sequencer's settings: gains, tilt limit, tolerances, ``law`` (``"fast"`` times the
-        passive moves with :func:`gravsnake_control.fast.minimum_time`).
+        passive moves with :func:`gravsnake_control.laws.fast.minimum_time`).
     azimuth_limits : (float, float), optional
         rad; default from the description, else ±90 deg.
     azimuth_speed : float, optional
@@ -716,7 +716,7 @@ class ReachOutcome:
 
 
 def measured_state(desc: RobotDescription, snap) -> ArmState | None:
-    """The arm of a sequencer :class:`~gravsnake_control.sequencer.Snapshot` (None if incomplete)."""
+    """The arm of a sequencer :class:`~gravsnake_control.core.sequencer.Snapshot` (None if incomplete)."""
     if snap is None or any(j not in snap.positions for j in (AZIMUTH, *desc.passive_joint_names)):
         return None
     return ArmState(snap.positions[AZIMUTH], tuple(snap.positions[j] for j in desc.passive_joint_names))
@@ -724,17 +724,17 @@ def measured_state(desc: RobotDescription, snap) -> ArmState | None:
 
 async def execute(port, desc: RobotDescription, box: WingBox, plan: ReachPlan, params: seq.SequencerParams,
                   law: str = "", on_step=None, margin: float = DEFAULT_MARGIN) -> ReachOutcome:
-    """Run ``plan`` through a sequencer :class:`~gravsnake_control.sequencer.RobotPort`.
+    """Run ``plan`` through a sequencer :class:`~gravsnake_control.core.sequencer.RobotPort`.
 
     Each passive step is planned again from the measured configuration (the one before it ended
     within its tolerance, not exactly on the plan) and checked against the box before it runs
-    (:func:`~gravsnake_control.wing_box.check_moves`), then deployed as a DeployLink; each
+    (:func:`~gravsnake_control.geometry.wing_box.check_moves`), then deployed as a DeployLink; each
     azimuth step is the controller's turn (``port.rotate_azimuth``). The first step that fails
     ends the run, the arm in the safe state. ``on_step(index, step)`` is called as each starts.
     Passive moves use ``law`` (default the sequencer's, else ``precise``) with the precise law's
     tolerance, since the tool point is the sum of every joint's error.
     """
-    from gravsnake_control.wing_box import check_moves
+    from gravsnake_control.geometry.wing_box import check_moves
 
     law = law or params.law or "precise"
     tolerance = seq.PRECISE_TOLERANCE if law != "paper" else 0.0
@@ -784,14 +784,14 @@ async def execute(port, desc: RobotDescription, box: WingBox, plan: ReachPlan, p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m gravsnake_control.reach [--box small_wing] [--robot prototype] X Y [HEADING_DEG]``."""
+    """``python -m gravsnake_control.core.reach [--box small_wing] [--robot prototype] X Y [HEADING_DEG]``."""
     import argparse
     import sys
 
-    from gravsnake_control.description import DescriptionError, load_description
-    from gravsnake_control.wing_box import load_wing_box
+    from gravsnake_control.robot.description import DescriptionError, load_description
+    from gravsnake_control.geometry.wing_box import load_wing_box
 
-    ap = argparse.ArgumentParser(prog="python -m gravsnake_control.reach", description="Plan a reach in a wing box.")
+    ap = argparse.ArgumentParser(prog="python -m gravsnake_control.core.reach", description="Plan a reach in a wing box.")
     ap.add_argument("x", type=float, help="work point, m (box frame)")
     ap.add_argument("y", type=float)
     ap.add_argument("heading", type=float, nargs="?", help="tool heading, deg (free if absent)")
@@ -810,7 +810,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     print(plan.summary())
     if args.png:
-        from gravsnake_control.plan_view import plan_figure
+        from gravsnake_control.app.plan_view import plan_figure
         plan_figure(desc, box, plan, args.png)
     return 0
 

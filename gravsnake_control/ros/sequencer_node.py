@@ -3,9 +3,9 @@
 ``ros2 run gravsnake sequencer``; ``ros2 action send_goal /sequencer/deploy_link ...`` deploys
 one link, ``/sequencer/deploy`` a whole configuration (``configuration: folded`` folds the arm,
 distal to proximal), ``/sequencer/identify`` identifies a joint's A, alpha and friction
-(:mod:`gravsnake_control.identify`) and writes them to a calibration file. The state machines are
-:mod:`gravsnake_control.sequencer` and :func:`gravsnake_control.identify.identify_joint`; this node
-only implements their :class:`~gravsnake_control.sequencer.RobotPort` with ROS:
+(:mod:`gravsnake_control.core.identify`) and writes them to a calibration file. The state machines are
+:mod:`gravsnake_control.core.sequencer` and :func:`gravsnake_control.core.identify.identify_joint`; this node
+only implements their :class:`~gravsnake_control.core.sequencer.RobotPort` with ROS:
 
 * observes ``/joint_states`` and ``/brakes/state`` while something needs them (a goal, the
   start-up "arm configuration" line, a wing box's markers: :meth:`SequencerNode.watch_robot`),
@@ -14,7 +14,7 @@ only implements their :class:`~gravsnake_control.sequencer.RobotPort` with ROS:
   ``/controller/set_brakes`` and ``/controller/move_link``.
 
 The parameter ``calibration`` (a file of ``gravsnake identify``) replaces the description's A and
-alpha in the planning (:func:`gravsnake_control.calibration.model_for`); give the controller the
+alpha in the planning (:func:`gravsnake_control.robot.calibration.model_for`); give the controller the
 same file. One goal at a time across the actions: a second one is rejected (busy), never queued.
 """
 
@@ -35,15 +35,15 @@ from rclpy.task import Future
 from sensor_msgs.msg import JointState
 from unique_identifier_msgs.msg import UUID
 
-from gravsnake_control import identify as ident
-from gravsnake_control import move as mv
-from gravsnake_control import sequencer as sq
-from gravsnake_control.approach import LAWS
-from gravsnake_control.calibration import CalibrationError, model_for
-from gravsnake_control.description import DescriptionError, load_description
+from gravsnake_control.core import identify as ident
+from gravsnake_control.laws import move as mv
+from gravsnake_control.core import sequencer as sq
+from gravsnake_control.laws.precise import LAWS
+from gravsnake_control.robot.calibration import CalibrationError, model_for
+from gravsnake_control.robot.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected
-from gravsnake_control.reach_node import ReachServer
-from gravsnake_control.ros_util import (
+from gravsnake_control.ros.reach_node import ReachServer
+from gravsnake_control.ros.ros_util import (
     BRAKES_STATE, CONTROLLER_MOVE, CONTROLLER_ROTATE_AZIMUTH, CONTROLLER_SET_BRAKES,
     JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK,
     SEQUENCER_IDENTIFY, SEQUENCER_REACH, TILT_QOS, TILT_SETPOINT, float_param, int_param, other_param, run_node,
@@ -56,7 +56,7 @@ DEG = math.pi / 180.0
 
 
 class RosPort:
-    """:class:`~gravsnake_control.sequencer.RobotPort` over ROS, for one goal."""
+    """:class:`~gravsnake_control.core.sequencer.RobotPort` over ROS, for one goal."""
 
     def __init__(self, node: "SequencerNode", goal_handle, feedback_cb):
         self.node, self.goal_handle, self._feedback_cb = node, goal_handle, feedback_cb

@@ -7,7 +7,7 @@ tilt (20) at 0.8 of the tilt limit. Every move is admitted and run by the contro
 interlocks; between two moves the link is locked and the tilt is 0. The sequencer only records
 joint_states and the tilt setpoints (:class:`Recorder`) and asks for the next move
 (:func:`identify_joint`, a coroutine on the sequencer's
-:class:`~gravsnake_control.sequencer.RobotPort`).
+:class:`~gravsnake_control.core.sequencer.RobotPort`).
 
 Each move accelerates the link, decelerates it, overshoots and settles: gravity
 ``A sin(angle + offset) sin(theta1)`` changes sign with the tilt while friction ``-c sign(v)``
@@ -48,12 +48,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from . import sequencer as sq
-from .calibration import CalibrationEntry, CalibrationError, write_calibration
-from .description import RobotDescription, Servo
-from .errors import GoalRejected, OutcomeCode
-from .law import Gains
-from .model import mass_matrix, reduced_parameters
+from gravsnake_control.core import sequencer as sq
+from gravsnake_control.robot.calibration import CalibrationEntry, CalibrationError, write_calibration
+from gravsnake_control.robot.description import RobotDescription, Servo
+from gravsnake_control.errors import GoalRejected, OutcomeCode
+from gravsnake_control.laws.law import Gains
+from gravsnake_control.robot.model import mass_matrix, reduced_parameters
 
 __all__ = ["Experiment", "Fit", "IdentifyOutcome", "IdentifyPhase", "IdentifyPlan", "Recorder",
            "check_request", "entry_of", "fit_experiment", "identify_joint", "motion_segments", "servo_tilt"]
