@@ -62,7 +62,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from gravsnake_control.laws import move as mv  # noqa: E402
-from gravsnake_control.laws.precise import simulate_move  # noqa: E402
+from gravsnake_sim.closed_loop import simulate_move  # noqa: E402
 from gravsnake_control.robot.description import load_description  # noqa: E402
 from gravsnake_control.laws.fast import minimum_time_of, perturbed_description  # noqa: E402
 from gravsnake_control.laws.law import Gains  # noqa: E402

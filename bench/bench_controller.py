@@ -23,7 +23,6 @@ import argparse
 import gc
 import math
 import os
-import statistics
 import subprocess
 import sys
 import threading
@@ -387,7 +386,7 @@ def rss_kib(pid: int) -> int:
 
 
 def bench_round_trip(duration: float, memory_minutes: float) -> dict:
-    from rostools import Client, NodeProcess, wait_until
+    from rostools import NodeProcess, wait_until
 
     out = {}
     driver = Driver()

@@ -19,6 +19,7 @@ from gravsnake_control.core.admission import make_move
 from gravsnake_control.core.controller import Controller, ControllerConfig, MoveGoal
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.laws.law import Gains
+from gravsnake_control.units import TILT_LIMIT
 from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_control.laws.move import MoveResult
 
@@ -352,3 +353,100 @@ class PlantPort:
             return MoveAnswer(e.code, str(e), float(x), float(x) - plan.target)
         return MoveAnswer(r.code, r.message, r.final_angle, r.final_error, r.max_tilt, r.elapsed, r.move_time,
                           r.minimum_time)
+
+
+# ---------------------------------------------------------------------------------------------
+# One move against a simulated plant, with the measures a campaign compares (the move runs through
+# run_move, the controller's core against the plant)
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class RunOutcome:
+    """What a simulated move gave.
+
+    Attributes
+    ----------
+    result : MoveResult
+        As the controller's (``final_angle`` measured after the lock).
+    true_final_error : float
+        The plant's true angle after the lock minus the target, rad.
+    max_true_tilt : float
+        Largest actual tilt of link 1 during the move, rad.
+    last_motion : float
+        Time (from the move's start) after which the true link never moved faster than
+        ``motion_threshold`` again, s.
+    trace : dict of ndarray
+        t, angle (measured), true_angle, tilt_setpoint, tilt.
+    move : LinkMove
+        The move object at the end.
+    """
+
+    result: object
+    true_final_error: float
+    max_true_tilt: float
+    last_motion: float
+    trace: dict
+    move: object
+
+
+def simulate_move(plant, joint: str, target: float, gains: Gains, *, law: str = "precise",
+                  tilt_limit: float = TILT_LIMIT, position_tolerance: float = math.radians(0.1),
+                  velocity_tolerance: float = math.radians(0.5), settle_time: float = 0.3,
+                  rest_time: float = 2.0, timeout: float = 60.0, auto_k: bool = False,
+                  js_rate: float = 500.0, model_error: tuple[float, float] = (0.0, 0.0),
+                  motion_threshold: float = math.radians(0.01), model=None, controller_desc=None,
+                  **move_kwargs) -> RunOutcome:
+    """Release ``joint``, run one move with the chosen law at ``js_rate``, lock the joint.
+
+    The move is :func:`run_move`'s; the controller admits it with the
+    model's A and offset perturbed (the plant keeps the true ones).
+
+    Parameters
+    ----------
+    plant : Plant
+        Full or reduced dynamics, at rest, every brake engaged.
+    joint, target : str, float
+        Passive joint and target angle, rad.
+    gains : Gains
+        The goal's gains (``tf1 > 0``: sigmoid law (22)).
+    law : str
+        A name of :data:`gravsnake_control.laws.LAWS`:
+        :class:`~gravsnake_control.laws.move.LinkMove` or :class:`~gravsnake_control.laws.precise.PreciseLinkMove`.
+    model_error : (float, float)
+        Relative errors of the model's A and alpha: the spec gets ``A (1 + dA)`` and
+        ``offset + dalpha * alpha``.
+    motion_threshold : float
+        True speed below which the link counts as at rest for ``last_motion``, rad/s.
+    model : callable, optional
+        The controller's reduced model ``(desc, q, joint) -> (A, alpha, offset)``; replaces ``model_error``.
+    controller_desc : RobotDescription, optional
+        The description the controller runs with (default the plant's).
+    **move_kwargs
+        Passed to the move class (e.g. ``ramp_rate`` for :class:`~gravsnake_control.laws.precise.PreciseLinkMove`).
+
+    Returns
+    -------
+    RunOutcome
+
+    Raises
+    ------
+    GoalRejected
+        If the controller would refuse the goal.
+    """
+    result, trace = run_move(plant, joint, target, gains, tilt_limit=tilt_limit,
+                             position_tolerance=position_tolerance, velocity_tolerance=velocity_tolerance,
+                             settle_time=settle_time, rest_time=rest_time, timeout=timeout, auto_k=auto_k,
+                             js_rate=js_rate, law=law, model=model or perturbed_model(*model_error),
+                             controller_desc=controller_desc, **move_kwargs)
+    idx = plant.desc.joint_index(joint)
+    true_err = float(plant.positions[idx]) - target
+    tr = trace.arrays()
+    if len(tr["t"]) > 2:
+        v = np.abs(np.gradient(tr["true_angle"], tr["t"]))
+        moving = np.nonzero(v > motion_threshold)[0]
+        last = float(tr["t"][moving[-1]]) if moving.size else 0.0
+    else:
+        last = 0.0
+    return RunOutcome(result, true_err, float(np.max(np.abs(tr["tilt"]))) if len(tr["t"]) else 0.0, last,
+                      tr, trace.move)

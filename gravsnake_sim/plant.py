@@ -75,16 +75,13 @@ from typing import Mapping
 import numpy as np
 
 from gravsnake_control.robot.description import RobotDescription
+from gravsnake_control.errors import PlantInputError  # noqa: F401 - this module's errors
 
 __all__ = ["Faults", "Plant", "PlantInputError", "azimuth_acceleration", "segment_point", "steps_for"]
 
 _NOISE_TABLE = 1 << 14
 _RAMP_ACCEL = 1.0  # rad/s^2, return-to-zero ramp
 _NEVER = 1 << 62
-
-
-class PlantInputError(ValueError):
-    """A command or constructor argument was rejected; the plant was left unchanged."""
 
 
 @dataclass

@@ -13,7 +13,9 @@ from pathlib import Path
 import pytest
 
 from gravsnake_control.laws import move as mv
-from gravsnake_control.laws.precise import LAWS, PreciseLinkMove, build_ladder, move_class, simulate_move
+from gravsnake_control.laws import LAWS, move_class
+from gravsnake_control.laws.precise import PreciseLinkMove, build_ladder
+from gravsnake_sim.closed_loop import simulate_move
 from gravsnake_control.robot.description import load_description
 from gravsnake_control.laws.law import Gains
 from gravsnake_control.laws.lyapunov import lyapunov_V

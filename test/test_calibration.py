@@ -4,7 +4,6 @@ Full dynamics (MuJoCo) through the controller's exact move logic (run_move), the
 gains, a tight position tolerance (0.05 deg) so the residual is the friction's.
 """
 
-import math
 import sys
 from pathlib import Path
 

@@ -12,7 +12,7 @@ import pytest
 
 from gravsnake_control.core import controller as core
 from gravsnake_control.core.admission import make_move
-from gravsnake_control.laws.precise import LAWS
+from gravsnake_control.laws import LAWS
 from gravsnake_control.core.controller import Controller, ControllerConfig, MoveGoal
 from gravsnake_control.robot.description import load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode

@@ -132,7 +132,7 @@ def test_perturbed_description_bounds():
 
 
 def test_fast_is_a_law():
-    from gravsnake_control.laws.precise import LAWS, move_class
+    from gravsnake_control.laws import LAWS, move_class
     from gravsnake_control.laws.fast import FastLinkMove
     assert move_class("fast") is FastLinkMove and LAWS["fast"] is FastLinkMove
 
@@ -140,7 +140,7 @@ def test_fast_is_a_law():
 @pytest.mark.parametrize("friction, model_error", [(0.5, (0.0, 0.0)), (1.0, (0.1, -0.1)), (2.0, (-0.1, 0.1))])
 def test_fast_experiment_1(friction, model_error):
     """Experiment 1 on the full dynamics: within one count, tilt within the limit, near the bound."""
-    from gravsnake_control.laws.precise import simulate_move
+    from gravsnake_sim.closed_loop import simulate_move
     from gravsnake_control.laws.law import Gains
     from gravsnake_sim.full import FullDynamics
     from gravsnake_sim.plant import Faults
@@ -183,7 +183,7 @@ def test_bound_closed_form_at_constant_gravity():
 def _fast_exp1(plant_desc, friction=1.0, **kw):
     """Experiment 1 with the fast law, the controller on the prototype's description, on a plant
     built from ``plant_desc``."""
-    from gravsnake_control.laws.precise import simulate_move
+    from gravsnake_sim.closed_loop import simulate_move
     from gravsnake_control.laws.law import Gains
     from gravsnake_sim.full import FullDynamics
     from gravsnake_sim.plant import Faults

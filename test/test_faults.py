@@ -22,7 +22,7 @@ from action_msgs.msg import GoalStatus
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from gravsnake_control.laws.precise import LAWS
+from gravsnake_control.laws import LAWS
 from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_interfaces.action import Deploy, DeployLink, MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Outcome

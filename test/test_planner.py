@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from gravsnake_control.laws import fast
+from gravsnake_control.laws import bound, fast
 from gravsnake_control.core import reach as R
 from gravsnake_control.core import sequencer as S
 from gravsnake_control.geometry import wing_box as W
@@ -93,7 +93,7 @@ def assert_plan_is_clear_and_admitted(desc, box, plan, planner):
             for i in range(k):                      # the links before it are out of the fold
                 assert abs(state.q[i] - folded[i]) > desc.configuration_tolerances["folded"]
             A, _, off = reduced_parameters(desc, state.q, step.joint)
-            fast._check_band(step.start + off, step.target + off)        # no sin th = 0 on the way
+            bound.check_band(step.start + off, step.target + off)        # no sin th = 0 on the way
         sampled = sampled_clearance(desc, box, state, step.joint, step.target, widen)
         assert sampled >= need
         moved = sampled_clearance(desc, box, state, step.joint, step.target, links=step.sweep.moving)

@@ -194,7 +194,8 @@ def test_a_lost_goal_answer_is_followed_by_the_goal_id(system):
     # (every goal of the sequencer to the controller) follows the goal by its id.
     from rclpy.task import Future
 
-    from gravsnake_control.ros.sequencer_node import RosPort, SequencerNode
+    from gravsnake_control.ros.robot_port import RosPort
+    from gravsnake_control.ros.sequencer_node import SequencerNode
     from gravsnake_interfaces.action import SetBrakes
 
     s = system

@@ -41,8 +41,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Callable
+from gravsnake_control.units import DEG
 
-DEG = math.pi / 180.0
 
 EXIT_OK = 0
 EXIT_NO_SERVER = 1

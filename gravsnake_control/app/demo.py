@@ -42,8 +42,9 @@ from pathlib import Path
 import numpy as np
 
 from gravsnake_control.core.admission import parent_death_signal
+from gravsnake_control.errors import StepFailed  # noqa: F401 - this module's errors
+from gravsnake_control.units import DEG
 
-DEG = math.pi / 180.0
 REPO = Path(__file__).resolve().parents[2]
 LIB = Path(sys.prefix) / "lib" / "gravsnake"
 STEP, SIGMOID = 1, 2                    # DeployLink.Goal.REFERENCE_*
@@ -76,10 +77,6 @@ EXPERIMENTS = (
 DEPLOY_STAGES = ("working", "folded")
 WING_BOX = "small_wing"
 REACH_POINTS = ((0.60, 0.40), (0.50, 0.85))    # m, the small wing box's frame (docs/wing_box.md)
-
-
-class StepFailed(RuntimeError):
-    """A step of the demo failed; the message says what and why."""
 
 
 # ------------------------------------------------------------------------------ output

@@ -31,8 +31,8 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
+from gravsnake_control.units import DEG
 
-DEG = 180.0 / math.pi      # rad -> deg
 # The paper's Fig. 5 and Fig. 6: k1 = 1, k2 = 1 s, B = 32 s^-2, thf = 30 deg.
 PAPER_FIG5 = dict(thf=math.radians(30.0), k1=1.0, k2=1.0, B=32.0)
 
@@ -126,12 +126,12 @@ def move_figure(trace: MoveTrace, path) -> Figure:
     ax_a, ax_b, ax_c = fig.subplots(3, 1, sharex=True)
     link = trace.joint.replace("joint_", "link ")
     # (a) angle and reference
-    tol = trace.tolerance * DEG
-    ax_a.axhspan(trace.target * DEG - tol, trace.target * DEG + tol, color="tab:green", alpha=0.15,
+    tol = trace.tolerance / DEG
+    ax_a.axhspan(trace.target / DEG - tol, trace.target / DEG + tol, color="tab:green", alpha=0.15,
                  label=f"target ± {tol:.1f}° tolerance")
-    ax_a.plot(trace.ref_t, trace.ref * DEG, color=COLORS["reference"], lw=1.5, ls="--",
+    ax_a.plot(trace.ref_t, trace.ref / DEG, color=COLORS["reference"], lw=1.5, ls="--",
               label="reference")
-    ax_a.plot(trace.t, trace.angle * DEG, color=COLORS["angle"], lw=1.6, label=f"{link} angle (encoder)")
+    ax_a.plot(trace.t, trace.angle / DEG, color=COLORS["angle"], lw=1.6, label=f"{link} angle (encoder)")
     if trace.within_t is not None:
         ax_a.axvline(trace.within_t, color="tab:green", lw=1, ls=":",
                      label=f"within tolerance from {trace.within_t:.1f} s")
@@ -142,12 +142,12 @@ def move_figure(trace: MoveTrace, path) -> Figure:
     ax_a.legend(loc="best", fontsize=8)
     ax_a.grid(alpha=0.3)
     # (b) tilt
-    lim = trace.tilt_limit * DEG
+    lim = trace.tilt_limit / DEG
     ax_b.axhline(lim, color="0.4", lw=1, ls=":", label=f"tilt limit ±{lim:.1f}°")
     ax_b.axhline(-lim, color="0.4", lw=1, ls=":")
-    ax_b.plot(trace.sp_t, trace.sp_position * DEG, color=COLORS["setpoint"], lw=1.4,
+    ax_b.plot(trace.sp_t, trace.sp_position / DEG, color=COLORS["setpoint"], lw=1.4,
               label="tilt setpoint θ1d (law)")
-    ax_b.plot(trace.t, trace.tilt * DEG, color=COLORS["measured"], lw=1.0, alpha=0.8,
+    ax_b.plot(trace.t, trace.tilt / DEG, color=COLORS["measured"], lw=1.0, alpha=0.8,
               label="tilt θ1 measured (encoder)")
     ax_b.set_ylabel("tilt of link 1, θ1 [deg]")
     ax_b.set_title("(b) tilt of link 1 (the pseudo input)")
@@ -159,7 +159,7 @@ def move_figure(trace: MoveTrace, path) -> Figure:
     for name, label in (("gravity", f"gravitational  −(g{i}/H{i}{i}) g sin θ1"),
                         ("inertial", f"inertial  −(H1{i}/H{i}{i}) θ1''"),
                         ("centrifugal", f"centrifugal  −(f{i}/H{i}{i}) θ1'²")):
-        y = np.asarray(getattr(trace, name)) * DEG
+        y = np.asarray(getattr(trace, name)) / DEG
         peak = float(np.max(np.abs(y))) if y.size else 0.0
         ax_c.plot(trace.sp_t, y, color=COLORS[name], lw=1.5 if name == "gravity" else 1.2,
                   label=f"{label}   (peak {peak:.3g} deg/s²)")
@@ -202,7 +202,7 @@ def coefficients_figure(desc, path, *, locked_deg: Sequence[float] = (0.0, 30.0,
             c = modulating_coefficients(desc, q, joint, sweep)
             lab = f"{other.replace('joint_', 'θ')} = {lk:g}°" if other else None
             for col, (name, _, _) in enumerate(what):
-                axes[r, col].plot(sweep * DEG, getattr(c, name), ls=styles[s % 4], lw=1.4, label=lab)
+                axes[r, col].plot(sweep / DEG, getattr(c, name), ls=styles[s % 4], lw=1.4, label=lab)
         for col, (name, label, unit) in enumerate(what):
             ax = axes[r, col]
             ax.set_title(f"link {i} free: {label.format(i=i)}", fontsize=10)
@@ -250,7 +250,7 @@ def domain_figure(thf: float, k1: float, k2: float, B: float, path, *, start=Non
         for _, _, dth in trajs:
             dth_rng = (min(dth_rng[0], float(np.min(dth)) * 1.1), max(dth_rng[1], float(np.max(dth)) * 1.1))
     m = lyapunov_map(thf, k1, k2, B, n_th=n, n_dth=n, dth_range=dth_rng)
-    TH, D = np.meshgrid(m.th * DEG, m.dth * DEG, indexing="ij")
+    TH, D = np.meshgrid(m.th / DEG, m.dth / DEG, indexing="ij")
     fig = Figure(figsize=(8.5, 6.5), layout="constrained")
     ax = fig.subplots()
     Vm = np.where(m.omega, m.V, np.nan)
@@ -266,29 +266,29 @@ def domain_figure(thf: float, k1: float, k2: float, B: float, path, *, start=Non
     ax.contour(TH, D, m.omega.astype(float), levels=[0.5], colors="k", linewidths=1.2)
     ax.contourf(TH, D, m.region.astype(float), levels=[0.5, 1.5], colors=["tab:orange"], alpha=0.35)
     ax.contour(TH, D, m.region.astype(float), levels=[0.5], colors="tab:orange", linewidths=2)
-    ax.plot([thf * DEG], [0], marker="*", ms=14, color="gold", mec="k", ls="none")
+    ax.plot([thf / DEG], [0], marker="*", ms=14, color="gold", mec="k", ls="none")
     ax.plot([0], [0], marker="x", ms=10, color="red", mew=2, ls="none")
     handles = [Line2D([], [], color="k", lw=1.2, label="boundary of Ω: |k1(θf−θ) − k2θ'| ≤ π/2, |θ| ≤ 90°"),
                Line2D([], [], color="0.85", lw=6, label="outside Ω"),
                Line2D([], [], color="tab:orange", lw=6, alpha=0.6, label=f"Ω_l0: V < l0 = {m.l0:.3f}"),
                Line2D([], [], marker="*", ms=12, color="gold", mec="k", ls="none",
-                      label=f"target [θf, 0], θf = {thf * DEG:.1f}° (stable)"),
+                      label=f"target [θf, 0], θf = {thf / DEG:.1f}° (stable)"),
                Line2D([], [], marker="x", ms=9, color="red", mew=2, ls="none", label="[0, 0] (unstable)")]
     for k, ((lab, th, dth), col) in enumerate(zip(trajs, TRAJ_COLORS)):
         style = dict(color=col, lw=2.6 if k == 0 else 1.1, ls="-" if k == 0 else "--", alpha=0.9)
-        ax.plot(th * DEG, dth * DEG, **style)
+        ax.plot(th / DEG, dth / DEG, **style)
         handles.append(Line2D([], [], label=lab, **style))
     if start is not None:
-        ax.plot([start[0] * DEG], [start[1] * DEG], marker="o", ms=8, color="tab:red", mec="k", ls="none")
+        ax.plot([start[0] / DEG], [start[1] / DEG], marker="o", ms=8, color="tab:red", mec="k", ls="none")
         handles.append(Line2D([], [], marker="o", ms=8, color="tab:red", mec="k", ls="none",
-                              label=f"start [{start[0] * DEG:.1f}°, {start[1] * DEG:.0f}°/s]"))
+                              label=f"start [{start[0] / DEG:.1f}°, {start[1] / DEG:.0f}°/s]"))
     ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.9)
     ax.set_xlabel("θ = link angle + α [deg]")
     ax.set_ylabel("θ' [deg/s]")
     ax.set_xlim(-90, 90)
     ax.grid(alpha=0.3)
     ax.set_title(title or "Domain of convergence (cf. the paper's Fig. 5)", fontsize=11)
-    ax.text(0.01, 0.01, f"k1 = {k1:g}, k2 = {k2:g} s, B = A/k = {B:.3g} s⁻², θf = {thf * DEG:.1f}°",
+    ax.text(0.01, 0.01, f"k1 = {k1:g}, k2 = {k2:g} s, B = A/k = {B:.3g} s⁻², θf = {thf / DEG:.1f}°",
             transform=ax.transAxes, fontsize=8, va="bottom", bbox=dict(fc="white", ec="0.7", alpha=0.9))
     return _save(fig, path)
 
@@ -306,7 +306,7 @@ def phase_portrait_figure(thf: float, k1: float, k2: float, B: float, path, *, t
                         dth_range=(-dth_max, dth_max))
     fig = Figure(figsize=(8.5, 6.5), layout="constrained")
     ax = fig.subplots()
-    ax.streamplot(pp.th * DEG, pp.dth * DEG, (pp.U * DEG).T, (pp.W * DEG).T, density=1.5,
+    ax.streamplot(pp.th / DEG, pp.dth / DEG, (pp.U / DEG).T, (pp.W / DEG).T, density=1.5,
                   color="tab:blue", linewidth=0.7, arrowsize=0.9)
     ax.axhline(0, color="0.6", lw=0.8)
     marks = {"stable": dict(marker="*", ms=15, color="gold", mec="k"),
@@ -317,7 +317,7 @@ def phase_portrait_figure(thf: float, k1: float, k2: float, B: float, path, *, t
              "degenerate-unstable": "unstable equilibrium [0, 0] (θ = 0: no gravity)"}
     handles, seen = [], set()
     for th, kind in pp.equilibria:
-        ax.plot([th * DEG], [0], ls="none", **marks[kind], zorder=5)
+        ax.plot([th / DEG], [0], ls="none", **marks[kind], zorder=5)
         if kind not in seen:
             seen.add(kind)
             handles.append(Line2D([], [], ls="none", label=names[kind], **marks[kind]))
@@ -326,16 +326,16 @@ def phase_portrait_figure(thf: float, k1: float, k2: float, B: float, path, *, t
     handles.append(Line2D([], [], color="tab:red", lw=0.8, ls=":", label="θ = 0: θ'' = 0 on the whole line"))
     for k, ((lab, th, dth), col) in enumerate(zip(trajs, ("tab:orange", "black") + TRAJ_COLORS)):
         style = dict(color=col, lw=2.8 if k == 0 else 1.1, ls="-" if k == 0 else "--")
-        ax.plot(th * DEG, dth * DEG, **style)
+        ax.plot(th / DEG, dth / DEG, **style)
         handles.append(Line2D([], [], label=lab, **style))
     ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.9)
     ax.set_xlim(-90, 90)
-    ax.set_ylim(-dth_max * DEG, dth_max * DEG)
+    ax.set_ylim(-dth_max / DEG, dth_max / DEG)
     ax.set_xlabel("θ = link angle + α [deg]")
     ax.set_ylabel("θ' [deg/s]")
     ax.set_title(title or "Phase portrait of the closed loop (12) and its equilibria "
                           "(cf. the paper's Fig. 6)", fontsize=11)
-    ax.text(0.01, 0.01, f"k1 = {k1:g}, k2 = {k2:g} s, B = A/k = {B:.3g} s⁻², θf = {thf * DEG:.1f}°",
+    ax.text(0.01, 0.01, f"k1 = {k1:g}, k2 = {k2:g} s, B = A/k = {B:.3g} s⁻², θf = {thf / DEG:.1f}°",
             transform=ax.transAxes, fontsize=8, va="bottom", bbox=dict(fc="white", ec="0.7", alpha=0.9))
     return _save(fig, path)
 
@@ -360,9 +360,9 @@ def deployment_figure(trace: DeploymentTrace, path) -> Figure:
     fig = Figure(figsize=(10.0, 7.0), layout="constrained")
     ax_a, ax_b = fig.subplots(2, 1, sharex=True, height_ratios=[2, 1])
     for j, (joint, pos) in enumerate(trace.positions.items()):
-        line, = ax_a.plot(trace.t, pos * DEG, lw=1.6, label=f"{joint.replace('joint_', 'θ')} ({joint})")
+        line, = ax_a.plot(trace.t, pos / DEG, lw=1.6, label=f"{joint.replace('joint_', 'θ')} ({joint})")
         for tg in trace.targets.get(joint, []):
-            ax_a.axhline(tg * DEG, color=line.get_color(), lw=0.8, ls=":")
+            ax_a.axhline(tg / DEG, color=line.get_color(), lw=0.8, ls=":")
     for t, label in trace.stages:
         for ax in (ax_a, ax_b):
             ax.axvline(t, color="0.4", lw=1, ls="--")
@@ -371,11 +371,11 @@ def deployment_figure(trace: DeploymentTrace, path) -> Figure:
     ax_a.set_title("(a) passive joints (dotted: targets); one link moves at a time")
     ax_a.legend(loc="center right", fontsize=8)
     ax_a.grid(alpha=0.3)
-    lim = trace.tilt_limit * DEG
+    lim = trace.tilt_limit / DEG
     ax_b.axhline(lim, color="0.4", lw=1, ls=":", label=f"tilt limit ±{lim:.1f}°")
     ax_b.axhline(-lim, color="0.4", lw=1, ls=":")
-    ax_b.plot(trace.sp_t, trace.sp_position * DEG, color=COLORS["setpoint"], lw=1.2, label="setpoint θ1d")
-    ax_b.plot(trace.t, trace.tilt * DEG, color=COLORS["measured"], lw=0.9, alpha=0.8, label="measured θ1")
+    ax_b.plot(trace.sp_t, trace.sp_position / DEG, color=COLORS["setpoint"], lw=1.2, label="setpoint θ1d")
+    ax_b.plot(trace.t, trace.tilt / DEG, color=COLORS["measured"], lw=0.9, alpha=0.8, label="measured θ1")
     ax_b.set_ylabel("tilt θ1 [deg]")
     ax_b.set_xlabel("time since the deployment started [s]")
     ax_b.set_title("(b) tilt of link 1")

@@ -1,5 +1,6 @@
 """Plan-view figure of a reach in the wing box (PNG, Agg): box, porthole, obstacles, every link's
-footprint at each step and every region a move sweeps.
+footprint at each step and every region a move sweeps; ``python -m gravsnake_control.app.plan_view X Y``
+plans a reach offline (no ROS) and prints it, with ``--png`` its figure.
 
 No pyplot state (``matplotlib.figure.Figure`` rendered by Agg), as in
 :mod:`gravsnake_control.app.figures`. Arcs are drawn from their exact description
@@ -114,3 +115,41 @@ def plan_figure(desc: RobotDescription, box: WingBox, plan, path, title: str = "
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     return fig
+
+
+def main(argv=None) -> int:
+    """``python -m gravsnake_control.app.plan_view [--box small_wing] [--robot prototype] X Y [HEADING_DEG]``."""
+    import argparse
+    import sys
+
+    from gravsnake_control.core.reach import ArmState, ReachPlanner
+    from gravsnake_control.errors import DescriptionError, ReachRefused
+    from gravsnake_control.geometry.wing_box import load_wing_box
+    from gravsnake_control.robot.description import load_description
+    from gravsnake_control.units import DEG
+
+    ap = argparse.ArgumentParser(prog="python -m gravsnake_control.app.plan_view", description="Plan a reach in a wing box.")
+    ap.add_argument("x", type=float, help="work point, m (box frame)")
+    ap.add_argument("y", type=float)
+    ap.add_argument("heading", type=float, nargs="?", help="tool heading, deg (free if absent)")
+    ap.add_argument("--box", default="small_wing", help="wing box: a name in config/wing_boxes/ or a path")
+    ap.add_argument("--robot", default="prototype", help="robot description")
+    ap.add_argument("--start", default="folded", help="a configuration of the description (azimuth 0)")
+    ap.add_argument("--png", help="write the plan view to this PNG")
+    args = ap.parse_args(argv)
+    try:
+        desc, box = load_description(args.robot), load_wing_box(args.box)
+        start = ArmState(0.0, tuple(float(v) for v in desc.configuration(args.start)))
+        plan = ReachPlanner(desc, box).plan(args.x, args.y, None if args.heading is None else args.heading * DEG,
+                                            start)
+    except (DescriptionError, ReachRefused) as e:
+        print(f"refused: {e}", file=sys.stderr)
+        return 1
+    print(plan.summary())
+    if args.png:
+        plan_figure(desc, box, plan, args.png)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -18,7 +18,8 @@ import threading
 import time
 
 from gravsnake_control.laws import move as mv
-from gravsnake_control.laws.precise import PreciseLinkMove, move_class
+from gravsnake_control.laws import move_class
+from gravsnake_control.laws.precise import PreciseLinkMove
 from gravsnake_control.core.controller import AdmissionRequest
 from gravsnake_control.errors import GoalRejected
 

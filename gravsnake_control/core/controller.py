@@ -46,15 +46,15 @@ from typing import Callable, Sequence
 
 from gravsnake_control.core import azimuth as az
 from gravsnake_control.laws import move as mv
-from gravsnake_control.laws.precise import LAWS
+from gravsnake_control.laws import LAWS
 from gravsnake_control.robot.calibration import CalibrationError, model_for
 from gravsnake_control.robot.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.laws.law import Gains
 from gravsnake_control.laws.move import MovePhase
 from gravsnake_control.robot.model import centrifugal_coefficients, reduced_parameters
+from gravsnake_control.units import DEG
 
-DEG = math.pi / 180.0
 REFERENCE_STEP, REFERENCE_SIGMOID = 0, 1      # MoveLink.Goal.REFERENCE_*
 ADMISSION_FEEDBACK_PERIOD = 0.1               # s of wall time
 GOAL_ANSWER_LINGER = 1.0   # s (node clock) after a goal that every sample still gets the tilt: an

@@ -54,11 +54,11 @@ from gravsnake_control.robot.description import RobotDescription, Servo
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.laws.law import Gains
 from gravsnake_control.robot.model import mass_matrix, reduced_parameters
+from gravsnake_control.units import DEG, wrap
 
 __all__ = ["Experiment", "Fit", "IdentifyOutcome", "IdentifyPhase", "IdentifyPlan", "Recorder",
            "check_request", "entry_of", "fit_experiment", "identify_joint", "motion_segments", "servo_tilt"]
 
-DEG = math.pi / 180.0
 DELAY_RESOLVED = 2e-3   # s: a tilt delay the encoder's edges tell from none
 ENDED = (OutcomeCode.SUCCESSFUL, OutcomeCode.GOAL_TOLERANCE_VIOLATED, OutcomeCode.TIMEOUT)   # moves that count
 
@@ -75,10 +75,6 @@ class IdentifyPhase(str, Enum):
 
     def __str__(self) -> str:
         return self.value
-
-
-def _wrap(x: float) -> float:
-    return (x + math.pi) % (2 * math.pi) - math.pi
 
 
 # --------------------------------------------------------------------------- the excitation
@@ -533,8 +529,8 @@ def fit_experiment(exp: Experiment, desc: RobotDescription, *, fit_viscous: bool
     g = np.array([[Ac / A, As / A], [-As / A**2, Ac / A**2]])   # d(A, off)/d(Ac, As)
     cA = g @ cov[:2, :2] @ g.T
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    return Fit(A=A, A_std=math.sqrt(max(cA[0, 0], 0.0)), offset=_wrap(off), offset_std=math.sqrt(max(cA[1, 1], 0.0)),
-               alpha=_wrap(off - proximal), coulomb_acc=float(p[2]), coulomb_acc_std=float(sd[2]),
+    return Fit(A=A, A_std=math.sqrt(max(cA[0, 0], 0.0)), offset=wrap(off), offset_std=math.sqrt(max(cA[1, 1], 0.0)),
+               alpha=wrap(off - proximal), coulomb_acc=float(p[2]), coulomb_acc_std=float(sd[2]),
                viscous_acc=float(p[3]), viscous_acc_std=float(sd[3]), coupling=tuple(map(float, p[4:6])),
                centrifugal=tuple(map(float, p[6:10])), hii=hii, residual=math.sqrt(float(r @ r) / len(Y)),
                samples=len(Y), segments=len(segs), tilt_delay=delay, tilt_rms=tilt_rms)

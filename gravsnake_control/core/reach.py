@@ -8,7 +8,7 @@ current one such that
   every wall and obstacle (passive moves also :func:`~gravsnake_control.geometry.wing_box.tilt_allowance`);
 * every passive move is one the sequencer admits (:func:`gravsnake_control.core.sequencer.plan_link`:
   the certificate or the sigmoid's tilt; the reference it estimates faster first) and stays in
-  its gravity band (no ``sin th = 0`` on the way, :mod:`gravsnake_control.laws.fast`);
+  its gravity band (no ``sin th = 0`` on the way, :func:`gravsnake_control.laws.bound.check_band`);
 * links leave the fold proximal first and enter it distal first (the nested channels);
 * the estimated total time is the smallest among the candidates.
 
@@ -17,7 +17,7 @@ single passive-link moves (the others locked). Candidates: the final configurati
 tool on the point (azimuth on a grid, both elbows; the current azimuth too) times the orders of
 moves, directly or after folding the last one or more links (to ``folded``). A cheap lower bound
 of each passive move's time orders them (plan_link's estimate for the step or the sigmoid,
-whichever it could admit; ``fast.minimum_time`` for the fast law); the clear ones are then timed
+whichever it could admit; ``bound.minimum_time`` for the fast law); the clear ones are then timed
 by ``plan_link`` itself, in that order, until the bound of the rest reaches the best time found
 (at most ``max_exact`` timings).
 
@@ -32,9 +32,8 @@ import itertools
 import math
 from collections import Counter
 from dataclasses import dataclass
-from typing import Sequence
 
-from gravsnake_control.laws import fast
+from gravsnake_control.laws import bound
 from gravsnake_control.core import sequencer as seq
 from gravsnake_control.robot.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
@@ -44,8 +43,8 @@ from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_control.geometry.wing_box import (AZIMUTH, DEFAULT_MARGIN, Clearance, ReachCode, ReachRefused, Sweep,
                                         WingBox, check_height, clearance, configuration_clearance, joint_pivots,
                                         plan_obstacles, sweep_of, tilt_allowance, tool_pose)
+from gravsnake_control.units import DEG, wrap
 
-DEG = math.pi / 180.0
 AZIMUTH_LIMITS = (-90.0 * DEG, 90.0 * DEG)   # rad, when the description has no azimuth block
 AZIMUTH_SPEED = 0.5                          # rad/s, likewise
 TOOL_TOLERANCE = 0.002                       # m: the predicted tool point must be this close
@@ -159,10 +158,6 @@ class ReachPlan:
         return "\n".join(lines)
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def azimuth_settings(desc: RobotDescription, limits=None, speed=None) -> tuple[tuple[float, float], float]:
     """Azimuth limits (rad) and speed (rad/s): the arguments, else the description's ``azimuth``
     (attributes ``lower``, ``upper``, ``max_speed``), else ±90 deg and 0.5 rad/s."""
@@ -190,7 +185,7 @@ class ReachPlanner:
     box : WingBox
     params : SequencerParams, optional
         The sequencer's settings: gains, tilt limit, tolerances, ``law`` (``"fast"`` times the
-        passive moves with :func:`gravsnake_control.laws.fast.minimum_time`).
+        passive moves with :func:`gravsnake_control.laws.bound.minimum_time`).
     azimuth_limits : (float, float), optional
         rad; default from the description, else ±90 deg.
     azimuth_speed : float, optional
@@ -258,12 +253,12 @@ class ReachPlanner:
         p = self.params
         A, _alpha, offset = self._rp(state.q, joint)
         th0, thf = state.value(self.desc, joint) + offset, target + offset
-        fast._check_band(th0, thf)
+        bound.check_band(th0, thf)
         if abs(math.sin(thf)) < math.sin(ADMIT_TARGET_MARGIN):
             raise ValueError(f"the target {target / DEG:.2f} deg is within {ADMIT_TARGET_MARGIN / DEG:g} deg of a "
                              f"gravity-free direction (th = {thf / DEG:.2f} deg)")
         if p.law == "fast":
-            return fast.minimum_time(th0, thf, A, p.tilt_limit) + self._overhead()
+            return bound.minimum_time(th0, thf, A, p.tilt_limit) + self._overhead()
         return min(t for t in self._estimates(state, joint, target) if t is not None) + self._overhead()
 
     def _estimates(self, state: ArmState, joint: str, target: float) -> tuple[float, float | None]:
@@ -297,7 +292,7 @@ class ReachPlanner:
 
         The reference the sequencer estimates faster goes first (plan_link's AUTO would take a
         slower step over a faster sigmoid); the other if that one is refused. The fast law's
-        time is :func:`fast.minimum_time`, whatever the reference.
+        time is :func:`bound.minimum_time`, whatever the reference.
         """
         key = (joint, tuple(round(x, 12) for x in state.q), round(target, 12))
         if key not in self._admitted:
@@ -320,7 +315,7 @@ class ReachPlanner:
                     t = 0.0
                 elif p.law == "fast":
                     A, _a, off = self._rp(state.q, joint)
-                    t = fast.minimum_time(plan.start + off, target + off, A, p.tilt_limit) + self._overhead()
+                    t = bound.minimum_time(plan.start + off, target + off, A, p.tilt_limit) + self._overhead()
                 else:
                     t = plan.expected_time + self._overhead()
                 out = (plan, t)
@@ -380,12 +375,12 @@ class ReachPlanner:
                 wx, wy = x - a2 * math.cos(heading), y - a2 * math.sin(heading)
                 rc = math.hypot(cx, cy)
                 for jx, jy in _circle_meets(bx, by, rc, wx, wy, a1):
-                    az = _wrap(math.atan2(jy - by, jx - bx) - math.atan2(cy, cx) - box.heading)
+                    az = wrap(math.atan2(jy - by, jx - bx) - math.atan2(cy, cx) - box.heading)
                     if not self.az_lo <= az <= self.az_hi:
                         continue
                     psi_prev = box.heading + az + ang
                     psi_a = math.atan2(wy - jy, wx - jx)
-                    q = held + (_wrap(psi_a - psi_prev), _wrap(heading - psi_a))
+                    q = held + (wrap(psi_a - psi_prev), wrap(heading - psi_a))
                     out.append(ArmState(az, tuple(q)))
         lim = [(l.lower, l.upper) for l in desc.links[1:]]
         return [s for s in out if all(lo <= qi <= hi for qi, (lo, hi) in zip(s.q, lim))]
@@ -409,7 +404,7 @@ class ReachPlanner:
         for psi_a in {g + b, g - b}:
             ex, ey = jx + a1 * math.cos(psi_a), jy + a1 * math.sin(psi_a)
             psi_b = math.atan2(y - ey, x - ex)
-            out.append(ArmState(az, held + (_wrap(psi_a - psi_prev), _wrap(psi_b - psi_a))))
+            out.append(ArmState(az, held + (wrap(psi_a - psi_prev), wrap(psi_b - psi_a))))
         return out
 
     # ------------------------------------------------------------------- orders
@@ -492,7 +487,7 @@ class ReachPlanner:
                 f"the arm now ({_state_text(desc, start)}) is {here.distance * 1000:.0f} mm from the "
                 f"{here.obstacle} ({here.link}), under the margin of {self.margin * 1000:.0f} mm"),
                 here.link, here.obstacle)
-        heading = None if heading is None else _wrap(float(heading))
+        heading = None if heading is None else wrap(float(heading))
         finals = self._solutions(x, y, heading, start)
         if not finals:
             raise ReachRefused(ReachCode.BEYOND_REACH, self._beyond(x, y, heading))
@@ -609,7 +604,7 @@ class ReachPlanner:
             state = state.with_joint(desc, joint, target)
         tx, ty, th = tool_pose(desc, box, state.azimuth, state.q)
         err = math.hypot(tx - x, ty - y)
-        if err > tolerance or (heading is not None and abs(_wrap(th - heading)) > 1e-6):
+        if err > tolerance or (heading is not None and abs(wrap(th - heading)) > 1e-6):
             return None
         return ReachPlan((x, y), heading, start, state, steps, sum(s.time for s in steps), (tx, ty, th), err,
                          self._error_bound(state, (tx, ty)))
@@ -627,7 +622,7 @@ class ReachPlanner:
         if r > reach:
             return (f"({x:.3f}, {y:.3f}) m is {r:.3f} m from the arm's base; the arm ({self.desc.name}) reaches "
                     f"{reach:.3f} m")
-        bearing = _wrap(math.atan2(y - by, x - bx) - self.box.heading) / DEG
+        bearing = wrap(math.atan2(y - by, x - bx) - self.box.heading) / DEG
         return (f"({x:.3f}, {y:.3f}) m ({r:.3f} m from the base, bearing {bearing:.1f} deg) needs an azimuth or "
                 f"joint angle outside the limits (azimuth [{self.az_lo / DEG:.0f}, {self.az_hi / DEG:.0f}] deg"
                 + (", with that tool heading" if heading is not None else "") + ")")
@@ -781,39 +776,3 @@ async def execute(port, desc: RobotDescription, box: WingBox, plan: ReachPlan, p
         out.message = (f"tool at ({out.tool[0]:.4f}, {out.tool[1]:.4f}) m, {out.error * 1000:.2f} mm from "
                        f"({plan.target[0]:.4f}, {plan.target[1]:.4f}) m after {len(plan.steps)} moves")
     return out
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m gravsnake_control.core.reach [--box small_wing] [--robot prototype] X Y [HEADING_DEG]``."""
-    import argparse
-    import sys
-
-    from gravsnake_control.robot.description import DescriptionError, load_description
-    from gravsnake_control.geometry.wing_box import load_wing_box
-
-    ap = argparse.ArgumentParser(prog="python -m gravsnake_control.core.reach", description="Plan a reach in a wing box.")
-    ap.add_argument("x", type=float, help="work point, m (box frame)")
-    ap.add_argument("y", type=float)
-    ap.add_argument("heading", type=float, nargs="?", help="tool heading, deg (free if absent)")
-    ap.add_argument("--box", default="small_wing", help="wing box: a name in config/wing_boxes/ or a path")
-    ap.add_argument("--robot", default="prototype", help="robot description")
-    ap.add_argument("--start", default="folded", help="a configuration of the description (azimuth 0)")
-    ap.add_argument("--png", help="write the plan view to this PNG")
-    args = ap.parse_args(argv)
-    try:
-        desc, box = load_description(args.robot), load_wing_box(args.box)
-        start = ArmState(0.0, tuple(float(v) for v in desc.configuration(args.start)))
-        plan = ReachPlanner(desc, box).plan(args.x, args.y, None if args.heading is None else args.heading * DEG,
-                                            start)
-    except (DescriptionError, ReachRefused) as e:
-        print(f"refused: {e}", file=sys.stderr)
-        return 1
-    print(plan.summary())
-    if args.png:
-        from gravsnake_control.app.plan_view import plan_figure
-        plan_figure(desc, box, plan, args.png)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -31,12 +31,14 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Awaitable, Callable, NamedTuple, Protocol, Sequence
 
+from gravsnake_control.laws import LAWS
 from gravsnake_control.laws import move as mv
 from gravsnake_control.robot.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.laws.law import Gains, convergence_time
 from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_control.laws.move import MovePhase
+from gravsnake_control.units import DEG
 
 
 class SequencerPhase(str, Enum):
@@ -62,7 +64,6 @@ class SequencerPhase(str, Enum):
 
 AUTO, STEP, SIGMOID = 0, 1, 2       # DeployLink.Goal.REFERENCE_*
 PRECISE_TOLERANCE = 0.1 * math.pi / 180   # the precise law's promise: about one encoder count
-DEG = math.pi / 180.0
 
 
 @dataclass(frozen=True)
@@ -187,7 +188,6 @@ def plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: fl
 
     ``model(desc, q, joint) -> (A, alpha, offset)`` is the reduced model the goal is admitted
     with (:func:`gravsnake_control.robot.calibration.model_for`: a calibration's, or the description's)."""
-    from gravsnake_control.laws.precise import LAWS
     law = law or params.law
     if law and law not in LAWS:
         raise GoalRejected(OutcomeCode.INVALID_GOAL, f"law '{law}' must be one of {sorted(LAWS)}")

@@ -26,7 +26,6 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field
-from enum import Enum
 from functools import cached_property
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -36,48 +35,12 @@ import numpy as np
 from gravsnake_control.robot.description import DescriptionError, RobotDescription, _number, config_dir, read_yaml
 from gravsnake_control.robot.model import forward_kinematics, link_box_corners
 from gravsnake_control.geometry.plane import Polygon, Region, swept_polygon
+from gravsnake_control.errors import ReachCode, ReachRefused, WingBoxError  # noqa: F401 - this module's errors
+from gravsnake_control.units import DEG
 
 AZIMUTH = "azimuth"            # the joint name of the azimuth turn
 DEFAULT_MARGIN = 0.01          # m kept between any link and any wall or obstacle
 WALL = 0.2                     # m: thickness given to the walls beyond the inside (only drawn)
-DEG = math.pi / 180.0
-
-
-class WingBoxError(DescriptionError):
-    """A wing-box file is missing a key or holds an impossible value (the message names it)."""
-
-
-class ReachCode(str, Enum):
-    """Why a work point or a move is refused."""
-
-    INVALID = "INVALID"                  # a non-finite or malformed request
-    DOES_NOT_FIT = "DOES_NOT_FIT"        # the arm's height band (with the sag) meets a skin
-    OUTSIDE_BOX = "OUTSIDE_BOX"          # the point is not inside the box
-    IN_OBSTACLE = "IN_OBSTACLE"          # the point is inside an obstacle at the arm's height
-    BEYOND_REACH = "BEYOND_REACH"        # no configuration of the arm puts the tool there
-    START_BLOCKED = "START_BLOCKED"      # the current configuration already meets a wall
-    BLOCKED = "BLOCKED"                  # every configuration / ordering of moves collides
-    NOT_ADMISSIBLE = "NOT_ADMISSIBLE"    # the controller would refuse every passive move needed
-
-    def __str__(self) -> str:
-        return self.value
-
-
-class ReachRefused(ValueError):
-    """A work point or a move that is refused: no plan, nothing moves.
-
-    Attributes
-    ----------
-    code : ReachCode
-    reason : str
-        For a person: what is wrong, naming the wall, the link or the joint.
-    link, obstacle : str
-        The link and the wall/obstacle of a collision ('' otherwise).
-    """
-
-    def __init__(self, code: ReachCode, reason: str, link: str = "", obstacle: str = ""):
-        super().__init__(f"{code.value}: {reason}")
-        self.code, self.reason, self.link, self.obstacle = ReachCode(code), reason, link, obstacle
 
 
 class Collision(ReachRefused):

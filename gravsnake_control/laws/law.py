@@ -37,6 +37,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+from gravsnake_control.errors import GainError  # noqa: F401 - this module's errors
 
 __all__ = [
     "GainError",
@@ -63,27 +64,6 @@ __all__ = [
 # ---------------------------------------------------------------------------------------------
 # Gains
 # ---------------------------------------------------------------------------------------------
-
-
-class GainError(ValueError):
-    """A gain is out of its admissible range.
-
-    Attributes
-    ----------
-    name : str
-        The parameter's name (``'k'``, ``'k1'``, ``'k2'`` or ``'tf1'``).
-    value : float
-        The rejected value.
-    reason : str
-        The full message, for example
-        ``"Parameter 'k' with the value 0.5 must be at least 1"``.
-    """
-
-    def __init__(self, name: str, value: float, requirement: str):
-        self.name = name
-        self.value = value
-        self.reason = f"Parameter '{name}' with the value {value!r} {requirement}"
-        super().__init__(self.reason)
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field, replace
 from enum import Enum
 
 from gravsnake_control.laws import law
+from gravsnake_control.laws.bound import minimum_time_of_spec
 from gravsnake_control.laws.law import DesiredTilt, Gains
 from gravsnake_control.laws.lyapunov import initial_tilt, is_certified, max_tilt_nominal, smallest_k
 
@@ -172,7 +173,6 @@ def admit(joint: str, start: float, target: float, A: float, offset: float, gain
                 f"with k = {gains.k:g}; raise k (smallest that fits: ask with auto_k) or use a sigmoid"))
     spec = MoveSpec(joint=joint, start=start, target=target, A=A, offset=offset, gains=gains,
                     tilt_limit=tilt_limit, **spec_kwargs)
-    from gravsnake_control.laws.fast import minimum_time_of_spec   # fast builds on this module
     return replace(spec, minimum_time=minimum_time_of_spec(spec))
 
 

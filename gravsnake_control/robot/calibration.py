@@ -21,20 +21,14 @@ import yaml
 
 from gravsnake_control.robot.description import DescriptionError, RobotDescription, _number
 from gravsnake_control.robot.model import ReducedParameters, reduced_parameters
+from gravsnake_control.errors import CalibrationError  # noqa: F401 - this module's errors
+from gravsnake_control.units import wrap
 
 __all__ = ["Calibration", "CalibrationEntry", "CalibrationError", "calibrated_model", "load_calibration",
            "model_for", "write_calibration"]
 
 FORMAT = "gravsnake-calibration/1"
 SAME_CONFIGURATION = math.radians(0.5)   # entries this close in every locked joint are the same
-
-
-class CalibrationError(ValueError):
-    """A calibration file is wrong; the message names the file and the field."""
-
-
-def _wrap(x: float) -> float:
-    return (x + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)
@@ -206,7 +200,7 @@ def calibrated_model(desc: RobotDescription, calibration: Calibration | str | os
     for e in cal.entries:
         q = np.asarray(e.configuration, float)
         rp = reduced_parameters(desc, q, e.joint)
-        corr.setdefault(e.joint, []).append((desc.joint_index(e.joint), q, e.A / rp.A, _wrap(e.alpha - rp.alpha)))
+        corr.setdefault(e.joint, []).append((desc.joint_index(e.joint), q, e.A / rp.A, wrap(e.alpha - rp.alpha)))
 
     def model(d, q, joint):
         name = d.joint_names[joint] if not isinstance(joint, str) else joint
@@ -217,7 +211,7 @@ def calibrated_model(desc: RobotDescription, calibration: Calibration | str | os
         mask = np.ones(len(q), bool)
         mask[corr[name][0][0] - 1] = False
         _, _, ratio, dal = min(corr[name], key=lambda c: float(np.sum((c[1][mask] - q[mask]) ** 2)))
-        return ReducedParameters(A * ratio, _wrap(alpha + dal), _wrap(offset + dal))
+        return ReducedParameters(A * ratio, wrap(alpha + dal), wrap(offset + dal))
 
     return model
 

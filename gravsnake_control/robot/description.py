@@ -35,10 +35,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 import yaml
-
-
-class DescriptionError(ValueError):
-    """A robot description is missing a field or holds an impossible value."""
+from gravsnake_control.errors import DescriptionError  # noqa: F401 - this module's errors
 
 
 @dataclass(frozen=True)

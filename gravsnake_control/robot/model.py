@@ -35,6 +35,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from gravsnake_control.robot.description import DescriptionError, RobotDescription, load_description
+from gravsnake_control.units import wrap
 
 #: Rotation from the paper's frame 0 to the ROS world frame (X0 = x, Y0 = z, Z0 = -y).
 R_WORLD_0 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -510,10 +511,6 @@ class ReducedParameters(NamedTuple):
     offset: float
 
 
-def _wrap(x: float) -> float:
-    return (x + math.pi) % (2 * math.pi) - math.pi
-
-
 def reduced_parameters(desc: RobotDescription, q: Sequence[float], joint) -> ReducedParameters:
     """A, alpha and offset of the reduced model (10) for ``joint`` free at configuration ``q``.
 
@@ -528,7 +525,7 @@ def reduced_parameters(desc: RobotDescription, q: Sequence[float], joint) -> Red
     Hii = float(mass_matrix(desc, q)[i, i])
     alpha = math.atan2(y, x)
     return ReducedParameters(A=M * desc.gravity * r / Hii, alpha=alpha,
-                             offset=_wrap(alpha + float(np.sum(q[: i - 1]))))
+                             offset=wrap(alpha + float(np.sum(q[: i - 1]))))
 
 
 def centrifugal_coefficients(desc: RobotDescription, q: Sequence[float], joint) -> tuple[float, float, float, float]:

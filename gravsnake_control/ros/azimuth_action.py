@@ -14,7 +14,8 @@ from rclpy.task import Future
 
 from gravsnake_control.core import controller as core
 from gravsnake_control.ros.cdr import StampedTemplate
-from gravsnake_control.core.controller import DEG, AzimuthGoal
+from gravsnake_control.core.controller import AzimuthGoal
+from gravsnake_control.units import DEG
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.ros_util import AZIMUTH_SETPOINT, CONTROL_QOS, CONTROLLER_ROTATE_AZIMUTH, finish_goal
 from gravsnake_interfaces.action import RotateAzimuth

@@ -34,7 +34,8 @@ from gravsnake_control.core import controller as core
 from gravsnake_control.core.admission import AdmissionWorker, answer, make_move
 from gravsnake_control.ros.azimuth_action import AzimuthAction
 from gravsnake_control.ros.cdr import JointStateReader, StampedTemplate, is_cdr_le, parse_joint_state
-from gravsnake_control.core.controller import DEG, Controller, ControllerConfig, MoveGoal
+from gravsnake_control.core.controller import Controller, ControllerConfig, MoveGoal
+from gravsnake_control.units import DEG
 from gravsnake_control.robot.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.ros_util import (

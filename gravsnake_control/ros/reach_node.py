@@ -27,7 +27,6 @@ from gravsnake_control.geometry.wing_box import (AZIMUTH, Collision, ReachCode, 
 from gravsnake_interfaces.action import Reach
 from gravsnake_interfaces.msg import Outcome
 
-DEG = math.pi / 180.0
 FRAME = "wing_box"
 # ReachRefused codes -> Outcome codes: a point the arm cannot reach is a bad goal; a box the
 # arm cannot enter, or a start already too close to a wall, is not a safe state to start from
@@ -116,7 +115,7 @@ class ReachServer:
         return answer["plan"]
 
     async def _execute(self, goal_handle) -> Reach.Result:
-        from gravsnake_control.ros.sequencer_node import RosPort
+        from gravsnake_control.ros.robot_port import RosPort
 
         n, g = self.node, goal_handle.request
         result = Reach.Result()
@@ -217,5 +216,5 @@ class ReachServer:
 
 def n_snapshot(node):
     """The sequencer's latest snapshot (positions include the azimuth)."""
-    from gravsnake_control.ros.sequencer_node import RosPort
+    from gravsnake_control.ros.robot_port import RosPort
     return RosPort(node, None, None).snapshot()

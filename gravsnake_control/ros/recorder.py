@@ -25,6 +25,7 @@ import threading
 from collections import Counter
 from pathlib import Path
 from typing import Iterable
+from gravsnake_control.errors import RecorderError  # noqa: F401 - this module's errors
 
 _SEPARATOR = "=" * 80
 # Field types of the ROS 2 message language that are not messages.
@@ -32,10 +33,6 @@ PRIMITIVES = {
     "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
     "uint32", "int64", "uint64", "string", "wstring",
 }
-
-
-class RecorderError(RuntimeError):
-    """A message type's definition cannot be found, or a file cannot be written."""
 
 
 def type_name(msg_or_type) -> str:
