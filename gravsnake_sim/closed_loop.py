@@ -221,7 +221,7 @@ class ClosedLoop:
             c.azimuth_goal_ended(round(self.plant.t * 1e9))
 
 
-def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: float = math.radians(1.5),
+def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: float = TILT_LIMIT,
              position_tolerance: float = math.radians(0.5), velocity_tolerance: float = math.radians(0.5),
              settle_time: float = 0.3, rest_time: float = 2.0, timeout: float = 120.0,
              auto_k: bool = False, js_rate: float = 500.0, lock_at_end: bool = True, law: str = "paper",
@@ -286,7 +286,7 @@ class PlantPort:
     the sequencer's coroutines run with :func:`gravsnake_control.core.sequencer.run_sync`.
     """
 
-    def __init__(self, plant, js_rate: float = 500.0, tilt_limit: float = math.radians(1.5),
+    def __init__(self, plant, js_rate: float = 500.0, tilt_limit: float = TILT_LIMIT,
                  velocity_tolerance: float = math.radians(0.5), settle_time: float = 0.3,
                  rest_time: float = 2.0, model=reduced_parameters):
         self.plant = plant

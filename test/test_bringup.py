@@ -348,6 +348,25 @@ def test_venv_share_holds_params_and_launch_files():
         assert (share / "launch" / f"gravsnake.launch.{ext}").is_file()
 
 
+def test_ros2_launch_finds_the_files_by_package_name(monkeypatch):
+    """``ros2 launch gravsnake <file>`` looks for ``<file>`` with ``os.walk`` from the package's
+    share directory (ros2launch's get_share_file_path_from_package), which follows no directory
+    link: every launch file and parameter file must be found that way, once."""
+    from ament_index_python.packages import get_package_share_directory
+
+    monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)      # as .venv/setup.bash sets it
+    share = get_package_share_directory("gravsnake")
+    found: dict[str, list[str]] = {}
+    for root, _dirs, files in os.walk(share):         # followlinks=False, as ros2launch
+        for name in files:
+            found.setdefault(name, []).append(os.path.join(root, name))
+    for name in [p.name for p in (ROOT / "launch").glob("*.launch.*")] + [f"{exe}.yaml" for exe in NODES]:
+        assert len(found.get(name, [])) == 1, f"ros2 launch finds {found.get(name)} for {name} under {share}"
+    for name in ("gravsnake.launch.xml", "gravsnake.launch.py"):
+        assert Path(found[name][0]).resolve() == (ROOT / "launch" / name).resolve()
+    assert Path(found["controller.yaml"][0]).read_text() == (ROOT / "config" / "params" / "controller.yaml").read_text()
+
+
 def test_quick_announcements_are_for_the_tool_alone(monkeypatch):
     """A tool's participant gets config/dds/client.xml (announced every 0.25 s) while it is
     created; afterwards the variable is gone (the nodes the tool starts keep Fast DDS's defaults),

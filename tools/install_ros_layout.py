@@ -4,8 +4,10 @@
 ``<prefix>/lib/<package>/`` and needs the package in the ament index. This writes, for
 the venv prefix: ``lib/gravsnake/<executable>`` (one per console script; executables no
 longer declared are removed), the ament index marker, ``share/gravsnake/package.xml``,
-``share/gravsnake/config`` and ``share/gravsnake/launch`` (links to the source tree's
-``config/`` and ``launch/``: the install is editable, as the Python code is), and
+``share/gravsnake/config`` and ``share/gravsnake/launch`` (real directories whose files link to
+the source tree's ``config/`` and ``launch/``, as colcon's ``--symlink-install`` does: the install
+is editable, as the Python code is, and ``ros2 launch gravsnake <file>`` finds its file, since
+ros2launch walks the share directory without following directory links), and
 ``setup.sh``/``setup.bash``/``setup.zsh``, which set up a shell as sourcing a ROS install does.
 Idempotent.
 """
@@ -70,13 +72,23 @@ def write_env_scripts(prefix: Path, into: Path | None = None) -> None:
             path.write_text(text)
 
 
-def link(path: Path, target: Path) -> None:
-    """Make ``path`` a link to the directory ``target``, whatever ``path`` was."""
+def link_tree(path: Path, source: Path) -> None:
+    """Make ``path`` a directory tree like ``source`` whose files are links to ``source``'s files,
+    whatever ``path`` was; entries ``source`` no longer has are removed."""
     if path.is_symlink() or path.is_file():
         path.unlink()
-    elif path.is_dir():
-        shutil.rmtree(path)
-    path.symlink_to(target, target_is_directory=True)
+    path.mkdir(parents=True, exist_ok=True)
+    want = {p.relative_to(source) for p in source.rglob("*") if "__pycache__" not in p.parts}
+    for p in sorted(path.rglob("*"), reverse=True):          # children before their directories
+        rel = p.relative_to(path)
+        if rel not in want or p.is_symlink() != (source / rel).is_file():
+            p.unlink() if p.is_symlink() or p.is_file() else shutil.rmtree(p)
+    for rel in sorted(want):
+        src, dst = source / rel, path / rel
+        if src.is_dir():
+            dst.mkdir(parents=True, exist_ok=True)
+        elif not dst.is_symlink():
+            dst.symlink_to(src)
 
 
 def main() -> int:
@@ -103,8 +115,8 @@ def main() -> int:
     share = prefix / "share" / PACKAGE
     share.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(ROOT / "package.xml", share / "package.xml")
-    link(share / "config", ROOT / "config")
-    link(share / "launch", ROOT / "launch")
+    link_tree(share / "config", ROOT / "config")
+    link_tree(share / "launch", ROOT / "launch")
     write_env_scripts(prefix)
     print(f"install_ros_layout: {len(eps)} executables in {libdir}")
     return 0

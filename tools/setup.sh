@@ -9,7 +9,8 @@
 #               their CMake exports (tools/fix_ros_cmake.py)
 #   interfaces  gravsnake_interfaces, built with CMake into the venv prefix
 #   package     gravsnake (editable) and the ROS layout: lib/gravsnake/<exe>, ament index,
-#               share/gravsnake/{config,launch}, setup.bash (its LD_LIBRARY_PATH lists the
+#               share/gravsnake/{config,launch} (a link a file: again when a file is added),
+#               setup.bash (its LD_LIBRARY_PATH lists the
 #               wheels' library directories, so the step is redone when the wheels change)
 # and then, every time, the byte-code of gravsnake's modules where it is missing or stale.
 # A second run on an unchanged tree does no step, says so, and takes well under a second.
@@ -115,7 +116,8 @@ fi
 
 # 3. gravsnake itself (editable) and the ROS layout ros2 run expects.
 h_pkg="$(printf '%s %s %s' "$venv_id" "$h_req" "$(hash_of "$ROOT/setup.py" "$ROOT/setup.cfg" "$ROOT/package.xml" \
-          "$ROOT/resource/gravsnake" "$ROOT/tools/install_ros_layout.py")" | sha256sum | cut -d' ' -f1)"
+          "$ROOT/resource/gravsnake" "$ROOT/tools/install_ros_layout.py")" \
+          "$(cd "$ROOT" && find config launch -type f -not -path '*/__pycache__/*' | LC_ALL=C sort)" | sha256sum | cut -d' ' -f1)"
 if fresh package "$h_pkg" && [ -x "$VENV/lib/gravsnake/controller" ] && [ -f "$VENV/setup.bash" ]; then
   skipped+=(package)
 else

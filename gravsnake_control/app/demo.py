@@ -427,7 +427,7 @@ class Demo:
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import JointState
 
-        from gravsnake_control.app.cli import RosSession
+        from gravsnake_control.ros.session import RosSession
         from gravsnake_control.robot.description import load_description
         from gravsnake_control.ros.recorder import McapWriter, TopicRecorder
         from gravsnake_control.ros.ros_util import CONTROL_QOS, LATCHED_QOS, TILT_QOS
@@ -526,7 +526,7 @@ class Demo:
             raise StepFailed("the sequencer refused parameters: " + "; ".join(refused))
 
     def _run_goal(self, client, goal, label: str):
-        from gravsnake_control.app.cli import run_goal
+        from gravsnake_control.ros.session import run_goal
 
         def fb(f):
             self.feedback.append((self.rec.latest, f.phase, f.joint, getattr(f, "reference", math.nan)))

@@ -31,7 +31,7 @@ matplotlib.use("Agg")
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
-from gravsnake_control.units import DEG
+from gravsnake_control.units import DEG, TILT_LIMIT
 
 # The paper's Fig. 5 and Fig. 6: k1 = 1, k2 = 1 s, B = 32 s^-2, thf = 30 deg.
 PAPER_FIG5 = dict(thf=math.radians(30.0), k1=1.0, k2=1.0, B=32.0)
@@ -90,7 +90,7 @@ class MoveTrace:
     gravity: np.ndarray
     inertial: np.ndarray
     centrifugal: np.ndarray
-    tilt_limit: float = math.radians(1.5)
+    tilt_limit: float = TILT_LIMIT
     end_t: float | None = None
     within_t: float | None = None
     extra: dict = field(default_factory=dict)
@@ -352,7 +352,7 @@ class DeploymentTrace:
     sp_position: np.ndarray
     targets: dict[str, list[float]] = field(default_factory=dict)   # joint -> targets, rad
     stages: list[tuple[float, str]] = field(default_factory=list)   # (t, label) where a stage starts
-    tilt_limit: float = math.radians(1.5)
+    tilt_limit: float = TILT_LIMIT
 
 
 def deployment_figure(trace: DeploymentTrace, path) -> Figure:

@@ -21,6 +21,7 @@ from matplotlib.patches import Rectangle  # noqa: E402
 from gravsnake_control.robot.description import RobotDescription  # noqa: E402
 from gravsnake_control.geometry.plane import Polygon  # noqa: E402
 from gravsnake_control.geometry.wing_box import WingBox, footprints, plan_obstacles  # noqa: E402
+from gravsnake_control.units import TILT_LIMIT  # noqa: E402
 
 STEP_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink",
                "tab:olive", "tab:cyan")
@@ -43,7 +44,7 @@ def _draw_region(ax, region, color, alpha) -> None:
 
 
 def plan_figure(desc: RobotDescription, box: WingBox, plan, path, title: str = "",
-                tilt_limit: float = math.radians(1.5)) -> Figure:
+                tilt_limit: float = TILT_LIMIT) -> Figure:
     """Draw a :class:`~gravsnake_control.core.reach.ReachPlan` in the box's plan and write a PNG.
 
     Parameters

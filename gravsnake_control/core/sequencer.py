@@ -38,7 +38,7 @@ from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.laws.law import Gains, convergence_time
 from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_control.laws.move import MovePhase
-from gravsnake_control.units import DEG
+from gravsnake_control.units import DEG, TILT_LIMIT
 
 
 class SequencerPhase(str, Enum):
@@ -73,7 +73,7 @@ class SequencerParams:
     k: float = 12.0
     k1: float = 1.2
     k2: float = 0.2
-    tilt_limit: float = 1.5 * DEG
+    tilt_limit: float = TILT_LIMIT
     position_tolerance: float = 1.0 * DEG     # the paper's law leaves about 0.5 deg to friction
     velocity_tolerance: float = 0.5 * DEG
     settle_time: float = 0.3

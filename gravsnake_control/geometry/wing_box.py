@@ -36,7 +36,7 @@ from gravsnake_control.robot.description import DescriptionError, RobotDescripti
 from gravsnake_control.robot.model import forward_kinematics, link_box_corners
 from gravsnake_control.geometry.plane import Polygon, Region, swept_polygon
 from gravsnake_control.errors import ReachCode, ReachRefused, WingBoxError  # noqa: F401 - this module's errors
-from gravsnake_control.units import DEG
+from gravsnake_control.units import DEG, TILT_LIMIT
 
 AZIMUTH = "azimuth"            # the joint name of the azimuth turn
 DEFAULT_MARGIN = 0.01          # m kept between any link and any wall or obstacle
@@ -427,7 +427,7 @@ def clearance(regions: Sequence[Region], obstacles: Sequence[Sequence[Obstacle]]
 
 
 def configuration_clearance(desc: RobotDescription, box: WingBox, azimuth: float, q: Sequence[float],
-                            tilt_limit: float = 1.5 * DEG, margin: float = DEFAULT_MARGIN) -> Clearance:
+                            tilt_limit: float = TILT_LIMIT, margin: float = DEFAULT_MARGIN) -> Clearance:
     """The clearance of the arm standing at ``(azimuth, q)``."""
     regions = [Region([p], l.name) for p, l in zip(footprints(desc, box, azimuth, q), desc.links)]
     return clearance(regions, plan_obstacles(desc, box, tilt_limit, margin))
@@ -439,7 +439,7 @@ def _describe(move_kind: str, joint: str, start: float, target: float) -> str:
 
 
 def check_moves(desc: RobotDescription, box: WingBox, q0: Sequence[float], moves: Sequence[tuple[str, float]],
-                azimuth: float = 0.0, margin: float = DEFAULT_MARGIN, tilt_limit: float = 1.5 * DEG,
+                azimuth: float = 0.0, margin: float = DEFAULT_MARGIN, tilt_limit: float = TILT_LIMIT,
                 angle_margin: float = 0.0) -> list[tuple[Sweep, Clearance]]:
     """Check a sequence of moves against the box before anything moves.
 

@@ -69,9 +69,6 @@ class Calibration:
     date: str
     entries: list                 # of CalibrationEntry
 
-    def for_joint(self, joint: str) -> list:
-        return [e for e in self.entries if e.joint == joint]
-
 
 def _same(a: CalibrationEntry, b: CalibrationEntry, desc: RobotDescription | None) -> bool:
     if a.joint != b.joint or len(a.configuration) != len(b.configuration):

@@ -35,7 +35,7 @@ from typing import NamedTuple, Sequence
 import numpy as np
 
 from gravsnake_control.robot.description import DescriptionError, RobotDescription, load_description
-from gravsnake_control.units import wrap
+from gravsnake_control.units import TILT_LIMIT, wrap
 
 #: Rotation from the paper's frame 0 to the ROS world frame (X0 = x, Y0 = z, Z0 = -y).
 R_WORLD_0 = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -676,7 +676,7 @@ def check_report(desc: RobotDescription) -> str:
                          f"{math.degrees(rp.alpha):12.3f} {math.degrees(rp.offset):13.3f} {Hii:13.5f}")
     # gravity torque on each brake at the largest tilt used in practice (1.5 deg): in the
     # listed configurations, and the bound M g r sin(1.5 deg) over the free joint's angle
-    tilt = math.radians(1.5)
+    tilt = TILT_LIMIT
     for i in range(1, desc.n):
         qs = list(desc.configurations.values())
         worst = max((abs(float(gravity_forces(desc, tilt, q)[i])) for q in qs), default=0.0)
