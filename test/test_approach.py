@@ -14,7 +14,7 @@ import pytest
 
 from gravsnake_control.laws import move as mv
 from gravsnake_control.laws import LAWS, move_class
-from gravsnake_control.laws.precise import PreciseLinkMove, build_ladder
+from gravsnake_control.laws.precise import PreciseLinkMove, PreciseSettings, build_ladder
 from gravsnake_sim.closed_loop import simulate_move
 from gravsnake_control.robot.description import load_description
 from gravsnake_control.laws.law import Gains
@@ -116,14 +116,50 @@ def test_motion_right_after_a_ramp_starts_is_no_breakaway():
     spec = mv.admit("joint_2", 35 * DEG, 50 * DEG, 32.8, 0.0, Gains(12.0, 1.2, 0.2), LIMIT, False,
                     position_tolerance=GOAL, velocity_tolerance=0.5 * DEG, settle_time=0.3)
     m = PreciseLinkMove(spec, t0=0.0)
-    g, th = m.gains, 50 * DEG
-    rate = m.ramp_rate * g.k / math.sin(th)
-    m._ramping, m._ramp_dir, m._ramp_since, m._I_before, m._I = True, 1.0, 1.0, 0.002, 0.004
+    g, th, ap = m.gains, 50 * DEG, m.approach
+    rate = m.settings.ramp_rate * g.k / math.sin(th)
+    ap.ramping, ap.ramp_dir, ap.ramp_since, ap.I_before, ap.I = True, 1.0, 1.0, 0.002, 0.004
     assert m._breakaway(1.01, 0.3 * DEG, rate, th, g) is None
-    assert m._I == 0.002 and m.breakaways == 0 and not m._ramping and not m.pulses
-    m._ramping, m._ramp_since, m._I = True, 1.0, 0.004
+    assert ap.I == 0.002 and m.breakaways == 0 and not ap.ramping and not m.pulses
+    ap.ramping, ap.ramp_since, ap.I = True, 1.0, 0.004
     f = m._breakaway(2.0, 0.3 * DEG, rate, th, g)      # a second into the ramp: a breakaway
-    assert m.breakaways == 1 and f == pytest.approx(abs(g.k1 * 0.3 * DEG + m._I))
+    assert m.breakaways == 1 and f == pytest.approx(abs(g.k1 * 0.3 * DEG + ap.I))
+
+
+def _exp1_spec():
+    return mv.admit("joint_2", 35 * DEG, 50 * DEG, 32.8, 0.0, Gains(12.0, 1.2, 0.2), LIMIT, False,
+                    position_tolerance=GOAL, velocity_tolerance=0.5 * DEG, settle_time=0.3)
+
+
+def test_settings_are_frozen_and_apart_from_the_running_state():
+    """The tuning is one frozen PreciseSettings (keyword overrides or whole); the move's fields are
+    its running state, in small groups."""
+    import dataclasses
+    spec = _exp1_spec()
+    m = PreciseLinkMove(spec, ramp_rate=0.5 * DEG, resolution=0.001)
+    assert m.settings == PreciseSettings(ramp_rate=0.5 * DEG, resolution=0.001)
+    assert m.encoder.resolution == 0.001          # the learned count starts at the setting
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.settings.ramp_rate = 0.0
+    whole = PreciseSettings(done_time=0.5)
+    assert PreciseLinkMove(spec, settings=whole).settings is whole
+    changed = PreciseLinkMove(spec, settings=whole, stuck_cap=0.2).settings
+    assert changed == PreciseSettings(done_time=0.5, stuck_cap=0.2) and whole.stuck_cap == 0.3
+    with pytest.raises(TypeError, match="ramp_rat"):
+        PreciseLinkMove(spec, ramp_rat=0.1)
+    names = {f.name for f in dataclasses.fields(PreciseLinkMove)}
+    assert not names & {f.name for f in dataclasses.fields(PreciseSettings)}
+    assert len(names) <= 40
+
+
+def test_a_move_pickles_with_its_settings():
+    """The admission worker sends the built move back to the controller's process."""
+    import pickle
+    m = PreciseLinkMove(_exp1_spec(), t0=0.0, ramp_rate=0.4 * DEG)
+    m.update(0.0, 35 * DEG, 0.0)
+    back = pickle.loads(pickle.dumps(m))
+    assert back.settings == m.settings and back.spec == m.spec and back.level == m.level
+    assert back.update(0.002, 35 * DEG, 0.0) == m.update(0.002, 35 * DEG, 0.0)
 
 
 # seeded campaign moves whose final approach took several slow pulses (docs/precision.md): the

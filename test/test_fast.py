@@ -209,7 +209,7 @@ def test_fast_switch_is_feedback_on_the_braking_curve():
     assert strong.switched_at < weak.switched_at
     assert strong.switched_at / weak.switched_at == pytest.approx(math.sqrt(0.8 / 1.2), abs=0.08)
     # the authority learned while accelerating is the plant's A over the model's
-    assert strong.authority > 1.05 and weak.authority < 0.95
+    assert strong.observer.authority > 1.05 and weak.observer.authority < 0.95
 
 
 def test_fast_without_a_bound_runs_the_precise_law():
@@ -231,6 +231,32 @@ def test_fast_without_a_bound_runs_the_precise_law():
         t, x = 0.002 * k, spec.start + 1e-4 * k * k
         assert tuple(fast.update(t, x, 0.0)) == tuple(precise.update(t, x, 0.0))
     assert fast.stage == "done" and fast.handover_reason == "no bound" and fast.bound == math.inf
+
+
+def test_fast_settings_take_the_precise_law_s_too():
+    """FastSettings holds the fast law's tuning and the precise law's it runs (done_time 0.15 s);
+    a keyword of either changes the right one; a name of neither is refused."""
+    import dataclasses
+    from gravsnake_control.laws.fast import FastLinkMove, FastSettings
+    from gravsnake_control.laws.precise import PreciseSettings
+    from gravsnake_control.laws.law import Gains
+    from gravsnake_control.laws import move as mv
+    spec = mv.admit("joint_2", 35 * DEG, 50 * DEG, 32.8, 0.0, Gains(12.0, 1.2, 0.2), LIMIT, False,
+                    position_tolerance=0.1 * DEG, velocity_tolerance=0.5 * DEG, settle_time=0.3)
+    assert FastSettings().precise == PreciseSettings(done_time=0.15)
+    m = FastLinkMove(spec, landing_time=0.2, resolution=0.001, done_time=0.3)
+    assert m.settings == FastSettings(landing_time=0.2, precise=PreciseSettings(resolution=0.001, done_time=0.3))
+    assert m.encoder.resolution == 0.001 and m._precise is m.settings.precise
+    whole = FastSettings(brake_fraction=0.75)
+    assert FastLinkMove(spec, settings=whole).settings is whole
+    with pytest.raises(TypeError, match="landing_tme"):
+        FastLinkMove(spec, landing_tme=0.2)
+    with pytest.raises(TypeError):
+        FastLinkMove(spec, settings=PreciseSettings())
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.settings.lock_speed = 0.0
+    for cls in (FastLinkMove, FastSettings):
+        assert len(dataclasses.fields(cls)) <= 40
 
 
 def test_fast_cancel_mid_move():

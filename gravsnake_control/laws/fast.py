@@ -4,8 +4,8 @@ Pure Python, no rclpy. :func:`minimum_time` is the bound of one rest-to-rest mov
 model (10) under the tilt limit (:func:`minimum_time_of_spec`: of an admitted move, computed at its
 admission and reported by the controller); :class:`FastLinkMove` (law ``'fast'``) is a drop-in
 :class:`~gravsnake_control.laws.move.LinkMove` that runs close to it and ends within the target's
-encoder count; :func:`perturbed_description` makes a plant that is not the controller's
-description, for the campaign.
+encoder count, tuned by :class:`FastSettings`; :func:`perturbed_description` makes a plant that is
+not the controller's description, for the campaign.
 
 The bound it runs against is :mod:`gravsnake_control.laws.bound`.
 """
@@ -13,26 +13,255 @@ The bound it runs against is :mod:`gravsnake_control.laws.bound`.
 from __future__ import annotations
 
 import math
-
-
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 
 from gravsnake_control.laws.bound import minimum_time, minimum_time_of, minimum_time_of_spec, move_time  # noqa: F401 - the law's API
-from gravsnake_control.laws.precise import PreciseLinkMove
-from gravsnake_control.robot.description import perturbed_description  # noqa: F401 - part of this module's API
 from gravsnake_control.laws.law import DesiredTilt
-from gravsnake_control.laws.move import SUCCESSFUL, MovePhase
+from gravsnake_control.laws.move import SUCCESSFUL, MovePhase, MoveSpec
+from gravsnake_control.laws.precise import PreciseLinkMove, PreciseSettings, check_setting_names
+from gravsnake_control.robot.description import perturbed_description  # noqa: F401 - part of this module's API
+from gravsnake_control.units import DEG
 
-__all__ = ["minimum_time", "minimum_time_of", "minimum_time_of_spec", "FastLinkMove", "perturbed_description",
-           "move_time"]
+__all__ = ["minimum_time", "minimum_time_of", "minimum_time_of_spec", "FastLinkMove", "FastSettings",
+           "ObserverState", "TiltReference", "Course", "perturbed_description", "move_time"]
+
+_STILL = 2e-3       # rad/s: the observer's friction fades in below this speed
+_PRECISE_NAMES = frozenset(f.name for f in fields(PreciseSettings))
+
+
+@dataclass(frozen=True)
+class FastSettings:
+    """The fast law's tuning: fixed for a move, the same at every sample.
+
+    A move takes it whole (``FastLinkMove(spec, settings=...)``) or these defaults with some
+    changed by keyword (``FastLinkMove(spec, landing_time=...)``, :meth:`override`; a name of
+    :class:`~gravsnake_control.laws.precise.PreciseSettings` changes ``precise``). The stages they
+    tune are in :class:`FastLinkMove`'s docstring. Counts are encoder counts.
+
+    Attributes
+    ----------
+    bang_margin : float
+        Fraction of ``spec.tilt_limit`` commanded at full tilt. 0.98 leaves 2 % of the limit
+        (0.03 deg of 1.5 deg) for the servo's error in tracking the tilt reference.
+    brake_fraction : float
+        Fraction of the full-tilt deceleration the braking curve is drawn for. 0.85 keeps 15 % of
+        it in reserve: the braking law corrects the model's error with it.
+    tilt_accel : float
+        Largest acceleration of the tilt reference, rad/s^2. 30: full tilt from 0 in 60 ms.
+    reversal_accel : float
+        The tilt reference's acceleration through the switch, rad/s^2. 10, slower than
+        ``tilt_accel``: the kick goes with the square of the tilt's rate; a full reversal takes
+        0.15 s.
+    tilt_gain : float
+        The tilt reference's linear zone near its target, 1/s: its rate is ``tilt_gain`` times its
+        distance from the target there, critically damped with the rate's gain (4 ``tilt_gain``);
+        at 40/s it follows a ramp 25 ms late.
+    landing_rate : float
+        The tilt reference's largest rate from the landing on, rad/s: the kick (``c theta1'^2``)
+        stays small while the link lands.
+    observer_bandwidth : float
+        The observer's triple pole, rad/s. 20: it settles in a few tenths of a second, with
+        ``w dt`` = 0.04 at 500 Hz.
+    dead_zone : float
+        Landing and settling, the observer takes any position within this of the count's centre,
+        counts: the count says no more.
+    lead : float
+        The braking law acts on the state this far ahead, s: 20 ms, about the tilt reference's
+        lag (1 / ``tilt_gain``).
+    landing_time, landing_fraction : float
+        The landing's duration: at most ``landing_time`` (s), ``landing_fraction`` of the move's
+        minimum time on short moves. 0.25 s and 0.25.
+    stop_room : float
+        Near and past the aim the landing stops within this, counts.
+    lock_speed : float
+        The observer's speed under which the link may lock on the fly, rad/s. 1.5 deg/s: the link
+        moves 0.045 deg in ``lock_lead``, half a count, before the brake holds.
+    lock_lead : float
+        The lock also wants the state this much later within ``lock_margin`` of the aim, s: about
+        the time the brake takes to hold.
+    lock_margin : float
+        Largest distance of the observed state from the aim at a lock, now and ``lock_lead``
+        later, counts: under half a count.
+    lock_samples : int
+        Readings in the target's count in a row before a lock: one noisy reading is not the count.
+    settle_time : float
+        Time at rest in stage settle before the move arrives (in the target's count) or creeps, s.
+    creep_speed : float
+        Speed of the creep towards the aim, rad/s: 0.6 deg/s, under ``lock_speed``, so the creep
+        can lock as it arrives.
+    creep_decel : float
+        The creep slows into the aim at this, rad/s^2.
+    creep_ramp : float
+        The creep's push grows this fast while the link sticks, rad/s^3: more friction than
+        learned.
+    creep_tilt : float
+        Largest creep tilt, as a fraction of the full tilt's sine.
+    creep_timeout : float
+        Longest creep, s; then the precise law's approach takes over.
+    creep_range : float
+        Farther than this from the aim a settled link starts a new bang-bang instead of a creep,
+        counts (twice at most).
+    speed_gain : float
+        The creep's feedback on the observer's speed, 1/s.
+    adapt : bool
+        Learn the authority (accelerating) and the friction (braking).
+    authority_after : float
+        The authority is learned from this long after the first sample on (at full tilt only), s.
+    authority_time, friction_time : float
+        Time constants of the authority's and the friction's learning, s.
+    disturbance_filter : float
+        Time constant of the low-pass on the observer's residual acceleration the law uses, s.
+    brake_gain : float
+        After a lock on the fly the tilt brakes what motion the observer still sees, this fast,
+        1/s.
+    brake_time : float
+        For at most this long, s.
+    precise : PreciseSettings
+        The precise law's settings, for what the fast law runs of it (the encoder filters, ESCAPE,
+        the approach after a long creep or without a bound). Its ``done_time`` is 0.15 s (the
+        precise law's own 0.25 s): the filters have settled during the creep. Change single ones
+        with :meth:`override` (``PreciseSettings()`` has the precise law's ``done_time``).
+    """
+
+    bang_margin: float = 0.98
+    brake_fraction: float = 0.85
+    tilt_accel: float = 30.0
+    reversal_accel: float = 10.0
+    tilt_gain: float = 40.0
+    landing_rate: float = 0.2
+    observer_bandwidth: float = 20.0
+    dead_zone: float = 0.4
+    lead: float = 0.02
+    landing_time: float = 0.25
+    landing_fraction: float = 0.25
+    stop_room: float = 0.1
+    lock_speed: float = 1.5 * DEG
+    lock_lead: float = 0.03
+    lock_margin: float = 0.4
+    lock_samples: int = 3
+    settle_time: float = 0.05
+    creep_speed: float = 0.6 * DEG
+    creep_decel: float = 0.1
+    creep_ramp: float = 2.0
+    creep_tilt: float = 0.5
+    creep_timeout: float = 1.0
+    creep_range: float = 4.0
+    speed_gain: float = 15.0
+    adapt: bool = True
+    authority_after: float = 0.2
+    authority_time: float = 0.1
+    friction_time: float = 0.1
+    disturbance_filter: float = 0.1
+    brake_gain: float = 10.0
+    brake_time: float = 1.0
+    precise: PreciseSettings = PreciseSettings(done_time=0.15)
+
+    def override(self, **changes) -> FastSettings:
+        """These settings with the named ones changed; a name of the precise law's settings (not
+        one of the fast law's) changes ``precise``.
+
+        Raises
+        ------
+        TypeError
+            If a name is a setting of neither.
+        """
+        own = {f.name for f in fields(self)}
+        precise = {k: changes.pop(k) for k in list(changes) if k not in own and k in _PRECISE_NAMES}
+        check_setting_names(self, changes)
+        if precise:
+            changes["precise"] = changes.get("precise", self.precise).override(**precise)
+        return replace(self, **changes)
 
 
 @dataclass
+class ObserverState:
+    """The observer's estimate of the link and what it has learned (:meth:`FastLinkMove._observe_state`).
+
+    Attributes
+    ----------
+    x, v : float
+        Angle (law coordinate, rad; NaN before the first sample) and rate (rad/s).
+    t : float
+        Time of its last sample, s.
+    disturbance : float
+        Its residual acceleration ``d``, rad/s^2.
+    authority : float
+        The learned authority ``a``: measured over modelled acceleration.
+    friction : float
+        The learned friction ``f``, rad/s^2.
+    d_law, t_law : float
+        ``d`` low-passed for the law, and the time of the law's last sample, s.
+    g_acc : float
+        ``|A sin th sin theta1|`` at the end of the accelerating stage, rad/s^2.
+    """
+
+    x: float = math.nan
+    v: float = 0.0
+    t: float = math.nan
+    disturbance: float = 0.0
+    authority: float = 1.0
+    friction: float = 0.0
+    d_law: float = 0.0
+    t_law: float = math.nan
+    g_acc: float = 0.0
+
+
+@dataclass
+class TiltReference:
+    """The tilt reference, the law's own trajectory the servo tracks (:meth:`FastLinkMove._steer`).
+
+    Attributes
+    ----------
+    angle, rate, accel : float
+        The reference's tilt (rad), rate (rad/s) and acceleration over the next period (rad/s^2).
+    t : float
+        Time it was last advanced to, s.
+    dt : float
+        The last sample period, s: 2 ms (500 Hz) until there is one.
+    """
+
+    angle: float = 0.0
+    rate: float = 0.0
+    accel: float = 0.0
+    t: float = math.nan
+    dt: float = 0.002
+
+
+@dataclass
+class Course:
+    """The main phase's course: its direction, the landing, the lock's readings, the creep.
+
+    Attributes
+    ----------
+    direction : float
+        Direction of the move in th (+-1).
+    landing : float
+        The landing's duration, s (set at the main phase's start).
+    in_count : int
+        Readings in the target's count in a row.
+    flying : bool
+        Locked on the fly and braking what motion is left (STOPPING).
+    creep_since, creep_dir, push : float
+        The creep's start (s), direction (+-1) and its push for friction (rad/s^2).
+    """
+
+    direction: float = 0.0
+    landing: float = math.nan
+    in_count: int = 0
+    flying: bool = False
+    creep_since: float = 0.0
+    creep_dir: float = 0.0
+    push: float = 0.0
+
+
+@dataclass(init=False)
 class FastLinkMove(PreciseLinkMove):
+
     """Law ``'fast'``: bang-bang with one switch on the braking curve, landed into the brake.
 
-    A :class:`~gravsnake_control.laws.precise.PreciseLinkMove` (same constructor and interface) whose
-    main phase (MOVING) runs in stages (``stage``) on an observer's state:
+    A :class:`~gravsnake_control.laws.precise.PreciseLinkMove` (same interface; the settings a
+    :class:`FastSettings`, named below) whose main phase (MOVING) runs in stages (``stage``) on an
+    observer's state:
 
     * *tilt reference*: the setpoint is the law's own trajectory (angle, rate and acceleration
       fed forward, at most ``tilt_accel``; ``reversal_accel`` through the switch), so the servo
@@ -72,25 +301,25 @@ class FastLinkMove(PreciseLinkMove):
 
     Parameters
     ----------
-    bang_margin : float
-        Fraction of tilt_limit commanded at full tilt.
-    brake_fraction : float
-        Fraction of the full-tilt deceleration the braking curve is drawn for.
-    tilt_accel, reversal_accel : float
-        Largest acceleration of the tilt reference, and its acceleration through the switch
-        (slower: the kick goes with the square of the tilt's rate), rad/s^2.
-    landing_time, landing_fraction : float
-        The landing's duration: at most ``landing_time``, ``landing_fraction`` of the move's
-        minimum time on short moves.
-    lock_speed, lock_lead, lock_margin, lock_samples
-        When the move arrives on the fly (above).
-    creep_speed, creep_timeout : float
-        The creep's speed (rad/s) and longest duration (s).
-    done_time : float
-        The precise approach's rest time, where it takes over (0.15 s here).
+    spec : MoveSpec
+        As admitted by :func:`gravsnake_control.laws.move.admit`.
+    t0 : float, optional
+        Time origin; default the first sample's time.
+    settings : FastSettings, optional
+        The law's tuning; default :class:`FastSettings`'s defaults.
+    log : list, optional
+        A list to append (t, stage, th, v, d, distance to the aim, tilt reference) to at every
+        sample of the main phase.
+    **overrides
+        Single settings changed from ``settings`` (e.g. ``landing_time``; the precise law's, e.g.
+        ``resolution``, change ``settings.precise``).
 
     Attributes
     ----------
+    settings : FastSettings
+        The law's tuning (frozen).
+    stage : str
+        The main phase's stage: accelerate, brake, land, settle, creep, done ("" before it starts).
     arrived_at : float
         Time from the move's first sample at which it arrived (the lock command), s; NaN before.
     switched_at, handed_over_at : float
@@ -100,82 +329,54 @@ class FastLinkMove(PreciseLinkMove):
         "no bound" (the precise law throughout).
     bound : float
         :func:`minimum_time` of the move on the controller's model, s.
-    authority, friction : float
-        The learned authority (measured over modelled acceleration) and friction (rad/s^2).
     creeps, restarts : int
         How often the move crept, and started a new bang-bang.
+    observer : ObserverState
+        The observer's estimate, and the learned authority and friction.
+    tilt_ref : TiltReference
+        The tilt reference.
+    course : Course
+        The main phase's direction, landing, lock readings and creep.
+    log : list or None
+        As given.
     """
 
-    bang_margin: float = 0.98
-    brake_fraction: float = 0.85
-    tilt_accel: float = 30.0
-    reversal_accel: float = 10.0
-    tilt_gain: float = 40.0        # 1/s: the reference's linear zone near its target
-    landing_rate: float = 0.2      # rad/s: the reference's largest rate from the landing on (the kick)
-    observer_bandwidth: float = 20.0
-    dead_zone: float = 0.4         # counts: landing, the observer takes any position in the count
-    lead: float = 0.02             # s: the braking law acts on the state this far ahead
-    landing_time: float = 0.25
-    landing_fraction: float = 0.25
-    stop_room: float = 0.1         # counts: near and past the aim the landing stops within this
-    lock_speed: float = math.radians(1.5)
-    lock_lead: float = 0.03
-    lock_margin: float = 0.4
-    lock_samples: int = 3
-    settle_time: float = 0.05
-    creep_speed: float = math.radians(0.6)
-    creep_decel: float = 0.1       # rad/s^2: the creep slows into the aim at this
-    creep_ramp: float = 2.0        # rad/s^3: its push grows this fast while the link sticks
-    creep_tilt: float = 0.5        # of the full tilt, at most
-    creep_timeout: float = 1.0
-    creep_range: float = 4.0       # counts: farther off, a new bang-bang instead of a creep
-    speed_gain: float = 15.0       # 1/s: the creep's speed feedback
-    done_time: float = 0.15
-    adapt: bool = True
-    authority_after: float = 0.2   # s: the authority is learned from then on, at full tilt
-    authority_time: float = 0.1
-    friction_time: float = 0.1
-    disturbance_filter: float = 0.1
-    authority: float = 1.0
-    friction: float = 0.0
-    disturbance: float = 0.0      # the observer's residual acceleration, rad/s^2
-    bound: float = float("nan")
-    stage: str = ""               # accelerate, brake, land, settle, creep, done
-    arrived_at: float = float("nan")
-    switched_at: float = float("nan")
-    handed_over_at: float = float("nan")
-    handover_reason: str = ""
-    creeps: int = 0
-    restarts: int = 0
-    brake_gain: float = 10.0       # 1/s: after a lock on the fly, the tilt brakes what motion is left
-    brake_time: float = 1.0        # s, at most
-    _flying: bool = False
-    log: list | None = None       # a list: (t, stage, th, v, d, distance to the aim, tilt reference)
-    _s: float = 0.0               # direction of the move in th
-    _landing: float = 0.25
-    _d_law: float = 0.0           # d, low-passed
-    _g_acc: float = 0.0           # |A sin th sin theta1| at the end of the accelerating phase
-    _t_law: float = float("nan")
-    _x: float = float("nan")      # observer: angle (law coordinate), rate
-    _v: float = 0.0
-    _t_obs: float = float("nan")
-    _r: float = 0.0               # the tilt reference: angle, rate, acceleration (next period)
-    _rw: float = 0.0
-    _ra: float = 0.0
-    _t_ref: float = float("nan")
-    _dt: float = 0.002            # the last sample period, s
-    _in_count: int = 0
-    _creep_since: float = 0.0
-    _creep_dir: float = 0.0
-    _push: float = 0.0
+    Settings = FastSettings
+
+    settings: FastSettings
+    observer: ObserverState
+    tilt_ref: TiltReference
+    course: Course
+    stage: str
+    bound: float
+    arrived_at: float
+    switched_at: float
+    handed_over_at: float
+    handover_reason: str
+    creeps: int
+    restarts: int
+    log: list | None
+
+    def __init__(self, spec: MoveSpec, t0: float | None = None, *, settings: FastSettings | None = None,
+                 log: list | None = None, **overrides) -> None:
+        self.observer, self.tilt_ref, self.course = ObserverState(), TiltReference(), Course()
+        self.stage, self.handover_reason = "", ""
+        self.bound = self.arrived_at = self.switched_at = self.handed_over_at = math.nan
+        self.creeps = self.restarts = 0
+        self.log = log
+        super().__init__(spec, t0, settings=settings, **overrides)
+
+    @property
+    def _precise(self) -> PreciseSettings:
+        return self.settings.precise
 
     def update(self, t: float, angle: float, velocity: float) -> DesiredTilt:
         """One sample of the moving joint (time s, angle rad, rate rad/s) -> the tilt setpoint."""
         if self.t0 is None:
-            self.t0 = self._ref_t0 = t
+            self.t0 = self.sigmoid.t0 = t
         if self.phase == MovePhase.MOVING and not self.stage:
             self._start(angle)
-        if self.phase == MovePhase.STOPPING and self._flying:
+        if self.phase == MovePhase.STOPPING and self.course.flying:
             out = self._brake_to_rest(t, angle, velocity)
         elif self.phase != MovePhase.MOVING or self.stage == "done":
             out = super().update(t, angle, velocity)
@@ -188,55 +389,57 @@ class FastLinkMove(PreciseLinkMove):
     def _start(self, angle: float, again: bool = False) -> None:
         """The first sample of the main phase (``again``: a new bang-bang from rest, far from the
         target): the bound, the landing, the reference's start."""
-        s = self.spec
-        th0 = angle + s.offset + 0.5 * self.resolution
-        self._s = math.copysign(1.0, s.thf - th0)
+        s, fs, co = self.spec, self.settings, self.course
+        th0 = angle + s.offset + 0.5 * self.encoder.resolution
+        co.direction = math.copysign(1.0, s.thf - th0)
         try:
-            bound = minimum_time(th0, s.thf, s.A, self.bang_margin * s.tilt_limit)
+            bound = minimum_time(th0, s.thf, s.A, fs.bang_margin * s.tilt_limit)
         except ValueError:
             # through or at sin th = 0 gravity cannot carry the link: no bang-bang, the precise law
             bound = math.inf
         if not again:
             self.bound = bound
-            self._r = self.tilt        # from where the escape left the tilt (0 otherwise)
+            self.tilt_ref.angle = self.tilt        # from where the escape left the tilt (0 otherwise)
             if not math.isfinite(bound):
                 self.stage, self.handover_reason = "done", "no bound"
                 return
         self.stage = "accelerate"
-        self._landing = min(self.landing_time, self.landing_fraction * bound)
+        co.landing = min(fs.landing_time, fs.landing_fraction * bound)
 
     # ------------------------------------------------------------ the tilt reference
     def _advance_reference(self, t: float) -> tuple[float, float]:
         """The reference at ``t`` (the last period's acceleration integrated); its mean tilt and
         mean squared rate over that period, for the observer."""
-        dt = t - self._t_ref if math.isfinite(self._t_ref) else 0.0
-        self._t_ref = t
-        mean, w2 = self._r, self._rw * self._rw
+        ref = self.tilt_ref
+        dt = t - ref.t if math.isfinite(ref.t) else 0.0
+        ref.t = t
+        mean, w2 = ref.angle, ref.rate * ref.rate
         if dt > 0:
-            self._dt = dt
-            mean = self._r + 0.5 * self._rw * dt + self._ra * dt * dt / 6.0
-            w2 = self._rw * self._rw + self._rw * self._ra * dt + self._ra * self._ra * dt * dt / 3.0
-            self._r += self._rw * dt + 0.5 * self._ra * dt * dt
-            self._rw += self._ra * dt
+            ref.dt = dt
+            mean = ref.angle + 0.5 * ref.rate * dt + ref.accel * dt * dt / 6.0
+            w2 = ref.rate * ref.rate + ref.rate * ref.accel * dt + ref.accel * ref.accel * dt * dt / 3.0
+            ref.angle += ref.rate * dt + 0.5 * ref.accel * dt * dt
+            ref.rate += ref.accel * dt
             top = self.spec.tilt_limit
-            if abs(self._r) > top:
-                self._r, self._rw = math.copysign(top, self._r), 0.0
+            if abs(ref.angle) > top:
+                ref.angle, ref.rate = math.copysign(top, ref.angle), 0.0
         return mean, w2
 
     def _steer(self, target: float, accel: float = 0.0, rate: float = math.inf) -> DesiredTilt:
         """The setpoint: the reference, its acceleration towards ``target`` for the next period
         (time-optimal under ``accel``, default ``tilt_accel``; critically damped near it)."""
-        e = self._r + self._rw * self._dt - target          # where the period would leave it
-        acc = accel or self.tilt_accel
-        k = self.tilt_gain
+        ref, fs = self.tilt_ref, self.settings
+        e = ref.angle + ref.rate * ref.dt - target          # where the period would leave it
+        acc = accel or fs.tilt_accel
+        k = fs.tilt_gain
         w_d = -math.copysign(min(k * abs(e), math.sqrt(1.6 * acc * abs(e)), rate), e)
-        gain = min(4.0 * k, 1.0 / self._dt)      # deadbeat on the rate at slow sample rates
-        self._ra = max(-acc, min(acc, gain * (w_d - self._rw)))
-        return self._finish(DesiredTilt(self._r, self._rw, self._ra))
+        gain = min(4.0 * k, 1.0 / ref.dt)      # deadbeat on the rate at slow sample rates
+        ref.accel = max(-acc, min(acc, gain * (w_d - ref.rate)))
+        return self._finish(DesiredTilt(ref.angle, ref.rate, ref.accel))
 
     def _reversal(self, a: float, b: float) -> float:
         """Duration of the reference's move from tilt a to b at ``reversal_accel``, s."""
-        return 2.0 * math.sqrt(abs(b - a) / (0.9 * self.reversal_accel))
+        return 2.0 * math.sqrt(abs(b - a) / (0.9 * self.settings.reversal_accel))
 
     def _kick(self, th: float) -> float:
         """c at th: the link's acceleration per squared tilt rate (0 if the spec has no model)."""
@@ -250,69 +453,71 @@ class FastLinkMove(PreciseLinkMove):
     def _aim(self) -> float:
         """Halfway from the centre of the target's count to the target, law coordinate: a link that
         ends near it is well inside the count (the estimate's criterion) and near the target."""
-        s, res = self.spec, self.resolution
+        s, res = self.spec, self.encoder.resolution
         return 0.5 * ((math.floor(s.target / res) + 0.5) * res + s.target) + s.offset
 
     def _remaining(self, th: float, aim: float) -> float:
         """G(aim) - G(th): the braking curve's energy per U at th (negative past the aim)."""
-        return self._s * math.copysign(1.0, math.sin(self.spec.thf)) * (math.cos(th) - math.cos(aim))
+        return self.course.direction * math.copysign(1.0, math.sin(self.spec.thf)) * (math.cos(th) - math.cos(aim))
 
     def _observe_state(self, t: float, y: float, tilt: float, w2: float) -> None:
         """Observer of angle, rate and residual acceleration: the model (class docstring) with the
         reference's mean tilt and squared rate over the period predicts, the count (plus half a
         count) corrects. Landing, slow, any position inside the count is consistent with it."""
-        if not math.isfinite(self._x):
-            self._x, self._v, self._t_obs = y, 0.0, t
+        obs, fs = self.observer, self.settings
+        if not math.isfinite(obs.x):
+            obs.x, obs.v, obs.t = y, 0.0, t
             return
-        dt = t - self._t_obs
-        self._t_obs = t
+        dt = t - obs.t
+        obs.t = t
         if dt <= 0:
             return
-        a = self.authority * self.spec.A * math.sin(self._x) * math.sin(tilt) + self.disturbance \
-            + self._kick(self._x) * w2 - self.friction * max(-1.0, min(1.0, self._v / _STILL))
-        self._x += self._v * dt + 0.5 * a * dt * dt
-        self._v += a * dt
-        w = self.observer_bandwidth
-        r = y - self._x
+        a = obs.authority * self.spec.A * math.sin(obs.x) * math.sin(tilt) + obs.disturbance \
+            + self._kick(obs.x) * w2 - obs.friction * max(-1.0, min(1.0, obs.v / _STILL))
+        obs.x += obs.v * dt + 0.5 * a * dt * dt
+        obs.v += a * dt
+        w = fs.observer_bandwidth
+        r = y - obs.x
         if self.stage in ("land", "settle"):
-            h = self.dead_zone * self.resolution
+            h = fs.dead_zone * self.encoder.resolution
             r -= max(-h, min(r, h))
-        self._x += min(1.0, 3.0 * w * dt) * r
-        self._v += 3.0 * w * w * dt * r
-        self.disturbance += w * w * w * dt * r
+        obs.x += min(1.0, 3.0 * w * dt) * r
+        obs.v += 3.0 * w * w * dt * r
+        obs.disturbance += w * w * w * dt * r
 
     # ------------------------------------------------------------ the law
     def _bang(self, t: float, angle: float, velocity: float) -> DesiredTilt:
-        s = self.spec
+        s, fs = self.spec, self.settings
+        obs, ref, co = self.observer, self.tilt_ref, self.course
         ended = self._take_sample(t, angle, velocity)
         if ended is not None:
             return ended
-        res = self.resolution
+        res = self.encoder.resolution
         self._observe_state(t, angle + s.offset + 0.5 * res, *self._advance_reference(t))
-        lim = self.bang_margin * s.tilt_limit
-        th, v = self._x, self._v
+        lim = fs.bang_margin * s.tilt_limit
+        th, v = obs.x, obs.v
         sig = math.copysign(1.0, math.sin(th))
         aim = self._aim()
         self.reference = s.target
-        dt = t - self._t_law if math.isfinite(self._t_law) else 0.0
-        self._t_law = t
-        self._d_law += (self.disturbance - self._d_law) * min(1.0, dt / self.disturbance_filter)
-        d = self._d_law
-        K = self.authority * s.A * math.sin(th)      # acceleration per unit of sin(tilt)
-        U_n = self.brake_fraction * self.authority * s.A * math.sin(lim)   # the curve's deceleration / |sin th|
-        T = self._landing
+        dt = t - obs.t_law if math.isfinite(obs.t_law) else 0.0
+        obs.t_law = t
+        obs.d_law += (obs.disturbance - obs.d_law) * min(1.0, dt / fs.disturbance_filter)
+        d = obs.d_law
+        K = obs.authority * s.A * math.sin(th)      # acceleration per unit of sin(tilt)
+        U_n = fs.brake_fraction * obs.authority * s.A * math.sin(lim)   # the curve's deceleration / |sin th|
+        T = co.landing
         if self.log is not None:
-            self.log.append((t - self.t0, self.stage, th, v, self.disturbance, self._s * (aim - th), self._r))
+            self.log.append((t - self.t0, self.stage, th, v, obs.disturbance, co.direction * (aim - th), ref.angle))
         if self.stage == "accelerate":
-            if self.adapt and t - self.t0 > self.authority_after and abs(self._r) > 0.7 * lim:
+            if fs.adapt and t - self.t0 > fs.authority_after and abs(ref.angle) > 0.7 * lim:
                 # the acceleration seen at full tilt over the model's (an integrator: the observer's
                 # model carries the authority, d is what is left)
-                g = self._s * d / (s.A * abs(math.sin(th) * math.sin(self._r)))
-                self.authority = min(max(self.authority + g * min(1.0, dt / self.authority_time), 0.4), 1.6)
-            self._g_acc = abs(s.A * math.sin(th) * math.sin(self._r))
+                g = co.direction * d / (s.A * abs(math.sin(th) * math.sin(ref.angle)))
+                obs.authority = min(max(obs.authority + g * min(1.0, dt / fs.authority_time), 0.4), 1.6)
+            obs.g_acc = abs(s.A * math.sin(th) * math.sin(ref.angle))
             # the state at the end of a reversal started now: the reference's S-curve from a0 to b0
             # (its mean tilt, 7/48 of the step in the position's integral) and the kick c * int theta1'^2
-            a0, b0 = self._r, -self._s * sig * lim
+            a0, b0 = ref.angle, -co.direction * sig * lim
             tau = self._reversal(a0, b0)
             kick = self._kick(th) * 4.0 * (b0 - a0) ** 2 / (3.0 * tau)
             v_e = v + K * tau * 0.5 * (a0 + b0) + d * tau + kick
@@ -321,8 +526,8 @@ class FastLinkMove(PreciseLinkMove):
             sin_e = max(abs(math.sin(x_e)), 1e-3)
             a_b = U_n * sin_e
             D_L, v_L = a_b * T * T / 6.0, 0.5 * a_b * T          # the landing's start
-            vt = self._s * v_e
-            if self._s * (aim - x_e) > D_L and \
+            vt = co.direction * v_e
+            if co.direction * (aim - x_e) > D_L and \
                     vt * vt < v_L * v_L + 2.0 * U_n * (self._remaining(x_e, aim) - D_L * sin_e):
                 return self._steer(-b0)
             self.stage = "brake"
@@ -334,11 +539,11 @@ class FastLinkMove(PreciseLinkMove):
         if self.stage == "creep":
             return self._creep(t, th, v, aim, dt)
         # the state ``lead`` ahead under the present reference
-        L = self.lead
-        a_now = K * math.sin(self._r) + d + self._kick(th) * self._rw ** 2 - self._s * self.friction
+        L = fs.lead
+        a_now = K * math.sin(ref.angle) + d + self._kick(th) * ref.rate ** 2 - co.direction * obs.friction
         x_p = th + v * L + 0.5 * a_now * L * L
-        vt = self._s * (v + a_now * L)
-        D_p = self._s * (aim - x_p)
+        vt = co.direction * (v + a_now * L)
+        D_p = co.direction * (aim - x_p)
         sin_p = max(abs(math.sin(x_p)), 1e-3)
         a_b = U_n * sin_p
         D_L, v_L = a_b * T * T / 6.0, 0.5 * a_b * T
@@ -348,50 +553,51 @@ class FastLinkMove(PreciseLinkMove):
             a_req = (vt * vt - v_L * v_L) / (2.0 * R_p) * sin_p
         else:
             self.stage = "land"
-            if self._s * v <= 0.1 * self.lock_speed:
+            if co.direction * v <= 0.1 * fs.lock_speed:
                 self.stage = "settle"
                 return self._settle(t)
             # deceleration falling linearly to 0 over 3 D / v; at and past the aim within stop_room
-            a_req = 2.0 * max(vt, 0.0) ** 2 / (3.0 * max(D_p, self.stop_room * res))
-        if self.adapt and self._g_acc > 0 and self._s * v > _STILL and \
+            a_req = 2.0 * max(vt, 0.0) ** 2 / (3.0 * max(D_p, fs.stop_room * res))
+        if fs.adapt and obs.g_acc > 0 and co.direction * v > _STILL and \
                 t - self.t0 - self.switched_at > self._reversal(lim, -lim) + 0.05:
             # Friction: braking, the model (its authority from the accelerating phase, which saw
             # a g_a - f) misses f (1 + g_b / g_a); the authority is raised to keep a g_a - f.
-            ratio = abs(s.A * math.sin(th) * math.sin(self._r)) / self._g_acc
-            df = max(-self.friction, -self._s * d / (1.0 + ratio) * min(1.0, dt / self.friction_time))
-            self.friction += df
-            self.authority += df / self._g_acc
-            self._d_law += self._s * df * (1.0 + ratio)
-            self.disturbance += self._s * df * (1.0 + ratio)
-            d = self._d_law
+            ratio = abs(s.A * math.sin(th) * math.sin(ref.angle)) / obs.g_acc
+            df = max(-obs.friction, -co.direction * d / (1.0 + ratio) * min(1.0, dt / fs.friction_time))
+            obs.friction += df
+            obs.authority += df / obs.g_acc
+            obs.d_law += co.direction * df * (1.0 + ratio)
+            obs.disturbance += co.direction * df * (1.0 + ratio)
+            d = obs.d_law
         # friction brakes too while the link moves towards the aim (not at rest, not past it)
-        comp = self.friction * min(1.0, max(vt, 0.0) / self.creep_speed) if D_p > 0 else 0.0
-        x = (a_req - comp + self._s * d) / (self.authority * s.A * sin_p)
+        comp = obs.friction * min(1.0, max(vt, 0.0) / fs.creep_speed) if D_p > 0 else 0.0
+        x = (a_req - comp + co.direction * d) / (obs.authority * s.A * sin_p)
         if D_p <= 0:
             x = max(x, 0.0)           # past the aim: brake or nothing, never push on
         sl = math.sin(lim)
-        theta1 = -self._s * sig * math.asin(max(-sl, min(x, sl)))
+        theta1 = -co.direction * sig * math.asin(max(-sl, min(x, sl)))
         reversing = t - self.t0 - self.switched_at < self._reversal(lim, -lim) + 0.02
-        return self._steer(theta1, self.reversal_accel if reversing else 0.0,
-                           self.landing_rate if self.stage == "land" else math.inf)
+        return self._steer(theta1, fs.reversal_accel if reversing else 0.0,
+                           fs.landing_rate if self.stage == "land" else math.inf)
 
     def _can_lock(self, angle: float, aim: float) -> bool:
         """The readings show the target's count, the link is slow and within ``lock_margin``
         counts of the aim, now and ``lock_lead`` later."""
-        s, res = self.spec, self.resolution
+        s, fs, res = self.spec, self.settings, self.encoder.resolution
+        obs, co = self.observer, self.course
         if abs(s.target - (angle + 0.5 * res)) > 0.5 * res + 1e-12:
-            self._in_count = 0
+            co.in_count = 0
             return False
-        self._in_count += 1
-        x_lock = self._x + self._v * self.lock_lead
-        return self._in_count >= self.lock_samples and abs(self._v) <= self.lock_speed \
-            and abs(self._x - aim) <= self.lock_margin * res and abs(x_lock - aim) <= self.lock_margin * res
+        co.in_count += 1
+        x_lock = obs.x + obs.v * fs.lock_lead
+        return co.in_count >= fs.lock_samples and abs(obs.v) <= fs.lock_speed \
+            and abs(obs.x - aim) <= fs.lock_margin * res and abs(x_lock - aim) <= fs.lock_margin * res
 
     def _lock(self, t: float, angle: float) -> DesiredTilt:
         """Arrived: the brake locks the link in the target's count (the result's angle its centre)."""
         self._end_main(t, "crept" if self.creeps else "landed")
-        self._final_count = angle + 0.5 * self.resolution
-        self._flying = True
+        self.encoder.final = angle + 0.5 * self.encoder.resolution
+        self.course.flying = True
         self.stop(t, SUCCESSFUL, self._arrival_message("locked in the target's count"))
         return self._brake_to_rest(t, angle, self.velocity)
 
@@ -399,28 +605,28 @@ class FastLinkMove(PreciseLinkMove):
         """After a lock on the fly (STOPPING): the tilt brakes what motion the observer still sees
         (none once the brake holds), then returns to 0; should the brake not engage, the link comes
         to rest instead of being thrown back by a braking tilt held over its stop."""
-        s = self.spec
+        s, fs, obs, ref = self.spec, self.settings, self.observer, self.tilt_ref
         if t > self.last:
             self.last, self.velocity = t, velocity
             self.samples += 1
             self._observe(t, angle, velocity)
-            self._observe_state(t, angle + s.offset + 0.5 * self.resolution, *self._advance_reference(t))
-        v, lim = self._v, self.bang_margin * s.tilt_limit
+            self._observe_state(t, angle + s.offset + 0.5 * self.encoder.resolution, *self._advance_reference(t))
+        v, lim = obs.v, fs.bang_margin * s.tilt_limit
         target = 0.0
-        if abs(v) > 0.2 * self.lock_speed and t - self._stop_t < self.brake_time \
-                and not self._still(t, 2.0 * self.settle_time):        # (held, the count stands still)
-            x = self.brake_gain * abs(v) / (self.authority * s.A * max(abs(math.sin(self._x)), 1e-3))
-            target = -math.copysign(1.0, v * math.sin(self._x)) * math.asin(min(x, math.sin(lim)))
-        elif abs(self._r) < 1e-6 and abs(self._rw) < 1e-5:
-            self._flying = False            # tilt back at 0: the move ends (after lock_hold)
-            self._stop_from = 0.0
+        if abs(v) > 0.2 * fs.lock_speed and t - self.ending.t < fs.brake_time \
+                and not self._still(t, 2.0 * fs.settle_time):        # (held, the count stands still)
+            x = fs.brake_gain * abs(v) / (obs.authority * s.A * max(abs(math.sin(obs.x)), 1e-3))
+            target = -math.copysign(1.0, v * math.sin(obs.x)) * math.asin(min(x, math.sin(lim)))
+        elif abs(ref.angle) < 1e-6 and abs(ref.rate) < 1e-5:
+            self.course.flying = False      # tilt back at 0: the move ends (after lock_hold)
+            self.ending.tilt = 0.0
             return self._stopping(t)
-        return self._steer(target, rate=self.landing_rate)
+        return self._steer(target, rate=fs.landing_rate)
 
     def _arrival_message(self, how: str) -> str:
-        s = self.spec
-        return (f"{s.joint} {how} at {math.degrees(self._final_count):.3f} deg (estimated error "
-                f"{math.degrees(self._final_count - s.target):+.3f} deg), {self.handover_reason}")
+        s, final = self.spec, self.encoder.final
+        return (f"{s.joint} {how} at {math.degrees(final):.3f} deg (estimated error "
+                f"{math.degrees(final - s.target):+.3f} deg), {self.handover_reason}")
 
     def _arrive(self, t: float, how: str) -> DesiredTilt:
         self.stop(t, SUCCESSFUL, self._arrival_message(how))
@@ -433,46 +639,45 @@ class FastLinkMove(PreciseLinkMove):
 
     def _settle(self, t: float) -> DesiredTilt:
         """Stopped: tilt to 0; at rest in the target's count the move arrives, elsewhere it creeps."""
-        s, res = self.spec, self.resolution
-        if self._s * self._v > self.lock_speed:
+        s, fs, res = self.spec, self.settings, self.encoder.resolution
+        obs, co = self.observer, self.course
+        if co.direction * obs.v > fs.lock_speed:
             self.stage = "land"            # still moving on (the observer was behind): brake again
-        elif self._still(t, self.settle_time) and abs(self._v) <= self.lock_speed:
+        elif self._still(t, fs.settle_time) and abs(obs.v) <= fs.lock_speed:
             if abs(s.target - self.estimate) <= 0.5 * res + 1e-12:
                 self._end_main(t, "crept" if self.creeps else "landed")
-                self._final_count = self.estimate
+                self.encoder.final = self.estimate
                 return self._arrive(t, "at rest")
-            if abs(self._aim() - self._x) > self.creep_range * res and self.restarts < 2:
+            if abs(self._aim() - obs.x) > fs.creep_range * res and self.restarts < 2:
                 self.restarts += 1             # far off: a new bang-bang from here
                 self._start(self.angle, again=True)
             else:
                 self.stage = "creep"
-                self._creep_since, self._creep_dir, self._push = t, 0.0, 0.0
+                co.creep_since, co.creep_dir, co.push = t, 0.0, 0.0
                 self.creeps += 1
-        return self._steer(0.0, rate=self.landing_rate)
+        return self._steer(0.0, rate=fs.landing_rate)
 
     def _creep(self, t: float, th: float, v: float, aim: float, dt: float) -> DesiredTilt:
         """Towards the aim at ``creep_speed``, slowing into it: feedback on the observer's speed,
         friction compensated, and a push that ramps up while the link sticks."""
-        s = self.spec
-        if t - self._creep_since > self.creep_timeout:
+        s, fs, co = self.spec, self.settings, self.course
+        if t - co.creep_since > fs.creep_timeout:
             self._end_main(t, "creep too long")
             self.phase = MovePhase.APPROACH
-            self.approach_since = t
-            self._I, self._inside = 0.0, False
-            self._fw.clear()
+            ap = self.approach
+            ap.since = t
+            ap.I, ap.inside = 0.0, False
+            ap.window.clear()
             return self._finish(self._approach(t))
         D = aim - th
         dirn = math.copysign(1.0, D)
-        if dirn != self._creep_dir:
-            self._creep_dir, self._push = dirn, 0.0
+        if dirn != co.creep_dir:
+            co.creep_dir, co.push = dirn, 0.0
         vt = dirn * v
-        v_d = min(self.creep_speed, math.sqrt(2.0 * self.creep_decel * abs(D)))
-        if self._still(t, self.still_time) and vt < 0.5 * v_d:
-            self._push += self.creep_ramp * dt        # it sticks: more friction than thought
-        g = self.friction + self._push + self.speed_gain * (v_d - vt)
-        top = self.creep_tilt * math.sin(self.bang_margin * s.tilt_limit)
-        x = max(-top, min(g / (self.authority * s.A * max(abs(math.sin(th)), 1e-3)), top))
+        v_d = min(fs.creep_speed, math.sqrt(2.0 * fs.creep_decel * abs(D)))
+        if self._still(t, self._precise.still_time) and vt < 0.5 * v_d:
+            co.push += fs.creep_ramp * dt        # it sticks: more friction than thought
+        g = self.observer.friction + co.push + fs.speed_gain * (v_d - vt)
+        top = fs.creep_tilt * math.sin(fs.bang_margin * s.tilt_limit)
+        x = max(-top, min(g / (self.observer.authority * s.A * max(abs(math.sin(th)), 1e-3)), top))
         return self._steer(dirn * math.copysign(1.0, math.sin(th)) * math.asin(x))
-
-
-_STILL = 2e-3       # rad/s: the observer's friction fades in below this speed

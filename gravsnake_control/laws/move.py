@@ -35,6 +35,7 @@ from gravsnake_control.laws.law import DesiredTilt, Gains
 from gravsnake_control.laws.lyapunov import initial_tilt, is_certified, max_tilt_nominal, smallest_k
 
 from gravsnake_control.errors import GoalRejected, OutcomeCode  # noqa: F401 - re-exported
+from gravsnake_control.units import DEG
 
 # The outcome codes by name, for the code that compares with them.
 SUCCESSFUL, INVALID_GOAL, INVALID_JOINTS = OutcomeCode.SUCCESSFUL, OutcomeCode.INVALID_GOAL, OutcomeCode.INVALID_JOINTS
@@ -68,8 +69,49 @@ class MovePhase(str, Enum):
 class MoveSpec:
     """Everything a move is admitted with; it keeps these for its whole life.
 
+    The goal and the paper law's settings: what is fixed for a move (the laws with tuning of
+    their own keep it in a settings object beside it: ``PreciseSettings``, ``FastSettings``).
     Angles are joint angles (rad) except where named ``th``: ``th = angle + offset`` is the
     law's coordinate (the composite's angle in link 1's plane, plus alpha).
+
+    Attributes
+    ----------
+    joint : str
+        The free passive joint.
+    start, target : float
+        Its angle at admission and its target, rad.
+    A : float
+        The model's gravity coefficient of (10), s^-2.
+    offset : float
+        ``th - angle``, rad.
+    gains : Gains
+        The law's gains (``tf1 > 0``: the sigmoid law (22)).
+    tilt_limit : float
+        Largest tilt setpoint, rad.
+    position_tolerance, velocity_tolerance : float
+        A move has arrived within these, rad and rad/s.
+    settle_time : float
+        Time within both tolerances before the move is done, s.
+    timeout : float
+        Longest move, s; 0: none.
+    rest_time : float
+        Time at rest outside the position tolerance after which the move ends there (friction
+        holds the link), s.
+    tilt_return_rate : float
+        Rate at which a stopping move's tilt returns to 0, rad/s.
+    lock_hold : float
+        Time the tilt is held after an arrival while the brake engages, s.
+    escape_angle : float
+        Starts within this of a gravity-free direction begin with ESCAPE, rad. Within 5 deg,
+        sin^2 th, which law (11)'s authority goes with, is under 1 % of its largest.
+    escape_tilt : float
+        The tilt held in ESCAPE, rad; 0: 0.8 of ``tilt_limit``.
+    centrifugal : tuple
+        The free link's centrifugal coupling to the tilt rate, (a1, b1, a2, b2) of
+        :func:`gravsnake_control.robot.model.centrifugal_coefficients`; empty: not known.
+    minimum_time : float
+        The move's bang-bang bound (:func:`gravsnake_control.laws.bound.minimum_time`), s; NaN:
+        none. Computed at admission: off the controller's thread, like the certificate.
     """
 
     joint: str
@@ -82,38 +124,56 @@ class MoveSpec:
     position_tolerance: float
     velocity_tolerance: float
     settle_time: float
-    timeout: float = 0.0           # s, 0 = none
-    rest_time: float = 2.0         # s at rest outside the position tolerance: the move ends there
-    tilt_return_rate: float = 0.05  # rad/s
-    lock_hold: float = 0.1          # s the tilt is held after an arrival, while the brake engages
-    escape_angle: float = math.radians(5.0)
-    escape_tilt: float = 0.0       # rad; 0 = 0.8 tilt_limit
-    # the free link's centrifugal coupling to the tilt rate, (a1, b1, a2, b2) of
-    # :func:`gravsnake_control.robot.model.centrifugal_coefficients` (empty: not known)
+    timeout: float = 0.0
+    rest_time: float = 2.0
+    tilt_return_rate: float = 0.05
+    lock_hold: float = 0.1
+    escape_angle: float = 5.0 * DEG
+    escape_tilt: float = 0.0
     centrifugal: tuple = ()
-    # s, the move's bang-bang bound (:func:`gravsnake_control.laws.fast.minimum_time`; NaN: none),
-    # computed at admission: off the controller's thread, like the certificate
     minimum_time: float = math.nan
 
     @property
     def th0(self) -> float:
+        """The start in the law's coordinate, rad."""
         return self.start + self.offset
 
     @property
     def thf(self) -> float:
+        """The target in the law's coordinate, rad."""
         return self.target + self.offset
 
 
 @dataclass
 class MoveResult:
+    """How a move ended.
+
+    Attributes
+    ----------
+    code : int
+        Its :class:`~gravsnake_control.errors.OutcomeCode`.
+    message : str
+        Why, for people.
+    final_angle, final_error : float
+        The angle it ended at and that minus the target, rad.
+    max_tilt : float
+        Largest tilt setpoint, rad.
+    elapsed : float
+        First sample to the end, s.
+    move_time : float
+        First non-zero tilt setpoint to the lock command, s; NaN: no lock.
+    minimum_time : float
+        The move's bang-bang bound on the controller's model, s.
+    """
+
     code: int
     message: str
     final_angle: float
     final_error: float
     max_tilt: float
     elapsed: float
-    move_time: float = math.nan      # s, first non-zero tilt setpoint to the lock command (NaN: no lock)
-    minimum_time: float = math.nan   # s, the bang-bang bound of the move on the controller's model
+    move_time: float = math.nan
+    minimum_time: float = math.nan
 
     @property
     def success(self) -> bool:
@@ -143,7 +203,7 @@ def admit(joint: str, start: float, target: float, A: float, offset: float, gain
     except law.GainError as e:
         raise GoalRejected(INVALID_GOAL, str(e)) from None
     thf, th0 = target + offset, start + offset
-    if abs(math.sin(thf)) < math.sin(math.radians(2.0)):
+    if abs(math.sin(thf)) < math.sin(2.0 * DEG):
         raise GoalRejected(INVALID_GOAL, (
             f"target {math.degrees(target):.2f} deg puts {joint} within 2 deg of a gravity-free "
             f"direction (th = {math.degrees(thf):.2f} deg, sin th = {math.sin(thf):.3f}): gravity can "
@@ -177,36 +237,101 @@ def admit(joint: str, start: float, target: float, A: float, offset: float, gain
 
 
 @dataclass
+class SigmoidState:
+    """The reference a move tracks: the sigmoid (21) from where it starts, or a step.
+
+    Attributes
+    ----------
+    t0 : float
+        Its start time, s: the move's first sample, or the end of ESCAPE.
+    th0 : float
+        Its start in the law's coordinate, rad.
+    tf1 : float
+        Its duration, s; 0: a step (law (11)).
+    """
+
+    t0: float = 0.0
+    th0: float = 0.0
+    tf1: float = 0.0
+
+
+@dataclass
+class Ending:
+    """How a stopping move ends (:meth:`LinkMove.stop`).
+
+    Attributes
+    ----------
+    t : float
+        Time of the stop, s.
+    tilt : float
+        The tilt it returns to 0 from, rad.
+    code : int
+        The result's outcome code.
+    message : str
+        The result's message.
+    """
+
+    t: float = 0.0
+    tilt: float = 0.0
+    code: int = SUCCESSFUL
+    message: str = ""
+
+
+@dataclass
 class LinkMove:
-    """The running move. Feed it samples; read ``phase`` and, once DONE, ``result``."""
+    """The running move of the paper's law. Feed it samples; read ``phase`` and, once DONE, ``result``.
+
+    Its settings are its ``spec``'s; the fields below are its running state.
+
+    Attributes
+    ----------
+    spec : MoveSpec
+        What the move was admitted with.
+    t0 : float or None
+        Time of its first sample, s; None until then (or given).
+    phase : MovePhase
+    result : MoveResult or None
+        Set once DONE.
+    max_tilt : float
+        Largest tilt setpoint so far, rad.
+    angle, velocity : float
+        The last sample, rad and rad/s.
+    reference : float
+        The reference of the last sample, joint angle, rad.
+    tilt : float
+        The last tilt setpoint, rad.
+    sigmoid : SigmoidState
+        The reference's start and duration.
+    ending : Ending
+        When, from which tilt and how the move stops (once STOPPING).
+    last : float
+        Time of the last sample, s.
+    samples : int
+        Samples so far.
+    """
 
     spec: MoveSpec
-    t0: float | None = None        # s; None = the time of the first sample
+    t0: float | None = None
     phase: MovePhase = MovePhase.MOVING
     result: MoveResult | None = None
     max_tilt: float = 0.0
     angle: float = float("nan")
     velocity: float = 0.0
     reference: float = float("nan")
-    tilt: float = 0.0              # the last setpoint
+    tilt: float = 0.0
+    sigmoid: SigmoidState = field(default_factory=SigmoidState)
+    ending: Ending = field(default_factory=Ending)
     _settle_since: float | None = None
     _rest_since: float | None = None
-    _stop_from: float = 0.0
-    _stop_t: float = 0.0
-    _stop_code: int = SUCCESSFUL
-    _stop_message: str = ""
-    _ref_t0: float = 0.0
-    _ref_th0: float = 0.0
-    _ref_tf1: float = 0.0
     _escape_sign: float = 0.0
     last: float = 0.0
-    samples: int = field(default=0)
+    samples: int = 0
 
     def __post_init__(self):
         s = self.spec
-        self._ref_th0, self._ref_tf1 = s.th0, s.gains.tf1
+        self.sigmoid.th0, self.sigmoid.tf1 = s.th0, s.gains.tf1
         if self.t0 is not None:
-            self._ref_t0 = self.last = self.t0
+            self.sigmoid.t0 = self.last = self.t0
         if _near_gravity_free(s.th0, s.escape_angle):
             self.phase = MovePhase.ESCAPE
             # inverted pendulum: sign(th'') = sign(thf - th) needs sign(theta1) = that x sign(sin th)
@@ -222,14 +347,16 @@ class LinkMove:
     def arrived(self) -> bool:
         """True once the move has ended at rest as a success (its tilt may still be returning to 0):
         the moment to lock the link, before gravity is switched off."""
-        return self.phase in (MovePhase.STOPPING, MovePhase.DONE) and self._stop_code == SUCCESSFUL and \
+        return self.phase in (MovePhase.STOPPING, MovePhase.DONE) and self.ending.code == SUCCESSFUL and \
             (self.result is None or self.result.success)
 
     @property
     def elapsed(self) -> float:
+        """Time from the first sample to the last, s (0 before the first)."""
         return self.last - self.t0 if self.t0 is not None else 0.0
 
     def fraction_done(self) -> float:
+        """How far the angle has come from the start to the target, in [0, 1]."""
         s = self.spec
         span = s.target - s.start
         if span == 0 or not math.isfinite(self.angle):
@@ -238,9 +365,9 @@ class LinkMove:
 
     def update(self, t: float, angle: float, velocity: float) -> DesiredTilt:
         """One sample of the moving joint (time s, angle rad, rate rad/s) -> the tilt setpoint."""
-        s = self.spec
+        s, sg = self.spec, self.sigmoid
         if self.t0 is None:
-            self.t0 = self._ref_t0 = t
+            self.t0 = sg.t0 = t
         self.last, self.angle, self.velocity = t, angle, velocity
         self.samples += 1
         if self.phase in (MovePhase.STOPPING, MovePhase.DONE):
@@ -255,8 +382,8 @@ class LinkMove:
                     # Hand over to the sigmoid law from here, at the goal's average speed.
                     self.phase = MovePhase.MOVING
                     frac = abs(th_f - th) / max(abs(s.thf - s.th0), 1e-9)
-                    self._ref_t0, self._ref_th0 = t, th
-                    self._ref_tf1 = max(s.gains.tf1 * frac, 1.0)
+                    sg.t0, sg.th0 = t, th
+                    sg.tf1 = max(s.gains.tf1 * frac, 1.0)
                     self._rest_since = None
                 else:
                     lim = s.escape_tilt or 0.8 * s.tilt_limit
@@ -276,13 +403,13 @@ class LinkMove:
                             f"from the target"))
                         out = self._stopping(t)
             if self.phase in (MovePhase.MOVING, MovePhase.SETTLING):
-                ref, dref, ddref = law.sigmoid_reference(t - self._ref_t0, self._ref_th0, th_f, self._ref_tf1) \
-                    if self._ref_tf1 > 0 else (th_f, 0.0, 0.0)
+                ref, dref, ddref = law.sigmoid_reference(t - sg.t0, sg.th0, th_f, sg.tf1) \
+                    if sg.tf1 > 0 else (th_f, 0.0, 0.0)
                 ref, dref, ddref = float(ref), float(dref), float(ddref)
                 self.reference = ref - s.offset
                 out, _ = law.clip_desired_tilt(law.desired_tilt(th, velocity, ref, s.gains, s.A, dref, ddref),
                                                s.tilt_limit)
-                reference_done = self._ref_tf1 == 0 or t - self._ref_t0 >= self._ref_tf1
+                reference_done = sg.tf1 == 0 or t - sg.t0 >= sg.tf1
                 at_rest = abs(velocity) <= s.velocity_tolerance and reference_done
                 inside = at_rest and abs(angle - s.target) <= s.position_tolerance
                 self._settle_since = (self._settle_since if self._settle_since is not None else t) \
@@ -308,25 +435,25 @@ class LinkMove:
         if self.phase in (MovePhase.STOPPING, MovePhase.DONE):
             return
         self.phase = MovePhase.STOPPING
-        self._stop_from, self._stop_t = self.tilt, t
-        self._stop_code, self._stop_message = code, message
+        self.ending = Ending(t, self.tilt, code, message)
 
     def _stopping(self, t: float) -> DesiredTilt:
         rate = self.spec.tilt_return_rate
-        since = t - self._stop_t
-        if self._stop_code == SUCCESSFUL:
+        end = self.ending
+        since = t - end.t
+        if end.code == SUCCESSFUL:
             # Arrived: the controller locks the link now; keep the tilt that holds it there
             # until the brake has engaged, then switch gravity off.
             if since < self.spec.lock_hold:
-                return DesiredTilt(self._stop_from, 0.0, 0.0)
+                return DesiredTilt(end.tilt, 0.0, 0.0)
             since -= self.spec.lock_hold
-        left = abs(self._stop_from) - rate * since
+        left = abs(end.tilt) - rate * since
         if left > 0:
-            return DesiredTilt(math.copysign(left, self._stop_from), -math.copysign(rate, self._stop_from), 0.0)
+            return DesiredTilt(math.copysign(left, end.tilt), -math.copysign(rate, end.tilt), 0.0)
         if self.phase != MovePhase.DONE:
             self.phase = MovePhase.DONE
             s = self.spec
-            code, msg = self._stop_code, self._stop_message
+            code, msg = end.code, end.message
             err = self.angle - s.target
             if code == SUCCESSFUL and abs(err) > s.position_tolerance:
                 code = GOAL_TOLERANCE_VIOLATED
