@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from gravsnake_control.laws import move as mv
+from gravsnake_control.errors import OutcomeCode
 from gravsnake_control.laws import LAWS, move_class
 from gravsnake_control.laws.precise import PreciseLinkMove, PreciseSettings, build_ladder
 from gravsnake_sim.closed_loop import simulate_move
@@ -36,7 +37,7 @@ def _full(config_or_q, friction, noise, seed):
 
 
 def _check(out):
-    assert out.result.code == mv.SUCCESSFUL, out.result.message
+    assert out.result.code == OutcomeCode.SUCCESSFUL, out.result.message
     assert abs(out.true_final_error) <= GOAL, f"true final error {out.true_final_error / DEG:+.3f} deg"
     assert abs(out.result.final_error) <= GOAL + 0.09 * DEG       # measured: within a count more
     assert out.max_true_tilt <= LIMIT and out.result.max_tilt <= LIMIT

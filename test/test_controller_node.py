@@ -22,6 +22,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import JointState
 
 from gravsnake_control.laws import move as mv
+from gravsnake_control.errors import OutcomeCode
 from gravsnake_control.robot.description import load_description
 from gravsnake_control.laws.law import Gains
 from gravsnake_control.laws.lyapunov import is_certified, max_tilt_nominal
@@ -276,7 +277,7 @@ def test_experiment_2_sigmoid_law(client):
     rig = Rig(client, Q_EXP2, ctl={"k": 5.0, "k1": 1.0, "k2": 0.2})
     try:
         exp, trace = expected(Q_EXP2, 70 * DEG, gains, move_settings(rig, timeout=60.0))
-        assert exp.code in (mv.SUCCESSFUL, mv.GOAL_TOLERANCE_VIOLATED), exp.message
+        assert exp.code in (OutcomeCode.SUCCESSFUL, OutcomeCode.GOAL_TOLERANCE_VIOLATED), exp.message
         rig.release()
         fb = []
         gh = rig.send(rig.goal(70 * DEG, reference=SIGMOID, duration=12.0, timeout=60.0), feedback=fb)

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from gravsnake_control.laws import move as mv
+from gravsnake_control.errors import OutcomeCode
 from gravsnake_control.robot.description import load_description
 from gravsnake_control.laws.law import Gains, desired_tilt
 from gravsnake_control.laws.lyapunov import initial_tilt, is_certified, max_tilt_nominal
@@ -81,13 +82,13 @@ def test_experiment_1_is_admitted_with_its_gains():
 def test_non_finite_numbers_are_invalid(name, value):
     args = {"start": 35 * DEG, "target": 50 * DEG, name: value}
     e = rejected(**args)
-    assert e.code == mv.INVALID_GOAL
+    assert e.code == OutcomeCode.INVALID_GOAL
     assert name in str(e) and str(value) in str(e)
 
 
 def test_invalid_gains_name_the_gain():
     e = rejected(35 * DEG, 50 * DEG, Gains(0.5, 1.2, 0.2))
-    assert e.code == mv.INVALID_GOAL and "'k'" in str(e) and "0.5" in str(e)
+    assert e.code == OutcomeCode.INVALID_GOAL and "'k'" in str(e) and "0.5" in str(e)
 
 
 @pytest.mark.parametrize("turns", [0, 1])
@@ -95,7 +96,7 @@ def test_target_at_a_gravity_free_direction_is_invalid(turns):
     _, offset = _model(Q_EXP1)
     target = -offset + turns * math.pi - (2 * math.pi if turns else 0.0) + 0.5 * DEG
     e = rejected(35 * DEG, target)
-    assert e.code == mv.INVALID_GOAL
+    assert e.code == OutcomeCode.INVALID_GOAL
     assert "gravity-free" in str(e) and f"{math.degrees(target):.2f}" in str(e)
 
 
@@ -103,7 +104,7 @@ def test_step_from_near_a_gravity_free_direction_is_not_certified():
     _, offset = _model(Q_EXP2)
     start = -offset + 1.0 * DEG          # th0 = 1 deg
     e = rejected(start, 40 * DEG, q=Q_EXP2)
-    assert e.code == mv.NOT_CERTIFIED and "sigmoid" in str(e)
+    assert e.code == OutcomeCode.NOT_CERTIFIED and "sigmoid" in str(e)
     # the sigmoid law takes it, beginning with an escape phase
     spec = admit(start, 40 * DEG, Gains(5.0, 1.0, 0.2, 12.0), q=Q_EXP2)
     assert mv.LinkMove(spec).phase == "ESCAPE"
@@ -114,7 +115,7 @@ def test_uncertified_step_is_rejected_with_the_numbers():
     cert = is_certified(35 * DEG + offset, 0.0, 70 * DEG + offset, EXP1, A)
     assert not cert.certified                       # the premise, from the core
     e = rejected(35 * DEG, 70 * DEG)
-    assert e.code == mv.NOT_CERTIFIED
+    assert e.code == OutcomeCode.NOT_CERTIFIED
     assert f"{cert.V0:.4g}" in str(e) and f"{cert.l0:.4g}" in str(e)
 
 
@@ -124,7 +125,7 @@ def test_predicted_tilt_over_the_limit_is_rejected_then_auto_k_fits():
     tilt = max_tilt_nominal(th0, thf, EXP1, A)
     limit = 0.75 * tilt
     e = rejected(35 * DEG, 50 * DEG, limit=limit)
-    assert e.code == mv.TILT_LIMIT
+    assert e.code == OutcomeCode.TILT_LIMIT
     assert f"{math.degrees(tilt):.3f}" in str(e) and f"{math.degrees(limit):.3f}" in str(e)
     assert f"{math.degrees(initial_tilt(th0, thf, EXP1)):.3f}" in str(e) or "initial tilt" in str(e)
     spec = admit(35 * DEG, 50 * DEG, limit=limit, auto_k=True)
@@ -168,7 +169,7 @@ def test_settling_then_stopping_then_done():
     # for lock_hold (the brake engaging), then DONE
     assert outs[-1][0] == pytest.approx(spec.settle_time + spec.lock_hold, abs=0.0021)
     r = move.result
-    assert r.success and r.code == mv.SUCCESSFUL and r.final_error == 0.0
+    assert r.success and r.code == OutcomeCode.SUCCESSFUL and r.final_error == 0.0
     assert "settled" in r.message
     assert outs[-1][2] == (0.0, 0.0, 0.0)
 
@@ -179,7 +180,7 @@ def test_at_rest_outside_the_tolerance_ends_as_tolerance_violated():
     stuck = spec.target - 2 * DEG
     feed(move, 0.0, 0.002, stuck, until=lambda m: m.phase == "DONE")
     r = move.result
-    assert r.code == mv.GOAL_TOLERANCE_VIOLATED and not r.success
+    assert r.code == OutcomeCode.GOAL_TOLERANCE_VIOLATED and not r.success
     assert r.final_angle == stuck and r.final_error == pytest.approx(-2 * DEG)
     assert "-2.000 deg" in r.message
     assert r.elapsed >= spec.rest_time
@@ -190,7 +191,7 @@ def test_timeout():
     move = mv.LinkMove(spec, t0=0.0)
     feed(move, 0.0, 0.002, lambda t: spec.start + 0.1 * math.sin(5 * t), 0.5,
          until=lambda m: m.phase == "DONE")
-    assert move.result.code == mv.TIMEOUT and "1 s" in move.result.message
+    assert move.result.code == OutcomeCode.TIMEOUT and "1 s" in move.result.message
 
 
 def test_stop_ramps_the_tilt_to_zero_at_the_return_rate():
@@ -198,7 +199,7 @@ def test_stop_ramps_the_tilt_to_zero_at_the_return_rate():
     move = mv.LinkMove(spec, t0=0.0)
     first = move.update(0.0, spec.start, 0.0).theta1d
     assert abs(first) > 0.2 * DEG
-    move.stop(0.0, mv.CANCELED, "canceled")
+    move.stop(0.0, OutcomeCode.CANCELED, "canceled")
     assert move.phase == "STOPPING"
     outs = feed(move, 0.002, 0.002, spec.start, until=lambda m: m.phase == "DONE")
     assert {p for _, p, _ in outs[:-1]} == {"STOPPING"}
@@ -207,9 +208,9 @@ def test_stop_ramps_the_tilt_to_zero_at_the_return_rate():
     assert np.all(np.abs(np.diff(tilts)) <= 0.01 * 0.002 + 1e-15)
     assert np.all(np.sign(tilts[:-1]) == np.sign(first)) and tilts[-1] == 0.0
     assert times[-1] == pytest.approx(abs(first) / 0.01, abs=0.0021)
-    assert move.result.code == mv.CANCELED and move.result.final_angle == spec.start
-    move.stop(1.0, mv.SUCCESSFUL, "again")          # idempotent once stopping or done
-    assert move.result.code == mv.CANCELED
+    assert move.result.code == OutcomeCode.CANCELED and move.result.final_angle == spec.start
+    move.stop(1.0, OutcomeCode.SUCCESSFUL, "again")          # idempotent once stopping or done
+    assert move.result.code == OutcomeCode.CANCELED
 
 
 def test_abort_ends_at_once():
@@ -217,17 +218,17 @@ def test_abort_ends_at_once():
     move = mv.LinkMove(spec)
     move.update(1.0, spec.start, 0.0)
     move.update(1.1, spec.start + 0.1 * DEG, 0.01)
-    move.abort(1.2, mv.STALE_JOINT_STATES, "joint_states stopped")
+    move.abort(1.2, OutcomeCode.STALE_JOINT_STATES, "joint_states stopped")
     assert move.phase == "DONE" and move.tilt == 0.0
     r = move.result
-    assert r.code == mv.STALE_JOINT_STATES and r.final_angle == spec.start + 0.1 * DEG
+    assert r.code == OutcomeCode.STALE_JOINT_STATES and r.final_angle == spec.start + 0.1 * DEG
     assert r.elapsed == pytest.approx(0.2) and r.max_tilt > 0
     assert move.update(1.3, spec.start, 0.0) == (0.0, 0.0, 0.0)
 
 
 def test_abort_before_any_sample():
     move = mv.LinkMove(_spec())
-    move.abort(3.0, mv.STALE_JOINT_STATES, "no samples")
+    move.abort(3.0, OutcomeCode.STALE_JOINT_STATES, "no samples")
     assert move.result.elapsed == 0.0 and move.result.final_angle == move.spec.start
 
 
@@ -264,7 +265,7 @@ def test_escape_that_friction_holds_ends_after_rest_time():
     move = mv.LinkMove(spec, t0=0.0)
     feed(move, 0.0, 0.002, spec.start, until=lambda m: m.phase == "DONE")
     r = move.result
-    assert r.code == mv.GOAL_TOLERANCE_VIOLATED
+    assert r.code == OutcomeCode.GOAL_TOLERANCE_VIOLATED
     assert "did not leave the gravity-free direction" in r.message
     assert spec.rest_time <= r.elapsed <= spec.rest_time + 0.8 * LIMIT / spec.tilt_return_rate + 0.01
     assert r.max_tilt == pytest.approx(0.8 * LIMIT)
@@ -289,7 +290,7 @@ def test_experiments_on_the_reduced_plant(q, target, gains):
     """The closed loop ends as the move logic says: a result, tilt within the limit, consistent."""
     plant = ReducedDynamics(DESC, q0=q)
     res, trace = run_move(plant, "joint_2", target, gains, timeout=60.0)
-    assert res.code in (mv.SUCCESSFUL, mv.GOAL_TOLERANCE_VIOLATED), res.message
+    assert res.code in (OutcomeCode.SUCCESSFUL, OutcomeCode.GOAL_TOLERANCE_VIOLATED), res.message
     assert res.success == (abs(res.final_error) <= 0.5 * DEG)
     sp = np.abs(np.asarray(trace.tilt_setpoint))
     assert sp.max() <= LIMIT + 1e-15 and res.max_tilt == pytest.approx(sp.max())
@@ -306,4 +307,4 @@ def test_run_move_is_deterministic():
 def test_run_move_refuses_as_the_controller_would():
     with pytest.raises(mv.GoalRejected) as info:
         run_move(ReducedDynamics(DESC, q0=Q_EXP1), "joint_2", 70 * DEG, EXP1)
-    assert info.value.code == mv.NOT_CERTIFIED
+    assert info.value.code == OutcomeCode.NOT_CERTIFIED

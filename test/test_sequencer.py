@@ -9,7 +9,6 @@ import math
 import numpy as np
 import pytest
 
-from gravsnake_control.laws import move as mv
 from gravsnake_control.core import sequencer as sq
 from gravsnake_control.robot.description import load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
@@ -80,11 +79,11 @@ def test_a_link_already_there_is_skipped_and_nothing_moves():
 
 
 @pytest.mark.parametrize("joint,target,code,words", [
-    ("joint_9", 0.5, mv.INVALID_JOINTS, "unknown joint 'joint_9'"),
-    ("joint_1", 0.5, mv.INVALID_JOINTS, "unknown joint 'joint_1'"),
-    ("joint_2", math.nan, mv.INVALID_GOAL, "not a finite number"),
-    ("joint_2", math.inf, mv.INVALID_GOAL, "not a finite number"),
-    ("joint_2", 3.3, mv.INVALID_GOAL, "outside its limits"),
+    ("joint_9", 0.5, OutcomeCode.INVALID_JOINTS, "unknown joint 'joint_9'"),
+    ("joint_1", 0.5, OutcomeCode.INVALID_JOINTS, "unknown joint 'joint_1'"),
+    ("joint_2", math.nan, OutcomeCode.INVALID_GOAL, "not a finite number"),
+    ("joint_2", math.inf, OutcomeCode.INVALID_GOAL, "not a finite number"),
+    ("joint_2", 3.3, OutcomeCode.INVALID_GOAL, "outside its limits"),
 ])
 def test_bad_goals_are_refused_before_anything_moves(joint, target, code, words):
     desc, port = port_at("prototype", [35, 30])
@@ -117,7 +116,7 @@ def test_brake_that_fails_to_release_aborts_in_release_and_is_safe():
     desc, port = port_at("prototype", [35, 30], faults=Faults(brake_fails_release={"joint_2"}))
     before = port.plant.positions.copy()
     _, out = run_link(desc, port, "joint_2", 50 * D)
-    assert out.phase == "RELEASE" and out.code == mv.BRAKE_FAULT, out
+    assert out.phase == "RELEASE" and out.code == OutcomeCode.BRAKE_FAULT, out
     assert phases(port)[-1] == sq.SequencerPhase.SAFE
     assert_safe(port)
     np.testing.assert_allclose(port.plant.positions, before, atol=1e-9)
@@ -126,7 +125,7 @@ def test_brake_that_fails_to_release_aborts_in_release_and_is_safe():
 def test_brake_that_fails_to_engage_aborts_in_lock():
     desc, port = port_at("prototype", [35, 30], faults=Faults(brake_fails_engage={"joint_2"}))
     _, out = run_link(desc, port, "joint_2", 50 * D)
-    assert out.phase == "LOCK" and out.code == mv.BRAKE_FAULT, out
+    assert out.phase == "LOCK" and out.code == OutcomeCode.BRAKE_FAULT, out
 
 
 def test_slipping_brake_is_caught_in_verify():
@@ -152,7 +151,7 @@ def test_slipping_brake_is_caught_in_verify():
 
     port.set_brakes, port.sleep = weak_lock, tilted_sleep
     _, out = run_link(desc, port, "joint_2", 50 * D)
-    assert out.code != mv.SUCCESSFUL and out.phase == "VERIFY", out
+    assert out.code != OutcomeCode.SUCCESSFUL and out.phase == "VERIFY", out
     assert "slips" in out.message or "tilt" in out.message
 
 
@@ -166,7 +165,7 @@ def test_cancel_mid_move_stops_safely_and_says_where():
 
     port.feedback = feedback
     _, out = run_link(desc, port, "joint_2", 50 * D)
-    assert out.code == mv.CANCELED and out.phase == "MOVE"
+    assert out.code == OutcomeCode.CANCELED and out.phase == "MOVE"
     assert 35 * D < out.final_angle < 55 * D
     assert math.isnan(out.move_time) and out.minimum_time > 0      # no lock: no move time
     assert_safe(port)
@@ -244,7 +243,7 @@ def test_a_joint_states_gap_mid_move_is_taken_up_again_and_the_link_arrives():
     assert out.success and out.retries == 1, out
     assert abs(out.error) <= PARAMS.position_tolerance
     ends = [e.result for e in port.loop.events if isinstance(e, MoveFinished)]
-    assert [r.code for r in ends] == [mv.STALE_JOINT_STATES, mv.SUCCESSFUL]
+    assert [r.code for r in ends] == [OutcomeCode.STALE_JOINT_STATES, OutcomeCode.SUCCESSFUL]
     assert abs(ends[0].final_angle - 50 * D) > 2 * D          # it stopped away from the target
     warnings = [e[1] for e in port.events if e[0] == "WARN"]
     assert len(warnings) == 1 and "joint_states stopped" in warnings[0] and "retry 1 of 3" in warnings[0]
@@ -276,7 +275,7 @@ def test_retries_are_bounded():
     t = port.plant.t
     port.loop.withheld = [(t + 0.5 + 0.4 * i, t + 0.6 + 0.4 * i) for i in range(100)]   # every 0.4 s
     _, out = run_link(desc, port, "joint_2", 50 * D)
-    assert not out.success and out.code == mv.STALE_JOINT_STATES and out.retries == PARAMS.move_retries
+    assert not out.success and out.code == OutcomeCode.STALE_JOINT_STATES and out.retries == PARAMS.move_retries
     assert out.phase in (sq.SequencerPhase.MOVE, sq.SequencerPhase.RELEASE)
     port.loop.run_for(1.0)                   # the tilt servo's ramp to 0
     assert_safe(port)

@@ -17,7 +17,8 @@ from dataclasses import dataclass, fields, replace
 
 from gravsnake_control.laws.bound import minimum_time, minimum_time_of, minimum_time_of_spec, move_time  # noqa: F401 - the law's API
 from gravsnake_control.laws.law import DesiredTilt
-from gravsnake_control.laws.move import SUCCESSFUL, MovePhase, MoveSpec
+from gravsnake_control.errors import OutcomeCode
+from gravsnake_control.laws.move import MovePhase, MoveSpec
 from gravsnake_control.laws.precise import PreciseLinkMove, PreciseSettings, check_setting_names
 from gravsnake_control.robot.description import perturbed_description  # noqa: F401 - part of this module's API
 from gravsnake_control.units import DEG
@@ -598,7 +599,7 @@ class FastLinkMove(PreciseLinkMove):
         self._end_main(t, "crept" if self.creeps else "landed")
         self.encoder.final = angle + 0.5 * self.encoder.resolution
         self.course.flying = True
-        self.stop(t, SUCCESSFUL, self._arrival_message("locked in the target's count"))
+        self.stop(t, OutcomeCode.SUCCESSFUL, self._arrival_message("locked in the target's count"))
         return self._brake_to_rest(t, angle, self.velocity)
 
     def _brake_to_rest(self, t: float, angle: float, velocity: float) -> DesiredTilt:
@@ -629,7 +630,7 @@ class FastLinkMove(PreciseLinkMove):
                 f"{math.degrees(final - s.target):+.3f} deg), {self.handover_reason}")
 
     def _arrive(self, t: float, how: str) -> DesiredTilt:
-        self.stop(t, SUCCESSFUL, self._arrival_message(how))
+        self.stop(t, OutcomeCode.SUCCESSFUL, self._arrival_message(how))
         return self._stopping(t)
 
     def _end_main(self, t: float, why: str) -> None:

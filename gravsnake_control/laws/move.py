@@ -37,12 +37,6 @@ from gravsnake_control.laws.lyapunov import initial_tilt, is_certified, max_tilt
 from gravsnake_control.errors import GoalRejected, OutcomeCode  # noqa: F401 - re-exported
 from gravsnake_control.units import DEG
 
-# The outcome codes by name, for the code that compares with them.
-SUCCESSFUL, INVALID_GOAL, INVALID_JOINTS = OutcomeCode.SUCCESSFUL, OutcomeCode.INVALID_GOAL, OutcomeCode.INVALID_JOINTS
-GOAL_TOLERANCE_VIOLATED, NOT_CERTIFIED = OutcomeCode.GOAL_TOLERANCE_VIOLATED, OutcomeCode.NOT_CERTIFIED
-TILT_LIMIT, BUSY, STALE_JOINT_STATES = OutcomeCode.TILT_LIMIT, OutcomeCode.BUSY, OutcomeCode.STALE_JOINT_STATES
-CANCELED, TIMEOUT, BRAKE_FAULT = OutcomeCode.CANCELED, OutcomeCode.TIMEOUT, OutcomeCode.BRAKE_FAULT
-NOT_READY, NOT_SAFE, INTERNAL_ERROR = OutcomeCode.NOT_READY, OutcomeCode.NOT_SAFE, OutcomeCode.INTERNAL_ERROR
 
 
 class MovePhase(str, Enum):
@@ -177,7 +171,7 @@ class MoveResult:
 
     @property
     def success(self) -> bool:
-        return self.code == SUCCESSFUL
+        return self.code == OutcomeCode.SUCCESSFUL
 
 
 def _near_gravity_free(th: float, angle: float) -> bool:
@@ -197,21 +191,21 @@ def admit(joint: str, start: float, target: float, A: float, offset: float, gain
     """
     for name, v in (("target", target), ("start", start), ("A", A), ("offset", offset)):
         if not math.isfinite(v):
-            raise GoalRejected(INVALID_GOAL, f"{name} {v} is not a finite number")
+            raise GoalRejected(OutcomeCode.INVALID_GOAL, f"{name} {v} is not a finite number")
     try:
         gains.validate()
     except law.GainError as e:
-        raise GoalRejected(INVALID_GOAL, str(e)) from None
+        raise GoalRejected(OutcomeCode.INVALID_GOAL, str(e)) from None
     thf, th0 = target + offset, start + offset
     if abs(math.sin(thf)) < math.sin(2.0 * DEG):
-        raise GoalRejected(INVALID_GOAL, (
+        raise GoalRejected(OutcomeCode.INVALID_GOAL, (
             f"target {math.degrees(target):.2f} deg puts {joint} within 2 deg of a gravity-free "
             f"direction (th = {math.degrees(thf):.2f} deg, sin th = {math.sin(thf):.3f}): gravity can "
             f"neither move nor hold the link there"))
     escape_angle = spec_kwargs.get("escape_angle", MoveSpec.escape_angle)
     escape = _near_gravity_free(th0, escape_angle)
     if escape and gains.is_step:
-        raise GoalRejected(NOT_CERTIFIED, (
+        raise GoalRejected(OutcomeCode.NOT_CERTIFIED, (
             f"{joint} starts at {math.degrees(start):.2f} deg, within {math.degrees(escape_angle):.1f} "
             f"deg of a gravity-free direction where law (11) has no authority; use the sigmoid "
             f"reference (which begins with an escape phase)"))
@@ -219,15 +213,15 @@ def admit(joint: str, start: float, target: float, A: float, offset: float, gain
         if auto_k:
             found = smallest_k(th0, thf, gains.k1, gains.k2, A, 0.95 * tilt_limit, gains.tf1)
             if not found.found:
-                raise GoalRejected(TILT_LIMIT, f"no k keeps the tilt under the limit: {found.reason}")
+                raise GoalRejected(OutcomeCode.TILT_LIMIT, f"no k keeps the tilt under the limit: {found.reason}")
             gains = Gains(max(found.k, 1.0), gains.k1, gains.k2, gains.tf1)
         cert = is_certified(th0, 0.0, thf, gains, A)
         if not cert.certified:
-            raise GoalRejected(NOT_CERTIFIED, f"start of {joint} is not certified: {cert.reason}")
+            raise GoalRejected(OutcomeCode.NOT_CERTIFIED, f"start of {joint} is not certified: {cert.reason}")
         tilt = max_tilt_nominal(th0, thf, gains, A)
         if tilt > tilt_limit:
             first = abs(initial_tilt(th0, thf, gains))
-            raise GoalRejected(TILT_LIMIT, (
+            raise GoalRejected(OutcomeCode.TILT_LIMIT, (
                 f"predicted largest tilt {math.degrees(tilt):.3f} deg (initial tilt (20) "
                 f"{math.degrees(first):.3f} deg) exceeds tilt_limit {math.degrees(tilt_limit):.3f} deg "
                 f"with k = {gains.k:g}; raise k (smallest that fits: ask with auto_k) or use a sigmoid"))
@@ -273,7 +267,7 @@ class Ending:
 
     t: float = 0.0
     tilt: float = 0.0
-    code: int = SUCCESSFUL
+    code: int = OutcomeCode.SUCCESSFUL
     message: str = ""
 
 
@@ -347,7 +341,7 @@ class LinkMove:
     def arrived(self) -> bool:
         """True once the move has ended at rest as a success (its tilt may still be returning to 0):
         the moment to lock the link, before gravity is switched off."""
-        return self.phase in (MovePhase.STOPPING, MovePhase.DONE) and self.ending.code == SUCCESSFUL and \
+        return self.phase in (MovePhase.STOPPING, MovePhase.DONE) and self.ending.code == OutcomeCode.SUCCESSFUL and \
             (self.result is None or self.result.success)
 
     @property
@@ -373,7 +367,7 @@ class LinkMove:
         if self.phase in (MovePhase.STOPPING, MovePhase.DONE):
             out = self._stopping(t)
         elif s.timeout > 0 and t - self.t0 > s.timeout:
-            self.stop(t, TIMEOUT, f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
+            self.stop(t, OutcomeCode.TIMEOUT, f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
             out = self._stopping(t)
         else:
             th, th_f = angle + s.offset, s.thf
@@ -395,7 +389,7 @@ class LinkMove:
                     if at_rest and t - self._rest_since >= s.rest_time:
                         # Friction holds the link where gravity (~ sin th) is too weak to move it.
                         self.tilt = out.theta1d
-                        self.stop(t, GOAL_TOLERANCE_VIOLATED, (
+                        self.stop(t, OutcomeCode.GOAL_TOLERANCE_VIOLATED, (
                             f"{s.joint} did not leave the gravity-free direction: at rest at "
                             f"{math.degrees(angle):.3f} deg (th = {math.degrees(th):.2f} deg) for "
                             f"{s.rest_time:g} s with the escape tilt {math.degrees(lim):.2f} deg "
@@ -418,11 +412,11 @@ class LinkMove:
                     if at_rest else None
                 self.phase = MovePhase.SETTLING if inside else MovePhase.MOVING
                 if inside and t - self._settle_since >= s.settle_time:
-                    self.stop(t, SUCCESSFUL, f"{s.joint} settled at {math.degrees(angle):.3f} deg "
+                    self.stop(t, OutcomeCode.SUCCESSFUL, f"{s.joint} settled at {math.degrees(angle):.3f} deg "
                               f"(error {math.degrees(angle - s.target):+.3f} deg)")
                 elif at_rest and not inside and t - self._rest_since >= s.rest_time:
                     # Stuck (Coulomb friction against a weak virtual spring): end here and say so.
-                    self.stop(t, SUCCESSFUL, "")
+                    self.stop(t, OutcomeCode.SUCCESSFUL, "")
                 if self.phase == MovePhase.STOPPING:
                     self.tilt = out.theta1d
                     out = self._stopping(t)
@@ -441,7 +435,7 @@ class LinkMove:
         rate = self.spec.tilt_return_rate
         end = self.ending
         since = t - end.t
-        if end.code == SUCCESSFUL:
+        if end.code == OutcomeCode.SUCCESSFUL:
             # Arrived: the controller locks the link now; keep the tilt that holds it there
             # until the brake has engaged, then switch gravity off.
             if since < self.spec.lock_hold:
@@ -455,8 +449,8 @@ class LinkMove:
             s = self.spec
             code, msg = end.code, end.message
             err = self.angle - s.target
-            if code == SUCCESSFUL and abs(err) > s.position_tolerance:
-                code = GOAL_TOLERANCE_VIOLATED
+            if code == OutcomeCode.SUCCESSFUL and abs(err) > s.position_tolerance:
+                code = OutcomeCode.GOAL_TOLERANCE_VIOLATED
                 msg = (f"{s.joint} ended at {math.degrees(self.angle):.3f} deg, "
                        f"{math.degrees(err):+.3f} deg from the target (tolerance "
                        f"{math.degrees(s.position_tolerance):.3f} deg)")

@@ -88,7 +88,8 @@ import numpy as np
 from gravsnake_control.laws import law
 from gravsnake_control.laws.law import DesiredTilt, Gains
 from gravsnake_control.laws.lyapunov import band_shift, domain_region, in_omega, lyapunov_V, max_tilt_nominal
-from gravsnake_control.laws.move import SUCCESSFUL, TIMEOUT, LinkMove, MovePhase, MoveSpec
+from gravsnake_control.errors import OutcomeCode
+from gravsnake_control.laws.move import LinkMove, MovePhase, MoveSpec
 from gravsnake_control.units import DEG
 
 __all__ = ["PreciseLinkMove", "PreciseSettings", "EncoderFilter", "ApproachState", "Level", "build_ladder"]
@@ -614,7 +615,7 @@ class PreciseLinkMove(LinkMove):
         self.samples += 1
         self._observe(t, angle, velocity)
         if s.timeout > 0 and t - self.t0 > s.timeout:
-            self.stop(t, TIMEOUT, f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
+            self.stop(t, OutcomeCode.TIMEOUT, f"{s.joint} did not settle within the timeout of {s.timeout:g} s")
             return self._finish(self._stopping(t))
         return None
 
@@ -653,7 +654,7 @@ class PreciseLinkMove(LinkMove):
                 out = self._tilt(th, g)
                 self.tilt = out.theta1d
                 enc.final = self.estimate   # the filtered count's centre
-                self.stop(t, SUCCESSFUL, f"{s.joint} at rest at {math.degrees(self.estimate):.3f} deg "
+                self.stop(t, OutcomeCode.SUCCESSFUL, f"{s.joint} at rest at {math.degrees(self.estimate):.3f} deg "
                           f"(estimated error {math.degrees(self.estimate - s.target):+.3f} deg) after "
                           f"{self.breakaways} stick-slip pulses, rung {self.level}")
                 return self._stopping(t)
