@@ -206,3 +206,32 @@ def test_the_checks_find_an_upward_import(tree):
         "gravsnake_control.robot.model (robot, line 1) imports gravsnake_control.core.controller (core)",
     ]
     assert not circles(import_graph(root))
+
+
+# ------------------------------------------------------------------ classes one person can hold
+LONGEST_CLASS = 500      # lines, from the class statement to its last line
+MOST_FIELDS = 40         # of a dataclass, inherited ones included
+
+
+def test_no_class_longer_than_500_lines():
+    long = []
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.ClassDef) and node.end_lineno - node.lineno + 1 > LONGEST_CLASS:
+                    long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name}: "
+                                f"{node.end_lineno - node.lineno + 1} lines")
+    assert not long, f"classes over {LONGEST_CLASS} lines:\n" + "\n".join(long)
+
+
+def test_no_dataclass_with_more_than_40_fields():
+    import dataclasses
+    import importlib
+
+    big = []
+    for mod in sorted(import_graph(ROOT)):
+        for name, obj in vars(importlib.import_module(mod)).items():
+            if (isinstance(obj, type) and dataclasses.is_dataclass(obj) and obj.__module__ == mod
+                    and len(dataclasses.fields(obj)) > MOST_FIELDS):
+                big.append(f"{mod}.{name}: {len(dataclasses.fields(obj))} fields")
+    assert not big, f"dataclasses over {MOST_FIELDS} fields:\n" + "\n".join(big)

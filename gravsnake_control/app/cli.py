@@ -43,6 +43,7 @@ from pathlib import Path
 from gravsnake_control.ros.session import (  # noqa: F401 - the command's exit codes, all of them
     EXIT_ABORTED, EXIT_CANCELED, EXIT_NO_SERVER, EXIT_OK, EXIT_REJECTED, EXIT_USAGE, GoalOutcome, RosSession, run_goal,
 )
+from gravsnake_control.laws.law import DEFAULT_GAINS
 from gravsnake_control.units import DEG, TILT_LIMIT
 
 # An angle argument: a number with an optional unit (radians without one)
@@ -599,14 +600,14 @@ def _parser() -> argparse.ArgumentParser:
         p.add_argument("--description", default="prototype", help="robot description (default prototype)")
         p.add_argument("--A", type=_positive, help="override A of (10), s^-2")
         p.add_argument("--alpha", type=_angle_arg, help="override alpha of (10)")
-        p.add_argument("--k1", type=float, default=1.2, help="stiffness gain (default 1.2)")
-        p.add_argument("--k2", type=float, default=0.2, help="damping gain, s (default 0.2)")
+        p.add_argument("--k1", type=float, default=DEFAULT_GAINS.k1, help=f"stiffness gain (default {DEFAULT_GAINS.k1:g})")
+        p.add_argument("--k2", type=float, default=DEFAULT_GAINS.k2, help=f"damping gain, s (default {DEFAULT_GAINS.k2:g})")
         p.add_argument("--tf1", type=float, default=0.0, help="sigmoid duration, s (0: step, law (11))")
         p.add_argument("--json", action="store_true", help="print the numbers as JSON")
 
     c = asub.add_parser("certify", help="is a move's start in the certified domain Omega_l0?")
     move_args(c)
-    c.add_argument("--k", type=float, default=12.0, help="scale factor k (default 12)")
+    c.add_argument("--k", type=float, default=DEFAULT_GAINS.k, help=f"scale factor k (default {DEFAULT_GAINS.k:g})")
     c.add_argument("--figures", metavar="DIR", help="also draw Fig. 5 and Fig. 6 of this move into DIR")
     c.set_defaults(func=cmd_certify)
 

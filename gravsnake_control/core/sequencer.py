@@ -35,7 +35,7 @@ from gravsnake_control.laws import LAWS
 from gravsnake_control.laws import move as mv
 from gravsnake_control.robot.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
-from gravsnake_control.laws.law import Gains, convergence_time
+from gravsnake_control.laws.law import DEFAULT_GAINS, Gains, convergence_time
 from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_control.laws.move import MovePhase
 from gravsnake_control.units import DEG, TILT_LIMIT
@@ -70,9 +70,9 @@ PRECISE_TOLERANCE = 0.1 * math.pi / 180   # the precise law's promise: about one
 class SequencerParams:
     """The sequencer's settings (ROS parameters of the node)."""
 
-    k: float = 12.0
-    k1: float = 1.2
-    k2: float = 0.2
+    k: float = DEFAULT_GAINS.k
+    k1: float = DEFAULT_GAINS.k1
+    k2: float = DEFAULT_GAINS.k2
     tilt_limit: float = TILT_LIMIT
     position_tolerance: float = 1.0 * DEG     # the paper's law leaves about 0.5 deg to friction
     velocity_tolerance: float = 0.5 * DEG

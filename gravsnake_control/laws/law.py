@@ -131,6 +131,12 @@ class Gains:
         return self.tf1 == 0.0
 
 
+#: The gains of law (11) where a goal or a command gives none: the paper's experiment 1 (Sec. IV,
+#: k = 12, k1 = 1.2, k2 = 0.2 s), which the prototype's moves are tuned around. The controller's,
+#: the sequencer's and the identification's defaults and the CLI's are these.
+DEFAULT_GAINS = Gains(k=12.0, k1=1.2, k2=0.2)
+
+
 # ---------------------------------------------------------------------------------------------
 # Reference (21)
 # ---------------------------------------------------------------------------------------------
