@@ -182,7 +182,7 @@ class FullDynamics(Plant):
         free = []
         for i in range(1, self.n):
             fl[i + 1] = self._friction_level(i)
-            if not self._actual[self.desc.links[i].joint]:
+            if not self._brakes.actual[self.desc.links[i].joint]:
                 free.append(i + 1)
         fl[1] = self._coulomb(0)
         self._free = free
@@ -292,11 +292,6 @@ class FullDynamics(Plant):
     def tilt_torque(self) -> float:
         """The servo torque applied in the last step, N m."""
         return float(self.data.ctrl[1])
-
-    @property
-    def azimuth_torque(self) -> float:
-        """The azimuth drive's torque applied in the last step, N m."""
-        return float(self.data.ctrl[0])
 
     def acceleration_contributions(self, joint) -> dict[str, float]:
         """Terms of (3) for a passive joint at the current state (paper, Fig. 8c), rad/s^2.

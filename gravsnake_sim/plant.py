@@ -45,13 +45,11 @@ Its encoder is quantised and differenced like the joints' (:meth:`Plant.measure_
 
 Brakes
 ------
-``True`` = engaged.  All brakes start engaged.  A commanded change takes effect
-``engage_delay`` / ``release_delay`` after the command (a command back to the current state
-cancels a pending change).  If no brake command (any mapping, also an empty one, counts as
-a keep-alive) arrives for ``cmd_timeout``, every brake is commanded engaged.  A brake listed
-in ``Faults.brake_fails_release`` / ``brake_fails_engage`` does not make that transition
-when it falls due; the command stays unfulfilled (reported by :meth:`Plant.diagnostics`)
-and the next command retries it.
+``True`` = engaged; :class:`~gravsnake_sim.brakes.BrakeBank` (module :mod:`gravsnake_sim.brakes`):
+all start engaged, a change takes effect ``engage_delay`` / ``release_delay`` after its command,
+no brake command for ``cmd_timeout`` commands every brake engaged, and a brake listed in
+``Faults.brake_fails_release`` / ``brake_fails_engage`` does not make that transition (reported
+by :meth:`Plant.diagnostics`).
 
 Encoders
 --------
@@ -69,13 +67,16 @@ filter is ``res / W`` (0.08 rad/s by default).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Mapping
 
 import numpy as np
 
 from gravsnake_control.robot.description import RobotDescription
 from gravsnake_control.errors import PlantInputError  # noqa: F401 - this module's errors
+from gravsnake_control.units import DEG
+
+from .brakes import BrakeBank
 
 __all__ = ["Faults", "Plant", "PlantInputError", "azimuth_acceleration", "segment_point", "steps_for"]
 
@@ -134,8 +135,8 @@ def _setpoint(what: str, joint: str, lower: float, upper: float, position, veloc
     a = _finite(acceleration, f"{what} acceleration")
     if not lower <= p <= upper:
         raise PlantInputError(
-            f"{what} position {math.degrees(p):.4f} deg outside the limits of {joint} "
-            f"[{math.degrees(lower):.4f}, {math.degrees(upper):.4f}] deg")
+            f"{what} position {p / DEG:.4f} deg outside the limits of {joint} "
+            f"[{lower / DEG:.4f}, {upper / DEG:.4f}] deg")
     return p, v, a
 
 
@@ -267,14 +268,14 @@ class Plant:
             for link, qi in zip(desc.links, pos):
                 if not link.lower <= qi <= link.upper:
                     raise PlantInputError(
-                        f"q0: {link.joint} = {math.degrees(qi):.3f} deg outside its limits "
-                        f"[{math.degrees(link.lower):.3f}, {math.degrees(link.upper):.3f}] deg"
+                        f"q0: {link.joint} = {qi / DEG:.3f} deg outside its limits "
+                        f"[{link.lower / DEG:.3f}, {link.upper / DEG:.3f}] deg"
                     )
         az = desc.azimuth
         az0 = _finite(azimuth, "azimuth")
         if not az.lower <= az0 <= az.upper:
-            raise PlantInputError(f"azimuth {math.degrees(az0):.3f} deg outside its limits "
-                                  f"[{math.degrees(az.lower):.3f}, {math.degrees(az.upper):.3f}] deg")
+            raise PlantInputError(f"azimuth {az0 / DEG:.3f} deg outside its limits "
+                                  f"[{az.lower / DEG:.3f}, {az.upper / DEG:.3f}] deg")
         self.faults = faults if faults is not None else Faults()
         self._k = 0
         self._timeout_steps = max(1, steps_for(desc.servo.cmd_timeout, dt))
@@ -284,17 +285,10 @@ class Plant:
         self._lam = desc.servo.bandwidth
         self._tau_max = desc.servo.max_torque
 
-        # brakes: index in the full joint vector -> state
-        self._brake_idx = {link.joint: i for i, link in enumerate(desc.links) if link.passive}
-        self._commanded = {j: True for j in self._brake_idx}
-        self._actual = {j: True for j in self._brake_idx}
-        self._pending: dict[str, tuple[bool, int] | None] = {j: None for j in self._brake_idx}
-        self._failed: dict[str, bool] = {}  # joint -> transition that failed (target state)
-        self._engage_steps = {j: steps_for(desc.links[i].brake.engage_delay, dt) for j, i in self._brake_idx.items()}
-        self._release_steps = {j: steps_for(desc.links[i].brake.release_delay, dt) for j, i in self._brake_idx.items()}
-        self._brake_last: int | None = None  # step of the last brake command; None = timed out
-        self._brake_timed_out = True
-        self._brake_failsafe = False  # the watchdog fired on a command stream
+        braked = [link for link in desc.links if link.passive]
+        self._brakes = BrakeBank(desc, {b.joint: steps_for(b.brake.engage_delay, dt) for b in braked},
+                                 {b.joint: steps_for(b.brake.release_delay, dt) for b in braked},
+                                 self._timeout_steps)
 
         # tilt drive: reference segment p(tau) = sum c_i tau^i from step _ref_k0 until _ref_kend
         self._tilt_last: int | None = None
@@ -455,27 +449,7 @@ class Plant:
 
     def command_brakes(self, engaged: Mapping[str, bool]) -> None:
         """Command brakes (True = engaged) of the named passive joints; others keep their command."""
-        if not isinstance(engaged, Mapping):
-            raise PlantInputError(f"brake command must be a mapping joint -> bool, got {type(engaged).__name__}")
-        for j, v in engaged.items():
-            if j not in self._brake_idx:
-                raise PlantInputError(
-                    f"brake command: unknown brake joint {j!r}; braked joints are {', '.join(self._brake_idx)}"
-                )
-            if not isinstance(v, (bool, np.bool_)):
-                raise PlantInputError(f"brake command: {j} = {v!r} is not a bool")
-        if self._brake_timed_out:
-            # after the fail-safe every brake is commanded engaged until told otherwise
-            self._commanded = {j: True for j in self._brake_idx}
-        self._brake_timed_out = False
-        self._brake_failsafe = False
-        self._brake_last = self._k
-        nxt = self._k + self._timeout_steps
-        for j, v in engaged.items():
-            self._set_commanded(j, bool(v))
-            pend = self._pending[j]
-            if pend is not None and pend[1] < nxt:
-                nxt = pend[1]
+        nxt = self._brakes.command(self._k, engaged)
         if nxt < self._next_event:
             self._next_event = nxt
 
@@ -554,17 +528,13 @@ class Plant:
         """The azimuth drive has had no setpoint for its cmd_timeout: it stops and holds."""
         return self._az_timed_out
 
-    def azimuth_reference(self) -> tuple[float, float, float]:
-        """The azimuth drive's current desired angle, rate, acceleration."""
-        return self._az_reference(self._k)
-
     def brake_state(self) -> dict[str, bool]:
         """Actual brake states after delays and faults, True = engaged."""
-        return dict(self._actual)
+        return dict(self._brakes.actual)
 
     def brake_commanded(self) -> dict[str, bool]:
         """What the brakes are currently commanded to (after the fail-safe)."""
-        return dict(self._commanded)
+        return dict(self._brakes.commanded)
 
     @property
     def tilt_timed_out(self) -> bool:
@@ -573,7 +543,7 @@ class Plant:
 
     @property
     def brakes_timed_out(self) -> bool:
-        return self._brake_timed_out
+        return self._brakes.timed_out
 
     def tilt_reference(self) -> tuple[float, float, float]:
         """The drive's current desired tilt, rate, acceleration."""
@@ -586,26 +556,12 @@ class Plant:
             out.append(f"tilt drive: no setpoint for {self.desc.servo.cmd_timeout:g} s, returning to / holding 0")
         if self._az_timed_out and self._az_last is not None:
             out.append(f"azimuth drive: no setpoint for {self.desc.azimuth.cmd_timeout:g} s, stopped, "
-                       f"holding {math.degrees(self._az_hold):.3f} deg")
-        if self._brake_failsafe:
-            out.append(f"brakes: no command for {self.desc.servo.cmd_timeout:g} s, all commanded engaged")
-        for j, target in self._failed.items():
-            if self._commanded[j] == target and self._actual[j] != target:
-                out.append(f"brake {j}: failed to {'engage' if target else 'release'}")
+                       f"holding {self._az_hold / DEG:.3f} deg")
+        out.extend(self._brakes.diagnostics(self.desc.servo.cmd_timeout))
         out.extend(self._extra_diagnostics())
         return out
 
     # ---------------------------------------------------------------- internals
-    def _set_commanded(self, j: str, v: bool) -> None:
-        self._commanded[j] = v
-        if v == self._actual[j]:
-            self._pending[j] = None
-            return
-        pend = self._pending[j]
-        if pend is None or pend[0] != v:
-            delay = self._engage_steps[j] if v else self._release_steps[j]
-            self._pending[j] = (v, self._k + delay)
-
     def _reference(self, k: int) -> tuple[float, float, float]:
         if self._ref_kend is not None and k >= self._ref_kend:
             return self._ref_hold, 0.0, 0.0
@@ -689,25 +645,8 @@ class Plant:
         k = self._k
         changed = self._brakes_dirty
         self._brakes_dirty = False
-        # brake watchdog
-        if not self._brake_timed_out and self._brake_last is not None and k >= self._brake_last + self._timeout_steps:
-            self._brake_timed_out = True
-            self._brake_failsafe = True
-            for j in self._brake_idx:
-                self._set_commanded(j, True)
-        # brake transitions
-        for j, pend in self._pending.items():
-            if pend is not None and pend[1] <= k:
-                target = pend[0]
-                self._pending[j] = None
-                blocked = (j in self.faults.brake_fails_release) if not target else (j in self.faults.brake_fails_engage)
-                if blocked:
-                    self._failed[j] = target
-                else:
-                    self._failed.pop(j, None)
-                    if self._actual[j] != target:
-                        self._actual[j] = target
-                        changed = True
+        if self._brakes.due(k, self.faults):      # the brakes' watchdog and transitions
+            changed = True
         # azimuth watchdog
         if not self._az_timed_out and self._az_last is not None and k >= self._az_last + self._az_timeout_steps:
             self._az_timed_out = True
@@ -719,12 +658,7 @@ class Plant:
         if changed:
             self._on_discrete_change()
         # next event
-        nxt = []
-        for pend in self._pending.values():
-            if pend is not None:
-                nxt.append(pend[1])
-        if not self._brake_timed_out and self._brake_last is not None:
-            nxt.append(self._brake_last + self._timeout_steps)
+        nxt = self._brakes.events()
         if not self._tilt_timed_out and self._tilt_last is not None:
             nxt.append(self._tilt_last + self._timeout_steps)
         if self._ref_kend is not None and self._ref_kend > k:
@@ -735,7 +669,7 @@ class Plant:
 
     # helpers for the subclasses
     def _holding(self, j: str) -> float:
-        link = self.desc.links[self._brake_idx[j]]
+        link = self.desc.links[self._brakes.index[j]]
         return link.brake.holding_torque * float(self.faults.holding_scale.get(j, 1.0))
 
     def _coulomb(self, i: int) -> float:
@@ -744,6 +678,6 @@ class Plant:
     def _friction_level(self, i: int) -> float:
         """Static/kinetic friction torque of joint i now: holding torque if braked, else Coulomb."""
         j = self.desc.links[i].joint
-        if j in self._actual and self._actual[j]:
+        if self._brakes.actual.get(j, False):
             return self._holding(j)
         return self._coulomb(i)

@@ -99,7 +99,7 @@ class ReducedDynamics(Plant):
     def _on_discrete_change(self):
         desc = self.desc
         self._full_until = self._k + self._hlen + 1     # whole history rows for a while
-        released = [i for i in range(1, self.n) if not self._actual[desc.links[i].joint]]
+        released = [i for i in range(1, self.n) if not self._brakes.actual[desc.links[i].joint]]
         prev_slip = self._mov if self._slipping else -1
         self._error = None
         self._cands = []

@@ -10,10 +10,10 @@ import pytest
 
 from gravsnake_control.robot import model as am
 from gravsnake_control.robot.description import load_description
+from gravsnake_control.units import DEG, TILT_LIMIT
 from gravsnake_sim import Faults
 from gravsnake_sim.full import FullDynamics, mjcf_from_description
 
-DEG = math.pi / 180
 DESC = load_description("prototype")
 DESCS = ["prototype", "long_arm"]
 
@@ -120,7 +120,7 @@ def test_released_link_moves_above_friction():
 @pytest.mark.parametrize("ratio,slips", [(0.5, True), (2.0, False)])
 def test_brake_slips_above_its_holding_torque(ratio, slips):
     q0 = DESC.configuration("experiment_1")
-    th1 = 1.5 * DEG
+    th1 = TILT_LIMIT
     p = FullDynamics(DESC, q0=q0, faults=Faults())
     _ramp_tilt(p, th1, {})
     tau = abs(am.gravity_forces(DESC, th1, p.positions[1:])[1])

@@ -13,15 +13,15 @@ from gravsnake_control.robot.calibration import (CalibrationError, calibrated_mo
 from gravsnake_control.core.controller import Controller, ControllerConfig, MoveGoal
 from gravsnake_control.robot.description import load_description, perturbed_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
-from gravsnake_control.core.identify import IdentifyPlan, check_request, identify_joint
+from gravsnake_control.core.identify import IdentifyPlan, Recorder, check_request, identify_joint
 from gravsnake_control.laws.lyapunov import max_tilt_nominal
 from gravsnake_control.robot.model import mass_matrix, modulating_coefficients, reduced_parameters
+from gravsnake_control.units import DEG
 from gravsnake_sim.closed_loop import PlantPort
 from gravsnake_sim.full import FullDynamics
 from gravsnake_sim.plant import Faults
 from gravsnake_sim.reduced import ReducedDynamics
 
-DEG = math.pi / 180
 DESC = load_description("prototype")
 Q1 = DESC.configuration("experiment_1")
 PARAMS = sq.SequencerParams()
@@ -167,6 +167,48 @@ def test_the_targets_walk_the_window_out_and_back():
     t = np.degrees(IdentifyPlan(window=10 * DEG, step=5 * DEG).targets(0.0))
     assert np.allclose(t, [5, 10, 5, 0, -5, -10, -5, 0])
     assert len(IdentifyPlan(sweeps=2).targets(0.0)) == 2 * len(IdentifyPlan().targets(0.0))
+
+
+def _record(rec, start_ns, rest, lag=0, period=10_000_000):
+    """Two moves as a port hands them to ``rec``: ``rest`` samples at rest before each, then a
+    tilt (setpoints stamped with their sample), then its end; the setpoints ``lag`` samples
+    behind the samples (another topic). Returns whether ``complete`` held at each move's end."""
+    complete = []
+    k = start_ns
+    for m in range(2):
+        rec.move = m
+        tilt = [0.0] * rest + [0.01 * math.sin(0.1 * i) + 0.001 for i in range(60)] + [0.0] * 5
+        queue = []
+        for i, p in enumerate(tilt):
+            angle = 0.6 + 1e-3 * m + 1e-4 * min(max(i - rest, 0), 60)
+            rec.sample(k * 1e-9, [p, angle, 0.5], [0.0, 0.1 * bool(p), 0.0])
+            queue.append((k * 1e-9, p, 0.1 * p, -p))
+            if len(queue) > lag:
+                rec.setpoint(*queue.pop(0))
+            k += period
+        complete.append(rec.complete())
+        for sp in queue:
+            rec.setpoint(*sp)
+        complete.append(rec.complete())
+        rec.move = -1
+        k += 37 * period
+    return complete
+
+
+def test_a_recording_does_not_depend_on_when_the_moves_ran_or_were_heard():
+    runs = []
+    for start, rest, lag in ((12_340_000_000, 30, 0), (57_100_000_000, 90, 4), (3_000_000_000_000, 7, 2)):
+        rec = Recorder(DESC, "joint_2")
+        complete = _record(rec, start, rest, lag)
+        assert complete == [lag <= 3, True] * 2        # the end is there once both topics delivered it
+        runs.append(rec.experiment(Q1))
+    first = runs[0]
+    assert first.dropped == 0 and list(np.unique(first.move)) == [0, 1]
+    assert np.count_nonzero(first.move == 0) == Recorder.PRE + 60 + Recorder.POST
+    assert first.t[0] == 0.0 and np.all(np.diff(first.t) > 0)
+    for e in runs[1:]:
+        for name in ("t", "angle", "velocity", "tilt", "setpoint", "move"):
+            assert np.array_equal(getattr(e, name), getattr(first, name)), name
 
 
 def test_identification_at_a_configuration_deploys_there_first(tmp_path):

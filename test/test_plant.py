@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from gravsnake_control.robot.description import load_description
+from gravsnake_control.units import DEG
 from gravsnake_sim import Faults, PlantInputError
 from gravsnake_sim.full import FullDynamics
 from gravsnake_sim.reduced import ReducedDynamics
 
 DESC = load_description("prototype")
 PLANTS = [FullDynamics, ReducedDynamics]
-DEG = math.pi / 180
 
 
 def drive(p, seconds, tilt=None, brakes=None, rate=100.0):

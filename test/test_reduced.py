@@ -9,11 +9,11 @@ import pytest
 
 from gravsnake_control.robot import model as am
 from gravsnake_control.robot.description import load_description
+from gravsnake_control.units import DEG, TILT_LIMIT
 from gravsnake_sim import Faults
 from gravsnake_sim.full import FullDynamics
 from gravsnake_sim.reduced import ReducedDynamics
 
-DEG = math.pi / 180
 DESC = load_description("prototype")
 
 
@@ -140,7 +140,7 @@ def test_two_released_joints_are_a_modelling_error():
 @pytest.mark.parametrize("ratio,slips", [(0.5, True), (2.0, False)])
 def test_brake_slip_in_the_reduced_model(ratio, slips):
     q0 = DESC.configuration("experiment_1")
-    th1 = 1.5 * DEG
+    th1 = TILT_LIMIT
     p = ReducedDynamics(DESC, q0=q0)
     for _ in range(50):
         p.command_tilt(th1)

@@ -9,7 +9,6 @@ the simulator's reaction to bad or missing commands; elsewhere the real controll
 
 from __future__ import annotations
 
-import math
 import re
 import signal
 import threading
@@ -30,13 +29,13 @@ from std_msgs.msg import Header
 
 from gravsnake_control.robot.description import load_description
 from gravsnake_control.ros.ros_util import LATCHED_QOS
+from gravsnake_control.units import DEG, TILT_LIMIT
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
 from rostools import Client, NodeProcess, cpu_burner, wait_until
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-DEG = math.pi / 180.0
 PROTO = load_description("prototype")
 LONG = load_description("long_arm")
 RES = PROTO.encoder.resolution            # one encoder count, rad (same on both arms)
@@ -634,7 +633,7 @@ def test_lockstep_is_deterministic(tmp_path):
               f"{res.elapsed!r}; lock-step at {rate:.2f}x wall")
     (s0, r0, rel0, tr0, start0, _, lost0) = runs[0]
     assert r0.outcome.code == Outcome.TIMEOUT, r0.outcome.message
-    assert 50 * DEG < r0.final_angle < 60 * DEG and 0.5 * DEG < r0.max_tilt <= 1.5 * DEG
+    assert 50 * DEG < r0.final_angle < 60 * DEG and 0.5 * DEG < r0.max_tilt <= TILT_LIMIT
     assert (r0.k, r0.k1, r0.k2, r0.tf1) == (12.0, 1.2, 0.2, 0.0)
     for status, res, rel, traj, start, rate, lost in runs[1:]:
         assert status == s0

@@ -213,7 +213,8 @@ class Experiment:
         The passive configuration at the start, rad.
     t, angle, velocity, tilt : ndarray
         Time (s), the joint's encoder angle (rad), its drive velocity estimate (rad/s), the
-        tilt encoder (joint_1, rad).
+        tilt encoder (joint_1, rad). The time is the experiment's own (:class:`Recorder`): each
+        move's counted from its first sample kept, the moves ``Recorder.GAP`` apart.
     setpoint : ndarray, (N, 3)
         The tilt setpoint answering each sample (position, rate, acceleration), as the drive got it.
     move : ndarray of int
@@ -238,50 +239,111 @@ class Experiment:
     dropped: int = 0          # moves left out: setpoints missing (:meth:`Recorder.experiment`)
 
 
+def _ns(t: float) -> int:
+    """A stamp in seconds as whole nanoseconds (exact for a stamp that was whole nanoseconds)."""
+    return int(round(float(t) * 1e9))
+
+
 class Recorder:
-    """Collects joint_states samples and tilt setpoints while ``move >= 0`` (the port calls it)."""
+    """Collects joint_states samples and tilt setpoints while ``move >= 0`` (the port calls it).
+
+    The experiment is a function of the samples and their stamps alone, not of when the
+    sequencer heard them or when the moves ran: each move is cut from ``PRE`` samples before
+    its first non-zero setpoint to ``POST`` samples after its last (the sequencer waits for
+    those, :meth:`complete`), and its times are counted in whole nanoseconds from its first sample
+    kept, the moves ``GAP`` apart. So a move that runs later (the sequencer and the controller's
+    admission take wall time while a lock-stepped simulator runs on) or is heard later records
+    the same experiment to the last digit.
+    """
+
+    PRE = 2                 # samples kept before a move's first non-zero setpoint (at rest, tilt 0)
+    POST = 2                # samples kept after its last (the move's end: its tilt 0)
+    GAP = 1_000_000_000     # ns between two moves on the experiment's clock
 
     def __init__(self, desc: RobotDescription, joint: str):
         self.desc, self.joint, self.index = desc, joint, desc.joint_index(joint)
         self.move = -1
-        self._s: list[tuple] = []          # (t, angle, velocity, tilt, move)
-        self._sp: list[tuple] = []         # (t, p, v, a)
+        self._s: list[tuple] = []                # (stamp ns, angle, velocity, tilt, move)
+        self._sp: dict[int, tuple] = {}          # stamp ns -> (p, v, a), the last one received
+        self._sp_newest = -1                     # ns
 
     def sample(self, t: float, positions: Sequence[float], velocities: Sequence[float]) -> None:
         if self.move >= 0:
-            self._s.append((float(t), float(positions[self.index]), float(velocities[self.index]),
+            self._s.append((_ns(t), float(positions[self.index]), float(velocities[self.index]),
                             float(positions[0]), self.move))
 
     def setpoint(self, t: float, p: float, v: float, a: float) -> None:
         if self.move >= 0:
-            self._sp.append((float(t), float(p), float(v), float(a)))
+            ns = _ns(t)
+            self._sp[ns] = (float(p), float(v), float(a))
+            self._sp_newest = max(self._sp_newest, ns)
 
     def __len__(self) -> int:
         return len(self._s)
 
+    def _period(self, stamps) -> int:
+        """The sample period, ns: the median step between stamps (0 with fewer than two)."""
+        d = np.diff(np.asarray(stamps, dtype=np.int64))
+        d = d[d > 0]
+        return int(np.median(d)) if len(d) else 0
+
+    def complete(self) -> bool:
+        """Does the recording of the move running hold ``POST`` samples past its last non-zero
+        setpoint? Only what both topics have delivered counts (the samples up to the newest
+        setpoint's stamp); False while the move has no non-zero setpoint yet."""
+        m, upto, after = self.move, self._sp_newest, 0
+        for ns, *_, move in reversed(self._s):
+            if move != m:
+                break
+            if ns <= upto:
+                if any(self._sp.get(ns, ())):
+                    return after >= self.POST
+                after += 1
+        return False
+
     def experiment(self, q: Sequence[float]) -> Experiment:
-        """The samples so far, each with the setpoint that answers it: the one stamped with its
-        time, else the newest earlier one extrapolated (the drive does that for a period). A move
-        with a sample whose setpoint is missing (older than 3 sample periods: lost on the way to
-        this recorder) is left out, since what the drive did then is unknown."""
-        s = np.asarray(self._s, float).reshape(-1, 5)
-        sp = np.asarray(sorted(self._sp), float).reshape(-1, 4)
-        t, move = s[:, 0], s[:, 4].astype(int)
-        setpoint = np.zeros((len(t), 3))
-        age = np.full(len(t), math.inf)
-        if len(sp):
-            j = np.searchsorted(sp[:, 0], t, side="right") - 1
+        """The moves so far, each cut from ``PRE`` samples before its first non-zero setpoint to
+        ``POST`` samples after its last, each sample with the setpoint that answers it: the one stamped
+        with its time, else the newest earlier one extrapolated (the drive does that for a
+        period). A move without a non-zero setpoint (refused, skipped) carries nothing and is
+        left out; so is one with a sample whose setpoint is missing (older than 3 periods: lost
+        on the way to this recorder), since what the drive did then is unknown (``dropped``
+        counts those)."""
+        rows = sorted(self._s, key=lambda r: r[0])
+        ns = np.array([r[0] for r in rows], dtype=np.int64)
+        s = np.array([r[1:4] for r in rows], float).reshape(-1, 3)
+        move = np.array([r[4] for r in rows], dtype=int)
+        period = self._period(ns)
+        setpoint = np.zeros((len(ns), 3))
+        age = np.full(len(ns), np.iinfo(np.int64).max)
+        if self._sp:
+            sp_ns = np.array(sorted(self._sp), dtype=np.int64)
+            sp = np.array([self._sp[k] for k in sp_ns.tolist()], float)
+            j = np.searchsorted(sp_ns, ns, side="right") - 1
             ok = j >= 0
-            tau = t[ok] - sp[j[ok], 0]
-            p, v, a = sp[j[ok], 1], sp[j[ok], 2], sp[j[ok], 3]
+            age[ok] = ns[ok] - sp_ns[j[ok]]
+            tau = age[ok] * 1e-9
+            p, v, a = sp[j[ok], 0], sp[j[ok], 1], sp[j[ok], 2]
             setpoint[ok] = np.stack([p + v * tau + 0.5 * a * tau * tau, v + a * tau, a], axis=1)
-            age[ok] = tau
-        period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
-        lost = np.unique(move[age > 3 * period + 1e-9])
-        keep = ~np.isin(move, lost)
-        return Experiment(self.joint, self.index, np.asarray(q, float).copy(), t[keep], s[keep, 1], s[keep, 2],
-                          s[keep, 3], setpoint[keep], move[keep], self.desc.encoder.resolution, self.desc.name,
-                          dropped=len(lost))
+        tilted = np.any(setpoint != 0.0, axis=1)
+        keep, t_ns, base, dropped = [], [], 0, 0
+        for m in np.unique(move):
+            idx = np.nonzero(move == m)[0]
+            nz = np.nonzero(tilted[idx])[0]
+            if len(nz) == 0:
+                continue
+            sel = idx[max(nz[0] - self.PRE, 0): nz[-1] + self.POST + 1]
+            if np.any(age[sel] > 3 * period):
+                dropped += 1
+                continue
+            keep.append(sel)
+            t_ns.append(base + (ns[sel] - ns[sel[0]]))
+            base += int(ns[sel[-1]] - ns[sel[0]]) + self.GAP
+        sel = np.concatenate(keep) if keep else np.zeros(0, dtype=int)
+        t = np.concatenate(t_ns).astype(float) * 1e-9 if keep else np.zeros(0)
+        return Experiment(self.joint, self.index, np.asarray(q, float).copy(), t, s[sel, 0], s[sel, 1],
+                          s[sel, 2], setpoint[sel], move[sel], self.desc.encoder.resolution, self.desc.name,
+                          dropped=dropped)
 
 
 # --------------------------------------------------------------------------- the tilt
@@ -563,6 +625,18 @@ class IdentifyOutcome:
         return self.code == OutcomeCode.SUCCESSFUL
 
 
+async def _recorded(port: sq.RobotPort, rec: Recorder, m: int, limit: float = 1.0, step: float = 0.1) -> None:
+    """Wait until the recording holds the end of move ``m`` (:meth:`Recorder.complete`), looking
+    every ``step`` s of the port's time, at most ``limit`` s: the MoveLink result may come
+    before the move's last samples and setpoints, which travel on topics of their own."""
+    for _ in range(int(round(limit / step))):
+        if rec.complete():
+            return
+        await port.sleep(step)
+    port.warn(f"identification: the recording of move {m + 1} lacks its end (the samples after its last "
+              f"tilt) {limit:g} s after the move; fitting what it holds")
+
+
 def _passive(snap: sq.Snapshot, desc: RobotDescription) -> np.ndarray:
     return np.array([snap.positions.get(j, math.nan) for j in desc.passive_joint_names])
 
@@ -665,7 +739,8 @@ async def identify_joint(port: sq.RobotPort, desc: RobotDescription, joint: str,
 
                     def on_move(phase, angle, reference, tilt, m=m):
                         say(IdentifyPhase.EXCITE, ci, m, tilt)
-                    code, msg, *_ = await port.move(mp, on_move)
+                    answer = await port.move(mp, on_move)
+                    code, msg = answer[0], answer[1]
                     if code in (OutcomeCode.NOT_CERTIFIED, OutcomeCode.TILT_LIMIT):
                         # refused before anything moved (the last move left the link too near a
                         # gravity-free direction): the sigmoid, which begins with an escape phase
@@ -675,7 +750,11 @@ async def identify_joint(port: sq.RobotPort, desc: RobotDescription, joint: str,
                         except GoalRejected as e:
                             return await fail(e.code, f"move {m + 1} of {nm}: {msg}; and as a sigmoid: {e}")
                         mp.velocity_tolerance, mp.timeout = plan.velocity_tolerance, plan.move_timeout
-                        code, msg, *_ = (OutcomeCode.SUCCESSFUL, "") if mp.skip else await port.move(mp, on_move)
+                        answer = sq.MoveAnswer(OutcomeCode.SUCCESSFUL, "", x, x - target) if mp.skip else \
+                            await port.move(mp, on_move)
+                        code, msg = answer[0], answer[1]
+                    if code in ENDED and (len(answer) <= 4 or answer[4] > 0):   # max_tilt: it tilted
+                        await _recorded(port, rec, m)
                     rec.move = -1
                     if code not in ENDED:
                         return await fail(code, f"move {m + 1} of {nm} ({x / DEG:.2f} -> {target / DEG:.2f} deg): {msg}")

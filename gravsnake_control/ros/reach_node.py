@@ -17,10 +17,9 @@ from rcl_interfaces.msg import ParameterType
 from rclpy.action import ActionServer
 from visualization_msgs.msg import Marker, MarkerArray
 
-from gravsnake_control.laws import move as mv
 from gravsnake_control.core import reach as rc
 from gravsnake_control.robot.description import DescriptionError
-from gravsnake_control.errors import GoalRejected
+from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.ros_util import LATCHED_QOS, SEQUENCER_REACH, WING_BOX_MARKERS, float_param, other_param
 from gravsnake_control.geometry.wing_box import (AZIMUTH, Collision, ReachCode, ReachRefused, WingBox, check_moves,
                                         footprints, load_wing_box)
@@ -30,10 +29,10 @@ from gravsnake_interfaces.msg import Outcome
 FRAME = "wing_box"
 # ReachRefused codes -> Outcome codes: a point the arm cannot reach is a bad goal; a box the
 # arm cannot enter, or a start already too close to a wall, is not a safe state to start from
-REFUSAL_CODES = {ReachCode.INVALID: mv.INVALID_GOAL, ReachCode.OUTSIDE_BOX: mv.INVALID_GOAL,
-                 ReachCode.IN_OBSTACLE: mv.INVALID_GOAL, ReachCode.BEYOND_REACH: mv.INVALID_GOAL,
-                 ReachCode.BLOCKED: mv.INVALID_GOAL, ReachCode.NOT_ADMISSIBLE: mv.NOT_CERTIFIED,
-                 ReachCode.DOES_NOT_FIT: mv.NOT_SAFE, ReachCode.START_BLOCKED: mv.NOT_SAFE}
+REFUSAL_CODES = {ReachCode.INVALID: OutcomeCode.INVALID_GOAL, ReachCode.OUTSIDE_BOX: OutcomeCode.INVALID_GOAL,
+                 ReachCode.IN_OBSTACLE: OutcomeCode.INVALID_GOAL, ReachCode.BEYOND_REACH: OutcomeCode.INVALID_GOAL,
+                 ReachCode.BLOCKED: OutcomeCode.INVALID_GOAL, ReachCode.NOT_ADMISSIBLE: OutcomeCode.NOT_CERTIFIED,
+                 ReachCode.DOES_NOT_FIT: OutcomeCode.NOT_SAFE, ReachCode.START_BLOCKED: OutcomeCode.NOT_SAFE}
 
 
 class ReachServer:
@@ -62,7 +61,7 @@ class ReachServer:
             try:
                 self._boxes[name] = load_wing_box(name)
             except (DescriptionError, OSError) as e:
-                raise GoalRejected(mv.INVALID_GOAL, f"wing box '{name}': {e}") from None
+                raise GoalRejected(OutcomeCode.INVALID_GOAL, f"wing box '{name}': {e}") from None
         return self._boxes[name]
 
     # ----------------------------------------------------------- Deploy goals
@@ -78,7 +77,7 @@ class ReachServer:
             check_moves(n.desc, self.box, q, moves, azimuth=n.positions.get(AZIMUTH, 0.0), margin=self.margin,
                         tilt_limit=n.p("tilt_limit"))
         except Collision as e:
-            raise GoalRejected(mv.NOT_SAFE, f"in wing box '{self.box.name}': {e}") from None
+            raise GoalRejected(OutcomeCode.NOT_SAFE, f"in wing box '{self.box.name}': {e}") from None
         except ReachRefused as e:
             raise GoalRejected(REFUSAL_CODES[e.code], f"in wing box '{self.box.name}': {e}") from None
 
@@ -94,7 +93,7 @@ class ReachServer:
         await n._configuration()
         start = rc.measured_state(n.desc, n_snapshot(n))
         if start is None:
-            raise GoalRejected(mv.NOT_READY, f"joint_states lack '{AZIMUTH}' or a passive joint")
+            raise GoalRejected(OutcomeCode.NOT_READY, f"joint_states lack '{AZIMUTH}' or a passive joint")
         answer: dict = {}
 
         def work():
@@ -122,10 +121,10 @@ class ReachServer:
         name = g.wing_box or n.p("wing_box")
         try:
             if not name:
-                raise GoalRejected(mv.INVALID_GOAL, "no wing box: give one in the goal or set the sequencer's "
+                raise GoalRejected(OutcomeCode.INVALID_GOAL, "no wing box: give one in the goal or set the sequencer's "
                                    "'wing_box' parameter")
             if g.law and g.law not in ("paper", "precise", "fast"):
-                raise GoalRejected(mv.INVALID_GOAL, f"law '{g.law}' must be '', 'paper', 'precise' or 'fast'")
+                raise GoalRejected(OutcomeCode.INVALID_GOAL, f"law '{g.law}' must be '', 'paper', 'precise' or 'fast'")
             plan = await self._plan(name, g)
             result.planned_time = float(plan.total_time)
             lines = plan.summary().splitlines()[1:]
@@ -175,7 +174,7 @@ class ReachServer:
         except Exception as e:  # noqa: BLE001 - never leave a goal unanswered
             n.get_logger().error(f"reach failed: {type(e).__name__}: {e}")
             result.success = False
-            result.outcome = Outcome(code=mv.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
+            result.outcome = Outcome(code=OutcomeCode.INTERNAL_ERROR, message=f"{type(e).__name__}: {e}")
             goal_handle.abort()
         finally:
             n.goal_ended()

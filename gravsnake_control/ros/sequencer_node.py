@@ -28,16 +28,16 @@ from rclpy.action import ActionClient, ActionServer, CancelResponse, GoalRespons
 from rclpy.clock import Clock, ClockType
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 from rclpy.task import Future
 from sensor_msgs.msg import JointState
 
 from gravsnake_control.core import identify as ident
-from gravsnake_control.laws import move as mv
 from gravsnake_control.core import sequencer as sq
 from gravsnake_control.laws import LAWS
 from gravsnake_control.robot.calibration import CalibrationError, model_for
 from gravsnake_control.robot.description import DescriptionError, load_description
-from gravsnake_control.errors import GoalRejected
+from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.reach_node import ReachServer
 from gravsnake_control.ros.robot_port import RosPort
 from gravsnake_control.ros.ros_util import (
@@ -49,6 +49,13 @@ from gravsnake_control.ros.ros_util import (
 from gravsnake_control.units import DEG
 from gravsnake_interfaces.action import Deploy, DeployLink, Identify, MoveLink, RotateAzimuth, SetBrakes
 from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome, TiltSetpoint
+
+
+def _deep(qos: QoSProfile, depth: int = 1000) -> QoSProfile:
+    """``qos`` with a history of ``depth``: an identification records every joint_states sample and
+    every tilt setpoint, and this node is not in the simulator's lock-step, so its readers hold a
+    second or more of them (the simulator's writer keeps 1000) through a stall of this process."""
+    return QoSProfile(history=qos.history, depth=depth, reliability=qos.reliability, durability=qos.durability)
 
 
 class SequencerNode(Node):
@@ -195,9 +202,9 @@ class SequencerNode(Node):
         if self._robot_wanted and not self._robot_subs:
             self.brakes.clear()          # what the new subscription says, not what it said before
             self._robot_subs = [
-                # a deeper reader than CONTROL_QOS: an identification records every sample
+                # a deep reader: an identification records every sample
                 self.create_subscription(JointState, JOINT_STATES, self._on_joint_states,
-                                         JOINT_STATES_READER_QOS, event_callbacks=no_events()),
+                                         _deep(JOINT_STATES_READER_QOS), event_callbacks=no_events()),
                 self.create_subscription(Brakes, BRAKES_STATE, self._on_brakes, LATCHED_QOS,
                                          event_callbacks=no_events())]
         elif not self._robot_wanted and self._robot_subs:
@@ -226,11 +233,11 @@ class SequencerNode(Node):
             return
         self._setpoint_seen = None
         self._setpoint_sub = self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_setpoint,
-                                                      TILT_QOS, event_callbacks=no_events())
+                                                      _deep(TILT_QOS), event_callbacks=no_events())
         deadline = time.monotonic() + self.p("controller_timeout")
         while self._setpoint_seen is None:
             if time.monotonic() > deadline:
-                raise GoalRejected(mv.NOT_READY, f"no {TILT_SETPOINT} from the controller within "
+                raise GoalRejected(OutcomeCode.NOT_READY, f"no {TILT_SETPOINT} from the controller within "
                                    f"{self.p('controller_timeout'):g} s: is it running?")
             await self.sleep(0.02)
 
@@ -326,11 +333,11 @@ class SequencerNode(Node):
             await self.sleep(0.02)
         q = [self.positions.get(j, math.nan) for j in self.desc.passive_joint_names]
         if self.js_received is None or not all(math.isfinite(x) for x in q):
-            raise GoalRejected(mv.NOT_READY, f"no joint_states after ready_timeout ({self.p('ready_timeout'):g} s):"
+            raise GoalRejected(OutcomeCode.NOT_READY, f"no joint_states after ready_timeout ({self.p('ready_timeout'):g} s):"
                                " is the robot (or the simulator) running?")
         age = self.get_clock().now().nanoseconds * 1e-9 - self.js_received
         if age > self.p("joint_state_timeout"):
-            raise GoalRejected(mv.STALE_JOINT_STATES, f"joint_states are {age:.2f} s old: is the robot running?")
+            raise GoalRejected(OutcomeCode.STALE_JOINT_STATES, f"joint_states are {age:.2f} s old: is the robot running?")
         return q
 
     def _waiting(self, goal_handle, fb_type, joint: str, target: float, links: int = 0):
@@ -351,7 +358,7 @@ class SequencerNode(Node):
         timeout = self.p("controller_timeout")
         for client, name in ((self.brake_client, CONTROLLER_SET_BRAKES), (self.move_client, CONTROLLER_MOVE)):
             if not await self.server_ready(client, timeout):
-                raise GoalRejected(mv.NOT_READY, f"the controller is not answering ({name} not available "
+                raise GoalRejected(OutcomeCode.NOT_READY, f"the controller is not answering ({name} not available "
                                    f"after {timeout:g} s): start it with 'ros2 run gravsnake controller'")
 
     def _feedback(self, goal_handle, fb_type, extra=None):
@@ -374,7 +381,7 @@ class SequencerNode(Node):
                           outcome=Outcome(code=o.code, message=o.message))
 
     def _finish(self, goal_handle, success: bool, code: int) -> None:
-        if code == mv.CANCELED or (goal_handle.is_cancel_requested and not success):
+        if code == OutcomeCode.CANCELED or (goal_handle.is_cancel_requested and not success):
             goal_handle.canceled()
         elif success:
             goal_handle.succeed()
@@ -396,7 +403,7 @@ class SequencerNode(Node):
             code, message = e.code, str(e)
         else:
             self.get_logger().error(f"{what} failed: {type(e).__name__}: {e}")
-            code, message = mv.INTERNAL_ERROR, f"{type(e).__name__}: {e}"
+            code, message = OutcomeCode.INTERNAL_ERROR, f"{type(e).__name__}: {e}"
         result.success, result.outcome = False, Outcome(code=code, message=message)
         goal_handle.abort()
 
@@ -438,11 +445,11 @@ class SequencerNode(Node):
             fold = g.configuration == "folded"
             if g.configuration:
                 if g.joints or g.targets:
-                    raise GoalRejected(mv.INVALID_GOAL, "give a configuration name or joints/targets, not both")
+                    raise GoalRejected(OutcomeCode.INVALID_GOAL, "give a configuration name or joints/targets, not both")
                 try:
                     targets = list(self.desc.configuration(g.configuration))
                 except DescriptionError as e:
-                    raise GoalRejected(mv.INVALID_GOAL, str(e)) from None
+                    raise GoalRejected(OutcomeCode.INVALID_GOAL, str(e)) from None
                 joints = self.desc.passive_joint_names
             else:
                 joints, targets = list(g.joints), list(g.targets)
@@ -467,7 +474,7 @@ class SequencerNode(Node):
             outs = await sq.deploy(port, plans, params, self.desc, self.model)
             ok = len(outs) == len(plans) and all(o.success for o in outs)
             last = outs[-1]
-            code = mv.SUCCESSFUL if ok else last.code
+            code = OutcomeCode.SUCCESSFUL if ok else last.code
             msg = (f"{len(outs)} link(s) done, {sum(o.skipped for o in outs)} skipped" if ok
                    else f"{last.joint}: {last.message}")
             result.success, result.outcome = ok, Outcome(code=code, message=msg)
@@ -504,7 +511,7 @@ class SequencerNode(Node):
             params = self.params()
             q = await self._configuration()
             if len(g.configurations) % n:
-                raise GoalRejected(mv.INVALID_GOAL, f"configurations: {len(g.configurations)} angles, not blocks "
+                raise GoalRejected(OutcomeCode.INVALID_GOAL, f"configurations: {len(g.configurations)} angles, not blocks "
                                    f"of the {n} passive joints ({', '.join(self.desc.passive_joint_names)})")
             configs = [list(g.configurations[k:k + n]) for k in range(0, len(g.configurations), n)]
             given = {"window": g.window, "step": g.step, "sweeps": int(g.sweeps)}
