@@ -191,7 +191,7 @@ class ClosedLoop:
                 pending = c.cancel(round(plant.t * 1e9)).events if cancel() else []
                 events = pending + self.step()
         finally:
-            c.goal_ended(round(plant.t * 1e9))
+            c.goal_ended()
 
 
     def turn(self, goal: core.AzimuthGoal, cancel=lambda: False, on_feedback=None) -> core.AzimuthResult:
@@ -211,14 +211,14 @@ class ClosedLoop:
                 events = self.step()
                 if cancel() and not canceled:
                     canceled = True
-                    events += c.cancel_azimuth(round(self.plant.t * 1e9)).events
+                    events += c.cancel_azimuth().events
                 for e in events:
                     if isinstance(e, core.AzimuthFinished):
                         return e.result
                     if on_feedback is not None and isinstance(e, core.AzimuthFeedback):
                         on_feedback(e)
         finally:
-            c.azimuth_goal_ended(round(self.plant.t * 1e9))
+            c.azimuth_goal_ended()
 
 
 def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: float = TILT_LIMIT,

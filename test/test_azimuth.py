@@ -233,7 +233,7 @@ def test_cancel_stops_it_and_answers_once_at_rest(rig):
         rig.sample()
     v0 = rig.last.azimuth[1]
     assert v0 < 0
-    rig._take(rig.c.cancel_azimuth(rig.now))
+    rig._take(rig.c.cancel_azimuth())
     assert not rig.of(core.AzimuthFinished)         # still decelerating
     results = rig.run(2.0)
     assert [r.code for r in results] == [OutcomeCode.CANCELED]

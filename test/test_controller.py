@@ -7,8 +7,11 @@ core with joint_states samples it writes itself, so every interlock can be drive
 from __future__ import annotations
 
 import math
+import re
+from pathlib import Path
 
 import pytest
+import yaml
 
 from gravsnake_control.core import controller as core
 from gravsnake_control.core.admission import make_move
@@ -19,6 +22,7 @@ from gravsnake_control.errors import GoalRejected, OutcomeCode
 
 DEG = math.pi / 180
 DESC = load_description("prototype")
+PARAMS_FILE = Path(__file__).resolve().parent.parent / "config" / "params" / "controller.yaml"
 MS = 1_000_000          # ns
 Q0 = [0.0, 35 * DEG, 30 * DEG]   # experiment 1
 
@@ -246,7 +250,7 @@ def test_busy_during_an_admission_and_during_a_move(rig):
     ans = rig.c.request_brakes(rig.now, rig.wall, ["joint_2", "joint_3"], [True, False])
     assert ans.code == OutcomeCode.BUSY and "is running" in ans.message
     assert rig.sample().commands.brakes == [False, True] and rig.c.running()
-    rig.c.goal_ended(rig.now)
+    rig.c.goal_ended()
     assert rig.c.accept_goal()
 
 
@@ -343,7 +347,7 @@ def test_engaging_every_brake_mid_move_stops_it(rig):
 def test_a_goal_that_ends_with_its_move_running_leaves_the_safe_state(rig):
     rig.start()
     rig.sample()
-    rig.c.goal_ended(rig.now)
+    rig.c.goal_ended()
     assert rig.sample().commands.tilt == (0.0, 0.0, 0.0) and rig.safe()
 
 
@@ -393,7 +397,7 @@ def test_in_real_time_a_goal_gets_the_tilt_every_sample_until_a_second_after_it_
     rig = realtime_rig()
     assert rig.c.accept_goal()                     # its admission: the move is not there yet
     assert all(rig.sample().commands.send[0] for _ in range(50))
-    rig.c.goal_ended(rig.now)
+    rig.c.goal_ended()
     rig.start()
     outs = [rig.sample() for _ in range(300)]
     assert all(o.commands is not None and o.commands.send[0] for o in outs)
@@ -407,7 +411,7 @@ def test_in_real_time_a_goal_gets_the_tilt_every_sample_until_a_second_after_it_
             break
         rig.sample()
     assert not rig.c.running()
-    rig.c.goal_ended(rig.now)
+    rig.c.goal_ended()
     # an identification takes samples until it has the result: each still gets the tilt
     assert all(rig.sample().commands.send[0] for _ in range(490))
     for _ in range(20):
@@ -518,6 +522,41 @@ def test_a_settings_descriptor_range_is_what_its_check_accepts(name):
         assert c.check_parameter(name, lo * (1 - 1e-3) if lo > 0 else -1e-3)
     if name == "tilt_limit":
         assert hi == pytest.approx(5 * DEG) and c.check_parameter(name, hi * (1 + 1e-6))
+
+
+def test_the_params_file_holds_exactly_the_config_defaults():
+    """config/params/controller.yaml cannot drift from ControllerConfig: every parameter of the
+    config with its default, to the last digit and of its type, and no other key but the node's
+    own robot_description."""
+    params = yaml.safe_load(PARAMS_FILE.read_text())["/**"]["ros__parameters"]
+    defaults = ControllerConfig()
+    expected = {p.name: getattr(defaults, p.name) for p in core.PARAMETERS}
+    assert set(params) - set(expected) == {"robot_description"}, "keys the config does not have"
+    assert set(expected) - set(params) == set(), "parameters missing from the file"
+    got = {n: params[n] for n in expected}
+    assert got == expected
+    assert {n: type(v) for n, v in got.items()} == {n: type(v) for n, v in expected.items()}
+
+
+def test_every_parameter_comes_from_the_one_table():
+    """PARAMETERS and SETTINGS are ControllerConfig's fields (all but answer_every_sample, which
+    the node sets from use_sim_time); a number has a range holding its default and a
+    description that names its unit."""
+    defaults, c = ControllerConfig(), Controller(DESC)
+    names = [f for f in ControllerConfig.__dataclass_fields__ if f != "answer_every_sample"]
+    assert [p.name for p in core.PARAMETERS] == names
+    assert [s.name for s in core.SETTINGS] == [p.name for p in core.PARAMETERS
+                                               if p.lo is not None and not p.read_only]
+    assert [p.name for p in core.PARAMETERS if p.read_only] == ["command_rate"]
+    assert ControllerConfig().tilt_limit == 1.5 * DEG
+    for p in core.PARAMETERS:
+        default = getattr(defaults, p.name)
+        if p.lo is None:
+            assert isinstance(default, str) and not p.unit, p.name
+            continue
+        lo, hi = c.parameter_range(p.name)
+        assert isinstance(default, float) and lo <= default <= hi, p.name
+        assert not p.unit or re.search(rf", {re.escape(p.unit)}(?![\w/])", p.description), p.name
 
 
 # ------------------------------------------------------------------ a goal that releases

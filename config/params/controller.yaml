@@ -1,5 +1,6 @@
 # Parameters of the controller node (gravsnake_control/ros/controller_node.py; the numbers are
-# gravsnake_control/core/controller.py's SETTINGS), with their defaults. SI units, angles in rad.
+# gravsnake_control/core/settings.py's ControllerConfig), with their defaults. SI units, angles in
+# rad. test/test_controller.py checks that the values are ControllerConfig's.
 # `ros2 run gravsnake controller --ros-args --params-file controller.yaml`; the launch files
 # give this file, then the launch arguments. Left out: use_sim_time (the launch files' mode)
 # and start_type_description_service (rclpy's own). test/test_bringup.py checks that this

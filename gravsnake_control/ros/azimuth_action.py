@@ -2,8 +2,8 @@
 
 A part of :class:`gravsnake_control.ros.controller_node.ControllerNode`, kept apart to keep that
 file short: it only converts messages. Every decision (the interlocks of a turn, its ramp, when
-it ends) is the core's (:meth:`gravsnake_control.core.controller.Controller.check_azimuth` and
-after).
+it ends) is the core's (:meth:`gravsnake_control.core.controller.Controller.check_azimuth`, and
+the turn's state machine :class:`gravsnake_control.core.azimuth.AzimuthAxis`).
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ class AzimuthAction:
         return GoalResponse.ACCEPT
 
     def _on_cancel(self, goal_handle) -> CancelResponse:
-        self.node._handle(self.core.cancel_azimuth(self.node._now()))
+        self.node._handle(self.core.cancel_azimuth())
         return CancelResponse.ACCEPT
 
     async def _execute(self, goal_handle) -> RotateAzimuth.Result:
@@ -82,7 +82,7 @@ class AzimuthAction:
             res = core.AzimuthResult(False, OutcomeCode.INTERNAL_ERROR, f"{type(e).__name__}: {e}",
                                      self.core.azimuth, 0.0, 0.0)
         finally:
-            self.node._handle(self.core.azimuth_goal_ended(self.node._now()))
+            self.node._handle(self.core.azimuth_goal_ended())
             self._goal_handle = self._done = None
         finish_goal(log, goal_handle, res.success, res.code == OutcomeCode.CANCELED,
                     f"turn of the azimuth to {goal.target / DEG:.2f} deg: {res.message} ({res.elapsed:.2f} s)")

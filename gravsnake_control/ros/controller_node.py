@@ -58,19 +58,17 @@ class ControllerNode(Node):
             desc = load_description(self.get_parameter("robot_description").value)
         except DescriptionError as e:
             raise RuntimeError(str(e)) from None
+        # every parameter from the core's one table (ControllerConfig): default, text, range
         defaults, probe = ControllerConfig(), Controller(desc)
-        for name, text, _, _ in core.SETTINGS:
-            float_param(self, name, getattr(defaults, name), text, *probe.parameter_range(name))
-        float_param(self, "command_rate", defaults.command_rate, "Repeat rate of the commands when "
-                    "joint_states stop, Hz", 1.0, 1000.0, read_only=True)
-        other_param(self, "law", defaults.law, ParameterType.PARAMETER_STRING,
-                    "Law of a move whose goal names none: 'paper' (Roy and Asada's (11)/(22)), "
-                    "'precise' (one encoder count: docs/precision.md) or 'fast' (docs/fast.md)",
-                    constraints="paper | precise | fast")
-        other_param(self, "calibration", defaults.calibration, ParameterType.PARAMETER_STRING, "Calibration "
-                    "file (gravsnake identify): its A and alpha admit the goals; '' = the description's")
-        names = [n for n, *_ in core.SETTINGS] + ["command_rate", "law", "calibration"]
-        config = ControllerConfig(**{n: self.get_parameter(n).value for n in names},
+        for p in core.PARAMETERS:
+            default = getattr(defaults, p.name)
+            if p.lo is None:
+                other_param(self, p.name, default, ParameterType.PARAMETER_STRING, p.description,
+                            read_only=p.read_only, constraints=p.constraints)
+            else:
+                float_param(self, p.name, default, p.description, *probe.parameter_range(p.name),
+                            read_only=p.read_only)
+        config = ControllerConfig(**{p.name: self.get_parameter(p.name).value for p in core.PARAMETERS},
                                   answer_every_sample=self.get_parameter("use_sim_time").value)
         self.core = Controller(desc, config, log=self.get_logger())
         self.desc = desc
@@ -125,7 +123,7 @@ class ControllerNode(Node):
         return SetParametersResult(successful=not why, reason=why)
 
     def _parameters_set(self, params) -> None:
-        known = {f for f in ControllerConfig.__dataclass_fields__} - {"command_rate"}
+        known = {p.name for p in core.PARAMETERS if not p.read_only}
         self.core.configure(**{p.name: p.value for p in params if p.name in known})
 
     # ------------------------------------------------------------- messages in/out
@@ -277,7 +275,7 @@ class ControllerNode(Node):
             goal_handle.abort()
             return result
         finally:
-            self._handle(self.core.goal_ended(self._now()))
+            self._handle(self.core.goal_ended())
             self._goal_handle = self._move_done = None
 
     def _fill(self, result: MoveLink.Result, goal: MoveGoal, code: int, message: str) -> None:

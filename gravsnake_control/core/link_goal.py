@@ -1,0 +1,252 @@
+"""The MoveLink goal as the controller runs it: one at a time, from its acceptance to its move's end.
+
+Pure Python (no rclpy). :class:`LinkGoal` holds the goal's state (accepted, its admission
+running, its move waiting for its own brake's release, moving) and what the controller adds to
+the law's move (:class:`gravsnake_control.laws.move.LinkMove`): its joint's brake (released at
+the start, locked at the arrival or a cancel), where the locked joints were at its start (a
+brake that slips), when its tilt started and its link locked, its feedback. The interlocks that
+look at the rest of the arm, and the safe state, are the controller's
+(:mod:`gravsnake_control.core.controller`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from gravsnake_control.core.brakes import Brakes
+from gravsnake_control.errors import OutcomeCode
+from gravsnake_control.laws import move as mv
+from gravsnake_control.laws.move import MovePhase
+from gravsnake_control.units import DEG
+
+ADMISSION_FEEDBACK_PERIOD = 0.1               # s of wall time
+
+
+@dataclass
+class MoveFeedback:
+    phase: str
+    angle: float
+    velocity: float
+    reference: float
+    tilt: float = 0.0
+    elapsed: float = 0.0
+
+
+@dataclass
+class MoveFinished:
+    result: mv.MoveResult
+
+
+class LinkGoal:
+    """The MoveLink goal, one at a time: accepted (:attr:`busy`), its admission running
+    (:attr:`admitting`), its move (:attr:`move`) waiting for its own brake's release
+    (:attr:`arming`) or running, ended.
+
+    Parameters
+    ----------
+    index : dict
+        Joint name -> its index in the joint_states order.
+    brakes : Brakes
+        The arm's brakes: the goal commands its own joint's.
+    log : logging.Logger-like
+        Gets an ``info`` line for each move that starts, a ``warning`` for each stopped by a brake.
+    """
+
+    def __init__(self, index: dict[str, int], brakes: Brakes, log):
+        self._index, self.brakes, self.log = index, brakes, log
+        self.busy = False                # accepted (one at a time)
+        self.admitting: str | None = None   # joint of the goal whose admission runs
+        self.move: mv.LinkMove | None = None
+        self.arming: int | None = None   # deadline (ns) of the release a starting move waits for
+        self._locked_at: dict[str, float] = {}
+        self._timing = [math.nan] * 3    # the move's first tilt, lock (law time, s), bound
+        self._epoch: int | None = None   # ns: the stamp of the move's first sample, its law time 0
+        self._feedback_due = 0.0
+        self._admission_said = -math.inf
+
+    def accept(self) -> bool:
+        """True (and reserved) if no goal is accepted yet."""
+        if self.busy:
+            return False
+        self.busy = True
+        return True
+
+    def running(self) -> bool:
+        """A move is there and not DONE."""
+        return self.move is not None and self.move.phase != MovePhase.DONE
+
+    def blocks_turn(self) -> str | None:
+        """Why a turn of the azimuth must wait (BUSY): a goal accepted, admitted or moving; or None."""
+        if not (self.busy or self.admitting is not None or self.running()):
+            return None
+        joint = self.move.spec.joint if self.running() else self.admitting
+        return ("a MoveLink goal" + (f" of {joint}" if joint else "")
+                + " is running: the azimuth turns only with every link locked")
+
+    def blocks_release(self) -> str | None:
+        """Why no new release may come (BUSY): a move running or being admitted; or None."""
+        if self.running():
+            return f"a move of {self.move.spec.joint} is running"
+        if self.admitting is not None:
+            return f"a move of {self.admitting} is being admitted"
+        return None
+
+    def admission_started(self, joint: str) -> None:
+        """The admission of a goal of ``joint`` runs (off the controller's thread)."""
+        self.admitting = joint
+        self._admission_said = -math.inf
+
+    def admission_feedback(self, wall: float, positions, velocities, events: list) -> None:
+        """While an admission runs: ADMISSION feedback every ``ADMISSION_FEEDBACK_PERIOD`` of
+        ``wall`` time (s), so a slow admission is told from a dead controller."""
+        if self.admitting is not None and wall - self._admission_said >= ADMISSION_FEEDBACK_PERIOD:
+            self._admission_said = wall
+            i = self._index[self.admitting]
+            x, v = positions[i], velocities[i]
+            events.append(MoveFeedback(MovePhase.ADMISSION.value, x, v, x))
+
+    def start(self, move: mv.LinkMove, now: int, brake_timeout: float, positions) -> None:
+        """Run an admitted and checked move. Its joint's brake, if engaged, is released now: the
+        move waits for /brakes/state to confirm within ``brake_timeout`` (s; :meth:`arming_fault`).
+        The other passive joints are locked where they are."""
+        spec = move.spec
+        if self.brakes.cmd[spec.joint]:
+            # release it now (nothing waits released on the admission); the move takes its
+            # first sample once /brakes/state confirms
+            self.brakes.cmd[spec.joint] = False
+            self.arming = now + int(brake_timeout * 1e9)
+        move.angle = spec.start           # its time starts with the first sample it acts on
+        self._timing = [math.nan, math.nan, spec.minimum_time]   # first tilt, lock, bound
+        # where the locked joints are: a brake that lets one move (slip) ends the move
+        self._locked_at = {j: positions[self._index[j]] for j in self.brakes.passive if j != spec.joint}
+        self.move, self._feedback_due, self._epoch = move, 0.0, None
+        self.brakes.lease.end()
+        self.log.info(
+            f"moving {spec.joint} {spec.start / DEG:.2f} -> {spec.target / DEG:.2f} deg "
+            f"(th {spec.th0 / DEG:.2f} -> {spec.thf / DEG:.2f} deg, A = {spec.A:.2f} s^-2) with "
+            f"k={spec.gains.k:g} k1={spec.gains.k1:g} k2={spec.gains.k2:g} tf1={spec.gains.tf1:g}, "
+            f"law '{type(move).__name__}'")
+
+    def slip(self, positions, tolerance: float) -> str | None:
+        """Why the move must end: the locked joint that moved most beyond ``tolerance`` (rad)
+        since the move started (its brake slips); None if none did."""
+        worst = None
+        for j, ref in self._locked_at.items():
+            d = positions[self._index[j]] - ref
+            if abs(d) > tolerance and (worst is None or abs(d) > abs(worst[1])):
+                worst = (j, d)
+        if worst is None:
+            return None
+        move = self.move
+        return (f"{worst[0]}'s brake slipped {worst[1] / DEG:+.3f} deg (slip_tolerance "
+                f"{tolerance / DEG:.2f} deg) during the move of {move.spec.joint}, at "
+                f"{move.angle / DEG:.3f} deg: tilt 0, brakes engaged")
+
+    def law_time(self, ns: int) -> float:
+        """A stamp or clock reading (ns) as the running move's law time, s: since the move's
+        first sample, from integer nanoseconds, so that a move computes the same at any start
+        time (float seconds since the epoch of the clock round its timers' comparisons one way or
+        the other, by where the move happens to start). Before that first sample, ``ns`` in s."""
+        return (ns - self._epoch) * 1e-9 if self._epoch is not None else ns * 1e-9
+
+    def step(self, stamp: int, t: float | None, x: float, v: float) -> tuple[float, float, float] | None:
+        """A sample of the moving joint (``stamp`` ns; ``t``: the law's time, s, where the
+        caller's plant gives its own, else :meth:`law_time`): the law's tilt setpoint, and at
+        the arrival the joint's brake locked. None: no sample for the move (its brake is not
+        released yet, or the sample is not finite)."""
+        move = self.move
+        if self.arming is not None or not (math.isfinite(x) and math.isfinite(v)):
+            return None
+        if t is None:
+            if self._epoch is None:
+                self._epoch = stamp
+            t = self.law_time(stamp)
+        tilt = tuple(move.update(t, x, v))
+        if tilt[0] != 0.0 and math.isnan(self._timing[0]):
+            self._timing[0] = t          # the move's time starts with its first tilt
+        if move.arrived and not self.brakes.cmd[move.spec.joint]:
+            # At rest at the target: lock it now, while the tilt still holds it, and only then
+            # let the tilt return to 0 (gravity off).
+            self.brakes.cmd[move.spec.joint] = True
+            self._timing[1] = t
+        return tilt
+
+    def feedback(self, t: float, x: float, v: float, events: list) -> None:
+        """MoveFeedback at 10 Hz of stamp time ``t`` (s); RELEASE while the move waits for its
+        brake's release."""
+        if t >= self._feedback_due:
+            self._feedback_due = t + 0.1
+            move = self.move
+            if self.arming is not None:
+                events.append(MoveFeedback(MovePhase.RELEASE.value, x, v, x))
+                return
+            ref = move.reference if math.isfinite(move.reference) else move.spec.start
+            events.append(MoveFeedback(move.phase.value, move.angle, move.velocity, ref, move.tilt,
+                                       move.elapsed))
+
+    def arming_fault(self, now: int, brake_timeout: float) -> str | None:
+        """While the move waits for its brake's release: it starts once /brakes/state confirms;
+        unconfirmed at its deadline, why the move must end (else None)."""
+        move = self.move
+        if self.arming is None or move is None:
+            return None
+        joint = move.spec.joint
+        if self.brakes.state.get(joint) is False:
+            self.arming = None
+        elif now > self.arming:
+            self.arming = None
+            return (f"/brakes/state did not confirm the release of {joint} within "
+                    f"{brake_timeout:g} s ({joint} {self.brakes.word(joint)})")
+        return None
+
+    def cancel(self, now: int) -> bool:
+        """Cancel the move: its brake engaged (it stops the link), the tilt returns to 0. True if
+        it ended at once (it still waited for its release: aborted CANCELED)."""
+        move = self.move
+        if move is not None and self.arming is not None:
+            self.arming = None
+            move.abort(self.law_time(now), OutcomeCode.CANCELED, "canceled before the move started")
+            return True
+        if move is not None and move.phase not in (MovePhase.STOPPING, MovePhase.DONE):
+            self.brakes.cmd[move.spec.joint] = True
+            move.stop(move.last, OutcomeCode.CANCELED, f"canceled at {move.angle / DEG:.3f} deg")
+        return False
+
+    def stop_for_brake(self, why: str) -> None:
+        """The moving link's brake was engaged by request: the move stops (tilt ramps to 0)."""
+        move = self.move
+        if move is not None and move.phase not in (MovePhase.STOPPING, MovePhase.DONE):
+            self.log.warning(f"{why}: stopping the move of {move.spec.joint}")
+            move.stop(move.last, OutcomeCode.NOT_SAFE, f"{why} at {move.angle / DEG:.3f} deg")
+
+    def finished(self) -> MoveFinished:
+        """The move reached DONE: its result, with its move time and bound."""
+        result = self.move.result
+        if result is not None:
+            result.move_time = self._timing[1] - self._timing[0]
+            result.minimum_time = self._timing[2]
+        return MoveFinished(result)
+
+    def applies(self, changes: dict, tilt_limit: float) -> str:
+        """What new settings apply to, for the log: the next move, not the one running or being
+        admitted (the lower ``tilt_limit`` bounds the published setpoint at once)."""
+        said = ", ".join(f"{n} = {v:g}" for n, v in changes.items() if isinstance(v, float))
+        move = self.move
+        if move is not None and move.phase != MovePhase.DONE and said:
+            g = move.spec.gains
+            note = ""
+            if "tilt_limit" in changes and tilt_limit < move.spec.tilt_limit:
+                note = (f"; the lower tilt_limit {tilt_limit / DEG:.2f} deg already bounds "
+                        "the published setpoint")
+            return (f"{said} applies from the next move; the running move of {move.spec.joint} keeps "
+                    f"k={g.k:g} k1={g.k1:g} k2={g.k2:g} tf1={g.tf1:g} and tilt_limit "
+                    f"{move.spec.tilt_limit / DEG:.2f} deg{note}")
+        if self.admitting and said:
+            return (f"{said} applies from the next move; the move of {self.admitting} being "
+                    "admitted keeps the values it was sent with")
+        return said
+
+    def ended(self) -> None:
+        """The goal is over: the next may come."""
+        self.move, self.admitting, self.busy, self.arming = None, None, False, None
