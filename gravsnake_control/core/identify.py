@@ -52,7 +52,7 @@ from gravsnake_control.core import sequencer as sq
 from gravsnake_control.robot.calibration import CalibrationEntry, CalibrationError, write_calibration
 from gravsnake_control.robot.description import RobotDescription, Servo
 from gravsnake_control.errors import GoalRejected, OutcomeCode
-from gravsnake_control.laws.law import Gains
+from gravsnake_control.laws.law import DEFAULT_GAINS, Gains
 from gravsnake_control.robot.model import mass_matrix, reduced_parameters
 from gravsnake_control.units import DEG, wrap
 
@@ -109,8 +109,8 @@ class IdentifyPlan:
     window: float = 20.0 * DEG
     step: float = 5.0 * DEG
     sweeps: int = 1
-    k1: float = 1.2
-    k2: float = 0.2
+    k1: float = DEFAULT_GAINS.k1
+    k2: float = DEFAULT_GAINS.k2
     tilt_fraction: float = 0.8
     position_tolerance: float = 1.0 * DEG
     velocity_tolerance: float = 2.0 * DEG

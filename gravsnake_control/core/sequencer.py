@@ -35,6 +35,7 @@ from gravsnake_control.laws import LAWS
 from gravsnake_control.laws import move as mv
 from gravsnake_control.robot.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
+from gravsnake_control.core.settings import setting
 from gravsnake_control.laws.law import DEFAULT_GAINS, Gains, convergence_time
 from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_control.laws.move import MovePhase
@@ -68,28 +69,49 @@ PRECISE_TOLERANCE = 0.1 * math.pi / 180   # the precise law's promise: about one
 
 @dataclass(frozen=True)
 class SequencerParams:
-    """The sequencer's settings (ROS parameters of the node)."""
+    """The sequencer's settings: the node's ROS parameters, same names and units.
 
-    k: float = DEFAULT_GAINS.k
-    k1: float = DEFAULT_GAINS.k1
-    k2: float = DEFAULT_GAINS.k2
-    tilt_limit: float = TILT_LIMIT
-    position_tolerance: float = 1.0 * DEG     # the paper's law leaves about 0.5 deg to friction
-    velocity_tolerance: float = 0.5 * DEG
-    settle_time: float = 0.3
-    verify_time: float = 0.5
-    joint_state_timeout: float = 0.1
+    The one table of them: a field made with :func:`~gravsnake_control.core.settings.setting`
+    is a parameter (its metadata has its description and range; the node declares it from
+    there); the others are the sequencer's own. config/params/sequencer.yaml holds the defaults
+    (test_bringup compares it with the node's declarations).
+    """
+
+    k: float = setting(DEFAULT_GAINS.k, "k of step moves (law (11)); >= 1", 1.0, 1e4)
+    k1: float = setting(DEFAULT_GAINS.k1, "k1 of step moves; > 0", 1e-6, 100.0)
+    k2: float = setting(DEFAULT_GAINS.k2, "k2 of all moves, s; > 0", 1e-6, 100.0, "s")
+    sigmoid_k: float = setting(5.0, "k of sigmoid moves (law (22)); >= 1", 1.0, 1e4)  # the paper's experiment 2
+    sigmoid_k1: float = setting(1.0, "k1 of sigmoid moves; > 0", 1e-6, 100.0)
+    nominal_speed: float = setting(5.0 * DEG, "Average speed of sigmoid moves, rad/s (tf1 = distance / "
+                                   "nominal_speed)", 1e-3, 1.0, "rad/s")   # the paper's experiment 2
+    tilt_limit: float = setting(TILT_LIMIT, "Largest tilt a planned move may ask for, rad", 1e-4, 0.5, "rad")
+    # the paper's law leaves about 0.5 deg to friction
+    position_tolerance: float = setting(1.0 * DEG, "A link within this of its target is done (and skipped "
+                                        "if it starts there), rad", 1e-5, 0.5, "rad")
+    velocity_tolerance: float = setting(0.5 * DEG, "SETTLE: speed under this, rad/s", 1e-5, 1.0, "rad/s")
+    settle_time: float = setting(0.3, "SETTLE: for this long, s", 0.0, 10.0, "s")
+    verify_time: float = setting(0.5, "VERIFY: no drift for this long after locking, s", 0.0, 60.0, "s")
+    joint_state_timeout: float = setting(0.1, "joint_states older than this are stale, s", 0.001, 5.0, "s")
+    brake_timeout: float = setting(1.0, "Wait this long for a brake confirmation, s", 0.01, 30.0, "s")
+    move_timeout: float = setting(120.0, "Longest move of one link, s", 1.0, 3600.0, "s")
+    move_retries: int = setting(3, "Moves of one link that stale joint_states ended, taken up again from "
+                                "where the link locked", 0, 10)
+    retry_wait: float = setting(5.0, "Wait this long for joint_states to come back before a retry, s",
+                                0.1, 60.0, "s")
+    law: str = setting("fast", "The controller's law for the moves: 'fast' (the default), 'paper', "
+                       "'precise' or '' (the controller's parameter)", constraints="'' | paper | precise | fast")
+    controller_timeout: float = setting(5.0, "Wait this long for the controller's actions to answer, s "
+                                        "(wall clock)", 0.1, 60.0, "s")
+    ready_timeout: float = setting(15.0, "A goal sent before fresh joint_states and the brake state arrive "
+                                   "(start-up) waits this long for them, s (wall clock)", 0.1, 300.0, "s")
+    controller_silence: float = setting(1.0, "A move whose feedback (10 Hz) stops this long while "
+                                        "joint_states keep coming has lost its controller, s", 0.2, 60.0, "s")
+    calibration: str = setting("", "Calibration file (gravsnake identify): its A and alpha replace the "
+                               "description's in the planning, and Identify goals with no output write "
+                               "to it; '' = none")
     tilt_zero_tolerance: float = 0.15 * DEG   # > one encoder count (0.09 deg): the count floors
-    brake_timeout: float = 1.0
-    move_timeout: float = 120.0
-    nominal_speed: float = 5.0 * DEG   # rad/s, sets tf1 of sigmoid moves (the paper's experiment 2)
-    sigmoid_k: float = 5.0             # the paper's experiment 2 gains for sigmoid moves
-    sigmoid_k1: float = 1.0
     escape_angle: float = 5.0 * DEG
-    law: str = "fast"                  # the controller's law: "" = its parameter, "paper", "precise", "fast"
     encoder_resolution: float = 0.0    # rad per count (from the robot description)
-    move_retries: int = 3              # moves of one link that stale joint_states ended, taken up again
-    retry_wait: float = 5.0            # s to wait for joint_states to come back before a retry
 
 
 @dataclass

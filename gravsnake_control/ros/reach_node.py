@@ -21,7 +21,7 @@ from gravsnake_control.core import reach as rc
 from gravsnake_control.robot.description import DescriptionError
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.ros_util import LATCHED_QOS, SEQUENCER_REACH, WING_BOX_MARKERS, float_param, other_param
-from gravsnake_control.geometry.wing_box import (AZIMUTH, Collision, ReachCode, ReachRefused, WingBox, check_moves,
+from gravsnake_control.geometry.wing_box import (AZIMUTH, DEFAULT_MARGIN, Collision, ReachCode, ReachRefused, WingBox, check_moves,
                                         footprints, load_wing_box)
 from gravsnake_interfaces.action import Reach
 from gravsnake_interfaces.msg import Outcome
@@ -43,7 +43,7 @@ class ReachServer:
         other_param(node, "wing_box", "", ParameterType.PARAMETER_STRING,
                     "The wing box the arm works in: a name in config/wing_boxes/ or a YAML path; '' = "
                     "none (Deploy goals are then not checked against walls)", read_only=True)
-        float_param(node, "wall_margin", 0.01, "Distance every link keeps from the box's walls and "
+        float_param(node, "wall_margin", DEFAULT_MARGIN, "Distance every link keeps from the box's walls and "
                     "obstacles, m", 0.0, 0.2, read_only=True)
         self.margin = node.p("wall_margin")
         self._boxes: dict[str, WingBox] = {}

@@ -34,6 +34,7 @@ from sensor_msgs.msg import JointState
 
 from gravsnake_control.core import identify as ident
 from gravsnake_control.core import sequencer as sq
+from gravsnake_control.core.settings import parameters_of
 from gravsnake_control.laws import LAWS
 from gravsnake_control.robot.calibration import CalibrationError, model_for
 from gravsnake_control.robot.description import DescriptionError, load_description
@@ -69,44 +70,17 @@ class SequencerNode(Node):
             self.desc = load_description(self.get_parameter("robot_description").value)
         except DescriptionError as e:
             raise RuntimeError(str(e)) from None
-        d = sq.SequencerParams()
-        float_param(self, "k", d.k, "k of step moves (law (11)); >= 1", 1.0, 1e4)
-        float_param(self, "k1", d.k1, "k1 of step moves; > 0", 1e-6, 100.0)
-        float_param(self, "k2", d.k2, "k2 of all moves, s; > 0", 1e-6, 100.0)
-        float_param(self, "sigmoid_k", d.sigmoid_k, "k of sigmoid moves (law (22)); >= 1", 1.0, 1e4)
-        float_param(self, "sigmoid_k1", d.sigmoid_k1, "k1 of sigmoid moves; > 0", 1e-6, 100.0)
-        float_param(self, "nominal_speed", d.nominal_speed, "Average speed of sigmoid moves, rad/s "
-                    "(tf1 = distance / nominal_speed)", 1e-3, 1.0)
-        float_param(self, "tilt_limit", d.tilt_limit, "Largest tilt a planned move may ask for, rad",
-                    1e-4, 0.5)
-        float_param(self, "position_tolerance", d.position_tolerance, "A link within this of its "
-                    "target is done (and skipped if it starts there), rad", 1e-5, 0.5)
-        float_param(self, "velocity_tolerance", d.velocity_tolerance, "SETTLE: speed under this, rad/s",
-                    1e-5, 1.0)
-        float_param(self, "settle_time", d.settle_time, "SETTLE: for this long, s", 0.0, 10.0)
-        float_param(self, "verify_time", d.verify_time, "VERIFY: no drift for this long after "
-                    "locking, s", 0.0, 60.0)
-        float_param(self, "joint_state_timeout", d.joint_state_timeout, "joint_states older than "
-                    "this are stale, s", 0.001, 5.0)
-        float_param(self, "brake_timeout", d.brake_timeout, "Wait this long for a brake "
-                    "confirmation, s", 0.01, 30.0)
-        float_param(self, "move_timeout", d.move_timeout, "Longest move of one link, s", 1.0, 3600.0)
-        int_param(self, "move_retries", d.move_retries, "Moves of one link that stale joint_states "
-                  "ended, taken up again from where the link locked", 0, 10)
-        float_param(self, "retry_wait", d.retry_wait, "Wait this long for joint_states to come back "
-                    "before a retry, s", 0.1, 60.0)
-        other_param(self, "law", d.law, ParameterType.PARAMETER_STRING, "The controller's law for the "
-                    "moves: 'fast' (the default), 'paper', 'precise' or '' (the controller's parameter)",
-                    constraints="'' | paper | precise | fast")
-        float_param(self, "controller_timeout", 5.0, "Wait this long for the controller's actions "
-                    "to answer, s (wall clock)", 0.1, 60.0)
-        float_param(self, "ready_timeout", 15.0, "A goal sent before fresh joint_states and the "
-                    "brake state arrive (start-up) waits this long for them, s (wall clock)", 0.1, 300.0)
-        float_param(self, "controller_silence", 1.0, "A move whose feedback (10 Hz) stops this "
-                    "long while joint_states keep coming has lost its controller, s", 0.2, 60.0)
-        other_param(self, "calibration", "", ParameterType.PARAMETER_STRING, "Calibration file "
-                    "(gravsnake identify): its A and alpha replace the description's in the planning, "
-                    "and Identify goals with no output write to it; '' = none")
+        # every parameter from the core's one table (SequencerParams): default, text, range
+        defaults = sq.SequencerParams()
+        for p in parameters_of(sq.SequencerParams):
+            default = getattr(defaults, p.name)
+            if p.lo is None:
+                other_param(self, p.name, default, ParameterType.PARAMETER_STRING, p.description,
+                            read_only=p.read_only, constraints=p.constraints)
+            elif isinstance(default, int):
+                int_param(self, p.name, default, p.description, p.lo, p.hi, read_only=p.read_only)
+            else:
+                float_param(self, p.name, default, p.description, p.lo, p.hi, read_only=p.read_only)
         try:
             self.model = model_for(self.desc, self.p("calibration"))
         except CalibrationError as e:
