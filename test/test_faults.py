@@ -32,6 +32,10 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 D = math.pi / 180
 Q_EXP1 = [35 * D, 30 * D]          # the paper's experiment 1: link 2 at 35 deg, link 3 at 30 deg
 EXP1 = DeployLink.Goal(joint="joint_2", target=50 * D, reference=DeployLink.Goal.REFERENCE_STEP)
+# The same with the paper's own law: its MOVE phase lasts some 8 s of sim time (the fast law's
+# about 1.5 s, a few tenths of a second of wall time in lock-step), so a fault that the test
+# injects on seeing the move under way lands inside the move, whatever the machine's load.
+EXP1_LONG = DeployLink.Goal(joint="joint_2", target=50 * D, reference=DeployLink.Goal.REFERENCE_STEP, law="paper")
 RES = 2 * math.pi / 4000           # one encoder count
 CODES = {v: k for k, v in vars(Outcome).items() if k.isupper() and isinstance(v, int)}
 
@@ -183,7 +187,7 @@ def max_tilt_after(s, after_ns: int) -> float:
 # ---------------------------------------------------------------------- 1. encoder dropout
 def test_1_joint_states_stop_mid_move(system):
     s = system(Q_EXP1)
-    gh = start_move(s, s.link, EXP1, Q_EXP1[0])
+    gh = start_move(s, s.link, EXP1_LONG, Q_EXP1[0])
     assert s.client.set_parameters("sim", {"fault_encoder_dropout": True})[0].successful
     status, res = s.client.result(gh, 60)
     assert status == GoalStatus.STATUS_ABORTED, outcome(res)
@@ -203,7 +207,7 @@ def test_1_joint_states_stop_mid_move(system):
           f"tilt 0 commanded {(t_tilt - t_last) * 1e-6:.0f} ms, brakes {(t_brake - t_last) * 1e-6:.0f} ms "
           f"after the last joint_states; at rest {excursion:+.3f} deg on")
     assert abs(excursion) < 3.0
-    row("1 encoder dropout", "joint_states stop mid-move (fault_encoder_dropout)",
+    row("1 encoder dropout", "joint_states stop mid-move (fault_encoder_dropout; the paper's law)",
         f"{(max(t_tilt, t_brake) - t_last) * 1e-9:.3f} (commands)", max_tilt_after(s, t_last),
         excursion, 0, outcome(res))
 
