@@ -78,11 +78,11 @@ def import_graph(root: Path, packages=PACKAGES) -> dict[str, dict[str, int]]:
     return graph
 
 
-def circles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
-    """One circle (a list of modules, first repeated last) for every strongly connected group."""
+def circle_groups(graph: dict[str, dict[str, int]]) -> list[list[str]]:
+    """The strongly connected groups of two or more modules (each reaches every other), sorted."""
     index, low, stack, on, groups = {}, {}, [], set(), []
 
-    def visit(v):                      # Tarjan's algorithm, recursive (the graph has ~60 nodes)
+    def visit(v):                      # Tarjan's algorithm, recursive (the graph has ~70 nodes)
         index[v] = low[v] = len(index)
         stack.append(v)
         on.add(v)
@@ -101,14 +101,20 @@ def circles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
                 if w == v:
                     break
             if len(group) > 1:
-                groups.append(group)
+                groups.append(sorted(group))
 
     for v in sorted(graph):
         if v not in index:
             visit(v)
+    return sorted(groups)
+
+
+def circles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
+    """For each group of :func:`circle_groups`, a shortest circle through its first module (a list
+    of modules, the first repeated last)."""
     found = []
-    for group in groups:               # a shortest path back to the start, inside the group
-        start, members = min(group), set(group)
+    for group in circle_groups(graph):
+        start, members = group[0], set(group)
         paths, seen = [[start]], {start}
         while paths:
             path = paths.pop(0)
@@ -134,8 +140,11 @@ def upward(graph: dict[str, dict[str, int]]) -> list[str]:
 
 
 def test_no_import_circle():
-    found = circles(import_graph(ROOT))
-    assert not found, "import circles:\n" + "\n".join(" -> ".join(c) for c in found)
+    graph = import_graph(ROOT)
+    found = circles(graph)
+    groups = circle_groups(graph)
+    assert not found, "import circles:\n" + "\n".join(
+        f"{' -> '.join(c)}  (modules in circles with it: {', '.join(g)})" for c, g in zip(found, groups))
 
 
 def test_no_import_from_a_higher_layer():
