@@ -40,8 +40,7 @@ from gravsnake_control.robot.description import DescriptionError, load_descripti
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.ros_util import (
     BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES,
-    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_QOS, TILT_SETPOINT, finish_goal, float_param,
-    other_param, run_node, stamp_to_ns, watch_writers)
+    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_QOS, TILT_SETPOINT, declare_settings, finish_goal, other_param, run_node, stamp_to_ns, watch_writers)
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
 
@@ -59,15 +58,7 @@ class ControllerNode(Node):
         except DescriptionError as e:
             raise RuntimeError(str(e)) from None
         # every parameter from the core's one table (ControllerConfig): default, text, range
-        defaults, probe = ControllerConfig(), Controller(desc)
-        for p in core.PARAMETERS:
-            default = getattr(defaults, p.name)
-            if p.lo is None:
-                other_param(self, p.name, default, ParameterType.PARAMETER_STRING, p.description,
-                            read_only=p.read_only, constraints=p.constraints)
-            else:
-                float_param(self, p.name, default, p.description, *probe.parameter_range(p.name),
-                            read_only=p.read_only)
+        declare_settings(self, core.PARAMETERS, ControllerConfig(), Controller(desc).parameter_range)
         config = ControllerConfig(**{p.name: self.get_parameter(p.name).value for p in core.PARAMETERS},
                                   answer_every_sample=self.get_parameter("use_sim_time").value)
         self.core = Controller(desc, config, log=self.get_logger())

@@ -127,6 +127,23 @@ def other_param(node, name: str, default, ptype: int, description: str, *, read_
     return node.declare_parameter(name, default, desc)
 
 
+def declare_settings(node, settings, defaults, range_of=None) -> None:
+    """Declare a node's parameters from its core's one table: ``settings`` the
+    :func:`~gravsnake_control.core.settings.parameters_of` of a settings dataclass, ``defaults``
+    an instance of it; ``range_of(name)`` gives a number's range where the table's is not the
+    final word (the tilt limit's top is the servo's reach)."""
+    for p in settings:
+        default = getattr(defaults, p.name)
+        if p.lo is None:
+            other_param(node, p.name, default, ParameterType.PARAMETER_STRING, p.description,
+                        read_only=p.read_only, constraints=p.constraints)
+        elif isinstance(default, int) and not isinstance(default, bool):
+            int_param(node, p.name, default, p.description, p.lo, p.hi, read_only=p.read_only)
+        else:
+            lo, hi = range_of(p.name) if range_of else (p.lo, p.hi)
+            float_param(node, p.name, default, p.description, lo, hi, read_only=p.read_only)
+
+
 def finite(x: float) -> bool:
     return isinstance(x, (int, float)) and math.isfinite(x)
 

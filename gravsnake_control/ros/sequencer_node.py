@@ -44,7 +44,7 @@ from gravsnake_control.ros.robot_port import RosPort
 from gravsnake_control.ros.ros_util import (
     BRAKES_STATE, CONTROLLER_MOVE, CONTROLLER_ROTATE_AZIMUTH, CONTROLLER_SET_BRAKES,
     JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK,
-    SEQUENCER_IDENTIFY, SEQUENCER_REACH, TILT_QOS, TILT_SETPOINT, float_param, int_param, other_param, run_node,
+    SEQUENCER_IDENTIFY, SEQUENCER_REACH, TILT_QOS, TILT_SETPOINT, declare_settings, other_param, run_node,
     stamp_to_ns,
 )
 from gravsnake_control.units import DEG
@@ -71,16 +71,7 @@ class SequencerNode(Node):
         except DescriptionError as e:
             raise RuntimeError(str(e)) from None
         # every parameter from the core's one table (SequencerParams): default, text, range
-        defaults = sq.SequencerParams()
-        for p in parameters_of(sq.SequencerParams):
-            default = getattr(defaults, p.name)
-            if p.lo is None:
-                other_param(self, p.name, default, ParameterType.PARAMETER_STRING, p.description,
-                            read_only=p.read_only, constraints=p.constraints)
-            elif isinstance(default, int):
-                int_param(self, p.name, default, p.description, p.lo, p.hi, read_only=p.read_only)
-            else:
-                float_param(self, p.name, default, p.description, p.lo, p.hi, read_only=p.read_only)
+        declare_settings(self, parameters_of(sq.SequencerParams), sq.SequencerParams())
         try:
             self.model = model_for(self.desc, self.p("calibration"))
         except CalibrationError as e:
