@@ -27,7 +27,7 @@ of mass moved by U[-1, 1] cm per axis, seeded by the move's seed), the friction 
 noise as above, while the controller admits and runs with the nominal description (no further A or
 alpha error). Its targets: every move within 0.1 deg of the target (true angle), the tilt setpoint
 never above tilt_limit, the true tilt never above it by more than one encoder count, and the move
-time (first non-zero tilt setpoint to the lock command) over :func:`~gravsnake_control.laws.fast.minimum_time`
+time (first non-zero tilt setpoint to the lock command) over :func:`~gravsnake_control.laws.bound.minimum_time`
 (of the plant's own reduced parameters) at most 2.0 on every move and 1.5 in the median. The paper's
 and the precise law keep their plant (unperturbed, model error as above); ``--perturb-all`` runs them
 on the perturbed plant as well (their columns then differ from the default run).
@@ -64,7 +64,8 @@ import numpy as np  # noqa: E402
 from gravsnake_control.laws import move as mv  # noqa: E402
 from gravsnake_sim.closed_loop import simulate_move  # noqa: E402
 from gravsnake_control.robot.description import load_description  # noqa: E402
-from gravsnake_control.laws.fast import minimum_time_of, perturbed_description  # noqa: E402
+from gravsnake_control.laws.bound import minimum_time_of  # noqa: E402
+from gravsnake_control.robot.description import perturbed_description  # noqa: E402
 from gravsnake_control.laws.law import Gains  # noqa: E402
 from gravsnake_control.laws.lyapunov import is_certified, smallest_k  # noqa: E402
 from gravsnake_control.robot.model import reduced_parameters  # noqa: E402

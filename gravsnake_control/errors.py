@@ -1,9 +1,8 @@
 """Every exception of gravsnake and the codes they carry, in one module.
 
 Pure Python (no rclpy, nothing of ours), so every layer may raise them. All derive from
-:class:`GravsnakeError`; each also derives from the built-in its callers used to catch
-(``ValueError`` for bad input, ``RuntimeError`` for a failure while running), so ``except
-ValueError`` keeps working. The ``OutcomeCode`` values are the constants of
+:class:`GravsnakeError`, and each also from the built-in of its kind (``ValueError`` for bad
+input, ``RuntimeError`` for a failure while running), which callers may catch instead. The ``OutcomeCode`` values are the constants of
 ``gravsnake_interfaces/msg/Outcome`` (a test checks that they agree), so a result carries them as
 they are. The modules that raise an error import it from here and re-export it.
 """
@@ -117,6 +116,22 @@ class ReachRefused(GravsnakeError, ValueError):
     def __init__(self, code: ReachCode, reason: str, link: str = "", obstacle: str = ""):
         super().__init__(f"{code.value}: {reason}")
         self.code, self.reason, self.link, self.obstacle = ReachCode(code), reason, link, obstacle
+
+
+class Collision(ReachRefused):
+    """A move (or a configuration) that would bring a link within the margin of a wall/obstacle.
+
+    Attributes
+    ----------
+    distance : float
+        The link's clearance to the wall or obstacle, m (under the margin).
+    move : int
+        The index of the move in its list (-1: a configuration).
+    """
+
+    def __init__(self, reason: str, link: str, obstacle: str, distance: float, move: int = -1):
+        super().__init__(ReachCode.BLOCKED, reason, link, obstacle)
+        self.distance, self.move = distance, move
 
 
 class PlantInputError(GravsnakeError, ValueError):

@@ -103,8 +103,9 @@ def test_a_move_runs_the_law_and_its_release_shows_in_the_commands(rig):
 
 
 # ------------------------------------------------------------------------------- stale data
-def test_stale_joint_states_mid_move_abort_into_the_safe_state(rig):
-    rig.start()
+@pytest.mark.parametrize("law", sorted(LAWS))
+def test_stale_joint_states_mid_move_abort_into_the_safe_state(rig, law):
+    rig.start(law=law)
     for _ in range(10):
         rig.sample()
     assert not rig.safe()

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from gravsnake_control.robot.description import load_description
-from gravsnake_control.laws.fast import (minimum_time, minimum_time_of, minimum_time_of_spec, move_time,
-                                    perturbed_description)
+from gravsnake_control.laws.bound import minimum_time, minimum_time_of, minimum_time_of_spec, move_time
+from gravsnake_control.robot.description import perturbed_description
 from gravsnake_control.errors import OutcomeCode
 from gravsnake_control.robot.model import reduced_parameters
 

@@ -157,6 +157,11 @@ def test_every_module_has_a_known_layer():
         assert layer_of(mod) in BELOW, f"{mod}: no layer (add its folder to BELOW and docs/architecture.md)"
 
 
+# ROS's Python packages (every *_msgs package counts too)
+ROS_PACKAGES = {"rclpy", "rosidl_runtime_py", "rcl_interfaces", "builtin_interfaces", "unique_identifier_msgs",
+                "gravsnake_interfaces", "launch", "launch_ros"}   # (ament_index_python finds files: allowed)
+
+
 def test_no_rclpy_below_the_ros_layer():
     """The core and everything under it never import rclpy (nor do the plants and the runner)."""
     for pkg in PACKAGES:
@@ -167,7 +172,7 @@ def test_no_rclpy_below_the_ros_layer():
             for node in ast.walk(ast.parse(path.read_text())):
                 names = ([a.name for a in node.names] if isinstance(node, ast.Import)
                          else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
-                assert not any(n.split(".")[0] in ("rclpy", "rosidl_runtime_py", "gravsnake_interfaces")
+                assert not any(n.split(".")[0] in ROS_PACKAGES or n.split(".")[0].endswith("_msgs")
                                for n in names), f"{mod}:{node.lineno} imports {names} below the ros layer"
 
 

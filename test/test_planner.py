@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from gravsnake_control.laws import bound, fast
+from gravsnake_control.laws import bound
 from gravsnake_control.core import reach as R
 from gravsnake_control.core import sequencer as S
 from gravsnake_control.geometry import wing_box as W
@@ -203,8 +203,8 @@ def test_azimuth_speed_and_the_fast_law_set_the_times(proto, small):
         if s.kind == "azimuth":
             assert s.time == pytest.approx(abs(s.target - s.start) / 1.0)
         else:
-            bound = fast.minimum_time_of(proto, state.q, s.joint, s.target, p.tilt_limit)
-            assert s.time == pytest.approx(bound + p.settle_time + S.Progress.LOCK_TIME + p.verify_time)
+            least = bound.minimum_time_of(proto, state.q, s.joint, s.target, p.tilt_limit)
+            assert s.time == pytest.approx(least + p.settle_time + S.Progress.LOCK_TIME + p.verify_time)
         state = state.with_joint(proto, s.joint, s.target)
 
 

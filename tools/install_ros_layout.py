@@ -87,7 +87,8 @@ def link_tree(path: Path, source: Path) -> None:
         src, dst = source / rel, path / rel
         if src.is_dir():
             dst.mkdir(parents=True, exist_ok=True)
-        elif not dst.is_symlink():
+        elif not dst.is_symlink() or dst.readlink() != src:   # a link into another tree: again
+            dst.unlink(missing_ok=True)
             dst.symlink_to(src)
 
 

@@ -9,9 +9,9 @@
 #               their CMake exports (tools/fix_ros_cmake.py)
 #   interfaces  gravsnake_interfaces, built with CMake into the venv prefix
 #   package     gravsnake (editable) and the ROS layout: lib/gravsnake/<exe>, ament index,
-#               share/gravsnake/{config,launch} (a link a file: again when a file is added),
-#               setup.bash (its LD_LIBRARY_PATH lists the
-#               wheels' library directories, so the step is redone when the wheels change)
+#               share/gravsnake/{config,launch} (a link for each file: redone when a file is
+#               added), setup.bash (its LD_LIBRARY_PATH lists the wheels' library directories,
+#               so the step is redone when the wheels change)
 # and then, every time, the byte-code of gravsnake's modules where it is missing or stale.
 # A second run on an unchanged tree does no step, says so, and takes well under a second.
 set -euo pipefail

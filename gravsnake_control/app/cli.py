@@ -26,8 +26,9 @@ engaged); a second Ctrl-C leaves without waiting. The exit code tells the outcom
 ``analyze`` needs no ROS: it runs :mod:`gravsnake_control.laws.lyapunov` on the robot description
 (exit 0: certified / found, 1: not).
 
-The small ROS client pieces here (:class:`RosSession`, :func:`run_goal`) are shared with
-:mod:`gravsnake_control.app.demo`.
+The ROS client pieces (:class:`~gravsnake_control.ros.session.RosSession`,
+:func:`~gravsnake_control.ros.session.run_goal`) are :mod:`gravsnake_control.ros.session`'s, shared
+with :mod:`gravsnake_control.app.demo`.
 """
 
 from __future__ import annotations
@@ -43,7 +44,6 @@ from pathlib import Path
 from gravsnake_control.ros.session import (  # noqa: F401 - the command's exit codes, all of them
     EXIT_ABORTED, EXIT_CANCELED, EXIT_NO_SERVER, EXIT_OK, EXIT_REJECTED, EXIT_USAGE, GoalOutcome, RosSession, run_goal,
 )
-from gravsnake_control.laws.law import DEFAULT_GAINS
 from gravsnake_control.units import DEG, TILT_LIMIT
 
 # An angle argument: a number with an optional unit (radians without one)
@@ -527,6 +527,8 @@ def cmd_figures(args) -> int:
 
 # ----------------------------------------------------------------------------------- main
 def _parser() -> argparse.ArgumentParser:
+    from gravsnake_control.laws.law import DEFAULT_GAINS   # (numpy and the laws: not at import)
+
     ap = argparse.ArgumentParser(
         prog="gravsnake", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Deploy and fold the gravity-assisted snake arm, and check moves with the "

@@ -275,8 +275,8 @@ class Controller:
     velocities = property(lambda self: self.js.velocities, doc="The newest sample's velocities, rad/s.")
     brake_cmd = property(lambda self: self.brakes.cmd, doc="The brakes as commanded: joint -> engaged.")
     brake_state = property(lambda self: self.brakes.state, doc="The brakes as /brakes/state reports them.")
-    move = property(lambda self: self.goal.move, lambda self, move: setattr(self.goal, "move", move),
-                    doc="The MoveLink goal's move (a LinkMove), or None.")
+    move = property(lambda self: self.goal.move, lambda self, move: self.goal.adopt(move),
+                    doc="The MoveLink goal's move (a LinkMove), or None; set: LinkGoal.adopt.")
     admitting = property(lambda self: self.goal.admitting, doc="The joint of the goal being admitted, or None.")
     azimuth = property(lambda self: self.axis.angle, doc="The azimuth as last measured, rad (nan: not yet).")
     turn = property(lambda self: self.axis.turn, doc="The turn of the azimuth running, or None.")

@@ -239,9 +239,10 @@ class Experiment:
     dropped: int = 0          # moves left out: setpoints missing (:meth:`Recorder.experiment`)
 
 
-def _ns(t: float) -> int:
-    """A stamp in seconds as whole nanoseconds (exact for a stamp that was whole nanoseconds)."""
-    return int(round(float(t) * 1e9))
+def _ns(t: int | float) -> int:
+    """A stamp as whole nanoseconds: an int is one already (a message's stamp: exact), a float is
+    seconds (a simulated plant's clock from 0, exact to the nanosecond for 104 days)."""
+    return int(t) if isinstance(t, (int, np.integer)) else int(round(float(t) * 1e9))
 
 
 class Recorder:
@@ -267,12 +268,14 @@ class Recorder:
         self._sp: dict[int, tuple] = {}          # stamp ns -> (p, v, a), the last one received
         self._sp_newest = -1                     # ns
 
-    def sample(self, t: float, positions: Sequence[float], velocities: Sequence[float]) -> None:
+    def sample(self, t: int | float, positions: Sequence[float], velocities: Sequence[float]) -> None:
+        """A joint_states sample at stamp ``t`` (int ns, or float s: :func:`_ns`)."""
         if self.move >= 0:
             self._s.append((_ns(t), float(positions[self.index]), float(velocities[self.index]),
                             float(positions[0]), self.move))
 
-    def setpoint(self, t: float, p: float, v: float, a: float) -> None:
+    def setpoint(self, t: int | float, p: float, v: float, a: float) -> None:
+        """A tilt setpoint (rad, rad/s, rad/s^2) at stamp ``t`` (int ns, or float s)."""
         if self.move >= 0:
             ns = _ns(t)
             self._sp[ns] = (float(p), float(v), float(a))
@@ -330,7 +333,8 @@ class Recorder:
         for m in np.unique(move):
             idx = np.nonzero(move == m)[0]
             nz = np.nonzero(tilted[idx])[0]
-            if len(nz) == 0:
+            if len(nz) == 0:             # no tilt heard: its setpoints lost, or it never tilted
+                dropped += int(np.any(age[idx] > 3 * period))
                 continue
             sel = idx[max(nz[0] - self.PRE, 0): nz[-1] + self.POST + 1]
             if np.any(age[sel] > 3 * period):

@@ -128,6 +128,12 @@ class LinkGoal:
             f"k={spec.gains.k:g} k1={spec.gains.k1:g} k2={spec.gains.k2:g} tf1={spec.gains.tf1:g}, "
             f"law '{type(move).__name__}'")
 
+    def adopt(self, move: mv.LinkMove | None) -> None:
+        """Hold ``move`` as the running move without a goal's start (a benchmark feeds the node a
+        move of its own): its brakes are the caller's business; the per-move state starts afresh."""
+        self.move, self.arming, self._locked_at = move, None, {}
+        self._timing, self._feedback_due, self._epoch = [math.nan, math.nan, math.nan], 0.0, None
+
     def slip(self, positions, tolerance: float) -> str | None:
         """Why the move must end: the locked joint that moved most beyond ``tolerance`` (rad)
         since the move started (its brake slips); None if none did."""

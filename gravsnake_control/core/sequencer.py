@@ -196,7 +196,8 @@ class RobotPort(Protocol):
         before); ``on_feedback(phase, angle, reference, tilt)`` with the controller's phase."""
     def record(self, recorder) -> None:
         """From now on hand every joint_states sample to ``recorder.sample(t, positions,
-        velocities)`` and every tilt setpoint to ``recorder.setpoint(t, p, v, a)`` (stamps, s);
+        velocities)`` and every tilt setpoint to ``recorder.setpoint(t, p, v, a)`` (stamps: int ns,
+        or float s);
         None stops (:class:`gravsnake_control.core.identify.Recorder`)."""
     def rotate_azimuth(self, target: float) -> Awaitable[tuple[int, str]]:
         """The controller's RotateAzimuth to ``target`` (rad): its (outcome code, message)."""

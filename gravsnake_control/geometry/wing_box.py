@@ -35,20 +35,12 @@ import numpy as np
 from gravsnake_control.robot.description import DescriptionError, RobotDescription, _number, config_dir, read_yaml
 from gravsnake_control.robot.model import forward_kinematics, link_box_corners
 from gravsnake_control.geometry.plane import Polygon, Region, swept_polygon
-from gravsnake_control.errors import ReachCode, ReachRefused, WingBoxError  # noqa: F401 - this module's errors
+from gravsnake_control.errors import Collision, ReachCode, ReachRefused, WingBoxError  # noqa: F401 - this module's errors
 from gravsnake_control.units import DEG, TILT_LIMIT
 
 AZIMUTH = "azimuth"            # the joint name of the azimuth turn
 DEFAULT_MARGIN = 0.01          # m kept between any link and any wall or obstacle
 WALL = 0.2                     # m: thickness given to the walls beyond the inside (only drawn)
-
-
-class Collision(ReachRefused):
-    """A move (or a configuration) that would bring a link within the margin of a wall/obstacle."""
-
-    def __init__(self, reason: str, link: str, obstacle: str, distance: float, move: int = -1):
-        super().__init__(ReachCode.BLOCKED, reason, link, obstacle)
-        self.distance, self.move = distance, move
 
 
 # ------------------------------------------------------------------------------- the box

@@ -1,13 +1,10 @@
 """The time-optimal law: bang-bang tilt with one switch on the braking curve, as feedback.
 
-Pure Python, no rclpy. :func:`minimum_time` is the bound of one rest-to-rest move on the reduced
-model (10) under the tilt limit (:func:`minimum_time_of_spec`: of an admitted move, computed at its
-admission and reported by the controller); :class:`FastLinkMove` (law ``'fast'``) is a drop-in
-:class:`~gravsnake_control.laws.move.LinkMove` that runs close to it and ends within the target's
-encoder count, tuned by :class:`FastSettings`; :func:`perturbed_description` makes a plant that is
-not the controller's description, for the campaign.
-
-The bound it runs against is :mod:`gravsnake_control.laws.bound`.
+Pure Python, no rclpy. :class:`FastLinkMove` (law ``'fast'``) is a drop-in
+:class:`~gravsnake_control.laws.move.LinkMove` that runs close to the bound of one rest-to-rest
+move on the reduced model (10) under the tilt limit (:func:`gravsnake_control.laws.bound.minimum_time`,
+computed at a goal's admission and reported by the controller) and ends within the target's
+encoder count; :class:`FastSettings` is its tuning.
 """
 
 from __future__ import annotations
@@ -15,16 +12,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields, replace
 
-from gravsnake_control.laws.bound import minimum_time, minimum_time_of, minimum_time_of_spec, move_time  # noqa: F401 - the law's API
+from gravsnake_control.laws.bound import minimum_time
 from gravsnake_control.laws.law import DesiredTilt
 from gravsnake_control.errors import OutcomeCode
 from gravsnake_control.laws.move import MovePhase, MoveSpec
 from gravsnake_control.laws.precise import PreciseLinkMove, PreciseSettings, check_setting_names
-from gravsnake_control.robot.description import perturbed_description  # noqa: F401 - part of this module's API
 from gravsnake_control.units import DEG
 
-__all__ = ["minimum_time", "minimum_time_of", "minimum_time_of_spec", "FastLinkMove", "FastSettings",
-           "ObserverState", "TiltReference", "Course", "perturbed_description", "move_time"]
+__all__ = ["FastLinkMove", "FastSettings", "ObserverState", "TiltReference", "Course"]
 
 _STILL = 2e-3       # rad/s: the observer's friction fades in below this speed
 _PRECISE_NAMES = frozenset(f.name for f in fields(PreciseSettings))

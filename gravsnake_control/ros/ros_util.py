@@ -134,10 +134,13 @@ def declare_settings(node, settings, defaults, range_of=None) -> None:
     final word (the tilt limit's top is the servo's reach)."""
     for p in settings:
         default = getattr(defaults, p.name)
-        if p.lo is None:
+        if isinstance(default, bool):
+            other_param(node, p.name, default, ParameterType.PARAMETER_BOOL, p.description,
+                        read_only=p.read_only)
+        elif p.lo is None:
             other_param(node, p.name, default, ParameterType.PARAMETER_STRING, p.description,
                         read_only=p.read_only, constraints=p.constraints)
-        elif isinstance(default, int) and not isinstance(default, bool):
+        elif isinstance(default, int):
             int_param(node, p.name, default, p.description, p.lo, p.hi, read_only=p.read_only)
         else:
             lo, hi = range_of(p.name) if range_of else (p.lo, p.hi)

@@ -54,8 +54,8 @@ from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome, TiltSetpoint
 
 def _deep(qos: QoSProfile, depth: int = 1000) -> QoSProfile:
     """``qos`` with a history of ``depth``: an identification records every joint_states sample and
-    every tilt setpoint, and this node is not in the simulator's lock-step, so its readers hold a
-    second or more of them (the simulator's writer keeps 1000) through a stall of this process."""
+    every tilt setpoint, and this node is not in the simulator's lock-step, so its readers hold
+    two seconds or more of them (at 500 Hz) through a stall of this process."""
     return QoSProfile(history=qos.history, depth=depth, reliability=qos.reliability, durability=qos.durability)
 
 
@@ -154,7 +154,7 @@ class SequencerNode(Node):
         self.js_received = self.get_clock().now().nanoseconds * 1e-9
         if self._recorder is not None:
             names = self.desc.joint_names
-            self._recorder.sample(stamp_to_ns(msg.header.stamp) * 1e-9, [self.positions.get(j, math.nan) for j in names],
+            self._recorder.sample(stamp_to_ns(msg.header.stamp), [self.positions.get(j, math.nan) for j in names],
                                   [self.velocities.get(j, 0.0) for j in names])
 
     def watch_robot(self, why: str, on: bool) -> None:
@@ -180,7 +180,7 @@ class SequencerNode(Node):
     def _on_setpoint(self, msg: TiltSetpoint) -> None:
         self._setpoint_seen = msg
         if self._recorder is not None:
-            self._recorder.setpoint(stamp_to_ns(msg.header.stamp) * 1e-9, msg.position, msg.velocity,
+            self._recorder.setpoint(stamp_to_ns(msg.header.stamp), msg.position, msg.velocity,
                                     msg.acceleration)
 
     def start_recording(self, recorder) -> None:
