@@ -183,7 +183,7 @@ class SimNode(Node):
         self._published_at: float | None = None   # wall clock of the last joint_states
         self._publish_gap = 0.0
         self._last_brakes: dict[str, bool] | None = None
-        self._writers: dict[str, list[str]] = {t: [] for t in ACTUATOR_TOPICS}
+        self._writers: dict[str, list[str]] = {self.resolve_topic_name(t): [] for t in ACTUATOR_TOPICS}
         self._writers_problem = ""     # "" while each actuator topic has one writer at most
         self._diag_now = False         # publish /diagnostics at the next step
         self._stop = threading.Event()
@@ -259,7 +259,7 @@ class SimNode(Node):
     # ----------------------------------------------------------------- inputs
     def _watch_writers(self) -> None:
         """More than one node writing an actuator topic: ignore the commands, hold the safe state."""
-        self._writers = {t: writer_names(self, t) for t in ACTUATOR_TOPICS}
+        self._writers = {self.resolve_topic_name(t): writer_names(self, t) for t in ACTUATOR_TOPICS}
         problem = "; ".join(f"{len(w)} writers on {t}: {', '.join(w)}"
                             for t, w in self._writers.items() if len(w) > 1)
         if problem == self._writers_problem:

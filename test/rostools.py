@@ -48,7 +48,7 @@ def wait_until(predicate: Callable[[], bool], timeout: float, what: str, poll: f
 def reader_qos(topic: str):
     """The QoS a test reads ``topic`` with: best effort for /tilt/setpoint (the controller
     publishes it so; a reliable reader would not match), else reliable, keep last 10."""
-    return TILT_QOS if topic == TILT_SETPOINT else 10
+    return TILT_QOS if topic.lstrip("/") == TILT_SETPOINT else 10
 
 
 _running: set = set()
@@ -73,10 +73,10 @@ class NodeProcess:
     """A gravsnake executable in its own process."""
 
     def __init__(self, executable: str, params: dict | None = None, log_dir: Path | None = None,
-                 name: str | None = None):
+                 name: str | None = None, ros_args: tuple[str, ...] = ()):
         self.executable = executable
         self.name = name or executable
-        args = [str(LIB / executable), "--ros-args"]
+        args = [str(LIB / executable), "--ros-args", *ros_args]     # e.g. ("-r", "__ns:=/arm_a")
         for key, value in (params or {}).items():
             if isinstance(value, bool):
                 value = "true" if value else "false"

@@ -302,7 +302,8 @@ def test_another_writer_of_the_azimuth_setpoint_is_seen(rig):
     from gravsnake_control.ros.ros_util import ACTUATOR_TOPICS, AZIMUTH_SETPOINT
 
     assert AZIMUTH_SETPOINT in ACTUATOR_TOPICS          # the graph watch looks at it
-    rig.c.check_writers({AZIMUTH_SETPOINT: ["/controller", "/rogue"]}, "/controller")
+    # the node's graph watch hands the topics resolved in its namespace (here the root)
+    rig.c.check_writers({"/" + AZIMUTH_SETPOINT: ["/controller", "/rogue"]}, "/controller")
     assert "/rogue also publishes /azimuth/setpoint" in rig.c.writers_problem
     assert refusal(rig).code == OutcomeCode.NOT_SAFE
 

@@ -90,18 +90,18 @@ class RosPort:
             goal.name, goal.engaged = list(joints), [bool(v) for v in joints.values()]
         client = self.node.brake_client
         if not await self.node.server_ready(client, self.node.p("controller_timeout")):
-            return False, OutcomeCode.NOT_READY, (f"the controller's {CONTROLLER_SET_BRAKES} is not answering "
+            return False, OutcomeCode.NOT_READY, (f"the controller's {self.node.resolve_topic_name(CONTROLLER_SET_BRAKES)} is not answering "
                                          f"(waited {self.node.p('controller_timeout'):g} s)")
         # Bounded waits: a controller killed a moment ago still looks ready on the graph.
         wait = self.node.p("controller_timeout") + timeout
         handle = await self.send_goal(client, SetBrakes, goal, wait)
         if handle is None:
-            return False, OutcomeCode.NOT_READY, f"the controller did not answer {CONTROLLER_SET_BRAKES} in {wait:g} s"
+            return False, OutcomeCode.NOT_READY, f"the controller did not answer {self.node.resolve_topic_name(CONTROLLER_SET_BRAKES)} in {wait:g} s"
         if not handle.accepted:
             return False, OutcomeCode.BUSY, "the controller refused the brake request"
         res = await self.node.wait_future(handle.get_result_async(), wait)
         if res is None:
-            return False, OutcomeCode.NOT_READY, f"no result from {CONTROLLER_SET_BRAKES} in {wait:g} s"
+            return False, OutcomeCode.NOT_READY, f"no result from {self.node.resolve_topic_name(CONTROLLER_SET_BRAKES)} in {wait:g} s"
         res = res.result
         return res.success, res.outcome.code, res.outcome.message
 
@@ -109,10 +109,10 @@ class RosPort:
         client = self.node.azimuth_client
         wait = self.node.p("controller_timeout")
         if not await self.node.server_ready(client, wait):
-            return OutcomeCode.NOT_READY, f"the controller's {CONTROLLER_ROTATE_AZIMUTH} is not answering (waited {wait:g} s)"
+            return OutcomeCode.NOT_READY, f"the controller's {self.node.resolve_topic_name(CONTROLLER_ROTATE_AZIMUTH)} is not answering (waited {wait:g} s)"
         handle = await self.send_goal(client, RotateAzimuth, RotateAzimuth.Goal(target=float(target)), wait)
         if handle is None:
-            return OutcomeCode.NOT_READY, f"the controller did not answer {CONTROLLER_ROTATE_AZIMUTH} in {wait:g} s"
+            return OutcomeCode.NOT_READY, f"the controller did not answer {self.node.resolve_topic_name(CONTROLLER_ROTATE_AZIMUTH)} in {wait:g} s"
         if not handle.accepted:
             return OutcomeCode.BUSY, "the controller rejected the turn (busy)"
         self.move_handle = handle        # a cancel of our goal is forwarded to the turn
@@ -121,13 +121,13 @@ class RosPort:
         res = await self.node.wait_future(handle.get_result_async(), self.node.p("move_timeout") + wait)
         self.move_handle = None
         if res is None:
-            return OutcomeCode.NOT_READY, f"no result from {CONTROLLER_ROTATE_AZIMUTH} in {self.node.p('move_timeout') + wait:g} s"
+            return OutcomeCode.NOT_READY, f"no result from {self.node.resolve_topic_name(CONTROLLER_ROTATE_AZIMUTH)} in {self.node.p('move_timeout') + wait:g} s"
         return res.result.outcome.code, res.result.outcome.message
 
     async def move(self, plan: sq.Plan, on_feedback):
         client = self.node.move_client
         if not await self.node.server_ready(client, self.node.p("controller_timeout")):
-            return sq.MoveAnswer(OutcomeCode.NOT_READY, f"the controller's {CONTROLLER_MOVE} is not answering",
+            return sq.MoveAnswer(OutcomeCode.NOT_READY, f"the controller's {self.node.resolve_topic_name(CONTROLLER_MOVE)} is not answering",
                                  math.nan, math.nan)
         goal = MoveLink.Goal(joint=plan.joint, target=plan.target, position_tolerance=plan.tolerance,
                              velocity_tolerance=plan.velocity_tolerance, auto_k=plan.auto_k,
@@ -150,7 +150,7 @@ class RosPort:
         wait = self.node.p("controller_timeout")
         handle = await self.send_goal(client, MoveLink, goal, wait, feedback)
         if handle is None:
-            return sq.MoveAnswer(OutcomeCode.NOT_READY, f"the controller did not answer {CONTROLLER_MOVE} in {wait:g} s",
+            return sq.MoveAnswer(OutcomeCode.NOT_READY, f"the controller did not answer {self.node.resolve_topic_name(CONTROLLER_MOVE)} in {wait:g} s",
                                  math.nan, math.nan)
         if not handle.accepted:
             return sq.MoveAnswer(OutcomeCode.BUSY, "the controller rejected the move (busy)", math.nan, math.nan)
@@ -184,7 +184,7 @@ class RosPort:
                 self.move_handle = None
                 angle = snap.positions.get(plan.joint, math.nan) if snap else math.nan
                 return sq.MoveAnswer(OutcomeCode.NOT_READY, f"the controller went silent during the move (no "
-                                     f"{CONTROLLER_MOVE} feedback for {silent:g} s) with {plan.joint} at "
+                                     f"{self.node.resolve_topic_name(CONTROLLER_MOVE)} feedback for {silent:g} s) with {plan.joint} at "
                                      f"{angle / DEG:.3f} deg", angle, angle - plan.target)
         res = result.result().result
         self.move_handle = None

@@ -24,19 +24,23 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future, Task
 
-JOINT_STATES = "/joint_states"
-TILT_SETPOINT = "/tilt/setpoint"
-AZIMUTH_SETPOINT = "/azimuth/setpoint"
-BRAKES_COMMAND = "/brakes/command"
-BRAKES_STATE = "/brakes/state"
-CONTROLLER_MOVE = "/controller/move_link"
-CONTROLLER_SET_BRAKES = "/controller/set_brakes"
-CONTROLLER_ROTATE_AZIMUTH = "/controller/rotate_azimuth"
-SEQUENCER_DEPLOY_LINK = "/sequencer/deploy_link"
-SEQUENCER_DEPLOY = "/sequencer/deploy"
-SEQUENCER_IDENTIFY = "/sequencer/identify"
-SEQUENCER_REACH = "/sequencer/reach"
-WING_BOX_MARKERS = "/wing_box/markers"
+# Names relative to the node's namespace (REP 144), so that ``--ros-args -r __ns:=/arm_a`` (or
+# the launch files' ``namespace``) moves a whole arm: its topics and actions become
+# /arm_a/joint_states, /arm_a/controller/move_link, ... In the root namespace they are
+# /joint_states, /controller/move_link, ... /clock, /diagnostics and /rosout stay global.
+JOINT_STATES = "joint_states"
+TILT_SETPOINT = "tilt/setpoint"
+AZIMUTH_SETPOINT = "azimuth/setpoint"
+BRAKES_COMMAND = "brakes/command"
+BRAKES_STATE = "brakes/state"
+CONTROLLER_MOVE = "controller/move_link"
+CONTROLLER_SET_BRAKES = "controller/set_brakes"
+CONTROLLER_ROTATE_AZIMUTH = "controller/rotate_azimuth"
+SEQUENCER_DEPLOY_LINK = "sequencer/deploy_link"
+SEQUENCER_DEPLOY = "sequencer/deploy"
+SEQUENCER_IDENTIFY = "sequencer/identify"
+SEQUENCER_REACH = "sequencer/reach"
+WING_BOX_MARKERS = "wing_box/markers"
 ACTUATOR_TOPICS = (TILT_SETPOINT, BRAKES_COMMAND, AZIMUTH_SETPOINT)
 WRITER_WATCH_PERIOD = 0.5   # s (steady clock) between two looks at who writes ACTUATOR_TOPICS
 UNNAMED = "<unnamed node>"
@@ -202,7 +206,7 @@ def watch_writers(node, name: str, status: Callable[[], tuple[str, dict]],
     pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
 
     def look():
-        on_writers({t: writer_names(node, t) for t in ACTUATOR_TOPICS})
+        on_writers({node.resolve_topic_name(t): writer_names(node, t) for t in ACTUATOR_TOPICS})
         arr = DiagnosticArray(status=[diagnostic_status(name, *status())])
         arr.header.stamp = node.get_clock().now().to_msg()
         pub.publish(arr)

@@ -108,8 +108,8 @@ class SequencerNode(Node):
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
         self.wing_box = ReachServer(self)
         cal = self.p("calibration")
-        self.get_logger().info(f"sequencer for '{self.desc.name}' ready: {SEQUENCER_DEPLOY_LINK}, "
-                               f"{SEQUENCER_DEPLOY}, {SEQUENCER_REACH}, {SEQUENCER_IDENTIFY}"
+        self.get_logger().info(f"sequencer for '{self.desc.name}' ready: {self.resolve_topic_name(SEQUENCER_DEPLOY_LINK)}, "
+                               f"{self.resolve_topic_name(SEQUENCER_DEPLOY)}, {self.resolve_topic_name(SEQUENCER_REACH)}, {self.resolve_topic_name(SEQUENCER_IDENTIFY)}"
                                + (f"; wing box '{self.wing_box.box.name}'" if self.wing_box.box else "")
                                + (f"; calibration '{cal}'" if cal else ""))
 
@@ -202,7 +202,7 @@ class SequencerNode(Node):
         deadline = time.monotonic() + self.p("controller_timeout")
         while self._setpoint_seen is None:
             if time.monotonic() > deadline:
-                raise GoalRejected(OutcomeCode.NOT_READY, f"no {TILT_SETPOINT} from the controller within "
+                raise GoalRejected(OutcomeCode.NOT_READY, f"no {self.resolve_topic_name(TILT_SETPOINT)} from the controller within "
                                    f"{self.p('controller_timeout'):g} s: is it running?")
             await self.sleep(0.02)
 
@@ -323,7 +323,7 @@ class SequencerNode(Node):
         timeout = self.p("controller_timeout")
         for client, name in ((self.brake_client, CONTROLLER_SET_BRAKES), (self.move_client, CONTROLLER_MOVE)):
             if not await self.server_ready(client, timeout):
-                raise GoalRejected(OutcomeCode.NOT_READY, f"the controller is not answering ({name} not available "
+                raise GoalRejected(OutcomeCode.NOT_READY, f"the controller is not answering ({self.resolve_topic_name(name)} not available "
                                    f"after {timeout:g} s): start it with 'ros2 run gravsnake controller'")
 
     def _feedback(self, goal_handle, fb_type, extra=None):
