@@ -61,7 +61,7 @@ from gravsnake_control.ros.ros_util import (
     ACTUATOR_TOPICS, AZIMUTH_SETPOINT, BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, JOINT_STATES_WRITER_QOS,
     LATCHED_QOS, TILT_QOS, TILT_SETPOINT, WRITER_WATCH_PERIOD,
     diagnostic_status, float_param, int_param, ns_to_stamp, other_param, run_node, stamp_to_ns,
-    stop_signals, writer_names,
+    actuator_writers, stop_signals,
 )
 from gravsnake_interfaces.msg import AzimuthSetpoint, Brakes, TiltSetpoint
 from gravsnake_sim.plant import Faults, PlantInputError
@@ -183,6 +183,7 @@ class SimNode(Node):
         self._published_at: float | None = None   # wall clock of the last joint_states
         self._publish_gap = 0.0
         self._last_brakes: dict[str, bool] | None = None
+        # each actuator topic (resolved) -> its writers, as last seen (diagnostics shows them)
         self._writers: dict[str, list[str]] = {self.resolve_topic_name(t): [] for t in ACTUATOR_TOPICS}
         self._writers_problem = ""     # "" while each actuator topic has one writer at most
         self._diag_now = False         # publish /diagnostics at the next step
@@ -259,7 +260,7 @@ class SimNode(Node):
     # ----------------------------------------------------------------- inputs
     def _watch_writers(self) -> None:
         """More than one node writing an actuator topic: ignore the commands, hold the safe state."""
-        self._writers = {self.resolve_topic_name(t): writer_names(self, t) for t in ACTUATOR_TOPICS}
+        self._writers = actuator_writers(self)
         problem = "; ".join(f"{len(w)} writers on {t}: {', '.join(w)}"
                             for t, w in self._writers.items() if len(w) > 1)
         if problem == self._writers_problem:

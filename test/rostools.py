@@ -46,9 +46,10 @@ def wait_until(predicate: Callable[[], bool], timeout: float, what: str, poll: f
 
 
 def reader_qos(topic: str):
-    """The QoS a test reads ``topic`` with: best effort for /tilt/setpoint (the controller
-    publishes it so; a reliable reader would not match), else reliable, keep last 10."""
-    return TILT_QOS if topic.lstrip("/") == TILT_SETPOINT else 10
+    """The QoS a test reads ``topic`` with: best effort for a tilt setpoint topic, in any
+    namespace (the controller publishes it so; a reliable reader would not match), else
+    reliable, keep last 10."""
+    return TILT_QOS if topic == TILT_SETPOINT or topic.endswith("/" + TILT_SETPOINT) else 10
 
 
 _running: set = set()

@@ -743,8 +743,7 @@ async def identify_joint(port: sq.RobotPort, desc: RobotDescription, joint: str,
 
                     def on_move(phase, angle, reference, tilt, m=m):
                         say(IdentifyPhase.EXCITE, ci, m, tilt)
-                    answer = await port.move(mp, on_move)
-                    code, msg = answer[0], answer[1]
+                    code, msg, *rest = await port.move(mp, on_move)
                     if code in (OutcomeCode.NOT_CERTIFIED, OutcomeCode.TILT_LIMIT):
                         # refused before anything moved (the last move left the link too near a
                         # gravity-free direction): the sigmoid, which begins with an escape phase
@@ -754,10 +753,10 @@ async def identify_joint(port: sq.RobotPort, desc: RobotDescription, joint: str,
                         except GoalRejected as e:
                             return await fail(e.code, f"move {m + 1} of {nm}: {msg}; and as a sigmoid: {e}")
                         mp.velocity_tolerance, mp.timeout = plan.velocity_tolerance, plan.move_timeout
-                        answer = sq.MoveAnswer(OutcomeCode.SUCCESSFUL, "", x, x - target) if mp.skip else \
+                        code, msg, *rest = (OutcomeCode.SUCCESSFUL, "", x, x - target, 0.0) if mp.skip else \
                             await port.move(mp, on_move)
-                        code, msg = answer[0], answer[1]
-                    if code in ENDED and (len(answer) <= 4 or answer[4] > 0):   # max_tilt: it tilted
+                    # a move that tilted (its max_tilt, where the port reports one) has an end to record
+                    if code in ENDED and (len(rest) < 3 or rest[2] > 0):
                         await _recorded(port, rec, m)
                     rec.move = -1
                     if code not in ENDED:

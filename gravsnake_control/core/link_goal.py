@@ -57,13 +57,8 @@ class LinkGoal:
         self._index, self.brakes, self.log = index, brakes, log
         self.busy = False                # accepted (one at a time)
         self.admitting: str | None = None   # joint of the goal whose admission runs
-        self.move: mv.LinkMove | None = None
-        self.arming: int | None = None   # deadline (ns) of the release a starting move waits for
-        self._locked_at: dict[str, float] = {}
-        self._timing = [math.nan] * 3    # the move's first tilt, lock (law time, s), bound
-        self._epoch: int | None = None   # ns: the stamp of the move's first sample, its law time 0
-        self._feedback_due = 0.0
         self._admission_said = -math.inf
+        self.adopt(None)                 # the move's own state: move, arming, timing, law time
 
     def accept(self) -> bool:
         """True (and reserved) if no goal is accepted yet."""
@@ -111,16 +106,15 @@ class LinkGoal:
         move waits for /brakes/state to confirm within ``brake_timeout`` (s; :meth:`arming_fault`).
         The other passive joints are locked where they are."""
         spec = move.spec
+        self.adopt(move)
         if self.brakes.cmd[spec.joint]:
             # release it now (nothing waits released on the admission); the move takes its
             # first sample once /brakes/state confirms
             self.brakes.cmd[spec.joint] = False
             self.arming = now + int(brake_timeout * 1e9)
         move.angle = spec.start           # its time starts with the first sample it acts on
-        self._timing = [math.nan, math.nan, spec.minimum_time]   # first tilt, lock, bound
         # where the locked joints are: a brake that lets one move (slip) ends the move
         self._locked_at = {j: positions[self._index[j]] for j in self.brakes.passive if j != spec.joint}
-        self.move, self._feedback_due, self._epoch = move, 0.0, None
         self.brakes.lease.end()
         self.log.info(
             f"moving {spec.joint} {spec.start / DEG:.2f} -> {spec.target / DEG:.2f} deg "
@@ -129,10 +123,16 @@ class LinkGoal:
             f"law '{type(move).__name__}'")
 
     def adopt(self, move: mv.LinkMove | None) -> None:
-        """Hold ``move`` as the running move without a goal's start (a benchmark feeds the node a
-        move of its own): its brakes are the caller's business; the per-move state starts afresh."""
-        self.move, self.arming, self._locked_at = move, None, {}
-        self._timing, self._feedback_due, self._epoch = [math.nan, math.nan, math.nan], 0.0, None
+        """Hold ``move`` as the running move, its per-move state afresh (no release awaited, no
+        locked joints watched, its timing and law time to come). :meth:`start` begins with it; a
+        benchmark that feeds the node a move of its own calls it alone and sets the brakes itself."""
+        bound = move.spec.minimum_time if move is not None else math.nan
+        self.move = move
+        self.arming: int | None = None   # deadline (ns) of the release a starting move waits for
+        self._locked_at: dict[str, float] = {}   # the locked joints' angles at the start
+        self._timing = [math.nan, math.nan, bound]   # first tilt, lock (law time, s), bound
+        self._epoch: int | None = None   # ns: the stamp of the move's first sample, its law time 0
+        self._feedback_due = 0.0
 
     def slip(self, positions, tolerance: float) -> str | None:
         """Why the move must end: the locked joint that moved most beyond ``tolerance`` (rad)

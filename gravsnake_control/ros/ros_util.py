@@ -175,6 +175,12 @@ def writer_names(node, topic: str) -> list[str]:
                    for info in node.get_publishers_info_by_topic(topic)})
 
 
+def actuator_writers(node) -> dict[str, list[str]]:
+    """Each actuator topic, resolved in ``node``'s namespace (as the messages name it), with its
+    :func:`writer_names`."""
+    return {node.resolve_topic_name(t): writer_names(node, t) for t in ACTUATOR_TOPICS}
+
+
 def finish_goal(logger, goal_handle, success: bool, canceled: bool, text: str) -> None:
     """End an action goal: ``text`` logged (info on success, else a warning) and its status set,
     canceled (when ``canceled`` and a cancel was asked for), succeeded or aborted."""
@@ -206,7 +212,7 @@ def watch_writers(node, name: str, status: Callable[[], tuple[str, dict]],
     pub = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
 
     def look():
-        on_writers({node.resolve_topic_name(t): writer_names(node, t) for t in ACTUATOR_TOPICS})
+        on_writers(actuator_writers(node))
         arr = DiagnosticArray(status=[diagnostic_status(name, *status())])
         arr.header.stamp = node.get_clock().now().to_msg()
         pub.publish(arr)

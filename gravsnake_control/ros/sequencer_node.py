@@ -108,8 +108,9 @@ class SequencerNode(Node):
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
         self.wing_box = ReachServer(self)
         cal = self.p("calibration")
-        self.get_logger().info(f"sequencer for '{self.desc.name}' ready: {self.resolve_topic_name(SEQUENCER_DEPLOY_LINK)}, "
-                               f"{self.resolve_topic_name(SEQUENCER_DEPLOY)}, {self.resolve_topic_name(SEQUENCER_REACH)}, {self.resolve_topic_name(SEQUENCER_IDENTIFY)}"
+        actions = (SEQUENCER_DEPLOY_LINK, SEQUENCER_DEPLOY, SEQUENCER_REACH, SEQUENCER_IDENTIFY)
+        self.get_logger().info(f"sequencer for '{self.desc.name}' ready: "
+                               + ", ".join(self.resolve_topic_name(a) for a in actions)
                                + (f"; wing box '{self.wing_box.box.name}'" if self.wing_box.box else "")
                                + (f"; calibration '{cal}'" if cal else ""))
 
