@@ -95,8 +95,36 @@ links:
 
 configurations:
   folded: {deg: [178.0, -178.0, 178.0, -178.0, 178.0], tolerance_deg: 4.0}   # a range: see prototype.yaml
+  home: {deg: [178.0, -178.0, 178.0, -178.0, 178.0], stops: true}   # on the fold stops: homing
   straight: {deg: [0.0, 0.0, 0.0, 0.0, 0.0]}
   half_deployed: {deg: [30.0, 0.0, 0.0, 150.0, -170.0]}
   # zig-zag: each link 45 deg (in the law's angle) from its gravity-free directions, and reached
   # from the fold without crossing one (see docs/sequencer.md, "Out of the fold")
   working: {deg: [50.0, -95.0, 95.0, -95.0, 95.0]}
+canopen:
+  # As the prototype's (prototype.yaml, docs/hardware.md), with five encoders: SYNC at 400 Hz
+  # keeps the 1 Mbit/s bus at 52 %.
+  bitrate: 1000000
+  sync_rate: 400.0
+  channel: 239.74.163.3
+  master_id: 127
+  heartbeat: 0.02
+  consumer_time: 0.1
+  home: home
+  devices:
+    - {name: tilt_drive, node_id: 1, profile: 402, joint: joint_1, vendor_id: 0x47534E4B,
+       product_code: 0x0402, revision: 0x00010000, counts_per_rev: 400000, homing_method: 37}
+    - {name: azimuth_drive, node_id: 2, profile: 402, joint: azimuth, vendor_id: 0x47534E4B,
+       product_code: 0x0402, revision: 0x00010000, counts_per_rev: 400000, homing_method: 37}
+    - {name: io_module, node_id: 3, profile: 401, brakes: [joint_2, joint_3, joint_4, joint_5, joint_6],
+       vendor_id: 0x47534E4B, product_code: 0x0401, revision: 0x00010000}
+    - {name: encoder_2, node_id: 4, profile: 406, joint: joint_2, vendor_id: 0x47534E4B,
+       product_code: 0x0406, revision: 0x00010000, counts_per_rev: 4000}
+    - {name: encoder_3, node_id: 5, profile: 406, joint: joint_3, vendor_id: 0x47534E4B,
+       product_code: 0x0406, revision: 0x00010000, counts_per_rev: 4000}
+    - {name: encoder_4, node_id: 6, profile: 406, joint: joint_4, vendor_id: 0x47534E4B,
+       product_code: 0x0406, revision: 0x00010000, counts_per_rev: 4000}
+    - {name: encoder_5, node_id: 7, profile: 406, joint: joint_5, vendor_id: 0x47534E4B,
+       product_code: 0x0406, revision: 0x00010000, counts_per_rev: 4000}
+    - {name: encoder_6, node_id: 8, profile: 406, joint: joint_6, vendor_id: 0x47534E4B,
+       product_code: 0x0406, revision: 0x00010000, counts_per_rev: 4000}

@@ -92,8 +92,36 @@ configurations:
   # friction holds it a few degrees short; any angle within the tolerance passes the porthole
   # (test_model checks the envelope at the edges).
   folded: {deg: [178.0, -178.0], tolerance_deg: 4.0}
+  # folded onto the fold stops (link 2 on link 1's, link 3 on link 2's): the homing pose
+  home: {deg: [178.0, -178.0], stops: true}
   experiment_1: {deg: [35.0, 30.0]}    # paper Fig. 8: link 2 35 -> 50 deg, link 3 locked at 30
   experiment_2: {deg: [10.0, 0.0]}     # paper Fig. 9: link 2 10 -> 70 deg, link 3 locked at 0
   # deployed along the span; both links well away from th = 0 and 90 deg (mod 180), where gravity
   # has no authority or the Lyapunov estimate of the domain of attraction shrinks to nothing
   working: {deg: [50.0, -80.0]}
+canopen:
+  # The arm's devices on one 1 Mbit/s CANopen bus (docs/hardware.md: wiring, objects, bus load).
+  # The identities are the emulated bench's (config/canopen/*.eds); a real bench puts its
+  # devices' own here. Counts per revolution of a drive are at the output shaft (1000-line
+  # motor encoder x4, 100:1 harmonic drive).
+  bitrate: 1000000
+  sync_rate: 500.0          # Hz: one joint_states a SYNC; 48 % bus load (docs/hardware.md)
+  channel: 239.74.163.2     # the emulated bench's udp_multicast group; can0 on a real bench
+  master_id: 127
+  heartbeat: 0.02           # s, every producer, the hardware node's included
+  # s: a device that hears no heartbeat of the master for this long takes its error reaction
+  # (drives quick-stop and hold, valves de-energise: every brake engages), as the sim's drive
+  # does after servo.cmd_timeout
+  consumer_time: 0.1
+  home: home
+  devices:
+    - {name: tilt_drive, node_id: 1, profile: 402, joint: joint_1, vendor_id: 0x47534E4B,
+       product_code: 0x0402, revision: 0x00010000, counts_per_rev: 400000, homing_method: 37}
+    - {name: azimuth_drive, node_id: 2, profile: 402, joint: azimuth, vendor_id: 0x47534E4B,
+       product_code: 0x0402, revision: 0x00010000, counts_per_rev: 400000, homing_method: 37}
+    - {name: io_module, node_id: 3, profile: 401, brakes: [joint_2, joint_3], vendor_id: 0x47534E4B,
+       product_code: 0x0401, revision: 0x00010000}
+    - {name: encoder_2, node_id: 4, profile: 406, joint: joint_2, vendor_id: 0x47534E4B,
+       product_code: 0x0406, revision: 0x00010000, counts_per_rev: 4000}
+    - {name: encoder_3, node_id: 5, profile: 406, joint: joint_3, vendor_id: 0x47534E4B,
+       product_code: 0x0406, revision: 0x00010000, counts_per_rev: 4000, direction: -1}

@@ -28,6 +28,7 @@ class OutcomeCode(IntEnum):
     BRAKE_FAULT = -16
     NOT_READY = -17
     NOT_SAFE = -18
+    HARDWARE_FAULT = -19
     INTERNAL_ERROR = -99
 
 
@@ -145,3 +146,11 @@ class RecorderError(GravsnakeError, RuntimeError):
 
 class StepFailed(GravsnakeError, RuntimeError):
     """A step of the demo failed; the message says what and why."""
+
+
+class BusError(GravsnakeError, RuntimeError):
+    """A CANopen device refused, failed or is missing; ``device`` and ``obj`` name where."""
+
+    def __init__(self, device: str, obj: str, text: str):
+        super().__init__(f"{device}: {obj}: {text}" if obj else f"{device}: {text}")
+        self.device, self.obj, self.text = device, obj, text

@@ -1,7 +1,9 @@
 """The prototype's three nodes: ``ros2 launch gravsnake gravsnake.launch.py mode:=fast``.
 
 The same as gravsnake.launch.xml: each node gets its file in share/gravsnake/config/params/,
-then the arguments. test/test_bringup.py checks the names without importing launch.
+then the arguments; ``namespace:=/arm_a`` puts the arm in /arm_a, and every node remaps /clock
+to the relative ``clock`` (/arm_a/clock there, /clock in the root). test/test_bringup.py checks
+the names without importing launch.
 """
 
 from launch import LaunchDescription
@@ -16,12 +18,15 @@ def params_file(node: str):
 
 
 def generate_launch_description():
+    namespace = LaunchConfiguration("namespace")
     dynamics = LaunchConfiguration("dynamics")
     mode = LaunchConfiguration("mode")
     robot_description = LaunchConfiguration("robot_description")
     wing_box = LaunchConfiguration("wing_box")
     use_sim_time = PythonExpression(["'", mode, "' == 'fast'"])
     return LaunchDescription([
+        DeclareLaunchArgument("namespace", default_value="",
+                              description="the arm's namespace, e.g. /arm_a (default: the root)"),
         DeclareLaunchArgument("dynamics", default_value="full",
                               description="sim plant: full (MuJoCo) or reduced (the paper's model (10))"),
         DeclareLaunchArgument("mode", default_value="realtime",
@@ -30,13 +35,16 @@ def generate_launch_description():
                               description="a description in config/ or a YAML path"),
         DeclareLaunchArgument("wing_box", default_value="",
                               description="the sequencer's wing box: a name in config/wing_boxes/, a YAML path, or none"),
-        Node(package="gravsnake", executable="sim", name="sim", output="screen",
+        Node(package="gravsnake", executable="sim", name="sim", namespace=namespace, output="screen",
              parameters=[params_file("sim"), {"dynamics": dynamics, "mode": mode,
-                                              "robot_description": robot_description}]),
-        Node(package="gravsnake", executable="controller", name="controller", output="screen",
+                                              "robot_description": robot_description}],
+             remappings=[("/clock", "clock")]),
+        Node(package="gravsnake", executable="controller", name="controller", namespace=namespace, output="screen",
              parameters=[params_file("controller"), {"robot_description": robot_description,
-                                                     "use_sim_time": use_sim_time}]),
-        Node(package="gravsnake", executable="sequencer", name="sequencer", output="screen",
+                                                     "use_sim_time": use_sim_time}],
+             remappings=[("/clock", "clock")]),
+        Node(package="gravsnake", executable="sequencer", name="sequencer", namespace=namespace, output="screen",
              parameters=[params_file("sequencer"), {"robot_description": robot_description,
-                                                    "use_sim_time": use_sim_time, "wing_box": wing_box}]),
+                                                    "use_sim_time": use_sim_time, "wing_box": wing_box}],
+             remappings=[("/clock", "clock")]),
     ])

@@ -6,9 +6,11 @@
 * ``config/params/<node>.yaml``: a node started with ``--params-file`` has the file's values,
   and each file holds every parameter its node declares, at the default (so they cannot drift),
   but for LEFT_OUT.
-* ``launch/gravsnake.launch.{xml,py}``, without ``launch`` (not in the wheels): the XML parses,
-  the Python file is read with ``ast``, both start the same nodes with the same arguments, and
-  every executable, parameter file and parameter they name exists or is declared.
+* ``launch/{gravsnake,hardware,bench}.launch.{xml,py}``, without ``launch`` (not in the wheels):
+  the XML parses, the Python file is read with ``ast``; each pair declares the same arguments
+  (``namespace`` among them) with the same defaults and starts the same nodes with the same
+  parameters, each node in the namespace with its arm's clock; every executable, parameter file
+  and parameter they name exists or is declared (but for the CANopen work's, PENDING_*).
 """
 
 from __future__ import annotations
@@ -34,7 +36,21 @@ LAUNCH = ROOT / "launch"
 LEFT_OUT = {"use_sim_time", "start_type_description_service"}
 # One value a node's copy of its file changes, to show the file is what the node reads.
 CHANGED = {"sim": ("seed", 7), "controller": ("k", 10.0), "sequencer": ("settle_time", 0.5)}
-LAUNCH_ARGS = {"dynamics": "full", "mode": "realtime", "robot_description": "prototype", "wing_box": ""}
+SHARE = "$(find-pkg-share gravsnake)/"
+# Each launch/<stem>.launch.{xml,py}: its arguments and their defaults ("" namespace: the root).
+LAUNCH_ARGS = {
+    "gravsnake": {"namespace": "", "dynamics": "full", "mode": "realtime", "robot_description": "prototype",
+                  "wing_box": ""},
+    "hardware": {"namespace": "", "robot_description": "prototype", "bus_interface": "udp_multicast",
+                 "bus_channel": "", "wing_box": ""},
+}
+LAUNCH_ARGS["bench"] = {**LAUNCH_ARGS["hardware"], "dynamics": "full"}
+# What the launch files give the hardware node (all of its parameters they set).
+HARDWARE_PARAMS = ("robot_description", "bus_interface", "bus_channel")
+# Written beside the launch files (the CANopen work): the hardware node's executable and parameter
+# file, checked once they exist, and the sim's bus parameters, which it may not declare yet.
+PENDING_NODES = {"hardware"}
+PENDING_PARAMS = {"sim": {"interface", "bus_interface", "bus_channel"}}
 
 
 # ------------------------------------------------------------------------ setup.bash
@@ -224,100 +240,207 @@ def _with_mode(expr: str, mode: str) -> bool:
     return bool(eval(expr.replace("$(var mode)", mode)))  # noqa: S307 - our own file
 
 
-def _xml_launch() -> tuple[dict, dict, dict]:
-    """(arguments -> default, lets -> value, nodes: exec -> {pkg, name, files, params})."""
-    root = ET.parse(LAUNCH / "gravsnake.launch.xml").getroot()
+def _xml_launch(stem: str) -> dict:
+    """launch/<stem>.launch.xml as {args: name -> default, lets: name -> expression, nodes: exec ->
+    {pkg, name, namespace, files, params, remaps}, includes: file -> {arg: value}}; a let's
+    ``$(eval '...')`` is given as the expression inside it."""
+    root = ET.parse(LAUNCH / f"{stem}.launch.xml").getroot()
     assert root.tag == "launch"
-    args = {a.get("name"): a.get("default") for a in root.iter("arg")}
-    lets = {a.get("name"): a.get("value") for a in root.iter("let")}
+    args = {a.get("name"): a.get("default") for a in root.findall("arg")}
+    lets = {a.get("name"): a.get("value").removeprefix("$(eval '").removesuffix("')").replace("\\'", "'")
+            for a in root.findall("let")}
     nodes = {}
     for n in root.iter("node"):
         params = {p.get("name"): p.get("value") for p in n.iter("param") if p.get("name")}
         files = [p.get("from") for p in n.iter("param") if p.get("from")]
-        nodes[n.get("exec")] = {"pkg": n.get("pkg"), "name": n.get("name"), "files": files,
-                                "params": params}
-    return args, lets, nodes
+        nodes[n.get("exec")] = {"pkg": n.get("pkg"), "name": n.get("name"), "namespace": n.get("namespace"),
+                                "files": files, "params": params,
+                                "remaps": {r.get("from"): r.get("to") for r in n.iter("remap")}}
+    includes = {i.get("file"): {a.get("name"): a.get("value") for a in i.findall("arg")}
+                for i in root.iter("include")}
+    return {"args": args, "lets": lets, "nodes": nodes, "includes": includes}
 
 
-def _py_launch() -> tuple[dict, dict]:
-    """(arguments -> default, and use_sim_time's expression; nodes: executable -> {pkg, name,
-    files, params}) of the Python launch file, read with ast (``launch`` is not installed)."""
-    tree = ast.parse((LAUNCH / "gravsnake.launch.py").read_text())
-    const = lambda node: node.value if isinstance(node, ast.Constant) else ast.unparse(node)  # noqa: E731
-    args, nodes = {}, {}
-    for assign in ast.walk(tree):   # use_sim_time = PythonExpression([...]), as one string
-        if isinstance(assign, ast.Assign) and ast.unparse(assign.targets[0]) == "use_sim_time":
-            parts = assign.value.args[0].elts
-            args["use_sim_time"] = "".join(const(p) if isinstance(p, ast.Constant) else f"$(var {p.id})"
-                                           for p in parts)
+# What launch/*.launch.py's helper params_file(node) returns, as code
+PARAMS_FILE = "PathJoinSubstitution([FindPackageShare('gravsnake'), 'config', 'params', node + '.yaml'])"
+
+
+def _py_launch(stem: str) -> dict:
+    """launch/<stem>.launch.py, read with ast (``launch`` is not installed), in the form of
+    :func:`_xml_launch`: a LaunchConfiguration is ``$(var name)``, a PythonExpression bound to
+    a variable is the let of that name, ``FindPackageShare(p)`` is ``$(find-pkg-share p)``, a
+    bool is ``true``/``false``; an include's file is its XML counterpart's name."""
+    tree = ast.parse((LAUNCH / f"{stem}.launch.py").read_text())
+    funcs = {f.name: f for f in tree.body if isinstance(f, ast.FunctionDef)}
+    if "params_file" in funcs:
+        assert ast.unparse(funcs["params_file"].body[-1].value) == PARAMS_FILE
+    bound = {ast.unparse(a.targets[0]): a.value for a in ast.walk(funcs["generate_launch_description"])
+             if isinstance(a, ast.Assign)}
+    lets = {}
+
+    def value(node) -> str:
+        if isinstance(node, ast.Constant):
+            return {True: "true", False: "false"}.get(node.value, node.value) \
+                if isinstance(node.value, bool) else str(node.value)
+        if isinstance(node, ast.Name) and node.id in bound:
+            target = bound[node.id]
+            if isinstance(target, ast.Call) and ast.unparse(target.func) == "PythonExpression":
+                lets[node.id] = "".join(value(p) for p in target.args[0].elts)
+                return f"$(var {node.id})"
+            return value(target)
+        if isinstance(node, ast.Call):
+            func, first = ast.unparse(node.func), node.args[0] if node.args else None
+            if func == "LaunchConfiguration":
+                return f"$(var {value(first)})"
+            if func == "FindPackageShare":
+                return f"$(find-pkg-share {value(first)})"
+            if func == "params_file":
+                return f"$(find-pkg-share gravsnake)/config/params/{value(first)}.yaml"
+            if func == "PathJoinSubstitution":
+                return "/".join(value(p) for p in first.elts)
+            if func == "PythonLaunchDescriptionSource":
+                return value(first).removesuffix(".launch.py") + ".launch.xml"
+        return ast.unparse(node)
+
+    args, nodes, includes = {}, {}, {}
     for call in ast.walk(tree):
         if not isinstance(call, ast.Call) or not isinstance(call.func, ast.Name):
             continue
         kw = {k.arg: k.value for k in call.keywords}
         if call.func.id == "DeclareLaunchArgument":
-            args[const(call.args[0])] = const(kw["default_value"])
+            args[value(call.args[0])] = value(kw["default_value"])
         elif call.func.id == "Node":
             files, params = [], {}
             for item in kw["parameters"].elts:
                 if isinstance(item, ast.Dict):
-                    params.update({const(k): ast.unparse(v) for k, v in zip(item.keys, item.values)})
-                else:   # params_file("<node>")
-                    files.append(const(item.args[0]))
-            nodes[const(kw["executable"])] = {"pkg": const(kw["package"]), "name": const(kw["name"]),
-                                              "files": files, "params": params}
-    return args, nodes
+                    params.update({value(k): value(v) for k, v in zip(item.keys, item.values)})
+                else:
+                    files.append(value(item))
+            nodes[value(kw["executable"])] = {
+                "pkg": value(kw["package"]), "name": value(kw["name"]),
+                "namespace": value(kw["namespace"]) if "namespace" in kw else None, "files": files,
+                "params": params, "remaps": {value(a): value(b) for a, b in
+                                             (t.elts for t in kw["remappings"].elts)} if "remappings" in kw else {}}
+        elif call.func.id == "IncludeLaunchDescription":
+            passed = kw["launch_arguments"].func.value        # {...}.items()
+            includes[value(call.args[0])] = {value(k): value(v) for k, v in zip(passed.keys, passed.values)}
+    return {"args": args, "lets": lets, "nodes": nodes, "includes": includes}
+
+
+def _included(path: str) -> str:
+    """The stem of an included launch file named by its share path."""
+    assert path.startswith(f"{SHARE}launch/") and path.endswith(".launch.xml"), path
+    return path.removeprefix(f"{SHARE}launch/").removesuffix(".launch.xml")
+
+
+def _all_nodes(stem: str) -> dict:
+    """The nodes launch/<stem>.launch.xml starts, its includes' too."""
+    launch = _xml_launch(stem)
+    nodes = dict(launch["nodes"])
+    for path in launch["includes"]:
+        more = _all_nodes(_included(path))
+        assert not set(more) & set(nodes), f"{stem} starts {set(more) & set(nodes)} twice"
+        nodes.update(more)
+    return nodes
+
+
+def _var(value: str) -> str | None:
+    """``name`` of a value ``$(var name)``, else None (a literal)."""
+    return value.removeprefix("$(var ").removesuffix(")") if value.startswith("$(var ") else None
+
+
+def test_every_launch_file_has_its_pair():
+    found = sorted(p.name for p in LAUNCH.glob("*.launch.*"))
+    assert found == sorted(f"{stem}.launch.{ext}" for stem in LAUNCH_ARGS for ext in ("py", "xml"))
+
+
+@pytest.mark.parametrize("stem", LAUNCH_ARGS)
+def test_launch_py_is_the_xml_in_python(stem):
+    """The same arguments and defaults, the same lets, the same nodes with the same parameters,
+    namespace and remappings, the same includes with the same arguments."""
+    xml, py = _xml_launch(stem), _py_launch(stem)
+    assert py["args"] == xml["args"]
+    assert py["lets"] == xml["lets"]
+    assert sorted(py["nodes"]) == sorted(xml["nodes"])
+    for exe, node in py["nodes"].items():
+        assert node == xml["nodes"][exe], exe
+    assert py["includes"] == xml["includes"]
+
+
+@pytest.mark.parametrize("stem", LAUNCH_ARGS)
+def test_launch_arguments_and_the_namespace(stem):
+    """Each file's arguments and defaults (``namespace`` "" = the root); every node it starts
+    itself is in ``namespace`` and remaps /clock to the relative ``clock`` (the arm's clock: /clock
+    in the root); an include passes each argument of the included file on, by name, from an
+    argument declared here with the same default."""
+    launch = _xml_launch(stem)
+    assert launch["args"] == LAUNCH_ARGS[stem]
+    for exe, node in launch["nodes"].items():
+        assert node["namespace"] == "$(var namespace)", exe
+        assert node["remaps"] == {"/clock": "clock"}, exe
+    for path, passed in launch["includes"].items():
+        inner = _xml_launch(_included(path))["args"]
+        assert passed == {a: f"$(var {a})" for a in inner}
+        assert {a: launch["args"][a] for a in inner} == inner
+
+
+def test_launch_modes_and_the_bus():
+    """gravsnake: use_sim_time on the controller and the sequencer in fast mode only.
+    hardware and bench: they run on the wall clock; the hardware node gets the description and
+    the bus; the bench's sim plays the CANopen devices on that bus, in real time."""
+    gravsnake = _xml_launch("gravsnake")
+    assert [_with_mode(gravsnake["lets"]["use_sim_time"], m) for m in ("realtime", "fast")] == [False, True]
+    for exe in ("controller", "sequencer"):
+        assert gravsnake["nodes"][exe]["params"]["use_sim_time"] == "$(var use_sim_time)"
+    for stem in ("hardware", "bench"):
+        nodes = _all_nodes(stem)
+        assert [nodes[exe]["params"]["use_sim_time"] for exe in ("controller", "sequencer")] == ["false"] * 2
+        assert nodes["hardware"]["params"] == {a: f"$(var {a})" for a in HARDWARE_PARAMS}
+    sim = _xml_launch("bench")["nodes"]["sim"]["params"]
+    assert {p: sim[p] for p in ("interface", "mode", "bus_interface", "bus_channel")} == {
+        "interface": "canopen", "mode": "realtime", "bus_interface": "$(var bus_interface)",
+        "bus_channel": "$(var bus_channel)"}
+    assert sorted(_all_nodes("bench")) == sorted(["sim", *_all_nodes("hardware")])
 
 
 @pytest.mark.ros
-def test_launch_xml_names_what_exists(declared):
-    args, lets, nodes = _xml_launch()
-    assert args == LAUNCH_ARGS
-    assert sorted(nodes) == sorted(NODES)
-    share = "$(find-pkg-share gravsnake)/"
-    for exe, node in nodes.items():
+@pytest.mark.parametrize("stem", LAUNCH_ARGS)
+def test_launch_xml_names_what_exists(stem, declared):
+    """Every executable, parameter file and parameter a launch file names exists or is declared
+    (but for PENDING_NODES and PENDING_PARAMS), every value is an argument, a let or a literal,
+    every argument but ``namespace`` is some node's parameter, and one given as a parameter has
+    that parameter's value in the node's file as its default."""
+    launch = _xml_launch(stem)
+    for exe, node in _all_nodes(stem).items():
         assert node["pkg"] == "gravsnake" and node["name"] == exe
-        assert (LIB / exe).is_file(), f"no executable {LIB / exe}"
-        assert node["files"] == [f"{share}config/params/{exe}.yaml"]
-        assert (ROOT / node["files"][0].removeprefix(share)).is_file()
+        assert node["files"] == [f"{SHARE}config/params/{exe}.yaml"]
+        file = ROOT / node["files"][0].removeprefix(SHARE)
+        if exe not in PENDING_NODES or (LIB / exe).exists():
+            assert (LIB / exe).is_file(), f"no executable {LIB / exe}"
+            assert file.is_file(), f"no parameter file {file}"
+        values = _file_params(file) if file.is_file() else {}
         for name, value in node["params"].items():
-            assert name in declared[exe], f"{exe} declares no parameter {name}"
-            var = value.removeprefix("$(var ").removesuffix(")")
-            assert var in args or var in lets, f"{exe}.{name}: {value} names no argument"
-    # the launch argument defaults are the parameter files' values
-    files = {**_file_params(PARAMS / "sim.yaml"), **_file_params(PARAMS / "sequencer.yaml")}
-    assert {a: files[a] for a in args} == args
-    # use_sim_time is true in fast mode only
-    expr = lets["use_sim_time"].removeprefix("$(eval '").removesuffix("')").replace("\\'", "'")
-    assert [_with_mode(expr, m) for m in ("realtime", "fast")] == [False, True]
-    assert nodes["controller"]["params"]["use_sim_time"] == "$(var use_sim_time)"
-    assert nodes["sequencer"]["params"]["use_sim_time"] == "$(var use_sim_time)"
-
-
-def test_launch_py_is_the_xml_in_python():
-    xml_args, _, xml_nodes = _xml_launch()
-    args, nodes = _py_launch()
-    expr = args.pop("use_sim_time")
-    assert [_with_mode(expr, m) for m in ("realtime", "fast")] == [False, True]
-    assert args == xml_args
-    assert sorted(nodes) == sorted(xml_nodes)
-    for exe, node in nodes.items():
-        xml_node = xml_nodes[exe]
-        assert (node["pkg"], node["name"]) == (xml_node["pkg"], xml_node["name"])
-        assert node["files"] == [exe]
-        assert sorted(node["params"]) == sorted(xml_node["params"])
-        for name, value in node["params"].items():   # the same argument, by name
-            var = xml_node["params"][name].removeprefix("$(var ").removesuffix(")")
-            assert value == var, f"{exe}.{name}: {value} in Python, {var} in XML"
+            if exe in declared:          # (the hardware node is not started here)
+                assert name in declared[exe] or name in PENDING_PARAMS.get(exe, ()), \
+                    f"{exe} declares no parameter {name}"
+            var = _var(value)            # (an included file's arguments are this one's: the test above)
+            assert var is None or var in launch["args"] or var in launch["lets"], \
+                f"{exe}.{name}: {value} names no argument"
+            if var in launch["args"] and name in values:     # the launch default is the file's value
+                assert values[name] == launch["args"][var], f"{exe}.{name}"
+    given = {_var(v) for node in _all_nodes(stem).values() for v in node["params"].values()}
+    assert set(launch["args"]) - {"namespace"} <= given, "an argument no node gets"
 
 
 def test_package_xml_declares_the_launch_packages():
     from catkin_pkg.package import parse_package
 
     run = {d.name for d in parse_package(str(ROOT / "package.xml")).exec_depends}
-    tree = ast.parse((LAUNCH / "gravsnake.launch.py").read_text())
-    imported = {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
-    assert imported == {"launch", "launch_ros"}
-    assert imported | {"launch_xml"} <= run
+    for stem in LAUNCH_ARGS:
+        tree = ast.parse((LAUNCH / f"{stem}.launch.py").read_text())
+        imported = {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+        assert imported == {"launch", "launch_ros"}, stem
+    assert {"launch", "launch_ros", "launch_xml"} <= run
 
 
 def test_setup_py_installs_params_and_launch_files():
@@ -331,7 +454,7 @@ def test_setup_py_installs_params_and_launch_files():
         os.chdir(cwd)
     files = {f"{d}/{Path(f).name}" for d, fs in dist.data_files for f in fs}
     want = {f"share/gravsnake/config/params/{exe}.yaml" for exe in NODES}
-    want |= {f"share/gravsnake/launch/gravsnake.launch.{ext}" for ext in ("xml", "py")}
+    want |= {f"share/gravsnake/launch/{stem}.launch.{ext}" for stem in LAUNCH_ARGS for ext in ("xml", "py")}
     want |= {"share/gravsnake/config/dds/client.xml"}
     assert want <= files
     assert not {f"share/gravsnake/config/{exe}.yaml" for exe in NODES} & files
@@ -344,8 +467,9 @@ def test_venv_share_holds_params_and_launch_files():
     share = venv / "share" / "gravsnake"
     for exe in NODES:
         assert (share / "config" / "params" / f"{exe}.yaml").is_file()
-    for ext in ("xml", "py"):
-        assert (share / "launch" / f"gravsnake.launch.{ext}").is_file()
+    for stem in LAUNCH_ARGS:
+        for ext in ("xml", "py"):
+            assert (share / "launch" / f"{stem}.launch.{ext}").is_file(), f"{stem}.launch.{ext}: run make setup"
 
 
 def test_ros2_launch_finds_the_files_by_package_name(monkeypatch):
@@ -362,8 +486,9 @@ def test_ros2_launch_finds_the_files_by_package_name(monkeypatch):
             found.setdefault(name, []).append(os.path.join(root, name))
     for name in [p.name for p in (ROOT / "launch").glob("*.launch.*")] + [f"{exe}.yaml" for exe in NODES]:
         assert len(found.get(name, [])) == 1, f"ros2 launch finds {found.get(name)} for {name} under {share}"
-    for name in ("gravsnake.launch.xml", "gravsnake.launch.py"):
-        assert Path(found[name][0]).resolve() == (ROOT / "launch" / name).resolve()
+    for stem in LAUNCH_ARGS:
+        for name in (f"{stem}.launch.xml", f"{stem}.launch.py"):
+            assert Path(found[name][0]).resolve() == (ROOT / "launch" / name).resolve()
     assert Path(found["controller.yaml"][0]).read_text() == (ROOT / "config" / "params" / "controller.yaml").read_text()
 
 

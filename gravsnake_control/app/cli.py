@@ -11,9 +11,11 @@
     gravsnake analyze level                   # l0 of Omega_l0 (default: the paper's Fig. 5)
     gravsnake analyze smallest-k joint_2 35deg 50deg --tilt-limit 1.5deg
     gravsnake analyze figures --out figs/     # Fig. 4, 5 and 6 as PNG
+    gravsnake --namespace /arm_b fold         # the arm in /arm_b (the launch files' namespace:=)
 
 ``deploy``, ``fold`` and ``identify`` are action clients of the sequencer
-(``/sequencer/deploy_link``, ``/sequencer/deploy``, ``/sequencer/identify``): they show the
+(``/sequencer/deploy_link``, ``/sequencer/deploy``, ``/sequencer/identify``; under
+``--namespace NS``, ``NS/sequencer/deploy_link``, ...): they show the
 phase, angle and tilt as the goal runs and a summary at the end (``identify``: the table of A,
 alpha and friction per configuration; ``--load`` then sets the file as the controller's and the
 sequencer's ``calibration``). Ctrl-C cancels the goal and waits for the sequencer's safe stop (tilt 0, brakes
@@ -42,7 +44,8 @@ import time
 from pathlib import Path
 
 from gravsnake_control.ros.session import (  # noqa: F401 - the command's exit codes, all of them
-    EXIT_ABORTED, EXIT_CANCELED, EXIT_NO_SERVER, EXIT_OK, EXIT_REJECTED, EXIT_USAGE, GoalOutcome, RosSession, run_goal,
+    EXIT_ABORTED, EXIT_CANCELED, EXIT_NO_SERVER, EXIT_OK, EXIT_REJECTED, EXIT_USAGE, GoalOutcome, RosSession,
+    namespace_arg, run_goal,
 )
 from gravsnake_control.units import DEG, TILT_LIMIT
 
@@ -180,6 +183,7 @@ def _reference(args) -> int:
 
 
 def cmd_deploy(args) -> int:
+    from gravsnake_control.ros.ros_util import SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK
     from gravsnake_interfaces.action import Deploy, DeployLink
 
     if args.config and args.pairs:
@@ -200,18 +204,18 @@ def cmd_deploy(args) -> int:
             return EXIT_USAGE
     common = dict(reference=_reference(args), duration=float(args.duration or 0.0),
                   tolerance=float(args.tolerance or 0.0), auto_k=bool(args.auto_k))
-    session = RosSession("gravsnake_cli")
+    session = RosSession("gravsnake_cli", namespace=args.namespace)
     progress = Progress()
     try:
         if len(pairs) == 1:
             joint, target = pairs[0]
-            name = "/sequencer/deploy_link"
-            client = session.action_client(DeployLink, name)
+            name = session.resolve(SEQUENCER_DEPLOY_LINK)
+            client = session.action_client(DeployLink, SEQUENCER_DEPLOY_LINK)
             goal = DeployLink.Goal(joint=joint, target=float(target), **common)
             what = f"{joint} to {target / DEG:.2f} deg"
         else:
-            name = "/sequencer/deploy"
-            client = session.action_client(Deploy, name)
+            name = session.resolve(SEQUENCER_DEPLOY)
+            client = session.action_client(Deploy, SEQUENCER_DEPLOY)
             goal = Deploy.Goal(**common)
             if args.config:
                 goal.configuration = args.config
@@ -272,6 +276,7 @@ def identify_table(res) -> list[str]:
 
 
 def cmd_identify(args) -> int:
+    from gravsnake_control.ros.ros_util import SEQUENCER_IDENTIFY
     from gravsnake_interfaces.action import Identify
 
     configs = []
@@ -289,11 +294,11 @@ def cmd_identify(args) -> int:
     goal = Identify.Goal(joint=args.joint, configurations=[float(x) for q in configs for x in q],
                          window=float(args.window or 0.0), step=float(args.step or 0.0),
                          sweeps=int(args.sweeps or 0), output=output)
-    session = RosSession("gravsnake_cli")
+    session = RosSession("gravsnake_cli", namespace=args.namespace)
     progress = IdentifyProgress()
     try:
-        name = "/sequencer/identify"
-        client = session.action_client(Identify, name)
+        name = session.resolve(SEQUENCER_IDENTIFY)
+        client = session.action_client(Identify, SEQUENCER_IDENTIFY)
         print(f"identifying {args.joint} at {len(configs) or 1} configuration(s) ...", flush=True)
 
         def canceling():
@@ -322,7 +327,7 @@ def cmd_identify(args) -> int:
 
 
 def _arm_now(session: "RosSession", desc, timeout: float):
-    """The azimuth and passive angles from the first /joint_states within ``timeout`` s (or None)."""
+    """The azimuth and passive angles from the first joint_states within ``timeout`` s (or None)."""
     from sensor_msgs.msg import JointState
 
     from gravsnake_control.core.reach import ArmState
@@ -348,15 +353,17 @@ def cmd_reach(args) -> int:
     from gravsnake_control.robot.description import load_description
     from gravsnake_control.core.reach import ReachPlanner
     from gravsnake_control.geometry.wing_box import ReachRefused, load_wing_box
+    from gravsnake_control.ros.ros_util import JOINT_STATES, SEQUENCER_REACH
     from gravsnake_interfaces.action import Reach
 
     desc, box = load_description(args.description), load_wing_box(args.box)
-    session = RosSession("gravsnake_cli")
+    session = RosSession("gravsnake_cli", namespace=args.namespace)
     try:
         start = _arm_now(session, desc, args.wait)
         if start is None:
-            print(f"error: no /joint_states with the azimuth and {', '.join(desc.passive_joint_names)} within "
-                  f"{args.wait:g} s: is the robot (or the simulator) running?", file=sys.stderr)
+            print(f"error: no {session.resolve(JOINT_STATES)} with the azimuth and "
+                  f"{', '.join(desc.passive_joint_names)} within {args.wait:g} s: is the robot (or the "
+                  "simulator) running?", file=sys.stderr)
             return EXIT_NO_SERVER
         heading = None if args.heading is None else args.heading
         try:
@@ -365,8 +372,8 @@ def cmd_reach(args) -> int:
         except ReachRefused as e:       # the sequencer refuses it too, and says so below
             plan = None
             print(f"the planner refuses: {e}", flush=True)
-        name = "/sequencer/reach"
-        client = session.action_client(Reach, name)
+        name = session.resolve(SEQUENCER_REACH)
+        client = session.action_client(Reach, SEQUENCER_REACH)
         goal = Reach.Goal(wing_box=args.box, x=float(args.x), y=float(args.y), law=args.law or "",
                           use_heading=heading is not None, heading=float(heading or 0.0))
         last = [None]
@@ -535,6 +542,9 @@ def _parser() -> argparse.ArgumentParser:
                     "paper's Lyapunov tools. Angles: 50deg, 50°, 0.87rad or 0.87 (radians).",
         epilog="exit codes of deploy/fold/identify: 0 success, 1 no sequencer, 2 bad command line, "
                "3 rejected (nothing moved), 4 aborted (safe state), 5 canceled")
+    ap.add_argument("--namespace", type=namespace_arg, default="/", metavar="NS",
+                    help="the arm's namespace, e.g. /arm_b (default: the root): its sequencer's "
+                         "actions are NS/sequencer/...")
     sub = ap.add_subparsers(dest="command", required=True, metavar="{deploy,fold,reach,identify,analyze}")
 
     def goal_options(p):

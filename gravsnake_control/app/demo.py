@@ -1,13 +1,15 @@
 """``make demo``: the paper's two experiments and a whole deployment, against the real nodes.
 
-``python -m gravsnake_control.app.demo [--out DIR] [--quick] [--dynamics full,reduced]``
+``python -m gravsnake_control.app.demo [--out DIR] [--quick] [--dynamics full,reduced] [--namespace NS]``
 
 For each step the simulator (``sim``, fast lock-step mode), the ``controller`` and the
 ``sequencer`` are started as separate processes, exactly as ``ros2 run gravsnake <exe>``
 starts them, on a ROS domain of their own (reserved with domain_coordinator, as the tests do,
 so the demo never hears a test session or another demo), all with ``use_sim_time``. The
 demo talks to them only through their ROS interfaces: the sequencer's parameter services and
-its ``/sequencer/deploy_link`` and ``/sequencer/deploy`` actions.
+its ``/sequencer/deploy_link`` and ``/sequencer/deploy`` actions. With ``--namespace NS`` the
+nodes and the demo's own node are in NS (``-r __ns:=NS -r /clock:=clock``: NS/clock is the
+arm's clock), and so are those names and the recorded topics (NS/joint_states, ...).
 
 1. Experiment 1 of the paper (law (11), step; k = 12, k1 = 1.2, k2 = 0.2 s): link 2
    35 -> 50 deg with link 3 locked at 30 deg; on the full and on the reduced dynamics.
@@ -38,11 +40,13 @@ import time
 from dataclasses import asdict, dataclass, field
 from datetime import datetime
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from gravsnake_control.core.admission import parent_death_signal
 from gravsnake_control.errors import StepFailed  # noqa: F401 - this module's errors
+from gravsnake_control.ros.session import namespace_arg
 from gravsnake_control.units import DEG
 
 REPO = Path(__file__).resolve().parents[2]
@@ -129,7 +133,7 @@ class Stack:
     """sim + controller + sequencer, each a process started as ``ros2 run gravsnake <exe>`` does."""
 
     def __init__(self, logs: Path, name: str, dynamics: str, q0=None, description: str = "prototype",
-                 without: tuple[str, ...] = (), sequencer: dict | None = None):
+                 without: tuple[str, ...] = (), sequencer: dict | None = None, namespace: str = "/"):
         common = {"use_sim_time": True, "robot_description": description}
         sim = {**common, "mode": "fast", "dynamics": dynamics}
         if q0 is not None:
@@ -142,6 +146,8 @@ class Stack:
             if exe in without:
                 continue
             args = [str(LIB / exe), "--ros-args"]
+            if namespace != "/":        # the arm in its namespace, with its own clock
+                args += ["-r", f"__ns:={namespace}", "-r", "/clock:=clock"]
             for k, v in params.items():
                 if isinstance(v, bool):
                     v = "true" if v else "false"
@@ -333,7 +339,16 @@ def _tolerance() -> float:
 
 
 # ------------------------------------------------------------------------------ analysis
-def analyse_move(rec, desc, exp: Experiment, dynamics: str, t_goal: int, result, feedback=()):
+class ArmTopics(NamedTuple):
+    """The arm's topics the analysis reads, resolved in the demo's namespace."""
+
+    joint_states: str = "/joint_states"
+    tilt_setpoint: str = "/tilt/setpoint"
+    brakes_state: str = "/brakes/state"
+
+
+def analyse_move(rec, desc, exp: Experiment, dynamics: str, t_goal: int, result, feedback=(),
+                 topics: ArmTopics = ArmTopics()):
     """Turn the recorded topics of one experiment into a :class:`figures.MoveTrace` and its numbers.
 
     ``t = 0`` is the first non-zero tilt setpoint after the goal was sent (the controller's
@@ -344,8 +359,8 @@ def analyse_move(rec, desc, exp: Experiment, dynamics: str, t_goal: int, result,
     from gravsnake_control.app.figures import MoveTrace, contributions
     from gravsnake_control.laws.law import sigmoid_reference
 
-    js = rec.messages("/joint_states")
-    sp = rec.messages("/tilt/setpoint")
+    js = rec.messages(topics.joint_states)
+    sp = rec.messages(topics.tilt_setpoint)
     if not js:
         return None, {}
     names = list(js[-1][1].name)
@@ -361,7 +376,7 @@ def analyse_move(rec, desc, exp: Experiment, dynamics: str, t_goal: int, result,
     t0 = int(t_sp[moving[0]]) if moving.size else int(t_goal)
     # The brake locks again: end of the move.
     end = None
-    for t, m in rec.messages("/brakes/state"):
+    for t, m in rec.messages(topics.brakes_state):
         if t > t0 and exp.joint in m.name and m.engaged[list(m.name).index(exp.joint)]:
             end = t
             break
@@ -430,7 +445,10 @@ class Demo:
         from gravsnake_control.ros.session import RosSession
         from gravsnake_control.robot.description import load_description
         from gravsnake_control.ros.recorder import McapWriter, TopicRecorder
-        from gravsnake_control.ros.ros_util import CONTROL_QOS, LATCHED_QOS, TILT_QOS
+        from gravsnake_control.ros.ros_util import (
+            BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, JOINT_STATES, LATCHED_QOS, SEQUENCER_DEPLOY,
+            SEQUENCER_DEPLOY_LINK, SEQUENCER_REACH, TILT_QOS, TILT_SETPOINT,
+        )
         from gravsnake_interfaces.action import Deploy, DeployLink, Reach
         from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 
@@ -438,24 +456,28 @@ class Demo:
         self.out = Path(args.out)
         self.desc = load_description("prototype")
         self.report = DemoReport(self.out)
-        self.session = RosSession("gravsnake_demo", use_sim_time=True, executor="events")
+        self.session = RosSession("gravsnake_demo", use_sim_time=True, executor="events",
+                                  namespace=args.namespace)
+        arm = self.session.resolve          # the arm's names, in --namespace
+        self.topics = ArmTopics(arm(JOINT_STATES), arm(TILT_SETPOINT), arm(BRAKES_STATE))
         self.writer = McapWriter(self.out / "demo.mcap", metadata={"gravsnake_demo": {
             "description": "gravsnake make demo: the paper's experiments 1 and 2 and a deployment",
             "log_time": "simulated time (the messages' own stamps; /rosout: the recorder's sim clock) "
                         "plus a per-segment offset, see the gravsnake_segment metadata records",
             "started": datetime.now().isoformat(timespec="seconds")}})
         rosout_qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        topics = [("/joint_states", JointState, CONTROL_QOS, True),
-                  ("/tilt/setpoint", TiltSetpoint, TILT_QOS, True),
-                  ("/brakes/command", Brakes, CONTROL_QOS, True),
-                  ("/brakes/state", Brakes, LATCHED_QOS, True),
+        topics = [(self.topics.joint_states, JointState, CONTROL_QOS, True),
+                  (self.topics.tilt_setpoint, TiltSetpoint, TILT_QOS, True),
+                  (arm(BRAKES_COMMAND), Brakes, CONTROL_QOS, True),
+                  (self.topics.brakes_state, Brakes, LATCHED_QOS, True),
                   ("/diagnostics", DiagnosticArray, 10, True),
-                  ("/clock", Clock, 10, True),
+                  (arm("clock"), Clock, 10, True),
                   ("/rosout", Log, rosout_qos, False)]
         self.rec = TopicRecorder(self.session.node, self.writer, topics)
-        self.link_client = self.session.action_client(DeployLink, "/sequencer/deploy_link")
-        self.deploy_client = self.session.action_client(Deploy, "/sequencer/deploy")
-        self.reach_client = self.session.action_client(Reach, "/sequencer/reach")
+        self.link_name = arm(SEQUENCER_DEPLOY_LINK)
+        self.link_client = self.session.action_client(DeployLink, SEQUENCER_DEPLOY_LINK)
+        self.deploy_client = self.session.action_client(Deploy, SEQUENCER_DEPLOY)
+        self.reach_client = self.session.action_client(Reach, SEQUENCER_REACH)
         self.DeployLink, self.Deploy = DeployLink, Deploy
         self.segment_index = 0
         self._cpu0 = time.process_time()
@@ -476,7 +498,7 @@ class Demo:
         self.segment_index += 1
         self.rec.enabled = True
         stack = Stack(self.out / "logs", name, dynamics, q0, without=tuple(self.args.without or ()),
-                      sequencer=sequencer)
+                      sequencer=sequencer, namespace=self.args.namespace)
         try:
             self._wait_ready(stack, name)
         except BaseException:      # a stack that never came up is stopped here: no caller holds it
@@ -486,6 +508,7 @@ class Demo:
 
     def _wait_ready(self, stack: Stack, name: str) -> None:
         s = self.session
+        js, sp = self.topics.joint_states, self.topics.tilt_setpoint
         deadline = time.monotonic() + self.args.startup_timeout
 
         # The sequencer subscribes to joint_states only while a goal needs them (and waits for
@@ -496,13 +519,13 @@ class Demo:
             # The action servers answer, joint_states flow, and the controller has subscribed
             # to them (as far as this node's discovery can tell).
             if not (self.link_client.server_is_ready() and self.deploy_client.server_is_ready()
-                    and self.rec.buffers["/joint_states"]):
+                    and self.rec.buffers[js]):
                 return False
-            subs = {i.node_name for i in s.node.get_subscriptions_info_by_topic("/joint_states")}
+            subs = {i.node_name for i in s.node.get_subscriptions_info_by_topic(js)}
             if not listeners <= subs:
                 return False
             # The controller answers joint_states (the simulator is then in lock-step with it).
-            return "controller" not in stack.procs or len(self.rec.buffers["/tilt/setpoint"]) >= 100
+            return "controller" not in stack.procs or len(self.rec.buffers[sp]) >= 100
 
         while not ready():
             dead = stack.dead()
@@ -511,10 +534,10 @@ class Demo:
                     stack.tail(d) for d in dead))
             if time.monotonic() > deadline:
                 missing = []
-                if not self.rec.buffers["/joint_states"]:
-                    missing.append("/joint_states (is the sim running?)")
+                if not self.rec.buffers[js]:
+                    missing.append(f"{js} (is the sim running?)")
                 if not self.link_client.server_is_ready():
-                    missing.append("/sequencer/deploy_link")
+                    missing.append(self.link_name)
                 raise StepFailed(f"not ready after {self.args.startup_timeout:g} s: no {', '.join(missing)}")
             if s.interrupted:
                 raise KeyboardInterrupt
@@ -587,7 +610,7 @@ class Demo:
         try:
             stack = self._segment(label, dynamics, [x * DEG for x in exp.start_deg])
             self._set_parameters(exp.params)
-            t_goal = self.rec.buffers["/joint_states"][-1][0]
+            t_goal = self.rec.buffers[self.topics.joint_states][-1][0]
             goal = self.DeployLink.Goal(joint=exp.joint, target=exp.target_deg * DEG, reference=exp.reference,
                                         duration=exp.duration)
             outcome = self._run_goal_retrying(self.link_client, goal, label)
@@ -607,9 +630,10 @@ class Demo:
                 if self._finish_segment(stack, label):
                     row.ok = False
         row.wall = time.monotonic() - w0
-        if stack is None or not self.rec.buffers["/joint_states"]:
+        if stack is None or not self.rec.buffers[self.topics.joint_states]:
             return
-        trace, numbers = analyse_move(self.rec, self.desc, exp, dynamics, t_goal, result, self.feedback)
+        trace, numbers = analyse_move(self.rec, self.desc, exp, dynamics, t_goal, result, self.feedback,
+                                      self.topics)
         for k, v in numbers.items():
             setattr(row, k, v)
         if trace is not None and not self.args.no_figures and trace.t.size:
@@ -655,10 +679,10 @@ class Demo:
         finally:
             if stack is not None:
                 self._finish_segment(stack, label)
-        if stack is None or self.args.no_figures or not self.rec.buffers["/joint_states"]:
+        if stack is None or self.args.no_figures or not self.rec.buffers[self.topics.joint_states]:
             return
-        js = self.rec.messages("/joint_states")
-        sp = self.rec.messages("/tilt/setpoint")
+        js = self.rec.messages(self.topics.joint_states)
+        sp = self.rec.messages(self.topics.tilt_setpoint)
         t0 = js[0][0]
         names = list(js[-1][1].name)
         pos = np.array([m.position for _, m in js])
@@ -695,7 +719,7 @@ class Demo:
         stack = None
 
         def arm_now():      # the newest recorded joint_states
-            js = self.rec.messages("/joint_states")
+            js = self.rec.messages(self.topics.joint_states)
             pos = dict(zip(js[-1][1].name, js[-1][1].position)) if js else {}
             if any(j not in pos for j in (AZIMUTH, *self.desc.passive_joint_names)):
                 return None
@@ -842,6 +866,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--only", type=lambda s: [x.strip() for x in s.split(",") if x.strip()],
                     help="comma-separated steps to run: exp1, exp2, deploy, reach (default all; --quick: exp1)")
     ap.add_argument("--no-figures", action="store_true", help="no PNG figures")
+    ap.add_argument("--namespace", type=namespace_arg, default="/", metavar="NS",
+                    help="start the arm's nodes, and talk to them, in this namespace, e.g. /arm_b "
+                         "(default: the root)")
     ap.add_argument("--without", action="append", choices=("sim", "controller", "sequencer"),
                     help="do not start this node (shows how a failing step is reported)")
     ap.add_argument("--startup-timeout", type=float, default=60.0, help="s to wait for the nodes (default 60)")

@@ -36,6 +36,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import yaml
 from gravsnake_control.errors import DescriptionError  # noqa: F401 - this module's errors
+from gravsnake_control.robot.bus import CanopenBus, parse_bus
 
 
 @dataclass(frozen=True)
@@ -184,6 +185,10 @@ class RobotDescription:
     source: str = ""
     # Per configuration, how close counts as there (rad); absent: the sequencer's tolerance.
     configuration_tolerances: Mapping[str, float] = field(default_factory=dict)
+    # Configurations in which the passive links rest against their mechanical stops (homing).
+    stop_configurations: tuple[str, ...] = ()
+    # The devices on the arm's CANopen bus (robot/bus.py); None: no hardware section.
+    canopen: "CanopenBus | None" = None
 
     @property
     def n(self) -> int:
@@ -394,7 +399,7 @@ def parse_description(data: Mapping, source: str = "<dict>") -> RobotDescription
         pulses_per_rev=int(_number(ed, "pulses_per_rev", f"{source}: encoder", positive=True)),
         decoding=int(_number(ed, "decoding", f"{source}: encoder", positive=True)),
     )
-    configurations, tolerances = {}, {}
+    configurations, tolerances, stops = {}, {}, []
     for cname, angles in (data.get("configurations") or {}).items():
         where = f"{source}: configurations.{cname}"
         if isinstance(angles, Mapping) and "deg" in angles:
@@ -406,6 +411,8 @@ def parse_description(data: Mapping, source: str = "<dict>") -> RobotDescription
             if not tol > 0:
                 raise DescriptionError(f"{where}.tolerance: {tol} must be > 0")
             tolerances[str(cname)] = tol
+        if isinstance(angles, Mapping) and angles.get("stops"):
+            stops.append(str(cname))
         for link, qi in zip(links[1:], q):
             if not link.lower <= qi <= link.upper:
                 raise DescriptionError(
@@ -423,6 +430,9 @@ def parse_description(data: Mapping, source: str = "<dict>") -> RobotDescription
         configurations=configurations,
         source=source,
         configuration_tolerances=tolerances,
+        stop_configurations=tuple(stops),
+        canopen=None if data.get("canopen") is None else parse_bus(
+            data["canopen"], source, names, names[1:], azimuth.joint, stops),
     )
 
 

@@ -1,7 +1,8 @@
 """The client side the ``gravsnake`` command and ``make demo`` share: :class:`RosSession` (an
-rclpy node of its own context, spun on the caller's thread) and :func:`run_goal` (send an action
-goal, serve its feedback, cancel it on a signal, classify how it ended as a :class:`GoalOutcome`
-with the command's exit code).
+rclpy node of its own context, spun on the caller's thread, in the arm's namespace),
+:func:`namespace_arg` (their ``--namespace``) and :func:`run_goal` (send an action goal, serve
+its feedback, cancel it on a signal, classify how it ended as a :class:`GoalOutcome` with the
+command's exit code).
 """
 
 from __future__ import annotations
@@ -18,16 +19,39 @@ EXIT_ABORTED = 4
 EXIT_CANCELED = 5
 
 
+def namespace_arg(text: str) -> str:
+    """``--namespace``: an absolute ROS namespace from ``text`` ("" and "/" are the root; a
+    relative ``arm_b`` is ``/arm_b``, as for a node). For argparse: a namespace rclpy refuses
+    raises ArgumentTypeError with rclpy's reason, so the command exits with 2 before it starts."""
+    import argparse
+
+    ns = text.strip()
+    ns = ns if ns.startswith("/") else "/" + ns
+    if ns == "/":
+        return ns
+    from rclpy.exceptions import InvalidNamespaceException
+    from rclpy.validate_namespace import validate_namespace
+    try:
+        validate_namespace(ns)
+    except InvalidNamespaceException as e:
+        reason = str(e).removeprefix("Invalid namespace: ")
+        raise argparse.ArgumentTypeError(f"'{text}' is not a ROS namespace: {reason}") from None
+    return ns
+
+
 class RosSession:
     """An rclpy node of its own context, spun on the calling thread (no background thread).
 
-    ``spin_until`` serves callbacks until a condition holds; subscriptions, action clients and
-    service calls all complete inside it. SIGINT/SIGTERM do not raise: they set ``interrupted``
-    (so a goal can be canceled cleanly) unless ``handle_signals`` is False.
+    The node is in ``namespace`` (the arm's, as :func:`namespace_arg` gives it), so the relative
+    names of :mod:`~gravsnake_control.ros.ros_util` resolve under it, and its /clock is remapped
+    to the relative ``clock``, the arm's (as the launch files remap the nodes'; /clock in the
+    root). ``spin_until`` serves callbacks until a condition holds; subscriptions, action clients
+    and service calls all complete inside it. SIGINT/SIGTERM do not raise: they set
+    ``interrupted`` (so a goal can be canceled cleanly) unless ``handle_signals`` is False.
     """
 
     def __init__(self, name: str, use_sim_time: bool = False, handle_signals: bool = True,
-                 executor: str = "single"):
+                 executor: str = "single", namespace: str = "/"):
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -41,7 +65,8 @@ class RosSession:
         self.context = Context()
         rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         with quick_announcements():
-            self.node = Node(name, context=self.context,
+            self.node = Node(name, namespace=namespace, context=self.context,
+                             cli_args=["--ros-args", "-r", "/clock:=clock"],
                              parameter_overrides=[Parameter("use_sim_time", value=use_sim_time)])
         # "events": rclpy's EventsExecutor, a fraction of the cost per callback (the demo records
         # 500 Hz topics); "single": the SingleThreadedExecutor.
@@ -60,6 +85,10 @@ class RosSession:
     @property
     def interrupted(self) -> bool:
         return self.interrupts > 0
+
+    def resolve(self, name: str) -> str:
+        """``name`` (a topic or action) as this node resolves it: e.g. /arm_b/sequencer/deploy."""
+        return self.node.resolve_topic_name(name)
 
     def spin_once(self, timeout: float = 0.05) -> None:
         self.executor.spin_once(timeout_sec=timeout)
@@ -90,19 +119,21 @@ class RosSession:
         return None
 
     def set_parameters(self, node_name: str, params: dict, timeout: float = 10.0) -> list[str]:
-        """Set parameters of another node; returns the reasons of those refused (empty: all set)."""
+        """Set parameters of another node of this namespace; returns the reasons of those refused
+        (empty: all set)."""
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
-        cli = self.node.create_client(SetParameters, f"/{node_name}/set_parameters")
+        cli = self.node.create_client(SetParameters, f"{node_name}/set_parameters")
+        service = self.node.resolve_service_name(f"{node_name}/set_parameters")
         try:
             if not self.spin_until(cli.service_is_ready, timeout):
-                return [f"/{node_name}/set_parameters is not available after {timeout:g} s"]
+                return [f"{service} is not available after {timeout:g} s"]
             req = SetParameters.Request(parameters=[Parameter(k, value=v).to_parameter_msg()
                                                     for k, v in params.items()])
             res = self.wait_future(cli.call_async(req), timeout)
             if res is None:
-                return [f"/{node_name}/set_parameters did not answer within {timeout:g} s"]
+                return [f"{service} did not answer within {timeout:g} s"]
             return [f"{k}: {r.reason}" for k, r in zip(params, res.results) if not r.successful]
         finally:
             self.node.destroy_client(cli)

@@ -13,6 +13,7 @@ int32 TIMEOUT = -15
 int32 BRAKE_FAULT = -16
 int32 NOT_READY = -17
 int32 NOT_SAFE = -18
+int32 HARDWARE_FAULT = -19  # a device of the hardware reported a fault (EMCY, drive fault, heartbeat lost)
 int32 INTERNAL_ERROR = -99
 
 int32 code
