@@ -28,6 +28,8 @@
   <exec_depend>domain_coordinator</exec_depend>
 
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-can</exec_depend>
+  <exec_depend>python3-canopen</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <!-- the paper's figures (gravsnake_control/app/figures.py) -->

@@ -15,6 +15,7 @@ setup(
         ("share/" + package_name + "/config/wing_boxes", glob("config/wing_boxes/*.yaml")),
         ("share/" + package_name + "/config/params", glob("config/params/*.yaml")),  # one a node
         ("share/" + package_name + "/config/dds", glob("config/dds/*.xml")),   # a tool's participant
+        ("share/" + package_name + "/config/canopen", glob("config/canopen/*.eds")),   # the devices' data sheets
         ("share/" + package_name + "/launch", glob("launch/*.launch.*")),
     ],
     install_requires=["setuptools"],
@@ -29,6 +30,7 @@ setup(
             "sim = gravsnake_sim.sim_node:main",
             "controller = gravsnake_control.ros.controller_node:main",
             "sequencer = gravsnake_control.ros.sequencer_node:main",
+            "hardware = gravsnake_control.ros.hardware_node:main",
             "urdf = gravsnake_control.robot.urdf:main",
             # the command-line client: gravsnake deploy / fold / analyze
             "gravsnake = gravsnake_control.app.cli:main",

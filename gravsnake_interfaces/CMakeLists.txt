@@ -19,6 +19,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "action/Identify.action"
   "action/Reach.action"
   "action/RotateAzimuth.action"
+  "action/Home.action"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

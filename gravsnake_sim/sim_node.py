@@ -64,6 +64,7 @@ from gravsnake_control.ros.ros_util import (
     actuator_writers, stop_signals,
 )
 from gravsnake_interfaces.msg import AzimuthSetpoint, Brakes, TiltSetpoint
+from gravsnake_sim.canopen_node import check_interface, declare_canopen_parameters
 from gravsnake_sim.plant import Faults, PlantInputError
 
 MODES = ("realtime", "fast")
@@ -116,6 +117,7 @@ class SimNode(Node):
         float_param(self, "lockstep_timeout", 2.0, "fast mode: wall-clock seconds to wait for the "
                     "controller's answer before stepping on without it", 0.01, 60.0, read_only=True)
         int_param(self, "seed", 0, "Seed of encoder noise and message loss", 0, 2**31 - 1, read_only=True)
+        declare_canopen_parameters(self)
         # Fault injection, settable at run time.
         other_param(self, "fault_encoder_dropout", False, B, "Stop publishing /joint_states")
         other_param(self, "fault_brake_fails_release", [""], SA, "Joints whose brake does not release")
@@ -131,6 +133,7 @@ class SimNode(Node):
         # Start-up errors raise RuntimeError: main() prints one line and exits 1.
         if p("mode") not in MODES:
             raise RuntimeError(f"parameter 'mode' must be 'realtime' or 'fast', not '{p('mode')}'")
+        check_interface(p("interface"), p("mode"))
         if p("dynamics") not in DYNAMICS:
             raise RuntimeError(f"parameter 'dynamics' must be 'full' or 'reduced', not '{p('dynamics')}'")
         try:
@@ -189,6 +192,11 @@ class SimNode(Node):
         self._diag_now = False         # publish /diagnostics at the next step
         self._stop = threading.Event()
 
+        self._can = None
+        if p("interface") == "canopen":
+            from gravsnake_sim.canopen_node import CanopenFace
+            self._can = CanopenFace(self, p("bus_interface"), p("bus_channel"), p("seed"))
+            return
         cmd_group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_tilt, TILT_QOS,
                                  callback_group=cmd_group)
@@ -336,6 +344,9 @@ class SimNode(Node):
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         """Validate fault parameters (no side effects here: they follow in _on_parameters_set)."""
+        reason = self._can.check_faults(params) if self._can is not None else None
+        if reason:
+            return SetParametersResult(successful=False, reason=reason)
         try:
             self._parse_faults({p.name: p.value for p in params if p.name in FAULT_PARAMS})
         except ValueError as e:
@@ -343,6 +354,8 @@ class SimNode(Node):
         return SetParametersResult(successful=True)
 
     def _on_parameters_set(self, params) -> None:
+        if self._can is not None:
+            self._can.inject_all(params)
         changes = {p.name: p.value for p in params if p.name in FAULT_PARAMS}
         if changes:
             self._apply_faults(self._parse_faults(changes))
@@ -428,6 +441,8 @@ class SimNode(Node):
         One thread only: the physics and the message callbacks never run at the same time, so
         no lock is needed and no executor thread competes with the physics for the GIL.
         """
+        if self._can is not None:
+            return self._can.run(executor, self._stop, self._steps_per_msg)
         log = self.get_logger()
         if not self.fast:       # the stamps start at the clock's time when the pacing starts
             self._epoch_ns = self.get_clock().now().nanoseconds - self._step * self._dt_ns

@@ -48,7 +48,8 @@ LAUNCH_ARGS["bench"] = {**LAUNCH_ARGS["hardware"], "dynamics": "full"}
 # What the launch files give the hardware node (all of its parameters they set).
 HARDWARE_PARAMS = ("robot_description", "bus_interface", "bus_channel")
 # Written beside the launch files (the CANopen work): the hardware node's executable and parameter
-# file, checked once they exist, and the sim's bus parameters, which it may not declare yet.
+# file, each checked once it exists, and the sim's bus parameters, which it may not declare yet.
+# Once they are all in the tree, emptying these makes a missing one an error.
 PENDING_NODES = {"hardware"}
 PENDING_PARAMS = {"sim": {"interface", "bus_interface", "bus_channel"}}
 
@@ -415,9 +416,9 @@ def test_launch_xml_names_what_exists(stem, declared):
         assert node["pkg"] == "gravsnake" and node["name"] == exe
         assert node["files"] == [f"{SHARE}config/params/{exe}.yaml"]
         file = ROOT / node["files"][0].removeprefix(SHARE)
-        if exe not in PENDING_NODES or (LIB / exe).exists():
-            assert (LIB / exe).is_file(), f"no executable {LIB / exe}"
-            assert file.is_file(), f"no parameter file {file}"
+        pending = exe in PENDING_NODES      # each of its two checked once it exists
+        assert (LIB / exe).is_file() or pending and not (LIB / exe).exists(), f"no executable {LIB / exe}"
+        assert file.is_file() or pending and not file.exists(), f"no parameter file {file}"
         values = _file_params(file) if file.is_file() else {}
         for name, value in node["params"].items():
             if exe in declared:          # (the hardware node is not started here)

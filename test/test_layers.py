@@ -25,9 +25,10 @@ BELOW = {
     "geometry": {"base", "robot"},
     "laws": {"base", "robot"},
     "core": {"base", "robot", "geometry", "laws"},
-    "sim": {"base", "robot", "geometry", "laws", "core"},
-    "ros": {"base", "robot", "geometry", "laws", "core"},
-    "sim_node": {"base", "robot", "geometry", "laws", "core", "sim", "ros"},
+    "hardware": {"base", "robot"},
+    "sim": {"base", "robot", "geometry", "laws", "core", "hardware"},
+    "ros": {"base", "robot", "geometry", "laws", "core", "hardware"},
+    "sim_node": {"base", "robot", "geometry", "laws", "core", "hardware", "sim", "ros"},
     "app": {"base", "robot", "geometry", "laws", "core", "ros"},
 }
 
@@ -35,7 +36,7 @@ BELOW = {
 def layer_of(module: str) -> str:
     parts = module.split(".")
     if parts[0] == "gravsnake_sim":
-        return "sim_node" if parts[-1] == "sim_node" else "sim"
+        return "sim_node" if parts[-1] in ("sim_node", "canopen_node") else "sim"
     if len(parts) == 1 or parts[1] in ("units", "errors"):
         return "base"
     return parts[1]

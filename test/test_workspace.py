@@ -30,11 +30,13 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 VENV = Path(sys.prefix)
-EXECUTABLES = ("sim", "controller", "sequencer", "urdf", "gravsnake")   # gravsnake: the CLI
+EXECUTABLES = ("sim", "controller", "sequencer", "hardware", "urdf", "gravsnake")   # gravsnake: the CLI
 
 # Python import name -> the package.xml key that provides it (a ROS package or a rosdep key).
 IMPORT_KEYS = {
     "rclpy": "rclpy",
+    "can": "python3-can",
+    "canopen": "python3-canopen",
     "rcl_interfaces": "rcl_interfaces",
     "action_msgs": "action_msgs",
     "unique_identifier_msgs": "unique_identifier_msgs",

@@ -45,3 +45,17 @@
     fault_encoder_noise: 0.0
     # Factor on the joints' Coulomb friction (0 .. 10).
     fault_friction_scale: 1.0
+    # 'ros': the drive side of docs/interfaces.md on ROS topics; 'canopen': the plant behind
+    # emulated CANopen devices (docs/hardware.md).
+    interface: ros
+    # canopen: python-can interface and channel of the emulated bus ('' = the description's).
+    bus_interface: udp_multicast
+    bus_channel: ""
+    # canopen faults: frames lost (0 .. 1), a device whose heartbeat stops, 'device:0xCODE' an
+    # EMCY, a joint whose valve sticks, 'device:n' counts lost, a device that restarts.
+    fault_can_drop_rate: 0.0
+    fault_heartbeat_stop: ""
+    fault_emcy: ""
+    fault_stuck_valve: ""
+    fault_lost_counts: ""
+    fault_reboot: ""

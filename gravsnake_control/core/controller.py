@@ -424,6 +424,24 @@ class Controller:
             self.schedule.say_now = True
             self.axis.emit(out.events)
 
+    def on_hardware_fault(self, now: int, reason: str) -> Output:
+        """The hardware reports a fault (``hardware/fault``): the safe state, and a running move
+        or turn aborted with ``reason`` (HARDWARE_FAULT)."""
+        out = Output()
+        self.log.error(f"hardware fault: {reason}: tilt 0, brakes engaged")
+        self.schedule.say_now = True
+        if self.running():
+            move = self.move
+            self._abort_move(f"hardware fault: {reason}", OutcomeCode.HARDWARE_FAULT,
+                             f"hardware fault: {reason}", self.goal.law_time(self.js.stamp if move.started else now),
+                             out)
+        else:
+            self.safe_state(f"hardware fault: {reason}", out)
+        if self.axis.running():
+            self.axis.halt(OutcomeCode.HARDWARE_FAULT, f"hardware fault: {reason}")
+            self.axis.emit(out.events)
+        return out
+
     def check_lease(self, now: int, wall: float, out: Output) -> None:
         """Guards against a brake left released: with no move running, a released brake is
         engaged again after ``release_timeout`` on the node clock and the wall clock both."""

@@ -15,7 +15,6 @@ One lock guards the outputs and the cycle's inputs.
 from __future__ import annotations
 
 import math
-import random
 import struct
 import threading
 import time
@@ -28,11 +27,11 @@ import canopen
 from gravsnake_control.errors import BusError
 from gravsnake_control.hardware import objects as od
 from gravsnake_control.hardware.eds import FILES
+from gravsnake_control.hardware.objects import STATE_TIMEOUT
 from gravsnake_control.robot.bus import CanDevice
 from gravsnake_control.robot.description import RobotDescription
 
 SDO_TIMEOUT = 0.3            # s: an SDO answer slower than this is a missing device
-STATE_TIMEOUT = 1.0          # s to confirm a drive state, an NMT state, the tilt at 0
 TILT_RETURN_SPEED = 0.05     # rad/s of the tilt's ramp to 0 (1.5 deg in 0.5 s)
 BRAKE_MARGIN = 0.03          # s beyond a brake's delay before its pressure switch must agree
 
@@ -95,6 +94,7 @@ class Master:
         self._expected = {od.pdo(d, "tx", 1).cob_id: d for d in self.bus_spec.devices}
         self._cycle_got: set[int] = set()
         self._cycle_stamp = 0
+        self._sync_stamp = 0
         self._statusword = {d.name: 0 for d in self.bus_spec.of_kind("drive")}
         self._heard: dict[str, float] = {}
         self._nmt: dict[str, int] = {}
@@ -109,6 +109,7 @@ class Master:
         self._sent: set[str] = set()
         self._brakes_read: dict[str, bool] = {}
         self._hold = {d.name: 0 for d in self.bus_spec.of_kind("drive")}   # counts held before homing
+        self._accepting = True                 # the controller's commands count (until deactivate)
 
     def _check(self, dev: CanDevice, what: str, index: int, sub: int, expected: int | None = None) -> int:
         node = self.nodes[dev.name]
@@ -153,7 +154,7 @@ class Master:
         for dev in self.bus_spec.devices:
             node = canopen.RemoteNode(dev.node_id, canopen.import_od(str(self.eds_dir / FILES[dev.kind]), dev.node_id))
             node.sdo.RESPONSE_TIMEOUT = SDO_TIMEOUT
-            node.sdo.MAX_RETRIES = 0
+            node.sdo.MAX_RETRIES = 1          # one request, no retry (canopen counts the first)
             self.network.add_node(node)
             self.nodes[dev.name] = node
             self.network.subscribe(0x700 + dev.node_id, self._on_heartbeat)
@@ -222,7 +223,8 @@ class Master:
         Raises
         ------
         BusError
-            A drive that does not reach OPERATION ENABLED, naming it and its state.
+            A drive that does not reach OPERATION ENABLED, naming it and its state; devices whose
+            inputs do not come after the SYNC (the SYNC stops again).
         """
         with self.lock:
             self._reset_cycle_state()
@@ -244,7 +246,17 @@ class Master:
         self._stop.clear()
         self._sync_thread = threading.Thread(target=self._sync_loop, name="gravsnake-sync", daemon=True)
         self._sync_thread.start()
-        self.log(f"active: SYNC at {self.bus_spec.sync_rate:g} Hz, every brake engaged")
+        deadline = self.clock() + STATE_TIMEOUT
+        while not self._brakes_read:      # a whole set of inputs: every TPDO flows, homing may start
+            if self.clock() > deadline:
+                silent = [d.name for d in self.bus_spec.devices if d.name not in self._inputs]
+                self._stop.set()
+                self._sync_thread.join(1.0)
+                with self.lock:
+                    self.active = False
+                raise BusError(", ".join(silent) or "bus", "TPDO1", f"no inputs {STATE_TIMEOUT:g} s after the SYNC")
+            time.sleep(0.002)
+        self.log(f"active: SYNC at {self.bus_spec.sync_rate:g} Hz; brakes engaged as read: {self._brakes_read}")
 
     def _await_state(self, dev: CanDevice, state: str) -> None:
         deadline = self.clock() + STATE_TIMEOUT
@@ -303,8 +315,7 @@ class Master:
                 if out not in self._sent:
                     self._send(out)
             self._sent.clear()
-            self._cycle_got = set()
-            self._cycle_stamp = self.wall_ns()
+            self._sync_stamp = self.wall_ns()
         self.network.send_message(0x80, b"")
         self.sync_times.append(self.clock())
         if len(self.sync_times) > 100_000:
@@ -339,6 +350,10 @@ class Master:
                     self._raise_fault(Fault(dev.name, code, "drive fault: " + od.emcy_meaning(code)))
                 return
             self._inputs[dev.name] = od.pdo(dev, "tx", 1).unpack(data)
+            # a sample once every device has answered: a TPDO late past the next SYNC still
+            # belongs to the set it completes (stamped with the SYNC the set began at)
+            if not self._cycle_got:
+                self._cycle_stamp = self._sync_stamp
             self._cycle_got.add(can_id)
             complete = len(self._cycle_got) == len(self._expected)
             if complete:
@@ -375,7 +390,7 @@ class Master:
     def set_tilt(self, position: float, velocity: float) -> None:
         """The controller's tilt setpoint (rad, rad/s), sent at once if this cycle's is not."""
         with self.lock:
-            if not self.active or self.fault is not None or not self.homed:
+            if not (self.active and self._accepting) or self.fault is not None or not self.homed:
                 return
             self._tilt, self._tilt_at = (float(position), float(velocity)), self.clock()
             if "tilt" not in self._sent:
@@ -383,7 +398,7 @@ class Master:
 
     def set_azimuth(self, position: float, velocity: float, hold: bool) -> None:
         with self.lock:
-            if not self.active or self.fault is not None or not self.homed:
+            if not (self.active and self._accepting) or self.fault is not None or not self.homed:
                 return
             self._azimuth = None if hold else (float(position), float(velocity))
             self._azimuth_at = self.clock()
@@ -392,10 +407,10 @@ class Master:
 
     def set_brakes(self, engaged: dict[str, bool]) -> None:
         with self.lock:
+            if not (self.active and self._accepting) or self.fault is not None or not self.homed:
+                return
             now = self.clock()
             self._brakes_at = now
-            if not self.active or self.fault is not None or not self.homed:
-                return
             for j, e in engaged.items():
                 if j in self._engaged and self._engaged[j] != bool(e):
                     self._engaged[j] = bool(e)
@@ -468,11 +483,12 @@ class Master:
     # ---------------------------------------------------------------- ending
     def deactivate(self) -> list[str]:
         """Tilt 0, every brake engaged, drives disabled, NMT stopped: in that order, each
-        confirmed. Returns what was confirmed; a step that cannot be confirmed is reported and
-        the next ones still run."""
-        done, problems = [], []
+        confirmed. Returns one line a step, in that order: what was confirmed, or "NOT CONFIRMED: "
+        and why (the next steps still run). Commands from the controller no longer count."""
+        done = []
         if self.active:
             with self.lock:
+                self._accepting = False                       # the controller may still be sending
                 self._tilt_at = self._brakes_at = -math.inf   # stale: the cycle ramps the tilt to 0
                 self._azimuth_at = -math.inf                  # ... and engages every brake
             tilt_drive = self.bus_spec.drive_of(self.desc.tilt_joint)
@@ -488,7 +504,7 @@ class Master:
                     break
                 time.sleep(0.005)
             else:
-                problems.append("tilt not confirmed at 0") if self.homed else done.append("tilt held (not homed)")
+                done.append("NOT CONFIRMED: tilt at 0" if self.homed else "tilt held (not homed)")
             deadline = self.clock() + max(link.brake.engage_delay for link in self.desc.links[1:]) + 0.3
             while self.clock() < deadline:
                 if self._brakes_read and all(self._brakes_read.values()):
@@ -496,7 +512,7 @@ class Master:
                     break
                 time.sleep(0.005)
             else:
-                problems.append(f"brakes not confirmed engaged: {self._brakes_read}")
+                done.append(f"NOT CONFIRMED: every brake engaged (read {self._brakes_read})")
             self._stop.set()
             if self._sync_thread is not None:
                 self._sync_thread.join(1.0)
@@ -511,16 +527,14 @@ class Master:
                     self._await_state(dev, "SWITCH ON DISABLED")
                 done.append(f"{dev.name} disabled")
             except BusError as e:
-                problems.append(str(e))
+                done.append(f"NOT CONFIRMED: {dev.name} disabled ({e})")
         self.network.nmt.send_command(0x02)
         try:
             self._confirm_nmt(4, "STOPPED")
             done.append("NMT stopped")
         except BusError as e:
-            problems.append(str(e))
-        for p in problems:
-            self.log(f"deactivate: {p}")
-        return done + [f"NOT CONFIRMED: {p}" for p in problems]
+            done.append(f"NOT CONFIRMED: NMT stopped ({e})")
+        return done
 
     def close(self) -> None:
         """Stop the heartbeat and close the bus (the devices then take their error reaction)."""
@@ -536,65 +550,6 @@ class Master:
 
     # ---------------------------------------------------------------- homing
     def home(self, feedback: Callable[[str], None] = lambda phase: None) -> Sample:
-        """Home the arm in the description's home configuration (every brake engaged, the links
-        against their stops): the passive encoders' preset, the drives' homing method, a token
-        in every device. Returns the first sample after it.
-
-        Raises
-        ------
-        BusError
-            Not active, a brake not engaged, or a drive's homing that failed.
-        """
-        if not self.active or self.fault is not None:
-            raise BusError("hardware", "", "homing needs the node active and free of faults")
-        if not self._brakes_read or not all(self._brakes_read.values()) or not all(self._engaged.values()):
-            raise BusError(self.bus_spec.io.name, "pressure switches",
-                           f"homing needs every brake engaged; read {self._brakes_read}")
-        home = self.desc.configuration(self.bus_spec.home)
-        feedback("ENCODERS")
-        for dev in self.bus_spec.of_kind("encoder"):
-            angle = home[self.desc.passive_joint_names.index(dev.joint)]
-            self._write(dev, "preset value", od.ENC_PRESET, None, od.counts_of(dev, angle) & 0xFFFFFFFF)
-        feedback("DRIVES")
-        with self.lock:
-            self.homed = False          # outputs hold the actual counts while the drives home
-        for dev in self.bus_spec.of_kind("drive"):
-            self._write(dev, "modes of operation (homing)", od.MODES, None, od.HOMING)
-            self._write(dev, "controlword (homing start)", od.CONTROLWORD, None, od.CW_ENABLE | od.CW_HOMING_START)
-            deadline = self.clock() + STATE_TIMEOUT
-            while True:
-                sw = self._check(dev, "statusword", od.STATUSWORD, None)
-                if sw & od.SW_HOMING_ERROR:
-                    raise BusError(dev.name, "0x6041 (statusword)", f"homing error (method {dev.homing_method})")
-                if sw & od.SW_HOMING_ATTAINED:
-                    break
-                if self.clock() > deadline:
-                    raise BusError(dev.name, "0x6041 (statusword)", f"homing not attained after {STATE_TIMEOUT:g} s")
-                time.sleep(0.005)
-            self._write(dev, "controlword", od.CONTROLWORD, None, od.CW_ENABLE)
-            self._write(dev, "modes of operation (CSP)", od.MODES, None, od.CSP)
-            with self.lock:
-                self._hold[dev.name] = self._check(dev, "position actual value", od.POSITION_ACTUAL, None)
-        token = random.SystemRandom().randrange(1, 2**32)
-        for dev in self.bus_spec.devices:
-            self._write(dev, "homing token", od.HOMING_TOKEN, None, token)
-        feedback("VERIFY")
-        got = threading.Event()
-        box: list[Sample] = []
-        with self.lock:
-            self._tilt, self._tilt_at = (0.0, 0.0), -math.inf
-            self.homed = True
-            previous = self.on_sample
-
-            def first(sample: Sample) -> None:
-                previous(sample)
-                if not box:
-                    box.append(sample)
-                    got.set()
-            self.on_sample = first
-        try:
-            if not got.wait(STATE_TIMEOUT):
-                raise BusError("hardware", "", "no sample after homing")
-        finally:
-            self.on_sample = previous
-        return box[0]
+        """Home the arm (:func:`gravsnake_control.hardware.homing.home`)."""
+        from gravsnake_control.hardware.homing import home
+        return home(self, feedback)

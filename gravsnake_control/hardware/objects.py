@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from gravsnake_control.robot.bus import CanDevice, CanopenBus
 
 # --------------------------------------------------------------------------- CiA 301
+STATE_TIMEOUT = 1.0               # s to confirm a drive state, an NMT state, the tilt at 0, a homing
 DEVICE_TYPE = 0x1000
 ERROR_REGISTER = 0x1001
 CONSUMER_HEARTBEAT = 0x1016       # sub 1: (producer node id << 16) | time in ms

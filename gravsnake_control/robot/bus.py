@@ -206,9 +206,12 @@ def parse_bus(data, source: str, joints: Sequence[str], passive: Sequence[str], 
     drives = sorted(d.joint for d in devices if d.profile == 402)
     if drives != sorted([joints[0], azimuth]):
         raise DescriptionError(f"{where}.devices: needs one drive for '{joints[0]}' and one for '{azimuth}'")
-    read = sorted(d.joint for d in devices if d.profile == 406)
-    if read != sorted(passive):
-        raise DescriptionError(f"{where}.devices: needs one encoder per passive joint ({', '.join(passive)})")
+    read = [d.joint for d in devices if d.profile == 406]
+    if sorted(read) != sorted(passive):
+        wrong = [f"none reads {j}" for j in passive if j not in read] + \
+                [f"{read.count(j)} read {j}" for j in passive if read.count(j) > 1]
+        raise DescriptionError(f"{where}.devices: needs one encoder per passive joint "
+                               f"({', '.join(passive)}): {', '.join(wrong)}")
     for d in devices:
         if d.profile == 402 and d.homing_method not in (35, 37):
             raise DescriptionError(f"{where}: {d.name}.homing_method {d.homing_method} is not supported "

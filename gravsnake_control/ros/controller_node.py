@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import time
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.clock import Clock, ClockType
@@ -39,7 +40,7 @@ from gravsnake_control.units import DEG
 from gravsnake_control.robot.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.ros_util import (
-    BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES,
+    BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, HARDWARE_FAULT,
     JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_QOS, TILT_SETPOINT, declare_settings, finish_goal, other_param, run_node, stamp_to_ns, watch_writers)
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
@@ -84,6 +85,8 @@ class ControllerNode(Node):
         self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, JOINT_STATES_READER_QOS,
                                  raw=True)
         self.create_subscription(Brakes, BRAKES_STATE, self._on_brake_state, LATCHED_QOS)
+        # the hardware node's faults (absent on the sim): a running goal aborts with the reason
+        self.create_subscription(DiagnosticStatus, HARDWARE_FAULT, self._on_hardware_fault, LATCHED_QOS)
         # The timer ticks on the steady clock (not on /clock's 10 ms steps); every age the core
         # judges is on the node's clock.
         self.create_timer(1.0 / config.command_rate, self._on_timer,
@@ -134,6 +137,10 @@ class ControllerNode(Node):
                 self.get_logger().error(f"joint_states lacks {js.missing}; ignoring it", throttle_duration_sec=2.0)
             return
         self._handle(self.core.on_joint_states(self._now(), stamp, js.positions, js.velocities, azimuth=js.azimuth))
+
+    def _on_hardware_fault(self, msg: DiagnosticStatus) -> None:
+        if msg.level == DiagnosticStatus.ERROR:
+            self._handle(self.core.on_hardware_fault(self._now(), msg.message))
 
     def _on_brake_state(self, msg: Brakes) -> None:
         self._handle(self.core.on_brake_state(self._now(), dict(zip(msg.name, map(bool, msg.engaged)))))

@@ -41,6 +41,8 @@ SEQUENCER_DEPLOY = "sequencer/deploy"
 SEQUENCER_IDENTIFY = "sequencer/identify"
 SEQUENCER_REACH = "sequencer/reach"
 WING_BOX_MARKERS = "wing_box/markers"
+HARDWARE_FAULT = "hardware/fault"      # the hardware node's latest fault (DiagnosticStatus; OK = none)
+HARDWARE_HOME = "hardware/home"
 ACTUATOR_TOPICS = (TILT_SETPOINT, BRAKES_COMMAND, AZIMUTH_SETPOINT)
 WRITER_WATCH_PERIOD = 0.5   # s (steady clock) between two looks at who writes ACTUATOR_TOPICS
 UNNAMED = "<unnamed node>"

@@ -1,0 +1,249 @@
+"""The emulated CANopen bench through the real processes, in real time.
+
+``sim interface:=canopen`` (full dynamics: the plant behind two CiA 402 drives, a CiA 401 I/O
+module and two CiA 406 encoders on python-can's udp_multicast bus), ``hardware`` (autostart:
+configure and activate), ``controller`` and ``sequencer``, as a bench would run them. The bus
+group is this session's own (its ROS domain in the address). The tests read the plant's
+truth (``sim/truth/...``), never the hardware's own word, for what the arm did.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from rostools import Client, NodeProcess, wait_until
+
+D = math.pi / 180
+COUNT = 2 * math.pi / 4000
+ROOT = Path(__file__).resolve().parents[1]
+CHANNEL = f"239.74.{int(os.environ.get('ROS_DOMAIN_ID', '0')) % 250 + 1}.7"
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+class Bench:
+    """The four processes and a client that records what the tests look at."""
+
+    def __init__(self, tmp_path, controller: bool = True):
+        self.tmp_path = tmp_path
+        self.procs = {"sim": NodeProcess("sim", {"interface": "canopen", "bus_channel": CHANNEL,
+                                                 "initial_configuration": "home", "seed": 3}, tmp_path)}
+        if controller:
+            for exe in ("controller", "sequencer"):
+                self.procs[exe] = NodeProcess(exe, {"robot_description": "prototype"}, tmp_path)
+            # the hardware node last, once the others are up: their start-up is the one burst of
+            # CPU that could hold the emulated devices' heartbeats past the consumer time
+            for exe in ("controller", "sequencer"):
+                wait_until(lambda: "ready" in self.procs[exe].output(), 60, f"the {exe} ready")
+        wait_until(lambda: "emulated CANopen bench" in self.procs["sim"].output(), 60, "the bench's devices")
+        self.start_hardware()
+        from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+        from gravsnake_interfaces.msg import Brakes
+        from sensor_msgs.msg import JointState
+        self.client = Client()
+        self.client.record(JointState, "/joint_states", keep=5000)
+        self.client.record(JointState, "/sim/truth/joint_states", keep=5000)
+        self.client.record(Brakes, "/sim/truth/brakes", keep=5000)
+        self.client.record(DiagnosticArray, "/diagnostics", keep=5000)
+        self.client.record(DiagnosticStatus, "/hardware/fault", keep=100)
+
+    def start_hardware(self, description: str = "prototype") -> NodeProcess:
+        self.procs["hardware"] = NodeProcess("hardware", {"bus_channel": CHANNEL, "autostart": True,
+                                                          "robot_description": description}, self.tmp_path)
+        return self.procs["hardware"]
+
+    def truth(self) -> dict:
+        js = self.client.last("/sim/truth/joint_states")
+        return dict(zip(js.name, js.position))
+
+    def hardware_status(self):
+        for arr in reversed(self.client.messages("/diagnostics")):
+            for st in arr.status:
+                if st.name.startswith("gravsnake/hardware"):
+                    return st
+        return None
+
+    def home(self):
+        from gravsnake_interfaces.action import Home
+        ac = self.client.action_client(Home, "/hardware/home", timeout=30)
+        wait_until(lambda: "active: SYNC" in self.procs["hardware"].output(), 30, "the hardware node active")
+        gh = self.client.send_goal(ac, Home.Goal())
+        assert gh.accepted
+        return self.client.result(gh, 20)[1]
+
+    def deploy(self, configuration: str, timeout: float = 90.0):
+        from gravsnake_interfaces.action import Deploy
+        ac = self.client.action_client(Deploy, "/sequencer/deploy", timeout=30)
+        gh = self.client.send_goal(ac, Deploy.Goal(configuration=configuration))
+        assert gh.accepted
+        return self.client.result(gh, timeout)[1]
+
+    def close(self) -> None:
+        self.client.close()
+        for p in self.procs.values():
+            if p.alive():
+                p.stop()
+            assert "Traceback" not in p.output(), p.name + ":\n" + p.output()[-3000:]
+
+
+@pytest.fixture
+def bench(tmp_path):
+    b = Bench(tmp_path)
+    yield b
+    b.close()
+
+
+def _link_goal(target):
+    from gravsnake_interfaces.action import DeployLink
+    return DeployLink.Goal(joint="joint_2", target=target)
+
+
+def test_homing_experiment_1_and_a_restart(bench):
+    """Before homing: no joint_states, the diagnostics say why, a goal is refused. After it
+    every joint reads the plant within one count; experiment 1 (35 -> 50 deg, fast law) ends
+    within 0.1 deg of the target on the plant's truth and within 1.3x its bound; a restart of
+    the hardware node keeps the homing (joint_states at once, no new homing)."""
+    from gravsnake_interfaces.action import DeployLink
+    b = bench
+    wait_until(lambda: "active: SYNC" in b.procs["hardware"].output(), 30, "the hardware node active")
+    wait_until(lambda: b.hardware_status() is not None and "not homed" in b.hardware_status().message, 10,
+               "diagnostics saying 'not homed'")
+    assert b.client.last("/joint_states") is None
+    link = b.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
+    refused = b.client.result(b.client.send_goal(link, _link_goal(50 * D)), 30)[1]
+    assert not refused.success and "joint_states" in refused.outcome.message, refused.outcome.message
+
+    res = b.home()
+    assert res.success, res.outcome.message
+    wait_until(lambda: b.client.last("/joint_states") is not None, 5, "joint_states after homing")
+    read = dict(zip(b.client.last("/joint_states").name, b.client.last("/joint_states").position))
+    truth = b.truth()
+    for j in ("joint_2", "joint_3"):
+        assert abs(read[j] - truth[j]) <= COUNT, (j, read[j] / D, truth[j] / D)
+    assert abs(read["joint_1"] - truth["joint_1"]) < 1e-4
+
+    res = b.deploy("experiment_1")
+    assert res.success, res.outcome.message
+    done = b.client.result(b.client.send_goal(link, _link_goal(50 * D)), 60)[1]
+    assert done.success, done.outcome.message
+    wait_until(lambda: b.client.last("/sim/truth/brakes") is not None and all(b.client.last("/sim/truth/brakes").engaged),
+               5, "every brake engaged (truth)")
+    locked = b.client.last("/sim/truth/brakes").header.stamp
+    wait_until(lambda: b.client.last("/sim/truth/joint_states").header.stamp.sec > locked.sec + 0, 3,
+               "a truth sample after the lock")
+    error = b.truth()["joint_2"] - 50 * D
+    assert abs(error) < 0.1 * D, error / D
+    move = done.report
+    ratio = move.move_time / move.minimum_time
+    assert ratio <= 1.3, (move.move_time, move.minimum_time)
+    print(f"experiment 1 on the bench: error {error / D:+.3f} deg, {move.move_time:.3f} s, {ratio:.2f}x the bound")
+
+    b.procs["hardware"].stop()
+    before = len(b.client.messages("/joint_states"))
+    hw = b.start_hardware()
+    wait_until(lambda: "active: SYNC" in hw.output(), 30, "the restarted hardware node active")
+    assert "; homed" in hw.output(), hw.output()
+    wait_until(lambda: len(b.client.messages("/joint_states")) > before + 50, 5, "joint_states without homing again")
+    read = dict(zip(b.client.last("/joint_states").name, b.client.last("/joint_states").position))
+    assert abs(read["joint_2"] - b.truth()["joint_2"]) <= COUNT
+
+
+def _released(b) -> bool:
+    st = b.client.last("/sim/truth/brakes")
+    return st is not None and not all(st.engaged)
+
+
+def _start_move(b, target):
+    """Home, reach experiment 1, start a DeployLink of joint_2 and wait until its brake is
+    released on the plant (mid-move)."""
+    from gravsnake_interfaces.action import DeployLink
+    assert b.home().success
+    assert b.deploy("experiment_1").success
+    link = b.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
+    gh = b.client.send_goal(link, _link_goal(target))
+    assert gh.accepted
+    wait_until(lambda: _released(b), 20, "joint_2 released on the plant")
+    return gh
+
+
+def test_hardware_node_killed_mid_move_the_devices_engage_the_brakes(bench):
+    """SIGKILL of the hardware node with joint_2 released: the I/O module's own heartbeat
+    consumer (0.1 s) de-energises the valves; the brakes engage within the consumer time plus
+    one engage delay (0.03 s) of the kill, read on the plant's truth."""
+    b = bench
+    _start_move(b, 50 * D)
+    # no controller: a move's own brake engagement must not pass for the devices' reaction
+    b.procs["controller"].kill()
+    wait_until(lambda: _released(b), 1, "joint_2 still released after the controller's end")
+    killed = time.monotonic()
+    b.procs["hardware"].kill()
+    wait_until(lambda: not _released(b), 2, "every brake engaged by the devices")
+    elapsed = time.monotonic() - killed
+    assert elapsed <= 0.1 + 0.03 + 0.05, elapsed      # consumer time + engage delay + the truth topic's reach
+    print(f"brakes engaged {elapsed * 1e3:.0f} ms after SIGKILL")
+
+
+@pytest.mark.parametrize("fault, value, device, words", [
+    ("fault_emcy", "tilt_drive:0x2310", "tilt_drive", "0x2310"),
+    ("fault_heartbeat_stop", "io_module", "io_module", "heartbeat lost"),
+])
+def test_a_device_fault_mid_move_ends_in_the_safe_state_with_its_reason(bench, fault, value, device, words):
+    b = bench
+    gh = _start_move(b, 50 * D)
+    assert all(r.successful for r in b.client.set_parameters("sim", {fault: value}))
+    status, res = b.client.result(gh, 20)
+    assert not res.success
+    assert device in res.outcome.message and words in res.outcome.message, res.outcome.message
+    wait_until(lambda: not _released(b), 2, "every brake engaged (truth)")
+    st = b.hardware_status()
+    wait_until(lambda: b.hardware_status().level == 2 and device in b.hardware_status().message, 5,
+               f"an ERROR on /diagnostics naming {device}")
+    assert any(kv.key == "error_code" for kv in b.hardware_status().values), st
+    wait_until(lambda: "deactivate: NMT stopped" in b.procs["hardware"].output(), 10, "the node deactivated")
+
+
+def test_a_stuck_valve_is_a_fault_naming_its_joint(bench):
+    b = bench
+    from gravsnake_interfaces.action import DeployLink
+    assert b.home().success
+    assert b.deploy("experiment_1").success
+    assert all(r.successful for r in b.client.set_parameters("sim", {"fault_stuck_valve": "joint_2"}))
+    link = b.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
+    res = b.client.result(b.client.send_goal(link, _link_goal(50 * D)), 30)[1]
+    assert not res.success
+    assert "joint_2" in res.outcome.message and ("valve" in res.outcome.message or "brake" in res.outcome.message), \
+        res.outcome.message
+    wait_until(lambda: b.hardware_status().level == 2 and "joint_2" in b.hardware_status().message, 5,
+               "an ERROR on /diagnostics naming joint_2's valve")
+
+
+def _description(tmp_path, change) -> str:
+    data = yaml.safe_load((ROOT / "config" / "prototype.yaml").read_text())
+    change(data["canopen"]["devices"])
+    path = tmp_path / "bench.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+@pytest.mark.parametrize("change, words", [
+    (lambda devs: devs[3].update(product_code=0x0999), ["encoder_2", "0x1018:02", "0x999"]),
+    (lambda devs: devs[4].update(node_id=9), ["encoder_3", "absent"]),
+])
+def test_configure_refused_names_the_device(tmp_path, change, words):
+    b = Bench(tmp_path, controller=False)
+    try:
+        wait_until(lambda: "active: SYNC" in b.procs["hardware"].output(), 30, "the bench's own node active")
+        b.procs["hardware"].stop()
+        hw = b.start_hardware(_description(tmp_path, change))
+        wait_until(lambda: "configure refused" in hw.output(), 20, "configure refused")
+        line = next(x for x in hw.output().splitlines() if "configure refused" in x)
+        for w in words:
+            assert w in line, line
+        assert "active: SYNC" not in hw.output()
+    finally:
+        b.close()
