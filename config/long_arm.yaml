@@ -102,8 +102,9 @@ configurations:
   # from the fold without crossing one (see docs/sequencer.md, "Out of the fold")
   working: {deg: [50.0, -95.0, 95.0, -95.0, 95.0]}
 canopen:
-  # As the prototype's (prototype.yaml, docs/hardware.md), with five encoders: SYNC at 400 Hz
-  # keeps the 1 Mbit/s bus at 52 %.
+  # As the prototype's (prototype.yaml, docs/hardware.md), with five encoders and 200:1 drives
+  # (800 000 counts/rev at the output): SYNC at 400 Hz
+  # keeps the 1 Mbit/s bus at 54.9 %.
   bitrate: 1000000
   sync_rate: 400.0
   channel: 239.74.163.3
@@ -113,9 +114,9 @@ canopen:
   home: home
   devices:
     - {name: tilt_drive, node_id: 1, profile: 402, joint: joint_1, vendor_id: 0x47534E4B,
-       product_code: 0x0402, revision: 0x00010000, counts_per_rev: 400000, homing_method: 37}
+       product_code: 0x0402, revision: 0x00010000, counts_per_rev: 800000, homing_method: 37}
     - {name: azimuth_drive, node_id: 2, profile: 402, joint: azimuth, vendor_id: 0x47534E4B,
-       product_code: 0x0402, revision: 0x00010000, counts_per_rev: 400000, homing_method: 37}
+       product_code: 0x0402, revision: 0x00010000, counts_per_rev: 800000, homing_method: 37}
     - {name: io_module, node_id: 3, profile: 401, brakes: [joint_2, joint_3, joint_4, joint_5, joint_6],
        vendor_id: 0x47534E4B, product_code: 0x0401, revision: 0x00010000}
     - {name: encoder_2, node_id: 4, profile: 406, joint: joint_2, vendor_id: 0x47534E4B,

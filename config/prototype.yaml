@@ -105,7 +105,7 @@ canopen:
   # devices' own here. Counts per revolution of a drive are at the output shaft (1000-line
   # motor encoder x4, 100:1 harmonic drive).
   bitrate: 1000000
-  sync_rate: 500.0          # Hz: one joint_states a SYNC; 48 % bus load (docs/hardware.md)
+  sync_rate: 500.0          # Hz: one joint_states a SYNC; 49.7 % bus load (docs/hardware.md)
   channel: 239.74.163.2     # the emulated bench's udp_multicast group; can0 on a real bench
   master_id: 127
   heartbeat: 0.02           # s, every producer, the hardware node's included

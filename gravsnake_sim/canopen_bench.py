@@ -1,12 +1,13 @@
-"""The emulated bench without ROS: a plant behind its CANopen devices, stepped in real time
-on a thread of its own (the core tests of the hardware layer, ``bench/bench_canopen.py``).
+"""The emulated bench without ROS: a plant behind its CANopen devices, stepped in real time.
 
-``sim interface:=canopen`` runs the same devices from its own loop; this runner is for one
-process that also holds the master.
+:class:`BenchRunner` steps them on a thread, in the process that also holds the master (the
+core tests of the hardware layer); :class:`BenchProcess` runs them in a process of their own
+for ``sim interface:=canopen``, which only relays the truth and the injected faults.
 """
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -50,3 +51,142 @@ class BenchRunner:
         if self._thread.is_alive():
             self._thread.join(2.0)
         self.bench.close()
+
+
+# ------------------------------------------------------------------ the bench in its own process
+TRUTH_PERIOD = 0.01          # s between two truth samples sent to the sim node
+
+
+def _serve(description: str, dynamics: str, dt: float, steps: int, q0: list, seed: int, interface: str,
+           channel: str, commands, events) -> None:
+    """The bench process: plant and devices in real time; truth out, injected faults in."""
+    import random
+    import signal
+    from gravsnake_control.hardware.eds import eds_dir
+    from gravsnake_control.hardware.link import open_bus
+    from gravsnake_control.hardware.process import _die_with_parent
+    from gravsnake_control.robot.description import load_description
+    from gravsnake_sim.plants import make_plant
+    _die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)       # the sim node decides when the bench stops
+    desc = load_description(description)
+    plant = make_plant(dynamics, desc, dt, q0, seed)
+    bench = Bench(desc, open_bus(interface, channel), eds_dir(), seed=seed)
+    rng, drop = random.Random(seed), [0.0]
+    send_frame = bench.network.send_message
+
+    def lossy_send(can_id, data, remote=False):
+        if drop[0] > 0.0 and rng.random() < drop[0]:
+            return
+        send_frame(can_id, data, remote)
+    bench.network.send_message = lossy_send
+    period = steps * dt
+    nxt = next_truth = time.monotonic()
+    while True:
+        while commands.poll(0):
+            try:
+                cmd = commands.recv()
+            except (EOFError, OSError):
+                os._exit(0)
+            if cmd[0] == "stop":
+                bench.close()
+                os._exit(0)
+            try:
+                _inject(bench, desc, drop, *cmd[1:])
+            except Exception as e:   # noqa: BLE001 - reported, the bench goes on
+                events.send(("problem", f"cannot inject {cmd[1]} = {cmd[2]!r}: {e}"))
+        out = bench.tick(view_of(plant))
+        for problem in apply(plant, out):
+            events.send(("problem", problem))
+        plant.step(steps)
+        now = time.monotonic()
+        if now >= next_truth:
+            next_truth = now + TRUTH_PERIOD
+            states = {name: (d.nmt_state, getattr(d, "state", "")) for name, d in bench.devices.items()}
+            try:
+                events.send(("truth", list(plant.positions), list(plant.velocities), plant.azimuth,
+                             plant.azimuth_velocity, plant.brake_state(), plant.diagnostics(), states))
+            except (BrokenPipeError, OSError):
+                os._exit(0)
+        nxt += period
+        left = nxt - time.monotonic()
+        if left > 0:
+            time.sleep(left)
+        elif left < -0.1:
+            events.send(("problem", f"real time: {-left * 1e3:.0f} ms behind (the machine stalled)"))
+            nxt = time.monotonic()
+
+
+def _inject(bench: Bench, desc, drop: list, name: str, value) -> None:
+    devices = bench.devices
+    if name == "fault_can_drop_rate":
+        drop[0] = float(value)
+    elif value in ("", None):
+        return
+    elif name == "fault_heartbeat_stop":
+        devices[value].stop_heartbeat()
+    elif name == "fault_reboot":
+        devices[value].boot()
+    elif name == "fault_emcy":
+        dev, _, code = value.partition(":")
+        d = devices[dev]
+        d.fault(int(code, 0)) if hasattr(d, "fault") else d.emcy(int(code, 0))
+    elif name == "fault_lost_counts":
+        dev, _, n = value.partition(":")
+        devices[dev].lose_counts(int(n, 0))
+    elif name == "fault_stuck_valve":
+        devices[desc.canopen.io.name].stuck.add(value)
+
+
+class BenchProcess:
+    """The emulated bench (plant and devices) in a process of its own: no rclpy beside it, so a
+    ROS publish that blocks in the sim node cannot stop the devices' heartbeats, as real
+    devices do not stop when a PC stalls. The newest truth sample is ``truth``."""
+
+    def __init__(self, description: str, dynamics: str, dt: float, steps: int, q0, seed: int,
+                 interface: str, channel: str, on_problem=lambda text: None):
+        import multiprocessing
+        ctx = multiprocessing.get_context("spawn")
+        child_commands, self._commands = ctx.Pipe(duplex=False)      # (receiving end, sending end)
+        events, child_events = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_serve, name="gravsnake-bench", daemon=True,
+                                 args=(description, dynamics, dt, steps, [float(x) for x in q0], seed,
+                                       interface, channel, child_commands, child_events))
+        self._proc.start()
+        child_commands.close()
+        child_events.close()
+        self._events = events
+        self.truth = None
+        self.truth_count = 0
+        self.on_problem = on_problem
+        self._reader = threading.Thread(target=self._read, name="bench-events", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        while True:
+            try:
+                event = self._events.recv()
+            except (EOFError, OSError):
+                return
+            if event[0] == "truth":
+                self.truth = event[1:]
+                self.truth_count += 1
+            else:
+                self.on_problem(event[1])
+
+    @property
+    def alive(self) -> bool:
+        return self._proc.is_alive()
+
+    def inject(self, name: str, value) -> None:
+        self._commands.send(("inject", name, value))
+
+    def close(self) -> None:
+        if self._proc.is_alive():
+            try:
+                self._commands.send(("stop",))
+            except (BrokenPipeError, OSError):
+                pass
+            self._proc.join(5.0)
+        if self._proc.is_alive():
+            self._proc.kill()

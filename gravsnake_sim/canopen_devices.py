@@ -33,6 +33,7 @@ from gravsnake_control.robot.bus import CanDevice
 from gravsnake_control.units import wrap  # noqa: F401 - angles stay unwrapped: joints have stops
 
 NMT_OPERATIONAL, NMT_STOPPED, NMT_PREOP = 5, 4, 127
+STALL = 0.05        # s between two ticks that means the emulator stalled
 
 
 @dataclass
@@ -501,6 +502,7 @@ class Bench:
         self.lock = threading.RLock()
         self.network = canopen.Network(bus).connect()     # the bus is given: this starts its notifier
         self.devices: dict[str, Device] = {}
+        self._last_tick = clock()
         joints = desc.joint_names
         for spec in desc.canopen.devices:
             dev = KINDS[spec.kind](spec, str(eds_dir / FILES[spec.kind]), self.network, self.lock, seed, clock)
@@ -521,6 +523,13 @@ class Bench:
         now = self.clock()
         out = PlantCommands()
         with self.lock:
+            gap, self._last_tick = now - self._last_tick, now
+            if gap > STALL:
+                # the emulator stalled (the machine, not the bus): an emulated device's clock
+                # stopped with it, so the master's silence meanwhile does not count
+                for d in self.devices.values():
+                    if d._consumer_seen is not None:
+                        d._consumer_seen += gap
             for d in self.devices.values():
                 d.check_consumer(now)
                 d.tick(view, out, now)

@@ -5,7 +5,9 @@ The devices (:mod:`gravsnake_sim.canopen_devices`) sit on the bus the hardware n
 one); nothing of the plant goes out on ROS but its true state for tests and plots:
 ``~/truth/joint_states`` (every joint and the azimuth, true angles, 100 Hz) and
 ``~/truth/brakes`` (the brakes' actual states, on change and at 10 Hz). Always real time: the
-devices run on the wall clock, as real ones do.
+plant and its devices run on the wall clock in a process of their own
+(:class:`gravsnake_sim.canopen_bench.BenchProcess`), as real devices keep their time whatever a
+PC does; this node relays.
 
 Faults to inject, settable at run time (``docs/hardware.md``): ``fault_can_drop_rate``
 (fraction of the devices' frames lost), ``fault_heartbeat_stop`` (a device stops its
@@ -17,20 +19,22 @@ restarts).
 
 from __future__ import annotations
 
-import random
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 
-from gravsnake_control.hardware.eds import eds_dir
-from gravsnake_control.ros.ros_util import LATCHED_QOS, ns_to_stamp
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from gravsnake_control.ros.ros_util import JOINT_STATES_WRITER_QOS, ns_to_stamp
 from gravsnake_interfaces.msg import Brakes
-from gravsnake_sim.canopen_devices import Bench, apply, view_of
+from gravsnake_sim.canopen_bench import BenchProcess
 
 CAN_FAULTS = ("fault_can_drop_rate", "fault_heartbeat_stop", "fault_emcy", "fault_stuck_valve",
               "fault_lost_counts", "fault_reboot")
-TRUTH_PERIOD = 0.01          # s between two ~/truth/joint_states
+# latched as /brakes/state (a late reader gets the state at once), 100 deep (see CanopenFace)
+TRUTH_BRAKES_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def declare_canopen_parameters(node) -> None:
@@ -62,43 +66,27 @@ def check_interface(interface: str, mode: str) -> None:
                            "mode must be 'realtime'")
 
 
-def open_bus(interface: str, channel: str):
-    """A python-can bus for the emulated devices (RuntimeError naming the bus on failure)."""
-    import can
-    kwargs = {"interface": interface, "channel": channel}
-    if interface == "udp_multicast":
-        kwargs["receive_own_messages"] = False
-    try:
-        return can.Bus(**kwargs)
-    except Exception as e:   # python-can raises many kinds (OSError, CanInterfaceNotImplementedError, ...)
-        raise RuntimeError(f"cannot open the emulated bus {interface} {channel}: {e}") from None
-
-
 class CanopenFace:
-    """The emulated bench's side of the sim node: devices, truth topics, injected faults."""
+    """The emulated bench's ROS side in the sim node: truth topics, diagnostics, injected faults.
+    The plant and its devices run in a process of their own (:class:`BenchProcess`)."""
 
-    def __init__(self, node, interface: str, channel: str, seed: int):
-        self.node, self.plant, self.desc = node, node.plant, node.desc
+    def __init__(self, node, interface: str, channel: str, seed: int, description: str, dynamics: str,
+                 dt: float, steps: int, q0):
+        self.node, self.desc = node, node.desc
         if self.desc.canopen is None:
             raise RuntimeError(f"the description '{self.desc.name}' has no 'canopen:' section")
         channel = channel or self.desc.canopen.channel
-        self.bench = Bench(self.desc, open_bus(interface, channel), eds_dir(), seed=seed)
-        self._rng = random.Random(seed)
-        self.drop_rate = 0.0
-        send = self.bench.network.send_message
-
-        def lossy_send(can_id, data, remote=False):
-            if self.drop_rate > 0.0 and self._rng.random() < self.drop_rate:
-                return
-            send(can_id, data, remote)
-        self.bench.network.send_message = lossy_send
-        self.problems: list[str] = []
-        self._truth = node.create_publisher(JointState, "~/truth/joint_states", 10)
-        self._truth_brakes = node.create_publisher(Brakes, "~/truth/brakes", LATCHED_QOS)
-        self._diag = node.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._problems: list[str] = []
+        self.bench = BenchProcess(description, dynamics, dt, steps, q0, seed, interface, channel,
+                                  on_problem=self._problems.append)
+        # Deep histories: a reliable write whose history is full of samples a slow reader has
+        # not acknowledged blocks
+        self._truth = node.create_publisher(JointState, "~/truth/joint_states", JOINT_STATES_WRITER_QOS)
+        self._truth_brakes = node.create_publisher(Brakes, "~/truth/brakes", TRUTH_BRAKES_QOS)
+        self._diag = node.create_publisher(DiagnosticArray, "/diagnostics", 100)
         self._names = [*self.desc.joint_names, self.desc.azimuth.joint]
         self._last_brakes = None
-        self._next_truth = 0.0
+        self._sent = 0
         self._next_brakes = 0.0
         self._next_diag = 0.0
         self._injected: list[str] = []
@@ -106,6 +94,13 @@ class CanopenFace:
                                + ", ".join(f"{d.name} (node {d.node_id})" for d in self.desc.canopen.devices))
 
     # ---------------------------------------------------------------- faults
+    def check_faults(self, params) -> str | None:
+        for prm in params:
+            reason = self.check_fault(prm.name, prm.value)
+            if reason:
+                return reason
+        return None
+
     def check_fault(self, name: str, value) -> str | None:
         """Why ``value`` is not a valid setting of fault parameter ``name`` (None: it is)."""
         devices = {d.name: d for d in self.desc.canopen.devices}
@@ -129,101 +124,62 @@ class CanopenFace:
                 f"{name}: '{value}' is not a braked joint ({', '.join(self.desc.passive_joint_names)})")
         return None
 
-    def check_faults(self, params) -> str | None:
-        for prm in params:
-            reason = self.check_fault(prm.name, prm.value)
-            if reason:
-                return reason
-        return None
-
     def inject_all(self, params) -> None:
         for prm in params:
-            if prm.name in CAN_FAULTS:
-                self.inject(prm.name, prm.value)
-
-    def inject(self, name: str, value) -> None:
-        devices = self.bench.devices
-        if name == "fault_can_drop_rate":
-            self.drop_rate = float(value)
-        elif value in ("", None):
-            return
-        elif name == "fault_heartbeat_stop":
-            devices[value].stop_heartbeat()
-        elif name == "fault_reboot":
-            devices[value].boot()
-        elif name == "fault_emcy":
-            dev, _, code = value.partition(":")
-            d = devices[dev]
-            d.fault(int(code, 0)) if hasattr(d, "fault") else d.emcy(int(code, 0))
-        elif name == "fault_lost_counts":
-            dev, _, n = value.partition(":")
-            devices[dev].lose_counts(int(n, 0))
-        elif name == "fault_stuck_valve":
-            devices[self.desc.canopen.io.name].stuck.add(value)
-        self._injected.append(f"{name}={value}")
-        self.node.get_logger().warn(f"injected {name} = {value}")
+            if prm.name in CAN_FAULTS and prm.value not in ("", None):
+                self.bench.inject(prm.name, prm.value)
+                self._injected.append(f"{prm.name}={prm.value}")
+                self.node.get_logger().warn(f"injected {prm.name} = {prm.value}")
+            elif prm.name == "fault_can_drop_rate":
+                self.bench.inject(prm.name, prm.value)
 
     # ---------------------------------------------------------------- the loop
     def run(self, executor, stop, steps: int = 1) -> None:
-        """Step the plant ``steps`` x ``dt`` per period of wall time with the devices around it
-        (the period the node's joint_state_rate gives: the devices see the plant as fresh as
-        the SYNC needs it); serve callbacks while waiting."""
-        period = steps * self.plant.dt
-        nxt = time.monotonic()
+        """Serve callbacks; publish each truth sample the bench process sends, and its problems."""
         try:
             while not stop.is_set():
-                out = self.bench.tick(view_of(self.plant))
-                for p in apply(self.plant, out):
+                executor.spin_once(timeout_sec=0.005)
+                while self._problems:
+                    p = self._problems.pop(0)
                     if self.node._news(p):
                         self.node.get_logger().warn(p)
-                self.plant.step(steps)
-                self._publish(time.monotonic())
-                nxt += period
-                left = nxt - time.monotonic()
-                while left > 0 and not stop.is_set():
-                    executor.spin_once(timeout_sec=min(left, 0.1))
-                    left = nxt - time.monotonic()
-                if left < -0.1:
-                    self.node.get_logger().warn(f"real time: {-left * 1e3:.0f} ms behind (the machine stalled)")
-                    nxt = time.monotonic()
+                if self.bench.truth_count != self._sent and self.bench.truth is not None:
+                    self._sent = self.bench.truth_count
+                    self._publish(self.bench.truth)
+                if not self.bench.alive:
+                    self.node.get_logger().error("the emulated bench's process ended")
+                    break
         finally:
             self.bench.close()
 
-    def _publish(self, now: float) -> None:
+    def _publish(self, truth) -> None:
+        positions, velocities, azimuth, azimuth_velocity, state, problems, devices = truth
+        now = time.monotonic()
         stamp = self.node.get_clock().now().nanoseconds
-        if now >= self._next_truth:
-            self._next_truth = now + TRUTH_PERIOD
-            msg = JointState()
-            ns_to_stamp(stamp, msg.header.stamp)
-            msg.name = self._names
-            msg.position = [*(float(x) for x in self.plant.positions), float(self.plant.azimuth)]
-            msg.velocity = [*(float(x) for x in self.plant.velocities), float(self.plant.azimuth_velocity)]
-            self._truth.publish(msg)
-        state = self.plant.brake_state()
+        msg = JointState()
+        ns_to_stamp(stamp, msg.header.stamp)
+        msg.name = self._names
+        msg.position = [*(float(x) for x in positions), float(azimuth)]
+        msg.velocity = [*(float(x) for x in velocities), float(azimuth_velocity)]
+        self._truth.publish(msg)
         if state != self._last_brakes or now >= self._next_brakes:
             self._next_brakes = now + 0.1
             self._last_brakes = state
-            msg = Brakes()
-            ns_to_stamp(stamp, msg.header.stamp)
-            msg.name = list(state)
-            msg.engaged = [bool(v) for v in state.values()]
-            self._truth_brakes.publish(msg)
+            b = Brakes()
+            ns_to_stamp(stamp, b.header.stamp)
+            b.name = list(state)
+            b.engaged = [bool(v) for v in state.values()]
+            self._truth_brakes.publish(b)
         if now >= self._next_diag:
             self._next_diag = now + 1.0
-            self._publish_diagnostics(stamp)
-
-    def _publish_diagnostics(self, stamp: int) -> None:
-        problems = self.plant.diagnostics()
-        arr = DiagnosticArray()
-        ns_to_stamp(stamp, arr.header.stamp)
-        st = DiagnosticStatus(name=f"gravsnake/sim ({self.node.get_fully_qualified_name()}): emulated bench",
-                              hardware_id=self.desc.name)
-        st.level = DiagnosticStatus.ERROR if problems else DiagnosticStatus.OK
-        st.message = "; ".join(problems) if problems else "ok"
-        st.values = [KeyValue(key=d.name, value=f"node {d.node_id}, NMT {self.bench.devices[d.name].nmt_state}"
-                              + (f", {self.bench.devices[d.name].state}" if d.kind == "drive" else ""))
-                     for d in self.desc.canopen.devices]
-        st.values.append(KeyValue(key="injected", value=", ".join(self._injected) or "none"))
-        arr.status = [st]
-        self._diag.publish(arr)
-
+            arr = DiagnosticArray()
+            ns_to_stamp(stamp, arr.header.stamp)
+            st = DiagnosticStatus(name=f"gravsnake/sim ({self.node.get_fully_qualified_name()}): emulated bench",
+                                  hardware_id=self.desc.name)
+            st.level = DiagnosticStatus.ERROR if problems else DiagnosticStatus.OK
+            st.message = "; ".join(problems) if problems else "ok"
+            st.values = [KeyValue(key=name, value=f"NMT {nmt}" + (f", {drive}" if drive else ""))
+                         for name, (nmt, drive) in devices.items()]
+            st.values.append(KeyValue(key="injected", value=", ".join(self._injected) or "none"))
+            arr.status = [st]
+            self._diag.publish(arr)

@@ -681,3 +681,4 @@ class Plant:
         if self._brakes.actual.get(j, False):
             return self._holding(j)
         return self._coulomb(i)
+

@@ -66,6 +66,7 @@ from gravsnake_control.ros.ros_util import (
 from gravsnake_interfaces.msg import AzimuthSetpoint, Brakes, TiltSetpoint
 from gravsnake_sim.canopen_node import check_interface, declare_canopen_parameters
 from gravsnake_sim.plant import Faults, PlantInputError
+from gravsnake_sim.plants import make_plant
 
 MODES = ("realtime", "fast")
 DYNAMICS = ("full", "reduced")
@@ -75,17 +76,6 @@ FAULT_PARAMS = (
     "fault_holding_scale", "fault_joint_states_delay", "fault_joint_states_loss",
     "fault_encoder_noise", "fault_friction_scale",
 )
-
-
-def make_plant(dynamics: str, desc, dt: float, q0, seed: int, faults: Faults):
-    """The plant for ``dynamics`` (``full`` or ``reduced``)."""
-    if dynamics == "full":
-        from gravsnake_sim.full import FullDynamics
-        return FullDynamics(desc, dt=dt, q0=q0, seed=seed, faults=faults)
-    if dynamics == "reduced":
-        from gravsnake_sim.reduced import ReducedDynamics
-        return ReducedDynamics(desc, dt=dt, q0=q0, seed=seed, faults=faults)
-    raise ValueError(f"dynamics must be 'full' or 'reduced', not '{dynamics}'")
 
 
 class SimNode(Node):
@@ -195,7 +185,8 @@ class SimNode(Node):
         self._can = None
         if p("interface") == "canopen":
             from gravsnake_sim.canopen_node import CanopenFace
-            self._can = CanopenFace(self, p("bus_interface"), p("bus_channel"), p("seed"))
+            self._can = CanopenFace(self, p("bus_interface"), p("bus_channel"), p("seed"), p("robot_description"),
+                                    p("dynamics"), p("physics_step"), self._steps_per_msg, q0)
             return
         cmd_group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_tilt, TILT_QOS,

@@ -26,6 +26,7 @@ def generate_launch_description():
     bus_interface = LaunchConfiguration("bus_interface")
     bus_channel = LaunchConfiguration("bus_channel")
     wing_box = LaunchConfiguration("wing_box")
+    autostart = LaunchConfiguration("autostart")
     hardware = PathJoinSubstitution([FindPackageShare("gravsnake"), "launch", "hardware.launch.py"])
     return LaunchDescription([
         DeclareLaunchArgument("namespace", default_value="",
@@ -38,6 +39,9 @@ def generate_launch_description():
                               description="python-can interface the sim and the hardware node share"),
         DeclareLaunchArgument("bus_channel", default_value="",
                               description="the bus channel; empty: the robot description's"),
+        DeclareLaunchArgument("autostart", default_value="false",
+                              description="configure and activate the hardware node at start-up: true for a bench "
+                                          "that runs by itself"),
         DeclareLaunchArgument("wing_box", default_value="",
                               description="the sequencer's wing box: a name in config/wing_boxes/, a YAML path, or none"),
         Node(package="gravsnake", executable="sim", name="sim", namespace=namespace, output="screen",
@@ -47,5 +51,5 @@ def generate_launch_description():
              remappings=[("/clock", "clock")]),
         IncludeLaunchDescription(PythonLaunchDescriptionSource(hardware), launch_arguments={
             "namespace": namespace, "robot_description": robot_description, "bus_interface": bus_interface,
-            "bus_channel": bus_channel, "wing_box": wing_box}.items()),
+            "bus_channel": bus_channel, "autostart": autostart, "wing_box": wing_box}.items()),
     ])

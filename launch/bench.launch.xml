@@ -12,6 +12,7 @@
   <arg name="robot_description" default="prototype" description="a description in config/ or a YAML path"/>
   <arg name="bus_interface" default="udp_multicast" description="python-can interface the sim and the hardware node share"/>
   <arg name="bus_channel" default="" description="the bus channel; empty: the robot description's"/>
+  <arg name="autostart" default="false" description="configure and activate the hardware node at start-up: true for a bench that runs by itself"/>
   <arg name="wing_box" default="" description="the sequencer's wing box: a name in config/wing_boxes/, a YAML path, or none"/>
 
   <node pkg="gravsnake" exec="sim" name="sim" namespace="$(var namespace)" output="screen">
@@ -29,6 +30,7 @@
     <arg name="robot_description" value="$(var robot_description)"/>
     <arg name="bus_interface" value="$(var bus_interface)"/>
     <arg name="bus_channel" value="$(var bus_channel)"/>
+    <arg name="autostart" value="$(var autostart)"/>
     <arg name="wing_box" value="$(var wing_box)"/>
   </include>
 </launch>

@@ -24,6 +24,7 @@ def generate_launch_description():
     bus_interface = LaunchConfiguration("bus_interface")
     bus_channel = LaunchConfiguration("bus_channel")
     wing_box = LaunchConfiguration("wing_box")
+    autostart = LaunchConfiguration("autostart")
     return LaunchDescription([
         DeclareLaunchArgument("namespace", default_value="",
                               description="the arm's namespace, e.g. /arm_a (default: the root)"),
@@ -33,11 +34,15 @@ def generate_launch_description():
                               description="python-can interface: socketcan on a real bus, udp_multicast for the emulated bench"),
         DeclareLaunchArgument("bus_channel", default_value="",
                               description="the bus channel (e.g. can0); empty: the robot description's"),
+        DeclareLaunchArgument("autostart", default_value="false",
+                              description="configure and activate the hardware node at start-up (the emulated "
+                                          "bench); false: by hand (ros2 lifecycle set)"),
         DeclareLaunchArgument("wing_box", default_value="",
                               description="the sequencer's wing box: a name in config/wing_boxes/, a YAML path, or none"),
         Node(package="gravsnake", executable="hardware", name="hardware", namespace=namespace, output="screen",
              parameters=[params_file("hardware"), {"robot_description": robot_description,
-                                                   "bus_interface": bus_interface, "bus_channel": bus_channel}],
+                                                   "bus_interface": bus_interface, "bus_channel": bus_channel,
+                                                   "autostart": autostart}],
              remappings=[("/clock", "clock")]),
         Node(package="gravsnake", executable="controller", name="controller", namespace=namespace, output="screen",
              parameters=[params_file("controller"), {"robot_description": robot_description,

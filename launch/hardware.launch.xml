@@ -10,6 +10,7 @@
   <arg name="robot_description" default="prototype" description="a description in config/ or a YAML path"/>
   <arg name="bus_interface" default="udp_multicast" description="python-can interface: socketcan on a real bus, udp_multicast for the emulated bench"/>
   <arg name="bus_channel" default="" description="the bus channel (e.g. can0); empty: the robot description's"/>
+  <arg name="autostart" default="false" description="configure and activate the hardware node at start-up (the emulated bench); false: by hand (ros2 lifecycle set)"/>
   <arg name="wing_box" default="" description="the sequencer's wing box: a name in config/wing_boxes/, a YAML path, or none"/>
 
   <node pkg="gravsnake" exec="hardware" name="hardware" namespace="$(var namespace)" output="screen">
@@ -17,6 +18,7 @@
     <param name="robot_description" value="$(var robot_description)"/>
     <param name="bus_interface" value="$(var bus_interface)"/>
     <param name="bus_channel" value="$(var bus_channel)"/>
+    <param name="autostart" value="$(var autostart)"/>
     <remap from="/clock" to="clock"/>
   </node>
   <node pkg="gravsnake" exec="controller" name="controller" namespace="$(var namespace)" output="screen">

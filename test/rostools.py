@@ -74,7 +74,8 @@ class NodeProcess:
     """A gravsnake executable in its own process."""
 
     def __init__(self, executable: str, params: dict | None = None, log_dir: Path | None = None,
-                 name: str | None = None, ros_args: tuple[str, ...] = ()):
+                 name: str | None = None, ros_args: tuple[str, ...] = (), nice: int = 0,
+                 env: dict | None = None):
         self.executable = executable
         self.name = name or executable
         args = [str(LIB / executable), "--ros-args", *ros_args]     # e.g. ("-r", "__ns:=/arm_a")
@@ -88,8 +89,11 @@ class NodeProcess:
         log_dir.mkdir(parents=True, exist_ok=True)
         self.log_path = log_dir / f"{self.name}-{os.getpid()}-{time.monotonic_ns()}.log"
         self._log = open(self.log_path, "wb")
+        # nice < 0: before exec, so every thread of the node inherits it (a device's or a
+        # driver's timing, as a bench gives its bus processes priority: docs/hardware.md)
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT,
-                                     env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                                     env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
+                                     preexec_fn=(lambda: os.nice(nice)) if nice else None)
         _running.add(self.proc)
 
     def output(self) -> str:

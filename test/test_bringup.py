@@ -29,29 +29,29 @@ from rclpy.parameter import parameter_value_to_python
 from rostools import LIB, Client, NodeProcess
 
 ROOT = Path(__file__).resolve().parent.parent
-NODES = ("sim", "controller", "sequencer")
+NODES = ("sim", "controller", "sequencer", "hardware")
 PARAMS = ROOT / "config" / "params"
 LAUNCH = ROOT / "launch"
 # Not in the files: use_sim_time is the launch files' mode; rclpy declares the other itself.
 LEFT_OUT = {"use_sim_time", "start_type_description_service"}
 # One value a node's copy of its file changes, to show the file is what the node reads.
-CHANGED = {"sim": ("seed", 7), "controller": ("k", 10.0), "sequencer": ("settle_time", 0.5)}
+CHANGED = {"sim": ("seed", 7), "controller": ("k", 10.0), "sequencer": ("settle_time", 0.5),
+           "hardware": ("bus_channel", "can9")}
 SHARE = "$(find-pkg-share gravsnake)/"
 # Each launch/<stem>.launch.{xml,py}: its arguments and their defaults ("" namespace: the root).
 LAUNCH_ARGS = {
     "gravsnake": {"namespace": "", "dynamics": "full", "mode": "realtime", "robot_description": "prototype",
                   "wing_box": ""},
     "hardware": {"namespace": "", "robot_description": "prototype", "bus_interface": "udp_multicast",
-                 "bus_channel": "", "wing_box": ""},
+                 "bus_channel": "", "autostart": "false", "wing_box": ""},
 }
 LAUNCH_ARGS["bench"] = {**LAUNCH_ARGS["hardware"], "dynamics": "full"}
 # What the launch files give the hardware node (all of its parameters they set).
-HARDWARE_PARAMS = ("robot_description", "bus_interface", "bus_channel")
-# Written beside the launch files (the CANopen work): the hardware node's executable and parameter
-# file, each checked once it exists, and the sim's bus parameters, which it may not declare yet.
+HARDWARE_PARAMS = ("robot_description", "bus_interface", "bus_channel", "autostart")
+# Nodes and parameters the checks above may not find yet (none: every one exists).
 # Once they are all in the tree, emptying these makes a missing one an error.
-PENDING_NODES = {"hardware"}
-PENDING_PARAMS = {"sim": {"interface", "bus_interface", "bus_channel"}}
+PENDING_NODES: set = set()
+PENDING_PARAMS: dict = {}
 
 
 # ------------------------------------------------------------------------ setup.bash
@@ -428,7 +428,10 @@ def test_launch_xml_names_what_exists(stem, declared):
             assert var is None or var in launch["args"] or var in launch["lets"], \
                 f"{exe}.{name}: {value} names no argument"
             if var in launch["args"] and name in values:     # the launch default is the file's value
-                assert values[name] == launch["args"][var], f"{exe}.{name}"
+                expected = values[name]
+                if isinstance(expected, bool):               # a launch argument is a string
+                    expected = "true" if expected else "false"
+                assert expected == launch["args"][var], f"{exe}.{name}"
     given = {_var(v) for node in _all_nodes(stem).values() for v in node["params"].values()}
     assert set(launch["args"]) - {"namespace"} <= given, "an argument no node gets"
 

@@ -27,6 +27,7 @@ import canopen
 from gravsnake_control.errors import BusError
 from gravsnake_control.hardware import objects as od
 from gravsnake_control.hardware.eds import FILES
+from gravsnake_control.hardware.link import open_bus
 from gravsnake_control.hardware.objects import STATE_TIMEOUT
 from gravsnake_control.robot.bus import CanDevice
 from gravsnake_control.robot.description import RobotDescription
@@ -34,6 +35,7 @@ from gravsnake_control.robot.description import RobotDescription
 SDO_TIMEOUT = 0.3            # s: an SDO answer slower than this is a missing device
 TILT_RETURN_SPEED = 0.05     # rad/s of the tilt's ramp to 0 (1.5 deg in 0.5 s)
 BRAKE_MARGIN = 0.03          # s beyond a brake's delay before its pressure switch must agree
+STALL = 0.05                 # s between two cycles that means this process stalled
 
 
 @dataclass
@@ -95,6 +97,7 @@ class Master:
         self._cycle_got: set[int] = set()
         self._cycle_stamp = 0
         self._sync_stamp = 0
+        self._sync_at = self._io_sampled_at = self._last_cycle_at = self.clock()
         self._statusword = {d.name: 0 for d in self.bus_spec.of_kind("drive")}
         self._heard: dict[str, float] = {}
         self._nmt: dict[str, int] = {}
@@ -142,14 +145,10 @@ class Master:
         """Open the bus (``socketcan`` on ``can0``; ``udp_multicast`` for the emulated bench)."""
         if self.network is not None:
             return
-        import can
-        kwargs = {"interface": self.interface, "channel": self.channel}
-        if self.interface == "udp_multicast":
-            kwargs["receive_own_messages"] = False
         try:
-            bus = can.Bus(**kwargs)
-        except Exception as e:   # python-can raises many kinds (OSError, CanInterfaceNotImplementedError, ...)
-            raise BusError("bus", f"{self.interface} {self.channel}", f"cannot open: {e}") from None
+            bus = open_bus(self.interface, self.channel)
+        except RuntimeError as e:
+            raise BusError("bus", f"{self.interface} {self.channel}", str(e)) from None
         self.network = canopen.Network(bus).connect()
         for dev in self.bus_spec.devices:
             node = canopen.RemoteNode(dev.node_id, canopen.import_od(str(self.eds_dir / FILES[dev.kind]), dev.node_id))
@@ -297,6 +296,16 @@ class Master:
     def _cycle(self) -> None:
         now = self.clock()
         with self.lock:
+            gap = now - self._last_cycle_at
+            self._last_cycle_at = now
+            if gap > STALL:
+                # this process stalled (the machine, not the bus): the devices' silence while it
+                # did is not theirs; their heartbeats and the brakes' delays count from now
+                for name in self._heard:
+                    self._heard[name] += gap - self._period
+                for j in self._changed_at:
+                    self._changed_at[j] += gap - self._period
+                self.log(f"the master stalled {gap * 1e3:.0f} ms; the devices' timing counts from its return")
             self._watch(now)
             safe = self.fault is not None or not self.homed
             timeout = self.desc.servo.cmd_timeout
@@ -316,6 +325,7 @@ class Master:
                     self._send(out)
             self._sent.clear()
             self._sync_stamp = self.wall_ns()
+            self._sync_at = now
         self.network.send_message(0x80, b"")
         self.sync_times.append(self.clock())
         if len(self.sync_times) > 100_000:
@@ -350,6 +360,8 @@ class Master:
                     self._raise_fault(Fault(dev.name, code, "drive fault: " + od.emcy_meaning(code)))
                 return
             self._inputs[dev.name] = od.pdo(dev, "tx", 1).unpack(data)
+            if dev.kind == "io":
+                self._io_sampled_at = self._sync_at     # the pressure switches as of that SYNC
             # a sample once every device has answered: a TPDO late past the next SYNC still
             # belongs to the set it completes (stamped with the SYNC the set began at)
             if not self._cycle_got:
@@ -451,10 +463,11 @@ class Master:
                 self._heard[dev.name] = now     # reported once
         if not self._brakes_read:
             return
-        for link in self.desc.links[1:]:
+        sampled = self._io_sampled_at       # a switch is judged by the SYNC that sampled it, not by
+        for link in self.desc.links[1:]:    # when its frame got here
             j = link.joint
             delay = link.brake.engage_delay if self._engaged[j] else link.brake.release_delay
-            late = now - self._changed_at[j] > delay + BRAKE_MARGIN + 2 * self._period
+            late = sampled - self._changed_at[j] > delay + BRAKE_MARGIN + self._period
             if late and self._brakes_read.get(j) != self._engaged[j]:
                 valve = "de-energised (engage)" if self._engaged[j] else "energised (release)"
                 switch = "no pressure" if self._brakes_read.get(j) else "pressure"

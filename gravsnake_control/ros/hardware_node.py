@@ -33,7 +33,8 @@ from sensor_msgs.msg import JointState
 
 from gravsnake_control.errors import BusError, DescriptionError, OutcomeCode
 from gravsnake_control.hardware.eds import eds_dir
-from gravsnake_control.hardware.master import Fault, Master, Sample
+from gravsnake_control.hardware.master import Fault, Sample
+from gravsnake_control.hardware.process import MasterProcess
 from gravsnake_control.hardware.objects import bus_load
 from gravsnake_control.robot.description import load_description
 from gravsnake_control.ros.ros_util import (
@@ -86,8 +87,10 @@ class HardwareNode(LifecycleNode):
             raise RuntimeError(str(e)) from None
         if self.desc.canopen is None:
             raise RuntimeError(f"the description '{self.desc.name}' has no 'canopen:' section")
-        self.master = Master(self.desc, p("bus_interface"), p("bus_channel"), eds_dir(),
-                             log=lambda text: self.get_logger().info(text))
+        # the bus in a process of its own: its heartbeat and SYNC keep time whatever ROS does
+        self.master = MasterProcess(p("robot_description"), p("bus_interface"),
+                                    p("bus_channel") or self.desc.canopen.channel, eds_dir(),
+                                    log=lambda text: self.get_logger().info(text))
         self.master.on_sample = self._on_sample
         self.master.on_brakes = self._on_brakes
         self.master.on_fault = self._on_fault
@@ -115,9 +118,10 @@ class HardwareNode(LifecycleNode):
         self.get_logger().info(f"'{self.desc.name}': {len(self.desc.canopen.devices)} devices, SYNC at "
                                f"{self.desc.canopen.sync_rate:g} Hz ({100 * load:.0f} % of the bus); "
                                "unconfigured")
-        # autostart: configure until the devices answer (they may power up after the node)
+        # autostart: configure until the devices answer (they may power up after the node), from
+        # the first timer tick: the bus's threads must not start before run_node's full garbage
+        # collection, which holds the GIL for long enough to miss the devices' heartbeats
         self._autostart_until = time.monotonic() + AUTOSTART_WAIT if p("autostart") else None
-        self._autostart()
 
     # ---------------------------------------------------------------- lifecycle
     @_logged

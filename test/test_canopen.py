@@ -24,6 +24,11 @@ COUNT = 2 * math.pi / 4000
 ROOT = Path(__file__).resolve().parents[1]
 CHANNEL = f"239.74.{int(os.environ.get('ROS_DOMAIN_ID', '0')) % 250 + 1}.7"
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
+# The bus's processes (the emulated devices, the hardware node) run at a higher priority than
+# the controller, the sequencer and the tests, as on a bench (docs/hardware.md): a 2-core
+# machine loaded by an admission must not hold a heartbeat past the 0.1 s consumer time.
+BUS_NICE = -10
+ERROR = b"\x02"      # DiagnosticStatus.ERROR (a byte field in rclpy)
 
 
 class Bench:
@@ -32,7 +37,8 @@ class Bench:
     def __init__(self, tmp_path, controller: bool = True):
         self.tmp_path = tmp_path
         self.procs = {"sim": NodeProcess("sim", {"interface": "canopen", "bus_channel": CHANNEL,
-                                                 "initial_configuration": "home", "seed": 3}, tmp_path)}
+                                                 "initial_configuration": "home", "seed": 3}, tmp_path,
+                                         nice=BUS_NICE, env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"})}
         if controller:
             for exe in ("controller", "sequencer"):
                 self.procs[exe] = NodeProcess(exe, {"robot_description": "prototype"}, tmp_path)
@@ -54,7 +60,8 @@ class Bench:
 
     def start_hardware(self, description: str = "prototype") -> NodeProcess:
         self.procs["hardware"] = NodeProcess("hardware", {"bus_channel": CHANNEL, "autostart": True,
-                                                          "robot_description": description}, self.tmp_path)
+                                                          "robot_description": description}, self.tmp_path,
+                                                nice=BUS_NICE)
         return self.procs["hardware"]
 
     def truth(self) -> dict:
@@ -85,7 +92,8 @@ class Bench:
 
     def close(self) -> None:
         self.client.close()
-        for p in self.procs.values():
+        # the bus's master before its devices: a device that goes first is a lost heartbeat
+        for p in sorted(self.procs.values(), key=lambda p: p.name == "sim"):
             if p.alive():
                 p.stop()
             assert "Traceback" not in p.output(), p.name + ":\n" + p.output()[-3000:]
@@ -108,15 +116,18 @@ def test_homing_experiment_1_and_a_restart(bench):
     every joint reads the plant within one count; experiment 1 (35 -> 50 deg, fast law) ends
     within 0.1 deg of the target on the plant's truth and within 1.3x its bound; a restart of
     the hardware node keeps the homing (joint_states at once, no new homing)."""
-    from gravsnake_interfaces.action import DeployLink
+    from gravsnake_interfaces.action import DeployLink, MoveLink
     b = bench
     wait_until(lambda: "active: SYNC" in b.procs["hardware"].output(), 30, "the hardware node active")
     wait_until(lambda: b.hardware_status() is not None and "not homed" in b.hardware_status().message, 10,
                "diagnostics saying 'not homed'")
     assert b.client.last("/joint_states") is None
-    link = b.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
-    refused = b.client.result(b.client.send_goal(link, _link_goal(50 * D)), 30)[1]
+    # the controller refuses a move at once (the sequencer would wait its ready_timeout first)
+    move = b.client.action_client(MoveLink, "/controller/move_link", timeout=30)
+    refused = b.client.result(b.client.send_goal(move, MoveLink.Goal(joint="joint_2", target=50 * D, release=True)),
+                              30)[1]
     assert not refused.success and "joint_states" in refused.outcome.message, refused.outcome.message
+    link = b.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
 
     res = b.home()
     assert res.success, res.outcome.message
@@ -144,11 +155,12 @@ def test_homing_experiment_1_and_a_restart(bench):
     print(f"experiment 1 on the bench: error {error / D:+.3f} deg, {move.move_time:.3f} s, {ratio:.2f}x the bound")
 
     b.procs["hardware"].stop()
-    before = len(b.client.messages("/joint_states"))
+    before = b.client.last("/joint_states").header.stamp
     hw = b.start_hardware()
     wait_until(lambda: "active: SYNC" in hw.output(), 30, "the restarted hardware node active")
     assert "; homed" in hw.output(), hw.output()
-    wait_until(lambda: len(b.client.messages("/joint_states")) > before + 50, 5, "joint_states without homing again")
+    wait_until(lambda: b.client.last("/joint_states").header.stamp.sec > before.sec + 1, 5,
+               "joint_states without homing again")
     read = dict(zip(b.client.last("/joint_states").name, b.client.last("/joint_states").position))
     assert abs(read["joint_2"] - b.truth()["joint_2"]) <= COUNT
 
@@ -158,12 +170,11 @@ def _released(b) -> bool:
     return st is not None and not all(st.engaged)
 
 
-def _start_move(b, target):
-    """Home, reach experiment 1, start a DeployLink of joint_2 and wait until its brake is
-    released on the plant (mid-move)."""
+def _start_move(b, target=35 * D):
+    """Home, start a DeployLink of joint_2 out of the fold (the first move of a deployment)
+    and wait until its brake is released on the plant: mid-move."""
     from gravsnake_interfaces.action import DeployLink
     assert b.home().success
-    assert b.deploy("experiment_1").success
     link = b.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
     gh = b.client.send_goal(link, _link_goal(target))
     assert gh.accepted
@@ -176,7 +187,7 @@ def test_hardware_node_killed_mid_move_the_devices_engage_the_brakes(bench):
     consumer (0.1 s) de-energises the valves; the brakes engage within the consumer time plus
     one engage delay (0.03 s) of the kill, read on the plant's truth."""
     b = bench
-    _start_move(b, 50 * D)
+    _start_move(b)
     # no controller: a move's own brake engagement must not pass for the devices' reaction
     b.procs["controller"].kill()
     wait_until(lambda: _released(b), 1, "joint_2 still released after the controller's end")
@@ -194,31 +205,32 @@ def test_hardware_node_killed_mid_move_the_devices_engage_the_brakes(bench):
 ])
 def test_a_device_fault_mid_move_ends_in_the_safe_state_with_its_reason(bench, fault, value, device, words):
     b = bench
-    gh = _start_move(b, 50 * D)
+    gh = _start_move(b)
     assert all(r.successful for r in b.client.set_parameters("sim", {fault: value}))
     status, res = b.client.result(gh, 20)
     assert not res.success
     assert device in res.outcome.message and words in res.outcome.message, res.outcome.message
     wait_until(lambda: not _released(b), 2, "every brake engaged (truth)")
     st = b.hardware_status()
-    wait_until(lambda: b.hardware_status().level == 2 and device in b.hardware_status().message, 5,
+    wait_until(lambda: b.hardware_status().level == ERROR and device in b.hardware_status().message, 5,
                f"an ERROR on /diagnostics naming {device}")
     assert any(kv.key == "error_code" for kv in b.hardware_status().values), st
-    wait_until(lambda: "deactivate: NMT stopped" in b.procs["hardware"].output(), 10, "the node deactivated")
+    # deactivated: NMT stopped, confirmed by every heartbeat still heard (a silent device
+    # cannot confirm it, and the line says so)
+    wait_until(lambda: "NMT stopped" in b.procs["hardware"].output(), 10, "the node deactivated")
 
 
 def test_a_stuck_valve_is_a_fault_naming_its_joint(bench):
     b = bench
     from gravsnake_interfaces.action import DeployLink
     assert b.home().success
-    assert b.deploy("experiment_1").success
     assert all(r.successful for r in b.client.set_parameters("sim", {"fault_stuck_valve": "joint_2"}))
     link = b.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
-    res = b.client.result(b.client.send_goal(link, _link_goal(50 * D)), 30)[1]
+    res = b.client.result(b.client.send_goal(link, _link_goal(35 * D)), 30)[1]
     assert not res.success
     assert "joint_2" in res.outcome.message and ("valve" in res.outcome.message or "brake" in res.outcome.message), \
         res.outcome.message
-    wait_until(lambda: b.hardware_status().level == 2 and "joint_2" in b.hardware_status().message, 5,
+    wait_until(lambda: b.hardware_status().level == ERROR and "joint_2" in b.hardware_status().message, 5,
                "an ERROR on /diagnostics naming joint_2's valve")
 
 
