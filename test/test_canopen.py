@@ -65,7 +65,7 @@ class Bench:
         return self.procs["hardware"]
 
     def truth(self) -> dict:
-        js = self.client.last("/sim/truth/joint_states")
+        js = wait_until(lambda: self.client.last("/sim/truth/joint_states"), 10, "the plant's truth")
         return dict(zip(js.name, js.position))
 
     def hardware_status(self):

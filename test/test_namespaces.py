@@ -72,7 +72,7 @@ def test_two_arms_in_their_namespaces_share_a_graph(two_arms):
     for ns, target in ARMS.items():          # each arm where its own goal put it
         js = client.last(f"/{ns}/joint_states")
         angle = dict(zip(js.name, js.position))["joint_2"]
-        assert abs(angle - target) < 1.5 * D, (ns, angle / D)
+        assert abs(angle - target) < 0.1 * D, (ns, angle / D)      # within 0.1 deg, read on its own arm
 
     node = client.node
     topics = dict(node.get_topic_names_and_types())

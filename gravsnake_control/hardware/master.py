@@ -62,6 +62,28 @@ class Sample:
     brakes: dict[str, bool] = field(default_factory=dict)
 
 
+def sample_of(desc: RobotDescription, inputs: dict[str, tuple], stamp_ns: int) -> Sample:
+    """The joints, the azimuth and the brakes of one set of TPDO1 ``inputs`` (by device name)."""
+    joints = desc.joint_names + [desc.azimuth.joint]
+    pos, vel = [0.0] * len(joints), [0.0] * len(joints)
+    brakes = {}
+    for dev in desc.canopen.devices:
+        values = inputs.get(dev.name)
+        if values is None:
+            continue
+        if dev.kind == "io":
+            bits = values[0]
+            brakes = {j: not bits >> b & 1 for b, j in enumerate(dev.brakes)}
+            continue
+        counts, speed = values
+        if dev.kind == "encoder" and counts >= 2**31:
+            counts -= 2**32               # u32 position value: counts below 0 wrap
+        k = joints.index(dev.joint)
+        pos[k] = od.angle_of(dev, counts)
+        vel[k] = dev.direction * speed * dev.radians_per_count
+    return Sample(stamp_ns, pos, vel, brakes)
+
+
 class Master:
     """The hardware node's bus: devices of ``desc.canopen`` on ``interface``/``channel``."""
 
@@ -379,24 +401,7 @@ class Master:
                 self.on_sample(sample)
 
     def _sample(self) -> Sample:
-        joints = self.desc.joint_names + [self.desc.azimuth.joint]
-        pos, vel = [0.0] * len(joints), [0.0] * len(joints)
-        brakes = {}
-        for dev in self.bus_spec.devices:
-            values = self._inputs.get(dev.name)
-            if values is None:
-                continue
-            if dev.kind == "io":
-                bits = values[0]
-                brakes = {j: not bits >> b & 1 for b, j in enumerate(dev.brakes)}
-                continue
-            counts, speed = values
-            if dev.kind == "encoder" and counts >= 2**31:
-                counts -= 2**32               # u32 position value: counts below 0 wrap
-            k = joints.index(dev.joint)
-            pos[k] = od.angle_of(dev, counts)
-            vel[k] = dev.direction * speed * dev.radians_per_count
-        return Sample(self._cycle_stamp, pos, vel, brakes)
+        return sample_of(self.desc, self._inputs, self._cycle_stamp)
 
     # ---------------------------------------------------------------- commands
     def set_tilt(self, position: float, velocity: float) -> None:
