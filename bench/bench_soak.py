@@ -58,7 +58,10 @@ def main() -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if "ROS_DOMAIN_ID" not in os.environ:
         from domain_coordinator import domain_id
-        os.environ["ROS_DOMAIN_ID"] = str(domain_id().__enter__())
+        # the reservation is held for the whole run: a dropped one frees the id for another session
+        global _RESERVATION
+        _RESERVATION = domain_id()
+        os.environ["ROS_DOMAIN_ID"] = str(_RESERVATION.__enter__())
     from diagnostic_msgs.msg import DiagnosticArray
     from gravsnake_interfaces.action import Deploy, DeployLink
     from rostools import System, cpu_burner
