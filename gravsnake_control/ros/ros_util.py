@@ -47,9 +47,12 @@ ACTUATOR_TOPICS = (TILT_SETPOINT, BRAKES_COMMAND, AZIMUTH_SETPOINT)
 WRITER_WATCH_PERIOD = 0.5   # s (steady clock) between two looks at who writes ACTUATOR_TOPICS
 UNNAMED = "<unnamed node>"
 
-# Control traffic: reliable, shallow (the newest sample is the one that matters).
+# Control traffic: reliable. The newest sample is the one that matters to a drive, but a reader
+# that stalls (an rclpy process can, for a third of a second while DDS discovers a participant)
+# gets every command of such a stall later, from a writer history of 100, not only the last 10:
+# a recorder or a test sees when a brake was commanded.
 CONTROL_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST, depth=10,
+    history=HistoryPolicy.KEEP_LAST, depth=100,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
 # The tilt setpoint: best effort. A setpoint is replaced 2 ms later by the next, so a lost one is

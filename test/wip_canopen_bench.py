@@ -1,4 +1,6 @@
-"""The emulated CANopen bench through the real processes, in real time.
+"""Not collected by pytest yet (not reliable on a loaded 2-core machine; see the closing note).
+
+The emulated CANopen bench through the real processes, in real time.
 
 ``sim interface:=canopen`` (full dynamics: the plant behind two CiA 402 drives, a CiA 401 I/O
 module and two CiA 406 encoders on python-can's udp_multicast bus), ``hardware`` (autostart:
