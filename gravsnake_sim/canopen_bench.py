@@ -182,11 +182,5 @@ class BenchProcess:
         self._commands.send(("inject", name, value))
 
     def close(self) -> None:
-        if self._proc.is_alive():
-            try:
-                self._commands.send(("stop",))
-            except (BrokenPipeError, OSError):
-                pass
-            self._proc.join(5.0)
-        if self._proc.is_alive():
-            self._proc.kill()
+        from gravsnake_control.hardware.process import end_process
+        end_process(self._proc, lambda: self._commands.send(("stop",)))

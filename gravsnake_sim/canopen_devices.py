@@ -30,7 +30,6 @@ import canopen
 
 from gravsnake_control.hardware import objects as od
 from gravsnake_control.robot.bus import CanDevice
-from gravsnake_control.units import wrap  # noqa: F401 - angles stay unwrapped: joints have stops
 
 NMT_OPERATIONAL, NMT_STOPPED, NMT_PREOP = 5, 4, 127
 STALL = 0.05        # s between two ticks that means the emulator stalled
@@ -549,26 +548,27 @@ def view_of(plant) -> PlantView:
                      plant.brake_state())
 
 
+def _clamped(drive: str, target: tuple, lower: float, upper: float, problems: list) -> tuple:
+    """A drive's (p, v, a) within the joint's limits: beyond them, held at the limit (a drive's
+    software position limits), and said in ``problems``."""
+    p, v, a = target
+    if lower <= p <= upper:
+        return p, v, a
+    problems.append(f"{drive}: target {math.degrees(p):.3f} deg beyond the joint's limits: clamped")
+    return min(max(p, lower), upper), 0.0, 0.0
+
+
 def apply(plant, out: PlantCommands) -> list[str]:
     """Give the plant what the devices ask; returns the problems (a drive's target beyond the
     joint's limits is clamped there, as a drive's software position limits do)."""
-    problems = []
-    tilt = plant.desc.links[0]
+    problems: list[str] = []
+    tilt, az = plant.desc.links[0], plant.desc.azimuth
     if out.tilt is not None:
-        p, v, a = out.tilt
-        if not tilt.lower <= p <= tilt.upper:
-            problems.append(f"tilt_drive: target {math.degrees(p):.3f} deg beyond the joint's limits: clamped")
-            p, v, a = min(max(p, tilt.lower), tilt.upper), 0.0, 0.0
-        plant.command_tilt(p, v, a)
+        plant.command_tilt(*_clamped("tilt_drive", out.tilt, tilt.lower, tilt.upper, problems))
     elif out.tilt_hold is not None:
         plant.command_tilt(min(max(out.tilt_hold, tilt.lower), tilt.upper))
-    az = plant.desc.azimuth
     if out.azimuth is not None:
-        p, v, a = out.azimuth
-        if not az.lower <= p <= az.upper:
-            problems.append(f"azimuth_drive: target {math.degrees(p):.3f} deg beyond the joint's limits: clamped")
-            p, v, a = min(max(p, az.lower), az.upper), 0.0, 0.0
-        plant.command_azimuth(p, v, a)
+        plant.command_azimuth(*_clamped("azimuth_drive", out.azimuth, az.lower, az.upper, problems))
     elif out.azimuth_hold:
         plant.hold_azimuth()
     if out.brakes:

@@ -18,6 +18,7 @@ import time
 import can
 import canopen
 import pytest
+from rostools import wait_until
 import yaml
 
 from gravsnake_control.errors import BusError, DescriptionError
@@ -46,16 +47,8 @@ def quick_close(monkeypatch):
 
 
 def wait_for(predicate, timeout: float, what: str):
-    """``predicate()``'s first true value, polled every millisecond; the test fails naming
-    ``what`` if none comes within ``timeout`` s."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out after {timeout:g} s waiting for {what}")
-        time.sleep(0.001)
+    """rostools.wait_until, polled every millisecond (the bus's 2 ms cycles)."""
+    return wait_until(predicate, timeout, what, poll=0.001)
 
 
 def prototype_data() -> dict:

@@ -36,6 +36,18 @@ def _die_with_parent() -> None:
         pass
 
 
+def end_process(proc, ask_to_stop: Callable[[], None], wait: float = 5.0) -> None:
+    """Ask a child process to stop, give it ``wait`` s, then kill it (the bus and the bench)."""
+    if proc.is_alive():
+        try:
+            ask_to_stop()
+        except (BusError, OSError):      # it is already gone, or will not answer: kill it
+            pass
+        proc.join(wait)
+    if proc.is_alive():
+        proc.kill()
+
+
 def _serve(description: str, interface: str, channel: str, eds_dir: str, commands, events) -> None:
     """The bus process: a Master whose callbacks go out as events; setpoints applied as they
     come, calls answered in order on a thread of their own (a homing or a deactivation takes a
@@ -194,15 +206,12 @@ class MasterProcess:
 
     def close(self) -> None:
         """The master's close (deactivation if active, then the bus closed), then the process ends."""
-        if self._proc.is_alive():
+        def ask() -> None:
             try:
                 self._call("close")
-            except BusError:
-                pass
-            self._commands.close()          # its end of the pipe: the process exits
-            self._proc.join(5.0)
-        if self._proc.is_alive():
-            self._proc.kill()
+            finally:
+                self._commands.close()      # its end of the pipe: the process exits
+        end_process(self._proc, ask)
 
     def set_tilt(self, position: float, velocity: float) -> None:
         self._tell("set_tilt", position, velocity)
