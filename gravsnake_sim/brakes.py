@@ -57,9 +57,10 @@ class BrakeBank:
         self.timed_out = True
         self._failsafe = False                 # the watchdog fired on a command stream
 
-    def command(self, k: int, engaged: Mapping[str, bool]) -> int:
+    def command(self, k: int, engaged: Mapping[str, bool], keepalive: bool = True) -> int:
         """Command the named brakes at step ``k`` (others keep their command); the step of the
-        next event this command makes (a transition falling due, the watchdog)."""
+        next event this command makes (a transition falling due, the watchdog). A command that
+        is not a ``keepalive`` (a stale one's engagements) leaves the watchdog running."""
         if not isinstance(engaged, Mapping):
             raise PlantInputError(f"brake command must be a mapping joint -> bool, got {type(engaged).__name__}")
         for j, v in engaged.items():
@@ -69,13 +70,16 @@ class BrakeBank:
                 )
             if not isinstance(v, (bool, np.bool_)):
                 raise PlantInputError(f"brake command: {j} = {v!r} is not a bool")
-        if self.timed_out:
-            # after the fail-safe every brake is commanded engaged until told otherwise
-            self.commanded = {j: True for j in self.index}
-        self.timed_out = False
-        self._failsafe = False
-        self._last = k
-        nxt = k + self._timeout
+        if not keepalive:
+            nxt = self._last + self._timeout if self._last is not None and not self.timed_out else k + self._timeout
+        else:
+            if self.timed_out:
+                # after the fail-safe every brake is commanded engaged until told otherwise
+                self.commanded = {j: True for j in self.index}
+            self.timed_out = False
+            self._failsafe = False
+            self._last = k
+            nxt = k + self._timeout
         for j, v in engaged.items():
             self._set(k, j, bool(v))
             pend = self._pending[j]

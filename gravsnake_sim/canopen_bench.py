@@ -58,7 +58,7 @@ TRUTH_PERIOD = 0.01          # s between two truth samples sent to the sim node
 
 
 def _serve(description: str, dynamics: str, dt: float, steps: int, q0: list, seed: int, interface: str,
-           channel: str, commands, events) -> None:
+           channel: str, homed: bool, commands, events) -> None:
     """The bench process: plant and devices in real time; truth out, injected faults in."""
     import random
     import signal
@@ -72,6 +72,8 @@ def _serve(description: str, dynamics: str, dt: float, steps: int, q0: list, see
     desc = load_description(description)
     plant = make_plant(dynamics, desc, dt, q0, seed)
     bench = Bench(desc, open_bus(interface, channel), eds_dir(), seed=seed)
+    if homed:
+        bench.set_homed(random.SystemRandom().randrange(1, 2**32))
     rng, drop = random.Random(seed), [0.0]
     send_frame = bench.network.send_message
 
@@ -144,14 +146,14 @@ class BenchProcess:
     devices do not stop when a PC stalls. The newest truth sample is ``truth``."""
 
     def __init__(self, description: str, dynamics: str, dt: float, steps: int, q0, seed: int,
-                 interface: str, channel: str, on_problem=lambda text: None):
+                 interface: str, channel: str, homed: bool = False, on_problem=lambda text: None):
         import multiprocessing
         ctx = multiprocessing.get_context("spawn")
         child_commands, self._commands = ctx.Pipe(duplex=False)      # (receiving end, sending end)
         events, child_events = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(target=_serve, name="gravsnake-bench", daemon=True,
                                  args=(description, dynamics, dt, steps, [float(x) for x in q0], seed,
-                                       interface, channel, child_commands, child_events))
+                                       interface, channel, homed, child_commands, child_events))
         self._proc.start()
         child_commands.close()
         child_events.close()

@@ -109,6 +109,11 @@ class Device:
     def reset_application(self) -> None:
         """The profile's power-up state (subclasses)."""
 
+    def set_homed(self, token: int) -> None:
+        """The state homing earlier in this power cycle leaves: ``token`` in 0x2100 (and, in
+        subclasses, the counts homing in the description's home configuration set)."""
+        self.node.sdo[od.HOMING_TOKEN].raw = token
+
     @property
     def nmt_state(self) -> int:
         return self.node.nmt._state
@@ -355,6 +360,11 @@ class Drive(Device):
             if homing_start and self.values[(od.MODES, 0)] == od.HOMING and self.state == "OPERATION ENABLED":
                 self._home()
 
+    def set_homed(self, token: int) -> None:
+        super().set_homed(token)
+        # homed at joint angle 0 (the tilt level, the azimuth at the base's heading)
+        self.bias = od.counts_of(self.spec, self.spec.home_offset) - od.counts_of(self.spec, 0.0)
+
     def _home(self) -> None:
         sw = self.values[(od.STATUSWORD, 0)] & ~(od.SW_HOMING_ATTAINED | od.SW_HOMING_ERROR | od.SW_TARGET_REACHED)
         method = self.get(od.HOMING_METHOD)
@@ -461,6 +471,10 @@ class Encoder(Device):
             self.bias = value - od.counts_of(self.spec, self._angle)
             self.values[(od.ENC_POSITION, 0)] = value & 0xFFFFFFFF
 
+    def set_homed(self, token: int) -> None:
+        super().set_homed(token)
+        self.bias = 0       # the preset at the home angle: the count is the homed one at every angle
+
     def lose_counts(self, n: int) -> None:
         """Fault injection: ``n`` counts lost at once."""
         with self.lock:
@@ -534,6 +548,14 @@ class Bench:
                 d.tick(view, out, now)
                 d._send_events()
         return out
+
+    def set_homed(self, token: int) -> None:
+        """Every device as a bench homed earlier in this power cycle finds it (the sim's
+        ``homed`` parameter): the counts homing in the description's home configuration set,
+        the arm moved since to where the plant starts, one token in every device."""
+        with self.lock:
+            for d in self.devices.values():
+                d.set_homed(token)
 
     def close(self) -> None:
         with self.lock:

@@ -48,6 +48,9 @@ def declare_canopen_parameters(node) -> None:
     other_param(node, "bus_interface", "udp_multicast", S, "canopen: python-can interface of the "
                 "emulated bus (udp_multicast; socketcan on a vcan)", read_only=True)
     other_param(node, "bus_channel", "", S, "canopen: the bus channel ('' = the description's)", read_only=True)
+    other_param(node, "homed", False, ParameterType.PARAMETER_BOOL, "canopen: the devices power up as "
+                "homing earlier in this power cycle left them (the counts of the home configuration, "
+                "one token), the arm since moved to the initial configuration", read_only=True)
     float_param(node, "fault_can_drop_rate", 0.0, "canopen: fraction of the devices' frames lost", 0.0, 1.0)
     for name, text in (("fault_heartbeat_stop", "a device that stops its heartbeat"),
                        ("fault_emcy", "'device:0xCODE': an EMCY (on a drive, FAULT too)"),
@@ -71,13 +74,13 @@ class CanopenFace:
     The plant and its devices run in a process of their own (:class:`BenchProcess`)."""
 
     def __init__(self, node, interface: str, channel: str, seed: int, description: str, dynamics: str,
-                 dt: float, steps: int, q0):
+                 dt: float, steps: int, q0, homed: bool = False):
         self.node, self.desc = node, node.desc
         if self.desc.canopen is None:
             raise RuntimeError(f"the description '{self.desc.name}' has no 'canopen:' section")
         channel = channel or self.desc.canopen.channel
         self._problems: list[str] = []
-        self.bench = BenchProcess(description, dynamics, dt, steps, q0, seed, interface, channel,
+        self.bench = BenchProcess(description, dynamics, dt, steps, q0, seed, interface, channel, homed,
                                   on_problem=self._problems.append)
         # Deep histories: a reliable write whose history is full of samples a slow reader has
         # not acknowledged blocks

@@ -447,9 +447,10 @@ class Plant:
         self._az_timed_out = True
         self._az_stop()
 
-    def command_brakes(self, engaged: Mapping[str, bool]) -> None:
-        """Command brakes (True = engaged) of the named passive joints; others keep their command."""
-        nxt = self._brakes.command(self._k, engaged)
+    def command_brakes(self, engaged: Mapping[str, bool], keepalive: bool = True) -> None:
+        """Command brakes (True = engaged) of the named passive joints; others keep their command.
+        ``keepalive=False`` (a stale command's engagements) leaves the command timeout running."""
+        nxt = self._brakes.command(self._k, engaged, keepalive)
         if nxt < self._next_event:
             self._next_event = nxt
 

@@ -186,7 +186,7 @@ class SimNode(Node):
         if p("interface") == "canopen":
             from gravsnake_sim.canopen_node import CanopenFace
             self._can = CanopenFace(self, p("bus_interface"), p("bus_channel"), p("seed"), p("robot_description"),
-                                    p("dynamics"), p("physics_step"), self._steps_per_msg, q0)
+                                    p("dynamics"), p("physics_step"), self._steps_per_msg, q0, p("homed"))
             return
         cmd_group = MutuallyExclusiveCallbackGroup()
         self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_tilt, TILT_QOS,
@@ -320,7 +320,14 @@ class SimNode(Node):
         problem = self._stamp_problem(stamp, "brake command")
         if problem:
             if self._news(problem):
-                self.get_logger().warn(problem)
+                self.get_logger().warn(problem + "; only its engagements taken")
+            # engaging is the safe direction: a late lock still locks, a late release is not taken
+            late = {j: True for j, e in zip(msg.name, msg.engaged) if e} if len(msg.name) == len(msg.engaged) else {}
+            try:
+                if late:
+                    self.plant.command_brakes(late, keepalive=False)
+            except PlantInputError:
+                pass        # unknown names: the fresh path reports them
             return
         if len(msg.name) != len(msg.engaged):
             problem = (f"rejected brake command: {len(msg.name)} names but {len(msg.engaged)} "

@@ -126,6 +126,21 @@ def test_brakes_fail_safe_on_command_timeout(cls):
 
 
 @pytest.mark.parametrize("cls", PLANTS)
+def test_a_stale_commands_engagement_is_taken_and_keeps_nothing_alive(cls):
+    """keepalive=False (a stale brake command's engagements, docs/interfaces.md): the named
+    brake engages, and the command timeout still runs from the last fresh command."""
+    p = cls(DESC)
+    to_steps = int(round(DESC.servo.cmd_timeout / p.dt))
+    drive(p, 0.3, brakes={"joint_2": False})
+    p.command_brakes({"joint_2": True}, keepalive=False)
+    p.step(int(round(DESC.links[1].brake.engage_delay / p.dt)) + 1)
+    assert p.brake_state() == {"joint_2": True, "joint_3": True} and not p.brakes_timed_out
+    p.command_brakes({"joint_2": True}, keepalive=False)
+    p.step(to_steps)
+    assert p.brakes_timed_out and p.brake_commanded() == {"joint_2": True, "joint_3": True}
+
+
+@pytest.mark.parametrize("cls", PLANTS)
 def test_servo_returns_to_zero_on_timeout(cls):
     p = cls(DESC, q0=DESC.configuration("experiment_1"))
     amp = 1.2 * DEG

@@ -422,12 +422,15 @@ class Master:
             if "azimuth" not in self._sent:
                 self._send("azimuth")
 
-    def set_brakes(self, engaged: dict[str, bool]) -> None:
+    def set_brakes(self, engaged: dict[str, bool], keepalive: bool = True) -> None:
+        """Command the named brakes; ``keepalive=False`` (a stale command's engagements) leaves
+        the command timeout running."""
         with self.lock:
             if not (self.active and self._accepting) or self.fault is not None or not self.homed:
                 return
             now = self.clock()
-            self._brakes_at = now
+            if keepalive:
+                self._brakes_at = now
             for j, e in engaged.items():
                 if j in self._engaged and self._engaged[j] != bool(e):
                     self._engaged[j] = bool(e)

@@ -225,12 +225,21 @@ def bus_load(bus: CanopenBus) -> float:
 
 
 def counts_of(device: CanDevice, angle: float) -> int:
-    """The device's count for joint ``angle`` (rad) once homed."""
-    return int(round(device.direction * (angle - device.offset) / device.radians_per_count))
+    """The device's count for joint ``angle`` (rad) once homed.
+
+    A drive's count is the nearest (a setpoint, 400 000 counts a turn). A passive joint's
+    encoder counts edges as the sim's encoder does: count n holds the angles from
+    ``angle_of(n)`` up to one count above, so ``joint_states`` carries a count's lower edge in
+    the joint's own direction and the laws' estimate (reading plus half a count) is unbiased.
+    """
+    u = (angle - device.offset) / device.radians_per_count
+    if device.kind == "encoder":
+        return device.direction * math.floor(u)
+    return int(round(device.direction * u))
 
 
 def angle_of(device: CanDevice, counts: int) -> float:
-    """The joint angle (rad) of the device's count ``counts``."""
+    """The joint angle (rad) of the device's count ``counts`` (an encoder's: its lower edge)."""
     return device.offset + device.direction * counts * device.radians_per_count
 
 

@@ -238,10 +238,10 @@ class HardwareNode(LifecycleNode):
         self._publish_diagnostics()
 
     # ---------------------------------------------------------------- commands
-    def _fresh(self, msg, what: str) -> bool:
+    def _fresh(self, msg, what: str, taken: str = "") -> bool:
         age = self.get_clock().now().nanoseconds - stamp_to_ns(msg.header.stamp)
         if age > self._timeout_ns:
-            self.get_logger().warn(f"ignoring a stale {what} ({age * 1e-9:.3f} s old)",
+            self.get_logger().warn(f"ignoring a stale {what} ({age * 1e-9:.3f} s old){taken}",
                                    throttle_duration_sec=2.0)
             return False
         return True
@@ -271,8 +271,12 @@ class HardwareNode(LifecycleNode):
                                     f"({len(msg.engaged)} flags); braked joints: {sorted(known)}",
                                     throttle_duration_sec=2.0)
             return
-        if self._fresh(msg, "brake command"):
-            self.master.set_brakes(dict(zip(msg.name, (bool(e) for e in msg.engaged))))
+        engaged = dict(zip(msg.name, (bool(e) for e in msg.engaged)))
+        if self._fresh(msg, "brake command", "; only its engagements taken"):
+            self.master.set_brakes(engaged)
+        elif any(engaged.values()):
+            # engaging is the safe direction: a late lock still locks, a late release is not taken
+            self.master.set_brakes({j: True for j, e in engaged.items() if e}, keepalive=False)
 
     # ---------------------------------------------------------------- homing
     def _home_goal(self, goal) -> GoalResponse:
