@@ -78,6 +78,22 @@ FAULT_PARAMS = (
 )
 
 
+def initial_positions(desc, positions, configuration: str) -> np.ndarray:
+    """``initial_positions`` (one angle per passive joint) or the named configuration."""
+    q0 = np.asarray(positions, dtype=float)
+    n = desc.n - 1
+    if q0.shape == (n,):
+        if not np.all(np.isfinite(q0)):
+            raise DescriptionError(f"parameter 'initial_positions' {q0.tolist()} is not finite")
+        return q0
+    if q0.shape == (1,) and q0[0] == 0.0:   # the default: not given
+        return desc.configuration(configuration)
+    raise DescriptionError(
+        f"parameter 'initial_positions' has {q0.size} entries; give one angle (rad) per passive "
+        f"joint ({n}: {', '.join(desc.passive_joint_names)}) or leave it out and name an "
+        f"initial_configuration")
+
+
 class SimNode(Node):
     """ROS face of a :class:`gravsnake_sim.plant.Plant`."""
 
@@ -128,7 +144,7 @@ class SimNode(Node):
             raise RuntimeError(f"parameter 'dynamics' must be 'full' or 'reduced', not '{p('dynamics')}'")
         try:
             self.desc = load_description(p("robot_description"))
-            q0 = self._initial_positions(p("initial_positions"), p("initial_configuration"))
+            q0 = initial_positions(self.desc, p("initial_positions"), p("initial_configuration"))
         except DescriptionError as e:
             raise RuntimeError(str(e)) from None
         self.fast = p("mode") == "fast"
@@ -210,21 +226,6 @@ class SimNode(Node):
         # actuator topic has one writer, so the lock-step trajectory does not depend on it.
         self.create_timer(WRITER_WATCH_PERIOD, self._watch_writers,
                           clock=RosClock(clock_type=ClockType.STEADY_TIME))
-
-    def _initial_positions(self, positions, configuration: str) -> np.ndarray:
-        """``initial_positions`` (one angle per passive joint) or the named configuration."""
-        q0 = np.asarray(positions, dtype=float)
-        n = self.desc.n - 1
-        if q0.shape == (n,):
-            if not np.all(np.isfinite(q0)):
-                raise DescriptionError(f"parameter 'initial_positions' {q0.tolist()} is not finite")
-            return q0
-        if q0.shape == (1,) and q0[0] == 0.0:   # the default: not given
-            return self.desc.configuration(configuration)
-        raise DescriptionError(
-            f"parameter 'initial_positions' has {q0.size} entries; give one angle (rad) per passive "
-            f"joint ({n}: {', '.join(self.desc.passive_joint_names)}) or leave it out and name an "
-            f"initial_configuration")
 
     def _news(self, text: str) -> bool:
         """True if nothing of the kind of ``text`` (numbers aside) was logged in the last 2 s.
@@ -317,24 +318,20 @@ class SimNode(Node):
         if self._writers_problem:
             self._hold_safe("brakes")
             return
-        problem = self._stamp_problem(stamp, "brake command")
-        if problem:
-            if self._news(problem):
-                self.get_logger().warn(problem + "; only its engagements taken")
-            # engaging is the safe direction: a late lock still locks, a late release is not taken
-            late = {j: True for j, e in zip(msg.name, msg.engaged) if e} if len(msg.name) == len(msg.engaged) else {}
-            try:
-                if late:
-                    self.plant.command_brakes(late, keepalive=False)
-            except PlantInputError:
-                pass        # unknown names: the fresh path reports them
-            return
+        stale = self._stamp_problem(stamp, "brake command")
+        if stale and self._news(stale):
+            self.get_logger().warn(stale + "; only its engagements taken")
+        problem = None
         if len(msg.name) != len(msg.engaged):
             problem = (f"rejected brake command: {len(msg.name)} names but {len(msg.engaged)} "
                        "engaged flags; brakes unchanged")
         else:
+            # engaging is the safe direction: of a stale command a late lock still locks, and
+            # neither a release nor a keep-alive is taken
+            engaged = {j: bool(e) for j, e in zip(msg.name, msg.engaged) if e or not stale}
             try:
-                self.plant.command_brakes(dict(zip(msg.name, (bool(e) for e in msg.engaged))))
+                if engaged or not stale:
+                    self.plant.command_brakes(engaged, keepalive=not stale)
             except PlantInputError as e:
                 problem = f"rejected {e}; brakes unchanged"
         if problem and self._news(problem):

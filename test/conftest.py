@@ -32,17 +32,23 @@ def pytest_unconfigure(config):
 # with -n 2 --dist loadgroup. The tests that start ROS nodes form one group and run one at a
 # time on one worker, as they would alone: their nodes' timing is what they test. The others
 # form a second group on the other worker, in the idle scheduling class: they take the CPU the
-# first group leaves, and never hold up its nodes. Without xdist the groups mean nothing.
+# first group leaves, and never hold up its nodes. Tests marked lockstep start nodes that run
+# in lock-step only (the sim's fast mode: the same trajectory at any load) and time nothing
+# by the wall clock: they run in the second group at nice 10, where a starved step just waits
+# (the idle class could starve one past the sim's lockstep_timeout while a test burns both
+# cores). Without xdist the groups mean nothing.
 _WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 _colcon_groups: set = set()       # groups of the selected tests that need the colcon build
 _colcon_module = None
-_idle = False
+_mode = "normal"         # this worker's scheduling: normal, idle (SCHED_IDLE) or lockstep (nice 10)
 
 
 def group_of(item) -> str:
     """The item's xdist group: its own xdist_group mark, else 'ros' for a test marked ros."""
     marks = [m.args[0] if m.args else m.kwargs.get("name", "default") for m in item.iter_markers("xdist_group")]
-    return "_".join(sorted(map(str, marks))) if marks else ("ros" if item.get_closest_marker("ros") else "unit")
+    if marks:
+        return "_".join(sorted(map(str, marks)))
+    return "ros" if item.get_closest_marker("ros") and not item.get_closest_marker("lockstep") else "unit"
 
 
 def pytest_collection_modifyitems(config, items):
@@ -63,20 +69,22 @@ def pytest_collection_finish(session):
 
 
 def pytest_runtest_setup(item):
-    global _idle
+    global _mode
     if _WORKER is None:
         return
     group = group_of(item)
     if group in _colcon_groups:    # this worker runs the colcon tests: their build starts with it
         _colcon_module.start_colcon_build()
-    idle = group == "unit"
-    if idle != _idle and hasattr(os, "SCHED_IDLE"):     # Linux; elsewhere the groups just run side by side
+    mode = "lockstep" if item.get_closest_marker("lockstep") else ("idle" if group == "unit" else "normal")
+    if mode != _mode and hasattr(os, "SCHED_IDLE"):     # Linux; elsewhere the groups just run side by side
         try:
-            os.sched_setscheduler(0, os.SCHED_IDLE if idle else os.SCHED_OTHER, os.sched_param(0))
+            os.sched_setscheduler(0, os.SCHED_IDLE if mode == "idle" else os.SCHED_OTHER, os.sched_param(0))
+            if mode != "idle":
+                os.setpriority(os.PRIO_PROCESS, 0, 10 if mode == "lockstep" else 0)
         except PermissionError:
-            pytest.fail(f"{item.nodeid} (group {group}) on a worker that ran the idle group, and "
-                        "this user may not leave the idle class: run with -n 2 --dist loadgroup")
-        _idle = idle
+            pytest.fail(f"{item.nodeid} (group {group}) on a worker that ran the idle or lockstep tests, "
+                        "and this user may not raise its priority again: run with -n 2 --dist loadgroup")
+        _mode = mode
 
 
 def pytest_report_header(config):

@@ -1,6 +1,4 @@
-"""Not collected by pytest yet (not reliable on a loaded 2-core machine; see the closing note).
-
-The emulated CANopen bench through the real processes, in real time.
+"""The emulated CANopen bench through the real processes, in real time.
 
 ``sim interface:=canopen`` (full dynamics: the plant behind two CiA 402 drives, a CiA 401 I/O
 module and two CiA 406 encoders on python-can's udp_multicast bus), ``hardware`` (autostart:
@@ -36,10 +34,10 @@ ERROR = b"\x02"      # DiagnosticStatus.ERROR (a byte field in rclpy)
 class Bench:
     """The four processes and a client that records what the tests look at."""
 
-    def __init__(self, tmp_path, controller: bool = True):
+    def __init__(self, tmp_path, controller: bool = True, initial: str = "home", homed: bool = False):
         self.tmp_path = tmp_path
-        self.procs = {"sim": NodeProcess("sim", {"interface": "canopen", "bus_channel": CHANNEL,
-                                                 "initial_configuration": "home", "seed": 3}, tmp_path,
+        self.procs = {"sim": NodeProcess("sim", {"interface": "canopen", "bus_channel": CHANNEL, "homed": homed,
+                                                 "initial_configuration": initial, "seed": 3}, tmp_path,
                                          nice=BUS_NICE, env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"})}
         if controller:
             for exe in ("controller", "sequencer"):
@@ -113,12 +111,21 @@ def _link_goal(target):
     return DeployLink.Goal(joint="joint_2", target=target)
 
 
-def test_homing_experiment_1_and_a_restart(bench):
-    """Before homing: no joint_states, the diagnostics say why, a goal is refused. After it
-    every joint reads the plant within one count; experiment 1 (35 -> 50 deg, fast law) ends
-    within 0.1 deg of the target on the plant's truth and within 1.3x its bound; a restart of
-    the hardware node keeps the homing (joint_states at once, no new homing)."""
-    from gravsnake_interfaces.action import DeployLink, MoveLink
+def _lower_edges_of_the_truth(b) -> None:
+    """joint_states carries each passive joint's count by its lower edge (docs/interfaces.md):
+    the plant's angle lies within one count above it."""
+    read = dict(zip(b.client.last("/joint_states").name, b.client.last("/joint_states").position))
+    truth = b.truth()
+    for j in ("joint_2", "joint_3"):
+        assert 0.0 <= truth[j] - read[j] < COUNT, (j, read[j] / D, truth[j] / D)
+    assert abs(read["joint_1"] - truth["joint_1"]) < 1e-4
+
+
+def test_homing_and_a_restart_that_keeps_it(bench):
+    """Before homing: no joint_states, the diagnostics say why, a move is refused. After it
+    every joint reads the plant within one count; a restart of the hardware node keeps the
+    homing (joint_states at once, no new homing)."""
+    from gravsnake_interfaces.action import MoveLink
     b = bench
     wait_until(lambda: "active: SYNC" in b.procs["hardware"].output(), 30, "the hardware node active")
     wait_until(lambda: b.hardware_status() is not None and "not homed" in b.hardware_status().message, 10,
@@ -129,32 +136,11 @@ def test_homing_experiment_1_and_a_restart(bench):
     refused = b.client.result(b.client.send_goal(move, MoveLink.Goal(joint="joint_2", target=50 * D, release=True)),
                               30)[1]
     assert not refused.success and "joint_states" in refused.outcome.message, refused.outcome.message
-    link = b.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
 
     res = b.home()
     assert res.success, res.outcome.message
     wait_until(lambda: b.client.last("/joint_states") is not None, 5, "joint_states after homing")
-    read = dict(zip(b.client.last("/joint_states").name, b.client.last("/joint_states").position))
-    truth = b.truth()
-    for j in ("joint_2", "joint_3"):
-        assert abs(read[j] - truth[j]) <= COUNT, (j, read[j] / D, truth[j] / D)
-    assert abs(read["joint_1"] - truth["joint_1"]) < 1e-4
-
-    res = b.deploy("experiment_1")
-    assert res.success, res.outcome.message
-    done = b.client.result(b.client.send_goal(link, _link_goal(50 * D)), 60)[1]
-    assert done.success, done.outcome.message
-    wait_until(lambda: b.client.last("/sim/truth/brakes") is not None and all(b.client.last("/sim/truth/brakes").engaged),
-               5, "every brake engaged (truth)")
-    locked = b.client.last("/sim/truth/brakes").header.stamp
-    wait_until(lambda: b.client.last("/sim/truth/joint_states").header.stamp.sec > locked.sec + 0, 3,
-               "a truth sample after the lock")
-    error = b.truth()["joint_2"] - 50 * D
-    assert abs(error) < 0.1 * D, error / D
-    move = done.report
-    ratio = move.move_time / move.minimum_time
-    assert ratio <= 1.3, (move.move_time, move.minimum_time)
-    print(f"experiment 1 on the bench: error {error / D:+.3f} deg, {move.move_time:.3f} s, {ratio:.2f}x the bound")
+    _lower_edges_of_the_truth(b)
 
     b.procs["hardware"].stop()
     before = b.client.last("/joint_states").header.stamp
@@ -163,8 +149,37 @@ def test_homing_experiment_1_and_a_restart(bench):
     assert "; homed" in hw.output(), hw.output()
     wait_until(lambda: b.client.last("/joint_states").header.stamp.sec > before.sec + 1, 5,
                "joint_states without homing again")
-    read = dict(zip(b.client.last("/joint_states").name, b.client.last("/joint_states").position))
-    assert abs(read["joint_2"] - b.truth()["joint_2"]) <= COUNT
+    _lower_edges_of_the_truth(b)
+
+
+def test_experiment_1_on_the_bench(tmp_path):
+    """Experiment 1 (35 -> 50 deg, the default law) at the description's SYNC rate, on a bench
+    homed earlier in this power cycle (the sim's ``homed``; the hardware node finds the token,
+    as after a restart): within 0.1 deg of the target on the plant's truth, within 1.3x its
+    bound."""
+    from gravsnake_interfaces.action import DeployLink
+    b = Bench(tmp_path, initial="experiment_1", homed=True)
+    try:
+        wait_until(lambda: "active: SYNC" in b.procs["hardware"].output(), 30, "the hardware node active")
+        assert "; homed" in b.procs["hardware"].output(), b.procs["hardware"].output()
+        wait_until(lambda: b.client.last("/joint_states") is not None, 5, "joint_states of a homed bench")
+        _lower_edges_of_the_truth(b)
+        link = b.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
+        done = b.client.result(b.client.send_goal(link, _link_goal(50 * D)), 60)[1]
+        assert done.success, done.outcome.message
+        wait_until(lambda: b.client.last("/sim/truth/brakes") is not None
+                   and all(b.client.last("/sim/truth/brakes").engaged), 5, "every brake engaged (truth)")
+        locked = b.client.last("/sim/truth/brakes").header.stamp
+        wait_until(lambda: b.client.last("/sim/truth/joint_states").header.stamp.sec > locked.sec, 3,
+                   "a truth sample after the lock")
+        error = b.truth()["joint_2"] - 50 * D
+        move = done.report
+        ratio = move.move_time / move.minimum_time
+        print(f"experiment 1 on the bench: error {error / D:+.3f} deg, {move.move_time:.3f} s, {ratio:.2f}x the bound")
+        assert abs(error) < 0.1 * D, error / D
+        assert ratio <= 1.3, (move.move_time, move.minimum_time)
+    finally:
+        b.close()
 
 
 def _released(b) -> bool:
@@ -236,28 +251,29 @@ def test_a_stuck_valve_is_a_fault_naming_its_joint(bench):
                "an ERROR on /diagnostics naming joint_2's valve")
 
 
-def _description(tmp_path, change) -> str:
+def _description(tmp_path, name, change) -> str:
     data = yaml.safe_load((ROOT / "config" / "prototype.yaml").read_text())
     change(data["canopen"]["devices"])
-    path = tmp_path / "bench.yaml"
+    path = tmp_path / f"bench_{name}.yaml"
     path.write_text(yaml.safe_dump(data))
     return str(path)
 
 
-@pytest.mark.parametrize("change, words", [
-    (lambda devs: devs[3].update(product_code=0x0999), ["encoder_2", "0x1018:02", "0x999"]),
-    (lambda devs: devs[4].update(node_id=9), ["encoder_3", "absent"]),
-])
-def test_configure_refused_names_the_device(tmp_path, change, words):
+def test_configure_refused_names_the_device(tmp_path):
+    """A description whose identity the bench does not match, then one that names a node id no
+    device answers: each configure is refused with the device and the object named."""
     b = Bench(tmp_path, controller=False)
     try:
         wait_until(lambda: "active: SYNC" in b.procs["hardware"].output(), 30, "the bench's own node active")
-        b.procs["hardware"].stop()
-        hw = b.start_hardware(_description(tmp_path, change))
-        wait_until(lambda: "configure refused" in hw.output(), 20, "configure refused")
-        line = next(x for x in hw.output().splitlines() if "configure refused" in x)
-        for w in words:
-            assert w in line, line
-        assert "active: SYNC" not in hw.output()
+        for name, change, words in (
+                ("identity", lambda devs: devs[3].update(product_code=0x0999), ["encoder_2", "0x1018:02", "0x999"]),
+                ("absent", lambda devs: devs[4].update(node_id=9), ["encoder_3", "absent"])):
+            b.procs["hardware"].stop()
+            hw = b.start_hardware(_description(tmp_path, name, change))
+            wait_until(lambda: "configure refused" in hw.output(), 20, f"configure refused ({name})")
+            line = next(x for x in hw.output().splitlines() if "configure refused" in x)
+            for w in words:
+                assert w in line, line
+            assert "active: SYNC" not in hw.output()
     finally:
         b.close()

@@ -167,6 +167,7 @@ def joint(client, name):
 
 
 @pytest.mark.ros
+@pytest.mark.lockstep
 @pytest.mark.slow
 def test_deploy_a_link(nodes):
     code, out = finish(gravsnake("deploy", "joint_2", "50deg"))
@@ -181,6 +182,7 @@ def test_deploy_a_link(nodes):
 
 
 @pytest.mark.ros
+@pytest.mark.lockstep
 def test_rejected_goal_prints_the_reason(nodes):
     before = joint(nodes, "joint_2")
     code, out = finish(gravsnake("deploy", "joint_2", "3.2"))           # radians: beyond 179 deg
@@ -193,6 +195,7 @@ def test_rejected_goal_prints_the_reason(nodes):
 
 
 @pytest.mark.ros
+@pytest.mark.lockstep
 def test_reach_outside_the_box_is_refused_with_the_reason(nodes):
     before = joint(nodes, "joint_2")
     code, out = finish(gravsnake("reach", "1.5", "0.5", "--box", "small_wing"))
@@ -203,6 +206,7 @@ def test_reach_outside_the_box_is_refused_with_the_reason(nodes):
 
 
 @pytest.mark.ros
+@pytest.mark.lockstep
 @pytest.mark.slow
 def test_ctrl_c_cancels_and_waits_for_the_safe_stop(nodes):
     proc = gravsnake("deploy", "joint_2", "30deg", "--sigmoid", "--duration", "30")
@@ -243,6 +247,7 @@ def test_no_sequencer_on_the_domain():
 
 # ------------------------------------------------------------------------------ identify
 @pytest.mark.ros
+@pytest.mark.lockstep
 @pytest.mark.slow
 def test_identify_prints_the_table_and_loads_the_file(nodes, tmp_path):
     path = tmp_path / "cal.yaml"
@@ -267,6 +272,7 @@ def test_identify_prints_the_table_and_loads_the_file(nodes, tmp_path):
 
 
 @pytest.mark.ros
+@pytest.mark.lockstep
 @pytest.mark.slow
 def test_identify_refused_prints_the_reason(nodes):
     code, out = finish(gravsnake("identify", "joint_2", "--at", "35deg"))

@@ -53,6 +53,7 @@ def _wait_lock_step(procs) -> None:
 
 
 @pytest.mark.ros
+@pytest.mark.lockstep
 @pytest.mark.slow
 def test_two_arms_in_their_namespaces_share_a_graph(two_arms):
     from gravsnake_interfaces.action import DeployLink
@@ -88,6 +89,7 @@ def test_two_arms_in_their_namespaces_share_a_graph(two_arms):
 
 
 @pytest.mark.ros
+@pytest.mark.lockstep
 @pytest.mark.slow
 def test_the_cli_in_a_namespace_moves_that_arm_alone(two_arms):
     """``gravsnake --namespace /arm_b deploy joint_2 50deg``: arm_b's joint_2 ends at 50 deg,
@@ -125,6 +127,7 @@ def test_the_cli_in_a_namespace_moves_that_arm_alone(two_arms):
 
 
 @pytest.mark.ros
+@pytest.mark.lockstep
 @pytest.mark.slow
 def test_the_demo_in_a_namespace_runs_and_records_that_arm(tmp_path):
     """``demo --namespace /arm_d`` (on a domain of its own) starts the arm's nodes in /arm_d,

@@ -51,6 +51,9 @@
     # canopen: python-can interface and channel of the emulated bus ('' = the description's).
     bus_interface: udp_multicast
     bus_channel: ""
+    # canopen: the devices power up as homing earlier in this power cycle left them (the home
+    # configuration's counts, one token), the arm since moved to the initial configuration.
+    homed: false
     # canopen faults: frames lost (0 .. 1), a device whose heartbeat stops, 'device:0xCODE' an
     # EMCY, a joint whose valve sticks, 'device:n' counts lost, a device that restarts.
     fault_can_drop_rate: 0.0

@@ -219,5 +219,5 @@ class MasterProcess:
     def set_azimuth(self, position: float, velocity: float, hold: bool) -> None:
         self._tell("set_azimuth", position, velocity, hold)
 
-    def set_brakes(self, engaged: dict) -> None:
-        self._tell("set_brakes", engaged)
+    def set_brakes(self, engaged: dict, keepalive: bool = True) -> None:
+        self._tell("set_brakes", engaged, keepalive)
