@@ -40,7 +40,8 @@ def pytest_unconfigure(config):
 _WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 _colcon_groups: set = set()       # groups of the selected tests that need the colcon build
 _colcon_module = None
-_mode = "normal"         # this worker's scheduling: normal, idle (SCHED_IDLE) or lockstep (nice 10)
+_mode = "normal"         # this worker's scheduling: normal, idle (SCHED_IDLE) or lockstep
+LOCKSTEP_NICE = int(os.environ.get("GRAVSNAKE_LOCKSTEP_NICE", "10"))
 
 
 def group_of(item) -> str:
@@ -80,7 +81,7 @@ def pytest_runtest_setup(item):
         try:
             os.sched_setscheduler(0, os.SCHED_IDLE if mode == "idle" else os.SCHED_OTHER, os.sched_param(0))
             if mode != "idle":
-                os.setpriority(os.PRIO_PROCESS, 0, 10 if mode == "lockstep" else 0)
+                os.setpriority(os.PRIO_PROCESS, 0, LOCKSTEP_NICE if mode == "lockstep" else 0)
         except PermissionError:
             pytest.fail(f"{item.nodeid} (group {group}) on a worker that ran the idle or lockstep tests, "
                         "and this user may not raise its priority again: run with -n 2 --dist loadgroup")

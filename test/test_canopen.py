@@ -28,39 +28,56 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 # the controller, the sequencer and the tests, as on a bench (docs/hardware.md): a 2-core
 # machine loaded by an admission must not hold a heartbeat past the 0.1 s consumer time.
 BUS_NICE = -10
+# The fault, homing and configure tests run the bench at a fifth of the description's SYNC rate
+# (a copy of the description), and so at a fifth of the bus processes' CPU; experiment 1 runs
+# at the description's 500 Hz.
+FAULT_SYNC_RATE = 100.0
 ERROR = b"\x02"      # DiagnosticStatus.ERROR (a byte field in rclpy)
 
 
 class Bench:
     """The four processes and a client that records what the tests look at."""
 
-    def __init__(self, tmp_path, controller: bool = True, initial: str = "home", homed: bool = False):
+    def __init__(self, tmp_path, controller: bool = True, initial: str = "home", homed: bool = False,
+                 sync_rate: float | None = FAULT_SYNC_RATE):
         self.tmp_path = tmp_path
+        self.description = "prototype" if sync_rate is None else _description(
+            tmp_path, f"sync_{sync_rate:g}", lambda can: can.update(sync_rate=sync_rate))
         self.procs = {"sim": NodeProcess("sim", {"interface": "canopen", "bus_channel": CHANNEL, "homed": homed,
-                                                 "initial_configuration": initial, "seed": 3}, tmp_path,
+                                                 "initial_configuration": initial, "seed": 3,
+                                                 "robot_description": self.description}, tmp_path,
                                          nice=BUS_NICE, env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"})}
         if controller:
             for exe in ("controller", "sequencer"):
                 self.procs[exe] = NodeProcess(exe, {"robot_description": "prototype"}, tmp_path)
-            # the hardware node last, once the others are up: their start-up is the one burst of
-            # CPU that could hold the emulated devices' heartbeats past the consumer time
-            for exe in ("controller", "sequencer"):
-                wait_until(lambda: "ready" in self.procs[exe].output(), 60, f"the {exe} ready")
-        wait_until(lambda: "emulated CANopen bench" in self.procs["sim"].output(), 60, "the bench's devices")
-        self.start_hardware()
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+        from gravsnake_interfaces.action import DeployLink, Home, MoveLink
         from gravsnake_interfaces.msg import Brakes
         from sensor_msgs.msg import JointState
+        # every endpoint of the test's own before the hardware node starts: DDS discovers them
+        # while it configures, not mid-move (a publish waits on a reader's discovery)
         self.client = Client()
         self.client.record(JointState, "/joint_states", keep=5000)
         self.client.record(JointState, "/sim/truth/joint_states", keep=5000)
         self.client.record(Brakes, "/sim/truth/brakes", keep=5000)
         self.client.record(DiagnosticArray, "/diagnostics", keep=5000)
         self.client.record(DiagnosticStatus, "/hardware/fault", keep=100)
+        self.actions = {}
+        if controller:
+            self.actions = {name: self.client.action_client(kind, name, timeout=60) for kind, name in (
+                (DeployLink, "/sequencer/deploy_link"), (MoveLink, "/controller/move_link"))}
+            # the hardware node last, once the others are up: their start-up is the one burst of
+            # CPU that could hold the emulated devices' heartbeats past the consumer time
+            for exe in ("controller", "sequencer"):
+                wait_until(lambda: "ready" in self.procs[exe].output(), 60, f"the {exe} ready")
+        wait_until(lambda: "emulated CANopen bench" in self.procs["sim"].output(), 60, "the bench's devices")
+        self.start_hardware()
+        self.actions["/hardware/home"] = self.client.action_client(Home, "/hardware/home", timeout=30)
 
-    def start_hardware(self, description: str = "prototype") -> NodeProcess:
+    def start_hardware(self, description: str | None = None) -> NodeProcess:
         self.procs["hardware"] = NodeProcess("hardware", {"bus_channel": CHANNEL, "autostart": True,
-                                                          "robot_description": description}, self.tmp_path,
+                                                          "robot_description": description or self.description},
+                                             self.tmp_path,
                                                 nice=BUS_NICE)
         return self.procs["hardware"]
 
@@ -77,18 +94,11 @@ class Bench:
 
     def home(self):
         from gravsnake_interfaces.action import Home
-        ac = self.client.action_client(Home, "/hardware/home", timeout=30)
+        ac = self.actions["/hardware/home"]
         wait_until(lambda: "active: SYNC" in self.procs["hardware"].output(), 30, "the hardware node active")
         gh = self.client.send_goal(ac, Home.Goal())
         assert gh.accepted
         return self.client.result(gh, 20)[1]
-
-    def deploy(self, configuration: str, timeout: float = 90.0):
-        from gravsnake_interfaces.action import Deploy
-        ac = self.client.action_client(Deploy, "/sequencer/deploy", timeout=30)
-        gh = self.client.send_goal(ac, Deploy.Goal(configuration=configuration))
-        assert gh.accepted
-        return self.client.result(gh, timeout)[1]
 
     def close(self) -> None:
         self.client.close()
@@ -132,7 +142,7 @@ def test_homing_and_a_restart_that_keeps_it(bench):
                "diagnostics saying 'not homed'")
     assert b.client.last("/joint_states") is None
     # the controller refuses a move at once (the sequencer would wait its ready_timeout first)
-    move = b.client.action_client(MoveLink, "/controller/move_link", timeout=30)
+    move = b.actions["/controller/move_link"]
     refused = b.client.result(b.client.send_goal(move, MoveLink.Goal(joint="joint_2", target=50 * D, release=True)),
                               30)[1]
     assert not refused.success and "joint_states" in refused.outcome.message, refused.outcome.message
@@ -157,14 +167,13 @@ def test_experiment_1_on_the_bench(tmp_path):
     homed earlier in this power cycle (the sim's ``homed``; the hardware node finds the token,
     as after a restart): within 0.1 deg of the target on the plant's truth, within 1.3x its
     bound."""
-    from gravsnake_interfaces.action import DeployLink
-    b = Bench(tmp_path, initial="experiment_1", homed=True)
+    b = Bench(tmp_path, initial="experiment_1", homed=True, sync_rate=None)
     try:
         wait_until(lambda: "active: SYNC" in b.procs["hardware"].output(), 30, "the hardware node active")
         assert "; homed" in b.procs["hardware"].output(), b.procs["hardware"].output()
         wait_until(lambda: b.client.last("/joint_states") is not None, 5, "joint_states of a homed bench")
         _lower_edges_of_the_truth(b)
-        link = b.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
+        link = b.actions["/sequencer/deploy_link"]
         done = b.client.result(b.client.send_goal(link, _link_goal(50 * D)), 60)[1]
         assert done.success, done.outcome.message
         wait_until(lambda: b.client.last("/sim/truth/brakes") is not None
@@ -190,9 +199,8 @@ def _released(b) -> bool:
 def _start_move(b, target=35 * D):
     """Home, start a DeployLink of joint_2 out of the fold (the first move of a deployment)
     and wait until its brake is released on the plant: mid-move."""
-    from gravsnake_interfaces.action import DeployLink
     assert b.home().success
-    link = b.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
+    link = b.actions["/sequencer/deploy_link"]
     gh = b.client.send_goal(link, _link_goal(target))
     assert gh.accepted
     wait_until(lambda: _released(b), 20, "joint_2 released on the plant")
@@ -239,10 +247,9 @@ def test_a_device_fault_mid_move_ends_in_the_safe_state_with_its_reason(bench, f
 
 def test_a_stuck_valve_is_a_fault_naming_its_joint(bench):
     b = bench
-    from gravsnake_interfaces.action import DeployLink
     assert b.home().success
     assert all(r.successful for r in b.client.set_parameters("sim", {"fault_stuck_valve": "joint_2"}))
-    link = b.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
+    link = b.actions["/sequencer/deploy_link"]
     res = b.client.result(b.client.send_goal(link, _link_goal(35 * D)), 30)[1]
     assert not res.success
     assert "joint_2" in res.outcome.message and ("valve" in res.outcome.message or "brake" in res.outcome.message), \
@@ -253,7 +260,7 @@ def test_a_stuck_valve_is_a_fault_naming_its_joint(bench):
 
 def _description(tmp_path, name, change) -> str:
     data = yaml.safe_load((ROOT / "config" / "prototype.yaml").read_text())
-    change(data["canopen"]["devices"])
+    change(data["canopen"])
     path = tmp_path / f"bench_{name}.yaml"
     path.write_text(yaml.safe_dump(data))
     return str(path)
@@ -266,8 +273,8 @@ def test_configure_refused_names_the_device(tmp_path):
     try:
         wait_until(lambda: "active: SYNC" in b.procs["hardware"].output(), 30, "the bench's own node active")
         for name, change, words in (
-                ("identity", lambda devs: devs[3].update(product_code=0x0999), ["encoder_2", "0x1018:02", "0x999"]),
-                ("absent", lambda devs: devs[4].update(node_id=9), ["encoder_3", "absent"])):
+                ("identity", lambda can: can["devices"][3].update(product_code=0x0999), ["encoder_2", "0x1018:02", "0x999"]),
+                ("absent", lambda can: can["devices"][4].update(node_id=9), ["encoder_3", "absent"])):
             b.procs["hardware"].stop()
             hw = b.start_hardware(_description(tmp_path, name, change))
             wait_until(lambda: "configure refused" in hw.output(), 20, f"configure refused ({name})")
