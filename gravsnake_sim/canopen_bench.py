@@ -64,7 +64,7 @@ def _serve(description: str, dynamics: str, dt: float, steps: int, q0: list, see
     import signal
     from gravsnake_control.hardware.eds import eds_dir
     from gravsnake_control.hardware.link import open_bus
-    from gravsnake_control.hardware.process import _die_with_parent
+    from gravsnake_control.hardware.process import _die_with_parent, settle_heap
     from gravsnake_control.robot.description import load_description
     from gravsnake_sim.plants import make_plant
     _die_with_parent()
@@ -76,6 +76,7 @@ def _serve(description: str, dynamics: str, dt: float, steps: int, q0: list, see
         bench.set_homed(random.SystemRandom().randrange(1, 2**32))
     rng, drop = random.Random(seed), [0.0]
     send_frame = bench.network.send_message
+    settle_heap()
 
     def lossy_send(can_id, data, remote=False):
         if drop[0] > 0.0 and rng.random() < drop[0]:

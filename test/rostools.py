@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import atexit
+import ctypes
 import os
 import signal
 import subprocess
@@ -70,6 +71,17 @@ def _kill_leftovers():
             proc.kill()
 
 
+def _child_setup(nice: int) -> None:
+    """In the node's process before exec: its priority, and death with the test process (a
+    test run killed must not leave nodes on its domain for the next one)."""
+    if nice:
+        os.nice(nice)
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
 class NodeProcess:
     """A gravsnake executable in its own process."""
 
@@ -93,7 +105,7 @@ class NodeProcess:
         # driver's timing, as a bench gives its bus processes priority: docs/hardware.md)
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT,
                                      env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
-                                     preexec_fn=(lambda: os.nice(nice)) if nice else None)
+                                     preexec_fn=lambda: _child_setup(nice))
         _running.add(self.proc)
 
     def output(self) -> str:

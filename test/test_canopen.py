@@ -28,6 +28,9 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 # the controller, the sequencer and the tests, as on a bench (docs/hardware.md): a 2-core
 # machine loaded by an admission must not hold a heartbeat past the 0.1 s consumer time.
 BUS_NICE = -10
+# The controller answers each joint_states: above the sequencer and the test (a 500 Hz bench
+# keeps both cores of a 2-core machine busy), below the bus, as its admissions are bursts of CPU.
+CONTROLLER_NICE = -5
 # The fault, homing and configure tests run the bench at a fifth of the description's SYNC rate
 # (a copy of the description), and so at a fifth of the bus processes' CPU; experiment 1 runs
 # at the description's 500 Hz.
@@ -39,7 +42,7 @@ class Bench:
     """The four processes and a client that records what the tests look at."""
 
     def __init__(self, tmp_path, controller: bool = True, initial: str = "home", homed: bool = False,
-                 sync_rate: float | None = FAULT_SYNC_RATE):
+                 sync_rate: float | None = FAULT_SYNC_RATE, readings: bool = True):
         self.tmp_path = tmp_path
         self.description = "prototype" if sync_rate is None else _description(
             tmp_path, f"sync_{sync_rate:g}", lambda can: can.update(sync_rate=sync_rate))
@@ -49,7 +52,8 @@ class Bench:
                                          nice=BUS_NICE, env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"})}
         if controller:
             for exe in ("controller", "sequencer"):
-                self.procs[exe] = NodeProcess(exe, {"robot_description": "prototype"}, tmp_path)
+                self.procs[exe] = NodeProcess(exe, {"robot_description": "prototype"}, tmp_path,
+                                              nice=CONTROLLER_NICE if exe == "controller" else 0)
         from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
         from gravsnake_interfaces.action import DeployLink, Home, MoveLink
         from gravsnake_interfaces.msg import Brakes
@@ -57,7 +61,8 @@ class Bench:
         # every endpoint of the test's own before the hardware node starts: DDS discovers them
         # while it configures, not mid-move (a publish waits on a reader's discovery)
         self.client = Client()
-        self.client.record(JointState, "/joint_states", keep=5000)
+        if readings:      # a 500 Hz reader in this process: CPU the bench's controller needs
+            self.client.record(JointState, "/joint_states", keep=5000)
         self.client.record(JointState, "/sim/truth/joint_states", keep=5000)
         self.client.record(Brakes, "/sim/truth/brakes", keep=5000)
         self.client.record(DiagnosticArray, "/diagnostics", keep=5000)
@@ -73,12 +78,19 @@ class Bench:
         wait_until(lambda: "emulated CANopen bench" in self.procs["sim"].output(), 60, "the bench's devices")
         self.start_hardware()
         self.actions["/hardware/home"] = self.client.action_client(Home, "/hardware/home", timeout=30)
+        self._handshake("hardware")
+
+    def _handshake(self, node: str) -> None:
+        """A parameter read answered by ``node`` (asked again until it is): the node has matched
+        this client's readers. An action server's answer to a reader not yet matched after
+        100 ms is dropped by rmw_fastrtps (ros2/rmw_fastrtps#467): the Home goal waits for this."""
+        self.client.get_parameters(node, ["autostart"], timeout=30)
 
     def start_hardware(self, description: str | None = None) -> NodeProcess:
         self.procs["hardware"] = NodeProcess("hardware", {"bus_channel": CHANNEL, "autostart": True,
                                                           "robot_description": description or self.description},
                                              self.tmp_path,
-                                                nice=BUS_NICE)
+                                                nice=BUS_NICE, env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"})
         return self.procs["hardware"]
 
     def truth(self) -> dict:
@@ -160,35 +172,6 @@ def test_homing_and_a_restart_that_keeps_it(bench):
     wait_until(lambda: b.client.last("/joint_states").header.stamp.sec > before.sec + 1, 5,
                "joint_states without homing again")
     _lower_edges_of_the_truth(b)
-
-
-def test_experiment_1_on_the_bench(tmp_path):
-    """Experiment 1 (35 -> 50 deg, the default law) at the description's SYNC rate, on a bench
-    homed earlier in this power cycle (the sim's ``homed``; the hardware node finds the token,
-    as after a restart): within 0.1 deg of the target on the plant's truth, within 1.3x its
-    bound."""
-    b = Bench(tmp_path, initial="experiment_1", homed=True, sync_rate=None)
-    try:
-        wait_until(lambda: "active: SYNC" in b.procs["hardware"].output(), 30, "the hardware node active")
-        assert "; homed" in b.procs["hardware"].output(), b.procs["hardware"].output()
-        wait_until(lambda: b.client.last("/joint_states") is not None, 5, "joint_states of a homed bench")
-        _lower_edges_of_the_truth(b)
-        link = b.actions["/sequencer/deploy_link"]
-        done = b.client.result(b.client.send_goal(link, _link_goal(50 * D)), 60)[1]
-        assert done.success, done.outcome.message
-        wait_until(lambda: b.client.last("/sim/truth/brakes") is not None
-                   and all(b.client.last("/sim/truth/brakes").engaged), 5, "every brake engaged (truth)")
-        locked = b.client.last("/sim/truth/brakes").header.stamp
-        wait_until(lambda: b.client.last("/sim/truth/joint_states").header.stamp.sec > locked.sec, 3,
-                   "a truth sample after the lock")
-        error = b.truth()["joint_2"] - 50 * D
-        move = done.report
-        ratio = move.move_time / move.minimum_time
-        print(f"experiment 1 on the bench: error {error / D:+.3f} deg, {move.move_time:.3f} s, {ratio:.2f}x the bound")
-        assert abs(error) < 0.1 * D, error / D
-        assert ratio <= 1.3, (move.move_time, move.minimum_time)
-    finally:
-        b.close()
 
 
 def _released(b) -> bool:

@@ -13,11 +13,13 @@ node is killed the heartbeat stops, and the devices' own reaction is what makes 
 from __future__ import annotations
 
 import ctypes
+import gc
 import itertools
 import multiprocessing
 import os
 import queue
 import signal
+import sys
 import threading
 from pathlib import Path
 from typing import Callable
@@ -34,6 +36,16 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)   # PR_SET_PDEATHSIG
     except OSError:     # not Linux: the pipe's end still stops the process
         pass
+
+
+def settle_heap() -> None:
+    """Collect once and freeze what is left (the imports, the object dictionaries): a later full
+    collection then walks only what the cycle allocates, not a pause of tens of ms mid-cycle.
+    And hand the GIL on every 0.5 ms, not 5: a bus process's threads (frames in, the SYNC
+    cycle, events out) each wait for it, and a SYNC held 5 ms a hop misses its period."""
+    gc.collect()
+    gc.freeze()
+    sys.setswitchinterval(0.0005)
 
 
 def end_process(proc, ask_to_stop: Callable[[], None], wait: float = 5.0) -> None:
@@ -79,6 +91,7 @@ def _serve(description: str, interface: str, channel: str, eds_dir: str, command
     master.on_brakes = lambda b: send("brakes", b)
     master.on_fault = lambda f: send("fault", f, master.homed)
     calls: queue.Queue = queue.Queue()
+    settle_heap()
 
     def worker() -> None:
         while True:
