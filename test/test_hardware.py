@@ -304,7 +304,8 @@ def test_nothing_moves_before_homing_and_homing_survives_a_restart(proto, rigs):
     positions, _ = rig.truth()
     home = proto.configuration("home")
     for k, joint in enumerate(proto.passive_joint_names, 1):
-        assert abs(sample.positions[k] - positions[k]) <= COUNT, (joint, sample.positions[k], positions[k])
+        # an encoder's reading is its count's lower edge: the angle is within one count above
+        assert 0.0 <= positions[k] - sample.positions[k] < COUNT, (joint, sample.positions[k], positions[k])
         assert abs(sample.positions[k] - home[k - 1]) <= COUNT, (joint, sample.positions[k], home[k - 1])
     assert abs(sample.positions[0]) < 1e-4 and abs(positions[0]) < 1e-4
     assert sample.brakes == {"joint_2": True, "joint_3": True}
@@ -349,6 +350,25 @@ def test_the_cyclic_exchange_and_the_reaction_to_stale_commands(proto, rigs):
     # the master ramped the drive's target: the plant's own watchdog never ran out
     assert not rig.plant.tilt_timed_out
     assert rig.faults == [] and rig.runner.problems == []
+
+
+@realtime
+def test_stale_engagements_keep_no_released_brake_alive(proto, rigs):
+    """After the last fresh command, a stream of stale commands' engagements (keepalive=False,
+    every 2 ms) leaves the command timeout running: the released brake still engages."""
+    rig = rigs()
+    rig.start()
+    cmd = Commander(rig.master, 0.0)
+    wait_for(lambda: not rig.truth()[1]["joint_2"], 1.0, "joint_2's brake released in the plant")
+    cmd.stop()
+    while rig.truth()[1]["joint_2"] is False:
+        rig.master.set_brakes({"joint_3": True}, keepalive=False)
+        assert time.monotonic() - cmd.last < 1.0, "joint_2 still released 1 s after the last fresh command"
+        time.sleep(0.002)
+    took = time.monotonic() - cmd.last
+    bound = proto.servo.cmd_timeout + proto.links[1].brake.engage_delay
+    assert took <= bound + 0.1, f"{took:.3f} s (cmd_timeout + engage delay {bound:.3f} s)"
+    assert rig.faults == []
 
 
 class ForgetsTheErrorMode(Master):
