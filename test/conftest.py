@@ -41,11 +41,13 @@ _WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 _colcon_groups: set = set()       # groups of the selected tests that need the colcon build
 _colcon_module = None
 _mode = "normal"         # this worker's scheduling: normal, idle (SCHED_IDLE) or lockstep
-LOCKSTEP_NICE = int(os.environ.get("GRAVSNAKE_LOCKSTEP_NICE", "10"))
+# 10, not 0: at equal priority a lock-step run takes CPU the real-time tests' nodes need on time
+LOCKSTEP_NICE = 10
 
 
 def group_of(item) -> str:
-    """The item's xdist group: its own xdist_group mark, else 'ros' for a test marked ros."""
+    """The item's xdist group: its own xdist_group mark, else 'ros' for a test marked ros (and
+    not lockstep), else 'unit'."""
     marks = [m.args[0] if m.args else m.kwargs.get("name", "default") for m in item.iter_markers("xdist_group")]
     if marks:
         return "_".join(sorted(map(str, marks)))
