@@ -78,6 +78,7 @@ class Device:
         self.spec, self.network, self.lock, self.clock = spec, network, lock, clock
         self.node = canopen.LocalNode(spec.node_id, canopen.import_od(eds, spec.node_id))
         self.values: dict[tuple[int, int], int] = {}      # process data, served over SDO too
+        self._settings: dict[tuple[int, int], int] = {}    # settings read since their last write
         self.node.add_read_callback(self._read)
         self.node.add_write_callback(self._written)
         network.add_node(self.node)
@@ -98,6 +99,7 @@ class Device:
         """Power-up or reset: factory object dictionary, boot-up message, PRE-OPERATIONAL."""
         with self.lock:
             self.node.data_store.clear()
+            self._settings.clear()
             self.node.nmt.stop_heartbeat()
             self.rx, self.tx, self._rx_latched, self._last_event = [], [], {}, {}
             self._consumer_seen, self._consumer_tripped = None, False
@@ -133,6 +135,7 @@ class Device:
         for index in list(self.node.data_store):
             if index < 0x2000:
                 del self.node.data_store[index]
+        self._settings.clear()
         self.node.nmt.stop_heartbeat()
         self.rx, self.tx = [], []
         self.node.nmt.send_command(130)
@@ -146,7 +149,17 @@ class Device:
 
     # ---------------------------------------------------------------- object dictionary
     def get(self, index: int, sub: int = 0) -> int:
-        return self.node.sdo[index].raw if sub == 0 and not self._is_record(index) else self.node.sdo[index][sub].raw
+        """An object's value: process data as it is now, a setting as last written (kept: the
+        cycle reads the consumer time and the interpolation period thousands of times a second,
+        and a read through the object dictionary costs tens of microseconds)."""
+        key = (index, sub)
+        if key in self.values:
+            return self.values[key]
+        value = self._settings.get(key)
+        if value is None:
+            value = self._settings[key] = (self.node.sdo[index].raw if sub == 0 and not self._is_record(index)
+                                           else self.node.sdo[index][sub].raw)
+        return value
 
     def _is_record(self, index: int) -> bool:
         return not isinstance(self.node.object_dictionary[index], canopen.objectdictionary.ODVariable)
@@ -156,11 +169,14 @@ class Device:
         return value
 
     def _written(self, index, subindex, od, data) -> None:
+        # (called before the object dictionary stores ``data``: the kept setting is the new one)
         fmt = _FMT.get((len(data) * 8, od.data_type in _SIGNED))
         if fmt is None:
+            self._settings.pop((index, subindex), None)
             return
         value = struct.unpack("<" + fmt, data)[0]
         with self.lock:
+            self._settings[(index, subindex)] = value
             if (index, subindex) in self.values:
                 self.values[(index, subindex)] = value
             if index == 0x1017 and self.heartbeat_fault:

@@ -10,6 +10,7 @@ misbehaving robot.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 from dataclasses import dataclass
@@ -169,17 +170,22 @@ class Pdo:
     def fmt(self) -> str:
         return "<" + "".join(e.fmt for e in self.entries)
 
+    @functools.cached_property
+    def _struct(self) -> struct.Struct:
+        return struct.Struct(self.fmt)
+
     @property
     def size(self) -> int:
-        return struct.calcsize(self.fmt)
+        return self._struct.size
 
     def pack(self, *values) -> bytes:
-        return struct.pack(self.fmt, *values)
+        return self._struct.pack(*values)
 
     def unpack(self, data: bytes) -> tuple:
-        return struct.unpack(self.fmt, bytes(data[: self.size]))
+        return self._struct.unpack_from(bytes(data[: self.size]))
 
 
+@functools.lru_cache(maxsize=None)      # the cycle asks for them several times a SYNC
 def pdos(device: CanDevice) -> tuple[Pdo, ...]:
     """The PDOs the hardware node maps on ``device`` (and the emulator honours).
 
@@ -199,6 +205,7 @@ def pdos(device: CanDevice) -> tuple[Pdo, ...]:
     return (Pdo("tx", 1, i, SYNCHRONOUS, (Entry(ENC_POSITION, 0, "I"), Entry(ENC_SPEED, 1, "h"))),)
 
 
+@functools.lru_cache(maxsize=None)
 def pdo(device: CanDevice, direction: str, number: int) -> Pdo:
     return next(p for p in pdos(device) if p.direction == direction and p.number == number)
 
