@@ -3,18 +3,18 @@ misses its target; not a test).
 
     .venv/bin/python bench/bench_canopen_exp1.py [--runs N]
 
-Each run is test/test_canopen.py's bench at the description's SYNC rate (500 Hz on the
+Each run is test/test_canopen.py's experiment 1 at the description's SYNC rate (500 Hz on the
 prototype): ``sim interface:=canopen homed:=true`` at experiment_1, ``controller``,
 ``sequencer``, then ``hardware`` (autostart), the bus's processes at nice -10 and the controller
 at nice -5; then a DeployLink of joint_2 35 -> 50 deg with the default (fast) law. The error is
 the plant's truth (``sim/truth/joint_states``) after the lock; the ratio is the move's time over
 its bang-bang bound, both from the goal's report.
 
-Target (issue 23): every run within 0.1 deg of the target and within 1.3x its bound. On a
-2-core machine the bench's processes (the emulated devices, the master, the hardware node, the
-controller and the sequencer at 500 Hz) want more than both cores during the move, and a late
-sample or command shows as a slow landing or a lock off the target's count: the report gives
-each run, so that a miss is seen with its neighbours.
+Target (issue 23): every run within 0.1 deg of the target and within 1.3x its bound.
+``test_canopen.py`` checks one run in the suite; this runs it again and again, so that a rare
+miss shows with its neighbours. On a 2-core machine the bench's processes (the emulated
+devices, the master, the hardware node, the controller and the sequencer at 500 Hz) take most
+of both cores during a move; a sample or a command late by tens of ms shows as a slow landing.
 """
 
 from __future__ import annotations
@@ -38,23 +38,12 @@ RATIO_BOUND = 1.3
 
 def one_run(tmp: Path) -> tuple[float, float, str]:
     """(error rad, ratio, outcome) of one experiment 1 on a fresh bench in ``tmp``."""
-    from test_canopen import Bench, _link_goal
-    from rostools import wait_until
+    from test_canopen import experiment_1
 
-    b = Bench(tmp, initial="experiment_1", homed=True, sync_rate=None, readings=False)
-    try:
-        wait_until(lambda: "active: SYNC" in b.procs["hardware"].output(), 30, "the hardware node active")
-        done = b.client.result(b.client.send_goal(b.actions["/sequencer/deploy_link"], _link_goal(TARGET)), 60)[1]
-        if not done.success:
-            return math.nan, math.nan, done.outcome.message
-        wait_until(lambda: b.client.last("/sim/truth/brakes") is not None
-                   and all(b.client.last("/sim/truth/brakes").engaged), 5, "every brake engaged (truth)")
-        locked = b.client.last("/sim/truth/brakes").header.stamp
-        wait_until(lambda: b.client.last("/sim/truth/joint_states").header.stamp.sec > locked.sec, 3,
-                   "a truth sample after the lock")
-        return b.truth()["joint_2"] - TARGET, done.report.move_time / done.report.minimum_time, "ok"
-    finally:
-        b.close()
+    done, error = experiment_1(tmp)
+    if not done.success:
+        return math.nan, math.nan, done.outcome.message
+    return error, done.report.move_time / done.report.minimum_time, "ok"
 
 
 def main() -> int:

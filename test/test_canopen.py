@@ -174,6 +174,39 @@ def test_homing_and_a_restart_that_keeps_it(bench):
     _lower_edges_of_the_truth(b)
 
 
+def experiment_1(tmp_path):
+    """Experiment 1 (joint_2 35 -> 50 deg, the default law) at the description's SYNC rate on a
+    bench homed earlier in this power cycle (the sim's ``homed``: the hardware node finds the
+    token, as after a restart). Returns the goal's result and the plant's error after the lock
+    (rad, from ``sim/truth``). bench/bench_canopen_exp1.py runs it again and again."""
+    b = Bench(tmp_path, initial="experiment_1", homed=True, sync_rate=None, readings=False)
+    try:
+        wait_until(lambda: "active: SYNC" in b.procs["hardware"].output(), 30, "the hardware node active")
+        assert "; homed" in b.procs["hardware"].output(), b.procs["hardware"].output()
+        done = b.client.result(b.client.send_goal(b.actions["/sequencer/deploy_link"], _link_goal(50 * D)), 60)[1]
+        if not done.success:
+            return done, math.nan
+        wait_until(lambda: b.client.last("/sim/truth/brakes") is not None
+                   and all(b.client.last("/sim/truth/brakes").engaged), 5, "every brake engaged (truth)")
+        locked = b.client.last("/sim/truth/brakes").header.stamp
+        wait_until(lambda: b.client.last("/sim/truth/joint_states").header.stamp.sec > locked.sec, 3,
+                   "a truth sample after the lock")
+        return done, b.truth()["joint_2"] - 50 * D
+    finally:
+        b.close()
+
+
+def test_experiment_1_on_the_bench(tmp_path):
+    """Within 0.1 deg of the target on the plant's truth and within 1.3x its bound."""
+    done, error = experiment_1(tmp_path)
+    assert done.success, done.outcome.message
+    ratio = done.report.move_time / done.report.minimum_time
+    print(f"experiment 1 on the bench: error {error / D:+.3f} deg, {done.report.move_time:.3f} s, "
+          f"{ratio:.2f}x the bound")
+    assert abs(error) < 0.1 * D, error / D
+    assert ratio <= 1.3, (done.report.move_time, done.report.minimum_time)
+
+
 def _released(b) -> bool:
     st = b.client.last("/sim/truth/brakes")
     return st is not None and not all(st.engaged)
