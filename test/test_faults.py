@@ -91,9 +91,10 @@ def system(tmp_path):
 
 # ------------------------------------------------------------------------------- helpers
 def under_way(fb: list, start: float, what="the move under way"):
-    """Wait until a DeployLink/Deploy feedback shows the link moving under a tilt."""
-    wait_until(lambda: fb and fb[-1].phase == "MOVE" and fb[-1].tilt != 0.0
-               and abs(fb[-1].angle - start) > 2 * D, 60, what)
+    """Wait until a DeployLink/Deploy feedback shows the link moving under a tilt (any of them:
+    in lock-step a short move can pass in a tenth of a second, between two looks)."""
+    wait_until(lambda: any(f.phase == "MOVE" and f.tilt != 0.0 and abs(f.angle - start) > 2 * D
+                           for f in list(fb)), 60, what)
 
 
 def _stat(pid) -> list[str] | None:
@@ -215,7 +216,9 @@ def test_1_joint_states_stop_mid_move(system):
 # ------------------------------------------------------------------ 2. controller killed
 def test_2_controller_killed_mid_move(system):
     s = system(Q_EXP1)
-    gh = start_move(s, s.link, EXP1, Q_EXP1[0])
+    # the paper's law: a move of seconds, so that the kill comes while it runs, at any speed
+    # of the lock-step (the fast law's 1.6 s of sim time can pass in 0.15 s of wall time)
+    gh = start_move(s, s.link, EXP1_LONG, Q_EXP1[0])
     ctl = s.proc("controller")
     workers = children(ctl.proc.pid)          # its admission worker
     assert workers, "the controller has no worker process"
