@@ -352,7 +352,7 @@ class PlantPort:
             x = self.loop.controller.position(plan.joint)
             return MoveAnswer(e.code, str(e), float(x), float(x) - plan.target)
         return MoveAnswer(r.code, r.message, r.final_angle, r.final_error, r.max_tilt, r.elapsed, r.move_time,
-                          r.minimum_time)
+                          r.minimum_time, r.release_time, r.lock_time, r.stop_time)
 
 
 # ---------------------------------------------------------------------------------------------

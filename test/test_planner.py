@@ -87,7 +87,7 @@ def assert_plan_is_clear_and_admitted(desc, box, plan, planner):
             need, widen = W.DEFAULT_MARGIN + allowance, tol
             again = S.plan_link(desc, list(state.q), step.joint, step.target, params,
                                 reference=step.plan.reference, tolerance=tol)     # admitted, same time
-            overhead = params.settle_time + S.Progress.LOCK_TIME + params.verify_time
+            overhead = S.after_move(params)
             assert step.time == pytest.approx(again.expected_time + overhead)
             k = desc.joint_index(step.joint) - 1
             for i in range(k):                      # the links before it are out of the fold
@@ -204,7 +204,7 @@ def test_azimuth_speed_and_the_fast_law_set_the_times(proto, small):
             assert s.time == pytest.approx(abs(s.target - s.start) / 1.0)
         else:
             least = bound.minimum_time_of(proto, state.q, s.joint, s.target, p.tilt_limit)
-            assert s.time == pytest.approx(least + p.settle_time + S.Progress.LOCK_TIME + p.verify_time)
+            assert s.time == pytest.approx(least + S.after_move(p))
         state = state.with_joint(proto, s.joint, s.target)
 
 

@@ -130,29 +130,28 @@ def test_brake_that_fails_to_engage_aborts_in_lock():
 
 def test_slipping_brake_is_caught_in_verify():
     desc, port = port_at("prototype", [35, 30])
-    real_set = port.set_brakes
+    real_feedback = port.feedback
 
-    async def weak_lock(joints, timeout):
-        if joints == {"joint_2": True}:
+    def weak_lock(*args):
+        if args[0] == sq.SequencerPhase.VERIFY:
             # The locked link slips under a small load: tilt it a little while verifying.
             port.plant.faults.holding_scale = {"joint_2": 0.0}
-        return await real_set(joints, timeout)
+        real_feedback(*args)
 
     real_sleep = port.sleep
 
     async def tilted_sleep(seconds):
         if port.plant.faults.holding_scale:
-            for _ in range(max(1, int(seconds / 0.002))):
+            for _ in range(max(1, round(seconds / 0.002))):    # joint_states go on
+                port.loop.step()
                 port.plant.command_tilt(1.0 * D)
-                port.plant.command_brakes(port.brakes)
-                port.plant.step(2)
         else:
             await real_sleep(seconds)
 
-    port.set_brakes, port.sleep = weak_lock, tilted_sleep
+    port.feedback, port.sleep = weak_lock, tilted_sleep
     _, out = run_link(desc, port, "joint_2", 50 * D)
-    assert out.code != OutcomeCode.SUCCESSFUL and out.phase == "VERIFY", out
-    assert "slips" in out.message or "tilt" in out.message
+    assert out.code == OutcomeCode.BRAKE_FAULT and out.phase == "VERIFY", out
+    assert "slips" in out.message and "encoder count" in out.message, out.message
 
 
 def test_cancel_mid_move_stops_safely_and_says_where():

@@ -37,6 +37,9 @@
     release_timeout: 30.0
     # Rate at which the tilt returns to 0 after a move or a cancel, rad/s.
     tilt_return_rate: 0.05
+    # Rate at which the tilt returns to 0 once /brakes/state confirms the arrived link locked
+    # (every brake holds), rad/s.
+    locked_return_rate: 0.5
     # Starts closer than this to a gravity-free direction begin with an escape phase, rad (5 deg).
     escape_angle: 0.08726646259971647
     # A locked joint moving more than this during a move has a slipping brake, rad (1 deg).

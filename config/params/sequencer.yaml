@@ -25,10 +25,11 @@
     position_tolerance: 0.017453292519943295
     # SETTLE: speed under this, rad/s (0.5 deg/s) ...
     velocity_tolerance: 0.008726646259971648
-    # ... for this long, s.
+    # SETTLE (a link not locked at the move's end): speed under velocity_tolerance for this long, s.
     settle_time: 0.3
-    # VERIFY: no drift for this long after locking, s.
-    verify_time: 0.5
+    # VERIFY: the locked link's encoder stays in its count this long (and until the tilt is back
+    # at 0), s.
+    verify_time: 0.05
     # joint_states older than this are stale, s.
     joint_state_timeout: 0.1
     # Wait this long for a brake confirmation, s.

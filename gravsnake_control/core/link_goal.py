@@ -107,6 +107,7 @@ class LinkGoal:
         The other passive joints are locked where they are."""
         spec = move.spec
         self.adopt(move)
+        self._stamps["start"] = now
         if self.brakes.cmd[spec.joint]:
             # release it now (nothing waits released on the admission); the move takes its
             # first sample once /brakes/state confirms
@@ -131,6 +132,9 @@ class LinkGoal:
         self.arming: int | None = None   # deadline (ns) of the release a starting move waits for
         self._locked_at: dict[str, float] = {}   # the locked joints' angles at the start
         self._timing = [math.nan, math.nan, bound]   # first tilt, lock (law time, s), bound
+        # ns stamps of the phases around the move: its start (the release command), first tilt,
+        # lock command, lock confirmed, last sample (MoveResult's release/lock/stop times)
+        self._stamps: dict[str, int] = {}
         self._epoch: int | None = None   # ns: the stamp of the move's first sample, its law time 0
         self._feedback_due = 0.0
 
@@ -168,14 +172,21 @@ class LinkGoal:
             if self._epoch is None:
                 self._epoch = stamp
             t = self.law_time(stamp)
+        joint, stamps = move.spec.joint, self._stamps
+        stamps["last"] = stamp
+        if "lock" in stamps and "locked" not in stamps and self.brakes.state.get(joint) is True:
+            stamps["locked"] = stamp     # /brakes/state confirms the lock: gravity off now
+            move.lock_confirmed(t)
         tilt = tuple(move.update(t, x, v))
         if tilt[0] != 0.0 and math.isnan(self._timing[0]):
             self._timing[0] = t          # the move's time starts with its first tilt
-        if move.arrived and not self.brakes.cmd[move.spec.joint]:
+            stamps["tilt"] = stamp
+        if move.arrived and not self.brakes.cmd[joint]:
             # At rest at the target: lock it now, while the tilt still holds it, and only then
             # let the tilt return to 0 (gravity off).
-            self.brakes.cmd[move.spec.joint] = True
+            self.brakes.cmd[joint] = True
             self._timing[1] = t
+            stamps["lock"] = stamp
         return tilt
 
     def feedback(self, t: float, x: float, v: float, events: list) -> None:
@@ -232,7 +243,17 @@ class LinkGoal:
         if result is not None:
             result.move_time = self._timing[1] - self._timing[0]
             result.minimum_time = self._timing[2]
+            result.release_time = self._span("start", "tilt")
+            # unconfirmed by the end: the lock's time runs to the end (the sequencer confirms it)
+            confirmed = "locked" if "locked" in self._stamps else "last"
+            result.lock_time = self._span("lock", confirmed)
+            result.stop_time = self._span(confirmed, "last")
         return MoveFinished(result)
+
+    def _span(self, first: str, then: str) -> float:
+        """Seconds from stamp ``first`` to stamp ``then`` (NaN if either was not reached)."""
+        st = self._stamps
+        return (st[then] - st[first]) * 1e-9 if first in st and then in st else math.nan
 
     def applies(self, changes: dict, tilt_limit: float) -> str:
         """What new settings apply to, for the log: the next move, not the one running or being

@@ -285,7 +285,7 @@ class ReachPlanner:
 
     def _overhead(self) -> float:
         p = self.params
-        return p.settle_time + seq.Progress.LOCK_TIME + p.verify_time
+        return seq.after_move(p)
 
     def _admit(self, state: ArmState, joint: str, target: float) -> tuple[seq.Plan, float]:
         """The sequencer's plan of a passive move (plan_link) and its time; GoalRejected if refused.

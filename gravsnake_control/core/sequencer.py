@@ -12,12 +12,12 @@ implement it on a simulated plant directly. Per link::
     MOVE     ... and moves it (law (11) or (22), the precise or the fast law); its feedback is relayed.
       |      A move that stale joint_states ended is taken up again from where the link
       |      locked, once they are back (``move_retries``)
-    SETTLE   speed under tolerance for settle_time
+    SETTLE   speed under tolerance for settle_time; at once when /brakes/state already
+      |      shows the link locked (the controller locks it at its arrival)
+    LOCK     the link's brake, through the controller, unless /brakes/state confirms it
       |
-    LOCK     the link's brake, through the controller; wait for the confirmation
-      |
-    VERIFY   no drift beyond tolerance for verify_time, with the tilt at 0
-      |
+    VERIFY   the link's encoder stays in its count (the others within tolerance) for
+      |      verify_time and until the tilt is back at 0
     DONE
 
 Any failure (or a cancel) goes to SAFE: every brake engaged and the tilt at 0, and the
@@ -89,8 +89,10 @@ class SequencerParams:
     position_tolerance: float = setting(1.0 * DEG, "A link within this of its target is done (and skipped "
                                         "if it starts there), rad", 1e-5, 0.5, "rad")
     velocity_tolerance: float = setting(0.5 * DEG, "SETTLE: speed under this, rad/s", 1e-5, 1.0, "rad/s")
-    settle_time: float = setting(0.3, "SETTLE: for this long, s", 0.0, 10.0, "s")
-    verify_time: float = setting(0.5, "VERIFY: no drift for this long after locking, s", 0.0, 60.0, "s")
+    settle_time: float = setting(0.3, "SETTLE (a link not locked at the move's end): speed under "
+                                 "velocity_tolerance for this long, s", 0.0, 10.0, "s")
+    verify_time: float = setting(0.05, "VERIFY: the locked link's encoder stays in its count this long "
+                                 "(and until the tilt is back at 0), s", 0.0, 60.0, "s")
     joint_state_timeout: float = setting(0.1, "joint_states older than this are stale, s", 0.001, 5.0, "s")
     brake_timeout: float = setting(1.0, "Wait this long for a brake confirmation, s", 0.01, 30.0, "s")
     move_timeout: float = setting(120.0, "Longest move of one link, s", 1.0, 3600.0, "s")
@@ -150,6 +152,12 @@ class LinkOutcome:
     retries: int = 0            # moves taken up again after joint_states stopped
     move_time: float = math.nan     # s, of its (last) move: first tilt to the lock command
     minimum_time: float = math.nan  # s, that move's bang-bang bound (docs/fast.md)
+    # s, the other phases (LinkReport); with move_time they add up to elapsed
+    check_time: float = math.nan    # start to the release command: CHECK, the controller's admission
+    release_time: float = math.nan  # the release command to the first tilt
+    lock_time: float = math.nan     # the lock command to its confirmation
+    settle_time: float = math.nan   # the confirmation to the link at rest with the tilt at 0
+    verify_time: float = math.nan   # VERIFY
 
     @property
     def success(self) -> bool:
@@ -178,6 +186,9 @@ class MoveAnswer(NamedTuple):
     elapsed: float = 0.0
     move_time: float = math.nan
     minimum_time: float = math.nan
+    release_time: float = math.nan   # the controller's phases (MoveResult)
+    lock_time: float = math.nan
+    stop_time: float = math.nan
 
 
 class RobotPort(Protocol):
@@ -324,14 +335,21 @@ def plan_deploy(desc: RobotDescription, q: Sequence[float], joints: Sequence[str
     return plans
 
 
+def after_move(params: SequencerParams) -> float:
+    """What a link's phases after its move take by estimate, s: the lock's confirmation and
+    VERIFY (the controller locks the link at its arrival, so SETTLE passes at once)."""
+    return Progress.LOCK_TIME + params.verify_time
+
+
 class Progress:
     """``fraction_done`` and ``time_left`` of one link: time_left never grows, fraction_done never
     shrinks, and DONE is 1 done and 0 left.
 
     time_left is what the phases still to come take by the plan's own estimate: the move's
-    (``plan.expected_time``, from the linearised law) less the time it has run, then
-    ``settle_time``, the lock and ``verify_time``. A move that runs longer than its estimate holds
-    time_left at what the later phases take. fraction_done = elapsed / (elapsed + time_left).
+    (``plan.expected_time``, from the linearised law) less the time it has run, then the lock
+    and ``verify_time`` (:func:`after_move`; SETTLE only when the move ends unlocked, for
+    ``settle_time``). A move that runs longer than its estimate holds time_left at what the later
+    phases take. fraction_done = elapsed / (elapsed + time_left).
     """
 
     LOCK_TIME = 0.1      # s: a brake's confirmation, nominally
@@ -345,8 +363,7 @@ class Progress:
         p = self.params
         since = self._since.setdefault(phase, now)
         later = {SequencerPhase.VERIFY: 0.0, SequencerPhase.LOCK: p.verify_time}
-        later[SequencerPhase.SETTLE] = later[SequencerPhase.LOCK] + self.LOCK_TIME
-        later[SequencerPhase.MOVE] = later[SequencerPhase.SETTLE] + p.settle_time
+        later[SequencerPhase.SETTLE] = later[SequencerPhase.MOVE] = after_move(p)
         own = {SequencerPhase.MOVE: self.plan.expected_time, SequencerPhase.SETTLE: p.settle_time,
                SequencerPhase.LOCK: self.LOCK_TIME, SequencerPhase.VERIFY: p.verify_time}
         if phase in (SequencerPhase.DONE, SequencerPhase.SAFE):
@@ -365,7 +382,8 @@ class Progress:
 
 # ------------------------------------------------------------------------ the state machine
 async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
-                      desc: RobotDescription | None = None, model: Callable = reduced_parameters) -> LinkOutcome:
+                      desc: RobotDescription | None = None, model: Callable = reduced_parameters,
+                      started: float | None = None) -> LinkOutcome:
     """Run CHECK -> RELEASE -> MOVE -> SETTLE -> LOCK -> VERIFY -> DONE for one link.
 
     RELEASE and MOVE are one MoveLink goal: the controller admits the move with every brake
@@ -373,9 +391,12 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
     A move that stale joint_states ended (the controller's safe state locks the link where it
     is) is taken up again once joint_states are back, from where the link is (planned again
     with ``desc`` and ``model``), up to ``params.move_retries`` times.
+
+    ``started`` (``port.now()`` time, default now): when the goal began, if earlier (the node's
+    wait for the robot and its planning); the link's ``elapsed`` and ``check_time`` count from it.
     """
     out = LinkOutcome(plan.joint, plan.target)
-    t0 = port.now()
+    t0 = port.now() if started is None else min(started, port.now())
     joint = plan.joint
 
     def fail(code: int, message: str) -> LinkOutcome:
@@ -429,6 +450,12 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
             out.max_tilt = max(out.max_tilt, answer.max_tilt)
             out.final_angle, out.error = answer.final_angle, answer.final_error
             out.move_time, out.minimum_time = answer.move_time, answer.minimum_time
+            out.release_time, out.lock_time = answer.release_time, answer.lock_time
+            out.settle_time = answer.stop_time
+            # everything before the (last) move's release command: CHECK, admission, answers
+            moved_for = sum(x for x in (answer.release_time, answer.move_time, answer.lock_time,
+                                        answer.stop_time) if math.isfinite(x))
+            out.check_time = max(port.now() - t0 - moved_for, 0.0)
             if code == OutcomeCode.SUCCESSFUL:
                 break
             if code != OutcomeCode.STALE_JOINT_STATES or out.retries >= params.move_retries \
@@ -456,10 +483,13 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
                 if move_plan.skip:       # locked within the tolerance: nothing left to move
                     break
             out.phase = SequencerPhase.RELEASE
-        # SETTLE
+        # SETTLE: a link its brake already holds (the controller locks it at its arrival, and
+        # /brakes/state confirms) is at rest; another must come to rest before it is locked
         out.phase = SequencerPhase.SETTLE
+        report(SequencerPhase.SETTLE, plan.target, 0.0)
+        since = port.now()
         still_since, deadline = None, port.now() + max(5.0, 10 * params.settle_time)
-        while True:
+        while not _locked(port.snapshot(), joint):
             snap = await _snapshot_or_wait(port, params)
             if snap is None:
                 return await safe_stop(port, params, fail(OutcomeCode.STALE_JOINT_STATES, (
@@ -477,37 +507,51 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
                 return await safe_stop(port, params, fail(OutcomeCode.CANCELED, "canceled while settling"))
             report(SequencerPhase.SETTLE, plan.target, snap.tilt_setpoint or 0.0)
             await port.sleep(0.02)
-        # LOCK
+        out.settle_time = _add(out.settle_time, port.now() - since)
+        # LOCK (a link not locked yet, or whose lock /brakes/state has not confirmed)
         out.phase = SequencerPhase.LOCK
         report(SequencerPhase.LOCK, plan.target, 0.0)
-        ok, code, msg = await port.set_brakes({joint: True}, params.brake_timeout)
-        if not ok:
-            return await safe_stop(port, params, fail(code, msg))
-        # VERIFY
+        since = port.now()
+        if not _locked(port.snapshot(), joint):
+            ok, code, msg = await port.set_brakes({joint: True}, params.brake_timeout)
+            if not ok:
+                return await safe_stop(port, params, fail(code, msg))
+        out.lock_time = _add(out.lock_time, port.now() - since)
+        # VERIFY: the lock holds if the link's encoder stays in its count, first while the
+        # tilt still loads the brake, then for verify_time with the tilt back at 0
         out.phase = SequencerPhase.VERIFY
-        locked = angle()
-        end = port.now() + params.verify_time
-        while port.now() < end:
-            report(SequencerPhase.VERIFY, plan.target, 0.0)
-            await port.sleep(min(0.05, max(end - port.now(), 0.0)) or 0.01)
-            snap = await _snapshot_or_wait(port, params)
+        since = port.now()
+        snap = await _snapshot_or_wait(port, params)
+        locked = snap.positions.get(joint, math.nan) if snap else math.nan
+        # a count's edge may flicker under noise; without a known count, the tolerance
+        in_count = params.encoder_resolution * (1.0 + 1e-6) or plan.tolerance
+        level_deadline = since + params.verify_time + params.brake_timeout
+        while True:
             if snap is None:
                 return await safe_stop(port, params, fail(OutcomeCode.STALE_JOINT_STATES, (
                     f"joint_states stopped for more than retry_wait ({params.retry_wait:g} s)")))
             problem = not_safe(snap, params)
-            if problem:
+            # every brake holds: a tilt still on its way back to 0 is waited for, not a fault
+            if problem and (not _level_only(snap, params) or port.now() > level_deadline):
                 return await safe_stop(port, params, fail(OutcomeCode.NOT_SAFE, problem))
             drift = snap.positions[joint] - locked
-            if abs(drift) > plan.tolerance:
+            if abs(drift) > in_count:
                 return await safe_stop(port, params, fail(OutcomeCode.BRAKE_FAULT, (
-                    f"{joint} drifted {drift / DEG:+.3f} deg after locking (tolerance "
-                    f"{plan.tolerance / DEG:.3f} deg): the brake slips")))
+                    f"{joint} drifted {drift / DEG:+.3f} deg after locking (more than one encoder "
+                    f"count, {in_count / DEG:.3f} deg): the brake slips")))
             for other, x0 in held.items():
                 drift = snap.positions.get(other, x0) - x0
                 if abs(drift) > plan.tolerance:
                     return await safe_stop(port, params, fail(OutcomeCode.BRAKE_FAULT, (
                         f"{other} moved {drift / DEG:+.3f} deg while {joint} was deployed (tolerance "
                         f"{plan.tolerance / DEG:.3f} deg): its brake slips")))
+            # evidence is samples: the newest must be verify_time younger than VERIFY's start
+            if not problem and port.now() - snap.age - since >= params.verify_time:
+                break
+            report(SequencerPhase.VERIFY, plan.target, 0.0)
+            await port.sleep(0.01)
+            snap = await _snapshot_or_wait(port, params)
+        out.verify_time = port.now() - since
         out.final_angle = angle()
         out.error = out.final_angle - plan.target
         out.phase, out.elapsed = SequencerPhase.DONE, port.now() - t0
@@ -522,6 +566,22 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
         return await safe_stop(port, params, fail(OutcomeCode.INTERNAL_ERROR, f"{type(e).__name__}: {e}"))
     finally:
         out.elapsed = port.now() - t0
+
+
+def _locked(snap: Snapshot | None, joint: str) -> bool:
+    """/brakes/state reports ``joint``'s brake engaged."""
+    return snap is not None and snap.brakes.get(joint) is True
+
+
+def _level_only(snap: Snapshot, params: SequencerParams) -> bool:
+    """Every brake engaged and joint_states fresh: what stops ``snap`` being safe is only the tilt
+    (and its setpoint) on the way back to 0."""
+    return bool(snap.brakes) and all(snap.brakes.values()) and snap.age <= params.joint_state_timeout
+
+
+def _add(a: float, b: float) -> float:
+    """``a + b``, where a NaN ``a`` (a phase the controller did not report) counts as 0."""
+    return (a if math.isfinite(a) else 0.0) + b
 
 
 async def _snapshot_or_wait(port: RobotPort, params: SequencerParams) -> Snapshot | None:
@@ -594,11 +654,15 @@ async def safe_stop(port: RobotPort, params: SequencerParams, out: LinkOutcome) 
 
 
 async def deploy(port: RobotPort, plans: Sequence[Plan], params: SequencerParams,
-                 desc: RobotDescription | None = None, model: Callable = reduced_parameters) -> list[LinkOutcome]:
-    """Deploy link by link; stop at the first link that fails (the arm is then SAFE)."""
+                 desc: RobotDescription | None = None, model: Callable = reduced_parameters,
+                 started: float | None = None) -> list[LinkOutcome]:
+    """Deploy link by link; stop at the first link that fails (the arm is then SAFE). The first
+    link's time counts from ``started`` (see :func:`deploy_link`), each next one's from the end
+    of the one before."""
     outcomes = []
     for plan in plans:
-        out = await deploy_link(port, plan, params, desc, model)
+        out = await deploy_link(port, plan, params, desc, model, started)
+        started = None
         outcomes.append(out)
         if not out.success or port.cancel_requested():
             break

@@ -62,6 +62,9 @@ class ControllerConfig:
                                       0.1, 3600.0, "s")
     tilt_return_rate: float = setting(0.05, "Rate at which the tilt returns to 0 after a move or a "
                                        "cancel, rad/s", 1e-3, 3.0, "rad/s")
+    locked_return_rate: float = setting(0.5, "Rate at which the tilt returns to 0 once /brakes/state "
+                                         "confirms the arrived link locked (every brake holds), rad/s",
+                                         1e-3, 3.0, "rad/s")
     escape_angle: float = setting(5.0 * DEG, "Starts closer than this to a gravity-free direction "
                                    "(sin th ~ 0, e.g. folded) begin with an escape phase, rad", 0.0, 0.5,
                                    "rad")

@@ -372,7 +372,8 @@ class FastLinkMove(PreciseLinkMove):
             self.t0 = self.sigmoid.t0 = t
         if self.phase == MovePhase.MOVING and not self.stage:
             self._start(angle)
-        if self.phase == MovePhase.STOPPING and self.course.flying:
+        if self.phase == MovePhase.STOPPING and self.course.flying and self.locked_at is None:
+            # (once the lock is confirmed the brake holds: no motion is left to brake)
             out = self._brake_to_rest(t, angle, velocity)
         elif self.phase != MovePhase.MOVING or self.stage == "done":
             out = super().update(t, angle, velocity)

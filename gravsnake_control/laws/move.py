@@ -94,7 +94,11 @@ class MoveSpec:
     tilt_return_rate : float
         Rate at which a stopping move's tilt returns to 0, rad/s.
     lock_hold : float
-        Time the tilt is held after an arrival while the brake engages, s.
+        Longest time the tilt is held after an arrival while the brake engages, s: the hold
+        ends earlier once the controller confirms the lock (:meth:`LinkMove.lock_confirmed`).
+    locked_return_rate : float
+        Rate at which the tilt returns to 0 once the lock is confirmed, rad/s: every brake then
+        holds, so gravity moves nothing and only the servo limits the return.
     escape_angle : float
         Starts within this of a gravity-free direction begin with ESCAPE, rad. Within 5 deg,
         sin^2 th, which law (11)'s authority goes with, is under 1 % of its largest.
@@ -122,6 +126,7 @@ class MoveSpec:
     rest_time: float = 2.0
     tilt_return_rate: float = 0.05
     lock_hold: float = 0.1
+    locked_return_rate: float = 0.5
     escape_angle: float = 5.0 * DEG
     escape_tilt: float = 0.0
     centrifugal: tuple = ()
@@ -158,6 +163,10 @@ class MoveResult:
         First non-zero tilt setpoint to the lock command, s; NaN: no lock.
     minimum_time : float
         The move's bang-bang bound on the controller's model, s.
+    release_time, lock_time, stop_time : float
+        The controller's phases around the move, s (NaN: not reached): the release command to
+        the first tilt; the lock command to /brakes/state confirming it (to the move's end if
+        that comes first); from there to the move's end (the tilt back at 0).
     """
 
     code: int
@@ -168,10 +177,38 @@ class MoveResult:
     elapsed: float
     move_time: float = math.nan
     minimum_time: float = math.nan
+    release_time: float = math.nan
+    lock_time: float = math.nan
+    stop_time: float = math.nan
 
     @property
     def success(self) -> bool:
         return self.code == OutcomeCode.SUCCESSFUL
+
+
+# rad/s^2 of the tilt's return once the lock is confirmed: the servo follows it with no lag
+# (the fast law's tilt reversals use as much), so the tilt stops at 0 instead of overshooting
+LOCKED_RETURN_ACCEL = 10.0
+
+
+def return_profile(tilt: float, t: float, rate: float, accel: float) -> DesiredTilt | None:
+    """The tilt ``t`` s into its quickest return from ``tilt`` (at rest) to 0 under ``rate`` and
+    ``accel``: a smooth setpoint the servo can follow; None once it is there."""
+    d, sign = abs(tilt), math.copysign(1.0, tilt)
+    t_acc = min(rate / accel, math.sqrt(d / accel))
+    peak, d_acc = accel * t_acc, 0.5 * accel * t_acc ** 2
+    cruise = (d - 2.0 * d_acc) / peak if peak > 0 else 0.0
+    total = 2.0 * t_acc + cruise
+    if t >= total or d == 0.0:
+        return None
+    if t < t_acc:
+        gone, v, a = 0.5 * accel * t ** 2, accel * t, accel
+    elif t < t_acc + cruise:
+        gone, v, a = d_acc + peak * (t - t_acc), peak, 0.0
+    else:
+        left = total - t
+        gone, v, a = d - 0.5 * accel * left ** 2, accel * left, -accel
+    return DesiredTilt(sign * (d - gone), -sign * v, -sign * a)
 
 
 def _near_gravity_free(th: float, angle: float) -> bool:
@@ -302,6 +339,8 @@ class LinkMove:
         Time of the last sample, s.
     samples : int
         Samples so far.
+    locked_at : float or None
+        Time the controller confirmed the arrived link's lock, s (:meth:`lock_confirmed`).
     """
 
     spec: MoveSpec
@@ -320,6 +359,7 @@ class LinkMove:
     _escape_sign: float = 0.0
     last: float = 0.0
     samples: int = 0
+    locked_at: float | None = None
 
     def __post_init__(self):
         s = self.spec
@@ -431,6 +471,14 @@ class LinkMove:
         self.phase = MovePhase.STOPPING
         self.ending = Ending(t, self.tilt, code, message)
 
+    def lock_confirmed(self, t: float) -> None:
+        """/brakes/state confirms the arrived link's brake engaged at ``t`` (s): the tilt that held
+        it returns to 0 from now, at ``locked_return_rate``."""
+        if self.locked_at is None and self.arrived:
+            self.locked_at = t
+            if self.phase == MovePhase.STOPPING:
+                self.ending.t, self.ending.tilt = t, self.tilt
+
     def _stopping(self, t: float) -> DesiredTilt:
         rate = self.spec.tilt_return_rate
         end = self.ending
@@ -438,10 +486,15 @@ class LinkMove:
         if end.code == OutcomeCode.SUCCESSFUL:
             # Arrived: the controller locks the link now; keep the tilt that holds it there
             # until the brake has engaged, then switch gravity off.
-            if since < self.spec.lock_hold:
+            if self.locked_at is not None:
+                out = return_profile(end.tilt, since, self.spec.locked_return_rate, LOCKED_RETURN_ACCEL)
+                if out is not None:
+                    return out
+            elif since < self.spec.lock_hold:
                 return DesiredTilt(end.tilt, 0.0, 0.0)
-            since -= self.spec.lock_hold
-        left = abs(end.tilt) - rate * since
+            else:
+                since -= self.spec.lock_hold
+        left = abs(end.tilt) - rate * since if self.locked_at is None else 0.0
         if left > 0:
             return DesiredTilt(math.copysign(left, end.tilt), -math.copysign(rate, end.tilt), 0.0)
         if self.phase != MovePhase.DONE:

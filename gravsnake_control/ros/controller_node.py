@@ -239,7 +239,8 @@ class ControllerNode(Node):
 
     async def _execute(self, goal_handle) -> MoveLink.Result:
         goal = MoveGoal.from_msg(goal_handle.request)
-        result = MoveLink.Result(move_time=math.nan, minimum_time=math.nan)   # NaN: no move, no lock
+        result = MoveLink.Result(move_time=math.nan, minimum_time=math.nan, release_time=math.nan,
+                                 lock_time=math.nan, stop_time=math.nan)   # NaN: no move, no lock
         self._goal_handle = goal_handle
         try:
             move = await self._admit(goal)
@@ -253,7 +254,8 @@ class ControllerNode(Node):
             spec = move.spec
             result.success = res.success
             result.outcome = Outcome(code=int(res.code), message=res.message)
-            for name in ("final_angle", "final_error", "max_tilt", "elapsed", "move_time", "minimum_time"):
+            for name in ("final_angle", "final_error", "max_tilt", "elapsed", "move_time", "minimum_time",
+                         "release_time", "lock_time", "stop_time"):
                 setattr(result, name, float(getattr(res, name)))
             g = spec.gains
             result.k, result.k1, result.k2, result.tf1 = g.k, g.k1, g.k2, g.tf1

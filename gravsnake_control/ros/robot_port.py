@@ -189,4 +189,5 @@ class RosPort:
         res = result.result().result
         self.move_handle = None
         return sq.MoveAnswer(res.outcome.code, res.outcome.message, res.final_angle, res.final_error,
-                             res.max_tilt, res.elapsed, res.move_time, res.minimum_time)
+                             res.max_tilt, res.elapsed, res.move_time, res.minimum_time, res.release_time,
+                             res.lock_time, res.stop_time)

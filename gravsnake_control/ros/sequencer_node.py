@@ -344,6 +344,9 @@ class SequencerNode(Node):
                           final_angle=float(o.final_angle), error=float(o.error),
                           max_tilt=float(o.max_tilt), elapsed=float(o.elapsed), retries=int(o.retries),
                           move_time=float(o.move_time), minimum_time=float(o.minimum_time),
+                          check_time=float(o.check_time), release_time=float(o.release_time),
+                          lock_time=float(o.lock_time), settle_time=float(o.settle_time),
+                          verify_time=float(o.verify_time),
                           outcome=Outcome(code=o.code, message=o.message))
 
     def _finish(self, goal_handle, success: bool, code: int) -> None:
@@ -376,6 +379,7 @@ class SequencerNode(Node):
     async def _execute_link(self, goal_handle) -> DeployLink.Result:
         g = goal_handle.request
         result = DeployLink.Result()
+        started = self.get_clock().now().nanoseconds * 1e-9   # RosPort.now()'s clock
         try:
             params = self.params()
             q = await self._configuration(self._waiting(goal_handle, DeployLink.Feedback, g.joint, g.target))
@@ -387,7 +391,7 @@ class SequencerNode(Node):
             self.get_logger().info(f"deploy_link {g.joint} -> {g.target / DEG:.2f} deg: "
                                    f"{'skip' if plan.skip else ('sigmoid tf1 = %.1f s' % plan.tf1 if plan.tf1 else 'step')}")
             port = self._port = RosPort(self, goal_handle, self._feedback(goal_handle, DeployLink.Feedback))
-            out = await sq.deploy_link(port, plan, params, self.desc, self.model)
+            out = await sq.deploy_link(port, plan, params, self.desc, self.model, started)
             result.success, result.report = out.success, self._report(out)
             result.outcome = Outcome(code=out.code, message=out.message)
             self._conclude(goal_handle, "deploy_link", out.success, out.code, out.message)
@@ -404,6 +408,7 @@ class SequencerNode(Node):
     async def _execute_deploy(self, goal_handle) -> Deploy.Result:
         g = goal_handle.request
         result = Deploy.Result()
+        started = self.get_clock().now().nanoseconds * 1e-9   # RosPort.now()'s clock
         try:
             params = self.params()
             named = len(g.joints) if not g.configuration else len(self.desc.passive_joint_names)
@@ -428,7 +433,7 @@ class SequencerNode(Node):
             order = [p.joint for p in plans]
             self.get_logger().info(f"deploy {g.configuration or 'goal'}: {' -> '.join(order)}")
 
-            later = params.settle_time + sq.Progress.LOCK_TIME + params.verify_time
+            later = sq.after_move(params)
 
             def extra(fb, joint):   # fraction_done and time_left of the whole deployment
                 i = order.index(joint) if joint in order else 0
@@ -437,7 +442,7 @@ class SequencerNode(Node):
                 fb.time_left += sum(p.expected_time + later for p in plans[i + 1:] if not p.skip)
 
             port = self._port = RosPort(self, goal_handle, self._feedback(goal_handle, Deploy.Feedback, extra))
-            outs = await sq.deploy(port, plans, params, self.desc, self.model)
+            outs = await sq.deploy(port, plans, params, self.desc, self.model, started)
             ok = len(outs) == len(plans) and all(o.success for o in outs)
             last = outs[-1]
             code = OutcomeCode.SUCCESSFUL if ok else last.code
