@@ -20,6 +20,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "action/Reach.action"
   "action/RotateAzimuth.action"
   "action/Home.action"
+  "srv/PrepareMove.srv"
   DEPENDENCIES std_msgs builtin_interfaces
 )
 

@@ -340,11 +340,23 @@ class PlantPort:
             return e.code, str(e)
         return r.code, r.message
 
-    async def move(self, plan, on_feedback):
-        from gravsnake_control.core.sequencer import MoveAnswer
+    def prepare(self, plan, positions) -> None:
+        """The controller checks the goal's values (a refusal comes again with the move itself);
+        its admission takes no plant time in lock-step, so nothing is kept."""
+        try:
+            self.loop.controller.prepare(self._goal(plan), positions)
+        except GoalRejected:
+            pass
+
+    def _goal(self, plan):
         goal = goal_of(plan.joint, plan.target, plan.gains, plan.auto_k, plan.law or "paper")
         goal.position_tolerance, goal.release = plan.tolerance, True
         goal.velocity_tolerance, goal.timeout = plan.velocity_tolerance, plan.timeout
+        return goal
+
+    async def move(self, plan, on_feedback):
+        from gravsnake_control.core.sequencer import MoveAnswer
+        goal = self._goal(plan)
         try:
             r = self.loop.move(goal, cancel=lambda: self.cancel,
                                on_feedback=lambda e: on_feedback(e.phase, e.angle, e.reference, e.tilt))

@@ -176,8 +176,16 @@ def test_deploy_a_link(nodes):
     for phase in ("CHECK", "RELEASE", "MOVE", "SETTLE", "LOCK", "VERIFY", "DONE"):
         assert f"joint_2  {phase}" in out, f"no {phase} line in:\n{out}"
     summary = out.strip().splitlines()
-    assert summary[-2].startswith("SUCCEEDED: joint_2 at ")
-    assert summary[-1].split()[:3] == ["joint_2", "target", "50.00"] and summary[-1].endswith("ok")
+    end = next(i for i, line in enumerate(summary) if line.startswith("SUCCEEDED: joint_2 at "))
+    link = summary[end + 1]
+    assert link.split()[:3] == ["joint_2", "target", "50.00"] and link.endswith("ok")
+    # where the time went: a row of the link's six phase times, its elapsed time, bound, ratio
+    head = summary[end + 3].split()
+    assert head == ["joint", "check", "release", "move", "lock", "settle", "verify", "elapsed", "bound", "ratio"]
+    row = summary[end + 4].split()
+    assert row[0] == "joint_2" and len(row) == 10
+    phases, (elapsed, bound, ratio) = [float(x) for x in row[1:7]], [float(x) for x in row[7:]]
+    assert sum(phases) == pytest.approx(elapsed, abs=0.01) and ratio == pytest.approx(elapsed / bound, abs=0.02)
     assert abs(joint(nodes, "joint_2") - 50 * D) <= 1.0 * D
 
 

@@ -610,3 +610,68 @@ def test_a_releasing_goal_needs_what_a_release_needs(rig):
     with pytest.raises(GoalRejected) as e:
         rig.c.admission_request(MoveGoal("joint_2", 50 * DEG, release=True), rig.now)
     assert e.value.code == OutcomeCode.STALE_JOINT_STATES
+
+
+# ------------------------------------------------------------------- admission ahead of time
+def test_a_prepared_admission_stands_for_the_same_goal_from_the_same_start(rig):
+    """A Deploy's next link is admitted while the link before moves: the goal that comes after
+    it takes that admission when it is the same goal with the same settings and every passive
+    joint is within one encoder count of where it was prepared; anything else is admitted anew."""
+    count = DESC.encoder.resolution
+    goal = MoveGoal("joint_2", 50 * DEG, release=True)
+    at = [Q0[1] + 0.6 * count, Q0[2]]           # where the arm is expected to be: within a count
+    prepared = rig.c.prepare(goal, at)
+    request = rig.c.check_goal(goal, rig.now)          # what the goal's admission would compute
+    assert rig.c.reuses(prepared, request, at)
+    # the prepared admission is a full one, at the expected start
+    assert make_move(prepared).spec.start == pytest.approx(at[0])
+    assert not rig.c.reuses(prepared, request, [Q0[1] + 1.5 * count, Q0[2]])   # another start
+    assert not rig.c.reuses(prepared, request, [Q0[1], Q0[2] - 1.5 * count])   # another link moved
+    other = rig.c.check_goal(MoveGoal("joint_2", 51 * DEG, release=True), rig.now)
+    assert not rig.c.reuses(prepared, other, at)                               # another target
+    rig.c.configure(k1=2.0)
+    again = rig.c.check_goal(goal, rig.now)
+    assert not rig.c.reuses(prepared, again, at)                               # a setting changed
+
+
+@pytest.mark.parametrize("positions, words", [([35 * DEG], "2 finite angles"),
+                                              ([35 * DEG, math.nan], "2 finite angles")])
+def test_a_prepare_with_bad_positions_is_refused_with_what_was_wrong(rig, positions, words):
+    with pytest.raises(GoalRejected) as e:
+        rig.c.prepare(MoveGoal("joint_2", 50 * DEG, release=True), positions)
+    assert e.value.code == OutcomeCode.INVALID_GOAL and words in str(e.value)
+    with pytest.raises(GoalRejected) as e:
+        rig.c.prepare(MoveGoal("joint_9", 50 * DEG, release=True), [0.0, 0.0])
+    assert "joint_9" in str(e.value)
+    assert rig.safe() or rig.last.brakes == [True, True]        # nothing moved
+
+
+def test_the_moves_phases_are_timed_and_the_locked_tilt_returns_at_once(rig):
+    """release_time, move_time, lock_time and stop_time of the result; once /brakes/state
+    confirms the lock, the tilt is at 0 within a few samples, not after the 0.1 s hold."""
+    g = MoveGoal("joint_2", 50 * DEG, release=True, law="fast")
+    assert rig.c.accept_goal()
+    rig.c.start_move(g, make_move(rig.c.admission_request(g, rig.now)), rig.now)
+    from gravsnake_sim.full import FullDynamics
+    plant = FullDynamics(DESC, q0=Q0[1:])
+    locked_at = zero_at = None
+    for _ in range(5000):
+        rig.now += 2 * MS
+        plant.step(int(round(0.002 / plant.dt)))
+        pos, vel = plant.measure()
+        out = rig._take(rig.c.on_joint_states(rig.now, rig.now, list(pos), list(vel)))
+        plant.command_tilt(*out.commands.tilt)
+        plant.command_brakes(dict(zip(rig.c.passive, out.commands.brakes)))
+        rig._take(rig.c.on_brake_state(rig.now, {j: bool(e) for j, e in plant.brake_state().items()}))
+        if locked_at is None and rig.of(core.MoveFeedback) and plant.brake_state()["joint_2"] \
+                and rig.c.brake_cmd["joint_2"] and rig.c.move.locked_at is not None:
+            locked_at = rig.now
+        if locked_at is not None and zero_at is None and out.commands.tilt[0] == 0.0:
+            zero_at = rig.now
+        if rig.of(core.MoveFinished):
+            break
+    r = rig.of(core.MoveFinished)[0].result
+    assert r.success, r.message
+    assert 0.05 <= r.release_time < 0.1          # the brake's 50 ms, then the first sample
+    assert r.move_time > 0 and 0.0 < r.lock_time < 0.1 and 0.0 <= r.stop_time < 0.1
+    assert zero_at is not None and (zero_at - locked_at) * 1e-9 < 0.08

@@ -292,3 +292,41 @@ def test_progress_is_monotone_and_ends_at_one_done_nothing_left():
     assert verify and max(verify) <= PARAMS.verify_time
     moving = [e[5] for e in fb if e[0] == sq.SequencerPhase.MOVE]
     assert moving and max(moving) < 1.0           # not done while the move runs
+
+
+PHASE_TIMES = ("check_time", "release_time", "move_time", "lock_time", "settle_time", "verify_time")
+
+
+def test_a_links_phase_times_add_up_to_its_elapsed_time():
+    desc, port = port_at("prototype", [35, 30])
+    _, out = run_link(desc, port, "joint_2", 50 * D)
+    assert out.success, out.message
+    times = {name: getattr(out, name) for name in PHASE_TIMES}
+    assert all(math.isfinite(v) and v >= 0 for v in times.values()), times
+    assert sum(times.values()) == pytest.approx(out.elapsed, abs=1e-9)
+    # the evidence, not fixed waits: the brake's 50 ms release and 30 ms engagement, a locked
+    # link's SETTLE at once, VERIFY for verify_time of samples with the tilt back at 0
+    assert 0.05 <= out.release_time < 0.07 and 0.03 <= out.lock_time < 0.04
+    assert out.settle_time < 0.1 and PARAMS.verify_time <= out.verify_time < PARAMS.verify_time + 0.05
+    assert out.elapsed - out.move_time < 0.3
+    assert_safe(port)
+
+
+def test_a_deploy_has_the_controller_admit_each_next_link_while_the_one_before_moves():
+    desc, port = port_at("prototype", config="folded")
+    asked = []
+    real_prepare = port.prepare
+
+    def prepare(plan, positions):
+        asked.append((plan.joint, list(positions), port.loop.controller.running()))
+        real_prepare(plan, positions)
+
+    port.prepare = prepare
+    q = port.plant.measure()[0][1:]
+    working = list(desc.configuration("working"))
+    plans = sq.plan_deploy(desc, q, desc.passive_joint_names, working, PARAMS)
+    outs = sq.run_sync(sq.deploy(port, plans, PARAMS, desc))
+    assert all(o.success for o in outs), [o.message for o in outs]
+    # once, for joint_3, while joint_2 moved, at the configuration joint_2's move leaves
+    assert [(j, moving) for j, _, moving in asked] == [("joint_3", True)]
+    assert asked[0][1] == pytest.approx([working[0], q[1]])

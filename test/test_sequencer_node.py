@@ -95,6 +95,12 @@ def test_deploy_the_prototype(system):
         tol = s.desc.configuration_tolerances.get(config, TOL)
         np.testing.assert_allclose(res.final_positions, s.desc.configuration(config), atol=tol)
         assert {f.link_count for f in fb} == {2}
+        # the phase times of each link add up to its elapsed time
+        for r in res.links:
+            parts = (r.check_time, r.release_time, r.move_time, r.lock_time, r.settle_time, r.verify_time)
+            assert sum(parts) == pytest.approx(r.elapsed, abs=1e-6), (r.joint, parts, r.elapsed)
+    # joint_3 was admitted while joint_2 moved, and its move took that admission
+    assert "joint_3: the admission prepared while the link before moved" in s.proc("controller").output()
     assert_tilts_within_limit(s)
     s.assert_safe()
 
@@ -213,8 +219,9 @@ def test_real_time_one_clock_and_a_joint_states_gap_taken_up_again(system):
 
 def test_the_sequencer_reads_joint_states_only_while_a_goal_needs_them(system):
     # idle, it has no /joint_states reader; each goal subscribes, waits for fresh joint_states and
-    # unsubscribes at its end: goals in a row (each already at its target: skipped) and a move
-    s = system([35 * D, 30 * D], sim_params=FAST)
+    # unsubscribes watch_linger after its end: goals in a row (each already at its target:
+    # skipped) and a move
+    s = system([35 * D, 30 * D], sim_params=FAST, sequencer_params={"watch_linger": 0.0})
 
     def reading() -> int:
         return [i.node_name for i in s.client.node.get_subscriptions_info_by_topic("/joint_states")].count("sequencer")
@@ -231,3 +238,22 @@ def test_the_sequencer_reads_joint_states_only_while_a_goal_needs_them(system):
     assert status == GoalStatus.STATUS_SUCCEEDED and abs(res.report.error) <= TOL, res.outcome.message
     wait_until(lambda: reading() == 0, 10, "the reader gone with the goal")
     assert "arm configuration:" in s.proc("sequencer").output()
+
+
+def test_goals_within_watch_linger_keep_one_reader(system):
+    # the readers stay watch_linger after a goal: the next goal finds them (no new discovery),
+    # and they go once that time has passed with no goal
+    s = system([35 * D, 30 * D], sim_params=FAST, sequencer_params={"watch_linger": 3.0})
+
+    def readers() -> list:
+        return [i for i in s.client.node.get_subscriptions_info_by_topic("/joint_states")
+                if i.node_name == "sequencer"]
+
+    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=40 * D), timeout=60)
+    assert status == GoalStatus.STATUS_SUCCEEDED, res.outcome.message
+    first = [bytes(i.endpoint_gid) for i in readers()]
+    assert len(first) == 1
+    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=35 * D), timeout=60)
+    assert status == GoalStatus.STATUS_SUCCEEDED, res.outcome.message
+    assert [bytes(i.endpoint_gid) for i in readers()] == first, "a new reader for the second goal"
+    wait_until(lambda: not readers(), 15, "the readers gone watch_linger after the last goal")

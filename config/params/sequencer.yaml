@@ -58,3 +58,6 @@
     # Calibration file (as the controller's): its A and alpha plan the moves; Identify goals
     # with no output write to it; "" = none.
     calibration: ""
+    # Keep reading /joint_states and /brakes/state this long after a goal (or start-up), s: the
+    # next goal then starts without waiting for a new reader's discovery; 0 = unsubscribe at once.
+    watch_linger: 60.0

@@ -43,6 +43,7 @@ import sys
 import time
 from pathlib import Path
 
+from gravsnake_control.app.phases import phase_table
 from gravsnake_control.ros.session import (  # noqa: F401 - the command's exit codes, all of them
     EXIT_ABORTED, EXIT_CANCELED, EXIT_NO_SERVER, EXIT_OK, EXIT_REJECTED, EXIT_USAGE, GoalOutcome, RosSession,
     namespace_arg, run_goal,
@@ -166,6 +167,10 @@ def print_summary(outcome: GoalOutcome, stream=None) -> None:
     if res is not None and outcome.kind != "rejected":
         for r in reports:
             print(_link_line(r), file=stream)
+        table = phase_table(reports)
+        if table:
+            print("  where the time went, s (move: first tilt to the lock; bound: docs/fast.md):", file=stream)
+            print("\n".join("  " + line for line in table), file=stream)
         if hasattr(res, "final_joints") and res.final_joints:
             print("  final: " + ", ".join(f"{j} {p / DEG:.2f} deg" for j, p in
                                           zip(res.final_joints, res.final_positions)), file=stream)

@@ -212,6 +212,9 @@ class RobotPort(Protocol):
         None stops (:class:`gravsnake_control.core.identify.Recorder`)."""
     def rotate_azimuth(self, target: float) -> Awaitable[tuple[int, str]]:
         """The controller's RotateAzimuth to ``target`` (rad): its (outcome code, message)."""
+    def prepare(self, plan: Plan, positions: Sequence[float]) -> None:
+        """Have the controller admit ``plan``'s move ahead of time, at the passive ``positions``
+        (rad) it will start from; no answer (a move nobody prepared is admitted when it comes)."""
 
 
 # ------------------------------------------------------------------------------ planning
@@ -383,7 +386,7 @@ class Progress:
 # ------------------------------------------------------------------------ the state machine
 async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
                       desc: RobotDescription | None = None, model: Callable = reduced_parameters,
-                      started: float | None = None) -> LinkOutcome:
+                      started: float | None = None, then: Plan | None = None) -> LinkOutcome:
     """Run CHECK -> RELEASE -> MOVE -> SETTLE -> LOCK -> VERIFY -> DONE for one link.
 
     RELEASE and MOVE are one MoveLink goal: the controller admits the move with every brake
@@ -394,6 +397,8 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
 
     ``started`` (``port.now()`` time, default now): when the goal began, if earlier (the node's
     wait for the robot and its planning); the link's ``elapsed`` and ``check_time`` count from it.
+    ``then``: the next link's plan (a Deploy's), which the controller admits while this link
+    moves (:meth:`RobotPort.prepare`), at the configuration this link leaves.
     """
     out = LinkOutcome(plan.joint, plan.target)
     t0 = port.now() if started is None else min(started, port.now())
@@ -439,6 +444,10 @@ async def deploy_link(port: RobotPort, plan: Plan, params: SequencerParams,
             return await safe_stop(port, params, fail(OutcomeCode.CANCELED, "canceled before the move"))
         def on_move_feedback(phase, angle_, reference, tilt):
             if phase not in (MovePhase.ADMISSION, MovePhase.RELEASE):
+                if out.phase != SequencerPhase.MOVE and then is not None and not then.skip and not out.retries:
+                    # the next link starts where this one leaves the arm: admitted meanwhile
+                    ahead = {**snap0.positions, joint: plan.target}
+                    port.prepare(then, [ahead[j] for j in desc.passive_joint_names])
                 out.phase = SequencerPhase.MOVE
             done, left = progress.update(out.phase, port.now())
             port.feedback(out.phase, joint, angle_, reference, tilt, done, left, out.retries)
@@ -660,8 +669,9 @@ async def deploy(port: RobotPort, plans: Sequence[Plan], params: SequencerParams
     link's time counts from ``started`` (see :func:`deploy_link`), each next one's from the end
     of the one before."""
     outcomes = []
-    for plan in plans:
-        out = await deploy_link(port, plan, params, desc, model, started)
+    for i, plan in enumerate(plans):
+        then = plans[i + 1] if i + 1 < len(plans) and desc is not None else None
+        out = await deploy_link(port, plan, params, desc, model, started, then)
         started = None
         outcomes.append(out)
         if not out.success or port.cancel_requested():

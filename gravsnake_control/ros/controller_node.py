@@ -40,10 +40,12 @@ from gravsnake_control.units import DEG
 from gravsnake_control.robot.description import DescriptionError, load_description
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.ros_util import (
-    BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_SET_BRAKES, HARDWARE_FAULT,
+    BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_PREPARE, CONTROLLER_SET_BRAKES,
+    HARDWARE_FAULT,
     JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_QOS, TILT_SETPOINT, declare_settings, finish_goal, other_param, run_node, stamp_to_ns, watch_writers)
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
+from gravsnake_interfaces.srv import PrepareMove
 
 
 class ControllerNode(Node):
@@ -75,6 +77,7 @@ class ControllerNode(Node):
         self._brake_answers: dict[int, Future] = {}
         self._work = None                       # (cf.Future, Future) of the admission running
         self._worker = AdmissionWorker()
+        self._prepared = None                   # (AdmissionRequest, positions, cf.Future) asked ahead
 
         self._tilt_raw = StampedTemplate(serialize_message, deserialize_message, TiltSetpoint(),
                                          ("position", "velocity", "acceleration"))
@@ -102,6 +105,7 @@ class ControllerNode(Node):
             self, MoveLink, CONTROLLER_MOVE, execute_callback=self._execute,
             goal_callback=self._on_goal, cancel_callback=self._on_cancel)
         self._azimuth = AzimuthAction(self)
+        self.create_service(PrepareMove, CONTROLLER_PREPARE, self._on_prepare)
         self.get_logger().info(f"controller for '{desc.name}' ready: k={config.k:g} k1={config.k1:g} k2="
                                f"{config.k2:g} tf1={config.tf1:g} tilt_limit={config.tilt_limit / DEG:.2f} deg")
 
@@ -223,14 +227,39 @@ class ControllerNode(Node):
         self._handle(self.core.cancel(self._now()))
         return CancelResponse.ACCEPT
 
-    async def _admit(self, goal: MoveGoal):
-        """The move of an admitted goal: the checks here, the certificate in the worker."""
-        request = self.core.admission_request(goal, self._now())
+    def _on_prepare(self, req: PrepareMove.Request, response: PrepareMove.Response) -> PrepareMove.Response:
+        """Admit a goal ahead of time, in the worker (:meth:`Controller.prepare`); the next
+        matching MoveLink goal takes it (:meth:`_admit`)."""
         try:
-            work = self._worker.submit(request)
+            request = self.core.prepare(MoveGoal.from_msg(req), list(req.positions))
+        except GoalRejected as e:
+            response.accepted, response.outcome = False, Outcome(code=int(e.code), message=str(e))
+            return response
+        work = self._worker.submit(request)
+        response.accepted = work is not None
+        if work is None:
+            response.outcome = Outcome(code=int(OutcomeCode.NOT_READY), message="no admission worker")
+        else:
+            self._prepared = (request, list(req.positions), work)
+        return response
+
+    async def _admit(self, goal: MoveGoal):
+        """The move of an admitted goal: the checks here, the certificate in the worker (or the
+        one it prepared for this goal while the link before moved)."""
+        request = self.core.admission_request(goal, self._now())
+        prepared, self._prepared = self._prepared, None
+        try:
+            if prepared is not None and self.core.reuses(prepared[0], request, prepared[1]):
+                work = prepared[2]
+                self.get_logger().info(f"{goal.joint}: the admission prepared while the link before moved")
+            else:
+                work = self._worker.submit(request)
             if work is None:
                 self.get_logger().error("admission worker unavailable; admitting in the executor thread")
                 return make_move(request)
+            if work.done():
+                self._worker.restart_if_broken(work)
+                return answer(self._worker.result(work))
             fut = Future()
             self._work = (work, fut)
             return answer(await fut)

@@ -24,6 +24,7 @@ from gravsnake_control.ros.ros_util import (
 )
 from gravsnake_control.units import DEG
 from gravsnake_interfaces.action import MoveLink, RotateAzimuth, SetBrakes
+from gravsnake_interfaces.srv import PrepareMove
 
 
 class RosPort:
@@ -124,20 +125,32 @@ class RosPort:
             return OutcomeCode.NOT_READY, f"no result from {self.node.resolve_topic_name(CONTROLLER_ROTATE_AZIMUTH)} in {self.node.p('move_timeout') + wait:g} s"
         return res.result.outcome.code, res.result.outcome.message
 
+    def _move_goal(self, plan: sq.Plan, goal):
+        """``goal`` (a MoveLink.Goal or a PrepareMove.Request) with ``plan``'s move."""
+        goal.joint, goal.target, goal.position_tolerance = plan.joint, plan.target, plan.tolerance
+        goal.velocity_tolerance, goal.auto_k, goal.release = plan.velocity_tolerance, plan.auto_k, True
+        goal.timeout = plan.timeout or self.node.p("move_timeout")
+        goal.reference = MoveLink.Goal.REFERENCE_SIGMOID if plan.reference == sq.SIGMOID else \
+            MoveLink.Goal.REFERENCE_STEP
+        goal.duration, goal.law = plan.tf1, plan.law
+        goal.k, goal.k1, goal.k2 = plan.gains.k, plan.gains.k1, plan.gains.k2   # as planned
+        return goal
+
+    def prepare(self, plan: sq.Plan, positions) -> None:
+        """Ask the controller to admit ``plan``'s move at ``positions`` ahead of time; no answer is
+        awaited (without it, the move is admitted when it comes)."""
+        client = self.node.prepare_client
+        if client.service_is_ready():
+            request = self._move_goal(plan, PrepareMove.Request())
+            request.positions = [float(x) for x in positions]
+            client.call_async(request)
+
     async def move(self, plan: sq.Plan, on_feedback):
         client = self.node.move_client
         if not await self.node.server_ready(client, self.node.p("controller_timeout")):
             return sq.MoveAnswer(OutcomeCode.NOT_READY, f"the controller's {self.node.resolve_topic_name(CONTROLLER_MOVE)} is not answering",
                                  math.nan, math.nan)
-        goal = MoveLink.Goal(joint=plan.joint, target=plan.target, position_tolerance=plan.tolerance,
-                             velocity_tolerance=plan.velocity_tolerance, auto_k=plan.auto_k,
-                             timeout=plan.timeout or self.node.p("move_timeout"), release=True)
-        goal.reference = MoveLink.Goal.REFERENCE_SIGMOID if plan.reference == sq.SIGMOID else \
-            MoveLink.Goal.REFERENCE_STEP
-        goal.duration = plan.tf1
-        goal.law = plan.law
-        if hasattr(goal, "k"):   # the gains this move was planned with
-            goal.k, goal.k1, goal.k2 = plan.gains.k, plan.gains.k1, plan.gains.k2
+        goal = self._move_goal(plan, MoveLink.Goal())
         # the controller's last word (node clock, wall); None until the move's first feedback
         # (admission runs first, in the controller's worker, and says nothing)
         heard = [None, time.monotonic()]

@@ -42,14 +42,15 @@ from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.reach_node import ReachServer
 from gravsnake_control.ros.robot_port import RosPort
 from gravsnake_control.ros.ros_util import (
-    BRAKES_STATE, CONTROLLER_MOVE, CONTROLLER_ROTATE_AZIMUTH, CONTROLLER_SET_BRAKES,
+    BRAKES_STATE, CONTROLLER_MOVE, CONTROLLER_PREPARE, CONTROLLER_ROTATE_AZIMUTH, CONTROLLER_SET_BRAKES,
     JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK,
-    SEQUENCER_IDENTIFY, SEQUENCER_REACH, TILT_QOS, TILT_SETPOINT, declare_settings, other_param, run_node,
-    stamp_to_ns,
+    SEQUENCER_IDENTIFY, SEQUENCER_REACH, TILT_QOS, TILT_SETPOINT, declare_settings, float_param, other_param,
+    run_node, stamp_to_ns,
 )
 from gravsnake_control.units import DEG
 from gravsnake_interfaces.action import Deploy, DeployLink, Identify, MoveLink, RotateAzimuth, SetBrakes
 from gravsnake_interfaces.msg import Brakes, LinkReport, Outcome, TiltSetpoint
+from gravsnake_interfaces.srv import PrepareMove
 
 
 def _deep(qos: QoSProfile, depth: int = 1000) -> QoSProfile:
@@ -93,9 +94,14 @@ class SequencerNode(Node):
         self._port: RosPort | None = None
         self._robot_subs: list = []
         self._robot_wanted: set[str] = set()
+        self._linger = None                    # the timer that ends the subscriptions after a goal
+        float_param(self, "watch_linger", 60.0, "Keep reading /joint_states and /brakes/state this long "
+                    "after a goal, s: the next goal then starts without waiting for a new reader's "
+                    "discovery (0: unsubscribe at once)", 0.0, 3600.0)
         self.watch_robot("start-up", True)     # until the arm configuration is said
         self.brake_client = ActionClient(self, SetBrakes, CONTROLLER_SET_BRAKES)
         self.move_client = ActionClient(self, MoveLink, CONTROLLER_MOVE)
+        self.prepare_client = self.create_client(PrepareMove, CONTROLLER_PREPARE)
         self.azimuth_client = ActionClient(self, RotateAzimuth, CONTROLLER_ROTATE_AZIMUTH)
         self._link_server = ActionServer(
             self, DeployLink, SEQUENCER_DEPLOY_LINK, execute_callback=self._execute_link,
@@ -160,11 +166,20 @@ class SequencerNode(Node):
 
     def watch_robot(self, why: str, on: bool) -> None:
         """Subscribe to /joint_states and /brakes/state while anything needs them (``why``:
-        "goal", "start-up", "markers") and unsubscribe once nothing does: their 550 messages a
-        second would be most of this node's CPU while it waits for goals. A goal subscribes
-        when it is accepted, then waits for fresh joint_states and the (latched) brake state
-        (:meth:`_configuration`)."""
+        "goal", "start-up", "markers") and unsubscribe ``watch_linger`` after nothing does: their 550 messages a second would be most of this node's CPU while it waits for
+        goals, and a new reader takes DDS a moment (0.2-1 s seen) to be matched. A goal
+        subscribes when it is accepted unless the readers are still there, then waits for fresh
+        joint_states and the (latched) brake state (:meth:`_configuration`)."""
         (self._robot_wanted.add if on else self._robot_wanted.discard)(why)
+        if self._linger is not None and (self._robot_wanted or not on):
+            self.destroy_timer(self._linger)
+            self._linger = None
+        if not self._robot_wanted and self._robot_subs and why != "linger" and self.p("watch_linger") > 0:
+            # not from inside the timer's own callback: at the executor's next turn
+            self._linger = self.create_timer(
+                self.p("watch_linger"), lambda: self.executor.create_task(self.watch_robot, "linger", False),
+                clock=self._steady)
+            return
         if self._robot_wanted and not self._robot_subs:
             self.brakes.clear()          # what the new subscription says, not what it said before
             self._robot_subs = [
