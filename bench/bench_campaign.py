@@ -25,21 +25,27 @@ plant that is not the controller's description: the plant is built from
 :func:`~gravsnake_control.laws.fast.perturbed_description` (every link's mass x U[0.9, 1.1], its centre
 of mass moved by U[-1, 1] cm per axis, seeded by the move's seed), the friction scale and encoder
 noise as above, while the controller admits and runs with the nominal description (no further A or
-alpha error). Its targets: every move within 0.1 deg of the target (true angle), the tilt setpoint
-never above tilt_limit, the true tilt never above it by more than one encoder count, and the move
-time (first non-zero tilt setpoint to the lock command) over :func:`~gravsnake_control.laws.bound.minimum_time`
-(of the plant's own reduced parameters) at most 2.0 on every move and 1.5 in the median. The paper's
-and the precise law keep their plant (unperturbed, model error as above); ``--perturb-all`` runs them
-on the perturbed plant as well (their columns then differ from the default run).
+alpha error), at every joint_states rate of ``--rate`` (default 500, 250 and 100 Hz: what a real
+encoder bus gives). Its targets, at each rate and seed: every move within 0.1 deg of the target
+(true angle), the tilt setpoint never above tilt_limit, the true tilt never above it by more than
+one encoder count, and the move time (first non-zero tilt setpoint to the lock command) over
+:func:`~gravsnake_control.laws.bound.minimum_time` (of the plant's own reduced parameters) at most
+``RATIO_TARGETS[rate]`` (median, max): 1.1 / 1.3 at 500 Hz, 1.2 / 1.5 at 250 Hz, 1.3 / 2 at 100 Hz (a
+rate between takes the next lower one's). The paper's and the precise law run at 500 Hz on their
+plant (unperturbed, model error as above); ``--perturb-all`` runs them on the perturbed plant as
+well (their columns then differ from the default run).
 
-    .venv/bin/python bench/bench_campaign.py [--moves 50] [--seed 2024] [--out out/bench]
-                                             [--fast-only] [--perturb-all]
+    .venv/bin/python bench/bench_campaign.py [--moves 50] [--seed 2024 7] [--rate 500 250 100]
+                                             [--out out/bench] [--fast-only] [--perturb-all]
+
+With no arguments (``make bench``): seeds 2024 and 7, the fast law at 500, 250 and 100 Hz.
 
 Prints a table, the three laws side by side (median / p95 / max of |final error| (true), largest
 tilt (true), time to the end, move time (the controller's ``move_time``; the paper's law: its time
-above) and move time over minimum_time; fractions within 0.1 deg and no later) and writes
-``campaign.csv``, ``campaign.md`` and ``campaign.png``.
-Exits 1 if the precise law misses 0.1 deg (true final error) or 1.5 deg (true tilt) on any move,
+above) and move time over minimum_time; fractions within 0.1 deg and no later), per seed, and the
+fast law's table, rate x seed; writes ``campaign.csv`` (every seed's rows), ``campaign_fast.csv``
+(the fast law's, every rate), ``campaign.md`` and ``campaign.png`` (the first seed's).
+Exits 1 if the fast law misses a target at any rate and seed, if the precise law misses 0.1 deg (true final error) or 1.5 deg (true tilt) on any move,
 or the time of the paper's law on a move where the paper's law ends within ``COMPARABLE`` (1 deg)
 of the target. Where the paper's law sticks farther away it has not done the move, and its early
 end is no time to beat: those moves are reported (``no later`` column and the table's first
@@ -75,7 +81,9 @@ TILT_LIMIT = 1.5 * DEG
 GOAL_ERROR = 0.1 * DEG
 TOL = 0.1 * DEG
 COMPARABLE = 1.0   # deg: the time comparison counts where the paper's law ends this close
-RATIO_MEDIAN, RATIO_MAX = 1.5, 2.0   # fast law: move time / minimum time
+# fast law: move time / minimum time, (median, max) by joint_states rate (Hz); issue 24
+RATIO_TARGETS = {500.0: (1.1, 1.3), 250.0: (1.2, 1.5), 100.0: (1.3, 2.0)}
+RATES = (500.0, 250.0, 100.0)
 MASS, COM = 0.10, 0.01               # the fast law's plant: mass +-10 %, centre of mass +-1 cm
 FAST_KWARGS: dict = {}               # --fast-kw: FastLinkMove settings (tuning)
 
@@ -155,11 +163,21 @@ def arrival(out) -> float:
     return out.result.move_time if out.result.success else math.nan
 
 
-def fast_row(desc, m: Move, perturb: bool = True) -> dict:
-    """The fast law's run of a move and its measures (true angle, true tilt, times)."""
+def ratio_targets(rate: float) -> tuple[float, float]:
+    """The fast law's (median, max) ratio targets at a joint_states rate: those of the highest
+    tabulated rate not above it (a slower bus is held to no stricter target than the next one)."""
+    known = [r for r in sorted(RATIO_TARGETS) if r <= rate + 1e-9]
+    if not known:
+        raise ValueError(f"no ratio target at {rate:g} Hz (targets from {min(RATIO_TARGETS):g} Hz)")
+    return RATIO_TARGETS[known[-1]]
+
+
+def fast_row(desc, m: Move, perturb: bool = True, rate: float = 500.0) -> dict:
+    """The fast law's run of a move at joint_states ``rate`` (Hz) and its measures (true angle,
+    true tilt, times)."""
     nominal = Move(**{**m.__dict__, "dA": 0.0, "dalpha": 0.0}) if perturb else m
     gains, _ = goal_gains(desc, nominal)
-    f = run_one(desc, m, "fast", gains, perturb, **FAST_KWARGS)
+    f = run_one(desc, m, "fast", gains, perturb, js_rate=rate, **FAST_KWARGS)
     plant_desc = perturbed_description(desc, m.seed, MASS, COM) if perturb else desc
     i = desc.joint_index(m.joint)
     T = minimum_time_of(plant_desc, list(m.q0), m.joint, m.target, TILT_LIMIT)
@@ -169,9 +187,11 @@ def fast_row(desc, m: Move, perturb: bool = True) -> dict:
                fast_tilt=f.max_true_tilt / DEG,
                fast_setpoint=float(np.max(np.abs(f.trace["tilt_setpoint"]))) / DEG,
                fast_time=f.result.elapsed, fast_move_time=mt, fast_min_time=T, fast_ratio=mt / T,
-               fast_code=f.result.code, fast_pulses=f.move.breakaways, fast_handover=f.move.handover_reason)
+               fast_code=f.result.code, fast_pulses=f.move.breakaways, fast_handover=f.move.handover_reason,
+               fast_rate=rate)
     row["fast_ok"] = bool(abs(row["fast_err"]) <= 0.1 and row["fast_setpoint"] <= TILT_LIMIT / DEG + 1e-9
-                          and row["fast_tilt"] <= (TILT_LIMIT + res) / DEG and row["fast_ratio"] <= RATIO_MAX)
+                          and row["fast_tilt"] <= (TILT_LIMIT + res) / DEG
+                          and row["fast_ratio"] <= ratio_targets(rate)[1])
     _ = i
     return row
 
@@ -191,7 +211,9 @@ def stats(x) -> tuple[float, float, float]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--moves", type=int, default=50)
-    ap.add_argument("--seed", type=int, default=2024)
+    ap.add_argument("--seed", type=int, nargs="+", default=[2024, 7])
+    ap.add_argument("--rate", type=float, nargs="+", default=list(RATES), metavar="HZ",
+                    help="joint_states rates the fast law runs at (default 500 250 100)")
     ap.add_argument("--out", default=str(ROOT / "out" / "bench"))
     ap.add_argument("--robot", default="prototype")
     ap.add_argument("--only", type=int, nargs="*", help="run only these move indices (debugging)")
@@ -203,16 +225,66 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     import ast
     FAST_KWARGS.update({k: ast.literal_eval(v) for k, v in (a.split("=", 1) for a in args.fast_kw)})
+    for r in args.rate:
+        ratio_targets(r)              # refuse a rate without a target before any move runs
     desc = load_description(args.robot)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    moves = draw_moves(desc, args.moves, args.seed)
-    if args.only:
-        moves = [m for m in moves if m.index in args.only]
+    t_wall = time.monotonic()
+    fast: dict[tuple[int, float], list] = {}
+    failed = False
+    for k, seed in enumerate(args.seed):
+        moves = draw_moves(desc, args.moves, seed)
+        if args.only:
+            moves = [m for m in moves if m.index in args.only]
+        if not args.fast_only:
+            rows, ok = all_laws(desc, moves, args, seed, out_dir, first=k == 0)
+            failed |= not ok
+            for r in rows:
+                r["seed"] = seed
+            for rate in args.rate[1:]:
+                fast[seed, rate] = fast_only(desc, moves, seed, rate)
+            fast[seed, args.rate[0]] = [r for r in rows if not r["rejected"]]
+            _write_csv(out_dir / ("campaign.csv" if k == 0 else f"campaign_{seed}.csv"), rows)
+        else:
+            for rate in args.rate:
+                fast[seed, rate] = fast_only(desc, moves, seed, rate)
+    table = fast_table(fast, args.seed, args.rate)
+    print(table)
+    fast_rows = [dict(seed=sd, **{kk: v for kk, v in r.items() if kk.startswith("fast") or kk == "index"})
+                 for (sd, _), rows in fast.items() for r in rows]
+    _write_csv(out_dir / "campaign_fast.csv", fast_rows)
+    md = out_dir / "campaign.md"
+    md.write_text((md.read_text() + "\n" if md.exists() and not args.fast_only else "") + table + "\n")
+    fail = []
+    for (seed, rate), rows in fast.items():
+        if fast_verdict(rows, rate, f"seed {seed}, {rate:g} Hz"):
+            fail.append((seed, rate))
+    print(f"campaign: {len(args.seed)} seeds, fast law at {', '.join(f'{r:g}' for r in args.rate)} Hz "
+          f"({time.monotonic() - t_wall:.0f} s)")
+    if fail:
+        print("FAIL (fast law) at " + ", ".join(f"seed {s} {r:g} Hz" for s, r in fail))
+    return 1 if fail or failed else 0
+
+
+def _write_csv(path: Path, rows: list) -> None:
+    keys: list = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        for r in rows:
+            w.writerow(r)
+
+
+def all_laws(desc, moves, args, seed: int, out_dir: Path, first: bool) -> tuple[list, bool]:
+    """The three laws on every move of one seed (the fast law at the first rate); the rows and
+    whether the precise law met its targets. Writes campaign.md (and .png for the ``first`` seed)."""
     rows = []
     t_wall = time.monotonic()
-    if args.fast_only:
-        return fast_only(desc, moves)
+    rate = args.rate[0]
+    print(f"seed {seed}: paper and precise law at 500 Hz, fast law at {rate:g} Hz")
     print(" #  joint    start  target  fric   dA     dal  noise law | paper: err   tilt   time | "
           "precise: err  tilt   time  pulses | fast: err  tilt   time  T_min ratio | ok", flush=True)
     for m in moves:
@@ -224,7 +296,7 @@ def main(argv=None) -> int:
         try:
             p = run_one(desc, m, "paper", gains, args.perturb_all)
             q = run_one(desc, m, "precise", gains, args.perturb_all)
-            fr = fast_row(desc, m)
+            fr = fast_row(desc, m, rate=rate)
         except mv.GoalRejected as e:
             print(f"{m.index:2d} rejected: {e}", flush=True)
             rows.append(dict(index=m.index, rejected=str(e)))
@@ -259,57 +331,54 @@ def main(argv=None) -> int:
               f"{('ok' if row['no_later'] else 'ok (later; paper short)') if row['ok'] else 'MISS'}"
               f"{'' if row['fast_ok'] else ' FAST MISS'}", flush=True)
     done = [r for r in rows if not r["rejected"]]
-    keys = [k for k in done[0]] if done else []
-    with open(out_dir / "campaign.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys + ["rejected"] if "rejected" not in keys else keys)
-        w.writeheader()
-        for r in done:
-            w.writerow(r)
     table = summary_table(done, len(rows) - len(done))
     print(table)
-    (out_dir / "campaign.md").write_text(table + "\n")
-    figure(done, out_dir / "campaign.png")
-    print(f"wrote {out_dir / 'campaign.csv'}, campaign.md, campaign.png ({time.monotonic() - t_wall:.0f} s)")
+    md = out_dir / "campaign.md"
+    md.write_text(("" if first else md.read_text() + "\n") + f"seed {seed}\n\n" + table + "\n")
+    if first:
+        figure(done, out_dir / "campaign.png")
+    print(f"seed {seed}: {time.monotonic() - t_wall:.0f} s")
     misses = [r["index"] for r in done if not r["ok"]]
-    fast_fail = fast_verdict(done)
     if misses or len(done) < len(rows):
         print(f"FAIL: the precise law misses on moves {misses} ({len(rows) - len(done)} rejected)")
-        return 1
-    if fast_fail:
-        return 1
+        return rows, False
     later = [r["index"] for r in done if not r["no_later"]]
     print(f"PASS: all {len(done)} moves within 0.1 deg and 1.5 deg, no later than the paper's law where "
           f"it ends within {COMPARABLE:g} deg" + (f" (later on {later}, where it stops short)" if later else ""))
-    return 0
+    return rows, True
 
 
-def fast_verdict(rows) -> list:
-    """Print the fast law's verdict; the failed targets (empty: all met)."""
+def fast_verdict(rows, rate: float, name: str = "") -> list:
+    """Print the fast law's verdict at joint_states ``rate``; the failed targets (empty: all met)."""
     fail = []
+    r_med, r_max = ratio_targets(rate)
     bad = [r["index"] for r in rows if not r["fast_ok"]]
     if bad:
-        fail.append(f"moves {bad} miss 0.1 deg, the tilt limit or the ratio {RATIO_MAX:g}")
+        fail.append(f"moves {bad} miss 0.1 deg, the tilt limit or the ratio {r_max:g}")
     x = np.asarray([r["fast_ratio"] for r in rows], float)
-    med = float(np.median(np.where(np.isfinite(x), x, np.inf))) if len(x) else math.nan
-    if not med <= RATIO_MEDIAN:
-        fail.append(f"median ratio {med:.2f} > {RATIO_MEDIAN:g}")
+    x = np.where(np.isfinite(x), x, np.inf)
+    med = float(np.median(x)) if len(x) else math.nan
+    if not med <= r_med:
+        fail.append(f"median ratio {med:.3f} > {r_med:g}")
+    head = f" ({name})" if name else ""
     if fail:
-        print("FAIL (fast law): " + "; ".join(fail))
+        print(f"FAIL (fast law{head}): " + "; ".join(fail))
     else:
-        print(f"PASS (fast law): all {len(rows)} moves within 0.1 deg, setpoint <= the limit, tilt <= the limit "
-              f"+ 1 count, ratio median {med:.2f} <= {RATIO_MEDIAN:g}, max {np.max(x):.2f} <= {RATIO_MAX:g}")
+        print(f"PASS (fast law{head}): all {len(rows)} moves within 0.1 deg, setpoint <= the limit, tilt <= the "
+              f"limit + 1 count, ratio median {med:.3f} <= {r_med:g}, max {np.max(x):.3f} <= {r_max:g}")
     return fail
 
 
-def fast_only(desc, moves) -> int:
-    """Only the fast law's runs (for tuning): a line per move and the verdict."""
+def fast_only(desc, moves, seed: int, rate: float) -> list:
+    """Only the fast law's runs at joint_states ``rate``: a line per move; the rows."""
+    print(f"fast law, seed {seed}, {rate:g} Hz", flush=True)
     print(" #  joint    start  target  fric  noise | err     meas  tilt   sp    time  T_min ratio pulses handover",
           flush=True)
     rows = []
     for m in moves:
         i = desc.joint_index(m.joint)
         try:
-            r = fast_row(desc, m)
+            r = fast_row(desc, m, rate=rate)
         except mv.GoalRejected as e:
             print(f"{m.index:2d} rejected: {e}", flush=True)
             continue
@@ -319,7 +388,32 @@ def fast_only(desc, moves) -> int:
               f"{r['fast_err']:+6.3f} {r['fast_meas']:+6.3f} {r['fast_tilt']:5.3f} {r['fast_setpoint']:5.3f} "
               f"{r['fast_move_time']:5.2f} {r['fast_min_time']:5.2f} {r['fast_ratio']:5.2f} {r['fast_pulses']:3d} "
               f"{r['fast_handover']}{'' if r['fast_ok'] else '  MISS'}", flush=True)
-    return 1 if fast_verdict(rows) else 0
+    return rows
+
+
+def fast_table(fast: dict, seeds, rates) -> str:
+    """The fast law's measures, rate x seed: ratio median / p95 / max, largest |error|, largest
+    tilt setpoint, moves within 0.1 deg, against the rate's targets."""
+    lines = ["fast law (FastLinkMove), perturbed plant: move time / minimum time of the plant's own reduced "
+             "parameters; true final error after the lock",
+             "",
+             "| rate (Hz) | seed | ratio median / p95 / max | target (median, max) | largest \\|error\\| (deg) | "
+             "largest tilt setpoint (deg) | within 0.1 deg |",
+             "|---|---|---|---|---|---|---|"]
+    for rate in rates:
+        for seed in seeds:
+            rows = fast.get((seed, rate), [])
+            if not rows:
+                continue
+            x = np.asarray([r["fast_ratio"] for r in rows], float)
+            md, p95, mx = stats(np.where(np.isfinite(x), x, np.inf))
+            tm, tx = ratio_targets(rate)
+            err = max(abs(r["fast_err"]) for r in rows)
+            sp = max(r["fast_setpoint"] for r in rows)
+            within = sum(abs(r["fast_err"]) <= 0.1 for r in rows)
+            lines.append(f"| {rate:g} | {seed} | {md:.2f} / {p95:.2f} / {mx:.2f} | {tm:g}, {tx:g} | {err:.3f} | "
+                         f"{sp:.3f} | {within} / {len(rows)} |")
+    return "\n".join(lines)
 
 
 def summary_table(rows, rejected: int) -> str:
