@@ -1,6 +1,8 @@
 """The time-optimal bound and the fast law (gravsnake_control/laws/fast.py)."""
 
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -288,3 +290,52 @@ def test_fast_cancel_mid_move():
     assert 36 * DEG < r.final_angle < 49 * DEG           # stopped on the way
     loop.run_for(0.5)
     assert plant.brake_state()["joint_2"] and abs(plant.positions[0]) < 1e-6
+
+
+# ---------------------------------------------------------------------- joint_states rates (issue 24)
+# The fast law on the bench's perturbed plant (bench/bench_campaign.py: masses +-10 %, COM +-1 cm,
+# the controller on the nominal description) at the slower joint_states rates a real encoder bus
+# gives; the ratio's bound is of the plant's own reduced parameters, as in the campaign.
+RATE_RATIO = {250.0: 1.5, 100.0: 2.0}      # the campaign's largest ratio at each rate
+_BENCH = str(Path(__file__).resolve().parent.parent / "bench")
+
+
+def _bench():
+    if _BENCH not in sys.path:
+        sys.path.insert(0, _BENCH)
+    import bench_campaign
+    return bench_campaign
+
+
+@pytest.mark.parametrize("rate", [250.0, 100.0])
+@pytest.mark.parametrize("seed, index", [(2024, 1), (2024, 2), (7, 26), (7, 27)])
+def test_fast_at_slow_joint_states(rate, seed, index):
+    """Campaign moves at 250 and 100 Hz: within 0.1 deg (true angle after the lock), the tilt
+    setpoint within the limit, the move time within the campaign's ratio of the bound."""
+    bc = _bench()
+    desc = load_description("prototype")
+    m = bc.draw_moves(desc, index + 1, seed)[index]
+    r = bc.fast_row(desc, m, rate=rate)
+    assert abs(r["fast_err"]) <= 0.1, r
+    assert r["fast_setpoint"] <= LIMIT / DEG + 1e-9
+    assert 1.0 < r["fast_ratio"] <= RATE_RATIO[rate], r
+
+
+def test_fast_brakes_a_link_falling_back():
+    """At 100 Hz a landing can stop the link under a braking tilt; a link with little friction then
+    falls back. The law brakes that motion at once (it drifted 2 deg over a second and the move took
+    6x the bound before); the move still ends within 0.1 deg."""
+    bc = _bench()
+    desc = load_description("prototype")
+    m = bc.draw_moves(desc, 14, 2024)[13]
+    log: list = []
+    bc.FAST_KWARGS["log"] = log
+    try:
+        r = bc.fast_row(desc, m, rate=100.0)
+    finally:
+        bc.FAST_KWARGS.pop("log")
+    assert abs(r["fast_err"]) <= 0.1, r
+    # from the first stop on, the link never gets farther than 1 deg from the aim
+    first = next(k for k, e in enumerate(log) if e[1] == "settle")
+    assert max(abs(e[5]) for e in log[first:]) < 1.0 * DEG
+    assert r["fast_ratio"] < 4.0, r

@@ -40,8 +40,9 @@ class FastSettings:
         Fraction of ``spec.tilt_limit`` commanded at full tilt. 0.98 leaves 2 % of the limit
         (0.03 deg of 1.5 deg) for the servo's error in tracking the tilt reference.
     brake_fraction : float
-        Fraction of the full-tilt deceleration the braking curve is drawn for. 0.85 keeps 15 % of
-        it in reserve: the braking law corrects the model's error with it.
+        Fraction of the full-tilt deceleration the braking curve is drawn for. 0.9 keeps 10 % of
+        it in reserve: the braking law corrects the model's error with it (the authority is
+        learned at full tilt before the switch, so the error left is mostly friction's).
     tilt_accel : float
         Largest acceleration of the tilt reference, rad/s^2. 30: full tilt from 0 in 60 ms.
     reversal_accel : float
@@ -66,7 +67,8 @@ class FastSettings:
         lag (1 / ``tilt_gain``).
     landing_time, landing_fraction : float
         The landing's duration: at most ``landing_time`` (s), ``landing_fraction`` of the move's
-        minimum time on short moves. 0.25 s and 0.25.
+        minimum time on short moves. 0.18 s and 0.18: the landing costs half its duration over
+        full braking, so it is kept as short as the lock still finds the link slow.
     stop_room : float
         Near and past the aim the landing stops within this, counts.
     lock_speed : float
@@ -120,7 +122,7 @@ class FastSettings:
     """
 
     bang_margin: float = 0.98
-    brake_fraction: float = 0.85
+    brake_fraction: float = 0.9
     tilt_accel: float = 30.0
     reversal_accel: float = 10.0
     tilt_gain: float = 40.0
@@ -128,8 +130,8 @@ class FastSettings:
     observer_bandwidth: float = 20.0
     dead_zone: float = 0.4
     lead: float = 0.02
-    landing_time: float = 0.25
-    landing_fraction: float = 0.25
+    landing_time: float = 0.18
+    landing_fraction: float = 0.18
     stop_room: float = 0.1
     lock_speed: float = 1.5 * DEG
     lock_lead: float = 0.03
@@ -611,13 +613,18 @@ class FastLinkMove(PreciseLinkMove):
         target = 0.0
         if abs(v) > 0.2 * fs.lock_speed and t - self.ending.t < fs.brake_time \
                 and not self._still(t, 2.0 * fs.settle_time):        # (held, the count stands still)
-            x = fs.brake_gain * abs(v) / (obs.authority * s.A * max(abs(math.sin(obs.x)), 1e-3))
-            target = -math.copysign(1.0, v * math.sin(obs.x)) * math.asin(min(x, math.sin(lim)))
+            target = self._braking_tilt(v, lim)
         elif abs(ref.angle) < 1e-6 and abs(ref.rate) < 1e-5:
             self.course.flying = False      # tilt back at 0: the move ends (after lock_hold)
             self.ending.tilt = 0.0
             return self._stopping(t)
         return self._steer(target, rate=fs.landing_rate)
+
+    def _braking_tilt(self, v: float, lim: float) -> float:
+        """The tilt that takes the observed rate ``v`` away ``brake_gain`` fast (at most ``lim``)."""
+        s, obs = self.spec, self.observer
+        x = self.settings.brake_gain * abs(v) / (obs.authority * s.A * max(abs(math.sin(obs.x)), 1e-3))
+        return -math.copysign(1.0, v * math.sin(obs.x)) * math.asin(min(x, math.sin(lim)))
 
     def _arrival_message(self, how: str) -> str:
         s, final = self.spec, self.encoder.final
@@ -639,6 +646,10 @@ class FastLinkMove(PreciseLinkMove):
         obs, co = self.observer, self.course
         if co.direction * obs.v > fs.lock_speed:
             self.stage = "land"            # still moving on (the observer was behind): brake again
+        elif co.direction * obs.v < -fs.lock_speed:
+            # falling back (stopped under a braking tilt): brake that motion, or a link with little
+            # friction drifts away for seconds before it is still enough to creep
+            return self._steer(self._braking_tilt(obs.v, fs.bang_margin * s.tilt_limit), rate=fs.landing_rate)
         elif self._still(t, fs.settle_time) and abs(obs.v) <= fs.lock_speed:
             if abs(s.target - self.estimate) <= 0.5 * res + 1e-12:
                 self._end_main(t, "crept" if self.creeps else "landed")
