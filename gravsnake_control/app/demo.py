@@ -44,6 +44,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from gravsnake_control.app.phases import phase_table
 from gravsnake_control.core.admission import parent_death_signal
 from gravsnake_control.errors import StepFailed  # noqa: F401 - this module's errors
 from gravsnake_control.ros.session import namespace_arg
@@ -240,6 +241,12 @@ class DeployRow:
     move_time: float        # s, first non-zero tilt setpoint to the lock command
     minimum_time: float     # s, the bang-bang bound of the move
     message: str
+    # s, the link's other phases (LinkReport; app/phases.py)
+    check_time: float = math.nan
+    release_time: float = math.nan
+    lock_time: float = math.nan
+    settle_time: float = math.nan
+    verify_time: float = math.nan
 
 
 @dataclass
@@ -259,6 +266,7 @@ class DemoReport:
     rows: list[MoveRow] = field(default_factory=list)
     deploy: list[DeployRow] = field(default_factory=list)
     deploy_messages: list[str] = field(default_factory=list)
+    deploy_whole: float = 0.0    # s of simulated time, the Deploy goals from acceptance to result
     reach: list[ReachRow] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
     figures: list[str] = field(default_factory=list)
@@ -328,6 +336,8 @@ def deploy_table(report: DemoReport) -> str:
         total, bound = sum(r.move_time for r in moved), sum(r.minimum_time for r in moved)
         lines.append(f"  all moves: {total:.2f} s of moves against {bound:.2f} s of bounds "
                      f"({total / bound:.2f}x); largest |error| {max(abs(r.error) for r in moved):.3f} deg")
+        lines.append("  where the time went, s (simulated; check: from the Deploy goal or the link before):")
+        lines += phase_table(report.deploy, report.deploy_whole or None, indent="    ")
     for m in report.deploy_messages:
         lines.append(f"  {m}")
     return "\n".join(lines) + "\n"
@@ -662,11 +672,15 @@ class Demo:
                 outcome = self._run_goal_retrying(self.deploy_client, self.Deploy.Goal(configuration=stage),
                                                   f"{label} -> {stage}")
                 res = outcome.result
-                for r in (res.links if res is not None else []):
+                links = list(res.links) if res is not None else []
+                # the goal's simulated time: its first link counts from the goal's acceptance
+                self.report.deploy_whole += sum(r.elapsed for r in links)
+                for r in links:
                     self.report.deploy.append(DeployRow(
                         stage, r.joint, r.outcome.code == 0, r.skipped, r.target / DEG, r.final_angle / DEG,
                         r.error / DEG, r.max_tilt / DEG, r.elapsed, r.move_time, r.minimum_time,
-                        r.outcome.message))
+                        r.outcome.message, r.check_time, r.release_time, r.lock_time, r.settle_time,
+                        r.verify_time))
                 if outcome.kind != "succeeded":
                     self.report.deploy_messages.append(f"{stage}: {outcome.kind}: {outcome.message}")
                     self.fail(f"{label} -> {stage}: {outcome.kind}: {outcome.message}")
