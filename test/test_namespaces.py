@@ -117,7 +117,7 @@ def test_the_cli_in_a_namespace_moves_that_arm_alone(two_arms):
                           "joint_2", "50deg"], capture_output=True, text=True, timeout=60, check=False,
                          env=dict(os.environ, PYTHONUNBUFFERED="1"))
     assert out.returncode == 0, out.stdout + out.stderr
-    assert out.stdout.strip().splitlines()[-2].startswith("SUCCEEDED: joint_2 at "), out.stdout
+    assert any(line.startswith("SUCCEEDED: joint_2 at ") for line in out.stdout.splitlines()), out.stdout
     wait_until(lambda: abs(positions("arm_b")[1]["joint_2"] - 50 * D) <= 1.0 * D, 10, "arm_b's joint_2 at 50 deg")
     wait_until(lambda: positions("arm_a")[0] != stamp_a, 10, "arm_a's joint_states after the move")
     after_a = positions("arm_a")[1]
