@@ -121,6 +121,37 @@ def test_reader_maps_names_into_the_description_order():
     assert r.missing == []
 
 
+@settings(max_examples=200, deadline=None)
+@given(stream=st.lists(st.tuples(st.sampled_from([("joint_1", "joint_2", "azimuth"), ("azimuth", "joint_2", "joint_1"),
+                                                  ("joint_1", "joint_2"), ("joint_1", "joint_2", "azimuth", "x")]),
+                                 st.sampled_from(["", "base"]), st.booleans(), st.integers(0, 3),
+                                 st.integers(0, 2**31 - 1), st.data()), min_size=1, max_size=12))
+def test_read_cdr_reads_as_parse_and_read_through_layout_changes(stream):
+    """The kept layout (read_cdr's one unpack) reads each message of a stream as the parse and
+    read do, whatever changes between messages: names, their order, frame_id, the velocities,
+    the effort, bytes cut short."""
+    fast, slow = JointStateReader(["joint_1", "joint_2"], "azimuth"), JointStateReader(["joint_1", "joint_2"], "azimuth")
+    for names, frame_id, has_vel, n_eff, sec, data in stream:
+        n = len(names)
+        pos = data.draw(st.lists(FLOATS, min_size=n, max_size=n))
+        vel = data.draw(st.lists(FLOATS, min_size=n, max_size=n)) if has_vel else []
+        raw = serialize_message(joint_state(names, pos, vel, [0.5] * n_eff, frame_id, sec, 123))
+        if data.draw(st.booleans()):
+            raw = raw[:data.draw(st.integers(0, len(raw)))]
+        try:
+            stamp, key, p, v = parse_joint_state(raw)
+        except ValueError as e:
+            with pytest.raises(ValueError, match=str(e).split(" (")[0]):
+                fast.read_cdr(raw)
+            continue
+        expected = stamp if slow.read(key, p, v) else None
+        assert fast.read_cdr(raw) == expected
+        assert same(fast.positions, slow.positions) and same(fast.velocities, slow.velocities)
+        assert fast.missing == slow.missing
+        assert (fast.azimuth is None) == (slow.azimuth is None)
+        assert fast.azimuth is None or same(fast.azimuth, slow.azimuth)
+
+
 @pytest.mark.ros
 def test_the_controller_reads_both_byte_orders(tmp_path):
     """The real controller answers a little-endian sample (its own reader) and a big-endian one

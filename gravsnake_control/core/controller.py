@@ -324,16 +324,25 @@ class Controller:
         With ``config.answer_every_sample`` every sample gets all three commands; in real time
         only what it needs (:meth:`~gravsnake_control.core.schedule.CommandSchedule.answer`).
         """
+        # The 500 Hz path: plain floats and lists, the parts called only when they have work,
+        # and a Commands built only for a sample that sends one (docs/controller.md, CPU).
         gap = self.js.take(now, stamp, positions, velocities)
-        self.stats.joint_states_gap_ns = max(self.stats.joint_states_gap_ns, gap)
+        stats = self.stats
+        if gap > stats.joint_states_gap_ns:
+            stats.joint_states_gap_ns = gap
+        axis, goal, config = self.axis, self.goal, self.config
         if azimuth is not None:
-            self.axis.angle, self.axis.velocity = azimuth
+            axis.angle, axis.velocity = azimuth
         out = Output()
-        if self.running():
+        if goal.running():
             self._run_move(stamp, t, out)
-        self.axis.on_sample(stamp * 1e-9, self.config, out.events)
-        out.commands = self.schedule.answer(self.commands(stamp), now, self.config.answer_every_sample,
-                                            self.goal.busy or self.running(), self.axis.turn is not None)
+        if axis.turn is not None:           # AzimuthAxis.on_sample acts only on a turn
+            axis.on_sample(stamp * 1e-9, config, out.events)
+        parts = self._parts(stamp)
+        send = self.schedule.answer(parts, now, config.answer_every_sample, goal.busy or goal.running(),
+                                    axis.turn is not None)
+        if send is not None:
+            out.commands = Commands(stamp, *parts, send)
         return out
 
     def _run_move(self, stamp: int, t: float | None, out: Output) -> None:
@@ -383,7 +392,8 @@ class Controller:
         if self.schedule.repeat_due(now):
             # Stamped with the clock (simulated time under use_sim_time), so a simulator that
             # still runs takes the command as fresh.
-            out.commands = self.schedule.whole(self.commands(max(self.js.stamp, now)), now)
+            out.commands = self.commands(max(self.js.stamp, now))
+            self.schedule.whole(out.commands, now)
         self.schedule.say_now = False
         return out
 
@@ -700,5 +710,9 @@ class Controller:
 
     def commands(self, stamp: int) -> Commands:
         """The commands as they stand, stamped ``stamp`` (ns)."""
-        return Commands(stamp, self.limit_tilt(self.tilt), [self.brakes.cmd[j] for j in self.passive],
-                        self.axis.setpoint(stamp * 1e-9))
+        return Commands(stamp, *self._parts(stamp))
+
+    def _parts(self, stamp: int) -> tuple:
+        """The tilt (within its limit), the brakes and the azimuth setpoint at ``stamp`` (ns)."""
+        cmd = self.brakes.cmd
+        return self.limit_tilt(self.tilt), [cmd[j] for j in self.passive], self.axis.setpoint(stamp * 1e-9)

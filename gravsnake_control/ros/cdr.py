@@ -22,6 +22,7 @@ from __future__ import annotations
 import struct
 
 _HEADER = 4                                     # the encapsulation header
+_FRAME = _HEADER + 8                            # frame_id (its length), after the stamp
 _CDR_LE = b"\x00\x01"
 _u32 = struct.Struct("<I").unpack_from
 _stamp = struct.Struct("<iI").unpack_from
@@ -121,6 +122,31 @@ class JointStateReader:
         self.missing: list[str] = []            # the description's joints the names lack
         self._names = self._map = self._decoded = None
         self._az = -1
+        self._layout = None                     # read_cdr's: (bytes _FRAME..end, end, unpack, m, has_vel, names)
+
+    def read_cdr(self, raw: bytes) -> int | None:
+        """A serialized JointState (CDR_LE, :func:`is_cdr_le`) read as :meth:`read` reads its
+        fields: its stamp (ns) when ``read`` returns True, else None. Raises ValueError as
+        :func:`parse_joint_state` does.
+
+        The layout of the last message is kept: a message with the same bytes from its
+        frame_id to its names' end (so the same offsets) and the same array counts is read with
+        one precompiled unpack, a fraction of the field-by-field parse (the 500 Hz path)."""
+        lay = self._layout
+        if lay is not None:
+            key, end, unpack, m, has_vel, names = lay
+            if raw[_FRAME:end] == key:
+                try:
+                    vals = unpack(raw, end)
+                except struct.error:
+                    vals = None             # cut short: the parse says so
+                if vals is not None and vals[0] == m and vals[m + 1] == (m if has_vel else 0):
+                    sec, nanosec = _stamp(raw, _HEADER)
+                    ok = self.read(names, vals[1:m + 1], vals[m + 2:])
+                    return sec * 1_000_000_000 + nanosec if ok else None
+        stamp, names, pos, vel = parse_joint_state(raw)
+        self._layout = _layout_of(raw, names, len(pos), len(vel))
+        return stamp if self.read(names, pos, vel) else None
 
     def read(self, names, position, velocity) -> bool:
         """True when the sample names every joint of the description, a position for each name."""
@@ -149,6 +175,25 @@ class JointStateReader:
         self.missing = [n for n in self.joint_names if n not in names]
         self._map = None if self.missing else [index.get(n, -1) for n in names]
         self._az = names.index(self.azimuth_joint) if self.azimuth_joint in names else -1
+
+
+def _layout_of(raw: bytes, names: bytes, m: int, mv: int):
+    """The layout :meth:`JointStateReader.read_cdr` keeps of ``raw`` (parsed: ``names``, ``m``
+    positions, ``mv`` velocities), or None when it has no fixed one (velocities neither empty
+    nor one per position)."""
+    if mv not in (0, m):
+        return None
+    end = _align(_HEADER + 12 + _u32(raw, _HEADER + 8)[0], 4) + len(names)   # past frame_id, the names
+    fmt, o = "<", end
+    for n in (m, mv):                                    # position, velocity: count, doubles
+        a = _align(o, 4)
+        fmt += "x" * (a - o) + "I"
+        o = a + 4
+        if n:
+            a = _align(o, 8)
+            fmt += "x" * (a - o) + f"{n}d"
+            o = a + 8 * n
+    return raw[_FRAME:end], end, struct.Struct(fmt).unpack_from, m, mv == m, names
 
 
 class StampedTemplate:

@@ -34,7 +34,7 @@ from sensor_msgs.msg import JointState
 from gravsnake_control.core import controller as core
 from gravsnake_control.core.admission import AdmissionWorker, answer, make_move
 from gravsnake_control.ros.azimuth_action import AzimuthAction
-from gravsnake_control.ros.cdr import JointStateReader, StampedTemplate, is_cdr_le, parse_joint_state
+from gravsnake_control.ros.cdr import JointStateReader, StampedTemplate, is_cdr_le
 from gravsnake_control.core.controller import Controller, ControllerConfig, MoveGoal
 from gravsnake_control.units import DEG
 from gravsnake_control.robot.description import DescriptionError, load_description
@@ -70,6 +70,7 @@ class ControllerNode(Node):
         # One thread (rclpy's EventsExecutor) runs every callback: no locks. The slow callbacks
         # (the actions) are coroutines that await futures.
         self._index = {n: i for i, n in enumerate(desc.joint_names)}
+        self._ros_clock = self.get_clock()      # the node's one clock (ROS time), read per sample
         self._js = JointStateReader(desc.joint_names, desc.azimuth.joint)
         self._goal_handle = self._move_done = None
         self._brake_answers: dict[int, Future] = {}
@@ -108,7 +109,7 @@ class ControllerNode(Node):
     def _now(self) -> int:
         # ROS time is the system clock unless use_sim_time is on; read directly, it costs a
         # tenth of rclpy's Clock.now (8 us, once a sample)
-        clock = self.get_clock()
+        clock = self._ros_clock
         return clock.now().nanoseconds if clock.ros_time_is_active else time.time_ns()
 
     # ---------------------------------------------------------------- parameters
@@ -122,21 +123,24 @@ class ControllerNode(Node):
 
     # ------------------------------------------------------------- messages in/out
     def _on_joint_states(self, raw: bytes) -> None:
+        js = self._js
         try:
             if is_cdr_le(raw):
-                stamp, names, pos, vel = parse_joint_state(raw)
+                stamp = js.read_cdr(raw)     # one unpack while the layout stays (module cdr)
             else:                        # another encoding: rclpy's deserializer reads it
                 msg = deserialize_message(raw, JointState)
-                stamp, names, pos, vel = stamp_to_ns(msg.header.stamp), list(msg.name), msg.position, msg.velocity
+                stamp = stamp_to_ns(msg.header.stamp) if js.read(list(msg.name), msg.position, msg.velocity) \
+                    else None
         except Exception as e:  # noqa: BLE001 - dropped, as DDS drops a sample it cannot read
             self.get_logger().error(f"joint_states sample unreadable ({e}); ignoring it", throttle_duration_sec=2.0)
             return
-        js = self._js
-        if not js.read(names, pos, vel):
+        if stamp is None:
             if js.missing:
                 self.get_logger().error(f"joint_states lacks {js.missing}; ignoring it", throttle_duration_sec=2.0)
             return
-        self._handle(self.core.on_joint_states(self._now(), stamp, js.positions, js.velocities, azimuth=js.azimuth))
+        out = self.core.on_joint_states(self._now(), stamp, js.positions, js.velocities, azimuth=js.azimuth)
+        if out.commands is not None or out.events:      # most samples of an idle arm: neither
+            self._handle(out)
 
     def _on_hardware_fault(self, msg: DiagnosticStatus) -> None:
         if msg.level == DiagnosticStatus.ERROR:
