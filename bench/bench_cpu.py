@@ -8,11 +8,11 @@ and beside them a bare rclpy subscriber of the same /joint_states (its own proce
 QoS, an ``EventsExecutor``, a callback that only counts). CPU is user + system time from
 /proc of each process and its children, as a fraction of one core, over the same window:
 
-(a) idle for ``--seconds`` (every brake engaged, tilt 0): controller <= 1.5x the bare
+(a) idle for ``--seconds`` (every brake engaged, tilt 0): controller <= 1.3x the bare
     subscriber, sequencer <= 0.3x;
 (b) during moves (``--moves`` DeployLink goals of joint_2 between 40 and 50 deg, the
     sequencer's default law or ``--law``, the window from each MOVE feedback to the link's LOCK):
-    controller <= 2x the bare subscriber.
+    controller <= 1.5x the bare subscriber.
 
 The bench's own client records nothing during the windows: each reader of /tilt/setpoint
 in another process adds some 60 us to every publish of the controller.
@@ -37,6 +37,7 @@ DEG = math.pi / 180
 TICK = os.sysconf("SC_CLK_TCK")
 
 BARE_NAME = "bare_joint_states_subscriber"
+IDLE_TARGET, MOVING_TARGET = 1.3, 1.5      # the controller's CPU / the bare subscriber's (issue 24)
 
 
 def bare_subscriber():
@@ -157,8 +158,8 @@ def main() -> int:
             s.close()
 
     base_idle, base_move = idle.fraction("bare subscriber"), moving.fraction("bare subscriber")
-    rows = [("controller, idle", idle.fraction("controller"), base_idle, 1.5),
-            ("controller, moving", moving.fraction("controller"), base_move, 2.0),
+    rows = [("controller, idle", idle.fraction("controller"), base_idle, IDLE_TARGET),
+            ("controller, moving", moving.fraction("controller"), base_move, MOVING_TARGET),
             ("sequencer, idle", idle.fraction("sequencer"), base_idle, 0.3),
             ("sequencer, moving (not a target)", moving.fraction("sequencer"), base_move, math.inf),
             ("sim, idle (not a target)", idle.fraction("sim"), base_idle, math.inf),
