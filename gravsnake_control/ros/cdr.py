@@ -1,8 +1,9 @@
 """CDR bytes in and out on the controller's 500 Hz path: joint_states read, setpoints written.
 
 Pure Python, no rclpy. The controller subscribes ``/joint_states`` with ``raw=True`` and reads
-the serialized message here (:func:`parse_joint_state`): the stamp, the positions and the
-velocities, with the names kept as bytes (decoded only when they change). rclpy's own path
+the serialized message here (:meth:`JointStateReader.read_cdr`, :func:`parse_joint_state`): the
+stamp, the positions and the velocities, with the names kept as bytes (decoded only when they
+change). rclpy's own path
 builds a Python ``JointState`` (its header, a ``str`` per name, three arrays) for every
 message: some 35 us a message against 4 us here. It publishes its setpoints as bytes too
 (:class:`StampedTemplate`): the message serialized once by rclpy, then only its stamp and
