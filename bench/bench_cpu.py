@@ -120,7 +120,8 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="gravsnake-cpu-"))
     s = bare = None
     try:
-        s = System(tmp, [40 * DEG, 30 * DEG], fast=False)
+        # the sequencer idle as after watch_linger: no /joint_states reader (docs/sequencer.md)
+        s = System(tmp, [40 * DEG, 30 * DEG], fast=False, sequencer_params={"watch_linger": 1.0})
         s.client.close()            # its recordings: readers of the topics measured
         s.client = Client()
         s.link = s.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)

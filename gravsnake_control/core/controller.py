@@ -229,6 +229,38 @@ def _admission_request(desc: RobotDescription, c: ControllerConfig, model: Calla
     return AdmissionRequest(args, kwargs, goal.law or c.law, desc.encoder.resolution)
 
 
+def prepared_admission(desc: RobotDescription, c: ControllerConfig, model: Callable, goal: MoveGoal,
+                       positions: Sequence[float]) -> AdmissionRequest:
+    """The admission of ``goal`` at the passive ``positions`` (rad, the description's order) it is
+    expected to start from: a Deploy's next link, asked for while the link before moves, so that
+    its admission is done when it comes (:func:`reuses_admission`). Only the goal's values are
+    checked: nothing moves on it. Raises GoalRejected (INVALID_GOAL)."""
+    _check_goal_values(desc, goal)
+    passive = desc.passive_joint_names
+    q = [float(x) for x in positions]
+    if len(q) != len(passive) or not all(math.isfinite(x) for x in q):
+        raise GoalRejected(OutcomeCode.INVALID_GOAL, f"positions must be {len(passive)} finite angles "
+                           f"({', '.join(passive)}), got {list(positions)}")
+    return _admission_request(desc, c, model, goal, q, q[passive.index(goal.joint)])
+
+
+def reuses_admission(desc: RobotDescription, prepared: AdmissionRequest, request: AdmissionRequest,
+                     positions: Sequence[float], measured: Sequence[float]) -> bool:
+    """Whether the admission ``prepared`` (at ``positions``) stands for a checked goal's ``request``
+    with the arm at ``measured``: the same goal with the same settings, and every passive joint
+    within one encoder count of where it was prepared (every brake has held since: the same
+    physical start, read again)."""
+    count = desc.encoder.resolution * (1.0 + 1e-6)
+    if len(measured) != len(positions) or any(abs(m - x) > count for m, x in zip(measured, positions)):
+        return False
+
+    def fixed(r: AdmissionRequest) -> tuple:       # what does not come from the configuration
+        joint, _start, target, _A, _offset, gains, tilt_limit, auto_k = r.args
+        kw = {k: v for k, v in r.kwargs.items() if k != "centrifugal"}
+        return joint, target, gains, tilt_limit, auto_k, sorted(kw.items()), r.law, r.resolution
+    return fixed(prepared) == fixed(request)
+
+
 class Controller:
     """The controller of one arm: stepped with measurements, it returns commands and events.
 
@@ -589,30 +621,12 @@ class Controller:
         self.goal.admitting = None
 
     def prepare(self, goal: MoveGoal, positions: Sequence[float]) -> AdmissionRequest:
-        """The admission of ``goal`` at the passive ``positions`` (rad, :attr:`passive` order) it is
-        expected to start from: a Deploy's next link, asked for while the link before moves, so
-        that its admission is done when it comes (:meth:`reuses`). Only the goal's values are
-        checked: nothing moves on it. Raises GoalRejected (INVALID_GOAL)."""
-        _check_goal_values(self.desc, goal)
-        q = [float(x) for x in positions]
-        if len(q) != len(self.passive) or not all(math.isfinite(x) for x in q):
-            raise GoalRejected(OutcomeCode.INVALID_GOAL, f"positions must be {len(self.passive)} finite angles "
-                               f"({', '.join(self.passive)}), got {list(positions)}")
-        return _admission_request(self.desc, self.config, self.model, goal, q, q[self.passive.index(goal.joint)])
+        """:func:`prepared_admission` of ``goal`` at ``positions`` with this controller's settings."""
+        return prepared_admission(self.desc, self.config, self.model, goal, positions)
 
     def reuses(self, prepared: AdmissionRequest, request: AdmissionRequest, positions: Sequence[float]) -> bool:
-        """Whether the admission ``prepared`` (:meth:`prepare`, at ``positions``) stands for the
-        checked goal's ``request``: the same goal with the same settings, and every passive joint
-        within one encoder count of where it was prepared (every brake has held since: the
-        same physical start, read again)."""
-        count = self.desc.encoder.resolution * (1.0 + 1e-6)
-        if any(abs(self.position(j) - x) > count for j, x in zip(self.passive, positions)):
-            return False
-        def fixed(r: AdmissionRequest) -> tuple:    # what does not come from the configuration
-            (joint, _start, target, _A, _offset, gains, tilt_limit, auto_k) = r.args
-            kw = {k: v for k, v in r.kwargs.items() if k != "centrifugal"}
-            return joint, target, gains, tilt_limit, auto_k, sorted(kw.items()), r.law, r.resolution
-        return fixed(prepared) == fixed(request)
+        """:func:`reuses_admission` with the arm as this controller measures it now."""
+        return reuses_admission(self.desc, prepared, request, positions, [self.position(j) for j in self.passive])
 
     def start_move(self, goal: MoveGoal, move: mv.LinkMove, now: int) -> None:
         """Run an admitted move, after checking the goal once more (brakes or joint_states may
