@@ -226,6 +226,18 @@ class RobotDescription:
             ) from None
 
 
+def typical_move(desc: RobotDescription) -> tuple[list[float], str, float]:
+    """A move this arm makes often: (passive angles, joint, target), the first passive joint 10
+    degrees on from the first named configuration (or the middle of its limits). The nodes plan
+    and admit it once at start-up, so that their first goal does not pay for what the first
+    planning builds (imports, caches: 0.3 s seen)."""
+    q = next(iter(desc.configurations.values()), None)
+    q = [float(x) for x in q] if q is not None else [0.5 * (l.lower + l.upper) for l in desc.links[1:]]
+    first = desc.links[1]
+    target = q[0] + math.radians(10.0)
+    return q, first.joint, target if target <= first.upper else q[0] - math.radians(10.0)
+
+
 def config_dir() -> Path:
     """The folder holding the robot descriptions (source tree or installed share)."""
     here = Path(__file__).resolve().parents[2] / "config"

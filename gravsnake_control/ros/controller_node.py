@@ -37,7 +37,7 @@ from gravsnake_control.ros.azimuth_action import AzimuthAction
 from gravsnake_control.ros.cdr import JointStateReader, StampedTemplate, is_cdr_le
 from gravsnake_control.core.controller import Controller, ControllerConfig, MoveGoal
 from gravsnake_control.units import DEG
-from gravsnake_control.robot.description import DescriptionError, load_description
+from gravsnake_control.robot.description import DescriptionError, load_description, typical_move
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.ros_util import (
     BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_PREPARE, CONTROLLER_SET_BRAKES,
@@ -78,6 +78,11 @@ class ControllerNode(Node):
         self._brake_answers: dict[int, Future] = {}
         self._work = None                       # (cf.Future, Future) of the admission running
         self._worker = AdmissionWorker()
+        q, joint, target = typical_move(desc)
+        try:        # the worker's first admission builds what later ones reuse: now, not in the first goal
+            self._worker.submit(self.core.prepare(MoveGoal(joint, target, release=True), q))
+        except GoalRejected:
+            pass
         self._prepared = None                   # (AdmissionRequest, positions, cf.Future) asked ahead
 
         self._tilt_raw = StampedTemplate(serialize_message, deserialize_message, TiltSetpoint(),

@@ -37,7 +37,7 @@ from gravsnake_control.core import sequencer as sq
 from gravsnake_control.core.settings import parameters_of
 from gravsnake_control.laws import LAWS
 from gravsnake_control.robot.calibration import CalibrationError, model_for
-from gravsnake_control.robot.description import DescriptionError, load_description
+from gravsnake_control.robot.description import DescriptionError, load_description, typical_move
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.reach_node import ReachServer
 from gravsnake_control.ros.robot_port import RosPort
@@ -77,6 +77,11 @@ class SequencerNode(Node):
             self.model = model_for(self.desc, self.p("calibration"))
         except CalibrationError as e:
             raise RuntimeError(str(e)) from None
+        q, joint, target = typical_move(self.desc)
+        try:        # the first planning builds what later ones reuse: here, not in the first goal
+            sq.plan_link(self.desc, q, joint, target, self.params(), model=self.model)
+        except GoalRejected:
+            pass
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)   # wall-clock waits and watchdogs
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
