@@ -310,24 +310,26 @@ def _bench():
 @pytest.mark.parametrize("rate", [250.0, 100.0])
 @pytest.mark.parametrize("seed, index", [(2024, 1), (2024, 2), (7, 26), (7, 27)])
 def test_fast_at_slow_joint_states(rate, seed, index):
-    """Campaign moves at 250 and 100 Hz: within 0.1 deg (true angle after the lock), the tilt
-    setpoint within the limit, the move time within the campaign's ratio of the bound."""
+    """Campaign moves at 250 and 100 Hz: within 0.08 deg (true angle after the lock; the tolerance
+    is 0.1 deg, the margin 0.02), the tilt setpoint within the limit, the move time within the
+    campaign's ratio of the bound."""
     bc = _bench()
     desc = load_description("prototype")
     m = bc.draw_moves(desc, index + 1, seed)[index]
     r = bc.fast_row(desc, m, rate=rate)
-    assert abs(r["fast_err"]) <= 0.1, r
+    assert abs(r["fast_err"]) <= 0.08, r
     assert r["fast_setpoint"] <= LIMIT / DEG + 1e-9
     assert 1.0 < r["fast_ratio"] <= RATE_RATIO[rate], r
 
 
 def test_fast_brakes_a_link_falling_back():
-    """At 100 Hz a landing can stop the link under a braking tilt; a link with little friction then
-    falls back. The law brakes that motion at once (it drifted 2 deg over a second and the move took
-    6x the bound before); the move still ends within 0.1 deg."""
+    """At 100 Hz a landing can stop the link under a braking tilt; the link then falls back. The law
+    brakes that motion at once (a link with little friction drifted 2 deg over a second and the move
+    took 6x the bound before); the move still ends within 0.1 deg. (Campaign seed 7, move 4: seed
+    2024, move 13, the case this was found on, now lands without stopping short.)"""
     bc = _bench()
     desc = load_description("prototype")
-    m = bc.draw_moves(desc, 14, 2024)[13]
+    m = bc.draw_moves(desc, 5, 7)[4]
     log: list = []
     bc.FAST_KWARGS["log"] = log
     try:
@@ -335,10 +337,13 @@ def test_fast_brakes_a_link_falling_back():
     finally:
         bc.FAST_KWARGS.pop("log")
     assert abs(r["fast_err"]) <= 0.1, r
-    # from the first stop on, the link never gets farther than 1 deg from the aim
+    direction = math.copysign(1.0, [e for e in log if e[1] == "accelerate"][-1][3])
     first = next(k for k, e in enumerate(log) if e[1] == "settle")
+    # it does fall back, faster than a lock would take (the braking branch runs) ...
+    assert min(direction * e[3] for e in log[first:] if e[1] == "settle") < -1.5 * DEG
+    # ... and from the first stop on, never gets farther than 1 deg from the aim
     assert max(abs(e[5]) for e in log[first:]) < 1.0 * DEG
-    assert r["fast_ratio"] < 4.0, r
+    assert r["fast_ratio"] < 2.0, r
 
 
 def _fast_move_at_rest_state(v, tilt, friction):
