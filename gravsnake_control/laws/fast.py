@@ -40,11 +40,9 @@ class FastSettings:
         Fraction of ``spec.tilt_limit`` commanded at full tilt. 0.98 leaves 2 % of the limit
         (0.03 deg of 1.5 deg) for the servo's error in tracking the tilt reference.
     brake_fraction : float
-        Fraction of the full-tilt deceleration the braking curve is drawn for. 0.95 keeps 5 % of
-        it in reserve: the braking law corrects the model's error with it. The authority is
-        learned at full tilt before the switch, so the error left is mostly friction's, and
-        friction brakes too. The reserve costs ``sqrt((1 + 1/fraction) / 2)`` of the time: 1.3 %
-        at 0.95, 2.7 % at 0.9 (the campaign's median at 500 Hz, 1.11 at 0.9).
+        Fraction of the full-tilt deceleration the braking curve is drawn for. 0.9 keeps 10 % of
+        it in reserve: the braking law corrects the model's error with it (the authority is
+        learned at full tilt before the switch, so the error left is mostly friction's).
     tilt_accel : float
         Largest acceleration of the tilt reference, rad/s^2. 30: full tilt from 0 in 60 ms.
     reversal_accel : float
@@ -78,20 +76,12 @@ class FastSettings:
         moves 0.045 deg in ``lock_lead``, half a count, before the brake holds.
     lock_lead : float
         The lock also wants the state this much later within ``lock_margin`` of the aim, s: about
-        the time the brake takes to hold. The state is run on under the present tilt
-        (:meth:`FastLinkMove._coast`): a link stopping under a braking tilt falls back in it.
+        the time the brake takes to hold.
     lock_margin : float
         Largest distance of the observed state from the aim at a lock, now and ``lock_lead``
         later, counts: under half a count.
     lock_samples : int
-        Readings near the target in a row before a lock: one noisy reading is not the count.
-    lock_reach : float
-        The lock wants ``lock_samples`` readings in the target's count, the one at the lock too;
-        a reading of a count whose centre is within ``lock_reach`` counts of the target neither
-        counts nor breaks the run. 1: the count next to the target's nearer edge. A link at a
-        target near a count's edge shows both counts under noise (0.3 counts: one reading in three
-        crosses); asking for the target's count three times in a row, the lock waited while the
-        landing's tilt threw the link back (2.3x the bound and 0.12 deg at 250 Hz).
+        Readings in the target's count in a row before a lock: one noisy reading is not the count.
     settle_time : float
         Time at rest in stage settle before the move arrives (in the target's count) or creeps, s.
     creep_speed : float
@@ -132,7 +122,7 @@ class FastSettings:
     """
 
     bang_margin: float = 0.98
-    brake_fraction: float = 0.95
+    brake_fraction: float = 0.9
     tilt_accel: float = 30.0
     reversal_accel: float = 10.0
     tilt_gain: float = 40.0
@@ -147,7 +137,6 @@ class FastSettings:
     lock_lead: float = 0.03
     lock_margin: float = 0.4
     lock_samples: int = 3
-    lock_reach: float = 1.0
     settle_time: float = 0.05
     creep_speed: float = 0.6 * DEG
     creep_decel: float = 0.1
@@ -281,8 +270,8 @@ class FastLinkMove(PreciseLinkMove):
       tilt reversal kicks link 3 by up to 0.1 rad/s), ``a`` the authority and ``f`` the friction,
       both learned in motion; triple pole at ``observer_bandwidth``.
     * *accelerate*: full tilt (``bang_margin x tilt_limit``) towards the target until the state at
-      the end of a reversal started a sample period from now (the law's next chance to switch;
-      the reference's S-curve and the kick it gives, closed form) reaches the braking curve ``w^2 = v_L^2 + 2 brake_fraction a U (G(aim) - G(th) - landing)``:
+      the end of a reversal started now (the reference's S-curve and the kick it gives, closed
+      form) reaches the braking curve ``w^2 = v_L^2 + 2 brake_fraction a U (G(aim) - G(th) - landing)``:
       a switch on the measured state, not a timed pulse. Meanwhile ``a`` is learned (it also
       holds friction, which accelerating cannot tell from it).
     * *brake*: the constant tilt that brings the state ``lead`` ahead onto the landing's start,
@@ -292,16 +281,14 @@ class FastLinkMove(PreciseLinkMove):
       (``min(landing_time, landing_fraction x minimum time)``), ``2 w^2 / (3 D)`` to the aim
       (halfway from the centre of the target's count to the target), less what friction gives
       while the link moves; the reference's rate is held under ``landing_rate`` from here on.
-    * *lock*: as soon as the readings show the target's count (``lock_samples`` of them, the
-      count next to its nearer edge between them breaking no run: ``lock_reach``) and the observer has the link slower than
-      ``lock_speed`` and within ``lock_margin`` counts of the aim, also ``lock_lead`` later under
-      the present tilt, the move arrives: the brake stops the link where it is (it
+    * *lock*: as soon as the readings show the target's count (``lock_samples`` in a row) and the
+      observer has the link slower than ``lock_speed`` and within ``lock_margin`` counts of the
+      aim, also ``lock_lead`` later, the move arrives: the brake stops the link where it is (it
       moves about ``lock_speed x lock_lead``, 0.05 deg, before it holds). Then (STOPPING) the
       tilt brakes what motion the observer still sees and returns to 0: a brake that does not
       engage leaves the link near the target instead of under a braking tilt.
     * *settle*: stopped elsewhere, the tilt goes to 0; at rest in the count after ``settle_time``
-      the move arrives, outside it *creep* (the observer restarted at rest at the filtered count):
-      towards the aim at ``creep_speed`` (observer speed
+      the move arrives, outside it *creep*: towards the aim at ``creep_speed`` (observer speed
       feedback, friction compensated, a push that ramps up while the link sticks) until the lock;
       more than ``creep_range`` counts off, a new bang-bang from there (twice at most).
     * After ``creep_timeout`` of creeping the precise law's approach takes over; a move whose bound
@@ -532,13 +519,8 @@ class FastLinkMove(PreciseLinkMove):
             a0, b0 = ref.angle, -co.direction * sig * lim
             tau = self._reversal(a0, b0)
             kick = self._kick(th) * 4.0 * (b0 - a0) ** 2 / (3.0 * tau)
-            # not switched now, the switch comes a sample period later: the state the law can still
-            # brake from is that at the end of a reversal started then (one period more at a0)
-            h = ref.dt
-            a_h = K * math.sin(a0) + d
-            v0, x0 = v + a_h * h, th + v * h + 0.5 * a_h * h * h
-            v_e = v0 + K * tau * 0.5 * (a0 + b0) + d * tau + kick
-            x_e = x0 + v0 * tau + K * tau * tau * (0.5 * a0 + 7.0 / 48.0 * (b0 - a0)) \
+            v_e = v + K * tau * 0.5 * (a0 + b0) + d * tau + kick
+            x_e = th + v * tau + K * tau * tau * (0.5 * a0 + 7.0 / 48.0 * (b0 - a0)) \
                 + 0.5 * d * tau * tau + 0.5 * kick * tau
             sin_e = max(abs(math.sin(x_e)), 1e-3)
             a_b = U_n * sin_e
@@ -602,33 +584,13 @@ class FastLinkMove(PreciseLinkMove):
         counts of the aim, now and ``lock_lead`` later."""
         s, fs, res = self.spec, self.settings, self.encoder.resolution
         obs, co = self.observer, self.course
-        off = abs(s.target - (angle + 0.5 * res))
-        if off > fs.lock_reach * res + 1e-12:
+        if abs(s.target - (angle + 0.5 * res)) > 0.5 * res + 1e-12:
             co.in_count = 0
             return False
-        if off > 0.5 * res + 1e-12:
-            return False          # the count next to the target's: neither counts nor breaks the run
         co.in_count += 1
-        x_lock = self._coast(fs.lock_lead)
+        x_lock = obs.x + obs.v * fs.lock_lead
         return co.in_count >= fs.lock_samples and abs(obs.v) <= fs.lock_speed \
             and abs(obs.x - aim) <= fs.lock_margin * res and abs(x_lock - aim) <= fs.lock_margin * res
-
-    def _coast(self, L: float) -> float:
-        """The observed link's angle ``L`` later under the present tilt (held), friction included:
-        stopping under a braking tilt it falls back (the tilt's return is not counted: the longer
-        the tilt is held, the farther the link falls)."""
-        s, obs, ref = self.spec, self.observer, self.tilt_ref
-        g = obs.authority * s.A * math.sin(obs.x) * math.sin(ref.angle) + obs.disturbance \
-            + self._kick(obs.x) * ref.rate ** 2
-        x, v, f = obs.x, obs.v, obs.friction
-        if v != 0.0:
-            a = g - math.copysign(f, v)
-            if a * v >= 0.0 or -v / a >= L:
-                return x + v * L + 0.5 * a * L * L
-            ts = -v / a                         # it stops within L
-            x, L = x + 0.5 * v * ts, L - ts
-        a = math.copysign(max(abs(g) - f, 0.0), g)  # from rest: falls back if gravity beats friction
-        return x + 0.5 * a * L * L
 
     def _lock(self, t: float, angle: float) -> DesiredTilt:
         """Arrived: the brake locks the link in the target's count (the result's angle its centre)."""
@@ -700,11 +662,6 @@ class FastLinkMove(PreciseLinkMove):
             else:
                 self.stage = "creep"
                 co.creep_since, co.creep_dir, co.push = t, 0.0, 0.0
-                # at rest: the observer starts the creep at rest where the filtered readings put the
-                # link (between two counts where they flicker). Leaving the dead zone it would pull
-                # itself to the count's centre, reading a speed of up to 0.4 deg/s at 100 Hz that
-                # the link does not have, and lock on it (0.1-0.15 deg off)
-                obs.x, obs.v, co.in_count = self.estimate + s.offset, 0.0, 0
                 self.creeps += 1
         return self._steer(0.0, rate=fs.landing_rate)
 
