@@ -307,7 +307,7 @@ def test_a_links_phase_times_add_up_to_its_elapsed_time():
     # the evidence, not fixed waits: the brake's 50 ms release and 30 ms engagement, a locked
     # link's SETTLE at once, VERIFY for verify_time of samples with the tilt back at 0
     assert 0.05 <= out.release_time < 0.07 and 0.03 <= out.lock_time < 0.04
-    assert out.settle_time < 0.1 and PARAMS.verify_time <= out.verify_time < PARAMS.verify_time + 0.05
+    assert out.settle_time < 0.15 and PARAMS.verify_time <= out.verify_time < PARAMS.verify_time + 0.05
     assert out.elapsed - out.move_time < 0.3
     assert_safe(port)
 

@@ -25,6 +25,11 @@ _STILL = 2e-3       # rad/s: the observer's friction fades in below this speed
 _PRECISE_NAMES = frozenset(f.name for f in fields(PreciseSettings))
 
 
+# rad: a locked link's tilt, steered back to 0, ends here (an eighth of a tilt count): the last
+# step of the setpoint moves the base by under 0.02 deg
+LOCKED_END = 2e-4
+
+
 @dataclass(frozen=True)
 class FastSettings:
     """The fast law's tuning: fixed for a move, the same at every sample.
@@ -374,8 +379,7 @@ class FastLinkMove(PreciseLinkMove):
             self.t0 = self.sigmoid.t0 = t
         if self.phase == MovePhase.MOVING and not self.stage:
             self._start(angle)
-        if self.phase == MovePhase.STOPPING and self.course.flying and self.locked_at is None:
-            # (once the lock is confirmed the brake holds: no motion is left to brake)
+        if self.phase == MovePhase.STOPPING and self.course.flying:
             out = self._brake_to_rest(t, angle, velocity)
         elif self.phase != MovePhase.MOVING or self.stage == "done":
             out = super().update(t, angle, velocity)
@@ -612,14 +616,19 @@ class FastLinkMove(PreciseLinkMove):
             self._observe_state(t, angle + s.offset + 0.5 * self.encoder.resolution, *self._advance_reference(t))
         v, lim = obs.v, fs.bang_margin * s.tilt_limit
         target = 0.0
-        if abs(v) > 0.2 * fs.lock_speed and t - self.ending.t < fs.brake_time \
+        # once /brakes/state confirms the lock, the brake holds: nothing is left to brake, and the
+        # tilt returns at locked_return_rate from where it is and as fast as it moves (continuous:
+        # a servo thrown a rate step overshoots 0), ending a fraction of a count from 0
+        locked = self.locked_at is not None
+        end = (LOCKED_END, 20.0 * LOCKED_END) if locked else (1e-6, 1e-5)
+        if not locked and abs(v) > 0.2 * fs.lock_speed and t - self.ending.t < fs.brake_time \
                 and not self._still(t, 2.0 * fs.settle_time):        # (held, the count stands still)
             target = self._braking_tilt(v, lim)
-        elif abs(ref.angle) < 1e-6 and abs(ref.rate) < 1e-5:
+        elif abs(ref.angle) < end[0] and abs(ref.rate) < end[1]:
             self.course.flying = False      # tilt back at 0: the move ends (after lock_hold)
             self.ending.tilt = 0.0
             return self._stopping(t)
-        return self._steer(target, rate=fs.landing_rate)
+        return self._steer(target, rate=s.locked_return_rate if locked else fs.landing_rate)
 
     def _braking_tilt(self, v: float, lim: float) -> float:
         """The tilt that takes the observed rate ``v`` away ``brake_gain`` fast (at most ``lim``)."""
