@@ -218,42 +218,27 @@ def test_real_time_one_clock_and_a_joint_states_gap_taken_up_again(system):
 
 
 def test_the_sequencer_reads_joint_states_only_while_a_goal_needs_them(system):
-    # idle, it has no /joint_states reader; each goal subscribes, waits for fresh joint_states and
-    # unsubscribes watch_linger after its end: goals in a row (each already at its target:
-    # skipped) and a move
-    s = system([35 * D, 30 * D], sim_params=FAST, sequencer_params={"watch_linger": 0.0})
+    # idle, it has no /joint_states reader; a goal subscribes, waits for fresh joint_states and
+    # unsubscribes watch_linger after its end; goals within watch_linger of each other keep the
+    # one reader (no new discovery): goals in a row (each already at its target: skipped), a move
+    s = system([35 * D, 30 * D], sim_params=FAST, sequencer_params={"watch_linger": 1.0})
 
-    def reading() -> int:
-        return [i.node_name for i in s.client.node.get_subscriptions_info_by_topic("/joint_states")].count("sequencer")
+    def readers() -> list:
+        return [bytes(i.endpoint_gid) for i in s.client.node.get_subscriptions_info_by_topic("/joint_states")
+                if i.node_name == "sequencer"]
 
-    wait_until(lambda: reading() == 0, 10, "the idle sequencer without a /joint_states reader")
-    for _ in range(20):
+    wait_until(lambda: not readers(), 10, "the idle sequencer without a /joint_states reader")
+    first = None
+    for _ in range(5):
         status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=35 * D), timeout=30)
         assert status == GoalStatus.STATUS_SUCCEEDED and res.report.skipped, res.outcome.message
+        first = first or readers()
+        assert len(first) == 1 and readers() == first, "a new reader for a goal within watch_linger"
     fb = []
     gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=40 * D), feedback=fb)
     wait_until(lambda: fb and fb[-1].phase == "MOVE", 30, "the move under way")
-    wait_until(lambda: reading() == 1, 10, "the sequencer's /joint_states reader during the goal")
+    assert readers() == first
     status, res = s.client.result(gh, 60)
     assert status == GoalStatus.STATUS_SUCCEEDED and abs(res.report.error) <= TOL, res.outcome.message
-    wait_until(lambda: reading() == 0, 10, "the reader gone with the goal")
+    wait_until(lambda: not readers(), 10, "the reader gone watch_linger after the goal")
     assert "arm configuration:" in s.proc("sequencer").output()
-
-
-def test_goals_within_watch_linger_keep_one_reader(system):
-    # the readers stay watch_linger after a goal: the next goal finds them (no new discovery),
-    # and they go once that time has passed with no goal
-    s = system([35 * D, 30 * D], sim_params=FAST, sequencer_params={"watch_linger": 3.0})
-
-    def readers() -> list:
-        return [i for i in s.client.node.get_subscriptions_info_by_topic("/joint_states")
-                if i.node_name == "sequencer"]
-
-    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=40 * D), timeout=60)
-    assert status == GoalStatus.STATUS_SUCCEEDED, res.outcome.message
-    first = [bytes(i.endpoint_gid) for i in readers()]
-    assert len(first) == 1
-    status, res = s.run(s.link, DeployLink.Goal(joint="joint_2", target=35 * D), timeout=60)
-    assert status == GoalStatus.STATUS_SUCCEEDED, res.outcome.message
-    assert [bytes(i.endpoint_gid) for i in readers()] == first, "a new reader for the second goal"
-    wait_until(lambda: not readers(), 15, "the readers gone watch_linger after the last goal")

@@ -228,9 +228,9 @@ class RobotDescription:
 
 def typical_move(desc: RobotDescription) -> tuple[list[float], str, float]:
     """A move this arm makes often: (passive angles, joint, target), the first passive joint 10
-    degrees on from the first named configuration (or the middle of its limits). The nodes plan
-    and admit it once at start-up, so that their first goal does not pay for what the first
-    planning builds (imports, caches: 0.3 s seen)."""
+    degrees on from the first named configuration (or the middle of its limits). The sequencer
+    plans it and the controller's admission worker admits it at start-up, so that the first goal
+    does not pay for what the first planning imports and builds (0.3-0.7 s seen)."""
     q = next(iter(desc.configurations.values()), None)
     q = [float(x) for x in q] if q is not None else [0.5 * (l.lower + l.upper) for l in desc.links[1:]]
     first = desc.links[1]

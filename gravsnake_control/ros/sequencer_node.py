@@ -78,8 +78,8 @@ class SequencerNode(Node):
         except CalibrationError as e:
             raise RuntimeError(str(e)) from None
         q, joint, target = typical_move(self.desc)
-        try:        # the first planning builds what later ones reuse: here, not in the first goal
-            sq.plan_link(self.desc, q, joint, target, self.params(), model=self.model)
+        try:        # the first plan imports what every later one uses (scipy.ndimage, 0.3-0.7 s):
+            sq.plan_link(self.desc, q, joint, target, self.params(), model=self.model)   # not in a goal
         except GoalRejected:
             pass
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)   # wall-clock waits and watchdogs
