@@ -82,14 +82,21 @@ def _child_setup(nice: int) -> None:
         pass
 
 
+# The process tests start these nodes with warm_up off (``defaults=True``: as they come): it costs
+# each start 0.3-0.7 s of CPU and changes no behaviour (bench_deploy and the demo run with it on).
+WARM_UP_OFF = ("sequencer", "controller")
+
+
 class NodeProcess:
     """A gravsnake executable in its own process."""
 
     def __init__(self, executable: str, params: dict | None = None, log_dir: Path | None = None,
                  name: str | None = None, ros_args: tuple[str, ...] = (), nice: int = 0,
-                 env: dict | None = None):
+                 env: dict | None = None, defaults: bool = False):
         self.executable = executable
         self.name = name or executable
+        if executable in WARM_UP_OFF and not defaults:
+            params = {"warm_up": False, **(params or {})}
         args = [str(LIB / executable), "--ros-args", *ros_args]     # e.g. ("-r", "__ns:=/arm_a")
         for key, value in (params or {}).items():
             if isinstance(value, bool):

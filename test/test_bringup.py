@@ -149,12 +149,12 @@ def _file_params(path: Path) -> dict:
 def _start(exe: str, log_dir: Path, params_file: Path | None = None) -> NodeProcess:
     """rostools.NodeProcess, with ``--params-file`` added to its command line."""
     if params_file is None:
-        return NodeProcess(exe, log_dir=log_dir)
+        return NodeProcess(exe, log_dir=log_dir, defaults=True)
     popen = subprocess.Popen
     with pytest.MonkeyPatch.context() as m:
         m.setattr(subprocess, "Popen",
                   lambda args, **kw: popen([*args, "--params-file", str(params_file)], **kw))
-        return NodeProcess(exe, log_dir=log_dir)
+        return NodeProcess(exe, log_dir=log_dir, defaults=True)
 
 
 def _parameters(client: Client, proc: NodeProcess, names: list[str] | None = None) -> dict:

@@ -528,11 +528,11 @@ def test_a_settings_descriptor_range_is_what_its_check_accepts(name):
 def test_the_params_file_holds_exactly_the_config_defaults():
     """config/params/controller.yaml cannot drift from ControllerConfig: every parameter of the
     config with its default, to the last digit and of its type, and no other key but the node's
-    own robot_description."""
+    own robot_description and warm_up."""
     params = yaml.safe_load(PARAMS_FILE.read_text())["/**"]["ros__parameters"]
     defaults = ControllerConfig()
     expected = {p.name: getattr(defaults, p.name) for p in core.PARAMETERS}
-    assert set(params) - set(expected) == {"robot_description"}, "keys the config does not have"
+    assert set(params) - set(expected) == {"robot_description", "warm_up"}, "keys the config does not have"
     assert set(expected) - set(params) == set(), "parameters missing from the file"
     got = {n: params[n] for n in expected}
     assert got == expected

@@ -54,3 +54,6 @@
     # Calibration file of `gravsnake identify` (docs/calibration.md): its A and alpha admit the
     # goals in place of the description's; "" = none.
     calibration: ""
+    # Plan (the sequencer) / admit (the controller's worker) one typical move at start-up: the
+    # first one imports scipy.ndimage and builds caches (0.3-0.7 s). Read-only.
+    warm_up: true

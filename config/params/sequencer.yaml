@@ -61,3 +61,6 @@
     # Keep reading /joint_states and /brakes/state this long after a goal (or start-up), s: the
     # next goal then starts without waiting for a new reader's discovery; 0 = unsubscribe at once.
     watch_linger: 60.0
+    # Plan (the sequencer) / admit (the controller's worker) one typical move at start-up: the
+    # first one imports scipy.ndimage and builds caches (0.3-0.7 s). Read-only.
+    warm_up: true

@@ -78,11 +78,15 @@ class ControllerNode(Node):
         self._brake_answers: dict[int, Future] = {}
         self._work = None                       # (cf.Future, Future) of the admission running
         self._worker = AdmissionWorker()
-        q, joint, target = typical_move(desc)
-        try:        # the worker's first admission builds what later ones reuse: now, not in the first goal
-            self._worker.submit(self.core.prepare(MoveGoal(joint, target, release=True), q))
-        except GoalRejected:
-            pass
+        other_param(self, "warm_up", True, ParameterType.PARAMETER_BOOL, "The admission worker admits one "
+                    "typical move at start-up: the first admission imports scipy.ndimage and builds caches "
+                    "(0.3-0.7 s) the first goal would wait for", read_only=True)
+        if self.get_parameter("warm_up").value:
+            q, joint, target = typical_move(desc)
+            try:
+                self._worker.submit(self.core.prepare(MoveGoal(joint, target, release=True), q))
+            except GoalRejected:
+                pass
         self._prepared = None                   # (AdmissionRequest, positions, cf.Future) asked ahead
 
         self._tilt_raw = StampedTemplate(serialize_message, deserialize_message, TiltSetpoint(),

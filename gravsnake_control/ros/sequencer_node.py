@@ -77,11 +77,15 @@ class SequencerNode(Node):
             self.model = model_for(self.desc, self.p("calibration"))
         except CalibrationError as e:
             raise RuntimeError(str(e)) from None
-        q, joint, target = typical_move(self.desc)
-        try:        # the first plan imports what every later one uses (scipy.ndimage, 0.3-0.7 s):
-            sq.plan_link(self.desc, q, joint, target, self.params(), model=self.model)   # not in a goal
-        except GoalRejected:
-            pass
+        other_param(self, "warm_up", True, ParameterType.PARAMETER_BOOL, "Plan one typical move at start-up: "
+                    "the first plan imports scipy.ndimage and builds caches (0.3-0.7 s) the first goal "
+                    "would wait for", read_only=True)
+        if self.p("warm_up"):
+            q, joint, target = typical_move(self.desc)
+            try:
+                sq.plan_link(self.desc, q, joint, target, self.params(), model=self.model)
+            except GoalRejected:
+                pass
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)   # wall-clock waits and watchdogs
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
