@@ -79,7 +79,9 @@ def through_nodes(goals: int):
     from gravsnake_interfaces.action import Deploy, DeployLink
     from rostools import System
 
-    s = System(Path(tempfile.mkdtemp(prefix="gravsnake-deploy-")), [35 * DEG, -80 * DEG], fast=False)
+    # the nodes' defaults, which rostools changes for the tests: the readers linger, the warm-up runs
+    s = System(Path(tempfile.mkdtemp(prefix="gravsnake-deploy-")), [35 * DEG, -80 * DEG], fast=False,
+               sequencer_params={"watch_linger": 60.0, "warm_up": True}, controller_params={"warm_up": True})
     links, client_tilt, deployed = [], [], []
     try:
         for i in range(goals):

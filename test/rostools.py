@@ -82,8 +82,11 @@ def _child_setup(nice: int) -> None:
         pass
 
 
-# The process tests start these nodes with warm_up off (``defaults=True``: as they come): it costs
-# each start 0.3-0.7 s of CPU and changes no behaviour (bench_deploy and the demo run with it on).
+# The process tests start these nodes with warm_up off and the sequencer with watch_linger 0
+# (``defaults=True``: as they come): the warm-up costs each start 0.3-0.7 s of CPU, the lingering
+# reader takes every joint_states sample between goals, and neither changes a behaviour a test
+# checks (test_sequencer_node tests the linger with its own value; bench_deploy and the demo run
+# the defaults).
 WARM_UP_OFF = ("sequencer", "controller")
 
 
@@ -97,6 +100,8 @@ class NodeProcess:
         self.name = name or executable
         if executable in WARM_UP_OFF and not defaults:
             params = {"warm_up": False, **(params or {})}
+        if executable == "sequencer" and not defaults:
+            params = {"watch_linger": 0.0, **(params or {})}
         args = [str(LIB / executable), "--ros-args", *ros_args]     # e.g. ("-r", "__ns:=/arm_a")
         for key, value in (params or {}).items():
             if isinstance(value, bool):
