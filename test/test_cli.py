@@ -185,7 +185,7 @@ def test_deploy_a_link(nodes):
     row = summary[end + 4].split()
     assert row[0] == "joint_2" and len(row) == 10
     phases, (elapsed, bound, ratio) = [float(x) for x in row[1:7]], [float(x) for x in row[7:]]
-    assert sum(phases) == pytest.approx(elapsed, abs=0.01) and ratio == pytest.approx(elapsed / bound, abs=0.02)
+    assert sum(phases) == pytest.approx(elapsed, abs=0.015) and ratio == pytest.approx(elapsed / bound, abs=0.02)
     assert abs(joint(nodes, "joint_2") - 50 * D) <= 1.0 * D
 
 

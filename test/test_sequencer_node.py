@@ -95,10 +95,11 @@ def test_deploy_the_prototype(system):
         tol = s.desc.configuration_tolerances.get(config, TOL)
         np.testing.assert_allclose(res.final_positions, s.desc.configuration(config), atol=tol)
         assert {f.link_count for f in fb} == {2}
-        # the phase times of each link add up to its elapsed time
+        # the phase times of each link add up to its elapsed time, to a step of the sequencer's
+        # clock (/clock's 10 ms; the controller's phases count in sample stamps)
         for r in res.links:
             parts = (r.check_time, r.release_time, r.move_time, r.lock_time, r.settle_time, r.verify_time)
-            assert sum(parts) == pytest.approx(r.elapsed, abs=1e-6), (r.joint, parts, r.elapsed)
+            assert sum(parts) == pytest.approx(r.elapsed, abs=0.0101), (r.joint, parts, r.elapsed)
     # joint_3 was admitted while joint_2 moved, and its move took that admission
     assert "joint_3: the admission prepared while the link before moved" in s.proc("controller").output()
     assert_tilts_within_limit(s)
@@ -236,7 +237,8 @@ def test_the_sequencer_reads_joint_states_only_while_a_goal_needs_them(system):
         assert len(first) == 1 and readers() == first, "a new reader for a goal within watch_linger"
     fb = []
     gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=40 * D), feedback=fb)
-    wait_until(lambda: fb and fb[-1].phase == "MOVE", 30, "the move under way")
+    # any feedback that showed the move: a lock-step move can pass between two looks
+    wait_until(lambda: any(f.phase == "MOVE" for f in fb), 30, "the move under way")
     assert readers() == first
     status, res = s.client.result(gh, 60)
     assert status == GoalStatus.STATUS_SUCCEEDED and abs(res.report.error) <= TOL, res.outcome.message
