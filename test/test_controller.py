@@ -6,15 +6,18 @@ core with joint_states samples it writes itself, so every interlock can be drive
 
 from __future__ import annotations
 
+import concurrent.futures as cf
 import math
+import os
 import re
+import signal
 from pathlib import Path
 
 import pytest
 import yaml
 
 from gravsnake_control.core import controller as core
-from gravsnake_control.core.admission import make_move
+from gravsnake_control.core.admission import AdmissionWorker, answer, make_move
 from gravsnake_control.laws import LAWS
 from gravsnake_control.core.controller import Controller, ControllerConfig, MoveGoal
 from gravsnake_control.robot.description import load_description
@@ -253,6 +256,47 @@ def test_busy_during_an_admission_and_during_a_move(rig):
     assert rig.sample().commands.brakes == [False, True] and rig.c.running()
     rig.c.goal_ended()
     assert rig.c.accept_goal()
+
+
+def _worker_pids() -> set[int]:
+    """This process's children that are multiprocessing's spawned workers."""
+    pids = set()
+    with open(f"/proc/{os.getpid()}/task/{os.getpid()}/children") as f:
+        for pid in map(int, f.read().split()):
+            try:
+                with open(f"/proc/{pid}/cmdline", "rb") as c:
+                    if b"spawn_main" in c.read():
+                        pids.add(pid)
+            except OSError:
+                continue
+    return pids
+
+
+def test_the_admission_worker_answers_as_the_thread_and_outlives_a_killed_process(rig):
+    rig.release()
+    request = rig.c.admission_request(MoveGoal("joint_2", 50 * DEG), rig.now)
+    before = _worker_pids()
+    worker = AdmissionWorker()
+    try:
+        work = worker.submit(request)
+        cf.wait([work], timeout=120)
+        move, direct = answer(worker.collect(work)), make_move(request)
+        assert move.spec == direct.spec
+        (pid,) = _worker_pids() - before
+        os.kill(pid, signal.SIGKILL)
+        # the pool finds out at the next submit, or through the answer of that submit
+        work = worker.submit(request)
+        if work is not None:
+            cf.wait([work], timeout=120)
+            kind, why = worker.collect(work)
+            assert kind == "error" and "Broken" in why
+        work = worker.submit(request)       # a new process
+        assert work is not None
+        cf.wait([work], timeout=120)
+        assert answer(worker.collect(work)).spec == direct.spec
+        assert pid not in _worker_pids()
+    finally:
+        worker.stop()
 
 
 def test_admission_tells_it_runs_at_ten_hertz_of_wall_time(rig):

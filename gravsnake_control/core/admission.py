@@ -127,17 +127,14 @@ class AdmissionWorker:
             self._pool = self._start()
             return None
 
-    @staticmethod
-    def result(work: cf.Future) -> tuple:
-        """The answer of a finished ``submit``; a broken worker's as an "error" answer."""
+    def collect(self, work: cf.Future) -> tuple:
+        """The answer of a finished ``submit``; a broken worker's as an "error" answer, and a
+        new worker for the next ``submit``."""
         try:
             return work.result()
         except Exception as e:  # noqa: BLE001 - a broken worker: the goal fails, cleanly
-            return ("error", f"{type(e).__name__}: {e}")
-
-    def restart_if_broken(self, work: cf.Future) -> None:
-        if work.exception() is not None:
             self._pool = self._start()
+            return ("error", f"{type(e).__name__}: {e}")
 
     def stop(self) -> None:
         """End the worker now (an admission in progress is abandoned) and join it.

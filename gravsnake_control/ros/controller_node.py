@@ -166,8 +166,7 @@ class ControllerNode(Node):
         if self._work is not None and self._work[0].done():
             work, fut = self._work
             self._work = None
-            self._worker.restart_if_broken(work)
-            fut.set_result(self._worker.result(work))
+            fut.set_result(self._worker.collect(work))
         self._handle(self.core.tick(self._now(), time.monotonic()))
 
     def _handle(self, out: core.Output) -> None:
@@ -271,8 +270,7 @@ class ControllerNode(Node):
                 self.get_logger().error("admission worker unavailable; admitting in the executor thread")
                 return make_move(request)
             if work.done():
-                self._worker.restart_if_broken(work)
-                return answer(self._worker.result(work))
+                return answer(self._worker.collect(work))
             fut = Future()
             self._work = (work, fut)
             return answer(await fut)
