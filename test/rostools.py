@@ -308,7 +308,7 @@ class System:
 
     def __init__(self, tmp_path, q0=None, description="prototype", controller=True, sim_params=None,
                  controller_params=None, sequencer_params=None, fast=True, record_commands=False,
-                 wait=True):
+                 wait=True, nice=None):
         from gravsnake_control.robot.description import load_description
         from gravsnake_control.ros.ros_util import LATCHED_QOS
         from gravsnake_interfaces.action import Deploy, DeployLink
@@ -324,7 +324,8 @@ class System:
             sim["initial_positions"] = [float(x) for x in q0]
         self.params = {"sim": sim, "controller": {**common, **(controller_params or {})},
                        "sequencer": {**common, **(sequencer_params or {})}}
-        self.procs = [NodeProcess("sequencer", self.params["sequencer"], tmp_path)]
+        self.nice = dict(nice or {})      # node -> nice value (the sim as hardware: below 0)
+        self.procs = [NodeProcess("sequencer", self.params["sequencer"], tmp_path, nice=self.nice.get("sequencer", 0))]
         self._robot = ["sim", "controller"] if controller else ["sim"]
         if wait:
             self.start_robot()
@@ -341,7 +342,8 @@ class System:
 
     def start_robot(self) -> None:
         """Start the sim and the controller (``wait=False``: after the sequencer)."""
-        self.procs += [NodeProcess(name, self.params[name], self.tmp_path) for name in self._robot]
+        self.procs += [NodeProcess(name, self.params[name], self.tmp_path, nice=self.nice.get(name, 0))
+                       for name in self._robot]
 
     def wait_ready(self) -> None:
         """Wait until joint_states flow and the controller answers them."""

@@ -387,6 +387,9 @@ def test_5_lossy_and_late_joint_states(system, baseline, fault, value, label):
 
 
 # ------------------------------------------------------------------------ 6. CPU starved
+SIM_NICE = -10      # the sim as hardware under a loaded host (test_6b)
+
+
 class Burners:
     """Two processes spinning on the CPU (both cores of the machine)."""
 
@@ -417,8 +420,13 @@ def test_6a_fast_mode_is_load_independent(system, baseline):
 def test_6b_realtime_timeouts_fire_under_load(system):
     """Real time: a move under way, then both cores burning and a fault. Under that starvation
     the controller's joint_state_timeout and the drive's command timeout still bring the arm to
-    the safe state."""
-    s = system(Q_EXP1, fast=False)
+    the safe state.
+
+    The sim stands for the drive, the brakes and the physics, whose timing does not depend on
+    the host's load: it runs above the burners (nice -10, as the CANopen bench's devices). A
+    starved sim pauses its physics and skips its stamps ahead, so the time to the safe state in
+    its stamps would measure the sim's starvation, not the drive's timeout."""
+    s = system(Q_EXP1, fast=False, nice={"sim": SIM_NICE})
     c = s.client
     # the controller's joint_state_timeout: encoders drop out mid-move, cores burning
     gh = start_move(s, s.link, EXP1, Q_EXP1[0])
@@ -437,21 +445,26 @@ def test_6b_realtime_timeouts_fire_under_load(system):
     gh = start_move(s, s.link, DeployLink.Goal(joint="joint_2", target=rest.position[1] + 10 * D,
                                                auto_k=True), rest.position[1])
     with Burners():
-        at_kill = c.last("/joint_states")
         ctl = s.proc("controller")
+        sim_log = len(s.proc("sim").output())
+        # real time: the sim's stamps are the system clock, so the kill is on their time line
+        # (this client's newest joint_states can be a few hundred ms old under the burners)
+        kill_ns = time.time_ns()
         ctl.kill()
         s.procs.remove(ctl)
-        t_safe = safe_state_after(s, ns(at_kill.header.stamp))
+        t_safe = safe_state_after(s, kill_ns)
         status, res2 = c.result(gh, 60)
-    drive = (t_safe - ns(at_kill.header.stamp)) * 1e-9
+    drive = (t_safe - kill_ns) * 1e-9
+    stalls = s.proc("sim").output()[sim_log:].count("behind the clock")
     print(f"real time under load: dropout: tilt 0 commanded {wall * 1e3:.0f} ms (wall, at this client) "
-          f"after the last joint_states; controller killed: safe {drive:.3f} s (sim) later; "
-          f"sequencer: {outcome(res2)}")
+          f"after the last joint_states; controller killed: safe {drive:.3f} s after the kill; "
+          f"sequencer: {outcome(res2)}; the sim stalled {stalls} times")
     assert wall < 0.5 and drive < 1.0
+    assert stalls == 0, "the sim stalled after the kill: its stamps skipped ahead of its physics"
     assert status == GoalStatus.STATUS_ABORTED and res2.outcome.message, outcome(res2)
     row("6b CPU starved, real time", "a move under way, then two burners and an encoder dropout; "
         "again, then SIGKILL of the controller", f"{wall:.3f} wall (dropout); {drive:.3f} (kill)",
-        max_tilt_after(s, ns(at_kill.header.stamp)), math.nan, 0, f"{outcome(res)} / {outcome(res2)}")
+        max_tilt_after(s, kill_ns), math.nan, 0, f"{outcome(res)} / {outcome(res2)}")
 
 
 # ---------------------------------------------------------------- 7. generated bad input
