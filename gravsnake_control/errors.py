@@ -154,3 +154,7 @@ class BusError(GravsnakeError, RuntimeError):
     def __init__(self, device: str, obj: str, text: str):
         super().__init__(f"{device}: {obj}: {text}" if obj else f"{device}: {text}")
         self.device, self.obj, self.text = device, obj, text
+
+
+class SpecError(GravsnakeError, ValueError):
+    """A campaign spec (config/campaigns/*.yaml) is malformed; the message names the field."""

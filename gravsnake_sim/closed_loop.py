@@ -73,6 +73,16 @@ class ClosedLoop:
         The description the controller runs with (its models come from it); default the plant's.
         Another one (the nominal arm against a :func:`~gravsnake_control.robot.description.perturbed_description`
         plant) makes a controller that does not know the plant exactly.
+
+    Attributes
+    ----------
+    link : object or None
+        The joint_states path from the plant to the controller; None is a perfect wire. Else an
+        object with ``deliver(t, positions, velocities) -> [(t_sample, positions, velocities), ...]``
+        (the samples that reach the controller at plant time ``t``: none when lost, an older one
+        when delayed, altered values for an encoder fault) and ``answering(t) -> bool`` (False:
+        the controller is stalled, takes no sample, sends no command and runs no timer; the
+        plant's own watchdogs act). :mod:`gravsnake_sim.campaign.faults` injects faults with it.
     """
 
     def __init__(self, plant, config: ControllerConfig | None = None, js_rate: float = 500.0,
@@ -84,6 +94,7 @@ class ClosedLoop:
         self.events: list = []
         self.withheld: list[tuple[float, float]] = []   # (from, until) s of plant time: no joint_states
         self.recorder = None       # gets every sample and its answer (gravsnake_control.core.identify.Recorder)
+        self.link = None           # the joint_states path (see Attributes)
         self._next_tick = 0.0
         self.js_time = plant.t               # of the newest joint_states sample the controller took
         self._exchange()
@@ -93,16 +104,22 @@ class ClosedLoop:
         plant, c = self.plant, self.controller
         now = round(plant.t * 1e9)
         events = []
+        link = self.link
+        if link is not None and not link.answering(plant.t):
+            return events
         if not any(a <= plant.t < b for a, b in self.withheld):
             pos, vel = plant.measure()
-            out = c.on_joint_states(now, now, pos, vel, t=plant.t, azimuth=plant.measure_azimuth())
-            self.js_time = plant.t
-            if out.commands is not None:
-                self._apply(out.commands)
-            if self.recorder is not None:
-                self.recorder.sample(plant.t, pos, vel)
-                self.recorder.setpoint(plant.t, *c.limit_tilt(c.tilt))
-            events += out.events
+            samples = [(plant.t, pos, vel)] if link is None else link.deliver(plant.t, pos, vel)
+            for ts, pos, vel in samples:
+                stamp = now if ts == plant.t else round(ts * 1e9)
+                out = c.on_joint_states(now, stamp, pos, vel, t=ts, azimuth=plant.measure_azimuth())
+                self.js_time = ts
+                if out.commands is not None:
+                    self._apply(out.commands)
+                if self.recorder is not None:
+                    self.recorder.sample(plant.t, pos, vel)
+                    self.recorder.setpoint(plant.t, *c.limit_tilt(c.tilt))
+                events += out.events
         brakes = {j: bool(e) for j, e in plant.brake_state().items()}
         events += c.on_brake_state(now, brakes).events
         if plant.t >= self._next_tick:       # the controller's timer (watchdogs, repeats)
@@ -151,10 +168,12 @@ class ClosedLoop:
             events = self.step()
 
     def move(self, goal: MoveGoal, trace: Trace | None = None, cancel=lambda: False,
-             on_feedback=None, **move_kwargs) -> MoveResult:
+             on_feedback=None, give_up: float = math.inf, **move_kwargs) -> MoveResult | None:
         """Run a MoveLink goal of the released joint to its end; its result.
 
         ``move_kwargs`` go to the move's class (e.g. ``ramp_rate`` of the precise law).
+        ``give_up``: plant time (s) at which the runner stops waiting and returns None (a
+        controller that stopped answering, :attr:`link`, never ends its move).
 
         Raises
         ------
@@ -188,6 +207,8 @@ class ClosedLoop:
                         return e.result
                     if on_feedback is not None and isinstance(e, core.MoveFeedback):
                         on_feedback(e)
+                if plant.t >= give_up:
+                    return None
                 pending = c.cancel(round(plant.t * 1e9)).events if cancel() else []
                 events = pending + self.step()
         finally:
@@ -219,6 +240,19 @@ class ClosedLoop:
                         on_feedback(e)
         finally:
             c.azimuth_goal_ended()
+
+
+def move_loop(plant, gains: Gains, *, tilt_limit: float = TILT_LIMIT, position_tolerance: float = math.radians(0.5),
+              velocity_tolerance: float = math.radians(0.5), settle_time: float = 0.3, rest_time: float = 2.0,
+              timeout: float = 120.0, js_rate: float = 500.0, law: str = "paper", tilt_return_rate: float = 0.05,
+              escape_angle: float = math.radians(5.0), model=reduced_parameters, controller_desc=None) -> ClosedLoop:
+    """The :class:`ClosedLoop` that :func:`run_move` runs its move in: the controller configured
+    with ``gains`` and the move's settings (the parameters are :func:`run_move`'s)."""
+    config = ControllerConfig(k=gains.k, k1=gains.k1, k2=gains.k2, tf1=gains.tf1, tilt_limit=tilt_limit,
+                              position_tolerance=position_tolerance, velocity_tolerance=velocity_tolerance,
+                              settle_time=settle_time, rest_time=rest_time, move_timeout=timeout, law=law,
+                              tilt_return_rate=tilt_return_rate, escape_angle=escape_angle)
+    return ClosedLoop(plant, config, js_rate, model, controller_desc)
 
 
 def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: float = TILT_LIMIT,
@@ -257,11 +291,10 @@ def run_move(plant, joint: str, target: float, gains: Gains, *, tilt_limit: floa
     GoalRejected
         If the controller would refuse the goal.
     """
-    config = ControllerConfig(k=gains.k, k1=gains.k1, k2=gains.k2, tf1=gains.tf1, tilt_limit=tilt_limit,
-                              position_tolerance=position_tolerance, velocity_tolerance=velocity_tolerance,
-                              settle_time=settle_time, rest_time=rest_time, move_timeout=timeout, law=law,
-                              tilt_return_rate=tilt_return_rate, escape_angle=escape_angle)
-    loop = ClosedLoop(plant, config, js_rate, model, controller_desc)
+    loop = move_loop(plant, gains, tilt_limit=tilt_limit, position_tolerance=position_tolerance,
+                     velocity_tolerance=velocity_tolerance, settle_time=settle_time, rest_time=rest_time,
+                     timeout=timeout, js_rate=js_rate, law=law, tilt_return_rate=tilt_return_rate,
+                     escape_angle=escape_angle, model=model, controller_desc=controller_desc)
     if not loop.set_brakes({joint: False}, timeout=2.0).ok:
         raise GoalRejected(OutcomeCode.BRAKE_FAULT, f"{joint}'s brake did not release")
     trace = Trace()
