@@ -29,7 +29,7 @@ BELOW = {
     "sim": {"base", "robot", "geometry", "laws", "core", "hardware"},
     "ros": {"base", "robot", "geometry", "laws", "core", "hardware"},
     "sim_node": {"base", "robot", "geometry", "laws", "core", "hardware", "sim", "ros"},
-    "app": {"base", "robot", "geometry", "laws", "core", "ros"},
+    "app": {"base", "robot", "geometry", "laws", "core", "ros", "sim"},   # sim: gravsnake campaign
 }
 
 

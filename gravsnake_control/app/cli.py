@@ -12,6 +12,8 @@
     gravsnake analyze smallest-k joint_2 35deg 50deg --tilt-limit 1.5deg
     gravsnake analyze figures --out figs/     # Fig. 4, 5 and 6 as PNG
     gravsnake --namespace /arm_b fold         # the arm in /arm_b (the launch files' namespace:=)
+    gravsnake campaign faults                 # a validation campaign on dask (docs/campaigns.md)
+    gravsnake campaign --report out/campaigns/faults
 
 ``deploy``, ``fold`` and ``identify`` are action clients of the sequencer
 (``/sequencer/deploy_link``, ``/sequencer/deploy``, ``/sequencer/identify``; under
@@ -538,6 +540,62 @@ def cmd_figures(args) -> int:
 
 
 # ----------------------------------------------------------------------------------- main
+# ------------------------------------------------------------------------------ campaign
+def cmd_campaign(args) -> int:
+    """Run a campaign spec, replay one of its tasks, or write the report of a results folder."""
+    from gravsnake_sim.campaign import runner
+    from gravsnake_sim.campaign.report import verdicts, write_report
+    from gravsnake_sim.campaign.spec import load_spec
+
+    if args.report:
+        results = Path(args.report)
+        spec = load_spec(args.spec or results / "spec.yaml")
+        path, ok = write_report(spec, runner.read_table(results), results, results / "report")
+        print(path.read_text().split("\n![")[0])
+        print(f"report: {path}")
+        return EXIT_OK if ok else 1
+    if not args.spec:
+        print("error: campaign needs a SPEC (or --report DIR)", file=sys.stderr)
+        return EXIT_USAGE
+    spec = load_spec(args.spec)
+    results = Path(args.results or Path("out") / "campaigns" / spec.name)
+    if args.replay:
+        return _replay(spec, results, args.replay)
+    run = runner.run_campaign(spec, results, scheduler=args.scheduler, workers=args.workers,
+                              progress=not args.no_progress)
+    vs = verdicts(spec, runner.read_table(results))
+    for v in vs:
+        print(f"{'pass' if v.passed else 'FAIL'}  {v.group:14s} {v.target:24s} {v.value:10.4g}  limit {v.limit:.4g}"
+              + (f"  {v.detail}" if v.detail else ""))
+    print(f"campaign {spec.name}: {run.total} tasks, {run.skipped} already done, {run.executed} run "
+          f"({run.errors} errors, {run.lost} lost) in {run.wall:.1f} s; table {run.table}")
+    return EXIT_OK if all(v.passed for v in vs) else 1
+
+
+def _replay(spec, results: Path, key: str) -> int:
+    """Run one task in this process and compare its row with the stored one."""
+    from gravsnake_sim.campaign import runner
+    from gravsnake_sim.campaign.spec import expand
+    from gravsnake_sim.campaign.task import run_task
+
+    task = next((t for t in expand(spec) if t["key"] == key), None)
+    if task is None:
+        print(f"error: {spec.path} has no task {key}", file=sys.stderr)
+        return EXIT_USAGE
+    row = runner.comparable([run_task(task)])[0]
+    for k, v in row.items():
+        print(f"{k:16s} {v / DEG:+.4f} deg" if k in ("start", "target", "final_error", "measured_error", "max_tilt",
+                                                    "max_setpoint", "excursion", "tilt_after") and v is not None
+              else f"{k:16s} {v}")
+    stored = runner.read_rows(results).get(key)
+    if stored is None:
+        print(f"(no stored row of {key} in {results})")
+        return EXIT_OK
+    diff = [k for k, v in runner.comparable([stored])[0].items() if row.get(k) != v]
+    print("same as the stored row" if not diff else f"DIFFERS from the stored row in {diff}")
+    return EXIT_OK if not diff else 1
+
+
 def _parser() -> argparse.ArgumentParser:
     from gravsnake_control.laws.law import DEFAULT_GAINS   # (numpy and the laws: not at import)
 
@@ -550,7 +608,7 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--namespace", type=namespace_arg, default="/", metavar="NS",
                     help="the arm's namespace, e.g. /arm_b (default: the root): its sequencer's "
                          "actions are NS/sequencer/...")
-    sub = ap.add_subparsers(dest="command", required=True, metavar="{deploy,fold,reach,identify,analyze}")
+    sub = ap.add_subparsers(dest="command", required=True, metavar="{deploy,fold,reach,identify,analyze,campaign}")
 
     def goal_options(p):
         ref = p.add_mutually_exclusive_group()
@@ -644,6 +702,20 @@ def _parser() -> argparse.ArgumentParser:
     move_args(sk)
     sk.add_argument("--tilt-limit", type=_angle_arg, default=TILT_LIMIT, help="default 1.5deg")
     sk.set_defaults(func=cmd_smallest_k)
+
+    cp = sub.add_parser("campaign", help="run a validation campaign (config/campaigns/*.yaml) on dask.distributed",
+                        description="Run every task of a campaign spec (docs/campaigns.md) on an embedded "
+                                    "LocalCluster or an existing Dask cluster, into Parquet; rerun: only "
+                                    "the missing tasks. Exit 0: every target met, 1: one missed.")
+    cp.add_argument("spec", nargs="?", help="a name in config/campaigns/ (bench, faults) or a YAML path")
+    cp.add_argument("--results", help="results folder (default out/campaigns/<name>)")
+    where = cp.add_mutually_exclusive_group()
+    where.add_argument("--scheduler", metavar="tcp://HOST:8786", help="an existing Dask scheduler")
+    where.add_argument("--workers", type=int, help="worker processes of the embedded cluster (default: cores)")
+    cp.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    cp.add_argument("--report", metavar="DIR", help="write DIR/report/ (summary.md, figures) of a results folder")
+    cp.add_argument("--replay", metavar="KEY", help="run one task here and compare it with its stored row")
+    cp.set_defaults(func=cmd_campaign)
 
     fg = asub.add_parser("figures", help="Fig. 4 (modulating coefficients), 5 (domain), 6 (phase portrait)")
     fg.add_argument("--out", default="figures", help="folder (default ./figures)")

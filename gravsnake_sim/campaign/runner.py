@@ -194,6 +194,8 @@ def run_campaign(spec: Spec, results, *, scheduler: str | None = None, workers: 
     results = Path(results)
     results.mkdir(parents=True, exist_ok=True)
     tasks = expand(spec)
+    if Path(spec.path).is_file():     # the spec beside its rows: --report DIR needs only DIR
+        (results / "spec.yaml").write_text(Path(spec.path).read_text())
     have = read_rows(results)
     todo = [t for t in tasks if have.get(t["key"], {}).get("status", "lost") == "lost"]
     own = None

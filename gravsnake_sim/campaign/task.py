@@ -199,8 +199,10 @@ def run_fault(plant, desc, task: dict, gains: Gains, fault: dict, kw: dict, boun
         after["tilt"] += list(tr["tilt"])
         if fault["kind"] in ("samples_lost", "samples_delayed", "sensor_noise", "brake_slips"):
             onset = t_move
-        elif fault["kind"] == "brake_fails_engage":
-            onset = plant.t                 # the lock command: the move's end
+        elif fault["kind"] == "brake_fails_engage":     # the lock command
+            moving = np.nonzero(np.abs(tr["tilt_setpoint"]))[0] if len(tr["t"]) else []
+            lock = tr["t"][moving[0]] + result.move_time if result is not None and len(moving) else math.nan
+            onset = t_move + lock if math.isfinite(lock) else plant.t
         elif link is not None and not math.isnan(link.onset):
             onset = link.onset
     end = plant.t
@@ -224,10 +226,11 @@ def run_fault(plant, desc, task: dict, gains: Gains, fault: dict, kw: dict, boun
         out.update(code=int(OutcomeCode.NOT_READY), outcome="UNANSWERED", success=False,
                    message="the controller stopped answering: the goal has no result")
     out["final_error"] = float(plant.positions[idx]) - task["target"]
+    out["max_tilt"] = float(np.max(np.abs(after["tilt"])))
     t = np.asarray(after["t"])
     sel = t >= onset - 1e-12
     angles = np.asarray(after["angle"])[sel]
-    out.update(safe=not math.isnan(safe_at), until_safe=max(safe_at - onset, 0.0),
+    out.update(safe=not math.isnan(safe_at), until_safe=float(max(safe_at - onset, 0.0)),
                excursion=float(angles[-1] - angles[0]) if len(angles) else 0.0,
                tilt_after=float(np.max(np.abs(np.asarray(after["tilt"])[sel]))) if sel.any() else 0.0,
                ended=(f"{out['outcome']}: {out['message']}; " if out.get("message") else "")
