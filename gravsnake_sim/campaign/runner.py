@@ -155,7 +155,10 @@ def _cluster(workers: int | None):
     import dask
     from distributed import Client, LocalCluster
     n = workers or len(os.sched_getaffinity(0))
-    with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES}):
+    # one task at a time on a one-thread worker: a worker that dies takes only its running task
+    # with it (no queued one counts the death as its own failure)
+    with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
+                          "distributed.scheduler.worker-saturation": 1.0}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=logging.ERROR)
     return cluster, Client(cluster)
@@ -270,7 +273,8 @@ def read_table(results) -> list[dict]:
 
 def comparable(rows: list[dict]) -> list[dict]:
     """The rows without :data:`~gravsnake_sim.campaign.task.RUN_COLUMNS` (where and how long a
-    task ran), NaN as None (so that rows compare equal): what the same spec reproduces at any
-    number of workers."""
+    task ran), in the table's columns and types, NaN as None (so that rows compare equal): what
+    the same spec reproduces at any number of workers. ``rows``: read from a table or fresh from
+    :func:`~gravsnake_sim.campaign.task.run_task`."""
     return [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items() if k not in RUN_COLUMNS}
-            for r in rows]
+            for r in _table(rows).to_pylist()]

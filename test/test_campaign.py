@@ -1,0 +1,283 @@
+"""gravsnake campaign (gravsnake_sim/campaign, docs/campaigns.md): a spec checked before anything
+runs; the same table on an embedded LocalCluster, on a scheduler and two worker processes started
+here, and (the replay) in this process; no task lost when a worker is killed mid-campaign; a rerun
+after an interruption runs only the missing tasks; a task that kills its worker twice is reported
+'lost'; the plant-level fault spec passes its targets; the command's report and replay.
+
+One LocalCluster and one external cluster serve the whole module (starting one takes seconds).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from gravsnake_control.errors import SpecError
+from gravsnake_sim.campaign import runner
+from gravsnake_sim.campaign.report import summary, verdicts
+from gravsnake_sim.campaign.spec import expand, load_spec, parse_spec
+from gravsnake_sim.campaign.task import run_task
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+BIN = Path(sys.executable).parent
+SMALL = {
+    "name": "small", "description": "prototype", "dynamics": "full", "seeds": [11],
+    "moves": {"count": 3, "step_deg": [3, 8]},
+    "laws": {"fast": {"rates_hz": [100, 250], "plant": "perturbed"}},
+    "plant": {"mass": 0.1, "com_m": 0.01, "friction_scale": [0.5, 1.5], "encoder_noise_counts": 0.2},
+    "controller": {"timeout_s": 10},
+    "targets": {"fast": {"final_error_deg": 0.1, "setpoint_within_limit": True, "tilt_over_limit_counts": 1}},
+}
+
+
+def until(condition, timeout: float, what: str):
+    """Wait for ``condition()`` to be truthy (polled), at most ``timeout`` s; its value."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"{what}: not within {timeout:g} s")
+
+
+@pytest.fixture(scope="module")
+def small_spec(tmp_path_factory):
+    path = tmp_path_factory.mktemp("spec") / "small.yaml"
+    path.write_text(yaml.safe_dump(SMALL))
+    return load_spec(path)
+
+
+@pytest.fixture(scope="module")
+def local():
+    """An embedded LocalCluster of 2 single-threaded worker processes, as the command makes one."""
+    cluster, client = runner._cluster(2)
+    yield client
+    client.close()
+    cluster.close()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def external():
+    """`dask scheduler` and two `dask worker` processes (no nanny: a killed worker stays dead) on
+    localhost; every process killed and reaped at teardown, whatever happened."""
+    from distributed import Client
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = dict(os.environ, DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=str(runner.ALLOWED_FAILURES),
+               DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION="1.0")   # as the embedded cluster
+    procs = {}
+    client = None
+    try:
+        procs["scheduler"] = subprocess.Popen(
+            [str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+        for name in ("w0", "w1"):
+            procs[name] = subprocess.Popen(
+                [str(BIN / "dask"), "worker", address, "--nthreads", "1", "--no-nanny", "--name", name,
+                 "--no-dashboard"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                start_new_session=True)
+        client = until(lambda: _connect(Client, address), 30, "the scheduler answering")
+        client.wait_for_workers(2, timeout=60)
+        yield address, client, procs
+    finally:
+        if client is not None:
+            client.close()
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+            p.wait(10)
+
+
+def _connect(Client, address):
+    try:
+        return Client(address, timeout=2)
+    except OSError:
+        return None
+
+
+@pytest.fixture(scope="module")
+def reference(small_spec, local, tmp_path_factory):
+    """The small spec's table on the LocalCluster: (results folder, comparable rows)."""
+    results = tmp_path_factory.mktemp("local")
+    run = runner.run_campaign(small_spec, results, client=local, progress=False)
+    assert (run.total, run.executed, run.errors, run.lost) == (6, 6, 0, 0)
+    return results, runner.comparable(runner.read_table(results))
+
+
+# ------------------------------------------------------------------------------- the spec
+@pytest.mark.parametrize("change, field", [
+    ({"seeds": []}, "seeds"),
+    ({"laws": {"fastest": {"rates_hz": [100]}}}, "laws"),
+    ({"laws": {"fast": {"rates_hz": [5]}}}, "laws.fast.rates_hz[0]"),
+    ({"laws": {"fast": {"rates_hz": [100], "plant": "wobbly"}}}, "laws.fast.plant"),
+    ({"moves": {"count": 0}}, "moves.count"),
+    ({"moves": {"list": [{"joint": "joint_9", "start_deg": [0, 0], "target_deg": 10}]}}, "moves.list[0].joint"),
+    ({"moves": {"list": [{"joint": "joint_2", "start_deg": [0], "target_deg": 10}]}}, "moves.list[0].start_deg"),
+    ({"plant": {"friction_scale": [2, 1]}}, "plant.friction_scale"),
+    ({"plant": {"mass_scale": 0.1}}, "plant"),
+    ({"controller": {"tilt_limit_deg": "big"}}, "controller.tilt_limit_deg"),
+    ({"faults": [{"name": "x", "kind": "meteor"}]}, "faults[0].kind"),
+    ({"faults": [{"name": "x", "kind": "samples_lost"}]}, "faults[0]"),
+    ({"faults": [{"name": "x", "kind": "samples_lost", "fraction": 2}]}, "faults[0].fraction"),
+    ({"faults": [{"name": "x", "kind": "brake_slips", "joint": "joint_1"}]}, "faults[0].joint"),
+    ({"targets": {"precise": {"final_error_deg": 0.1}}}, "targets"),
+    ({"targets": {"fast": {"speed": 1}}}, "targets.fast"),
+    ({"targets": {"fast": {"safe": False}}}, "targets.fast.safe"),
+    ({"dynamics": "quantum"}, "dynamics"),
+    ({"description": "no_such_arm"}, "description"),
+])
+def test_a_bad_spec_is_refused_naming_the_field(change, field):
+    with pytest.raises(SpecError) as e:
+        parse_spec({**SMALL, **change}, "small.yaml")
+    assert f"small.yaml: {field}:" in str(e.value)
+
+
+def test_the_shipped_specs_load_and_expand_to_keyed_tasks():
+    bench = load_spec("bench")
+    tasks = expand(bench)
+    # 2 seeds x 50 moves x (paper, precise at 500 Hz; fast at 500, 250, 100 Hz)
+    assert len(tasks) == 2 * 50 * 5
+    assert len({t["key"] for t in tasks}) == len(tasks)
+    assert [t["key"] for t in expand(load_spec("bench"))] == [t["key"] for t in tasks]   # stable
+    fast = [t for t in tasks if t["law"] == "fast"]
+    assert all(t["perturbed"] and t["dA"] == t["dalpha"] == 0.0 for t in fast)
+    faults = expand(load_spec("faults"))
+    assert {t["fault"]["kind"] for t in faults} >= {"samples_withheld", "brake_fails_release", "brake_fails_engage",
+                                                    "brake_slips", "samples_lost", "samples_delayed",
+                                                    "controller_stops"}
+    assert bench.with_moves(7).only(laws=["fast"], rates=[500.0]).moves["count"] == 7
+
+
+# --------------------------------------------------------------------- clusters and tables
+def test_the_same_table_on_a_local_cluster_and_on_an_external_one(small_spec, reference, external,
+                                                                               tmp_path, capsys):
+    from gravsnake_control.app.cli import main
+    _, rows = reference
+    assert [r["key"] for r in rows] == sorted(t["key"] for t in expand(small_spec))
+    assert all(r["status"] == "done" and r["outcome"] == "SUCCESSFUL" for r in rows)
+    address, _, _ = external
+    code = main(["campaign", small_spec.path, "--results", str(tmp_path), "--scheduler", address, "--no-progress"])
+    assert code == 0, capsys.readouterr().out
+    assert runner.comparable(runner.read_table(tmp_path)) == rows     # (in this process: the replay's test)
+    assert "small: 6 tasks, 0 already done, 6 run (0 errors, 0 lost)" in capsys.readouterr().out
+
+
+def test_a_worker_killed_mid_campaign_loses_no_task(small_spec, reference, external, tmp_path):
+    address, client, procs = external
+    names = {w: info["name"] for w, info in client.scheduler_info()["workers"].items()}
+    killed = {}
+
+    def kill_a_busy_worker(row):
+        if killed:
+            return
+        busy = until(lambda: [w for w, keys in client.processing().items() if keys], 10, "a worker with a task")
+        killed["address"], killed["keys"] = busy[0], list(client.processing()[busy[0]])
+        procs[names[busy[0]]].send_signal(signal.SIGKILL)
+
+    run = runner.run_campaign(small_spec, tmp_path, client=client, progress=False, on_row=kill_a_busy_worker)
+    assert killed["keys"], "the killed worker was running a task"
+    assert (run.executed, run.errors, run.lost) == (6, 0, 0)
+    rows = runner.read_table(tmp_path)
+    by_key = {r["key"]: r for r in rows}
+    for k in killed["keys"]:        # its task was run again, on the worker still alive
+        task_key = k.split("-")[2]
+        assert by_key[task_key]["worker"] != killed["address"]
+    assert runner.comparable(rows) == reference[1]
+
+
+def test_a_rerun_after_an_interruption_runs_only_the_missing_tasks(small_spec, reference, local, tmp_path):
+    seen = []
+
+    def interrupt(row):
+        seen.append(row["key"])
+        if len(seen) == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        runner.run_campaign(small_spec, tmp_path, client=local, progress=False, flush_every=0.0, on_row=interrupt)
+    on_disk = runner.read_rows(tmp_path)
+    assert sorted(on_disk) == sorted(seen)          # every row received was written before the stop
+    run = runner.run_campaign(small_spec, tmp_path, client=local, progress=False)
+    assert (run.skipped, run.executed) == (2, 4)
+    assert runner.comparable(runner.read_table(tmp_path)) == reference[1]
+    again = runner.run_campaign(small_spec, tmp_path, client=local, progress=False)
+    assert (again.skipped, again.executed) == (6, 0)
+
+
+def test_the_report_the_replay_and_a_missed_target(small_spec, reference, tmp_path, capsys):
+    from gravsnake_control.app.cli import main
+    results, rows = reference
+    assert main(["campaign", "--report", str(results)]) == 0
+    out = capsys.readouterr().out
+    assert "# Campaign small: PASS" in out and "| final_error_deg | fast 100 Hz |" in out
+    for name in ("ratio", "error", "tilt"):
+        assert (results / "report" / f"{name}.png").stat().st_size > 5000
+    key = rows[0]["key"]
+    assert f"--replay {key}" in (results / "report" / "summary.md").read_text()
+    assert main(["campaign", small_spec.path, "--results", str(results), "--replay", key]) == 0
+    assert "same as the stored row" in capsys.readouterr().out
+    # the same rows held to a target they miss: the verdict fails, naming the rows
+    strict = parse_spec({**SMALL, "targets": {"fast": {"ratio_max": 1.0, "final_error_deg": 0.1}}}, "strict.yaml")
+    vs = {(v.group, v.target): v for v in verdicts(strict, runner.read_table(results))}
+    assert not vs["fast 100 Hz", "ratio_max"].passed and "3 miss" in vs["fast 100 Hz", "ratio_max"].detail
+    assert vs["fast 100 Hz", "final_error_deg"].passed and vs["tasks", "every task done"].passed
+
+
+def test_the_plant_level_fault_spec_ends_every_fault_safe(local, tmp_path):
+    spec = load_spec("faults")
+    run = runner.run_campaign(spec, tmp_path, client=local, progress=False)
+    rows = runner.read_table(tmp_path)
+    assert (run.executed, run.errors, run.lost) == (len(spec.faults), 0, 0)
+    assert all(r["safe"] and math.isfinite(r["until_safe"]) for r in rows), [(r["fault"], r["ended"]) for r in rows]
+    by = {r["fault_kind"]: r for r in rows}
+    assert by["samples_withheld"]["outcome"] == "STALE_JOINT_STATES" and by["samples_withheld"]["until_safe"] < 0.5
+    assert by["brake_fails_release"]["until_safe"] == 0.0 and by["brake_fails_release"]["excursion"] == 0.0
+    assert by["brake_slips"]["outcome"] == "BRAKE_FAULT"
+    assert by["controller_stops"]["outcome"] == "UNANSWERED" and by["controller_stops"]["until_safe"] < 1.0
+    assert by["samples_lost"]["success"] and abs(by["samples_lost"]["final_error"]) < math.radians(0.1)
+    text, ok = summary(spec, rows, tmp_path)
+    assert ok, text
+    for f in spec.faults:
+        assert f"| {f['name']} | fast 100 Hz | " in text
+
+
+def test_a_task_that_kills_its_worker_twice_is_reported_lost(small_spec, local, tmp_path):
+    import cloudpickle
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    victim = sorted(t["key"] for t in expand(small_spec))[0]
+    run = runner.run_campaign(small_spec, tmp_path, client=local, progress=False, task_fn=_DiesOn(victim))
+    rows = {r["key"]: r for r in runner.read_table(tmp_path)}
+    assert (run.executed, run.lost) == (6, 1)
+    assert rows[victim]["status"] == "lost" and "KilledWorker" in rows[victim]["error"]
+    assert all(r["status"] == "done" for k, r in rows.items() if k != victim)
+    again = runner.run_campaign(small_spec, tmp_path, client=local, progress=False)   # a rerun tries it anew
+    assert (again.skipped, again.executed, again.lost) == (5, 1, 0)
+    until(lambda: len(local.scheduler_info()["workers"]) == 2, 30, "the nannies restarting the workers")
+
+
+class _DiesOn:
+    """A task function whose worker process dies on one task (as on a segfault); the others run."""
+
+    def __init__(self, key: str):
+        self.key = key
+
+    def __call__(self, task: dict) -> dict:
+        if task["key"] == self.key:
+            os._exit(1)
+        return run_task(task)
