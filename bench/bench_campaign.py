@@ -36,9 +36,16 @@ plant (unperturbed, model error as above); ``--perturb-all`` runs them on the pe
 well (their columns then differ from the default run).
 
     .venv/bin/python bench/bench_campaign.py [--moves 50] [--seed 2024 7] [--rate 500 250 100]
-                                             [--out out/bench] [--fast-only] [--perturb-all]
+                                             [--out out/bench] [--fast-only] [--perturb-all] [--workers N]
 
 With no arguments (``make bench``): seeds 2024 and 7, the fast law at 500, 250 and 100 Hz.
+
+The campaign is the spec ``config/campaigns/bench.yaml`` (its moves, plants and targets; the
+options above change its seeds, moves, rates and laws), run by ``gravsnake campaign``'s runner
+(:mod:`gravsnake_sim.campaign`) on an embedded Dask cluster of ``--workers`` processes (default:
+the cores), its rows in ``out/bench/campaign/`` (made anew each run). The tables below are built
+from those rows. Each law's time is over the bound of its own plant (the paper's and the precise
+law's: the nominal plant).
 
 Prints a table, the three laws side by side (median / p95 / max of |final error| (true), largest
 tilt (true), time to the end, move time (the controller's ``move_time``; the paper's law: its time
@@ -57,9 +64,11 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import os
+import shutil
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -67,25 +76,27 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
-from gravsnake_control.laws import move as mv  # noqa: E402
 from gravsnake_sim.closed_loop import simulate_move  # noqa: E402
 from gravsnake_control.robot.description import load_description  # noqa: E402
 from gravsnake_control.laws.bound import minimum_time_of  # noqa: E402
 from gravsnake_control.robot.description import perturbed_description  # noqa: E402
+from gravsnake_sim.campaign import spec as campaign_spec  # noqa: E402
+from gravsnake_sim.campaign.runner import read_table, run_campaign  # noqa: E402
+from gravsnake_sim.campaign.task import goal_gains as task_gains  # noqa: E402
 from gravsnake_control.laws.law import Gains  # noqa: E402
-from gravsnake_control.laws.lyapunov import is_certified, smallest_k  # noqa: E402
-from gravsnake_control.robot.model import reduced_parameters  # noqa: E402
 
+SPEC = campaign_spec.load_spec("bench")
 DEG = math.pi / 180.0
-TILT_LIMIT = 1.5 * DEG
+TILT_LIMIT = SPEC.controller["tilt_limit"]
+TOL = SPEC.controller["position_tolerance"]
 GOAL_ERROR = 0.1 * DEG
-TOL = 0.1 * DEG
 COMPARABLE = 1.0   # deg: the time comparison counts where the paper's law ends this close
-# fast law: move time / minimum time, (median, max) by joint_states rate (Hz); issue 24
-RATIO_TARGETS = {500.0: (1.1, 1.3), 250.0: (1.2, 1.5), 100.0: (1.3, 2.0)}
-RATES = (500.0, 250.0, 100.0)
-MASS, COM = 0.10, 0.01               # the fast law's plant: mass +-10 %, centre of mass +-1 cm
-FAST_KWARGS: dict = {}               # --fast-kw: FastLinkMove settings (tuning)
+# fast law: move time / minimum time, (median, max) by joint_states rate (Hz): the spec's targets
+RATIO_TARGETS = {r: (SPEC.targets["fast"]["ratio_median"][r], SPEC.targets["fast"]["ratio_max"][r])
+                 for r in SPEC.targets["fast"]["ratio_median"]}
+RATES = SPEC.laws["fast"].rates
+MASS, COM = SPEC.plant["mass"], SPEC.plant["com"]     # the fast law's plant
+FAST_KWARGS: dict = {}               # FastLinkMove settings of fast_row (tests, tuning)
 
 
 @dataclass
@@ -102,44 +113,16 @@ class Move:
 
 
 def draw_moves(desc, n: int, seed: int) -> list[Move]:
-    """n seeded moves over the workspace (see the module docstring)."""
-    rng = np.random.default_rng(seed)
-    moves = []
-    while len(moves) < n:
-        joint = "joint_2" if len(moves) % 2 == 0 else "joint_3"
-        other = rng.uniform(-120.0, 120.0) * DEG
-        q = [0.0, other] if joint == "joint_2" else [other, 0.0]
-        off = reduced_parameters(desc, q, joint).offset
-        band = rng.choice([-1.0, 1.0])           # th in (12, 80) deg or (-80, -12) deg (mod 180)
-        m = rng.integers(-1, 1) * math.pi
-        th0 = band * rng.uniform(12.0, 80.0) * DEG + m
-        thf = band * rng.uniform(12.0, 80.0) * DEG + m
-        if not 3.0 * DEG <= abs(thf - th0) <= 60.0 * DEG:
-            continue
-        start, target = th0 - off, thf - off
-        if not (-175 * DEG < start < 175 * DEG and -175 * DEG < target < 175 * DEG):
-            continue
-        i = 0 if joint == "joint_2" else 1
-        q[i] = start
-        moves.append(Move(len(moves), joint, tuple(q), target, float(rng.uniform(0.0, 2.0)),
-                          float(rng.uniform(-0.1, 0.1)), float(rng.uniform(-0.1, 0.1)),
-                          float(rng.uniform(0.05, 0.3)), int(rng.integers(1, 2**31 - 1))))
-    return moves
+    """n seeded moves over the workspace: the bench spec's (:func:`gravsnake_sim.campaign.spec.draw_moves`)."""
+    return [Move(k, d["joint"], tuple(d["q0"]), d["target"], d["friction"], d["dA"], d["dalpha"], d["noise"],
+                 d["plant_seed"])
+            for k, d in enumerate(campaign_spec.draw_moves(desc, SPEC.moves, SPEC.plant, n, seed))]
 
 
 def goal_gains(desc, m: Move) -> tuple[Gains, str]:
-    """The goal's gains: step law if certified (with auto_k), else the sigmoid."""
-    A, alpha, off = reduced_parameters(desc, list(m.q0), m.joint)
-    A, off = A * (1 + m.dA), off + m.dalpha * alpha
-    i = desc.joint_index(m.joint)
-    th0, thf = m.q0[i - 1] + off, m.target + off
-    found = smallest_k(th0, thf, 1.2, 0.2, A, 0.95 * TILT_LIMIT, 0.0)
-    if found.found:
-        g = Gains(max(found.k, 1.0), 1.2, 0.2)
-        if is_certified(th0, 0.0, thf, g, A).certified:
-            return g, "11"
-    tf1 = max(4.0, 0.2 * abs(thf - th0) / DEG)
-    return Gains(5.0, 1.0, 0.2, tf1), "22"
+    """The goal's gains (:func:`gravsnake_sim.campaign.task.goal_gains`) and its law, "11" or "22"."""
+    g = task_gains(desc, m.q0, m.joint, m.target, m.dA, m.dalpha, TILT_LIMIT)
+    return g, "22" if g.tf1 > 0 else "11"
 
 
 def run_one(desc, m: Move, law_name: str, gains: Gains, perturb: bool = False, **kw):
@@ -208,6 +191,16 @@ def stats(x) -> tuple[float, float, float]:
     return float(np.median(x)), float(np.percentile(x, 95)), float(np.max(x))
 
 
+def campaign_spec_of(args):
+    """The bench spec with the command line's seeds, moves, rates and laws."""
+    fast = campaign_spec.LawRuns(tuple(args.rate), "perturbed")
+    laws = {"fast": fast}
+    if not args.fast_only:
+        other = campaign_spec.LawRuns((args.rate[0],), "perturbed" if args.perturb_all else "model_error")
+        laws = {"paper": other, "precise": other, "fast": fast}
+    return replace(SPEC.with_moves(args.moves), laws=laws, seeds=tuple(args.seed))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--moves", type=int, default=50)
@@ -215,40 +208,41 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, nargs="+", default=list(RATES), metavar="HZ",
                     help="joint_states rates the fast law runs at (default 500 250 100)")
     ap.add_argument("--out", default=str(ROOT / "out" / "bench"))
-    ap.add_argument("--robot", default="prototype")
-    ap.add_argument("--only", type=int, nargs="*", help="run only these move indices (debugging)")
     ap.add_argument("--fast-only", action="store_true", help="run only the fast law (tuning)")
     ap.add_argument("--perturb-all", action="store_true",
                     help="run the paper's and the precise law on the perturbed plant as well")
-    ap.add_argument("--fast-kw", nargs="*", default=[], metavar="NAME=VALUE",
-                    help="FastLinkMove settings, e.g. brake_fraction=0.75 (tuning)")
+    ap.add_argument("--workers", type=int, help="Dask worker processes (default: the cores)")
     args = ap.parse_args(argv)
-    import ast
-    FAST_KWARGS.update({k: ast.literal_eval(v) for k, v in (a.split("=", 1) for a in args.fast_kw)})
     for r in args.rate:
         ratio_targets(r)              # refuse a rate without a target before any move runs
-    desc = load_description(args.robot)
+    desc = load_description(SPEC.description)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     t_wall = time.monotonic()
+    spec = campaign_spec_of(args)
+    results = out_dir / "campaign"
+    shutil.rmtree(results, ignore_errors=True)     # a bench measures: every task runs again
+    run = run_campaign(spec, results, workers=args.workers)
+    by = {(r["seed"], r["index"], r["law"], r["rate"]): r for r in read_table(results)}
+    lost = [r["key"] for r in by.values() if r["status"] != "done"]
+    print(f"{run.total} tasks on {args.workers or len(os.sched_getaffinity(0))} workers in {run.wall:.0f} s "
+          f"({run.errors} errors, {run.lost} lost); rows in {results}")
     fast: dict[tuple[int, float], list] = {}
-    failed = False
+    failed = bool(lost)
     for k, seed in enumerate(args.seed):
         moves = draw_moves(desc, args.moves, seed)
-        if args.only:
-            moves = [m for m in moves if m.index in args.only]
         if not args.fast_only:
-            rows, ok = all_laws(desc, moves, args, seed, out_dir, first=k == 0)
+            rows, ok = all_laws(desc, moves, by, args, seed, out_dir, first=k == 0)
             failed |= not ok
             for r in rows:
                 r["seed"] = seed
             for rate in args.rate[1:]:
-                fast[seed, rate] = fast_only(desc, moves, seed, rate)
+                fast[seed, rate] = fast_only(desc, moves, by, seed, rate)
             fast[seed, args.rate[0]] = [r for r in rows if not r["rejected"]]
             _write_csv(out_dir / ("campaign.csv" if k == 0 else f"campaign_{seed}.csv"), rows)
         else:
             for rate in args.rate:
-                fast[seed, rate] = fast_only(desc, moves, seed, rate)
+                fast[seed, rate] = fast_only(desc, moves, by, seed, rate)
     table = fast_table(fast, args.seed, args.rate)
     print(table)
     fast_rows = [dict(seed=sd, **{kk: v for kk, v in r.items() if kk.startswith("fast") or kk == "index"})
@@ -262,6 +256,8 @@ def main(argv=None) -> int:
             fail.append((seed, rate))
     print(f"campaign: {len(args.seed)} seeds, fast law at {', '.join(f'{r:g}' for r in args.rate)} Hz "
           f"({time.monotonic() - t_wall:.0f} s)")
+    if lost:
+        print(f"FAIL: {len(lost)} tasks without an outcome: {lost[:10]}")
     if fail:
         print("FAIL (fast law) at " + ", ".join(f"seed {s} {r:g} Hz" for s, r in fail))
     return 1 if fail or failed else 0
@@ -278,46 +274,60 @@ def _write_csv(path: Path, rows: list) -> None:
             w.writerow(r)
 
 
-def all_laws(desc, moves, args, seed: int, out_dir: Path, first: bool) -> tuple[list, bool]:
-    """The three laws on every move of one seed (the fast law at the first rate); the rows and
-    whether the precise law met its targets. Writes campaign.md (and .png for the ``first`` seed)."""
+def row_paper_time(r: dict, settle_time=0.3, rest_time=2.0) -> float:
+    """:func:`paper_time` of a campaign row."""
+    extra = settle_time if abs(r["final_error"]) <= TOL else rest_time
+    return min(r["elapsed"], r["last_motion"] + extra)
+
+
+def fast_fields(r: dict, rate: float) -> dict:
+    """The fast law's columns (``fast_*``, degrees) of its campaign row at ``rate``."""
+    res = load_description(SPEC.description).encoder.resolution
+    row = dict(fast_err=r["final_error"] / DEG, fast_meas=r["measured_error"] / DEG, fast_tilt=r["max_tilt"] / DEG,
+               fast_setpoint=r["max_setpoint"] / DEG, fast_time=r["elapsed"], fast_move_time=r["move_time"],
+               fast_min_time=r["bound"], fast_ratio=r["ratio"], fast_code=r["code"], fast_pulses=r["breakaways"],
+               fast_handover=r["handover"], fast_rate=rate)
+    row["fast_ok"] = bool(abs(row["fast_err"]) <= 0.1 and row["fast_setpoint"] <= TILT_LIMIT / DEG + 1e-9
+                          and row["fast_tilt"] <= (TILT_LIMIT + res) / DEG
+                          and row["fast_ratio"] <= ratio_targets(rate)[1])
+    return row
+
+
+def all_laws(desc, moves, by: dict, args, seed: int, out_dir: Path, first: bool) -> tuple[list, bool]:
+    """The three laws on every move of one seed (the fast law at the first rate), from the campaign's
+    rows ``by`` (seed, move, law, rate); the rows and whether the precise law met its targets.
+    Writes campaign.md (and .png for the ``first`` seed)."""
     rows = []
-    t_wall = time.monotonic()
     rate = args.rate[0]
-    print(f"seed {seed}: paper and precise law at 500 Hz, fast law at {rate:g} Hz")
+    print(f"seed {seed}: paper and precise law at {rate:g} Hz, fast law at {rate:g} Hz")
     print(" #  joint    start  target  fric   dA     dal  noise law | paper: err   tilt   time | "
           "precise: err  tilt   time  pulses | fast: err  tilt   time  T_min ratio | ok", flush=True)
     for m in moves:
         i = desc.joint_index(m.joint)
-        if args.perturb_all:
-            gains, which = goal_gains(desc, Move(**{**m.__dict__, "dA": 0.0, "dalpha": 0.0}))
-        else:
-            gains, which = goal_gains(desc, m)
-        try:
-            p = run_one(desc, m, "paper", gains, args.perturb_all)
-            q = run_one(desc, m, "precise", gains, args.perturb_all)
-            fr = fast_row(desc, m, rate=rate)
-        except mv.GoalRejected as e:
-            print(f"{m.index:2d} rejected: {e}", flush=True)
-            rows.append(dict(index=m.index, rejected=str(e)))
+        _, which = goal_gains(desc, Move(**{**m.__dict__, "dA": 0.0, "dalpha": 0.0}) if args.perturb_all else m)
+        p, q, f = (by[seed, m.index, law, rate] for law in ("paper", "precise", "fast"))
+        bad = [r for r in (p, q, f) if r["status"] != "done" or r["rejected"]]
+        if bad:
+            print(f"{m.index:2d} rejected: {bad[0]['message'] or bad[0]['error']}", flush=True)
+            rows.append(dict(index=m.index, rejected=bad[0]["message"] or bad[0]["error"]))
             continue
-        tp = paper_time(p)
+        fr = fast_fields(f, rate)
+        tp = row_paper_time(p)
         row = dict(index=m.index, joint=m.joint, start=m.q0[i - 1] / DEG, target=m.target / DEG,
                    friction=m.friction, dA=m.dA, dalpha=m.dalpha, noise=m.noise, law=which,
-                   paper_err=p.true_final_error / DEG, paper_meas=p.result.final_error / DEG,
-                   paper_tilt=p.max_true_tilt / DEG, paper_time=tp, paper_elapsed=p.result.elapsed,
-                   paper_code=p.result.code, precise_err=q.true_final_error / DEG,
-                   precise_meas=q.result.final_error / DEG, precise_tilt=q.max_true_tilt / DEG,
-                   precise_time=q.result.elapsed, precise_code=q.result.code,
-                   pulses=q.move.breakaways, rung=q.move.level, rejected="")
+                   paper_err=p["final_error"] / DEG, paper_meas=p["measured_error"] / DEG,
+                   paper_tilt=p["max_tilt"] / DEG, paper_time=tp, paper_elapsed=p["elapsed"],
+                   paper_code=p["code"], precise_err=q["final_error"] / DEG,
+                   precise_meas=q["measured_error"] / DEG, precise_tilt=q["max_tilt"] / DEG,
+                   precise_time=q["elapsed"], precise_code=q["code"],
+                   pulses=q["breakaways"], rung=q["level"], rejected="")
         T = fr["fast_min_time"]
-        row.update(paper_setpoint=float(np.max(np.abs(p.trace["tilt_setpoint"]))) / DEG,
-                   precise_setpoint=float(np.max(np.abs(q.trace["tilt_setpoint"]))) / DEG,
-                   paper_move_time=arrival(p), precise_move_time=arrival(q))
+        row.update(paper_setpoint=p["max_setpoint"] / DEG, precise_setpoint=q["max_setpoint"] / DEG,
+                   paper_move_time=p["move_time"], precise_move_time=q["move_time"])
         # the paper's law rarely passes its rest test with encoder noise (module docstring): its
         # ratio uses its noise-proof time (paper_time) instead
-        row["paper_ratio"] = tp / T
-        row["precise_ratio"] = row["precise_move_time"] / T
+        row["paper_ratio"] = tp / p["bound"]
+        row["precise_ratio"] = row["precise_move_time"] / q["bound"]
         row.update(fr)
         row["no_later"] = row["precise_time"] <= tp + 1e-9
         row["ok"] = (abs(row["precise_err"]) <= 0.1 and row["precise_tilt"] <= 1.5
@@ -337,7 +347,6 @@ def all_laws(desc, moves, args, seed: int, out_dir: Path, first: bool) -> tuple[
     md.write_text(("" if first else md.read_text() + "\n") + f"seed {seed}\n\n" + table + "\n")
     if first:
         figure(done, out_dir / "campaign.png")
-    print(f"seed {seed}: {time.monotonic() - t_wall:.0f} s")
     misses = [r["index"] for r in done if not r["ok"]]
     if misses or len(done) < len(rows):
         print(f"FAIL: the precise law misses on moves {misses} ({len(rows) - len(done)} rejected)")
@@ -369,19 +378,19 @@ def fast_verdict(rows, rate: float, name: str = "") -> list:
     return fail
 
 
-def fast_only(desc, moves, seed: int, rate: float) -> list:
-    """Only the fast law's runs at joint_states ``rate``: a line per move; the rows."""
+def fast_only(desc, moves, by: dict, seed: int, rate: float) -> list:
+    """The fast law's rows at joint_states ``rate`` (from the campaign's rows ``by``): a line per move."""
     print(f"fast law, seed {seed}, {rate:g} Hz", flush=True)
     print(" #  joint    start  target  fric  noise | err     meas  tilt   sp    time  T_min ratio pulses handover",
           flush=True)
     rows = []
     for m in moves:
         i = desc.joint_index(m.joint)
-        try:
-            r = fast_row(desc, m, rate=rate)
-        except mv.GoalRejected as e:
-            print(f"{m.index:2d} rejected: {e}", flush=True)
+        f = by[seed, m.index, "fast", rate]
+        if f["status"] != "done" or f["rejected"]:
+            print(f"{m.index:2d} rejected: {f['message'] or f['error']}", flush=True)
             continue
+        r = fast_fields(f, rate)
         r["index"] = m.index
         rows.append(r)
         print(f"{m.index:2d} {m.joint} {m.q0[i - 1] / DEG:7.1f} {m.target / DEG:7.1f} {m.friction:5.2f} {m.noise:4.2f} | "

@@ -39,7 +39,7 @@ SCHEMA = pa.schema([
     ("key", _S), ("campaign", _S), ("seed", _I), ("index", _I), ("law", _S), ("rate", _F), ("joint", _S),
     ("start", _F), ("target", _F), ("friction", _F), ("noise", _F), ("dA", _F), ("dalpha", _F),
     ("plant_seed", _I), ("perturbed", _B), ("fault", _S), ("fault_kind", _S),
-    ("status", _S), ("error", _S), ("code", _I), ("outcome", _S), ("message", _S), ("success", _B),
+    ("status", _S), ("error", _S), ("code", _I), ("outcome", _S), ("message", _S), ("success", _B), ("rejected", _B),
     ("final_error", _F), ("measured_error", _F), ("max_tilt", _F), ("max_setpoint", _F), ("elapsed", _F),
     ("move_time", _F), ("bound", _F), ("ratio", _F), ("last_motion", _F), ("breakaways", _I), ("level", _I),
     ("handover", _S), ("safe", _B), ("until_safe", _F), ("excursion", _F), ("tilt_after", _F), ("ended", _S),

@@ -94,7 +94,8 @@ def run_task(task: dict) -> dict:
     -------
     dict
         The inputs (:data:`INPUTS`, ``start``, ``fault``), the outcome (``status`` 'done' or
-        'error' with ``error``; ``code``, ``outcome``, ``message`` of the controller's result),
+        'error' with ``error``; ``code``, ``outcome``, ``message`` of the controller's result,
+        ``rejected`` if it refused the goal),
         the measures (rad, s: ``final_error`` true, ``measured_error``, ``max_tilt`` true,
         ``max_setpoint``, ``elapsed``, ``move_time``, ``bound``, ``ratio``, ``last_motion``), a
         fault's ``safe``, ``until_safe``, ``excursion``, ``tilt_after`` and ``ended``, and
@@ -137,14 +138,14 @@ def _run(task: dict, desc, fault) -> dict:
 
 def _rejected(e: GoalRejected) -> dict:
     code = int(e.code)
-    return {"code": code, "outcome": OutcomeCode(code).name, "message": str(e), "success": False}
+    return {"code": code, "outcome": OutcomeCode(code).name, "message": str(e), "success": False, "rejected": True}
 
 
 def _measures(result, true_error: float, max_tilt: float, trace: dict, bound: float, move) -> dict:
     mt = result.move_time if result.success else math.nan
     sp = trace["tilt_setpoint"]
     return {"code": int(result.code), "outcome": OutcomeCode(int(result.code)).name, "message": result.message,
-            "success": bool(result.success), "final_error": float(true_error),
+            "success": bool(result.success), "rejected": False, "final_error": float(true_error),
             "measured_error": float(result.final_error), "max_tilt": float(max_tilt),
             "max_setpoint": float(np.max(np.abs(sp))) if len(sp) else 0.0, "elapsed": float(result.elapsed),
             "move_time": float(mt), "ratio": float(mt / bound) if bound > 0 else math.nan,
