@@ -80,7 +80,8 @@ def external():
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
     env = dict(os.environ, DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=str(runner.ALLOWED_FAILURES),
-               DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION="1.0")   # as the embedded cluster
+               DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION="1.0",    # as the embedded cluster
+               DASK_DISTRIBUTED__SCHEDULER__WORK_STEALING="False")
     procs = {}
     client = None
     try:
@@ -258,12 +259,10 @@ def test_the_plant_level_fault_spec_ends_every_fault_safe(local, tmp_path):
 
 
 def test_a_task_that_kills_its_worker_twice_is_reported_lost(small_spec, local, tmp_path):
-    import cloudpickle
-    cloudpickle.register_pickle_by_value(sys.modules[__name__])
     victim = sorted(t["key"] for t in expand(small_spec))[0]
     run = runner.run_campaign(small_spec, tmp_path, client=local, progress=False, task_fn=_DiesOn(victim))
     rows = {r["key"]: r for r in runner.read_table(tmp_path)}
-    assert (run.executed, run.lost) == (6, 1)
+    assert (run.executed, run.lost) == (6, 1), [(k, r["status"], r["error"][:300]) for k, r in rows.items()]
     assert rows[victim]["status"] == "lost" and "KilledWorker" in rows[victim]["error"]
     assert all(r["status"] == "done" for k, r in rows.items() if k != victim)
     again = runner.run_campaign(small_spec, tmp_path, client=local, progress=False)   # a rerun tries it anew

@@ -155,10 +155,11 @@ def _cluster(workers: int | None):
     import dask
     from distributed import Client, LocalCluster
     n = workers or len(os.sched_getaffinity(0))
-    # one task at a time on a one-thread worker: a worker that dies takes only its running task
-    # with it (no queued one counts the death as its own failure)
+    # one task at a time on a one-thread worker, none moved onto a busy one (no work stealing): a
+    # worker that dies takes only its running task with it (no queued one counts the death)
     with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
-                          "distributed.scheduler.worker-saturation": 1.0}):
+                          "distributed.scheduler.worker-saturation": 1.0,
+                          "distributed.scheduler.work-stealing": False}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
                                silence_logs=logging.ERROR)
     return cluster, Client(cluster)
@@ -218,12 +219,21 @@ def run_campaign(spec: Spec, results, *, scheduler: str | None = None, workers: 
     futures = {client.submit(task_fn, t, key=f"gravsnake-campaign-{t['key']}-{run_id}", pure=False): t
                for t in todo}
     try:
-        for fut in as_completed(list(futures)):
+        done = as_completed(list(futures))
+        for fut in done:
             task = futures[fut]
-            if fut.status == "finished":
-                row = fut.result()
-            else:        # the scheduler gave up on it: its worker died once more than allowed
-                row = _lost_row(task, f"{type(fut.exception()).__name__}: {fut.exception()}")
+            if fut.status == "error":    # the scheduler gave up on it: its worker died once more than allowed
+                e = fut.exception()
+                row = _lost_row(task, f"{type(e).__name__}: {e}")
+            elif fut.status != "finished":
+                done.add(fut)            # its result was lost with its worker before it was fetched: again
+                continue
+            else:
+                try:
+                    row = fut.result()
+                except Exception:        # lost in between: it is pending again
+                    done.add(fut)
+                    continue
             fut.release()
             buffer.append(row)
             executed += 1
