@@ -34,10 +34,14 @@
   <exec_depend>python3-yaml</exec_depend>
   <!-- the paper's figures (gravsnake_control/app/figures.py) -->
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- gravsnake campaign (gravsnake_sim/campaign): tasks on Dask, results in Parquet -->
+  <exec_depend>python3-dask</exec_depend>
+  <exec_depend>python3-distributed</exec_depend>
   <!-- Not in rosdep's Debian keys: from PyPI (requirements.lock; docs/install.md). -->
   <exec_depend>python3-mujoco-pip</exec_depend>
   <exec_depend>python3-mcap-pip</exec_depend>
   <exec_depend>python3-mcap-ros2-support-pip</exec_depend>
+  <exec_depend>python3-pyarrow-pip</exec_depend>
   <!-- publishes the TF tree of the URDF that `ros2 run gravsnake urdf` writes -->
   <exec_depend>robot_state_publisher</exec_depend>
   <!-- launch/gravsnake.launch.{xml,py} (ros2 launch; not in the wheels, docs/install.md) -->

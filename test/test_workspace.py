@@ -56,6 +56,9 @@ IMPORT_KEYS = {
     "matplotlib": "python3-matplotlib",
     "mcap": "python3-mcap-pip",
     "mcap_ros2": "python3-mcap-ros2-support-pip",
+    "dask": "python3-dask",
+    "distributed": "python3-distributed",
+    "pyarrow": "python3-pyarrow-pip",
     # tests only
     "pytest": "python3-pytest",
     "hypothesis": "python3-hypothesis",

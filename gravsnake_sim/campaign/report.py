@@ -109,12 +109,12 @@ def replay_command(spec: Spec, results, key: str) -> str:
 
 def _stats(x) -> str:
     x = np.asarray([v for v in x if v is not None], float)
-    if not x.size:
-        return "-"
-    bad = int(np.isnan(x).sum())
-    x = np.where(np.isnan(x), np.inf, x)
-    return (f"{np.median(x):.3f} / {np.percentile(x, 95):.3f} / {np.max(x):.3f}"
-            + (f" ({bad} not arrived)" if bad else ""))
+    ok = x[np.isfinite(x)]
+    bad = x.size - ok.size
+    if not ok.size:
+        return f"- ({bad} not arrived)" if bad else "-"
+    return (f"{np.median(ok):.3f} / {np.percentile(ok, 95):.3f} / {np.max(ok):.3f}"
+            + (f" (of {ok.size}; {bad} not arrived)" if bad else ""))
 
 
 def summary(spec: Spec, rows: list[dict], results, worst: int = 5) -> tuple[str, bool]:
