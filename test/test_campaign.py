@@ -149,6 +149,18 @@ def test_a_bad_spec_is_refused_naming_the_field(change, field):
     assert f"small.yaml: {field}:" in str(e.value)
 
 
+def test_the_command_refuses_a_bad_spec_before_it_runs(tmp_path, capsys):
+    from gravsnake_control.app.cli import main
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({**SMALL, "laws": {"fast": {"rates_hz": [100], "plant": "wobbly"}}}))
+    assert main(["campaign", str(bad), "--results", str(tmp_path / "r")]) == 2
+    assert "laws.fast.plant: 'wobbly' must be one of" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+    assert main(["campaign"]) == 2
+    with pytest.raises(SystemExit):
+        main(["campaign", str(bad), "--workers", "0"])
+
+
 def test_the_shipped_specs_load_and_expand_to_keyed_tasks():
     bench = load_spec("bench")
     tasks = expand(bench)

@@ -98,6 +98,16 @@ def _positive(text: str) -> float:
     return v
 
 
+def _count(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{text} must be at least 1")
+    return v
+
+
 # --------------------------------------------------------------------------- deploy / fold
 class Progress:
     """Prints the sequencer's feedback: one line rewritten in place on a terminal, else a line
@@ -561,8 +571,12 @@ def cmd_campaign(args) -> int:
     results = Path(args.results or Path("out") / "campaigns" / spec.name)
     if args.replay:
         return _replay(spec, results, args.replay)
-    run = runner.run_campaign(spec, results, scheduler=args.scheduler, workers=args.workers,
-                              progress=not args.no_progress)
+    try:
+        run = runner.run_campaign(spec, results, scheduler=args.scheduler, workers=args.workers,
+                                  progress=not args.no_progress)
+    except OSError as e:         # no scheduler at that address, or it went away
+        print(f"error: the Dask scheduler {args.scheduler or '(embedded)'}: {e}", file=sys.stderr)
+        return EXIT_NO_SERVER
     vs = verdicts(spec, runner.read_table(results))
     for v in vs:
         print(f"{'pass' if v.passed else 'FAIL'}  {v.group:14s} {v.target:24s} {v.value:10.4g}  limit {v.limit:.4g}"
@@ -711,7 +725,7 @@ def _parser() -> argparse.ArgumentParser:
     cp.add_argument("--results", help="results folder (default out/campaigns/<name>)")
     where = cp.add_mutually_exclusive_group()
     where.add_argument("--scheduler", metavar="tcp://HOST:8786", help="an existing Dask scheduler")
-    where.add_argument("--workers", type=int, help="worker processes of the embedded cluster (default: cores)")
+    where.add_argument("--workers", type=_count, help="worker processes of the embedded cluster (default: cores)")
     cp.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     cp.add_argument("--report", metavar="DIR", help="write DIR/report/ (summary.md, figures) of a results folder")
     cp.add_argument("--replay", metavar="KEY", help="run one task here and compare it with its stored row")
