@@ -13,8 +13,9 @@ of workers), and every task must end with an outcome.
 
     .venv/bin/python bench/bench_campaign_scale.py [--moves 1000] [--subset 200] [--rate 500]
 
-Prints the time per task, both throughputs and their ratio, and the fast law's table of the big
-run (docs/fast.md's measures); exits 1 on a missed target.
+Prints the time per task, both throughputs and their ratio (with how busy the workers were and
+the share of a core their tasks got: a loaded machine shows there, not as Dask's overhead), and
+the fast law's measures of the big run (docs/fast.md's); exits 1 on a missed target.
 """
 
 from __future__ import annotations
@@ -51,8 +52,12 @@ def run(spec, folder: Path, workers: int):
     shutil.rmtree(folder, ignore_errors=True)
     r = run_campaign(spec, folder, workers=workers)
     rows = read_table(folder)
+    wall = sum(x["wall_s"] for x in rows)
+    # busy: the workers' time in tasks over theirs in all (Dask's overhead and idle time lower it);
+    # CPU share: the tasks' CPU time over their wall time (below 1: other processes took the cores)
     print(f"{workers} worker(s): {r.total} tasks in {r.wall:.1f} s, {r.total / r.wall:.3f} tasks/s "
-          f"({r.errors} errors, {r.lost} lost)", flush=True)
+          f"({r.errors} errors, {r.lost} lost); workers busy {wall / (r.wall * workers):.2f}, "
+          f"CPU share {sum(x['cpu_s'] for x in rows) / wall:.2f}", flush=True)
     return r, rows
 
 

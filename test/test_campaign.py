@@ -27,7 +27,8 @@ from gravsnake_sim.campaign.report import summary, verdicts
 from gravsnake_sim.campaign.spec import expand, load_spec, parse_spec
 from gravsnake_sim.campaign.task import run_task
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+pytestmark = pytest.mark.timeout(300)
+CLUSTER = pytest.mark.slow     # a Dask cluster (seconds to start) and closed-loop runs
 BIN = Path(sys.executable).parent
 SMALL = {
     "name": "small", "description": "prototype", "dynamics": "full", "seeds": [11],
@@ -178,6 +179,7 @@ def test_the_shipped_specs_load_and_expand_to_keyed_tasks():
 
 
 # --------------------------------------------------------------------- clusters and tables
+@CLUSTER
 def test_the_same_table_on_a_local_cluster_and_on_an_external_one(small_spec, reference, external,
                                                                                tmp_path, capsys):
     from gravsnake_control.app.cli import main
@@ -191,6 +193,7 @@ def test_the_same_table_on_a_local_cluster_and_on_an_external_one(small_spec, re
     assert "small: 6 tasks, 0 already done, 6 run (0 errors, 0 lost)" in capsys.readouterr().out
 
 
+@CLUSTER
 def test_a_worker_killed_mid_campaign_loses_no_task(small_spec, reference, external, tmp_path):
     address, client, procs = external
     names = {w: info["name"] for w, info in client.scheduler_info()["workers"].items()}
@@ -214,6 +217,7 @@ def test_a_worker_killed_mid_campaign_loses_no_task(small_spec, reference, exter
     assert runner.comparable(rows) == reference[1]
 
 
+@CLUSTER
 def test_a_rerun_after_an_interruption_runs_only_the_missing_tasks(small_spec, reference, local, tmp_path):
     seen = []
 
@@ -233,6 +237,7 @@ def test_a_rerun_after_an_interruption_runs_only_the_missing_tasks(small_spec, r
     assert (again.skipped, again.executed) == (6, 0)
 
 
+@CLUSTER
 def test_the_report_the_replay_and_a_missed_target(small_spec, reference, tmp_path, capsys):
     from gravsnake_control.app.cli import main
     results, rows = reference
@@ -252,6 +257,7 @@ def test_the_report_the_replay_and_a_missed_target(small_spec, reference, tmp_pa
     assert vs["fast 100 Hz", "final_error_deg"].passed and vs["tasks", "every task done"].passed
 
 
+@CLUSTER
 def test_the_plant_level_fault_spec_ends_every_fault_safe(local, tmp_path):
     spec = load_spec("faults")
     run = runner.run_campaign(spec, tmp_path, client=local, progress=False)
@@ -270,6 +276,7 @@ def test_the_plant_level_fault_spec_ends_every_fault_safe(local, tmp_path):
         assert f"| {f['name']} | fast 100 Hz | " in text
 
 
+@CLUSTER
 def test_a_task_that_kills_its_worker_twice_is_reported_lost(small_spec, local, tmp_path):
     victim = sorted(t["key"] for t in expand(small_spec))[0]
     run = runner.run_campaign(small_spec, tmp_path, client=local, progress=False, task_fn=_DiesOn(victim))

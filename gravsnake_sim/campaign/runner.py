@@ -43,7 +43,7 @@ SCHEMA = pa.schema([
     ("final_error", _F), ("measured_error", _F), ("max_tilt", _F), ("max_setpoint", _F), ("elapsed", _F),
     ("move_time", _F), ("bound", _F), ("ratio", _F), ("last_motion", _F), ("breakaways", _I), ("level", _I),
     ("handover", _S), ("safe", _B), ("until_safe", _F), ("excursion", _F), ("tilt_after", _F), ("ended", _S),
-    ("wall_s", _F), ("worker", _S),
+    ("wall_s", _F), ("cpu_s", _F), ("worker", _S),
 ])
 _FLOATS = {f.name for f in SCHEMA if f.type == _F}
 

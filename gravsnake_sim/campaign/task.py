@@ -32,7 +32,7 @@ SAFE_WAIT = 10.0      # s of plant time a fault task waits for the safe state af
 # the input columns every row repeats (the rest are outputs)
 INPUTS = ("key", "campaign", "seed", "index", "law", "rate", "joint", "target", "friction", "noise",
           "dA", "dalpha", "plant_seed", "perturbed")
-RUN_COLUMNS = ("wall_s", "worker")   # where and how long: the only columns that vary run to run
+RUN_COLUMNS = ("wall_s", "cpu_s", "worker")   # where and how long: the only columns that vary run to run
 
 
 @lru_cache(maxsize=8)
@@ -101,7 +101,7 @@ def run_task(task: dict) -> dict:
         fault's ``safe``, ``until_safe``, ``excursion``, ``tilt_after`` and ``ended``, and
         :data:`RUN_COLUMNS`.
     """
-    t_wall = time.perf_counter()
+    t_wall, t_cpu = time.perf_counter(), time.process_time()
     # the controller core logs each interlock it trips; the row holds the message, a worker's log need not
     logging.getLogger("gravsnake.controller").setLevel(logging.CRITICAL + 1)
     desc = _description(task["description"])
@@ -111,7 +111,7 @@ def run_task(task: dict) -> dict:
         row.update(_run(task, desc, fault))
     except Exception as e:      # a bug or a bad input is the row's error: reported, not lost
         row.update(status="error", error=f"{type(e).__name__}: {e}")
-    row.update(wall_s=time.perf_counter() - t_wall, worker=_worker())
+    row.update(wall_s=time.perf_counter() - t_wall, cpu_s=time.process_time() - t_cpu, worker=_worker())
     return row
 
 
