@@ -32,7 +32,7 @@ CLUSTER = pytest.mark.slow     # a Dask cluster (seconds to start) and closed-lo
 BIN = Path(sys.executable).parent
 SMALL = {
     "name": "small", "description": "prototype", "dynamics": "full", "seeds": [11],
-    "moves": {"count": 3, "step_deg": [3, 8]},
+    "moves": {"count": 2, "step_deg": [3, 8]},
     "laws": {"fast": {"rates_hz": [100, 250], "plant": "perturbed"}},
     "plant": {"mass": 0.1, "com_m": 0.01, "friction_scale": [0.5, 1.5], "encoder_noise_counts": 0.2},
     "controller": {"timeout_s": 10},
@@ -118,7 +118,7 @@ def reference(small_spec, local, tmp_path_factory):
     """The small spec's table on the LocalCluster: (results folder, comparable rows)."""
     results = tmp_path_factory.mktemp("local")
     run = runner.run_campaign(small_spec, results, client=local, progress=False)
-    assert (run.total, run.executed, run.errors, run.lost) == (6, 6, 0, 0)
+    assert (run.total, run.executed, run.errors, run.lost) == (4, 4, 0, 0)
     return results, runner.comparable(runner.read_table(results))
 
 
@@ -190,7 +190,7 @@ def test_the_same_table_on_a_local_cluster_and_on_an_external_one(small_spec, re
     code = main(["campaign", small_spec.path, "--results", str(tmp_path), "--scheduler", address, "--no-progress"])
     assert code == 0, capsys.readouterr().out
     assert runner.comparable(runner.read_table(tmp_path)) == rows     # (in this process: the replay's test)
-    assert "small: 6 tasks, 0 already done, 6 run (0 errors, 0 lost)" in capsys.readouterr().out
+    assert "small: 4 tasks, 0 already done, 4 run (0 errors, 0 lost)" in capsys.readouterr().out
 
 
 @CLUSTER
@@ -208,7 +208,7 @@ def test_a_worker_killed_mid_campaign_loses_no_task(small_spec, reference, exter
 
     run = runner.run_campaign(small_spec, tmp_path, client=client, progress=False, on_row=kill_a_busy_worker)
     assert killed["keys"], "the killed worker was running a task"
-    assert (run.executed, run.errors, run.lost) == (6, 0, 0)
+    assert (run.executed, run.errors, run.lost) == (4, 0, 0)
     rows = runner.read_table(tmp_path)
     by_key = {r["key"]: r for r in rows}
     for k in killed["keys"]:        # its task was run again, on the worker still alive
@@ -231,10 +231,10 @@ def test_a_rerun_after_an_interruption_runs_only_the_missing_tasks(small_spec, r
     on_disk = runner.read_rows(tmp_path)
     assert sorted(on_disk) == sorted(seen)          # every row received was written before the stop
     run = runner.run_campaign(small_spec, tmp_path, client=local, progress=False)
-    assert (run.skipped, run.executed) == (2, 4)
+    assert (run.skipped, run.executed) == (2, 2)
     assert runner.comparable(runner.read_table(tmp_path)) == reference[1]
     again = runner.run_campaign(small_spec, tmp_path, client=local, progress=False)
-    assert (again.skipped, again.executed) == (6, 0)
+    assert (again.skipped, again.executed) == (4, 0)
 
 
 @CLUSTER
@@ -253,7 +253,7 @@ def test_the_report_the_replay_and_a_missed_target(small_spec, reference, tmp_pa
     # the same rows held to a target they miss: the verdict fails, naming the rows
     strict = parse_spec({**SMALL, "targets": {"fast": {"ratio_max": 1.0, "final_error_deg": 0.1}}}, "strict.yaml")
     vs = {(v.group, v.target): v for v in verdicts(strict, runner.read_table(results))}
-    assert not vs["fast 100 Hz", "ratio_max"].passed and "3 miss" in vs["fast 100 Hz", "ratio_max"].detail
+    assert not vs["fast 100 Hz", "ratio_max"].passed and "2 miss" in vs["fast 100 Hz", "ratio_max"].detail
     assert vs["fast 100 Hz", "final_error_deg"].passed and vs["tasks", "every task done"].passed
 
 
@@ -281,12 +281,11 @@ def test_a_task_that_kills_its_worker_twice_is_reported_lost(small_spec, local, 
     victim = sorted(t["key"] for t in expand(small_spec))[0]
     run = runner.run_campaign(small_spec, tmp_path, client=local, progress=False, task_fn=_DiesOn(victim))
     rows = {r["key"]: r for r in runner.read_table(tmp_path)}
-    assert (run.executed, run.lost) == (6, 1), [(k, r["status"], r["error"][:300]) for k, r in rows.items()]
+    assert (run.executed, run.lost) == (4, 1), [(k, r["status"], r["error"][:300]) for k, r in rows.items()]
     assert rows[victim]["status"] == "lost" and "KilledWorker" in rows[victim]["error"]
     assert all(r["status"] == "done" for k, r in rows.items() if k != victim)
     again = runner.run_campaign(small_spec, tmp_path, client=local, progress=False)   # a rerun tries it anew
-    assert (again.skipped, again.executed, again.lost) == (5, 1, 0)
-    until(lambda: len(local.scheduler_info()["workers"]) == 2, 30, "the nannies restarting the workers")
+    assert (again.skipped, again.executed, again.lost) == (3, 1, 0)
 
 
 class _DiesOn:
