@@ -161,6 +161,7 @@ def _cluster(workers: int | None):
                           "distributed.scheduler.worker-saturation": 1.0,
                           "distributed.scheduler.work-stealing": False}):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                               worker_dashboard_address=None, host="127.0.0.1",
                                silence_logs=logging.ERROR)
     return cluster, Client(cluster)
 
