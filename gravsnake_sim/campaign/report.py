@@ -49,7 +49,20 @@ def _finite_max(x) -> float:
 
 
 def verdicts(spec: Spec, rows: list[dict]) -> list[Verdict]:
-    """Every target of ``spec`` on ``rows`` (a law's by rate where the target is by rate)."""
+    """Every target of ``spec`` held against ``rows``, law by law and rate by rate.
+
+    Parameters
+    ----------
+    spec : Spec
+    rows : list of dict
+        The campaign's rows (:func:`~gravsnake_sim.campaign.runner.read_table`).
+
+    Returns
+    -------
+    list of Verdict
+        First "every task done" (each task of the spec has a row with status ``done``), then one
+        a target, law and rate (``all``: every law of the spec).
+    """
     tasks = expand(spec)
     by_key = {r["key"]: r for r in rows}
     missing = [t["key"] for t in tasks if by_key.get(t["key"], {}).get("status") != "done"]
@@ -118,7 +131,25 @@ def _stats(x) -> str:
 
 
 def summary(spec: Spec, rows: list[dict], results, worst: int = 5) -> tuple[str, bool]:
-    """The report's text (markdown) and whether every target passed."""
+    """The report's text and the verdict.
+
+    Parameters
+    ----------
+    spec : Spec
+    rows : list of dict
+    results : path
+        The results folder (named in the replay commands).
+    worst : int
+        Rows listed by largest |final error| and by largest time over the bound.
+
+    Returns
+    -------
+    text : str
+        Markdown: the targets passed or failed, the statistics by law and rate, the faults' times
+        until safe and excursions, the worst cases with their replay commands, time per task.
+    passed : bool
+        Every target met.
+    """
     vs = verdicts(spec, rows)
     ok = all(v.passed for v in vs)
     lines = [f"# Campaign {spec.name}: {'PASS' if ok else 'FAIL'}", "",
