@@ -82,7 +82,8 @@ def external():
     address = f"tcp://127.0.0.1:{port}"
     env = dict(os.environ, DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES=str(runner.ALLOWED_FAILURES),
                DASK_DISTRIBUTED__SCHEDULER__WORKER_SATURATION="1.0",    # as the embedded cluster
-               DASK_DISTRIBUTED__SCHEDULER__WORK_STEALING="False")
+               DASK_DISTRIBUTED__SCHEDULER__WORK_STEALING="False",
+               PYTHONPATH=str(Path(__file__).resolve().parent))     # this module's task functions
     procs = {}
     client = None
     try:
@@ -195,25 +196,29 @@ def test_the_same_table_on_a_local_cluster_and_on_an_external_one(small_spec, re
 
 @CLUSTER
 def test_a_worker_killed_mid_campaign_loses_no_task(small_spec, reference, external, tmp_path):
+    """A worker is killed (SIGKILL) while it runs a task, held there until then; the task runs
+    again on the other worker and the table is the reference's."""
     address, client, procs = external
-    names = {w: info["name"] for w, info in client.scheduler_info()["workers"].items()}
+    held = sorted(t["key"] for t in expand(small_spec))[0]
+    sync = tmp_path / "sync"
+    sync.mkdir()
+    by_pid = {p.pid: name for name, p in procs.items()}
     killed = {}
 
-    def kill_a_busy_worker(row):
+    def kill_the_holding_worker(row):
         if killed:
             return
-        busy = until(lambda: [w for w, keys in client.processing().items() if keys], 10, "a worker with a task")
-        killed["address"], killed["keys"] = busy[0], list(client.processing()[busy[0]])
-        procs[names[busy[0]]].send_signal(signal.SIGKILL)
+        started = until(lambda: list(sync.glob("started-*")), 60, "the held task starting")
+        pid = int(started[0].name.split("-")[1])
+        killed["address"] = next(w for w, i in client.scheduler_info()["workers"].items() if i["name"] == by_pid[pid])
+        procs[by_pid[pid]].send_signal(signal.SIGKILL)
+        (sync / "go").touch()
 
-    run = runner.run_campaign(small_spec, tmp_path, client=client, progress=False, on_row=kill_a_busy_worker)
-    assert killed["keys"], "the killed worker was running a task"
+    run = runner.run_campaign(small_spec, tmp_path / "results", client=client, progress=False,
+                              on_row=kill_the_holding_worker, task_fn=_HoldsOn(held, sync))
     assert (run.executed, run.errors, run.lost) == (4, 0, 0)
-    rows = runner.read_table(tmp_path)
-    by_key = {r["key"]: r for r in rows}
-    for k in killed["keys"]:        # its task was run again, on the worker still alive
-        task_key = k.split("-")[2]
-        assert by_key[task_key]["worker"] != killed["address"]
+    rows = runner.read_table(tmp_path / "results")
+    assert {r["key"]: r for r in rows}[held]["worker"] not in ("", killed["address"])
     assert runner.comparable(rows) == reference[1]
 
 
@@ -286,6 +291,20 @@ def test_a_task_that_kills_its_worker_twice_is_reported_lost(small_spec, local, 
     assert all(r["status"] == "done" for k, r in rows.items() if k != victim)
     again = runner.run_campaign(small_spec, tmp_path, client=local, progress=False)   # a rerun tries it anew
     assert (again.skipped, again.executed, again.lost) == (3, 1, 0)
+
+
+class _HoldsOn:
+    """A task function that, on one task, says so (a file naming its process) and waits there
+    until the test lets it go (a file ``go``); it runs every task with run_task."""
+
+    def __init__(self, key: str, folder: Path):
+        self.key, self.folder = key, folder
+
+    def __call__(self, task: dict) -> dict:
+        if task["key"] == self.key and not (self.folder / "go").exists():
+            (self.folder / f"started-{os.getpid()}").touch()
+            until(lambda: (self.folder / "go").exists(), 120, "the test letting the held task go")
+        return run_task(task)
 
 
 class _DiesOn:

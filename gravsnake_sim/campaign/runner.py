@@ -160,7 +160,7 @@ def _cluster(workers: int | None):
     with dask.config.set({"distributed.scheduler.allowed-failures": ALLOWED_FAILURES,
                           "distributed.scheduler.worker-saturation": 1.0,
                           "distributed.scheduler.work-stealing": False}):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                worker_dashboard_address=None, host="127.0.0.1",
                                silence_logs=logging.ERROR)
     return cluster, Client(cluster)
