@@ -88,6 +88,10 @@ def main(argv=None) -> int:
     for v in vs:
         print(f"  {'pass' if v.passed else 'MISS'}  {v.target:24s} {v.value:8.4g}  limit {v.limit:.4g}")
     print(f"the {len(shared)} tasks of the 1-worker run: {'the same rows' if same else 'ROWS DIFFER'} in both runs")
+    # not the target, a reading of a loaded machine: the ratio had each worker had a core of its own
+    share = [sum(x["cpu_s"] for x in rs) / sum(x["wall_s"] for x in rs) for rs in (rows1, rows2)]
+    print(f"per core the tasks got (CPU share {share[0]:.2f} on 1 worker, {share[1]:.2f} each on 2): "
+          f"2 workers would give {ratio * share[0] / share[1]:.2f}x on two free cores")
     bad = []
     if ratio < TARGET:
         bad.append(f"ratio {ratio:.2f} < {TARGET:g}")
