@@ -14,6 +14,7 @@ setup(
         ("share/" + package_name + "/config", glob("config/*.yaml")),   # robot descriptions
         ("share/" + package_name + "/config/wing_boxes", glob("config/wing_boxes/*.yaml")),
         ("share/" + package_name + "/config/params", glob("config/params/*.yaml")),  # one a node
+        ("share/" + package_name + "/config/campaigns", glob("config/campaigns/*.yaml")),  # gravsnake campaign
         ("share/" + package_name + "/config/dds", glob("config/dds/*.xml")),   # a tool's participant
         ("share/" + package_name + "/config/canopen", glob("config/canopen/*.eds")),   # the devices' data sheets
         ("share/" + package_name + "/launch", glob("launch/*.launch.*")),

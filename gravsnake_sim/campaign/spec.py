@@ -23,12 +23,10 @@ import yaml
 
 from gravsnake_control.errors import SpecError  # noqa: F401 - this module's errors
 from gravsnake_control.laws import LAWS
-from gravsnake_control.robot.description import load_description
+from gravsnake_control.robot.description import config_dir, load_description
 from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_control.units import DEG
 
-ROOT = Path(__file__).resolve().parents[2]
-SPEC_DIR = ROOT / "config" / "campaigns"
 
 # kind -> its parameters and their defaults (None: required); docs/campaigns.md, faults.py
 FAULT_KINDS = {
@@ -109,7 +107,7 @@ def spec_path(name_or_path) -> Path:
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml") or os.sep in str(name_or_path):
         return p
-    return SPEC_DIR / f"{name_or_path}.yaml"
+    return config_dir() / "campaigns" / f"{name_or_path}.yaml"     # source tree or installed share
 
 
 def _err(path, where: str, text: str) -> SpecError:
