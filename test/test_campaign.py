@@ -143,11 +143,12 @@ def reference(small_spec, local, tmp_path_factory):
     ({"targets": {"fast": {"speed": 1}}}, "targets.fast"),
     ({"targets": {"fast": {"safe": False}}}, "targets.fast.safe"),
     ({"dynamics": "quantum"}, "dynamics"),
+    ({"moves": {"count": 2, "th_deg": [12, 20], "step_deg": [30, 60]}}, "moves"),
     ({"description": "no_such_arm"}, "description"),
 ])
 def test_a_bad_spec_is_refused_naming_the_field(change, field):
     with pytest.raises(SpecError) as e:
-        parse_spec({**SMALL, **change}, "small.yaml")
+        expand(parse_spec({**SMALL, **change}, "small.yaml"))    # (bands no move fits: found drawing)
     assert f"small.yaml: {field}:" in str(e.value)
 
 

@@ -197,8 +197,8 @@ def run_campaign(spec: Spec, results, *, scheduler: str | None = None, workers: 
     from distributed import Client, as_completed
     t0 = time.monotonic()
     results = Path(results)
+    tasks = expand(spec)             # (a spec no move fits fails here, before the folder exists)
     results.mkdir(parents=True, exist_ok=True)
-    tasks = expand(spec)
     if Path(spec.path).is_file():     # the spec beside its rows: --report DIR needs only DIR
         (results / "spec.yaml").write_text(Path(spec.path).read_text())
     have = read_rows(results)

@@ -352,8 +352,12 @@ def draw_moves(desc, spec_moves: dict, plant: dict, n: int, seed: int) -> list[d
     rng = np.random.default_rng(seed)
     joints = spec_moves["joints"]
     o, th, st, lim = spec_moves["other_deg"], spec_moves["th_deg"], spec_moves["step_deg"], spec_moves["limit_deg"]
-    moves = []
+    moves, tries = [], 0
     while len(moves) < n:
+        tries += 1
+        if tries > 1000 * n:       # bands no move fits (a step longer than the band allows)
+            raise SpecError(f"moves: {len(moves)} of {n} moves drawn within the bands in {tries - 1} tries; "
+                            "widen th_deg, step_deg or limit_deg")
         joint = joints[len(moves) % len(joints)]
         other = rng.uniform(*o) * DEG
         i = desc.joint_index(joint) - 1
@@ -395,7 +399,10 @@ def expand(spec: Spec) -> list[dict]:
             rng = np.random.default_rng(seed)
             moves = [{**m, **_draw_plant(rng, spec.plant)} for m in spec.moves["list"]]
         else:
-            moves = draw_moves(desc, spec.moves, spec.plant, spec.moves["count"], seed)
+            try:
+                moves = draw_moves(desc, spec.moves, spec.plant, spec.moves["count"], seed)
+            except SpecError as e:
+                raise SpecError(f"{spec.path}: {e} (seed {seed})") from None
         for index, m in enumerate(moves):
             for law, runs in spec.laws.items():
                 for rate in runs.rates:
