@@ -88,7 +88,11 @@ def assert_plan_is_clear_and_admitted(desc, box, plan, planner):
             again = S.plan_link(desc, list(state.q), step.joint, step.target, params,
                                 reference=step.plan.reference, tolerance=tol)     # admitted, same time
             overhead = S.after_move(params)
-            assert step.time == pytest.approx(again.expected_time + overhead)
+            if params.law == "fast":          # the fast law's time is the bound's
+                least = bound.minimum_time_of(desc, state.q, step.joint, step.target, params.tilt_limit)
+                assert step.time == pytest.approx(least + overhead)
+            else:
+                assert step.time == pytest.approx(again.expected_time + overhead)
             k = desc.joint_index(step.joint) - 1
             for i in range(k):                      # the links before it are out of the fold
                 assert abs(state.q[i] - folded[i]) > desc.configuration_tolerances["folded"]
@@ -219,3 +223,29 @@ def test_the_plan_view_png_is_written(proto, small, planner, working, tmp_path):
     # each sweep is drawn: one patch per piece at least
     pieces = sum(len(r.pieces) for s in plan.steps for r in s.sweep.links if r.label in s.sweep.moving)
     assert len(fig.axes[0].patches) >= pieces
+
+
+# ------------------------------------------------ moves repeated: the lattice search (issue 25)
+SPLIT_POINT = (0.191, 0.198)     # from the fold: joint_2 or joint_3 moved once each crosses sin th = 0
+
+
+def test_minimum_times_is_minimum_time_for_many_targets():
+    th = np.array([0.3, 1.0, 2.5, 3.1, 0.5, 0.5 + 1e-7])
+    many = bound.minimum_times(0.5, th, 32.8, 1.5 * DEG)
+    assert many == pytest.approx([bound.minimum_time(0.5, t, 32.8, 1.5 * DEG) for t in th], rel=1e-12, abs=1e-12)
+
+
+def test_a_point_that_needs_a_joint_moved_twice(proto, small):
+    """The issue's point: every plan moving each joint once needs a gravity-free crossing; the
+    search splits joint_2's travel around a move of joint_3."""
+    planner = R.ReachPlanner(proto, small)                 # the fast law, as the CLI plans
+    plan = planner.plan(*SPLIT_POINT)
+    joints = [s.joint for s in plan.steps if s.kind == "passive"]
+    assert len(joints) > len(set(joints)), plan.summary()          # a joint moves more than once
+    assert plan.error < 1e-9 and plan.fastest
+    assert_plan_is_clear_and_admitted(proto, small, plan, planner)
+    W.check_moves(proto, small, plan.start.q, plan.moves, plan.start.azimuth,
+                  angle_margin=planner.params.position_tolerance)
+    # each step's own clearance in the summary, not the first one's repeated
+    column = [line.split("clearance")[1] for line in plan.summary().splitlines()[1:]]
+    assert len(set(column)) == len(column)

@@ -13,13 +13,18 @@ current one such that
 * the estimated total time is the smallest among the candidates.
 
 Moves are azimuth turns (every brake engaged, tilt 0: the arm turns rigidly about the base) and
-single passive-link moves (the others locked). Candidates: the final configurations that put the
-tool on the point (azimuth on a grid, both elbows; the current azimuth too) times the orders of
-moves, directly or after folding the last one or more links (to ``folded``). A cheap lower bound
-of each passive move's time orders them (plan_link's estimate for the step or the sigmoid,
-whichever it could admit; ``bound.minimum_time`` for the fast law); the clear ones are then timed
-by ``plan_link`` itself, in that order, until the bound of the rest reaches the best time found
-(at most ``max_exact`` timings).
+single passive-link moves (the others locked); a joint may move any number of times. The search
+is a lazy A* over a lattice of configurations: each passive angle on a grid (``lattice_step``,
+10 deg) plus its start, fold and final values, the azimuth at its start and the finals'. The
+finals are the configurations that put the tool on the point (azimuth on a grid, both elbows;
+proximal joints of a longer arm at the start's or a named configuration's angles). An edge is a
+move in its gravity band (no ``sin th = 0`` on the way or within 2 deg of its end), costed by
+``bound.minimum_time`` plus the sequencer's overhead (vectorised, ``bound.minimum_times``); the
+swept region is checked when A* expands the edge, the sequencer's ``plan_link`` only on the moves
+of a shortest path (lazy shortest path: a refused move leaves the lattice, a longer time
+replaces the bound, and A* runs again). The heuristic (one move per joint off its final value,
+at the joint's largest A, and the azimuth turn) is a lower bound, so the plan is the fastest on
+the lattice. A refusal after the lattice is exhausted says so, with the resolution.
 
 A point that cannot be reached gets :class:`~gravsnake_control.geometry.wing_box.ReachRefused` with a
 :class:`~gravsnake_control.geometry.wing_box.ReachCode` and a reason naming the wall, the limit or the
@@ -28,10 +33,12 @@ joint; no plan.
 
 from __future__ import annotations
 
-import itertools
+import heapq
 import math
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+
+import numpy as np
 
 from gravsnake_control.laws import bound
 from gravsnake_control.core import sequencer as seq
@@ -41,8 +48,9 @@ from gravsnake_control.laws.law import Gains
 from gravsnake_control.laws.lyapunov import band_shift, in_omega, initial_tilt
 from gravsnake_control.robot.model import reduced_parameters
 from gravsnake_control.geometry.wing_box import (AZIMUTH, DEFAULT_MARGIN, Clearance, ReachCode, ReachRefused, Sweep,
-                                        WingBox, check_height, clearance, configuration_clearance, joint_pivots,
+                                        WingBox, check_height, clearance, configuration_clearance, joint_pivots, footprints,
                                         plan_obstacles, sweep_of, tilt_allowance, tool_pose)
+from gravsnake_control.geometry.plane import Region
 from gravsnake_control.units import DEG, wrap
 
 AZIMUTH_LIMITS = (-90.0 * DEG, 90.0 * DEG)   # rad, when the description has no azimuth block
@@ -51,7 +59,10 @@ TOOL_TOLERANCE = 0.002                       # m: the predicted tool point must 
 # move.admit refuses a target this close to sin th = 0; the estimate drops such candidates early
 # (plan_link, which decides, costs up to a second a move)
 ADMIT_TARGET_MARGIN = 2.0 * DEG
-MAX_REFUSED = 8                              # plan_link refusals before the search gives up
+LATTICE_STEP = 10.0 * DEG                    # rad between the passive angles of the search's lattice
+MAX_STATES = 200_000                         # configurations one search may expand before it stops
+MOVE_TIE = 1e-3                              # s the search adds per move: of equal times, fewer moves
+MAX_ROUNDS = 200                             # shortest paths the sequencer may refuse a move of, in turn
 
 
 @dataclass(frozen=True)
@@ -141,6 +152,7 @@ class ReachPlan:
     candidates: int = 0
     timed: int = 0
     fastest: bool = False
+    searched: int = 0
 
     @property
     def moves(self) -> list[tuple[str, float]]:
@@ -202,7 +214,8 @@ class ReachPlanner:
 
     def __init__(self, desc: RobotDescription, box: WingBox, params: seq.SequencerParams | None = None,
                  azimuth_limits=None, azimuth_speed=None, margin: float = DEFAULT_MARGIN,
-                 azimuth_step: float = 2.0 * DEG, max_exact: int = 12, folds: bool = True):
+                 azimuth_step: float = 2.0 * DEG, max_exact: int = 12, folds: bool = True,
+                 lattice_step: float = LATTICE_STEP):
         self.desc, self.box = desc, box
         self.params = params or seq.SequencerParams()
         (self.az_lo, self.az_hi), self.az_speed = azimuth_settings(desc, azimuth_limits, azimuth_speed)
@@ -210,6 +223,9 @@ class ReachPlanner:
             raise ReachRefused(ReachCode.INVALID, f"margin {margin} m must be >= 0")
         self.margin, self.azimuth_step, self.max_exact = float(margin), float(azimuth_step), int(max_exact)
         self.folds = bool(folds)
+        if not (math.isfinite(lattice_step) and 0.5 * DEG <= lattice_step <= 90.0 * DEG):
+            raise ReachRefused(ReachCode.INVALID, f"lattice step {lattice_step} rad must be in [0.5, 90] deg")
+        self.lattice_step = float(lattice_step)
         tilt = self.params.tilt_limit
         self.obstacles = plan_obstacles(desc, box, tilt, self.margin)
         self.allowance = tilt_allowance(desc, tilt)
@@ -220,6 +236,10 @@ class ReachPlanner:
         self._reduced: dict = {}
         self._admitted: dict = {}
         self._clear: dict = {}
+        self._distal: dict = {}       # (joint index, distal angles) -> (A, alpha)
+        self._amax: dict = {}
+        self._static: dict = {}
+        self._used_true: dict = {}
 
     # ------------------------------------------------------------------ pieces
     def _rp(self, q: tuple, joint: str):
@@ -287,6 +307,25 @@ class ReachPlanner:
         p = self.params
         return seq.after_move(p)
 
+    def _a_max(self, k: int) -> float:
+        """An upper bound of joint k's A over the distal angles (A does not depend on the others):
+        exact for the last joint, the largest of a scan (one distal joint, every degree) or of
+        400 seeded samples (more) times a margin, for the search's heuristic."""
+        if k not in self._amax:
+            desc, names = self.desc, self.desc.passive_joint_names
+            m = len(names)
+            if k == m - 1:
+                samples, factor = [[0.0] * m], 1.0
+            elif k == m - 2:
+                samples, factor = [[0.0] * (m - 1) + [v * DEG] for v in range(-180, 181)], 1.02
+            else:
+                rng = np.random.default_rng(0)
+                samples = [[0.0] * (k + 1) + list(rng.uniform(-math.pi, math.pi, m - k - 1)) for _ in range(400)]
+                samples += [[0.0] * (k + 1) + [0.0] * (m - k - 1)]
+                factor = 1.5
+            self._amax[k] = factor * max(reduced_parameters(desc, q, names[k])[0] for q in samples)
+        return self._amax[k]
+
     def _admit(self, state: ArmState, joint: str, target: float) -> tuple[seq.Plan, float]:
         """The sequencer's plan of a passive move (plan_link) and its time; GoalRejected if refused.
 
@@ -294,7 +333,7 @@ class ReachPlanner:
         slower step over a faster sigmoid); the other if that one is refused. The fast law's
         time is :func:`bound.minimum_time`, whatever the reference.
         """
-        key = (joint, tuple(round(x, 12) for x in state.q), round(target, 12))
+        key = _edge_key(joint, state, target)
         if key not in self._admitted:
             p = self.params
             if p.law == "fast":
@@ -327,16 +366,38 @@ class ReachPlanner:
         return out
 
     def _sweep_clear(self, state: ArmState, joint: str, target: float) -> tuple[Sweep, Clearance, float]:
-        """The move's sweep, its clearance (exact under the distance it needs) and that distance."""
+        """The move's sweep, its clearance (exact under the distance it needs) and that distance.
+
+        The links a passive move leaves standing keep the clearance of the configuration (cached
+        per configuration, one per link); only the links it moves are swept here, so a search
+        pays for one region per moving link.
+        """
         key = (joint, round(state.azimuth, 12), tuple(round(x, 12) for x in state.q), round(target, 12))
         if key not in self._clear:
             passive = joint != AZIMUTH
             sw = sweep_of(self.desc, self.box, state.azimuth, state.q, joint, target,
                           self.joint_tolerance if passive else 0.0)
             need = self.margin + (self.allowance if passive else 0.0)
-            self._clear[key] = (sw, clearance(sw.links, self.obstacles, below=need), need)
+            moving = [k for k, r in enumerate(sw.links) if r.label in sw.moving]
+            best = clearance([sw.links[k] for k in moving], [self.obstacles[k] for k in moving], below=need)
+            if best.distance >= need:
+                standing = self._standing(state)
+                for k in range(len(sw.links)):
+                    if k not in moving and standing[k].distance < best.distance:
+                        best = standing[k]
+            self._clear[key] = (sw, best, need)
         sw, c, need = self._clear[key]
         return sw, c, need
+
+    def _standing(self, state: ArmState) -> list[Clearance]:
+        """Each link's clearance where the arm stands (exact under the passive moves' need)."""
+        key = (state.azimuth, state.q)
+        if key not in self._static:
+            below = self.margin + self.allowance
+            polys = footprints(self.desc, self.box, state.azimuth, state.q)
+            self._static[key] = [clearance([Region([p], l.name)], [obs], below=below)
+                                 for p, l, obs in zip(polys, self.desc.links, self.obstacles)]
+        return self._static[key]
 
     # ---------------------------------------------------------------- kinematics
     def _planar_chain(self) -> tuple[tuple[float, float], list[float]]:
@@ -405,32 +466,6 @@ class ReachPlanner:
             ex, ey = jx + a1 * math.cos(psi_a), jy + a1 * math.sin(psi_a)
             psi_b = math.atan2(y - ey, x - ex)
             out.append(ArmState(az, held + (wrap(psi_a - psi_prev), wrap(psi_b - psi_a))))
-        return out
-
-    # ------------------------------------------------------------------- orders
-    def _orders(self, start: ArmState, final: ArmState) -> list[list[tuple[str, float]]]:
-        """Move lists from ``start`` to ``final``: the orders of the direct moves (:func:`_orderings`),
-        and the same after folding the last one, two, ... links (distal first) to ``folded``."""
-        desc = self.desc
-        names = desc.passive_joint_names
-        seen, out = set(), []
-        folds = [[]]
-        if self.folded is not None and self.folds:
-            for k in range(len(names) - 1, -1, -1):
-                folds.append(folds[-1] + [(names[k], float(self.folded[k]))])
-        for fold in folds:
-            state, prefix = start, []
-            for j, t in fold:
-                if abs(state.value(desc, j) - t) > self.fold_tolerance:
-                    prefix.append((j, t))
-                    state = state.with_joint(desc, j, t)
-            rest = [(j, final.value(desc, j)) for j in [AZIMUTH] + names
-                    if abs(final.value(desc, j) - state.value(desc, j)) > 1e-9]
-            for perm in _orderings(rest):
-                moves = tuple(prefix) + perm
-                if moves not in seen:
-                    seen.add(moves)
-                    out.append(list(moves))
         return out
 
     # --------------------------------------------------------------------- plan
@@ -510,79 +545,121 @@ class ReachPlanner:
         return self._search(x, y, heading, start, clear_finals, tolerance)
 
     def _search(self, x, y, heading, start, finals, tolerance) -> ReachPlan:
-        desc = self.desc
-        ranked, refusals = [], {"band": Counter(), "nesting": Counter()}
-        for final in finals:
-            for moves in self._orders(start, final):
-                state, est, why = start, 0.0, ""
-                for joint, target in moves:
-                    if joint == AZIMUTH:
-                        est += abs(target - state.azimuth) / self.az_speed
-                    else:
-                        why = self._nesting(state, joint, target)
-                        if why:
-                            refusals["nesting"][why] += 1
-                            break
-                        try:
-                            est += self._floor(state, joint, target)
-                        except ValueError as e:
-                            why = f"{joint} {state.value(desc, joint) / DEG:.1f} -> {target / DEG:.1f} deg: {e}"
-                            refusals["band"][why] += 1
-                            break
-                    state = state.with_joint(desc, joint, target)
-                if not why:
-                    ranked.append((est, len(ranked), final, moves))
-        if not ranked:
-            kind = "band" if refusals["band"] else "nesting"
-            raise ReachRefused(ReachCode.NOT_ADMISSIBLE, (
-                f"no order of moves to ({x:.3f}, {y:.3f}) m is admissible "
-                + ("(every one needs a passive move the gravity field cannot make)" if kind == "band" else
-                   "(the nested links leave the fold proximal first)")
-                + f", e.g. {refusals[kind].most_common(1)[0][0]}"))
-        ranked.sort(key=lambda r: (r[0], r[1]))
-        best, timed, hits, rejected, proven = None, 0, Counter(), Counter(), True
-        for floor, _, final, moves in ranked:
-            if best is not None and floor >= best.total_time:
-                break                     # no candidate left can be faster
-            if timed >= self.max_exact or sum(rejected.values()) >= MAX_REFUSED:
-                proven = False
-                break
-            blocked = self._first_collision(start, moves)
-            if blocked:
-                hits[blocked] += 1
-                continue
-            timed += 1
-            try:
-                plan = self._timed(x, y, heading, start, final, moves, tolerance)
-            except GoalRejected as e:
-                rejected[str(e)] += 1
-                continue
-            if plan is not None and (best is None or plan.total_time < best.total_time):
-                best = plan
-        if best is not None:
-            best.candidates, best.timed, best.fastest = len(ranked), timed, proven
-            return best
-        if hits:
-            (kind, joint, link, ob), n = hits.most_common(1)[0]
-            what = "azimuth turns" if kind == "azimuth" else f"moves of {joint}"
-            raise ReachRefused(ReachCode.BLOCKED, (
-                f"every order of moves to ({x:.3f}, {y:.3f}) m collides ({sum(hits.values())} tried, directly and "
-                f"through the fold); most often the {what} bring {link} within the margin of the {ob}"), link, ob)
+        """The fastest sequence of single-joint moves on the lattice from ``start`` to one of
+        ``finals`` (lazy A*, module docstring); ReachRefused once the lattice is exhausted."""
+        lat = _Lattice(self, start, finals)
+        stats = _Stats()
+        for _ in range(MAX_ROUNDS):
+            path = self._astar(lat, start, stats)
+            if path is None:
+                raise ReachRefused(ReachCode.NOT_ADMISSIBLE, self._exhausted(x, y, lat, stats))
+            # The sequencer's admission, on the path's passive moves only (plan_link costs tens
+            # of ms): a refused move leaves the lattice, a time above its bound replaces it, and
+            # the search runs again until its shortest path is admitted move by move.
+            state, changed = start, False
+            for joint, target in path:
+                if joint != AZIMUTH:
+                    key = _edge_key(joint, state, target)
+                    if key not in self._admitted:
+                        stats.timed += 1
+                    try:
+                        _plan, t = self._admit(state, joint, target)
+                    except GoalRejected as e:
+                        stats.refused[f"{joint} {state.value(self.desc, joint) / DEG:.1f} -> {target / DEG:.1f} "
+                                      f"deg: {e}"] += 1
+                        changed = True
+                        break
+                    if t > lat.bound_of(key) + 1e-9 and not self._used_true.get(key):
+                        self._used_true[key] = True       # the next search takes its own time
+                        changed = True
+                state = state.with_joint(self.desc, joint, target)
+            if not changed:
+                plan = self._build(x, y, heading, start, path, tolerance)
+                plan.candidates, plan.timed, plan.fastest = len(finals), stats.timed, True
+                plan.searched = stats.closed
+                return plan
         raise ReachRefused(ReachCode.NOT_ADMISSIBLE, (
-            f"the sequencer refuses every clear order of moves to ({x:.3f}, {y:.3f}) m: "
-            f"{rejected.most_common(1)[0][0] if rejected else 'the tool would miss the point'}"))
+            f"the sequencer refused the moves of {MAX_ROUNDS} shortest paths to ({x:.3f}, {y:.3f}) m in turn "
+            f"(the search stopped there, not exhausted)"
+            + (f"; last: {stats.refused.most_common(1)[0][0]}" if stats.refused else "")))
 
-    def _first_collision(self, start: ArmState, moves) -> tuple | None:
-        state = start
-        for joint, target in moves:
-            sw, c, need = self._sweep_clear(state, joint, target)
-            if c.distance < need:
-                return (sw.kind, joint, c.link, c.obstacle)
-            state = state.with_joint(self.desc, joint, target)
+    def _astar(self, lat: "_Lattice", start: ArmState, stats: "_Stats"):
+        """One A* over the lattice with the admissions known so far; the moves of the shortest
+        path to a final configuration, or None when none is left."""
+        desc = self.desc
+        s0 = (start.azimuth, *start.q)
+        tag0 = lat.tag_of(s0, -1)
+        heap = [(lat.h(s0), 0, 0.0, s0, tag0, None, None, 0.0)]
+        parent: dict = {}
+        count = 1
+        while heap:
+            f, _c, g, s, tag, prev, move, cost = heapq.heappop(heap)
+            key = (s, tag)
+            if key in parent:
+                continue
+            if move is not None:
+                state = ArmState(prev[0][0], prev[0][1:])
+                joint, target = move
+                if joint != AZIMUTH and cost > 0.0:
+                    # a move the sequencer has timed already: its own time, or gone if refused
+                    known = self._admitted.get(_edge_key(joint, state, target))
+                    if isinstance(known, GoalRejected):
+                        continue
+                    if known is not None and known[1] + MOVE_TIE > cost + 1e-9:
+                        extra = known[1] + MOVE_TIE - cost
+                        heapq.heappush(heap, (f + extra, count, g + extra, s, tag, prev, move, -1.0))
+                        count += 1
+                        continue
+                sw, c, need = self._sweep_clear(state, joint, target)
+                if c.distance < need:
+                    stats.hits[(sw.kind, c.link, c.obstacle)] += 1
+                    continue
+            parent[key] = (prev, move)
+            stats.closed += 1
+            if stats.closed > MAX_STATES:
+                stats.stopped = True
+                return None
+            if s in lat.final_set:
+                moves = []
+                while parent[key][1] is not None:
+                    prev, move = parent[key]
+                    moves.append(move)
+                    key = prev
+                return moves[::-1]
+            last = move[0] if move else None
+            for joint, value, cost, tag2, hval in lat.successors(s, tag, last, stats):
+                s2 = list(s)
+                s2[0 if joint == AZIMUTH else desc.joint_index(joint)] = value
+                s2 = tuple(s2)
+                if (s2, tag2) in parent:
+                    continue
+                heapq.heappush(heap, (g + cost + hval, count, g + cost, s2, tag2, key, (joint, value), cost))
+                count += 1
         return None
 
-    def _timed(self, x, y, heading, start, final, moves, tolerance) -> ReachPlan | None:
-        """The plan of one clear candidate with the sequencer's own admissions and times."""
+    def _exhausted(self, x, y, lat: "_Lattice", stats: "_Stats") -> str:
+        what = (f"no sequence of single-joint moves on the lattice (passive joints every {self.lattice_step / DEG:g} "
+                f"deg and at their start, fold and final angles; the azimuth likewise) reaches one of the {len(lat.finals)} clear final "
+                f"configurations for ({x:.3f}, {y:.3f}) m")
+        if stats.stopped:
+            what += f": the search stopped after {MAX_STATES} configurations (not exhausted)"
+        else:
+            what += f": {stats.closed} configurations searched"
+        why = []
+        if stats.band:
+            why.append(f"{stats.band} moves leave their gravity band or end too close to sin th = 0")
+        if stats.hits:
+            (kind, link, ob), k = stats.hits.most_common(1)[0]
+            why.append(f"{sum(stats.hits.values())} collide (most often {link} and the {ob})")
+        if stats.refused:
+            why.append(f"{sum(stats.refused.values())} refused by the sequencer, e.g. "
+                       f"{stats.refused.most_common(1)[0][0]}")
+        if stats.nesting:
+            why.append(f"{stats.nesting} forbidden by the nested channels")
+        return what + ("; dropped: " + ", ".join(why) if why else "")
+
+    def _build(self, x, y, heading, start, moves, tolerance) -> ReachPlan:
+        """The plan of an admitted path, with the sequencer's plans and each step's clearance."""
         desc, box = self.desc, self.box
         state, steps = start, []
         for joint, target in moves:
@@ -591,21 +668,15 @@ class ReachPlanner:
                 t = abs(target - state.azimuth) / self.az_speed
             else:
                 plan, t = self._admit(state, joint, target)
-                if plan.skip:     # within the tolerance: the sequencer leaves the joint where it is
-                    continue
-            sw, c, need = self._sweep_clear(state, joint, target)    # again: a skip changes the states
-            if c.distance < need:
-                return None
-            # The report's clearance, exact: that of the links that move (the others keep the
-            # clearance of the configuration, checked before).
+            sw, _c, _need = self._sweep_clear(state, joint, target)
+            # The report's clearance, exact and this step's own: that of the links it moves (the
+            # others keep the clearance of the configuration, checked before).
             moving = [k for k, r in enumerate(sw.links) if r.label in sw.moving]
             c = clearance([sw.links[k] for k in moving], [self.obstacles[k] for k in moving])
             steps.append(Step(t, sw, c, plan))
             state = state.with_joint(desc, joint, target)
         tx, ty, th = tool_pose(desc, box, state.azimuth, state.q)
         err = math.hypot(tx - x, ty - y)
-        if err > tolerance or (heading is not None and abs(wrap(th - heading)) > 1e-6):
-            return None
         return ReachPlan((x, y), heading, start, state, steps, sum(s.time for s in steps), (tx, ty, th), err,
                          self._error_bound(state, (tx, ty)))
 
@@ -628,16 +699,143 @@ class ReachPlanner:
                 + (", with that tool heading" if heading is not None else "") + ")")
 
 
-def _orderings(moves: list) -> list[tuple]:
-    """Every order of up to three moves; of more, the passive moves proximal first (the list's
-    order) with the azimuth turn at any place (720 orders of six moves would be too many)."""
-    if len(moves) <= 3:
-        return list(itertools.permutations(moves))
-    az = [m for m in moves if m[0] == AZIMUTH]
-    passive = tuple(m for m in moves if m[0] != AZIMUTH)
-    if not az:
-        return [passive]
-    return [passive[:k] + (az[0],) + passive[k:] for k in range(len(passive) + 1)]
+def _edge_key(joint: str, state: ArmState, target: float) -> tuple:
+    return (joint, tuple(round(x, 12) for x in state.q), round(target, 12))
+
+
+@dataclass
+class _Stats:
+    """What one search dropped and did (for the refusal's reason and the plan)."""
+
+    closed: int = 0
+    timed: int = 0
+    band: int = 0
+    nesting: int = 0
+    stopped: bool = False
+    hits: Counter = field(default_factory=Counter)
+    refused: Counter = field(default_factory=Counter)
+
+
+class _Lattice:
+    """The configurations one search may visit and their moves (see the module docstring).
+
+    A state is ``(azimuth, q_2, ..., q_n)`` and a tag: the final configuration whose angles it
+    holds (-1: none). A passive angle is a *free* value (the grid, the start's, the fold's) or a
+    final's; the tag keeps a state from mixing two finals' angles (which no final needs), so the
+    lattice does not grow with the product of the finals.
+    """
+
+    def __init__(self, planner: "ReachPlanner", start: ArmState, finals: list[ArmState]):
+        self.p = planner
+        desc = planner.desc
+        self.names = desc.passive_joint_names
+        self.n = len(self.names)
+        self.finals = finals
+        self.F = np.array([[f.azimuth, *f.q] for f in finals])
+        self.final_set = {(f.azimuth, *f.q) for f in finals}
+        step = planner.lattice_step
+        self.free = []
+        for k, link in enumerate(desc.links[1:]):
+            lo, hi = math.ceil(link.lower / step - 1e-9), math.floor(link.upper / step + 1e-9)
+            vals = {i * step for i in range(lo, hi + 1)} | {start.q[k]}
+            if planner.folded is not None and planner.folds:
+                vals.add(float(planner.folded[k]))
+            self.free.append(np.array(sorted(vals)))
+        # the azimuth: its start and every final's (a free coordinate, no tag)
+        self.az_free = np.array(sorted({start.azimuth, *self.F[:, 0].tolist()}))
+        self.free_sets = [set(self.az_free.tolist())] + [set(v.tolist()) for v in self.free]
+        self.tol = planner.joint_tolerance
+        self.over = planner._overhead()
+        self.tilt = planner.params.tilt_limit
+        self.U = np.array([planner._a_max(k) for k in range(self.n)]) * math.sin(self.tilt)
+        self.sin_margin = math.sin(ADMIT_TARGET_MARGIN)
+
+    def model(self, q: tuple, k: int) -> tuple[float, float]:
+        """A and the offset of joint k at q; A depends on the distal angles only (cached so)."""
+        key = (k, q[k + 1:])
+        cache = self.p._distal
+        if key not in cache:
+            A, alpha, _off = reduced_parameters(self.p.desc, q, self.names[k])
+            cache[key] = (A, alpha)
+        A, alpha = cache[key]
+        return A, wrap(alpha + sum(q[:k]))
+
+    def bound_of(self, key: tuple) -> float:
+        joint, q, target = key
+        k = self.names.index(joint)
+        A, off = self.model(tuple(q), k)
+        return bound.minimum_time(q[k] + off, target + off, A, self.tilt) + self.over
+
+    def tag_of(self, s: tuple, tag: int) -> int:
+        return tag if any(v not in fs for v, fs in zip(s, self.free_sets)) else -1
+
+    def _choices(self, free: np.ndarray, c: int, others: bool, tag: int) -> tuple[np.ndarray, np.ndarray]:
+        """Coordinate c's values a move may take and the tags it leaves: the free ones, and the
+        finals' (only the tag's own while another coordinate holds one of its angles)."""
+        F = self.F
+        if others and tag >= 0:
+            Vf, Tf = F[tag:tag + 1, c], np.array([tag])
+        else:
+            Vf, Tf = F[:, c], np.arange(len(F))
+        return np.concatenate([free, Vf]), np.concatenate([np.full(len(free), tag if others else -1), Tf])
+
+    def _costs(self, s: tuple) -> np.ndarray:
+        """Per final and coordinate, a lower bound of the time to bring it there from s (one move
+        each: overhead + 2 sqrt(|d| / U), |sin th| <= 1; a turn's |d| / speed)."""
+        d = np.abs(self.F - np.asarray(s))
+        out = np.empty_like(d)
+        out[:, 0] = d[:, 0] / self.p.az_speed
+        out[:, 1:] = np.where(d[:, 1:] > self.tol, self.over + 2.0 * np.sqrt(d[:, 1:] / self.U), 0.0)
+        return out
+
+    def h(self, s: tuple) -> float:
+        return float(self._costs(s).sum(1).min())
+
+    def successors(self, s: tuple, tag: int, last, stats: _Stats):
+        """``(joint, value, cost bound, tag, heuristic)`` of every move from s the cheap checks
+        pass: in its gravity band, not ending near sin th = 0, not the joint just moved, the
+        nested channels' order. The walls and the sequencer are checked when one is expanded."""
+        p, F = self.p, self.F
+        q = s[1:]
+        costs = self._costs(s)
+        base = costs.sum(1)
+        committed = [v not in fs for v, fs in zip(s, self.free_sets)]
+        ncommitted = sum(committed)
+        out = []
+        if last != AZIMUTH:
+            V = self.az_free[np.abs(self.az_free - s[0]) > 1e-12]
+            T = np.full(len(V), tag)
+            cost = np.abs(V - s[0]) / p.az_speed + MOVE_TIE
+            hv = (base - costs[:, 0] + np.abs(V[:, None] - F[None, :, 0]) / p.az_speed).min(1)
+            out += [(AZIMUTH, v, c, int(t), h) for v, c, t, h in zip(V.tolist(), cost.tolist(), T.tolist(), hv.tolist())]
+        folded = p.folded
+        for k, joint in enumerate(self.names):
+            if joint == last:
+                continue
+            if folded is not None and any(p._is_folded(q, i) for i in range(k)):
+                stats.nesting += 1         # links leave the fold proximal first
+                continue
+            V, T = self._choices(self.free[k], k + 1, ncommitted - committed[k + 1] > 0, tag)
+            A, off = self.model(q, k)
+            th0 = q[k] + off
+            if abs(math.sin(th0)) < 1e-9:
+                continue
+            th = V + off
+            moves = np.abs(V - q[k]) > self.tol        # a smaller one the sequencer skips
+            in_band = (np.floor(th / math.pi) == math.floor(th0 / math.pi)) & (np.abs(np.sin(th)) >= self.sin_margin)
+            stats.band += int((moves & ~in_band).sum())
+            ok = moves & in_band
+            if folded is not None and not all(p._is_folded(q, i) for i in range(k + 1, self.n)):
+                ok &= np.abs(V - folded[k]) > p.fold_tolerance      # links enter the fold distal first
+            V, T, th = V[ok], T[ok], th[ok]
+            if not len(V):
+                continue
+            cost = bound.minimum_times(th0, th, A, self.tilt) + self.over + MOVE_TIE
+            to_f = np.abs(V[:, None] - F[None, :, k + 1])
+            ck = np.where(to_f > self.tol, self.over + 2.0 * np.sqrt(to_f / self.U[k]), 0.0)
+            hv = (base - costs[:, k + 1] + ck).min(1)
+            out += [(joint, v, c, int(t), h) for v, c, t, h in zip(V.tolist(), cost.tolist(), T.tolist(), hv.tolist())]
+        return out
 
 
 def _circle_meets(x0, y0, r0, x1, y1, r1) -> list[tuple[float, float]]:

@@ -40,7 +40,7 @@ import numpy as np
 
 from gravsnake_control.robot.model import reduced_parameters
 
-__all__ = ["check_band", "minimum_time", "minimum_time_of", "minimum_time_of_spec", "move_time"]
+__all__ = ["check_band", "minimum_time", "minimum_times", "minimum_time_of", "minimum_time_of_spec", "move_time"]
 
 # tanh-sinh nodes and weights on [-1, 1]: x = tanh(pi/2 sinh t), t = k / 32 for |k| <= 102 (the
 # end weights are below 1e-16; the integrands are finite at the ends, where x rounds to +-1)
@@ -177,3 +177,36 @@ def move_time(trace_t, tilt_setpoint, arrived_at: float) -> float:
     if not nz.size:
         return float("nan")
     return float(arrived_at - t[nz[0]])
+
+
+def minimum_times(th0: float, thf, A: float, tilt_limit: float) -> np.ndarray:
+    """:func:`minimum_time` from one start to many targets at once (a planner's edges), s.
+
+    Parameters
+    ----------
+    th0 : float
+        The start, the law's coordinate, rad.
+    thf : array_like
+        Targets, rad, each in the band of ``th0`` (the caller checks: :func:`check_band`).
+    A, tilt_limit : float
+        As for :func:`minimum_time` (not checked again).
+
+    Returns
+    -------
+    numpy.ndarray
+        The times, same shape as ``thf``; equal to :func:`minimum_time` to rounding.
+    """
+    thf = np.asarray(thf, dtype=float)
+    U = A * math.sin(tilt_limit)
+    d = math.cos(th0) - np.cos(thf)
+    s = np.where(d < 0, -1.0, 1.0)[..., None]
+    Gf = np.abs(2.0 * np.sin(0.5 * (th0 + thf)) * np.sin(0.5 * (thf - th0)))
+    top = np.sqrt(0.5 * Gf)[..., None]
+    u2 = (0.5 * top * (1.0 + _TS_X)) ** 2
+    w = 0.5 * top * _TS_W
+    a0, b0 = 2.0 * math.sin(0.5 * th0) ** 2, 2.0 * math.cos(0.5 * th0) ** 2
+    af, bf = (2.0 * np.sin(0.5 * thf) ** 2)[..., None], (2.0 * np.cos(0.5 * thf) ** 2)[..., None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ia = np.sum(w / np.sqrt((a0 + s * u2) * (b0 - s * u2)), axis=-1)
+        ib = np.sum(w / np.sqrt((af - s * u2) * (bf + s * u2)), axis=-1)
+    return np.where(thf == th0, 0.0, math.sqrt(2.0 / U) * (ia + ib))
