@@ -51,6 +51,7 @@ from gravsnake_control.geometry.wing_box import (AZIMUTH, DEFAULT_MARGIN, Cleara
                                         WingBox, check_height, clearance, configuration_clearance, joint_pivots, footprints,
                                         plan_obstacles, sweep_of, tilt_allowance, tool_pose)
 from gravsnake_control.geometry.plane import Region
+from gravsnake_control.geometry.lines import BLOCKED, CLEAR, LineClearance, pose_clearances
 from gravsnake_control.units import DEG, wrap
 
 AZIMUTH_LIMITS = (-90.0 * DEG, 90.0 * DEG)   # rad, when the description has no azimuth block
@@ -63,6 +64,9 @@ LATTICE_STEP = 10.0 * DEG                    # rad between the passive angles of
 MAX_STATES = 200_000                         # configurations one search may expand before it stops
 MOVE_TIE = 1e-3                              # s the search adds per move: of equal times, fewer moves
 MAX_ROUNDS = 200                             # shortest paths the sequencer may refuse a move of, in turn
+HWEIGHT = 2.0                                # the heuristic's weight: plans within this factor of the fastest
+TRAVEL_STEP = 0.5 * DEG                      # rad between the entries of travel_bound's table
+LINE_STEP = 2.0 * DEG                        # rad between the samples of a line's clearance (then finer)
 
 
 @dataclass(frozen=True)
@@ -589,7 +593,7 @@ class ReachPlanner:
         desc = self.desc
         s0 = (start.azimuth, *start.q)
         tag0 = lat.tag_of(s0, -1)
-        heap = [(lat.h(s0), 0, 0.0, s0, tag0, None, None, 0.0)]
+        heap = [(HWEIGHT * lat.h(s0), 0, 0.0, s0, tag0, None, None, 0.0)]
         parent: dict = {}
         count = 1
         while heap:
@@ -610,10 +614,6 @@ class ReachPlanner:
                         heapq.heappush(heap, (f + extra, count, g + extra, s, tag, prev, move, -1.0))
                         count += 1
                         continue
-                sw, c, need = self._sweep_clear(state, joint, target)
-                if c.distance < need:
-                    stats.hits[(sw.kind, c.link, c.obstacle)] += 1
-                    continue
             parent[key] = (prev, move)
             stats.closed += 1
             if stats.closed > MAX_STATES:
@@ -633,7 +633,7 @@ class ReachPlanner:
                 s2 = tuple(s2)
                 if (s2, tag2) in parent:
                     continue
-                heapq.heappush(heap, (g + cost + hval, count, g + cost, s2, tag2, key, (joint, value), cost))
+                heapq.heappush(heap, (g + cost + HWEIGHT * hval, count, g + cost, s2, tag2, key, (joint, value), cost))
                 count += 1
         return None
 
@@ -648,9 +648,8 @@ class ReachPlanner:
         why = []
         if stats.band:
             why.append(f"{stats.band} moves leave their gravity band or end too close to sin th = 0")
-        if stats.hits:
-            (kind, link, ob), k = stats.hits.most_common(1)[0]
-            why.append(f"{sum(stats.hits.values())} collide (most often {link} and the {ob})")
+        if stats.collide:
+            why.append(f"{stats.collide} come within the margin of a wall or obstacle")
         if stats.refused:
             why.append(f"{sum(stats.refused.values())} refused by the sequencer, e.g. "
                        f"{stats.refused.most_common(1)[0][0]}")
@@ -711,6 +710,7 @@ class _Stats:
     timed: int = 0
     band: int = 0
     nesting: int = 0
+    collide: int = 0
     stopped: bool = False
     hits: Counter = field(default_factory=Counter)
     refused: Counter = field(default_factory=Counter)
@@ -745,9 +745,16 @@ class _Lattice:
         self.az_free = np.array(sorted({start.azimuth, *self.F[:, 0].tolist()}))
         self.free_sets = [set(self.az_free.tolist())] + [set(v.tolist()) for v in self.free]
         self.tol = planner.joint_tolerance
+        # every value a coordinate takes (free or a final's): the samples a line's moves end at
+        self.values = [np.unique(np.concatenate([self.az_free, self.F[:, 0]]))]
+        self.values += [np.unique(np.concatenate([self.free[k], self.F[:, k + 1]])) for k in range(self.n)]
+        self.lines: dict = {}
+        self.boxes = [(np.array([o.lo[:2] for o in obs]).reshape(-1, 2), np.array([o.hi[:2] for o in obs]).reshape(-1, 2))
+                      for obs in planner.obstacles]
+        self.need_passive = planner.margin + planner.allowance
         self.over = planner._overhead()
         self.tilt = planner.params.tilt_limit
-        self.U = np.array([planner._a_max(k) for k in range(self.n)]) * math.sin(self.tilt)
+        self.travel = [travel_bound(planner._a_max(k), self.tilt, self.over) for k in range(self.n)]
         self.sin_margin = math.sin(ADMIT_TARGET_MARGIN)
 
     def model(self, q: tuple, k: int) -> tuple[float, float]:
@@ -785,11 +792,70 @@ class _Lattice:
         d = np.abs(self.F - np.asarray(s))
         out = np.empty_like(d)
         out[:, 0] = d[:, 0] / self.p.az_speed
-        out[:, 1:] = np.where(d[:, 1:] > self.tol, self.over + 2.0 * np.sqrt(d[:, 1:] / self.U), 0.0)
+        for k in range(self.n):
+            out[:, k + 1] = self._joint_cost(k, d[:, k + 1])
         return out
+
+    def _joint_cost(self, k: int, d: np.ndarray) -> np.ndarray:
+        """A lower bound of the time joint k takes to travel ``d`` (rad), in any number of moves."""
+        table = self.travel[k]
+        i = np.minimum((np.asarray(d) / TRAVEL_STEP).astype(int), len(table) - 1)
+        return np.where(np.asarray(d) > self.tol, table[i], 0.0)
 
     def h(self, s: tuple) -> float:
         return float(self._costs(s).sum(1).min())
+
+    def line(self, s: tuple, c: int, band=None) -> "LineClearance | None":
+        """The clearance along coordinate c's line through s, over ``band`` (the joint's values in
+        its gravity band, rad) if given (None: a link that stays is within the margin, so no move
+        of that coordinate is clear)."""
+        key = (c, s[:c] + s[c + 1:], band)
+        if key not in self.lines:
+            p, desc = self.p, self.p.desc
+            az, q = s[0], s[1:]
+            polys = [np.array(poly.vertices) for poly in footprints(desc, p.box, az, q)]
+            if c == 0:
+                first, pivot, need, tol = 0, p.box.base[:2], p.margin, 0.0
+                lower, upper = p.az_lo, p.az_hi
+            else:
+                first, need, tol = c, self.need_passive, self.tol
+                pivot = joint_pivots(desc, p.box, az, q)[self.names[c - 1]]
+                link = desc.links[c]
+                lower, upper = max(link.lower, band[0]) - tol, min(link.upper, band[1]) + tol
+            standing = [pose_clearances(polys[k][None], *self.boxes[k], math.inf)[0] for k in range(first)]
+            if any(d < need for d in standing):
+                self.lines[key] = None
+            else:
+                pts = self.values[c] if c == 0 else np.concatenate([self.values[c] - tol, self.values[c] + tol])
+                pts = pts[(pts >= lower) & (pts <= upper)]
+                self.lines[key] = LineClearance(polys[first:], self.boxes[first:], pivot, s[c], pts, lower, upper,
+                                                LINE_STEP, need)
+        return self.lines[key]
+
+    def clear(self, s: tuple, c: int, V: np.ndarray, stats: _Stats, band=None) -> np.ndarray:
+        """Which moves of coordinate c from s to each of V (in ``band``) keep their clearance: the
+        line's samples decide, the exact sweep where they cannot."""
+        line = self.line(s, c, band)
+        if line is None:
+            stats.collide += len(V)
+            return np.zeros(len(V), bool)
+        tol = 0.0 if c == 0 else self.tol
+        need = self.p.margin if c == 0 else self.need_passive
+        a = s[c]
+        up = V > a
+        ends = np.where(up, line.index(V + tol), line.index(V - tol))
+        status = np.empty(len(V), int)
+        for sel, anchor in ((up, a - tol), (~up, a + tol)):
+            if sel.any():
+                status[sel] = line.status(int(line.index([anchor])[0]), ends[sel], need)
+        out = status == CLEAR
+        state = ArmState(s[0], s[1:])
+        joint = AZIMUTH if c == 0 else self.names[c - 1]
+        for i in np.nonzero((status != CLEAR) & (status != BLOCKED))[0]:
+            sw, cl, need_ = self.p._sweep_clear(state, joint, float(V[i]))
+            out[i] = cl.distance >= need_
+        stats.collide += int((~out).sum())
+        return out
 
     def successors(self, s: tuple, tag: int, last, stats: _Stats):
         """``(joint, value, cost bound, tag, heuristic)`` of every move from s the cheap checks
@@ -804,6 +870,7 @@ class _Lattice:
         out = []
         if last != AZIMUTH:
             V = self.az_free[np.abs(self.az_free - s[0]) > 1e-12]
+            V = V[self.clear(s, 0, V, stats)]
             T = np.full(len(V), tag)
             cost = np.abs(V - s[0]) / p.az_speed + MOVE_TIE
             hv = (base - costs[:, 0] + np.abs(V[:, None] - F[None, :, 0]) / p.az_speed).min(1)
@@ -828,14 +895,66 @@ class _Lattice:
             if folded is not None and not all(p._is_folded(q, i) for i in range(k + 1, self.n)):
                 ok &= np.abs(V - folded[k]) > p.fold_tolerance      # links enter the fold distal first
             V, T, th = V[ok], T[ok], th[ok]
+            if len(V):
+                m = math.floor(th0 / math.pi)
+                ok = self.clear(s, k + 1, V, stats, (m * math.pi - off, (m + 1) * math.pi - off))
+                V, T, th = V[ok], T[ok], th[ok]
             if not len(V):
                 continue
             cost = bound.minimum_times(th0, th, A, self.tilt) + self.over + MOVE_TIE
             to_f = np.abs(V[:, None] - F[None, :, k + 1])
-            ck = np.where(to_f > self.tol, self.over + 2.0 * np.sqrt(to_f / self.U[k]), 0.0)
+            ck = self._joint_cost(k, to_f)
             hv = (base - costs[:, k + 1] + ck).min(1)
             out += [(joint, v, c, int(t), h) for v, c, t, h in zip(V.tolist(), cost.tolist(), T.tolist(), hv.tolist())]
         return out
+
+
+def travel_bound(A: float, tilt_limit: float, overhead: float, moves: int = 8) -> np.ndarray:
+    """A lower bound of the time a joint takes to travel a distance, in any number of moves.
+
+    Entry ``i`` bounds every travel in ``[i, i + 1) * TRAVEL_STEP``, up to a full turn. One move
+    of length ``d`` stays in a band (``d < pi``) and is fastest centred on ``|sin th| = 1``:
+    ``T1(d) = bound.minimum_time(pi/2 - d/2, pi/2 + d/2, A, tilt_limit)`` (A the joint's largest).
+    ``m`` moves cost ``m * overhead`` plus ``T1`` of lengths adding up to ``d``, minimised over the
+    splits on the grid (each length taken at its cell's lower end, so ``m - 1`` cells are given
+    up). Beyond ``moves`` moves of a travel under a turn, two of them add up to less than 90 deg,
+    where one move of their sum is faster (``T1`` is subadditive there): more moves never help.
+
+    Parameters
+    ----------
+    A, tilt_limit, overhead : float
+        s^-2, rad, s (each move's lock and verify).
+    moves : int
+        The largest number of moves considered.
+
+    Returns
+    -------
+    numpy.ndarray
+        s, one entry per ``TRAVEL_STEP`` of travel.
+    """
+    n = int(math.ceil(2 * math.pi / TRAVEL_STEP)) + 1
+    d = np.arange(n) * TRAVEL_STEP
+    one = np.full(n, np.inf)
+    inside = np.nonzero((d > 0) & (d < math.pi))[0]
+    one[inside] = [bound.minimum_time(0.5 * (math.pi - x), 0.5 * (math.pi + x), A, tilt_limit) for x in d[inside]]
+    one[0] = 0.0
+    one += overhead
+    best, f = one.copy(), one.copy()
+    for m in range(2, moves + 1):
+        f = _convolve_min(f, one)            # f[i]: m moves whose lengths' cells add up to i
+        # a travel in cell i has splits whose cells add up to at least i - (m - 1); f grows with i
+        best = np.minimum(best, np.concatenate([np.full(m - 1, f[0]), f[:n - m + 1]]))
+    return best
+
+
+def _convolve_min(f: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """``out[i] = min over j <= i of f[i - j] + g[j]`` (a min-plus convolution)."""
+    n = len(f)
+    out = np.full(n, np.inf)
+    for j in range(n):
+        if np.isfinite(g[j]):
+            np.minimum(out[j:], f[:n - j] + g[j], out=out[j:])
+    return out
 
 
 def _circle_meets(x0, y0, r0, x1, y1, r1) -> list[tuple[float, float]]:
