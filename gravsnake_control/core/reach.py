@@ -218,7 +218,7 @@ class ReachPlanner:
 
     def __init__(self, desc: RobotDescription, box: WingBox, params: seq.SequencerParams | None = None,
                  azimuth_limits=None, azimuth_speed=None, margin: float = DEFAULT_MARGIN,
-                 azimuth_step: float = 2.0 * DEG, max_exact: int = 12, folds: bool = True,
+                 azimuth_step: float = 5.0 * DEG, max_exact: int = 12, folds: bool = True,
                  lattice_step: float = LATTICE_STEP):
         self.desc, self.box = desc, box
         self.params = params or seq.SequencerParams()
