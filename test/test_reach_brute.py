@@ -15,7 +15,6 @@ import math
 from collections import deque
 
 import numpy as np
-import pytest
 
 from gravsnake_control.core import reach as R
 from gravsnake_control.core import sequencer as S
