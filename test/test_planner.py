@@ -22,8 +22,8 @@ FOLD_POINT = (0.55, 0.10)                    # from the working configuration on
 
 @pytest.fixture(scope="module")
 def planner(proto, small):
-    # timed with plan_link's estimates (the paper's law); the fast law's times: test below
-    return R.ReachPlanner(proto, small, params=S.SequencerParams(law="paper"))
+    # the fast law, as the CLI and the nodes plan; the paper's law: test below
+    return R.ReachPlanner(proto, small)
 
 
 @pytest.fixture(scope="module")

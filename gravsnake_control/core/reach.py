@@ -33,10 +33,9 @@ joint; no plan.
 
 from __future__ import annotations
 
-import heapq
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -51,7 +50,7 @@ from gravsnake_control.geometry.wing_box import (AZIMUTH, DEFAULT_MARGIN, Cleara
                                         WingBox, check_height, clearance, configuration_clearance, joint_pivots, footprints,
                                         plan_obstacles, sweep_of, tilt_allowance, tool_pose)
 from gravsnake_control.geometry.plane import Region
-from gravsnake_control.geometry.lines import BLOCKED, CLEAR, LineClearance, pose_clearances
+from gravsnake_control.core.lattice import MAX_STATES, Lattice, Stats, edge_key
 from gravsnake_control.units import DEG, wrap
 
 AZIMUTH_LIMITS = (-90.0 * DEG, 90.0 * DEG)   # rad, when the description has no azimuth block
@@ -59,14 +58,8 @@ AZIMUTH_SPEED = 0.5                          # rad/s, likewise
 TOOL_TOLERANCE = 0.002                       # m: the predicted tool point must be this close
 # move.admit refuses a target this close to sin th = 0; the estimate drops such candidates early
 # (plan_link, which decides, costs up to a second a move)
-ADMIT_TARGET_MARGIN = 2.0 * DEG
 LATTICE_STEP = 10.0 * DEG                    # rad between the passive angles of the search's lattice
-MAX_STATES = 200_000                         # configurations one search may expand before it stops
-MOVE_TIE = 1e-3                              # s the search adds per move: of equal times, fewer moves
 MAX_ROUNDS = 200                             # shortest paths the sequencer may refuse a move of, in turn
-HWEIGHT = 2.0                                # the heuristic's weight: plans within this factor of the fastest
-TRAVEL_STEP = 0.5 * DEG                      # rad between the entries of travel_bound's table
-LINE_STEP = 2.0 * DEG                        # rad between the samples of a line's clearance (then finer)
 
 
 @dataclass(frozen=True)
@@ -210,22 +203,22 @@ class ReachPlanner:
         m kept from every wall and obstacle.
     azimuth_step : float
         rad between the azimuths tried for a point given without heading.
-    max_exact : int
-        At most this many clear candidates are timed with ``plan_link`` (up to a second a move).
+    lattice_step : float
+        rad between the passive angles of the search's lattice (``docs/wing_box.md``).
     folds : bool
         Whether orders through the fold are tried (False: direct orders only).
     """
 
     def __init__(self, desc: RobotDescription, box: WingBox, params: seq.SequencerParams | None = None,
                  azimuth_limits=None, azimuth_speed=None, margin: float = DEFAULT_MARGIN,
-                 azimuth_step: float = 5.0 * DEG, max_exact: int = 12, folds: bool = True,
+                 azimuth_step: float = 5.0 * DEG, folds: bool = True,
                  lattice_step: float = LATTICE_STEP):
         self.desc, self.box = desc, box
         self.params = params or seq.SequencerParams()
         (self.az_lo, self.az_hi), self.az_speed = azimuth_settings(desc, azimuth_limits, azimuth_speed)
         if not (math.isfinite(margin) and margin >= 0):
             raise ReachRefused(ReachCode.INVALID, f"margin {margin} m must be >= 0")
-        self.margin, self.azimuth_step, self.max_exact = float(margin), float(azimuth_step), int(max_exact)
+        self.margin, self.azimuth_step = float(margin), float(azimuth_step)
         self.folds = bool(folds)
         if not (math.isfinite(lattice_step) and 0.5 * DEG <= lattice_step <= 90.0 * DEG):
             raise ReachRefused(ReachCode.INVALID, f"lattice step {lattice_step} rad must be in [0.5, 90] deg")
@@ -254,36 +247,6 @@ class ReachPlanner:
 
     def _is_folded(self, q: tuple, k: int) -> bool:
         return self.folded is not None and abs(q[k] - self.folded[k]) <= self.fold_tolerance
-
-    def _nesting(self, state: ArmState, joint: str, target: float) -> str:
-        """Why the nested channels forbid this move ('' if they do not)."""
-        if self.folded is None:
-            return ""
-        k = self.desc.joint_index(joint) - 1
-        folded_before = [self.desc.passive_joint_names[i] for i in range(k) if self._is_folded(state.q, i)]
-        if folded_before:
-            return f"{joint} cannot move while {folded_before[0]} is folded (links leave the fold proximal first)"
-        if abs(target - self.folded[k]) <= self.fold_tolerance:
-            out = [self.desc.passive_joint_names[i] for i in range(k + 1, len(state.q))
-                   if not self._is_folded(state.q, i)]
-            if out:
-                return f"{joint} cannot fold while {out[0]} is out of the fold (links enter it distal first)"
-        return ""
-
-    def _floor(self, state: ArmState, joint: str, target: float) -> float:
-        """A lower bound of the time :meth:`_admit` gives a passive move, cheaply (it orders and
-        ends the search); ValueError when the move leaves its gravity band (crosses or ends at
-        sin th = 0) or ends where move.admit refuses a target."""
-        p = self.params
-        A, _alpha, offset = self._rp(state.q, joint)
-        th0, thf = state.value(self.desc, joint) + offset, target + offset
-        bound.check_band(th0, thf)
-        if abs(math.sin(thf)) < math.sin(ADMIT_TARGET_MARGIN):
-            raise ValueError(f"the target {target / DEG:.2f} deg is within {ADMIT_TARGET_MARGIN / DEG:g} deg of a "
-                             f"gravity-free direction (th = {thf / DEG:.2f} deg)")
-        if p.law == "fast":
-            return bound.minimum_time(th0, thf, A, p.tilt_limit) + self._overhead()
-        return min(t for t in self._estimates(state, joint, target) if t is not None) + self._overhead()
 
     def _estimates(self, state: ArmState, joint: str, target: float) -> tuple[float, float | None]:
         """plan_link's time estimates of the sigmoid (its first tf1, from the nominal speed) and of
@@ -337,7 +300,7 @@ class ReachPlanner:
         slower step over a faster sigmoid); the other if that one is refused. The fast law's
         time is :func:`bound.minimum_time`, whatever the reference.
         """
-        key = _edge_key(joint, state, target)
+        key = edge_key(joint, state.q, target)
         if key not in self._admitted:
             p = self.params
             if p.law == "fast":
@@ -392,6 +355,12 @@ class ReachPlanner:
             self._clear[key] = (sw, best, need)
         sw, c, need = self._clear[key]
         return sw, c, need
+
+    def _exact_clear(self, s: tuple, joint: str, target: float) -> bool:
+        """Whether the move of ``joint`` from ``s`` = (azimuth, q...) to ``target`` keeps its
+        clearance, by the exact swept regions (where the lattice's samples cannot decide)."""
+        _sw, c, need = self._sweep_clear(ArmState(s[0], tuple(s[1:])), joint, target)
+        return c.distance >= need
 
     def _standing(self, state: ArmState) -> list[Clearance]:
         """Each link's clearance where the arm stands (exact under the passive moves' need)."""
@@ -551,10 +520,10 @@ class ReachPlanner:
     def _search(self, x, y, heading, start, finals, tolerance) -> ReachPlan:
         """The fastest sequence of single-joint moves on the lattice from ``start`` to one of
         ``finals`` (lazy A*, module docstring); ReachRefused once the lattice is exhausted."""
-        lat = _Lattice(self, start, finals)
-        stats = _Stats()
+        lat = Lattice(self, start, finals, self._exact_clear)
+        stats = Stats()
         for _ in range(MAX_ROUNDS):
-            path = self._astar(lat, start, stats)
+            path = lat.search((start.azimuth, *start.q), self._admitted, stats)
             if path is None:
                 raise ReachRefused(ReachCode.NOT_ADMISSIBLE, self._exhausted(x, y, lat, stats))
             # The sequencer's admission, on the path's passive moves only (plan_link costs tens
@@ -563,7 +532,7 @@ class ReachPlanner:
             state, changed = start, False
             for joint, target in path:
                 if joint != AZIMUTH:
-                    key = _edge_key(joint, state, target)
+                    key = edge_key(joint, state.q, target)
                     if key not in self._admitted:
                         stats.timed += 1
                     try:
@@ -587,57 +556,7 @@ class ReachPlanner:
             f"(the search stopped there, not exhausted)"
             + (f"; last: {stats.refused.most_common(1)[0][0]}" if stats.refused else "")))
 
-    def _astar(self, lat: "_Lattice", start: ArmState, stats: "_Stats"):
-        """One A* over the lattice with the admissions known so far; the moves of the shortest
-        path to a final configuration, or None when none is left."""
-        desc = self.desc
-        s0 = (start.azimuth, *start.q)
-        tag0 = lat.tag_of(s0, -1)
-        heap = [(HWEIGHT * lat.h(s0), 0, 0.0, s0, tag0, None, None, 0.0)]
-        parent: dict = {}
-        count = 1
-        while heap:
-            f, _c, g, s, tag, prev, move, cost = heapq.heappop(heap)
-            key = (s, tag)
-            if key in parent:
-                continue
-            if move is not None:
-                state = ArmState(prev[0][0], prev[0][1:])
-                joint, target = move
-                if joint != AZIMUTH and cost > 0.0:
-                    # a move the sequencer has timed already: its own time, or gone if refused
-                    known = self._admitted.get(_edge_key(joint, state, target))
-                    if isinstance(known, GoalRejected):
-                        continue
-                    if known is not None and known[1] + MOVE_TIE > cost + 1e-9:
-                        extra = known[1] + MOVE_TIE - cost
-                        heapq.heappush(heap, (f + extra, count, g + extra, s, tag, prev, move, -1.0))
-                        count += 1
-                        continue
-            parent[key] = (prev, move)
-            stats.closed += 1
-            if stats.closed > MAX_STATES:
-                stats.stopped = True
-                return None
-            if s in lat.final_set:
-                moves = []
-                while parent[key][1] is not None:
-                    prev, move = parent[key]
-                    moves.append(move)
-                    key = prev
-                return moves[::-1]
-            last = move[0] if move else None
-            for joint, value, cost, tag2, hval in lat.successors(s, tag, last, stats):
-                s2 = list(s)
-                s2[0 if joint == AZIMUTH else desc.joint_index(joint)] = value
-                s2 = tuple(s2)
-                if (s2, tag2) in parent:
-                    continue
-                heapq.heappush(heap, (g + cost + HWEIGHT * hval, count, g + cost, s2, tag2, key, (joint, value), cost))
-                count += 1
-        return None
-
-    def _exhausted(self, x, y, lat: "_Lattice", stats: "_Stats") -> str:
+    def _exhausted(self, x, y, lat: Lattice, stats: Stats) -> str:
         what = (f"no sequence of single-joint moves on the lattice (passive joints every {self.lattice_step / DEG:g} "
                 f"deg and at their start, fold and final angles; the azimuth likewise) reaches one of the {len(lat.finals)} clear final "
                 f"configurations for ({x:.3f}, {y:.3f}) m")
@@ -698,265 +617,6 @@ class ReachPlanner:
                 + (", with that tool heading" if heading is not None else "") + ")")
 
 
-def _edge_key(joint: str, state: ArmState, target: float) -> tuple:
-    return (joint, tuple(round(x, 12) for x in state.q), round(target, 12))
-
-
-@dataclass
-class _Stats:
-    """What one search dropped and did (for the refusal's reason and the plan)."""
-
-    closed: int = 0
-    timed: int = 0
-    band: int = 0
-    nesting: int = 0
-    collide: int = 0
-    stopped: bool = False
-    hits: Counter = field(default_factory=Counter)
-    refused: Counter = field(default_factory=Counter)
-
-
-class _Lattice:
-    """The configurations one search may visit and their moves (see the module docstring).
-
-    A state is ``(azimuth, q_2, ..., q_n)`` and a tag: the final configuration whose angles it
-    holds (-1: none). A passive angle is a *free* value (the grid, the start's, the fold's) or a
-    final's; the tag keeps a state from mixing two finals' angles (which no final needs), so the
-    lattice does not grow with the product of the finals.
-    """
-
-    def __init__(self, planner: "ReachPlanner", start: ArmState, finals: list[ArmState]):
-        self.p = planner
-        desc = planner.desc
-        self.names = desc.passive_joint_names
-        self.n = len(self.names)
-        self.finals = finals
-        self.F = np.array([[f.azimuth, *f.q] for f in finals])
-        self.final_set = {(f.azimuth, *f.q) for f in finals}
-        step = planner.lattice_step
-        self.free = []
-        for k, link in enumerate(desc.links[1:]):
-            lo, hi = math.ceil(link.lower / step - 1e-9), math.floor(link.upper / step + 1e-9)
-            vals = {i * step for i in range(lo, hi + 1)} | {start.q[k]}
-            if planner.folded is not None and planner.folds:
-                vals.add(float(planner.folded[k]))
-            self.free.append(np.array(sorted(vals)))
-        # the azimuth: its start and every final's (a free coordinate, no tag)
-        self.az_free = np.array(sorted({start.azimuth, *self.F[:, 0].tolist()}))
-        self.free_sets = [set(self.az_free.tolist())] + [set(v.tolist()) for v in self.free]
-        self.tol = planner.joint_tolerance
-        # every value a coordinate takes (free or a final's): the samples a line's moves end at
-        self.values = [np.unique(np.concatenate([self.az_free, self.F[:, 0]]))]
-        self.values += [np.unique(np.concatenate([self.free[k], self.F[:, k + 1]])) for k in range(self.n)]
-        self.lines: dict = {}
-        self.boxes = [(np.array([o.lo[:2] for o in obs]).reshape(-1, 2), np.array([o.hi[:2] for o in obs]).reshape(-1, 2))
-                      for obs in planner.obstacles]
-        self.need_passive = planner.margin + planner.allowance
-        self.over = planner._overhead()
-        self.tilt = planner.params.tilt_limit
-        self.travel = [travel_bound(planner._a_max(k), self.tilt, self.over) for k in range(self.n)]
-        self.sin_margin = math.sin(ADMIT_TARGET_MARGIN)
-
-    def model(self, q: tuple, k: int) -> tuple[float, float]:
-        """A and the offset of joint k at q; A depends on the distal angles only (cached so)."""
-        key = (k, q[k + 1:])
-        cache = self.p._distal
-        if key not in cache:
-            A, alpha, _off = reduced_parameters(self.p.desc, q, self.names[k])
-            cache[key] = (A, alpha)
-        A, alpha = cache[key]
-        return A, wrap(alpha + sum(q[:k]))
-
-    def bound_of(self, key: tuple) -> float:
-        joint, q, target = key
-        k = self.names.index(joint)
-        A, off = self.model(tuple(q), k)
-        return bound.minimum_time(q[k] + off, target + off, A, self.tilt) + self.over
-
-    def tag_of(self, s: tuple, tag: int) -> int:
-        return tag if any(v not in fs for v, fs in zip(s, self.free_sets)) else -1
-
-    def _choices(self, free: np.ndarray, c: int, others: bool, tag: int) -> tuple[np.ndarray, np.ndarray]:
-        """Coordinate c's values a move may take and the tags it leaves: the free ones, and the
-        finals' (only the tag's own while another coordinate holds one of its angles)."""
-        F = self.F
-        if others and tag >= 0:
-            Vf, Tf = F[tag:tag + 1, c], np.array([tag])
-        else:
-            Vf, Tf = F[:, c], np.arange(len(F))
-        return np.concatenate([free, Vf]), np.concatenate([np.full(len(free), tag if others else -1), Tf])
-
-    def _costs(self, s: tuple) -> np.ndarray:
-        """Per final and coordinate, a lower bound of the time to bring it there from s (one move
-        each: overhead + 2 sqrt(|d| / U), |sin th| <= 1; a turn's |d| / speed)."""
-        d = np.abs(self.F - np.asarray(s))
-        out = np.empty_like(d)
-        out[:, 0] = d[:, 0] / self.p.az_speed
-        for k in range(self.n):
-            out[:, k + 1] = self._joint_cost(k, d[:, k + 1])
-        return out
-
-    def _joint_cost(self, k: int, d: np.ndarray) -> np.ndarray:
-        """A lower bound of the time joint k takes to travel ``d`` (rad), in any number of moves."""
-        table = self.travel[k]
-        i = np.minimum((np.asarray(d) / TRAVEL_STEP).astype(int), len(table) - 1)
-        return np.where(np.asarray(d) > self.tol, table[i], 0.0)
-
-    def h(self, s: tuple) -> float:
-        return float(self._costs(s).sum(1).min())
-
-    def line(self, s: tuple, c: int, band=None) -> "LineClearance | None":
-        """The clearance along coordinate c's line through s, over ``band`` (the joint's values in
-        its gravity band, rad) if given (None: a link that stays is within the margin, so no move
-        of that coordinate is clear)."""
-        key = (c, s[:c] + s[c + 1:], band)
-        if key not in self.lines:
-            p, desc = self.p, self.p.desc
-            az, q = s[0], s[1:]
-            polys = [np.array(poly.vertices) for poly in footprints(desc, p.box, az, q)]
-            if c == 0:
-                first, pivot, need, tol = 0, p.box.base[:2], p.margin, 0.0
-                lower, upper = p.az_lo, p.az_hi
-            else:
-                first, need, tol = c, self.need_passive, self.tol
-                pivot = joint_pivots(desc, p.box, az, q)[self.names[c - 1]]
-                link = desc.links[c]
-                lower, upper = max(link.lower, band[0]) - tol, min(link.upper, band[1]) + tol
-            standing = [pose_clearances(polys[k][None], *self.boxes[k], math.inf)[0] for k in range(first)]
-            if any(d < need for d in standing):
-                self.lines[key] = None
-            else:
-                pts = self.values[c] if c == 0 else np.concatenate([self.values[c] - tol, self.values[c] + tol])
-                pts = pts[(pts >= lower) & (pts <= upper)]
-                self.lines[key] = LineClearance(polys[first:], self.boxes[first:], pivot, s[c], pts, lower, upper,
-                                                LINE_STEP, need)
-        return self.lines[key]
-
-    def clear(self, s: tuple, c: int, V: np.ndarray, stats: _Stats, band=None) -> np.ndarray:
-        """Which moves of coordinate c from s to each of V (in ``band``) keep their clearance: the
-        line's samples decide, the exact sweep where they cannot."""
-        line = self.line(s, c, band)
-        if line is None:
-            stats.collide += len(V)
-            return np.zeros(len(V), bool)
-        tol = 0.0 if c == 0 else self.tol
-        need = self.p.margin if c == 0 else self.need_passive
-        a = s[c]
-        up = V > a
-        ends = np.where(up, line.index(V + tol), line.index(V - tol))
-        status = np.empty(len(V), int)
-        for sel, anchor in ((up, a - tol), (~up, a + tol)):
-            if sel.any():
-                status[sel] = line.status(int(line.index([anchor])[0]), ends[sel], need)
-        out = status == CLEAR
-        state = ArmState(s[0], s[1:])
-        joint = AZIMUTH if c == 0 else self.names[c - 1]
-        for i in np.nonzero((status != CLEAR) & (status != BLOCKED))[0]:
-            sw, cl, need_ = self.p._sweep_clear(state, joint, float(V[i]))
-            out[i] = cl.distance >= need_
-        stats.collide += int((~out).sum())
-        return out
-
-    def successors(self, s: tuple, tag: int, last, stats: _Stats):
-        """``(joint, value, cost bound, tag, heuristic)`` of every move from s the cheap checks
-        pass: in its gravity band, not ending near sin th = 0, not the joint just moved, the
-        nested channels' order. The walls and the sequencer are checked when one is expanded."""
-        p, F = self.p, self.F
-        q = s[1:]
-        costs = self._costs(s)
-        base = costs.sum(1)
-        committed = [v not in fs for v, fs in zip(s, self.free_sets)]
-        ncommitted = sum(committed)
-        out = []
-        if last != AZIMUTH:
-            V = self.az_free[np.abs(self.az_free - s[0]) > 1e-12]
-            V = V[self.clear(s, 0, V, stats)]
-            T = np.full(len(V), tag)
-            cost = np.abs(V - s[0]) / p.az_speed + MOVE_TIE
-            hv = (base - costs[:, 0] + np.abs(V[:, None] - F[None, :, 0]) / p.az_speed).min(1)
-            out += [(AZIMUTH, v, c, int(t), h) for v, c, t, h in zip(V.tolist(), cost.tolist(), T.tolist(), hv.tolist())]
-        folded = p.folded
-        for k, joint in enumerate(self.names):
-            if joint == last:
-                continue
-            if folded is not None and any(p._is_folded(q, i) for i in range(k)):
-                stats.nesting += 1         # links leave the fold proximal first
-                continue
-            V, T = self._choices(self.free[k], k + 1, ncommitted - committed[k + 1] > 0, tag)
-            A, off = self.model(q, k)
-            th0 = q[k] + off
-            if abs(math.sin(th0)) < 1e-9:
-                continue
-            th = V + off
-            moves = np.abs(V - q[k]) > self.tol        # a smaller one the sequencer skips
-            in_band = (np.floor(th / math.pi) == math.floor(th0 / math.pi)) & (np.abs(np.sin(th)) >= self.sin_margin)
-            stats.band += int((moves & ~in_band).sum())
-            ok = moves & in_band
-            if folded is not None and not all(p._is_folded(q, i) for i in range(k + 1, self.n)):
-                ok &= np.abs(V - folded[k]) > p.fold_tolerance      # links enter the fold distal first
-            V, T, th = V[ok], T[ok], th[ok]
-            if len(V):
-                m = math.floor(th0 / math.pi)
-                ok = self.clear(s, k + 1, V, stats, (m * math.pi - off, (m + 1) * math.pi - off))
-                V, T, th = V[ok], T[ok], th[ok]
-            if not len(V):
-                continue
-            cost = bound.minimum_times(th0, th, A, self.tilt) + self.over + MOVE_TIE
-            to_f = np.abs(V[:, None] - F[None, :, k + 1])
-            ck = self._joint_cost(k, to_f)
-            hv = (base - costs[:, k + 1] + ck).min(1)
-            out += [(joint, v, c, int(t), h) for v, c, t, h in zip(V.tolist(), cost.tolist(), T.tolist(), hv.tolist())]
-        return out
-
-
-def travel_bound(A: float, tilt_limit: float, overhead: float, moves: int = 8) -> np.ndarray:
-    """A lower bound of the time a joint takes to travel a distance, in any number of moves.
-
-    Entry ``i`` bounds every travel in ``[i, i + 1) * TRAVEL_STEP``, up to a full turn. One move
-    of length ``d`` stays in a band (``d < pi``) and is fastest centred on ``|sin th| = 1``:
-    ``T1(d) = bound.minimum_time(pi/2 - d/2, pi/2 + d/2, A, tilt_limit)`` (A the joint's largest).
-    ``m`` moves cost ``m * overhead`` plus ``T1`` of lengths adding up to ``d``, minimised over the
-    splits on the grid (each length taken at its cell's lower end, so ``m - 1`` cells are given
-    up). Beyond ``moves`` moves of a travel under a turn, two of them add up to less than 90 deg,
-    where one move of their sum is faster (``T1`` is subadditive there): more moves never help.
-
-    Parameters
-    ----------
-    A, tilt_limit, overhead : float
-        s^-2, rad, s (each move's lock and verify).
-    moves : int
-        The largest number of moves considered.
-
-    Returns
-    -------
-    numpy.ndarray
-        s, one entry per ``TRAVEL_STEP`` of travel.
-    """
-    n = int(math.ceil(2 * math.pi / TRAVEL_STEP)) + 1
-    d = np.arange(n) * TRAVEL_STEP
-    one = np.full(n, np.inf)
-    inside = np.nonzero((d > 0) & (d < math.pi))[0]
-    one[inside] = [bound.minimum_time(0.5 * (math.pi - x), 0.5 * (math.pi + x), A, tilt_limit) for x in d[inside]]
-    one[0] = 0.0
-    one += overhead
-    best, f = one.copy(), one.copy()
-    for m in range(2, moves + 1):
-        f = _convolve_min(f, one)            # f[i]: m moves whose lengths' cells add up to i
-        # a travel in cell i has splits whose cells add up to at least i - (m - 1); f grows with i
-        best = np.minimum(best, np.concatenate([np.full(m - 1, f[0]), f[:n - m + 1]]))
-    return best
-
-
-def _convolve_min(f: np.ndarray, g: np.ndarray) -> np.ndarray:
-    """``out[i] = min over j <= i of f[i - j] + g[j]`` (a min-plus convolution)."""
-    n = len(f)
-    out = np.full(n, np.inf)
-    for j in range(n):
-        if np.isfinite(g[j]):
-            np.minimum(out[j:], f[:n - j] + g[j], out=out[j:])
-    return out
-
-
 def _circle_meets(x0, y0, r0, x1, y1, r1) -> list[tuple[float, float]]:
     """Intersections of two circles (0, 1 or 2 points)."""
     dx, dy = x1 - x0, y1 - y0
@@ -990,7 +650,7 @@ def _state_text(desc: RobotDescription, s: ArmState) -> str:
 def plan_reach(desc: RobotDescription, box: WingBox, x: float, y: float, heading: float | None = None,
                start: ArmState | None = None, **options) -> ReachPlan:
     """:meth:`ReachPlanner.plan` with a planner made for the call (``options`` go to it:
-    params, azimuth_limits, azimuth_speed, margin, azimuth_step, max_exact)."""
+    params, azimuth_limits, azimuth_speed, margin, azimuth_step, folds, lattice_step)."""
     return ReachPlanner(desc, box, **options).plan(x, y, heading, start)
 
 

@@ -23,7 +23,7 @@ import numpy as np
 
 CLEAR, BLOCKED, UNKNOWN = 1, 0, -1
 REFINE = 16            # sub-intervals an undecided interval is split into, per refinement
-REFINEMENTS = 2        # refinements before a move is left to the exact check
+REFINEMENTS = 3        # refinements (16, 256, 4096 samples an interval) before the exact check
 
 
 def quad_box_distances(quads: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -146,11 +146,17 @@ class LineClearance:
         return np.searchsorted(self.t, np.asarray(values, float))
 
     def _refine(self, intervals: np.ndarray) -> None:
+        """Sample ``intervals`` anew, each ``REFINE`` times finer than it was."""
         a, b = self.t[intervals], self.t[intervals + 1]
-        u = np.linspace(0.0, 1.0, REFINE + 1)
-        ts = a[:, None] + (b - a)[:, None] * u[None, :]          # (K, REFINE + 1)
+        for level in np.unique(self.refined[intervals]):
+            sel = self.refined[intervals] == level
+            self._resample(intervals[sel], a[sel], b[sel], REFINE ** (int(level) + 1))
+
+    def _resample(self, intervals, a, b, n: int) -> None:
+        u = np.linspace(0.0, 1.0, n + 1)
+        ts = a[:, None] + (b - a)[:, None] * u[None, :]          # (K, n + 1)
         c = self.pose_clearance(ts.ravel()).reshape(ts.shape)
-        h = (b - a) / REFINE
+        h = (b - a) / n
         self.ub[intervals] = c.min(-1)
         self.lb[intervals] = (0.5 * (c[:, :-1] + c[:, 1:]) - 0.5 * self.rho * h[:, None]).min(-1)
         self.refined[intervals] += 1
