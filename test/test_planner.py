@@ -17,7 +17,7 @@ from gravsnake_control.app.plan_view import plan_figure
 
 DEG = math.pi / 180
 DEMO_POINTS = [(0.60, 0.40), (0.50, 0.85)]    # the demo's work points, reached from the fold
-FOLD_POINT = (0.55, 0.10)                    # from the working configuration only through a fold
+FOLD_POINT = (0.55, 0.10)                    # from the working configuration: not by a turn alone
 
 
 @pytest.fixture(scope="module")
@@ -124,21 +124,10 @@ def test_demo_points_are_reached_from_the_fold(proto, small, planner, point):
                   angle_margin=planner.params.position_tolerance)
 
 
-def test_a_point_only_a_fold_reaches(proto, small, planner, working):
-    direct = R.ReachPlanner(proto, small, folds=False)
-    with pytest.raises(R.ReachRefused) as e:
-        direct.plan(*FOLD_POINT, start=working)
-    assert e.value.code == R.ReachCode.BLOCKED and e.value.obstacle and e.value.link
-    assert "collides" in e.value.reason and e.value.obstacle in e.value.reason
+def test_a_point_past_the_fuel_pipe_from_working(proto, small, planner, working):
     plan = planner.plan(*FOLD_POINT, start=working)
-    folded = proto.configuration("folded")
-    kinds = [(s.joint, s.kind) for s in plan.steps]
-    fold = [i for i, s in enumerate(plan.steps)
-            if s.kind == "passive" and s.target == pytest.approx(folded[proto.joint_index(s.joint) - 1])]
-    turn = [i for i, s in enumerate(plan.steps) if s.kind == "azimuth"]
-    assert fold and turn and fold[0] < turn[0], kinds          # folded before it turns
     assert_plan_is_clear_and_admitted(proto, small, plan, planner)
-    # the same azimuth turn without the fold hits something: check_moves says what
+    # the same azimuth turn without the passive moves first hits something: check_moves says what
     with pytest.raises(W.Collision) as e:
         W.check_moves(proto, small, working.q, [(W.AZIMUTH, plan.final.azimuth)], working.azimuth)
     assert e.value.link and e.value.obstacle
@@ -164,13 +153,10 @@ def test_points_beyond_the_reach_are_refused(planner):
     assert e.value.code == R.ReachCode.BEYOND_REACH and "azimuth [-5, 5] deg" in e.value.reason
 
 
-def test_points_in_an_obstacle_or_needing_gravity_free_moves_are_refused(planner, working):
+def test_points_in_an_obstacle_or_blocked_are_refused(planner):
     with pytest.raises(R.ReachRefused) as e:
         planner.plan(0.67, 0.10)
     assert e.value.code == R.ReachCode.IN_OBSTACLE and e.value.obstacle == "fuel pipe"
-    with pytest.raises(R.ReachRefused) as e:          # right of link 1, near the porthole wall
-        planner.plan(0.10, 0.10, start=working)
-    assert e.value.code == R.ReachCode.NOT_ADMISSIBLE and "crosses th = 0" in e.value.reason
     with pytest.raises(R.ReachRefused) as e:          # every pose there puts link 3 in the fuel pipe
         planner.plan(0.70, 0.20)
     assert e.value.code == R.ReachCode.BLOCKED and e.value.obstacle == "fuel pipe"
@@ -219,7 +205,7 @@ def test_the_plan_view_png_is_written(proto, small, planner, working, tmp_path):
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
     texts = [t.get_text() for t in fig.axes[0].get_legend().get_texts()]
-    assert len(texts) == len(plan.steps) + 2 and texts[0].startswith("1: joint_3")
+    assert len(texts) == len(plan.steps) + 2 and texts[0].startswith(f"1: {plan.steps[0].joint}")
     # each sweep is drawn: one patch per piece at least
     pieces = sum(len(r.pieces) for s in plan.steps for r in s.sweep.links if r.label in s.sweep.moving)
     assert len(fig.axes[0].patches) >= pieces
@@ -249,3 +235,30 @@ def test_a_point_that_needs_a_joint_moved_twice(proto, small):
     # each step's own clearance in the summary, not the first one's repeated
     column = [line.split("clearance")[1] for line in plan.summary().splitlines()[1:]]
     assert len(set(column)) == len(column)
+
+
+def test_a_refusal_on_a_coarse_lattice_says_what_was_searched(proto, small):
+    """On a lattice of 90 deg the issue's point has no admissible sequence: the search is
+    exhausted, and the refusal says so, with the lattice's resolution; the same point on the
+    default lattice: above."""
+    coarse = R.ReachPlanner(proto, small, lattice_step=90 * DEG)
+    with pytest.raises(R.ReachRefused) as e:
+        coarse.plan(*SPLIT_POINT)
+    assert e.value.code == R.ReachCode.NOT_ADMISSIBLE
+    assert "every 90 deg" in e.value.reason and "configurations searched" in e.value.reason
+    assert "not exhausted" not in e.value.reason
+
+
+def test_the_paper_law_times_its_moves_with_the_sequencer(proto, small):
+    slow = R.ReachPlanner(proto, small, params=S.SequencerParams(law="paper"))
+    plan = slow.plan(*DEMO_POINTS[1])
+    assert_plan_is_clear_and_admitted(proto, small, plan, slow)
+
+
+def test_a_tool_heading_for_the_long_arm_in_the_large_box():
+    desc, box = load_description("long_arm"), W.load_wing_box("large_wing")
+    planner = R.ReachPlanner(desc, box)
+    plan = planner.plan(1.6, 0.8, heading=-30 * DEG)
+    assert plan.tool[2] == pytest.approx(-30 * DEG, abs=1e-9) and plan.error < 1e-9
+    W.check_moves(desc, box, plan.start.q, plan.moves, plan.start.azimuth,
+                  angle_margin=planner.params.position_tolerance, tilt_limit=planner.params.tilt_limit)

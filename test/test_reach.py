@@ -118,3 +118,32 @@ def test_reach_and_the_wall_check_through_the_nodes(tmp_path):
         s.assert_safe()
     finally:
         s.close()
+
+
+@pytest.mark.ros
+@pytest.mark.lockstep
+@pytest.mark.slow
+def test_a_point_that_needs_a_joint_moved_twice_through_the_nodes(tmp_path):
+    """The issue's point, from the fold in the small box (the moves once each cross sin th = 0):
+    planned by the sequencer, run on the full dynamics in lock-step, within 2 mm."""
+    from gravsnake_interfaces.action import Reach
+    from rostools import System
+
+    point = (0.191, 0.198)
+    s = System(tmp_path, list(FOLDED), sim_params={"joint_state_rate": 100.0},
+               sequencer_params={"wing_box": "small_wing"})
+    try:
+        reach = s.client.action_client(Reach, "/sequencer/reach")
+        fb = []
+        status, res = s.run(reach, Reach.Goal(wing_box="small_wing", x=point[0], y=point[1]), timeout=600,
+                            feedback=fb)
+        assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
+        assert res.error_mm <= 2.0
+        assert math.hypot(res.tool[0] - point[0], res.tool[1] - point[1]) * 1000 == pytest.approx(res.error_mm)
+        joints = [j for j in (line.split()[0] for line in fb[0].plan) if j != "azimuth"]
+        assert len(joints) > len(set(joints)), fb[0].plan          # a joint moves more than once
+        assert len(res.links) == len(joints) and all(r.outcome.code == 0 for r in res.links)
+        print(f"reach {point}: {res.error_mm:.2f} mm, {len(res.links)} passive moves")
+        s.assert_safe()
+    finally:
+        s.close()

@@ -42,8 +42,12 @@ class Brute:
         self.admitted: dict = {}
 
     # --------------------------------------------------------------- the primitives
-    def in_band(self, q, k, t) -> bool:
+    def in_band(self, q, k, t, first=False) -> bool:
+        """In the gravity band, the target 2 deg (move.admit) and the start (but the arm's own
+        start) 3 deg from sin th = 0, where friction holds a link."""
         _A, _alpha, off = reduced_parameters(self.desc, list(q), self.desc.passive_joint_names[k])
+        if not first and abs(math.sin(q[k] + off)) < math.sin(3 * DEG):
+            return False
         try:
             bound.check_band(q[k] + off, t + off)
         except ValueError:
@@ -112,7 +116,7 @@ class Brute:
             if joint == last:
                 continue
             for t in values[k + 1]:
-                if abs(t - q[k]) > TOL and self.nested(q, k, t) and self.in_band(q, k, t) \
+                if abs(t - q[k]) > TOL and self.nested(q, k, t) and self.in_band(q, k, t, (az, q) == self.s0) \
                         and self.clear(az, q, joint, t):
                     q2 = list(q)
                     q2[k] = t
@@ -122,6 +126,7 @@ class Brute:
         """A path of moves from start to one of finals, or None when the lattice has none; the
         moves of every path found are admitted in turn (a refused one leaves the lattice)."""
         self.start_q = tuple(start[1])
+        self.s0 = (start[0], tuple(start[1]))
         values = [sorted({start[0], *AZIMUTHS})] + [sorted({*GRID, start[1][k]}) for k in range(len(start[1]))]
         refused = set()
         while True:
@@ -164,7 +169,7 @@ class Brute:
                 t = fq[k]
                 if joint == last or abs(t - q[k]) <= TOL:
                     continue
-                if self.nested(q, k, t) and self.in_band(q, k, t) and self.clear(az, q, joint, t):
+                if self.nested(q, k, t) and self.in_band(q, k, t, (az, q) == self.s0) and self.clear(az, q, joint, t):
                     q2 = list(q)
                     q2[k] = t
                     yield (az, tuple(q2), joint), (joint, t, q)
@@ -224,7 +229,8 @@ def test_the_brute_force_and_the_planner_agree(proto, small):
             for step in plan.steps:
                 if step.joint != W.AZIMUTH:
                     k = proto.joint_index(step.joint) - 1
-                    assert brute.in_band(q, k, step.target) and brute.nested(q, k, step.target), step
+                    first = (az, tuple(q)) == (start[0], tuple(start[1]))
+                    assert brute.in_band(q, k, step.target, first) and brute.nested(q, k, step.target), step
                     assert brute.admits(q, step.joint, step.target), step
                 assert brute.clear(az, q, step.joint, step.target), step
                 if step.joint == W.AZIMUTH:

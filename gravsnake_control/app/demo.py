@@ -258,6 +258,7 @@ class ReachRow:
     move_time: float        # s, the passive moves' elapsed
     error_mm: float
     message: str
+    search_time: float = math.nan   # s the planner took (here, from the measured arm)
 
 
 @dataclass
@@ -744,10 +745,12 @@ class Demo:
             for k, (x, y) in enumerate(REACH_POINTS, 1):
                 start = arm_now()
                 plan = None
+                t0 = time.perf_counter()
                 try:
                     plan = planner.plan(x, y, None, start) if start is not None else None
                 except ReachRefused as e:
                     self.console.say(f"{label}: the planner refuses ({x}, {y}): {e}")
+                searched = time.perf_counter() - t0
                 outcome = self._run_goal(self.reach_client, Reach.Goal(x=x, y=y), f"{label} point {k}")
                 res = outcome.result
                 ok = outcome.kind == "succeeded"
@@ -755,13 +758,16 @@ class Demo:
                                res.planned_time if res is not None else math.nan,
                                sum(r.elapsed for r in res.links) if res is not None else math.nan,
                                res.error_mm if res is not None and len(res.tool) else math.nan,
-                               outcome.message)
+                               outcome.message, searched)
                 self.report.reach.append(row)
                 if not ok:
                     self.fail(f"{label} point {k}: {outcome.kind}: {outcome.message}")
                     break
                 self.console.say(f"{label}: point {k} ({x}, {y}) m reached, {row.error_mm:.2f} mm off "
-                                 f"({row.moves} moves, planned {row.planned_time:.1f} s)")
+                                 f"({row.moves} moves, planned {row.planned_time:.1f} s in "
+                                 f"{row.search_time:.2f} s)")
+                if plan is not None:
+                    self.console.say(plan.summary())
                 if plan is not None and not self.args.no_figures:
                     path = self.out / f"reach_{k}.png"
                     plan_figure(self.desc, box, plan, path)
@@ -861,11 +867,11 @@ def reach_table(report: DemoReport) -> str:
     if not report.reach:
         return ""
     lines = [f"Reaching work points in the wing box '{WING_BOX}' (full dynamics), from folded",
-             f"  {'point [m]':<14}{'moves':>6}{'planned':>9}{'moves':>8}{'error':>8}  outcome",
-             f"  {'':<20}{'[s]':>9}{'[s]':>8}{'[mm]':>8}"]
+             f"  {'point [m]':<14}{'moves':>6}{'search':>8}{'planned':>9}{'moves':>8}{'error':>8}  outcome",
+             f"  {'':<20}{'[s]':>8}{'[s]':>9}{'[s]':>8}{'[mm]':>8}"]
     for r in report.reach:
-        lines.append(f"  ({r.point[0]:.2f}, {r.point[1]:.2f}){r.moves:>8}{r.planned_time:9.1f}{r.move_time:8.1f}"
-                     f"{r.error_mm:8.2f}  {'ok' if r.ok else r.message}")
+        lines.append(f"  ({r.point[0]:.2f}, {r.point[1]:.2f}){r.moves:>8}{r.search_time:8.2f}{r.planned_time:9.1f}"
+                     f"{r.move_time:8.1f}{r.error_mm:8.2f}  {'ok' if r.ok else r.message}")
     return "\n".join(lines) + "\n"
 
 

@@ -31,6 +31,9 @@ from gravsnake_control.units import DEG, wrap
 
 # move.admit refuses a target this close to sin th = 0; the lattice drops such moves at once
 ADMIT_TARGET_MARGIN = 2.0 * DEG
+# a move starting this close to sin th = 0 (but from the arm's start) is left out: on the full
+# dynamics friction held joint_3 1.9 deg from it against the escape tilt
+START_MARGIN = 3.0 * DEG
 MAX_STATES = 200_000         # configurations one search may expand before it stops
 MOVE_TIE = 1e-3              # s the search adds per move: of equal times, fewer moves
 HWEIGHT = 2.0                # the heuristic's weight: paths within this factor of the fastest
@@ -102,6 +105,8 @@ class Lattice:
             self.travel = [np.maximum(t, np.maximum(d / planner.params.nominal_speed, 2.0) + self.over)
                            for t in self.travel]
         self.sin_margin = math.sin(ADMIT_TARGET_MARGIN)
+        self.sin_escape = math.sin(START_MARGIN)
+        self.s0 = (start.azimuth, *start.q)
 
     def model(self, q: tuple, k: int) -> tuple[float, float]:
         """A and the offset of joint k at q; A depends on the distal angles only (cached so)."""
@@ -254,8 +259,8 @@ class Lattice:
             V, T = self._choices(self.free[k], k + 1, ncommitted - committed[k + 1] > 0, tag)
             A, off = self.model(q, k)
             th0 = q[k] + off
-            if abs(math.sin(th0)) < 1e-9:
-                continue
+            if abs(math.sin(th0)) < self.sin_escape and s != self.s0:
+                continue         # friction holds a link this close to sin th = 0 (but the arm's start)
             th = V + off
             moves = np.abs(V - q[k]) > self.tol        # a smaller one the sequencer skips
             in_band = (np.floor(th / math.pi) == math.floor(th0 / math.pi)) & (np.abs(np.sin(th)) >= self.sin_margin)
