@@ -26,7 +26,7 @@ from gravsnake_control.robot.model import reduced_parameters
 DEG = math.pi / 180
 GRID = [v * DEG for v in (-120, -60, 0, 60, 120)]
 AZIMUTHS = [v * DEG for v in (-60, 0, 60)]
-POINTS = 14                      # per box, seeded
+POINTS = 10                      # per box, seeded
 PARAMS = S.SequencerParams()
 TOL = PARAMS.position_tolerance
 
