@@ -232,9 +232,14 @@ def test_a_point_that_needs_a_joint_moved_twice(proto, small):
     assert_plan_is_clear_and_admitted(proto, small, plan, planner)
     W.check_moves(proto, small, plan.start.q, plan.moves, plan.start.azimuth,
                   angle_margin=planner.params.position_tolerance)
-    # each step's own clearance in the summary, not the first one's repeated
-    column = [line.split("clearance")[1] for line in plan.summary().splitlines()[1:]]
-    assert len(set(column)) == len(column)
+    # each step's own clearance in the summary (its moving links', sampled here), not the first one's
+    column = [float(line.split("clearance")[1].split("mm")[0]) for line in plan.summary().splitlines()[1:]]
+    state = plan.start
+    for step, shown in zip(plan.steps, column, strict=True):
+        widen = 0.0 if step.kind == "azimuth" else planner.params.position_tolerance    # as the sweep
+        moved = sampled_clearance(proto, small, state, step.joint, step.target, widen, links=step.sweep.moving)
+        assert abs(shown - moved * 1000) <= 2.0, (step.joint, shown, moved)
+        state = state.with_joint(proto, step.joint, step.target)
 
 
 def test_a_refusal_on_a_coarse_lattice_says_what_was_searched(proto, small):

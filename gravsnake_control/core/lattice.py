@@ -56,7 +56,6 @@ class Stats:
     nesting: int = 0
     collide: int = 0
     stopped: bool = False
-    hits: Counter = field(default_factory=Counter)
     refused: Counter = field(default_factory=Counter)
 
 
