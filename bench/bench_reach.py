@@ -3,7 +3,7 @@ missed; not a test).
 
 Run from the repository root::
 
-    .venv/bin/python bench/bench_reach.py [--points N]
+    .venv/bin/python bench/bench_reach.py [--points N] [--long-points N]
 
 Seeded work points around the base (within 0.3-1.0 of the arm's reach, bearing +-90 deg, in
 the box) are planned from the fold at azimuth 0 with the fast law, one ``ReachPlanner`` per arm
@@ -95,21 +95,24 @@ def run(desc, box, n: int, seed: int):
         except ReachRefused as e:
             codes[e.code.name] += 1
         times.append(time.perf_counter() - t0)
+        print(f"  {desc.name} ({x:.3f}, {y:.3f}) m: {times[-1]:.2f} s", flush=True)
     return times, searched, moves, codes
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--points", type=int, default=20, help="points per arm and box (default 20)")
+    ap.add_argument("--points", type=int, default=12, help="points per box for the prototype (default 12)")
+    ap.add_argument("--long-points", type=int, default=6, help="points for the 6- and 8-link arms (default 6)")
     a = ap.parse_args(argv)
     large, small = load_wing_box("large_wing"), load_wing_box("small_wing")
     proto, long_arm, eight = load_description("prototype"), load_description("long_arm"), generated_arm()
-    cases = [(proto, small, 1), (proto, large, 2), (long_arm, large, 3), (eight, large, 4)]
+    cases = [(proto, small, 1, a.points), (proto, large, 2, a.points), (long_arm, large, 3, a.long_points),
+             (eight, large, 4, a.long_points)]
     print(f"{'arm':22s} {'box':10s} {'n':>2s} {'median':>8s} {'max':>8s} {'expanded':>14s} {'moves':>6s}  "
           "refusals / target")
     missed, medians = [], {}
-    for desc, box, seed in cases:
-        times, searched, moves, codes = run(desc, box, a.points, seed)
+    for desc, box, seed, n in cases:
+        times, searched, moves, codes = run(desc, box, n, seed)
         med, worst = statistics.median(times), max(times)
         medians[desc.n] = med
         exp = f"{statistics.median(searched):.0f}/{max(searched)}" if searched else "-"

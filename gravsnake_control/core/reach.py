@@ -10,21 +10,17 @@ current one such that
   the certificate or the sigmoid's tilt; the reference it estimates faster first) and stays in
   its gravity band (no ``sin th = 0`` on the way, :func:`gravsnake_control.laws.bound.check_band`);
 * links leave the fold proximal first and enter it distal first (the nested channels);
-* the estimated total time is the smallest among the candidates.
+* the estimated total time is within a factor (``lattice.HWEIGHT``) of the fastest on the lattice.
 
 Moves are azimuth turns (every brake engaged, tilt 0: the arm turns rigidly about the base) and
 single passive-link moves (the others locked); a joint may move any number of times. The search
-is a lazy A* over a lattice of configurations: each passive angle on a grid (``lattice_step``,
-10 deg) plus its start, fold and final values, the azimuth at its start and the finals'. The
-finals are the configurations that put the tool on the point (azimuth on a grid, both elbows;
-proximal joints of a longer arm at the start's or a named configuration's angles). An edge is a
-move in its gravity band (no ``sin th = 0`` on the way or within 2 deg of its end), costed by
-``bound.minimum_time`` plus the sequencer's overhead (vectorised, ``bound.minimum_times``); the
-swept region is checked when A* expands the edge, the sequencer's ``plan_link`` only on the moves
-of a shortest path (lazy shortest path: a refused move leaves the lattice, a longer time
-replaces the bound, and A* runs again). The heuristic (one move per joint off its final value,
-at the joint's largest A, and the azimuth turn) is a lower bound, so the plan is the fastest on
-the lattice. A refusal after the lattice is exhausted says so, with the resolution.
+(:mod:`gravsnake_control.core.lattice`) is a weighted A* over a lattice of configurations: each
+passive angle on a grid (``lattice_step``, 10 deg) plus its start, fold and final values, the
+azimuth at its start and the finals'. The finals are the configurations that put the tool on the
+point (azimuth on a grid, both elbows; proximal joints of a longer arm at the start's or a named
+configuration's angles). The sequencer's ``plan_link`` is asked only of the moves of a path found
+(a refused move leaves the lattice, its own time replaces the estimate, and the search runs
+again). A refusal after the lattice is exhausted says so, with the resolution.
 
 A point that cannot be reached gets :class:`~gravsnake_control.geometry.wing_box.ReachRefused` with a
 :class:`~gravsnake_control.geometry.wing_box.ReachCode` and a reason naming the wall, the limit or the
@@ -129,12 +125,14 @@ class ReachPlan:
         How far the tool may land from ``tool`` when each passive joint ends within its tolerance
         (sum of tolerance x distance from its axis to the tool), m.
     candidates : int
-        Candidates (final configuration x order) that passed the cheap checks.
+        The clear final configurations the search aimed at.
     timed : int
-        Of those, how many were timed with the sequencer's admissions.
+        The passive moves the sequencer admitted (timed) for this plan's search.
     fastest : bool
-        Whether no other candidate can be faster (the search ran until the lower bound of the
-        rest exceeded this plan's time, within ``max_exact`` timings).
+        Whether the search ran to the path it returns: at most ``lattice.HWEIGHT`` times the
+        fastest on the lattice (the weighted A*'s bound).
+    searched : int
+        Configurations the search expanded.
     """
 
     target: tuple[float, float]
