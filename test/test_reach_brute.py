@@ -194,15 +194,18 @@ def sample_points(box, desc, n, seed):
 def test_the_brute_force_and_the_planner_agree(proto, small):
     large = W.load_wing_box("large_wing")
     tally = {}
+    # the seeded points, and in the small box three whose refusals differ: blocked by the fuel
+    # pipe, in it, outside the box
+    extra = {small.name: [(0.70, 0.20), (0.67, 0.10), (1.2, 0.5)], large.name: []}
     for box, seed in ((small, 3), (large, 4)):
         brute = Brute(proto, box)
         planner = R.ReachPlanner(proto, box)
         start = (0.0, tuple(proto.configuration("folded")))
         margin = W.DEFAULT_MARGIN
         tool_obstacles = W.plan_obstacles(proto, box, PARAMS.tilt_limit, W.DEFAULT_MARGIN)[-1]
-        for x, y in sample_points(box, proto, POINTS, seed):
+        for x, y in sample_points(box, proto, POINTS, seed) + extra[box.name]:
             inside = [o.name for o in tool_obstacles if o.footprint.contains((x, y))]
-            finals = [] if inside else brute.finals(x, y)
+            finals = [] if inside or not box.inside(x, y) else brute.finals(x, y)
             clear = [f for f in finals
                      if W.configuration_clearance(proto, box, f[0], f[1], PARAMS.tilt_limit, margin).distance >= margin]
             path = brute.search(start, clear) if clear else None
@@ -212,12 +215,14 @@ def test_the_brute_force_and_the_planner_agree(proto, small):
                 code = e.code
                 tally[code.name] = tally.get(code.name, 0) + 1
                 assert path is None, f"({x}, {y}) in {box.name}: the brute force reaches it ({path}); planner: {e}"
-                if code == R.ReachCode.BEYOND_REACH:
+                if code == R.ReachCode.OUTSIDE_BOX:
+                    assert not box.inside(x, y)
+                elif code == R.ReachCode.BEYOND_REACH:
                     assert not finals
                 elif code == R.ReachCode.IN_OBSTACLE:
                     assert inside == [e.obstacle]
                 elif code == R.ReachCode.BLOCKED:        # the wall or obstacle named
-                    assert finals and not clear and e.obstacle and e.obstacle in e.reason, (x, y, box.name, e)
+                    assert not clear and e.obstacle and e.obstacle in e.reason, (x, y, box.name, e)
                 else:
                     assert code == R.ReachCode.NOT_ADMISSIBLE, (x, y, box.name, e)
                     assert "lattice" in e.reason and "10 deg" in e.reason
@@ -242,3 +247,4 @@ def test_the_brute_force_and_the_planner_agree(proto, small):
             tally["brute reached"] = tally.get("brute reached", 0) + (path is not None)
     print("brute force vs planner:", tally)
     assert tally.get("reached", 0) >= 4 and tally.get("brute reached", 0) >= 3
+    assert {"BLOCKED", "IN_OBSTACLE", "OUTSIDE_BOX"} <= set(tally)
