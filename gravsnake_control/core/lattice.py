@@ -34,7 +34,7 @@ ADMIT_TARGET_MARGIN = 2.0 * DEG
 # a move starting this close to sin th = 0 (but from the arm's start) is left out: on the full
 # dynamics friction held joint_3 1.9 deg from it against the escape tilt
 START_MARGIN = 3.0 * DEG
-MAX_STATES = 20_000          # configurations one search may expand before it stops (its refusal says so)
+MAX_STATES = 10_000          # configurations one search may expand before it stops (its refusal says so)
 MOVE_TIE = 1e-3              # s the search adds per move: of equal times, fewer moves
 HWEIGHT = 2.0                # the heuristic's weight: paths within this factor of the fastest
 TRAVEL_STEP = 0.5 * DEG      # rad between the entries of travel_bound's table
