@@ -60,6 +60,7 @@ def generated_arm(passive: int = 7):
     working = [50.0] + [-95.0 if i % 2 == 0 else 95.0 for i in range(passive - 1)]
     data = {**{k: v for k, v in data.items() if k != "canopen"}, "name": f"generated_{passive + 1}_link",
             "links": out, "configurations": {"folded": {"deg": fold, "tolerance_deg": 4.0},
+                                             "straight": {"deg": [0.0] * passive},
                                              "working": {"deg": working}}}
     return parse_description(data, f"<long_arm with {passive} passive links>")
 
@@ -84,25 +85,28 @@ def run(desc, box, n: int, seed: int):
         planner.plan(*warm, start=start)
     except ReachRefused:
         pass
-    times, searched, moves, codes = [], [], [], Counter()
+    times, searched, moves, codes, planned = [], [], [], Counter(), []
     for x, y in points(desc, box, n, seed):
         t0 = time.perf_counter()
         try:
             plan = planner.plan(x, y, start=start)
             codes["planned"] += 1
+            planned.append(True)
             searched.append(plan.searched)
             moves.append(len(plan.steps))
         except ReachRefused as e:
             codes[e.code.name] += 1
+            planned.append(False)
         times.append(time.perf_counter() - t0)
         print(f"  {desc.name} ({x:.3f}, {y:.3f}) m: {times[-1]:.2f} s", flush=True)
-    return times, searched, moves, codes
+    return times, searched, moves, codes, planned
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--points", type=int, default=12, help="points per box for the prototype (default 12)")
     ap.add_argument("--long-points", type=int, default=6, help="points for the 6- and 8-link arms (default 6)")
+    ap.add_argument("--only", help="run only the arms whose name contains this")
     a = ap.parse_args(argv)
     large, small = load_wing_box("large_wing"), load_wing_box("small_wing")
     proto, long_arm, eight = load_description("prototype"), load_description("long_arm"), generated_arm()
@@ -112,9 +116,13 @@ def main(argv=None) -> int:
           "refusals / target")
     missed, medians = [], {}
     for desc, box, seed, n in cases:
-        times, searched, moves, codes = run(desc, box, n, seed)
+        if a.only and a.only not in desc.name:
+            continue
+        times, searched, moves, codes, ok_ = run(desc, box, n, seed)
         med, worst = statistics.median(times), max(times)
-        medians[desc.n] = med
+        planned = [t for t, ok in zip(times, ok_) if ok]
+        if planned:
+            medians[desc.n] = statistics.median(planned)
         exp = f"{statistics.median(searched):.0f}/{max(searched)}" if searched else "-"
         mv = f"{statistics.median(moves):.0f}" if moves else "-"
         note = ", ".join(f"{k} {v}" for k, v in sorted(codes.items()))
@@ -127,9 +135,8 @@ def main(argv=None) -> int:
                 missed.append(f"{desc.name} in {box.name}")
         print(f"{desc.name:22s} {box.name:10s} {desc.n:2d} {med:7.2f}s {worst:7.2f}s {exp:>14s} {mv:>6s}  {note}",
               flush=True)
-    if 6 in medians and 8 in medians:
-        print(f"median time 8 links / 6 links: {medians[8] / medians[6]:.2f} "
-              f"(3 links: {medians[3]:.2f} s, 6: {medians[6]:.2f} s, 8: {medians[8]:.2f} s)")
+    if medians:
+        print("median time of the planned points: " + ", ".join(f"{n} links {t:.2f} s" for n, t in sorted(medians.items())))
     print(f"\nbench_reach: {'all targets met' if not missed else 'MISSED: ' + ', '.join(missed)}")
     return 1 if missed else 0
 
