@@ -204,7 +204,7 @@ class ReachPlanner:
     lattice_step : float
         rad between the passive angles of the search's lattice (``docs/wing_box.md``).
     folds : bool
-        Whether orders through the fold are tried (False: direct orders only).
+        Whether the fold's angles are lattice values (False: only the grid's, the start's and the finals').
     """
 
     def __init__(self, desc: RobotDescription, box: WingBox, params: seq.SequencerParams | None = None,
