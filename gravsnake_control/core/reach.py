@@ -52,8 +52,6 @@ from gravsnake_control.units import DEG, wrap
 AZIMUTH_LIMITS = (-90.0 * DEG, 90.0 * DEG)   # rad, when the description has no azimuth block
 AZIMUTH_SPEED = 0.5                          # rad/s, likewise
 TOOL_TOLERANCE = 0.002                       # m: the predicted tool point must be this close
-# move.admit refuses a target this close to sin th = 0; the estimate drops such candidates early
-# (plan_link, which decides, costs up to a second a move)
 LATTICE_STEP = 10.0 * DEG                    # rad between the passive angles of the search's lattice
 MAX_ROUNDS = 200                             # shortest paths the sequencer may refuse a move of, in turn
 
