@@ -330,3 +330,16 @@ def test_a_deploy_has_the_controller_admit_each_next_link_while_the_one_before_m
     # once, for joint_3, while joint_2 moved, at the configuration joint_2's move leaves
     assert [(j, moving) for j, _, moving in asked] == [("joint_3", True)]
     assert asked[0][1] == pytest.approx([working[0], q[1]])
+
+
+def test_a_move_may_start_once_the_tilt_is_back_at_0_and_not_before():
+    """level_problem (identify's check before each move): a tilt on its way back to 0 with every
+    brake engaged is waited for up to brake_timeout; a tilt that stays is the reason given."""
+    desc, port = port_at("prototype", [0.5, 35, 30])      # the drive returns from 0.5 deg to 0
+    assert "tilt is 0.450 deg" in sq.not_safe(port.snapshot(), PARAMS)     # its encoder count
+    t0 = port.now()
+    assert sq.run_sync(sq.level_problem(port, PARAMS)) == ""
+    assert port.now() > t0 and abs(port.snapshot().positions["joint_1"]) <= PARAMS.tilt_zero_tolerance
+    desc, port = port_at("prototype", [0.5, 35, 30])
+    short = sq.SequencerParams(encoder_resolution=PARAMS.encoder_resolution, brake_timeout=0.01)
+    assert "tilt is" in sq.run_sync(sq.level_problem(port, short))

@@ -702,10 +702,10 @@ async def identify_joint(port: sq.RobotPort, desc: RobotDescription, joint: str,
     try:
         for ci, qc in enumerate(configs):
             say(IdentifyPhase.CHECK, ci, 0)
-            snap = port.snapshot()
-            problem = sq.not_safe(snap, params)
+            problem = await sq.level_problem(port, params)
             if problem:
                 return await fail(OutcomeCode.NOT_SAFE, problem)
+            snap = port.snapshot()
             q_now = _passive(snap, desc)
             if np.any(np.abs(q_now - qc) > params.position_tolerance):
                 say(IdentifyPhase.POSITION, ci, 0)
@@ -727,10 +727,10 @@ async def identify_joint(port: sq.RobotPort, desc: RobotDescription, joint: str,
                     say(IdentifyPhase.EXCITE, ci, m)
                     if port.cancel_requested():
                         return await fail(OutcomeCode.CANCELED, f"canceled before move {m + 1} of {nm}")
-                    snap = port.snapshot()
-                    problem = sq.not_safe(snap, params)
+                    problem = await sq.level_problem(port, params)    # the last move's tilt back at 0
                     if problem:
                         return await fail(OutcomeCode.NOT_SAFE, problem)
+                    snap = port.snapshot()
                     q = _passive(snap, desc)
                     x = float(q[i - 1])
                     offset = model(desc, q, joint).offset

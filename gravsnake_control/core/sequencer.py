@@ -588,6 +588,20 @@ def _level_only(snap: Snapshot, params: SequencerParams) -> bool:
     return bool(snap.brakes) and all(snap.brakes.values()) and snap.age <= params.joint_state_timeout
 
 
+async def level_problem(port: RobotPort, params: SequencerParams) -> str:
+    """Why the robot is not in the state a move may start from ('' if it is, :func:`not_safe`),
+    after waiting up to ``brake_timeout`` while every brake holds and only the tilt is still on
+    its way back to 0: a MoveLink's result comes when the setpoint is back at 0, the servo's
+    tilt follows it a few tens of ms later."""
+    deadline = port.now() + params.brake_timeout
+    while True:
+        snap = port.snapshot()
+        problem = not_safe(snap, params)
+        if not problem or not _level_only(snap, params) or port.now() > deadline:
+            return problem
+        await port.sleep(0.02)
+
+
 def _add(a: float, b: float) -> float:
     """``a + b``, where a NaN ``a`` (a phase the controller did not report) counts as 0."""
     return (a if math.isfinite(a) else 0.0) + b
