@@ -397,6 +397,7 @@ def test_the_devices_reach_the_safe_state_without_the_master(proto, rigs, master
     cmd = Commander(rig.master, TILT)
     moving(rig)
     kill(rig.master)
+    held = rig.master._tilt[0]      # the drive's last setpoint: no other reaches it from here on
     cmd.stop()
     consumer = proto.canopen.consumer_time
     engage = proto.links[1].brake.engage_delay
@@ -411,8 +412,9 @@ def test_the_devices_reach_the_safe_state_without_the_master(proto, rigs, master
         t0 = rig.plant.t
         wait_for(lambda: rig.plant.t >= t0 + engage + MARGIN, 1.0, "the plant past the engage delay")
         assert not rig.truth()[1]["joint_2"], "the brake engaged though its error mode was 0"
-    # quick stop: the drive holds where it was, not back at 0
-    assert abs(rig.tilt() - TILT) < 0.003, rig.tilt()
+    # quick stop: the drive holds at the last setpoint the master sent, not back at 0 (a master
+    # whose commander starved past cmd_timeout had begun its ramp to 0: that is not TILT then)
+    assert abs(rig.tilt() - held) < 0.003 and abs(rig.tilt()) > abs(TILT) / 2, (rig.tilt(), held)
 
 
 @realtime
