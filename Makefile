@@ -23,9 +23,10 @@ test: setup
 bench: setup
 	@$(PY) bench/run_all.py $(BENCH_ARGS)
 
-# The documented colcon build of both packages in a scratch workspace, and its controller.
+# The documented colcon build of both packages in a scratch workspace, every file compiled anew
+# (make test reuses the interfaces' C++ that setup compiled: test/test_workspace.py), and its controller.
 colcon-check: setup
-	@$(PY) -m pytest -s test/test_workspace.py -k colcon $(PYTEST_ARGS)
+	@GRAVSNAKE_COLCON_FROM_SCRATCH=1 $(PY) -m pytest -s test/test_workspace.py -k colcon $(PYTEST_ARGS)
 
 # Re-pin requirements.lock from what is installed (after changing requirements.in).
 lock:

@@ -9,6 +9,12 @@
   packages into a scratch workspace, and the controller it installs starts from
   ``install/setup.bash`` and serves its parameters. The build starts with the session, in the
   background at idle priority (conftest.py), and the colcon tests wait for it.
+* In that build, gravsnake_interfaces' build tree is the one ``tools/setup.sh`` compiled from
+  the same CMake project (linked into the scratch build base): colcon configures, builds and
+  installs the package as it does any ament_cmake tree, and the generated C++ that setup
+  compiled already is not compiled again (that is about 110 CPU-seconds, a tenth of the
+  suite's). The tree is put back as setup left it: its install prefix and install manifest.
+  ``GRAVSNAKE_COLCON_FROM_SCRATCH=1`` (``make colcon-check`` sets it) compiles everything anew.
 """
 
 from __future__ import annotations
@@ -264,6 +270,7 @@ class ColconBuild:
     def __init__(self):
         self.ws = Path(tempfile.mkdtemp(prefix="gravsnake-colcon-"))
         self.before = _ignored()
+        self.reused = None if os.environ.get("GRAVSNAKE_COLCON_FROM_SCRATCH") else _SetupTree.lend(self.ws)
         self.cmd = ["colcon", "--log-base", str(self.ws / "log"), "build",
                     "--base-paths", str(ROOT), str(ROOT / "gravsnake_interfaces"),
                     "--build-base", str(self.ws / "build"), "--install-base", str(self.ws / "install"),
@@ -285,6 +292,7 @@ class ColconBuild:
         output = self.out.read()
         print(f"colcon build of both packages: {time.monotonic() - self.t0:.1f} s since the session "
               f"started it in the background, {time.monotonic() - waited:.1f} s of them waited for here")
+        self._give_back()
         assert code == 0, f"{shlex.join(self.cmd)} failed:\n{output[-6000:]}"
         assert "Summary: 2 packages finished" in output, output[-6000:]
         assert _ignored() == self.before, "colcon wrote into the source tree: " + str(_ignored() - self.before)
@@ -297,8 +305,56 @@ class ColconBuild:
                 self.proc.wait(30)
             except subprocess.TimeoutExpired:
                 self.proc.kill()
+                self.proc.wait(10)
+        self._give_back()
         self.out.close()
         shutil.rmtree(self.ws, ignore_errors=True)
+
+
+    def _give_back(self) -> None:
+        if self.reused is not None:
+            self.reused.give_back()
+            self.reused = None
+
+
+class _SetupTree:
+    """The build tree of gravsnake_interfaces that tools/setup.sh compiled, lent to one colcon
+    build: linked as ``<ws>/build/gravsnake_interfaces`` (CMake works in the tree's real path,
+    the one its cache names) and held under a lock, so two sessions never configure it at once."""
+
+    def __init__(self, tree: Path, lock):
+        self.tree, self.lock = tree, lock
+        self.manifest = tree / "install_manifest.txt"
+        self.saved = self.manifest.read_bytes() if self.manifest.exists() else None
+
+    @classmethod
+    def lend(cls, ws: Path) -> "_SetupTree | None":
+        """The tree linked into ``ws``; None when setup left no complete tree (a full build then)."""
+        import fcntl
+        tree = ROOT / "build" / "venv" / "gravsnake_interfaces"
+        if not (tree / "CMakeCache.txt").is_file():
+            return None
+        lock = open(tree.parent / "gravsnake_interfaces.colcon-lock", "w")
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        (ws / "build").mkdir()
+        (ws / "build" / "gravsnake_interfaces").symlink_to(tree, target_is_directory=True)
+        return cls(tree, lock)
+
+    def give_back(self) -> None:
+        """The tree as setup left it: its install prefix (the venv), its manifest, no colcon files."""
+        try:
+            out = subprocess.run(["cmake", f"-DCMAKE_INSTALL_PREFIX={VENV}", str(self.tree)], env=_ros_env(),
+                                 capture_output=True, text=True, timeout=300)
+            assert out.returncode == 0, f"re-configuring {self.tree} for the venv failed:\n{out.stdout[-3000:]}"
+            if self.saved is None:
+                self.manifest.unlink(missing_ok=True)
+            else:
+                self.manifest.write_bytes(self.saved)
+            for name in ("cmake_args.last", "colcon_build.rc", "colcon_command_prefix_build.sh",
+                         "colcon_command_prefix_build.sh.env"):
+                (self.tree / name).unlink(missing_ok=True)
+        finally:
+            self.lock.close()
 
 
 _build: ColconBuild | None = None
@@ -323,8 +379,8 @@ def colcon_ws():
     return build.ws
 
 
-# The build is 60-100 s on two idle cores, several minutes on a loaded machine. Under xdist both
-# colcon tests run on the worker of the ROS tests, so that one build serves them.
+# The build is about 10 s on setup's compiled tree (60-100 s from scratch on two idle cores). Under
+# xdist both colcon tests run on the worker of the ROS tests, so that one build serves them.
 @pytest.mark.slow
 @pytest.mark.xdist_group("ros")
 @pytest.mark.timeout(1800)
