@@ -6,7 +6,7 @@ final configuration's azimuth, the one or two passive moves into it. Every move 
 project's primitives alone: the gravity band (``bound.check_band``, and the admission's 2 deg
 from sin th = 0), the nested channels' order, the swept region (``wing_box.check_moves``) and the
 sequencer's admission (``sequencer.plan_link``, asked only of the moves of a path found, which
-leaves the lattice if refused). Its lattice is a part of the planner's (10 deg, the finals'
+leaves the lattice if refused). Its lattice is a part of the planner's (5 deg, the finals'
 azimuths every 5 deg), so every point it reaches the planner must reach; each plan's moves are
 checked again here, and each refusal's code must be what the brute force saw.
 """
@@ -225,7 +225,7 @@ def test_the_brute_force_and_the_planner_agree(proto, small):
                     assert not clear and e.obstacle and e.obstacle in e.reason, (x, y, box.name, e)
                 else:
                     assert code == R.ReachCode.NOT_ADMISSIBLE, (x, y, box.name, e)
-                    assert "lattice" in e.reason and "10 deg" in e.reason
+                    assert "lattice" in e.reason and f"every {planner.lattice_step / DEG:g} deg" in e.reason
                 continue
             tally["reached"] = tally.get("reached", 0) + 1
             assert plan.error <= R.TOOL_TOLERANCE

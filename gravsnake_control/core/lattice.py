@@ -93,6 +93,8 @@ class Lattice:
         self.values += [np.unique(np.concatenate([self.free[k], self.F[:, k + 1]])) for k in range(self.n)]
         self.lines: dict = {}
         self.cleared: dict = {}
+        self.passive: dict = {}
+        self.joint_costs: dict = {}
         self.boxes = [(np.array([o.lo[:2] for o in obs]).reshape(-1, 2), np.array([o.hi[:2] for o in obs]).reshape(-1, 2))
                       for obs in planner.obstacles]
         self.need_passive = planner.margin + planner.allowance
@@ -148,11 +150,15 @@ class Lattice:
     def _costs(self, s: tuple) -> np.ndarray:
         """Per final and coordinate, a lower bound of the time to bring it there from s (one move
         each: overhead + 2 sqrt(|d| / U), |sin th| <= 1; a turn's |d| / speed)."""
-        d = np.abs(self.F - np.asarray(s))
-        out = np.empty_like(d)
-        out[:, 0] = d[:, 0] / self.p.az_speed
-        for k in range(self.n):
-            out[:, k + 1] = self._joint_cost(k, d[:, k + 1])
+        q = s[1:]
+        passive = self.joint_costs.get(q)
+        if passive is None:
+            d = np.abs(self.F[:, 1:] - np.asarray(q))
+            passive = np.stack([self._joint_cost(k, d[:, k]) for k in range(self.n)], 1)
+            self.joint_costs[q] = passive
+        out = np.empty((len(self.F), self.n + 1))
+        out[:, 0] = np.abs(self.F[:, 0] - s[0]) / self.p.az_speed
+        out[:, 1:] = passive
         return out
 
     def _joint_cost(self, k: int, d: np.ndarray) -> np.ndarray:
@@ -236,46 +242,61 @@ class Lattice:
         channels' order. The walls (:meth:`move_clear`) and the sequencer are checked when the
         search takes one up."""
         p, F = self.p, self.F
-        q = s[1:]
         costs = self._costs(s)
         base = costs.sum(1)
-        committed = [v not in fs for v, fs in zip(s, self.free_sets)]
-        ncommitted = sum(committed)
         out = []
         if last != AZIMUTH:
             V = self.az_free[np.abs(self.az_free - s[0]) > 1e-12]
-            T = np.full(len(V), tag)
             cost = np.abs(V - s[0]) / p.az_speed + MOVE_TIE
             hv = (base - costs[:, 0] + np.abs(V[:, None] - F[None, :, 0]) / p.az_speed).min(1)
-            out += [(AZIMUTH, v, c, int(t), h) for v, c, t, h in zip(V.tolist(), cost.tolist(), T.tolist(), hv.tolist())]
+            out += [(AZIMUTH, v, c, tag, h) for v, c, h in zip(V.tolist(), cost.tolist(), hv.tolist())]
+        moves, band, nesting = self._passive(s[1:], tag, last, s == self.s0)
+        stats.band += band
+        stats.nesting += nesting
+        for joint, k, V, cost, T, ck in moves:
+            hv = (base - costs[:, k + 1] + ck).min(1)
+            out += [(joint, v, c, t, h) for v, c, t, h in zip(V, cost, T, hv.tolist())]
+        return out
+
+    def _passive(self, q: tuple, tag: int, last, at_start: bool):
+        """The passive moves of :meth:`successors` from the passive angles q (the azimuth changes
+        none of their checks nor costs, so they are cached): per joint its targets, costs, tags and
+        the heuristic's table to each final; and the moves dropped for the band and the nesting."""
+        key = (q, tag, last, at_start)
+        hit = self.passive.get(key)
+        if hit is not None:
+            return hit
+        p, F = self.p, self.F
+        committed = [False] + [v not in fs for v, fs in zip(q, self.free_sets[1:])]
+        ncommitted = sum(committed)
         folded = p.folded
+        out, band, nesting = [], 0, 0
         for k, joint in enumerate(self.names):
             if joint == last:
                 continue
             if folded is not None and any(p._is_folded(q, i) for i in range(k)):
-                stats.nesting += 1         # links leave the fold proximal first
+                nesting += 1         # links leave the fold proximal first
                 continue
             V, T = self._choices(self.free[k], k + 1, ncommitted - committed[k + 1] > 0, tag)
             A, off = self.model(q, k)
             th0 = q[k] + off
-            if abs(math.sin(th0)) < self.sin_escape and s != self.s0:
+            if abs(math.sin(th0)) < self.sin_escape and not at_start:
                 continue         # friction holds a link this close to sin th = 0 (but the arm's start)
             th = V + off
             moves = np.abs(V - q[k]) > self.tol        # a smaller one the sequencer skips
             in_band = (np.floor(th / math.pi) == math.floor(th0 / math.pi)) & (np.abs(np.sin(th)) >= self.sin_margin)
-            stats.band += int((moves & ~in_band).sum())
+            band += int((moves & ~in_band).sum())
             ok = moves & in_band
             if folded is not None and not all(p._is_folded(q, i) for i in range(k + 1, self.n)):
                 ok &= np.abs(V - folded[k]) > p.fold_tolerance      # links enter the fold distal first
-            V, T, th = V[ok], T[ok], th[ok]
+            V, T = V[ok], T[ok]
             if not len(V):
                 continue
             cost = self.move_costs(q[k], V, off, A) + self.over + MOVE_TIE
-            to_f = np.abs(V[:, None] - F[None, :, k + 1])
-            ck = self._joint_cost(k, to_f)
-            hv = (base - costs[:, k + 1] + ck).min(1)
-            out += [(joint, v, c, int(t), h) for v, c, t, h in zip(V.tolist(), cost.tolist(), T.tolist(), hv.tolist())]
-        return out
+            ck = self._joint_cost(k, np.abs(V[:, None] - F[None, :, k + 1]))
+            out.append((joint, k, V.tolist(), cost.tolist(), T.tolist(), ck))
+        self.passive[key] = hit = (out, band, nesting)
+        return hit
 
     def search(self, s0: tuple, admitted: dict, stats: "Stats"):
         """One weighted A* from ``s0`` = (azimuth, q...) with the admissions known so far

@@ -15,7 +15,7 @@ current one such that
 Moves are azimuth turns (every brake engaged, tilt 0: the arm turns rigidly about the base) and
 single passive-link moves (the others locked); a joint may move any number of times. The search
 (:mod:`gravsnake_control.core.lattice`) is a weighted A* over a lattice of configurations: each
-passive angle on a grid (``lattice_step``, 10 deg) plus its start, fold and final values, the
+passive angle on a grid (``lattice_step``: 5 deg for two passive joints, else 10) plus its start, fold and final values, the
 azimuth at its start and the finals'. The finals are the configurations that put the tool on the
 point (azimuth on a grid, both elbows; proximal joints of a longer arm at the start's or a named
 configuration's angles). The sequencer's ``plan_link`` is asked only of the moves of a path found
@@ -52,7 +52,7 @@ from gravsnake_control.units import DEG, wrap
 AZIMUTH_LIMITS = (-90.0 * DEG, 90.0 * DEG)   # rad, when the description has no azimuth block
 AZIMUTH_SPEED = 0.5                          # rad/s, likewise
 TOOL_TOLERANCE = 0.002                       # m: the predicted tool point must be this close
-LATTICE_STEP = 10.0 * DEG                    # rad between the passive angles of the search's lattice
+LATTICE_STEPS = (5.0 * DEG, 10.0 * DEG)      # rad between the lattice's passive angles: two passive joints, more
 MAX_ROUNDS = 200                             # shortest paths the sequencer may refuse a move of, in turn
 
 
@@ -163,6 +163,12 @@ class ReachPlan:
         return "\n".join(lines)
 
 
+def default_lattice_step(desc: RobotDescription) -> float:
+    """The lattice's step between passive angles, rad: 5 deg for two passive joints, else 10 deg
+    (the configurations grow as ``(360 / step) ** n``; ``docs/wing_box.md`` has the measurements)."""
+    return LATTICE_STEPS[0] if len(desc.passive_joint_names) <= 2 else LATTICE_STEPS[1]
+
+
 def azimuth_settings(desc: RobotDescription, limits=None, speed=None) -> tuple[tuple[float, float], float]:
     """Azimuth limits (rad) and speed (rad/s): the arguments, else the description's ``azimuth``
     (attributes ``lower``, ``upper``, ``max_speed``), else ±90 deg and 0.5 rad/s."""
@@ -199,8 +205,9 @@ class ReachPlanner:
         m kept from every wall and obstacle.
     azimuth_step : float
         rad between the azimuths tried for a point given without heading.
-    lattice_step : float
-        rad between the passive angles of the search's lattice (``docs/wing_box.md``).
+    lattice_step : float, optional
+        rad between the passive angles of the search's lattice; default
+        :func:`default_lattice_step` (``docs/wing_box.md``).
     folds : bool
         Whether the fold's angles are lattice values (False: only the grid's, the start's and the finals').
     """
@@ -208,7 +215,7 @@ class ReachPlanner:
     def __init__(self, desc: RobotDescription, box: WingBox, params: seq.SequencerParams | None = None,
                  azimuth_limits=None, azimuth_speed=None, margin: float = DEFAULT_MARGIN,
                  azimuth_step: float = 5.0 * DEG, folds: bool = True,
-                 lattice_step: float = LATTICE_STEP):
+                 lattice_step: float | None = None):
         self.desc, self.box = desc, box
         self.params = params or seq.SequencerParams()
         (self.az_lo, self.az_hi), self.az_speed = azimuth_settings(desc, azimuth_limits, azimuth_speed)
@@ -216,6 +223,8 @@ class ReachPlanner:
             raise ReachRefused(ReachCode.INVALID, f"margin {margin} m must be >= 0")
         self.margin, self.azimuth_step = float(margin), float(azimuth_step)
         self.folds = bool(folds)
+        if lattice_step is None:
+            lattice_step = default_lattice_step(desc)
         if not (math.isfinite(lattice_step) and 0.5 * DEG <= lattice_step <= 90.0 * DEG):
             raise ReachRefused(ReachCode.INVALID, f"lattice step {lattice_step} rad must be in [0.5, 90] deg")
         self.lattice_step = float(lattice_step)
