@@ -1,5 +1,6 @@
 """The analytic model against the paper's equations (5)-(8), (10) and against physics."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -279,6 +280,24 @@ def test_reduced_parameters_offset_and_independence_of_own_angle():
         assert rp2.alpha == pytest.approx(rp.alpha, abs=1e-12)
         expected = rp.alpha + q[: i - 1].sum()
         assert math.cos(rp.offset - expected) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("robot", ["prototype", "long_arm", "random"])
+def test_the_planar_closed_form_is_reduced_parameters(robot):
+    """planar_reduced (the reach planner's, no matrices) gives reduced_parameters' A and alpha
+    at seeded configurations (the random arm: d offsets, full inertia tensors); a chain with a
+    passive joint out of the plane gets None."""
+    rng = np.random.default_rng(7)
+    desc = random_description(rng, 5) if robot == "random" else load_description(robot)
+    for _ in range(20):
+        q = rng.uniform(-math.pi, math.pi, desc.n - 1)
+        for j in desc.passive_joint_names:
+            rp = M.reduced_parameters(desc, q, j)
+            A, alpha = M.planar_reduced(desc, q, j)
+            assert A == pytest.approx(rp.A, rel=1e-12)
+            assert math.remainder(alpha - rp.alpha, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+    skew = dataclasses.replace(desc, links=[*desc.links[:-1], dataclasses.replace(desc.links[-1], alpha=0.1)])
+    assert M.planar_reduced(skew, q, desc.passive_joint_names[0]) is None
 
 
 @pytest.mark.parametrize("robot", ["prototype", "long_arm"])

@@ -26,7 +26,7 @@ import numpy as np
 from gravsnake_control.geometry.lines import BLOCKED, CLEAR, LineClearance, pose_clearances
 from gravsnake_control.geometry.wing_box import AZIMUTH, footprints, joint_pivots
 from gravsnake_control.laws import bound
-from gravsnake_control.robot.model import reduced_parameters
+from gravsnake_control.robot.model import planar_reduced, reduced_parameters
 from gravsnake_control.units import DEG, wrap
 
 # move.admit refuses a target this close to sin th = 0; the lattice drops such moves at once
@@ -114,8 +114,8 @@ class Lattice:
         key = (k, q[k + 1:])
         cache = self.p._distal
         if key not in cache:
-            A, alpha, _off = reduced_parameters(self.p.desc, q, self.names[k])
-            cache[key] = (A, alpha)
+            fast = planar_reduced(self.p.desc, q, self.names[k])
+            cache[key] = fast if fast is not None else reduced_parameters(self.p.desc, q, self.names[k])[:2]
         A, alpha = cache[key]
         return A, wrap(alpha + sum(q[:k]))
 

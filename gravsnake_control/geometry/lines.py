@@ -127,10 +127,31 @@ class LineClearance:
         grid = np.linspace(lower, upper, n + 1)
         pts = np.asarray(points, float)
         self.t = np.unique(np.concatenate([grid, pts]))
-        c = self.pose_clearance(self.t)
-        self.ub = np.minimum(c[:-1], c[1:])                      # an interval's sampled minimum
-        self.lb = 0.5 * (c[:-1] + c[1:]) - 0.5 * rho * np.diff(self.t)
+        # the samples are taken as the moves asked of need them: a contiguous run of them,
+        # widened on demand (a move asks of the intervals between its ends only)
+        self.c = np.empty(len(self.t))
+        self.ub = np.full(len(self.t) - 1, np.inf)                # an interval's sampled minimum
+        self.lb = np.full(len(self.t) - 1, np.inf)                # and its lower bound
         self.refined = np.zeros(len(self.ub), int)
+        self.done = (0, -1)                                        # the samples taken: first, last
+
+    def _cover(self, first: int, last: int) -> None:
+        """Take the samples ``first .. last`` (and the intervals between them) not taken yet."""
+        a, b = self.done
+        if a <= first and last <= b:
+            return
+        if b < a:
+            new = np.arange(first, last + 1)
+            a, b = first, last
+        else:
+            new = np.concatenate([np.arange(min(first, a), a), np.arange(b + 1, max(last, b) + 1)])
+            a, b = min(first, a), max(last, b)
+        self.c[new] = self.pose_clearance(self.t[new])
+        self.done = (a, b)
+        c, j = self.c, np.arange(a, b)
+        todo = j[self.refined[j] == 0]
+        self.ub[todo] = np.minimum(c[todo], c[todo + 1])
+        self.lb[todo] = 0.5 * (c[todo] + c[todo + 1]) - 0.5 * self.rho * (self.t[todo + 1] - self.t[todo])
 
     def pose_clearance(self, t: np.ndarray) -> np.ndarray:
         """The clearance of the turning links with the joint at each of ``t`` (rad), m, exact."""
@@ -166,6 +187,8 @@ class LineClearance:
         clearance of at least ``need``; UNKNOWN only after the refinements."""
         i1 = np.asarray(i1, int)
         out = np.full(len(i1), UNKNOWN)
+        if len(i1):
+            self._cover(min(i0, int(i1.min())), max(i0, int(i1.max())))
         for _ in range(REFINEMENTS + 1):
             up, down = i1 > i0, i1 < i0
             lo, hi = np.where(up, i0, i1), np.where(up, i1, i0)  # the intervals lo .. hi - 1

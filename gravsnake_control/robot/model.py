@@ -528,6 +528,38 @@ def reduced_parameters(desc: RobotDescription, q: Sequence[float], joint) -> Red
                              offset=wrap(alpha + float(np.sum(q[: i - 1]))))
 
 
+def planar_reduced(desc: RobotDescription, q: Sequence[float], joint) -> tuple[float, float] | None:
+    """A and alpha of :func:`reduced_parameters` in closed form, for a chain whose passive joints
+    are parallel (every passive link's DH alpha 0; None otherwise): the links ``i..n`` as one body
+    in frame i's plane, ``A = M g r / Hii`` with ``Hii = sum(Izz_k + m_k |p_k|^2)``, ``p_k`` link
+    k's centre of mass from joint i's axis. No matrices: a planner calls it for every
+    configuration it visits.
+    """
+    i = _free_index(desc, joint)
+    links = desc.links
+    if any(l.alpha != 0.0 for l in links[1:]):
+        return None
+    a_i = links[i].a
+    phi = ox = oy = 0.0
+    mass = sx = sy = h = 0.0
+    for k in range(i, desc.n):
+        link = links[k]
+        if k > i:
+            phi += float(q[k - 1])
+            ox += link.a * math.cos(phi)
+            oy += link.a * math.sin(phi)
+        c, s = math.cos(phi), math.sin(phi)
+        cx, cy = link.com[0], link.com[1]
+        x, y = a_i + ox + c * cx - s * cy, oy + s * cx + c * cy
+        m = link.mass
+        mass += m
+        sx += m * x
+        sy += m * y
+        h += link.inertia[2][2] + m * (x * x + y * y)
+    x, y = sx / mass, sy / mass
+    return mass * desc.gravity * math.hypot(x, y) / h, math.atan2(y, x)
+
+
 def centrifugal_coefficients(desc: RobotDescription, q: Sequence[float], joint) -> tuple[float, float, float, float]:
     """The free link's centrifugal coupling to the tilt rate, as a function of its own angle.
 
