@@ -120,6 +120,13 @@ class LineClearance:
         self.boxes = boxes
         self.pivot = (float(pivot[0]), float(pivot[1]))
         self.t0 = float(t0)
+        # every (link, box) pair: the link's index among the quads, the box's corners
+        live = [k for k, (lo, _hi) in enumerate(boxes) if len(lo)]
+        self._quads = np.stack([self.quads[k] for k in live]) if live else np.zeros((0, 4, 2))
+        self._link = np.concatenate([np.full(len(boxes[k][0]), j) for j, k in enumerate(live)]) if live \
+            else np.zeros(0, int)
+        self._lo = np.concatenate([np.asarray(boxes[k][0], float) for k in live]) if live else np.zeros((0, 2))
+        self._hi = np.concatenate([np.asarray(boxes[k][1], float) for k in live]) if live else np.zeros((0, 2))
         rho = max(float(np.hypot(*(q - np.asarray(self.pivot)).T).max()) for q in self.quads)
         self.rho = rho
         self.exact_below = need + rho * step
@@ -127,8 +134,8 @@ class LineClearance:
         grid = np.linspace(lower, upper, n + 1)
         pts = np.asarray(points, float)
         self.t = np.unique(np.concatenate([grid, pts]))
-        # the samples are taken as the moves asked of need them: a contiguous run of them,
-        # widened on demand (a move asks of the intervals between its ends only)
+        # the samples are taken as the moves asked of need them: those between the first move's
+        # ends, all of them once a move needs more
         self.c = np.empty(len(self.t))
         self.ub = np.full(len(self.t) - 1, np.inf)                # an interval's sampled minimum
         self.lb = np.full(len(self.t) - 1, np.inf)                # and its lower bound
@@ -143,9 +150,9 @@ class LineClearance:
         if b < a:
             new = np.arange(first, last + 1)
             a, b = first, last
-        else:
-            new = np.concatenate([np.arange(min(first, a), a), np.arange(b + 1, max(last, b) + 1)])
-            a, b = min(first, a), max(last, b)
+        else:           # asked again beyond its samples: the whole line (one call, not many)
+            new = np.concatenate([np.arange(0, a), np.arange(b + 1, len(self.t))])
+            a, b = 0, len(self.t) - 1
         self.c[new] = self.pose_clearance(self.t[new])
         self.done = (a, b)
         c, j = self.c, np.arange(a, b)
@@ -154,13 +161,21 @@ class LineClearance:
         self.lb[todo] = 0.5 * (c[todo] + c[todo + 1]) - 0.5 * self.rho * (self.t[todo + 1] - self.t[todo])
 
     def pose_clearance(self, t: np.ndarray) -> np.ndarray:
-        """The clearance of the turning links with the joint at each of ``t`` (rad), m, exact."""
-        out = np.full(len(t), np.inf)
-        for quad, (lo, hi) in zip(self.quads, self.boxes):
-            if len(lo):
-                poses = turned(quad[None], self.pivot, np.asarray(t) - self.t0)[:, 0]
-                out = np.minimum(out, pose_clearances(poses, lo, hi, self.exact_below))
-        return out
+        """The clearance of the turning links with the joint at each of ``t`` (rad), m: exact
+        under ``exact_below``, else a lower bound at least that (as :func:`pose_clearances`), every
+        link and its boxes in one array."""
+        if not len(self._link):
+            return np.full(len(t), np.inf)
+        poses = turned(self._quads, self.pivot, np.asarray(t) - self.t0)     # (S, L, 4, 2)
+        x, y, k = poses[..., 0], poses[..., 1], self._link
+        lo, hi = self._lo, self._hi
+        gx = np.maximum(np.maximum(lo[None, :, 0] - x.max(-1)[:, k], x.min(-1)[:, k] - hi[None, :, 0]), 0.0)
+        gy = np.maximum(np.maximum(lo[None, :, 1] - y.max(-1)[:, k], y.min(-1)[:, k] - hi[None, :, 1]), 0.0)
+        d = np.hypot(gx, gy)                                         # (S, pairs), <= the true distance
+        near = np.nonzero(d < self.exact_below)
+        if len(near[0]):
+            d[near] = quad_box_distances(poses[near[0], k[near[1]]], lo[near[1]], hi[near[1]])
+        return d.min(-1)
 
     def index(self, values) -> np.ndarray:
         """The sample indices of ``values`` (each one of the ``points``)."""
