@@ -298,6 +298,68 @@ class Lattice:
         self.passive[key] = hit = (out, band, nesting)
         return hit
 
+    def move_ok(self, s: tuple, last, joint: str, target: float, stats: Stats) -> bool:
+        """Whether the move of ``joint`` from s to ``target`` after a move of ``last`` passes every
+        check of the search's edges: another joint than the last, the band and its margins, the
+        nested channels' order, the swept region."""
+        if joint == last:
+            return False
+        if joint != AZIMUTH:
+            p, q = self.p, s[1:]
+            k = self.names.index(joint)
+            folded = p.folded
+            if folded is not None:
+                if any(p._is_folded(q, i) for i in range(k)):
+                    return False
+                if abs(target - folded[k]) <= p.fold_tolerance and not all(
+                        p._is_folded(q, i) for i in range(k + 1, self.n)):
+                    return False
+            _A, off = self.model(q, k)
+            th0, th = q[k] + off, target + off
+            if abs(math.sin(th0)) < self.sin_escape and s != self.s0:
+                return False
+            if math.floor(th / math.pi) != math.floor(th0 / math.pi) or abs(math.sin(th)) < self.sin_margin:
+                return False
+        return self.move_clear(s, joint, target, stats)
+
+    def shortcuts(self, s0: tuple, path: list, stats: Stats) -> list:
+        """The paths ``path`` becomes with one move left out (a joint's moves then side by side
+        merged into one, moves that no longer move dropped) that still reach a final with every
+        move passing :meth:`move_ok`, cheapest first by the search's estimates: ``[(estimate,
+        moves), ...]``."""
+        out = []
+        for i in range(len(path)):
+            moves = []
+            for joint, target in path[:i] + path[i + 1:]:
+                if moves and moves[-1][0] == joint:
+                    moves[-1] = (joint, target)
+                else:
+                    moves.append((joint, target))
+            est = self.estimate(s0, moves, stats)
+            if est is not None:
+                out.append((est, moves))
+        return sorted(out, key=lambda e: e[0])
+
+    def estimate(self, s0: tuple, moves: list, stats: Stats) -> "float | None":
+        """The search's estimate of a path's time (None if a move fails :meth:`move_ok` or it does
+        not end at a final configuration); moves that no longer move are dropped from ``moves``."""
+        s, last, total, kept = s0, None, 0.0, []
+        for joint, target in moves:
+            c = 0 if joint == AZIMUTH else self.names.index(joint) + 1
+            if abs(target - s[c]) <= (1e-12 if c == 0 else self.tol):
+                continue
+            if not self.move_ok(s, last, joint, target, stats):
+                return None
+            if c == 0:
+                total += abs(target - s[0]) / self.p.az_speed
+            else:
+                total += self.bound_of(edge_key(joint, s[1:], target))
+            kept.append((joint, target))
+            s = s[:c] + (target,) + s[c + 1:]
+            last = joint
+        moves[:] = kept
+        return total if s in self.final_set else None
+
     def search(self, s0: tuple, admitted: dict, stats: "Stats"):
         """One weighted A* from ``s0`` = (azimuth, q...) with the admissions known so far
         (``admitted``: edge key -> (plan, time) or the GoalRejected); the moves of the path found

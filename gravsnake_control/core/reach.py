@@ -552,6 +552,7 @@ class ReachPlanner:
                         changed = True
                 state = state.with_joint(self.desc, joint, target)
             if not changed:
+                path = self._shorten(lat, start, path)
                 plan = self._build(x, y, heading, start, path, tolerance)
                 plan.candidates, plan.timed, plan.fastest = len(finals), stats.timed, True
                 plan.searched = stats.closed
@@ -560,6 +561,38 @@ class ReachPlanner:
             f"the sequencer refused the moves of {MAX_ROUNDS} shortest paths to ({x:.3f}, {y:.3f}) m in turn "
             f"(the search stopped there, not exhausted)"
             + (f"; last: {stats.refused.most_common(1)[0][0]}" if stats.refused else "")))
+
+    def _shorten(self, lat: Lattice, start: ArmState, path: list) -> list:
+        """The admitted ``path`` with moves left out (:meth:`Lattice.shortcuts`) while that is
+        faster by the sequencer's own times, every move of it admitted; each round tries the
+        shortcuts in the order of their estimates, which are never above the sequencer's times."""
+        s0 = (start.azimuth, *start.q)
+        best, scratch = self._path_time(start, path), Stats()
+        while True:
+            for est, moves in lat.shortcuts(s0, path, scratch):
+                if est >= best - 1e-9:
+                    return path
+                t = self._path_time(start, moves)
+                if t is not None and t < best - 1e-9:
+                    path, best = moves, t
+                    break
+            else:
+                return path
+
+    def _path_time(self, start: ArmState, moves: list) -> float | None:
+        """The sequencer's time of ``moves`` from ``start`` (a turn at the azimuth speed), None if
+        it refuses one."""
+        state, total = start, 0.0
+        for joint, target in moves:
+            if joint == AZIMUTH:
+                total += abs(target - state.azimuth) / self.az_speed
+            else:
+                try:
+                    total += self._admit(state, joint, target)[1]
+                except GoalRejected:
+                    return None
+            state = state.with_joint(self.desc, joint, target)
+        return total
 
     def _exhausted(self, x, y, lat: Lattice, stats: Stats) -> str:
         what = (f"no sequence of single-joint moves on the lattice (passive joints every {self.lattice_step / DEG:g} "
