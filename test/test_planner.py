@@ -228,7 +228,8 @@ def test_a_point_that_needs_a_joint_moved_twice(proto, small):
     plan = planner.plan(*SPLIT_POINT)
     joints = [s.joint for s in plan.steps if s.kind == "passive"]
     assert len(joints) > len(set(joints)), plan.summary()          # a joint moves more than once
-    assert plan.error < 1e-9 and plan.fastest
+    assert plan.error < 1e-9 and plan.fastest and plan.weight == 2.0
+    assert len(plan.steps) <= 5, plan.summary()     # on the 5 deg lattice: the 4-move shape
     assert_plan_is_clear_and_admitted(proto, small, plan, planner)
     W.check_moves(proto, small, plan.start.q, plan.moves, plan.start.azimuth,
                   angle_margin=planner.params.position_tolerance)

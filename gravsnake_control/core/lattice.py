@@ -10,8 +10,9 @@ decide). Its cost is ``bound.minimum_time`` (for the slower laws at least the si
 duration) plus the sequencer's overhead (lock, verify); the planner replaces it by the
 sequencer's own time once ``plan_link`` has admitted the move, and drops the move if refused.
 The heuristic is a lower bound of the time left (:func:`travel_bound` per joint, the turn at its
-speed), weighted by ``HWEIGHT``: the path found takes at most ``HWEIGHT`` times the fastest on
-the lattice, for far fewer states expanded.
+speed), weighted: the path found takes at most the weight times the fastest on the lattice, for
+far fewer states expanded. A search that stops at its share of the configurations is followed by
+one of a larger weight (``PASSES``).
 """
 
 from __future__ import annotations
@@ -34,9 +35,11 @@ ADMIT_TARGET_MARGIN = 2.0 * DEG
 # a move starting this close to sin th = 0 (but from the arm's start) is left out: on the full
 # dynamics friction held joint_3 1.9 deg from it against the escape tilt
 START_MARGIN = 3.0 * DEG
-MAX_STATES = 10_000          # configurations one search may expand before it stops (its refusal says so)
+# the searches, in turn while one stops at its share of the configurations: the heuristic's
+# weight (the path found takes at most this times the fastest on the lattice) and the share
+PASSES = ((2.0, 5_000), (8.0, 5_000))
+MAX_STATES = sum(n for _w, n in PASSES)   # configurations a point's searches expand at most (the refusal says so)
 MOVE_TIE = 1e-3              # s the search adds per move: of equal times, fewer moves
-HWEIGHT = 2.0                # the heuristic's weight: paths within this factor of the fastest
 TRAVEL_STEP = 0.5 * DEG      # rad between the entries of travel_bound's table
 LINE_STEP = 2.0 * DEG        # rad between the samples of a line's clearance (then finer)
 
@@ -56,6 +59,7 @@ class Stats:
     nesting: int = 0
     collide: int = 0
     stopped: bool = False
+    limit: int = 0               # the search stops once closed exceeds it
     refused: Counter = field(default_factory=Counter)
 
 
@@ -360,13 +364,14 @@ class Lattice:
         moves[:] = kept
         return total if s in self.final_set else None
 
-    def search(self, s0: tuple, admitted: dict, stats: "Stats"):
-        """One weighted A* from ``s0`` = (azimuth, q...) with the admissions known so far
-        (``admitted``: edge key -> (plan, time) or the GoalRejected); the moves of the path found
-        to a final configuration, or None when the lattice has none."""
+    def search(self, s0: tuple, admitted: dict, stats: "Stats", weight: float):
+        """One A* from ``s0`` = (azimuth, q...), the heuristic times ``weight``, with the admissions
+        known so far (``admitted``: edge key -> (plan, time) or the GoalRejected); the moves of the
+        path found to a final configuration, or None when the lattice has none or the search
+        stopped at ``stats.limit`` configurations (``stats.stopped``)."""
         lat = self
         tag0 = lat.tag_of(s0, -1)
-        heap = [(HWEIGHT * lat.h(s0), 0, 0.0, s0, tag0, None, None, 0.0)]
+        heap = [(weight * lat.h(s0), 0, 0.0, s0, tag0, None, None, 0.0)]
         parent: dict = {}
         count = 1
         while heap:
@@ -391,7 +396,7 @@ class Lattice:
                     continue
             parent[key] = (prev, move)
             stats.closed += 1
-            if stats.closed > MAX_STATES:
+            if stats.closed > stats.limit:
                 stats.stopped = True
                 return None
             if s in lat.final_set:
@@ -408,7 +413,7 @@ class Lattice:
                 s2 = tuple(s2)
                 if (s2, tag2) in parent:
                     continue
-                heapq.heappush(heap, (g + cost + HWEIGHT * hval, count, g + cost, s2, tag2, key, (joint, value), cost))
+                heapq.heappush(heap, (g + cost + weight * hval, count, g + cost, s2, tag2, key, (joint, value), cost))
                 count += 1
         return None
 

@@ -10,7 +10,8 @@ current one such that
   the certificate or the sigmoid's tilt; the reference it estimates faster first) and stays in
   its gravity band (no ``sin th = 0`` on the way, :func:`gravsnake_control.laws.bound.check_band`);
 * links leave the fold proximal first and enter it distal first (the nested channels);
-* the estimated total time is within a factor (``lattice.HWEIGHT``) of the fastest on the lattice.
+* the estimated total time is within a factor (the search's weight, ``lattice.PASSES``) of the
+  fastest on the lattice.
 
 Moves are azimuth turns (every brake engaged, tilt 0: the arm turns rigidly about the base) and
 single passive-link moves (the others locked); a joint may move any number of times. The search
@@ -46,7 +47,7 @@ from gravsnake_control.geometry.wing_box import (AZIMUTH, DEFAULT_MARGIN, Cleara
                                         WingBox, check_height, clearance, configuration_clearance, joint_pivots, footprints,
                                         plan_obstacles, sweep_of, tilt_allowance, tool_pose)
 from gravsnake_control.geometry.plane import Region
-from gravsnake_control.core.lattice import MAX_STATES, Lattice, Stats, edge_key
+from gravsnake_control.core.lattice import MAX_STATES, PASSES, Lattice, Stats, edge_key
 from gravsnake_control.units import DEG, wrap
 
 AZIMUTH_LIMITS = (-90.0 * DEG, 90.0 * DEG)   # rad, when the description has no azimuth block
@@ -127,10 +128,12 @@ class ReachPlan:
     timed : int
         The passive moves the sequencer admitted (timed) for this plan's search.
     fastest : bool
-        Whether the search ran to the path it returns: at most ``lattice.HWEIGHT`` times the
-        fastest on the lattice (the weighted A*'s bound).
+        Whether the search ran to the path it returns: at most ``weight`` times the fastest on the
+        lattice (the weighted A*'s bound).
     searched : int
-        Configurations the search expanded.
+        Configurations the searches expanded.
+    weight : float
+        The weight of the search that found it (``lattice.PASSES``).
     """
 
     target: tuple[float, float]
@@ -146,6 +149,7 @@ class ReachPlan:
     timed: int = 0
     fastest: bool = False
     searched: int = 0
+    weight: float = 0.0
 
     @property
     def moves(self) -> list[tuple[str, float]]:
@@ -527,10 +531,27 @@ class ReachPlanner:
         ``finals`` (lazy A*, module docstring); ReachRefused once the lattice is exhausted."""
         lat = Lattice(self, start, finals, self._exact_clear)
         stats = Stats()
+        for weight, share in PASSES:
+            stats.limit += share
+            stats.stopped = False
+            path = self._rounds(lat, start, stats, weight, f"({x:.3f}, {y:.3f}) m")
+            if path is not None:
+                path = self._shorten(lat, start, path)
+                plan = self._build(x, y, heading, start, path, tolerance)
+                plan.candidates, plan.timed, plan.fastest = len(finals), stats.timed, True
+                plan.searched, plan.weight = stats.closed, weight
+                return plan
+            if not stats.stopped:
+                break                 # the lattice is exhausted: a larger weight finds nothing either
+        raise ReachRefused(ReachCode.NOT_ADMISSIBLE, self._exhausted(x, y, lat, stats))
+
+    def _rounds(self, lat: Lattice, start: ArmState, stats: Stats, weight: float, where: str) -> list | None:
+        """The search's shortest path with every passive move admitted by the sequencer, or None
+        (the lattice has none, or ``stats.stopped``)."""
         for _ in range(MAX_ROUNDS):
-            path = lat.search((start.azimuth, *start.q), self._admitted, stats)
+            path = lat.search((start.azimuth, *start.q), self._admitted, stats, weight)
             if path is None:
-                raise ReachRefused(ReachCode.NOT_ADMISSIBLE, self._exhausted(x, y, lat, stats))
+                return None
             # The sequencer's admission, on the path's passive moves only (plan_link costs tens
             # of ms): a refused move leaves the lattice, a time above its bound replaces it, and
             # the search runs again until its shortest path is admitted move by move.
@@ -552,13 +573,9 @@ class ReachPlanner:
                         changed = True
                 state = state.with_joint(self.desc, joint, target)
             if not changed:
-                path = self._shorten(lat, start, path)
-                plan = self._build(x, y, heading, start, path, tolerance)
-                plan.candidates, plan.timed, plan.fastest = len(finals), stats.timed, True
-                plan.searched = stats.closed
-                return plan
+                return path
         raise ReachRefused(ReachCode.NOT_ADMISSIBLE, (
-            f"the sequencer refused the moves of {MAX_ROUNDS} shortest paths to ({x:.3f}, {y:.3f}) m in turn "
+            f"the sequencer refused the moves of {MAX_ROUNDS} shortest paths to {where} in turn "
             f"(the search stopped there, not exhausted)"
             + (f"; last: {stats.refused.most_common(1)[0][0]}" if stats.refused else "")))
 
@@ -599,7 +616,8 @@ class ReachPlanner:
                 f"deg and at their start, fold and final angles; the azimuth likewise) reaches one of the {len(lat.finals)} clear final "
                 f"configurations for ({x:.3f}, {y:.3f}) m")
         if stats.stopped:
-            what += f": the search stopped after {MAX_STATES} configurations (not exhausted)"
+            what += (f": the searches stopped after {MAX_STATES} configurations ("
+                     + ", ".join(f"{n} at weight {w:g}" for w, n in PASSES) + "; not exhausted)")
         else:
             what += f": {stats.closed} configurations searched"
         why = []
