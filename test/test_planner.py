@@ -255,6 +255,20 @@ def test_a_refusal_on_a_coarse_lattice_says_what_was_searched(proto, small):
     assert "not exhausted" not in e.value.reason
 
 
+def test_a_search_stopped_at_its_share_hands_over_to_a_larger_weight(proto, small, monkeypatch):
+    """The weight-2 search stopped early: the weight-8 one plans (and says so); both stopped: the
+    refusal says how far each went and that the lattice was not exhausted."""
+    monkeypatch.setattr(R, "PASSES", ((2.0, 200), (8.0, 5_000)))
+    plan = R.ReachPlanner(proto, small).plan(*SPLIT_POINT)
+    assert plan.weight == 8.0 and plan.searched > 200 and plan.fastest, plan.summary()
+    assert_plan_is_clear_and_admitted(proto, small, plan, R.ReachPlanner(proto, small))
+    monkeypatch.setattr(R, "PASSES", ((2.0, 2), (8.0, 2)))
+    with pytest.raises(R.ReachRefused) as e:
+        R.ReachPlanner(proto, small).plan(*SPLIT_POINT)
+    assert e.value.code == R.ReachCode.NOT_ADMISSIBLE
+    assert "stopped after 4 configurations (2 at weight 2, 2 at weight 8; not exhausted)" in e.value.reason
+
+
 def test_the_paper_law_times_its_moves_with_the_sequencer(proto, small):
     slow = R.ReachPlanner(proto, small, params=S.SequencerParams(law="paper"))
     plan = slow.plan(*DEMO_POINTS[1])

@@ -47,7 +47,7 @@ from gravsnake_control.geometry.wing_box import (AZIMUTH, DEFAULT_MARGIN, Cleara
                                         WingBox, check_height, clearance, configuration_clearance, joint_pivots, footprints,
                                         plan_obstacles, sweep_of, tilt_allowance, tool_pose)
 from gravsnake_control.geometry.plane import Region
-from gravsnake_control.core.lattice import MAX_STATES, PASSES, Lattice, Stats, edge_key
+from gravsnake_control.core.lattice import PASSES, Lattice, Stats, edge_key
 from gravsnake_control.units import DEG, wrap
 
 AZIMUTH_LIMITS = (-90.0 * DEG, 90.0 * DEG)   # rad, when the description has no azimuth block
@@ -616,7 +616,7 @@ class ReachPlanner:
                 f"deg and at their start, fold and final angles; the azimuth likewise) reaches one of the {len(lat.finals)} clear final "
                 f"configurations for ({x:.3f}, {y:.3f}) m")
         if stats.stopped:
-            what += (f": the searches stopped after {MAX_STATES} configurations ("
+            what += (f": the searches stopped after {sum(n for _w, n in PASSES)} configurations ("
                      + ", ".join(f"{n} at weight {w:g}" for w, n in PASSES) + "; not exhausted)")
         else:
             what += f": {stats.closed} configurations searched"
