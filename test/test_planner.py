@@ -228,7 +228,8 @@ def test_a_point_that_needs_a_joint_moved_twice(proto, small):
     plan = planner.plan(*SPLIT_POINT)
     joints = [s.joint for s in plan.steps if s.kind == "passive"]
     assert len(joints) > len(set(joints)), plan.summary()          # a joint moves more than once
-    assert plan.error < 1e-9 and plan.fastest
+    assert plan.error < 1e-9 and plan.fastest and plan.weight == 2.0
+    assert len(plan.steps) <= 5, plan.summary()     # on the 5 deg lattice: the issue's 4-move shape
     assert_plan_is_clear_and_admitted(proto, small, plan, planner)
     W.check_moves(proto, small, plan.start.q, plan.moves, plan.start.azimuth,
                   angle_margin=planner.params.position_tolerance)
@@ -252,6 +253,20 @@ def test_a_refusal_on_a_coarse_lattice_says_what_was_searched(proto, small):
     assert e.value.code == R.ReachCode.NOT_ADMISSIBLE
     assert "every 90 deg" in e.value.reason and "configurations searched" in e.value.reason
     assert "not exhausted" not in e.value.reason
+
+
+def test_a_search_stopped_at_its_share_hands_over_to_a_larger_weight(proto, small, monkeypatch):
+    """The weight-2 search stopped early: the weight-8 one plans (and says so); both stopped: the
+    refusal says how far each went and that the lattice was not exhausted."""
+    monkeypatch.setattr(R, "PASSES", ((2.0, 200), (8.0, 5_000)))
+    plan = R.ReachPlanner(proto, small).plan(*SPLIT_POINT)
+    assert plan.weight == 8.0 and plan.searched > 200 and plan.fastest, plan.summary()
+    assert_plan_is_clear_and_admitted(proto, small, plan, R.ReachPlanner(proto, small))
+    monkeypatch.setattr(R, "PASSES", ((2.0, 2), (8.0, 2)))
+    with pytest.raises(R.ReachRefused) as e:
+        R.ReachPlanner(proto, small).plan(*SPLIT_POINT)
+    assert e.value.code == R.ReachCode.NOT_ADMISSIBLE
+    assert "stopped after 4 configurations (2 at weight 2, 2 at weight 8; not exhausted)" in e.value.reason
 
 
 def test_the_paper_law_times_its_moves_with_the_sequencer(proto, small):

@@ -10,8 +10,9 @@ decide). Its cost is ``bound.minimum_time`` (for the slower laws at least the si
 duration) plus the sequencer's overhead (lock, verify); the planner replaces it by the
 sequencer's own time once ``plan_link`` has admitted the move, and drops the move if refused.
 The heuristic is a lower bound of the time left (:func:`travel_bound` per joint, the turn at its
-speed), weighted by ``HWEIGHT``: the path found takes at most ``HWEIGHT`` times the fastest on
-the lattice, for far fewer states expanded.
+speed), weighted: the path found takes at most the weight times the fastest on the lattice, for
+far fewer states expanded. A search that stops at its share of the configurations is followed by
+one of a larger weight (``PASSES``).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import numpy as np
 from gravsnake_control.geometry.lines import BLOCKED, CLEAR, LineClearance, pose_clearances
 from gravsnake_control.geometry.wing_box import AZIMUTH, footprints, joint_pivots
 from gravsnake_control.laws import bound
-from gravsnake_control.robot.model import reduced_parameters
+from gravsnake_control.robot.model import planar_reduced, reduced_parameters
 from gravsnake_control.units import DEG, wrap
 
 # move.admit refuses a target this close to sin th = 0; the lattice drops such moves at once
@@ -34,9 +35,11 @@ ADMIT_TARGET_MARGIN = 2.0 * DEG
 # a move starting this close to sin th = 0 (but from the arm's start) is left out: on the full
 # dynamics friction held joint_3 1.9 deg from it against the escape tilt
 START_MARGIN = 3.0 * DEG
-MAX_STATES = 10_000          # configurations one search may expand before it stops (its refusal says so)
+# the searches, in turn while one stops at its share of the configurations: the heuristic's
+# weight (the path found takes at most this times the fastest on the lattice) and the share
+PASSES = ((2.0, 5_000), (8.0, 5_000))
+MAX_STATES = sum(n for _w, n in PASSES)   # configurations a point's searches expand at most (the refusal says so)
 MOVE_TIE = 1e-3              # s the search adds per move: of equal times, fewer moves
-HWEIGHT = 2.0                # the heuristic's weight: paths within this factor of the fastest
 TRAVEL_STEP = 0.5 * DEG      # rad between the entries of travel_bound's table
 LINE_STEP = 2.0 * DEG        # rad between the samples of a line's clearance (then finer)
 
@@ -56,6 +59,7 @@ class Stats:
     nesting: int = 0
     collide: int = 0
     stopped: bool = False
+    limit: int = 0               # the search stops once closed exceeds it
     refused: Counter = field(default_factory=Counter)
 
 
@@ -93,6 +97,8 @@ class Lattice:
         self.values += [np.unique(np.concatenate([self.free[k], self.F[:, k + 1]])) for k in range(self.n)]
         self.lines: dict = {}
         self.cleared: dict = {}
+        self.passive: dict = {}
+        self.joint_costs: dict = {}
         self.boxes = [(np.array([o.lo[:2] for o in obs]).reshape(-1, 2), np.array([o.hi[:2] for o in obs]).reshape(-1, 2))
                       for obs in planner.obstacles]
         self.need_passive = planner.margin + planner.allowance
@@ -112,8 +118,8 @@ class Lattice:
         key = (k, q[k + 1:])
         cache = self.p._distal
         if key not in cache:
-            A, alpha, _off = reduced_parameters(self.p.desc, q, self.names[k])
-            cache[key] = (A, alpha)
+            fast = planar_reduced(self.p.desc, q, self.names[k])
+            cache[key] = fast if fast is not None else reduced_parameters(self.p.desc, q, self.names[k])[:2]
         A, alpha = cache[key]
         return A, wrap(alpha + sum(q[:k]))
 
@@ -148,11 +154,15 @@ class Lattice:
     def _costs(self, s: tuple) -> np.ndarray:
         """Per final and coordinate, a lower bound of the time to bring it there from s (one move
         each: overhead + 2 sqrt(|d| / U), |sin th| <= 1; a turn's |d| / speed)."""
-        d = np.abs(self.F - np.asarray(s))
-        out = np.empty_like(d)
-        out[:, 0] = d[:, 0] / self.p.az_speed
-        for k in range(self.n):
-            out[:, k + 1] = self._joint_cost(k, d[:, k + 1])
+        q = s[1:]
+        passive = self.joint_costs.get(q)
+        if passive is None:
+            d = np.abs(self.F[:, 1:] - np.asarray(q))
+            passive = np.stack([self._joint_cost(k, d[:, k]) for k in range(self.n)], 1)
+            self.joint_costs[q] = passive
+        out = np.empty((len(self.F), self.n + 1))
+        out[:, 0] = np.abs(self.F[:, 0] - s[0]) / self.p.az_speed
+        out[:, 1:] = passive
         return out
 
     def _joint_cost(self, k: int, d: np.ndarray) -> np.ndarray:
@@ -236,54 +246,132 @@ class Lattice:
         channels' order. The walls (:meth:`move_clear`) and the sequencer are checked when the
         search takes one up."""
         p, F = self.p, self.F
-        q = s[1:]
         costs = self._costs(s)
         base = costs.sum(1)
-        committed = [v not in fs for v, fs in zip(s, self.free_sets)]
-        ncommitted = sum(committed)
         out = []
         if last != AZIMUTH:
             V = self.az_free[np.abs(self.az_free - s[0]) > 1e-12]
-            T = np.full(len(V), tag)
             cost = np.abs(V - s[0]) / p.az_speed + MOVE_TIE
             hv = (base - costs[:, 0] + np.abs(V[:, None] - F[None, :, 0]) / p.az_speed).min(1)
-            out += [(AZIMUTH, v, c, int(t), h) for v, c, t, h in zip(V.tolist(), cost.tolist(), T.tolist(), hv.tolist())]
+            out += [(AZIMUTH, v, c, tag, h) for v, c, h in zip(V.tolist(), cost.tolist(), hv.tolist())]
+        moves, band, nesting = self._passive(s[1:], tag, last, s == self.s0)
+        stats.band += band
+        stats.nesting += nesting
+        for joint, k, V, cost, T, ck in moves:
+            hv = (base - costs[:, k + 1] + ck).min(1)
+            out += [(joint, v, c, t, h) for v, c, t, h in zip(V, cost, T, hv.tolist())]
+        return out
+
+    def _passive(self, q: tuple, tag: int, last, at_start: bool):
+        """The passive moves of :meth:`successors` from the passive angles q (the azimuth changes
+        none of their checks nor costs, so they are cached): per joint its targets, costs, tags and
+        the heuristic's table to each final; and the moves dropped for the band and the nesting."""
+        key = (q, tag, last, at_start)
+        hit = self.passive.get(key)
+        if hit is not None:
+            return hit
+        p, F = self.p, self.F
+        committed = [False] + [v not in fs for v, fs in zip(q, self.free_sets[1:])]
+        ncommitted = sum(committed)
         folded = p.folded
+        out, band, nesting = [], 0, 0
         for k, joint in enumerate(self.names):
             if joint == last:
                 continue
             if folded is not None and any(p._is_folded(q, i) for i in range(k)):
-                stats.nesting += 1         # links leave the fold proximal first
+                nesting += 1         # links leave the fold proximal first
                 continue
             V, T = self._choices(self.free[k], k + 1, ncommitted - committed[k + 1] > 0, tag)
             A, off = self.model(q, k)
             th0 = q[k] + off
-            if abs(math.sin(th0)) < self.sin_escape and s != self.s0:
+            if abs(math.sin(th0)) < self.sin_escape and not at_start:
                 continue         # friction holds a link this close to sin th = 0 (but the arm's start)
             th = V + off
             moves = np.abs(V - q[k]) > self.tol        # a smaller one the sequencer skips
             in_band = (np.floor(th / math.pi) == math.floor(th0 / math.pi)) & (np.abs(np.sin(th)) >= self.sin_margin)
-            stats.band += int((moves & ~in_band).sum())
+            band += int((moves & ~in_band).sum())
             ok = moves & in_band
             if folded is not None and not all(p._is_folded(q, i) for i in range(k + 1, self.n)):
                 ok &= np.abs(V - folded[k]) > p.fold_tolerance      # links enter the fold distal first
-            V, T, th = V[ok], T[ok], th[ok]
+            V, T = V[ok], T[ok]
             if not len(V):
                 continue
             cost = self.move_costs(q[k], V, off, A) + self.over + MOVE_TIE
-            to_f = np.abs(V[:, None] - F[None, :, k + 1])
-            ck = self._joint_cost(k, to_f)
-            hv = (base - costs[:, k + 1] + ck).min(1)
-            out += [(joint, v, c, int(t), h) for v, c, t, h in zip(V.tolist(), cost.tolist(), T.tolist(), hv.tolist())]
-        return out
+            ck = self._joint_cost(k, np.abs(V[:, None] - F[None, :, k + 1]))
+            out.append((joint, k, V.tolist(), cost.tolist(), T.tolist(), ck))
+        self.passive[key] = hit = (out, band, nesting)
+        return hit
 
-    def search(self, s0: tuple, admitted: dict, stats: "Stats"):
-        """One weighted A* from ``s0`` = (azimuth, q...) with the admissions known so far
-        (``admitted``: edge key -> (plan, time) or the GoalRejected); the moves of the path found
-        to a final configuration, or None when the lattice has none."""
+    def move_ok(self, s: tuple, last, joint: str, target: float, stats: Stats) -> bool:
+        """Whether the move of ``joint`` from s to ``target`` after a move of ``last`` passes every
+        check of the search's edges: another joint than the last, the band and its margins, the
+        nested channels' order, the swept region."""
+        if joint == last:
+            return False
+        if joint != AZIMUTH:
+            p, q = self.p, s[1:]
+            k = self.names.index(joint)
+            folded = p.folded
+            if folded is not None:
+                if any(p._is_folded(q, i) for i in range(k)):
+                    return False
+                if abs(target - folded[k]) <= p.fold_tolerance and not all(
+                        p._is_folded(q, i) for i in range(k + 1, self.n)):
+                    return False
+            _A, off = self.model(q, k)
+            th0, th = q[k] + off, target + off
+            if abs(math.sin(th0)) < self.sin_escape and s != self.s0:
+                return False
+            if math.floor(th / math.pi) != math.floor(th0 / math.pi) or abs(math.sin(th)) < self.sin_margin:
+                return False
+        return self.move_clear(s, joint, target, stats)
+
+    def shortcuts(self, s0: tuple, path: list, stats: Stats) -> list:
+        """The paths ``path`` becomes with one move left out (a joint's moves then side by side
+        merged into one, moves that no longer move dropped) that still reach a final with every
+        move passing :meth:`move_ok`, cheapest first by the search's estimates: ``[(estimate,
+        moves), ...]``."""
+        out = []
+        for i in range(len(path)):
+            moves = []
+            for joint, target in path[:i] + path[i + 1:]:
+                if moves and moves[-1][0] == joint:
+                    moves[-1] = (joint, target)
+                else:
+                    moves.append((joint, target))
+            est = self.estimate(s0, moves, stats)
+            if est is not None:
+                out.append((est, moves))
+        return sorted(out, key=lambda e: e[0])
+
+    def estimate(self, s0: tuple, moves: list, stats: Stats) -> "float | None":
+        """The search's estimate of a path's time (None if a move fails :meth:`move_ok` or it does
+        not end at a final configuration); moves that no longer move are dropped from ``moves``."""
+        s, last, total, kept = s0, None, 0.0, []
+        for joint, target in moves:
+            c = 0 if joint == AZIMUTH else self.names.index(joint) + 1
+            if abs(target - s[c]) <= (1e-12 if c == 0 else self.tol):
+                continue
+            if not self.move_ok(s, last, joint, target, stats):
+                return None
+            if c == 0:
+                total += abs(target - s[0]) / self.p.az_speed
+            else:
+                total += self.bound_of(edge_key(joint, s[1:], target))
+            kept.append((joint, target))
+            s = s[:c] + (target,) + s[c + 1:]
+            last = joint
+        moves[:] = kept
+        return total if s in self.final_set else None
+
+    def search(self, s0: tuple, admitted: dict, stats: "Stats", weight: float):
+        """One A* from ``s0`` = (azimuth, q...), the heuristic times ``weight``, with the admissions
+        known so far (``admitted``: edge key -> (plan, time) or the GoalRejected); the moves of the
+        path found to a final configuration, or None when the lattice has none or the search
+        stopped at ``stats.limit`` configurations (``stats.stopped``)."""
         lat = self
         tag0 = lat.tag_of(s0, -1)
-        heap = [(HWEIGHT * lat.h(s0), 0, 0.0, s0, tag0, None, None, 0.0)]
+        heap = [(weight * lat.h(s0), 0, 0.0, s0, tag0, None, None, 0.0)]
         parent: dict = {}
         count = 1
         while heap:
@@ -308,7 +396,7 @@ class Lattice:
                     continue
             parent[key] = (prev, move)
             stats.closed += 1
-            if stats.closed > MAX_STATES:
+            if stats.closed > stats.limit:
                 stats.stopped = True
                 return None
             if s in lat.final_set:
@@ -325,7 +413,7 @@ class Lattice:
                 s2 = tuple(s2)
                 if (s2, tag2) in parent:
                     continue
-                heapq.heappush(heap, (g + cost + HWEIGHT * hval, count, g + cost, s2, tag2, key, (joint, value), cost))
+                heapq.heappush(heap, (g + cost + weight * hval, count, g + cost, s2, tag2, key, (joint, value), cost))
                 count += 1
         return None
 

@@ -10,12 +10,13 @@ current one such that
   the certificate or the sigmoid's tilt; the reference it estimates faster first) and stays in
   its gravity band (no ``sin th = 0`` on the way, :func:`gravsnake_control.laws.bound.check_band`);
 * links leave the fold proximal first and enter it distal first (the nested channels);
-* the estimated total time is within a factor (``lattice.HWEIGHT``) of the fastest on the lattice.
+* the estimated total time is within a factor (the search's weight, ``lattice.PASSES``) of the
+  fastest on the lattice.
 
 Moves are azimuth turns (every brake engaged, tilt 0: the arm turns rigidly about the base) and
 single passive-link moves (the others locked); a joint may move any number of times. The search
 (:mod:`gravsnake_control.core.lattice`) is a weighted A* over a lattice of configurations: each
-passive angle on a grid (``lattice_step``, 10 deg) plus its start, fold and final values, the
+passive angle on a grid (``lattice_step``: 5 deg for two passive joints, else 10) plus its start, fold and final values, the
 azimuth at its start and the finals'. The finals are the configurations that put the tool on the
 point (azimuth on a grid, both elbows; proximal joints of a longer arm at the start's or a named
 configuration's angles). The sequencer's ``plan_link`` is asked only of the moves of a path found
@@ -46,13 +47,13 @@ from gravsnake_control.geometry.wing_box import (AZIMUTH, DEFAULT_MARGIN, Cleara
                                         WingBox, check_height, clearance, configuration_clearance, joint_pivots, footprints,
                                         plan_obstacles, sweep_of, tilt_allowance, tool_pose)
 from gravsnake_control.geometry.plane import Region
-from gravsnake_control.core.lattice import MAX_STATES, Lattice, Stats, edge_key
+from gravsnake_control.core.lattice import PASSES, Lattice, Stats, edge_key
 from gravsnake_control.units import DEG, wrap
 
 AZIMUTH_LIMITS = (-90.0 * DEG, 90.0 * DEG)   # rad, when the description has no azimuth block
 AZIMUTH_SPEED = 0.5                          # rad/s, likewise
 TOOL_TOLERANCE = 0.002                       # m: the predicted tool point must be this close
-LATTICE_STEP = 10.0 * DEG                    # rad between the passive angles of the search's lattice
+LATTICE_STEPS = (5.0 * DEG, 10.0 * DEG)      # rad between the lattice's passive angles: two passive joints, more
 MAX_ROUNDS = 200                             # shortest paths the sequencer may refuse a move of, in turn
 
 
@@ -127,10 +128,12 @@ class ReachPlan:
     timed : int
         The passive moves the sequencer admitted (timed) for this plan's search.
     fastest : bool
-        Whether the search ran to the path it returns: at most ``lattice.HWEIGHT`` times the
-        fastest on the lattice (the weighted A*'s bound).
+        Whether the search ran to the path it returns: at most ``weight`` times the fastest on the
+        lattice (the weighted A*'s bound).
     searched : int
-        Configurations the search expanded.
+        Configurations the searches expanded.
+    weight : float
+        The weight of the search that found it (``lattice.PASSES``).
     """
 
     target: tuple[float, float]
@@ -146,6 +149,7 @@ class ReachPlan:
     timed: int = 0
     fastest: bool = False
     searched: int = 0
+    weight: float = 0.0
 
     @property
     def moves(self) -> list[tuple[str, float]]:
@@ -161,6 +165,12 @@ class ReachPlan:
                          f"clearance {s.clearance.distance * 1000:5.0f} mm ({s.clearance.link}, "
                          f"{s.clearance.obstacle})")
         return "\n".join(lines)
+
+
+def default_lattice_step(desc: RobotDescription) -> float:
+    """The lattice's step between passive angles, rad: 5 deg for two passive joints, else 10 deg
+    (the configurations grow as ``(360 / step) ** n``; ``docs/wing_box.md`` has the measurements)."""
+    return LATTICE_STEPS[0] if len(desc.passive_joint_names) <= 2 else LATTICE_STEPS[1]
 
 
 def azimuth_settings(desc: RobotDescription, limits=None, speed=None) -> tuple[tuple[float, float], float]:
@@ -199,8 +209,9 @@ class ReachPlanner:
         m kept from every wall and obstacle.
     azimuth_step : float
         rad between the azimuths tried for a point given without heading.
-    lattice_step : float
-        rad between the passive angles of the search's lattice (``docs/wing_box.md``).
+    lattice_step : float, optional
+        rad between the passive angles of the search's lattice; default
+        :func:`default_lattice_step` (``docs/wing_box.md``).
     folds : bool
         Whether the fold's angles are lattice values (False: only the grid's, the start's and the finals').
     """
@@ -208,7 +219,7 @@ class ReachPlanner:
     def __init__(self, desc: RobotDescription, box: WingBox, params: seq.SequencerParams | None = None,
                  azimuth_limits=None, azimuth_speed=None, margin: float = DEFAULT_MARGIN,
                  azimuth_step: float = 5.0 * DEG, folds: bool = True,
-                 lattice_step: float = LATTICE_STEP):
+                 lattice_step: float | None = None):
         self.desc, self.box = desc, box
         self.params = params or seq.SequencerParams()
         (self.az_lo, self.az_hi), self.az_speed = azimuth_settings(desc, azimuth_limits, azimuth_speed)
@@ -216,6 +227,8 @@ class ReachPlanner:
             raise ReachRefused(ReachCode.INVALID, f"margin {margin} m must be >= 0")
         self.margin, self.azimuth_step = float(margin), float(azimuth_step)
         self.folds = bool(folds)
+        if lattice_step is None:
+            lattice_step = default_lattice_step(desc)
         if not (math.isfinite(lattice_step) and 0.5 * DEG <= lattice_step <= 90.0 * DEG):
             raise ReachRefused(ReachCode.INVALID, f"lattice step {lattice_step} rad must be in [0.5, 90] deg")
         self.lattice_step = float(lattice_step)
@@ -518,10 +531,27 @@ class ReachPlanner:
         ``finals`` (lazy A*, module docstring); ReachRefused once the lattice is exhausted."""
         lat = Lattice(self, start, finals, self._exact_clear)
         stats = Stats()
+        for weight, share in PASSES:
+            stats.limit += share
+            stats.stopped = False
+            path = self._rounds(lat, start, stats, weight, f"({x:.3f}, {y:.3f}) m")
+            if path is not None:
+                path = self._shorten(lat, start, path)
+                plan = self._build(x, y, heading, start, path, tolerance)
+                plan.candidates, plan.timed, plan.fastest = len(finals), stats.timed, True
+                plan.searched, plan.weight = stats.closed, weight
+                return plan
+            if not stats.stopped:
+                break                 # the lattice is exhausted: a larger weight finds nothing either
+        raise ReachRefused(ReachCode.NOT_ADMISSIBLE, self._exhausted(x, y, lat, stats))
+
+    def _rounds(self, lat: Lattice, start: ArmState, stats: Stats, weight: float, where: str) -> list | None:
+        """The search's shortest path with every passive move admitted by the sequencer, or None
+        (the lattice has none, or ``stats.stopped``)."""
         for _ in range(MAX_ROUNDS):
-            path = lat.search((start.azimuth, *start.q), self._admitted, stats)
+            path = lat.search((start.azimuth, *start.q), self._admitted, stats, weight)
             if path is None:
-                raise ReachRefused(ReachCode.NOT_ADMISSIBLE, self._exhausted(x, y, lat, stats))
+                return None
             # The sequencer's admission, on the path's passive moves only (plan_link costs tens
             # of ms): a refused move leaves the lattice, a time above its bound replaces it, and
             # the search runs again until its shortest path is admitted move by move.
@@ -543,21 +573,51 @@ class ReachPlanner:
                         changed = True
                 state = state.with_joint(self.desc, joint, target)
             if not changed:
-                plan = self._build(x, y, heading, start, path, tolerance)
-                plan.candidates, plan.timed, plan.fastest = len(finals), stats.timed, True
-                plan.searched = stats.closed
-                return plan
+                return path
         raise ReachRefused(ReachCode.NOT_ADMISSIBLE, (
-            f"the sequencer refused the moves of {MAX_ROUNDS} shortest paths to ({x:.3f}, {y:.3f}) m in turn "
+            f"the sequencer refused the moves of {MAX_ROUNDS} shortest paths to {where} in turn "
             f"(the search stopped there, not exhausted)"
             + (f"; last: {stats.refused.most_common(1)[0][0]}" if stats.refused else "")))
+
+    def _shorten(self, lat: Lattice, start: ArmState, path: list) -> list:
+        """The admitted ``path`` with moves left out (:meth:`Lattice.shortcuts`) while that is
+        faster by the sequencer's own times, every move of it admitted; each round tries the
+        shortcuts in the order of their estimates, which are never above the sequencer's times."""
+        s0 = (start.azimuth, *start.q)
+        best, scratch = self._path_time(start, path), Stats()
+        while True:
+            for est, moves in lat.shortcuts(s0, path, scratch):
+                if est >= best - 1e-9:
+                    return path
+                t = self._path_time(start, moves)
+                if t is not None and t < best - 1e-9:
+                    path, best = moves, t
+                    break
+            else:
+                return path
+
+    def _path_time(self, start: ArmState, moves: list) -> float | None:
+        """The sequencer's time of ``moves`` from ``start`` (a turn at the azimuth speed), None if
+        it refuses one."""
+        state, total = start, 0.0
+        for joint, target in moves:
+            if joint == AZIMUTH:
+                total += abs(target - state.azimuth) / self.az_speed
+            else:
+                try:
+                    total += self._admit(state, joint, target)[1]
+                except GoalRejected:
+                    return None
+            state = state.with_joint(self.desc, joint, target)
+        return total
 
     def _exhausted(self, x, y, lat: Lattice, stats: Stats) -> str:
         what = (f"no sequence of single-joint moves on the lattice (passive joints every {self.lattice_step / DEG:g} "
                 f"deg and at their start, fold and final angles; the azimuth likewise) reaches one of the {len(lat.finals)} clear final "
                 f"configurations for ({x:.3f}, {y:.3f}) m")
         if stats.stopped:
-            what += f": the search stopped after {MAX_STATES} configurations (not exhausted)"
+            what += (f": the searches stopped after {sum(n for _w, n in PASSES)} configurations ("
+                     + ", ".join(f"{n} at weight {w:g}" for w, n in PASSES) + "; not exhausted)")
         else:
             what += f": {stats.closed} configurations searched"
         why = []
