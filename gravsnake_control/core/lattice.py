@@ -270,29 +270,24 @@ class Lattice:
         hit = self.passive.get(key)
         if hit is not None:
             return hit
-        p, F = self.p, self.F
+        F = self.F
         committed = [False] + [v not in fs for v, fs in zip(q, self.free_sets[1:])]
         ncommitted = sum(committed)
-        folded = p.folded
         out, band, nesting = [], 0, 0
         for k, joint in enumerate(self.names):
             if joint == last:
                 continue
-            if folded is not None and any(p._is_folded(q, i) for i in range(k)):
+            if self._nested(q, k):
                 nesting += 1         # links leave the fold proximal first
                 continue
             V, T = self._choices(self.free[k], k + 1, ncommitted - committed[k + 1] > 0, tag)
-            A, off = self.model(q, k)
-            th0 = q[k] + off
-            if abs(math.sin(th0)) < self.sin_escape and not at_start:
-                continue         # friction holds a link this close to sin th = 0 (but the arm's start)
-            th = V + off
+            rules = self._rules(q, k, V, at_start)
+            if rules is None:
+                continue
+            in_band, in_order, A, off = rules
             moves = np.abs(V - q[k]) > self.tol        # a smaller one the sequencer skips
-            in_band = (np.floor(th / math.pi) == math.floor(th0 / math.pi)) & (np.abs(np.sin(th)) >= self.sin_margin)
             band += int((moves & ~in_band).sum())
-            ok = moves & in_band
-            if folded is not None and not all(p._is_folded(q, i) for i in range(k + 1, self.n)):
-                ok &= np.abs(V - folded[k]) > p.fold_tolerance      # links enter the fold distal first
+            ok = moves & in_band & in_order
             V, T = V[ok], T[ok]
             if not len(V):
                 continue
@@ -302,6 +297,30 @@ class Lattice:
         self.passive[key] = hit = (out, band, nesting)
         return hit
 
+    def _nested(self, q: tuple, k: int) -> bool:
+        """Whether passive joint k may not move from q: a more proximal link is still in the fold
+        (links leave the fold proximal first)."""
+        p = self.p
+        return p.folded is not None and any(p._is_folded(q, i) for i in range(k))
+
+    def _rules(self, q: tuple, k: int, V: np.ndarray, at_start: bool):
+        """The edge rules of a move of passive joint k from q to each angle of V: None when the
+        joint may not start (friction holds a link this close to sin th = 0, but at the arm's
+        start), else ``(in_band, in_order, A, off)``: the masks of the targets in the start's
+        gravity band and its margins, and of those that keep the fold's order (links enter the
+        fold distal first); A and alpha of the joint's reduced model at q."""
+        p = self.p
+        A, off = self.model(q, k)
+        th0 = q[k] + off
+        if abs(math.sin(th0)) < self.sin_escape and not at_start:
+            return None
+        th = V + off
+        in_band = (np.floor(th / math.pi) == math.floor(th0 / math.pi)) & (np.abs(np.sin(th)) >= self.sin_margin)
+        in_order = np.ones(len(V), bool)
+        if p.folded is not None and not all(p._is_folded(q, i) for i in range(k + 1, self.n)):
+            in_order = np.abs(V - p.folded[k]) > p.fold_tolerance
+        return in_band, in_order, A, off
+
     def move_ok(self, s: tuple, last, joint: str, target: float, stats: Stats) -> bool:
         """Whether the move of ``joint`` from s to ``target`` after a move of ``last`` passes every
         check of the search's edges: another joint than the last, the band and its margins, the
@@ -309,20 +328,11 @@ class Lattice:
         if joint == last:
             return False
         if joint != AZIMUTH:
-            p, q = self.p, s[1:]
-            k = self.names.index(joint)
-            folded = p.folded
-            if folded is not None:
-                if any(p._is_folded(q, i) for i in range(k)):
-                    return False
-                if abs(target - folded[k]) <= p.fold_tolerance and not all(
-                        p._is_folded(q, i) for i in range(k + 1, self.n)):
-                    return False
-            _A, off = self.model(q, k)
-            th0, th = q[k] + off, target + off
-            if abs(math.sin(th0)) < self.sin_escape and s != self.s0:
+            q, k = s[1:], self.names.index(joint)
+            if self._nested(q, k):
                 return False
-            if math.floor(th / math.pi) != math.floor(th0 / math.pi) or abs(math.sin(th)) < self.sin_margin:
+            rules = self._rules(q, k, np.array([target]), s == self.s0)
+            if rules is None or not (rules[0][0] and rules[1][0]):
                 return False
         return self.move_clear(s, joint, target, stats)
 
