@@ -14,8 +14,8 @@ setup:
 demo: setup
 	@$(PY) -m gravsnake_control.app.demo $(DEMO_ARGS)
 
-# Two pytest-xdist workers, one per group of test/conftest.py: the ROS process tests one at a
-# time on one, the others beside them at idle priority on the other.
+# Two pytest-xdist workers (test/conftest.py): the ROS process tests one at a time on one, the
+# other modules at idle priority on whichever worker is free.
 test: setup
 	@$(PY) -m pytest -n 2 --dist loadgroup $(PYTEST_ARGS)
 

@@ -31,12 +31,14 @@ def pytest_unconfigure(config):
 # ------------------------------------------------- two workers: `make test` runs pytest-xdist
 # with -n 2 --dist loadgroup. The tests that start ROS nodes form one group and run one at a
 # time on one worker, as they would alone: their nodes' timing is what they test. The others
-# form a second group on the other worker, in the idle scheduling class: they take the CPU the
-# first group leaves, and never hold up its nodes. Tests marked lockstep start nodes that run
-# in lock-step only (the sim's fast mode: the same trajectory at any load) and time nothing
-# by the wall clock: they run in the second group at nice 10, where a starved step just waits
-# (the idle class could starve one past the sim's lockstep_timeout while a test burns both
-# cores). Without xdist the groups mean nothing.
+# are grouped by module (a module's fixtures start once) and go to whichever worker is free, in
+# the idle scheduling class: beside the ROS group they take the CPU it leaves, and never hold
+# up its nodes; once it is done they use both cores. Tests marked lockstep start nodes that run
+# in lock-step only (the sim's fast mode: the same trajectory at any load) and time nothing by
+# the wall clock: they are grouped by module too and run at nice 10, where a starved step just
+# waits (the idle class could starve one past the sim's lockstep_timeout while a test burns both
+# cores). Each worker has its own ROS domain (pytest_configure). Without xdist the groups mean
+# nothing.
 _WORKER = os.environ.get("PYTEST_XDIST_WORKER")
 _colcon_groups: set = set()       # groups of the selected tests that need the colcon build
 _colcon_module = None
@@ -47,11 +49,13 @@ LOCKSTEP_NICE = 10
 
 def group_of(item) -> str:
     """The item's xdist group: its own xdist_group mark, else 'ros' for a test marked ros (and
-    not lockstep), else 'unit'."""
+    not lockstep), else 'unit:' and its module's file name."""
     marks = [m.args[0] if m.args else m.kwargs.get("name", "default") for m in item.iter_markers("xdist_group")]
     if marks:
         return "_".join(sorted(map(str, marks)))
-    return "ros" if item.get_closest_marker("ros") and not item.get_closest_marker("lockstep") else "unit"
+    if item.get_closest_marker("ros") and not item.get_closest_marker("lockstep"):
+        return "ros"
+    return "unit:" + item.nodeid.split("::")[0].rsplit("/", 1)[-1]
 
 
 def pytest_collection_modifyitems(config, items):
@@ -78,7 +82,7 @@ def pytest_runtest_setup(item):
     group = group_of(item)
     if group in _colcon_groups:    # this worker runs the colcon tests: their build starts with it
         _colcon_module.start_colcon_build()
-    mode = "lockstep" if item.get_closest_marker("lockstep") else ("idle" if group == "unit" else "normal")
+    mode = "lockstep" if item.get_closest_marker("lockstep") else ("idle" if group.startswith("unit:") else "normal")
     if mode != _mode and hasattr(os, "SCHED_IDLE"):     # Linux; elsewhere the groups just run side by side
         try:
             os.sched_setscheduler(0, os.SCHED_IDLE if mode == "idle" else os.SCHED_OTHER, os.sched_param(0))
