@@ -164,6 +164,13 @@ def test_the_command_refuses_a_bad_spec_before_it_runs(tmp_path, capsys):
         main(["campaign", str(bad), "--workers", "0"])
 
 
+def test_a_report_of_a_folder_without_results_is_refused(tmp_path, capsys):
+    from gravsnake_control.app.cli import EXIT_USAGE, main
+    assert main(["campaign", "faults", "--report", str(tmp_path)]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert f"--report {tmp_path}: no campaign results there" in err and "Traceback" not in err
+
+
 def test_the_shipped_specs_load_and_expand_to_keyed_tasks():
     bench = load_spec("bench")
     tasks = expand(bench)

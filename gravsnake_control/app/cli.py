@@ -559,6 +559,10 @@ def cmd_campaign(args) -> int:
 
     if args.report:
         results = Path(args.report)
+        if not (results / "results.parquet").exists():
+            print(f"error: --report {results}: no campaign results there (results.parquet); run the "
+                  "campaign into it first (--results)", file=sys.stderr)
+            return EXIT_USAGE
         spec = load_spec(args.spec or results / "spec.yaml")
         path, ok = write_report(spec, runner.read_table(results), results, results / "report")
         print(path.read_text().split("\n![")[0])
