@@ -48,6 +48,12 @@ class FastSettings:
         Fraction of the full-tilt deceleration the braking curve is drawn for. 0.9 keeps 10 % of
         it in reserve: the braking law corrects the model's error with it (the authority is
         learned at full tilt before the switch, so the error left is mostly friction's).
+    brake_period, brake_period_fraction : float
+        At long sample periods the reserve grows: the curve is drawn for at most
+        ``brake_period_fraction (1 - period / brake_period)`` of full deceleration (``brake_period``
+        in s; 0: ``brake_fraction`` at any rate), since the switch comes up to a period late and
+        the observer's state is about a period old. 0.1 s and 0.96: 0.86 at 100 Hz; at 250 Hz and
+        faster that is above ``brake_fraction``, which holds there.
     tilt_accel : float
         Largest acceleration of the tilt reference, rad/s^2. 30: full tilt from 0 in 60 ms.
     reversal_accel : float
@@ -76,6 +82,17 @@ class FastSettings:
         full braking, so it is kept as short as the lock still finds the link slow.
     stop_room : float
         Near and past the aim the landing stops within this, counts.
+    landing_cap : float
+        Landing, the braking tilt is held under ``landing_cap`` times the tilt that falls to 0 at
+        ``landing_rate`` just as the deceleration it gives stops the link (``theta^2 = 2
+        landing_rate v / K``, ``K`` the acceleration per unit of sin tilt); 0: no cap. More tilt
+        stops the link before it is 0, and what is left throws the link back by several counts.
+    slow_period : float
+        From this sample period on, s, the landing's cap and the creep's ``creep_lock_speed``
+        apply. 7 ms (slower than about 140 Hz): at 100 Hz the observer lags the landing and its
+        speed at creep speeds is coarse, so a link often stops under a braking tilt and is thrown
+        back; at 500 Hz the lock catches the link in flight (its readings in the count take 6 ms),
+        and at 250 Hz the cap makes the campaign's slowest moves slower.
     lock_speed : float
         The observer's speed under which the link may lock on the fly, rad/s. 1.5 deg/s: the link
         moves 0.045 deg in ``lock_lead``, half a count, before the brake holds.
@@ -87,6 +104,11 @@ class FastSettings:
         later, counts: under half a count.
     lock_samples : int
         Readings in the target's count in a row before a lock: one noisy reading is not the count.
+    creep_lock_speed : float
+        Creeping at long sample periods (``slow_period``), the lock wants the link slower than this
+        instead of ``lock_speed``, rad/s: 1 deg/s. A creep that hunts about the count passes it
+        faster than it creeps, and the observer's speed there is coarse (a lock at 1.45 deg/s
+        observed ended 0.106 deg off); 0: ``lock_speed``.
     settle_time : float
         Time at rest in stage settle before the move arrives (in the target's count) or creeps, s.
     creep_speed : float
@@ -128,6 +150,8 @@ class FastSettings:
 
     bang_margin: float = 0.98
     brake_fraction: float = 0.9
+    brake_period: float = 0.1
+    brake_period_fraction: float = 0.96
     tilt_accel: float = 30.0
     reversal_accel: float = 10.0
     tilt_gain: float = 40.0
@@ -138,10 +162,13 @@ class FastSettings:
     landing_time: float = 0.18
     landing_fraction: float = 0.18
     stop_room: float = 0.1
+    landing_cap: float = 1.0
+    slow_period: float = 0.007
     lock_speed: float = 1.5 * DEG
     lock_lead: float = 0.03
     lock_margin: float = 0.4
     lock_samples: int = 3
+    creep_lock_speed: float = 1.0 * DEG
     settle_time: float = 0.05
     creep_speed: float = 0.6 * DEG
     creep_decel: float = 0.1
@@ -221,6 +248,10 @@ class TiltReference:
         Time it was last advanced to, s.
     dt : float
         The last sample period, s: 2 ms (500 Hz) until there is one.
+    period : float
+        The sample period low-passed over some ten samples, s (NaN before the first period; ``dt``
+        stands in): what the braking curve's reserve and the landing's tilt cap go by, so that one
+        late sample does not move them.
     """
 
     angle: float = 0.0
@@ -228,6 +259,7 @@ class TiltReference:
     accel: float = 0.0
     t: float = math.nan
     dt: float = 0.002
+    period: float = math.nan
 
 
 @dataclass
@@ -278,7 +310,8 @@ class FastLinkMove(PreciseLinkMove):
       the end of a reversal started now (the reference's S-curve and the kick it gives, closed
       form) reaches the braking curve ``w^2 = v_L^2 + 2 brake_fraction a U (G(aim) - G(th) - landing)``:
       a switch on the measured state, not a timed pulse. Meanwhile ``a`` is learned (it also
-      holds friction, which accelerating cannot tell from it).
+      holds friction, which accelerating cannot tell from it). The curve's reserve grows with the
+      sample period (``brake_period``).
     * *brake*: the constant tilt that brings the state ``lead`` ahead onto the landing's start,
       as feedback; braking, the residual separates friction: ``f`` and ``a`` are corrected so
       that the accelerating phase stays explained.
@@ -286,6 +319,9 @@ class FastLinkMove(PreciseLinkMove):
       (``min(landing_time, landing_fraction x minimum time)``), ``2 w^2 / (3 D)`` to the aim
       (halfway from the centre of the target's count to the target), less what friction gives
       while the link moves; the reference's rate is held under ``landing_rate`` from here on.
+      At long sample periods (``slow_period``: 100 Hz) the tilt is also capped so that ``landing_rate``
+      takes it to 0 as the link stops (``landing_cap``): a link stopped under a braking tilt is
+      thrown back by several counts.
     * *lock*: as soon as the readings show the target's count (``lock_samples`` in a row) and the
       observer has the link slower than ``lock_speed`` and within ``lock_margin`` counts of the
       aim, also ``lock_lead`` later, the move arrives: the brake stops the link where it is (it
@@ -294,7 +330,8 @@ class FastLinkMove(PreciseLinkMove):
       engage leaves the link near the target instead of under a braking tilt.
     * *settle*: stopped elsewhere, the tilt goes to 0; at rest in the count after ``settle_time``
       the move arrives, outside it *creep*: towards the aim at ``creep_speed`` (observer speed
-      feedback, friction compensated, a push that ramps up while the link sticks) until the lock;
+      feedback, friction compensated, a push that ramps up while the link sticks) until the lock
+      (at long sample periods under ``creep_lock_speed``);
       more than ``creep_range`` counts off, a new bang-bang from there (twice at most).
     * After ``creep_timeout`` of creeping the precise law's approach takes over; a move whose bound
       is infinite (it starts or passes at ``sin th = 0``) runs the precise law throughout.
@@ -418,6 +455,7 @@ class FastLinkMove(PreciseLinkMove):
         ref.t = t
         mean, w2 = ref.angle, ref.rate * ref.rate
         if dt > 0:
+            ref.period = dt if not math.isfinite(ref.period) else ref.period + 0.1 * (dt - ref.period)
             ref.dt = dt
             mean = ref.angle + 0.5 * ref.rate * dt + ref.accel * dt * dt / 6.0
             w2 = ref.rate * ref.rate + ref.rate * ref.accel * dt + ref.accel * ref.accel * dt * dt / 3.0
@@ -439,6 +477,11 @@ class FastLinkMove(PreciseLinkMove):
         gain = min(4.0 * k, 1.0 / ref.dt)      # deadbeat on the rate at slow sample rates
         ref.accel = max(-acc, min(acc, gain * (w_d - ref.rate)))
         return self._finish(DesiredTilt(ref.angle, ref.rate, ref.accel))
+
+    def _period(self) -> float:
+        """The sample period the law goes by (:attr:`TiltReference.period`), s."""
+        ref = self.tilt_ref
+        return ref.period if math.isfinite(ref.period) else ref.dt
 
     def _reversal(self, a: float, b: float) -> float:
         """Duration of the reference's move from tilt a to b at ``reversal_accel``, s."""
@@ -507,7 +550,13 @@ class FastLinkMove(PreciseLinkMove):
         obs.d_law += (obs.disturbance - obs.d_law) * min(1.0, dt / fs.disturbance_filter)
         d = obs.d_law
         K = obs.authority * s.A * math.sin(th)      # acceleration per unit of sin(tilt)
-        U_n = fs.brake_fraction * obs.authority * s.A * math.sin(lim)   # the curve's deceleration / |sin th|
+        period = self._period()
+        # the curve's reserve grows with the sample period: the switch comes up to a period late
+        # and the observer's estimate is about a period old
+        bf = fs.brake_fraction
+        if fs.brake_period > 0:
+            bf = min(bf, fs.brake_period_fraction * (1.0 - period / fs.brake_period))
+        U_n = bf * obs.authority * s.A * math.sin(lim)   # the curve's deceleration / |sin th|
         T = co.landing
         if self.log is not None:
             self.log.append((t - self.t0, self.stage, th, v, obs.disturbance, co.direction * (aim - th), ref.angle))
@@ -578,6 +627,12 @@ class FastLinkMove(PreciseLinkMove):
         if D_p <= 0:
             x = max(x, 0.0)           # past the aim: brake or nothing, never push on
         sl = math.sin(lim)
+        if self.stage == "land" and fs.landing_cap > 0 and period > fs.slow_period:
+            # the tilt that landing_rate still takes to 0 by the time this deceleration stops the
+            # link (a linear fall: theta^2 = 2 rate v / K); more would stop it under a braking tilt
+            # that throws it back
+            sl = min(sl, math.sin(fs.landing_cap * math.sqrt(2.0 * fs.landing_rate * max(vt, 0.0)
+                                                            / (obs.authority * s.A * sin_p))))
         theta1 = -co.direction * sig * math.asin(max(-sl, min(x, sl)))
         reversing = t - self.t0 - self.switched_at < self._reversal(lim, -lim) + 0.02
         return self._steer(theta1, fs.reversal_accel if reversing else 0.0,
@@ -593,7 +648,9 @@ class FastLinkMove(PreciseLinkMove):
             return False
         co.in_count += 1
         x_lock = obs.x + obs.v * fs.lock_lead
-        return co.in_count >= fs.lock_samples and abs(obs.v) <= fs.lock_speed \
+        slow = self._period() > fs.slow_period
+        v_max = fs.creep_lock_speed if self.stage == "creep" and slow and fs.creep_lock_speed > 0 else fs.lock_speed
+        return co.in_count >= fs.lock_samples and abs(obs.v) <= v_max \
             and abs(obs.x - aim) <= fs.lock_margin * res and abs(x_lock - aim) <= fs.lock_margin * res
 
     def _lock(self, t: float, angle: float) -> DesiredTilt:
