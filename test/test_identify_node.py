@@ -16,7 +16,7 @@ from gravsnake_interfaces.action import Identify
 from gravsnake_interfaces.msg import Outcome
 from rostools import System, wait_until
 
-pytestmark = [pytest.mark.ros, pytest.mark.lockstep, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 Q1 = [35 * DEG, 30 * DEG]
 
 
