@@ -235,6 +235,28 @@ def test_fast_without_a_bound_runs_the_precise_law():
     assert fast.stage == "done" and fast.handover_reason == "no bound" and fast.bound == math.inf
 
 
+
+def test_the_sample_period_the_law_goes_by_ignores_a_stall_and_follows_a_slower_rate():
+    """A 60 ms stall of a 500 Hz stream leaves the law on its 500 Hz rules; a stream that drops to
+    100 Hz moves it onto the slow-rate ones (``slow_period``) within half a second."""
+    from gravsnake_control.laws.fast import FastLinkMove
+    from gravsnake_control.laws.law import Gains
+    from gravsnake_control.laws import move as mv
+    spec = mv.admit("joint_2", 35 * DEG, 50 * DEG, 32.8, 0.0, Gains(12.0, 1.2, 0.2), LIMIT, False,
+                    position_tolerance=0.1 * DEG, velocity_tolerance=0.5 * DEG, settle_time=0.3)
+    m = FastLinkMove(spec)
+    slow = m.settings.slow_period
+    t, seen = 0.0, []
+    for dt in [0.002] * 20 + [0.06] + [0.002] * 20 + [0.06, 0.06] + [0.002] * 5:
+        t += dt
+        m._advance_reference(t)
+        seen.append(m._period())
+    assert max(seen) < 0.003 < slow, max(seen)
+    for k in range(50):                                   # 0.5 s at 100 Hz
+        t += 0.01
+        m._advance_reference(t)
+    assert m._period() > slow and abs(m._period() - 0.01) < 0.001, m._period()
+
 def test_fast_settings_take_the_precise_law_s_too():
     """FastSettings holds the fast law's tuning and the precise law's it runs (done_time 0.15 s);
     a keyword of either changes the right one; a name of neither is refused."""

@@ -249,9 +249,10 @@ class TiltReference:
     dt : float
         The last sample period, s: 2 ms (500 Hz) until there is one.
     period : float
-        The sample period low-passed over some ten samples, s (NaN before the first period; ``dt``
-        stands in): what the braking curve's reserve and the landing's tilt cap go by, so that one
-        late sample does not move them.
+        The sample period low-passed over some ten samples, each counted at most 1.5 times the
+        estimate, s (NaN before the first period; ``dt`` stands in): what the braking curve's
+        reserve and the slow-rate rules (``slow_period``) go by, so that a late sample or a stall
+        of the stream does not move them.
     """
 
     angle: float = 0.0
@@ -455,7 +456,10 @@ class FastLinkMove(PreciseLinkMove):
         ref.t = t
         mean, w2 = ref.angle, ref.rate * ref.rate
         if dt > 0:
-            ref.period = dt if not math.isfinite(ref.period) else ref.period + 0.1 * (dt - ref.period)
+            # each period counts for at most 1.5 of the estimate: a stall of the stream (tens of ms)
+            # does not move the law onto its slow-rate rules, a rate that really drops does in ~25 samples
+            ref.period = dt if not math.isfinite(ref.period) else \
+                ref.period + 0.1 * (min(dt, 1.5 * ref.period) - ref.period)
             ref.dt = dt
             mean = ref.angle + 0.5 * ref.rate * dt + ref.accel * dt * dt / 6.0
             w2 = ref.rate * ref.rate + ref.rate * ref.accel * dt + ref.accel * ref.accel * dt * dt / 3.0
