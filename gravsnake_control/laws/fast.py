@@ -107,8 +107,8 @@ class FastSettings:
     creep_lock_speed : float
         Creeping at long sample periods (``slow_period``), the lock wants the link slower than this
         instead of ``lock_speed``, rad/s: 1 deg/s. A creep that hunts about the count passes it
-        faster than it creeps, and the observer's speed there is coarse (a lock at 1.45 deg/s
-        observed ended 0.106 deg off); 0: ``lock_speed``.
+        faster than it creeps, and the observer's speed there is coarse: a lock at 1.5 deg/s can
+        end a count off; 0: ``lock_speed``.
     settle_time : float
         Time at rest in stage settle before the move arrives (in the target's count) or creeps, s.
     creep_speed : float
