@@ -257,6 +257,52 @@ def test_the_sample_period_the_law_goes_by_ignores_a_stall_and_follows_a_slower_
         m._advance_reference(t)
     assert m._period() > slow and abs(m._period() - 0.01) < 0.001, m._period()
 
+class _JitteryLink:
+    """A joint_states path that delivers each sample ``delay`` plus up to ``jitter`` s late, in
+    order (a late one holds back those behind it): a loaded real-time stack's samples."""
+
+    def __init__(self, delay: float, jitter: float, seed: int):
+        from collections import deque
+        self.delay, self.jitter, self.rng = delay, jitter, np.random.default_rng(seed)
+        self.queue, self.due = deque(), -math.inf
+
+    def answering(self, t):
+        return True
+
+    def deliver(self, t, positions, velocities):
+        self.due = max(t + self.delay + self.rng.uniform(0.0, self.jitter), self.due)
+        self.queue.append((self.due - 1e-9, t, positions, velocities))
+        out = []
+        while self.queue and self.queue[0][0] <= t:
+            out.append(self.queue.popleft()[1:])
+        return out
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_fast_leads_its_switch_by_the_samples_latency(seed, monkeypatch):
+    """Samples 10-16 ms late (their stamps the plant's time): the law leads its switch and its
+    braking by their latency, so the move stays near the bound (without the lead, at 500 Hz on
+    the full dynamics: 2.19x and 1.96x with these seeds)."""
+    from gravsnake_sim import closed_loop as cl
+    from gravsnake_control.laws.law import Gains
+    from gravsnake_sim.full import FullDynamics
+    desc = load_description("prototype")
+    q = desc.configuration("experiment_1")
+    loop_of = cl.move_loop
+
+    def jittery(*args, **kwargs):
+        loop = loop_of(*args, **kwargs)
+        loop.link = _JitteryLink(0.010, 0.006, seed)
+        return loop
+    monkeypatch.setattr(cl, "move_loop", jittery)
+    out = cl.simulate_move(FullDynamics(desc, q0=list(q), seed=3), "joint_2", 50 * DEG, Gains(12.0, 1.2, 0.2),
+                           law="fast")
+    assert out.result.success, out.result.message
+    assert abs(out.true_final_error) <= 0.1 * DEG
+    assert out.result.move_time / out.result.minimum_time <= 1.2, out.result.move_time / out.result.minimum_time
+    assert 0.010 <= out.move.observer.latency <= 0.016 + 0.002       # its recent peak, less its decay
+
+
 def test_fast_settings_take_the_precise_law_s_too():
     """FastSettings holds the fast law's tuning and the precise law's it runs (done_time 0.15 s);
     a keyword of either changes the right one; a name of neither is refused."""

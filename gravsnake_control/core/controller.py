@@ -368,6 +368,8 @@ class Controller:
             axis.angle, axis.velocity = azimuth
         out = Output()
         if goal.running():
+            # how late the sample reaches the law (0 in lock-step: the plant waits for the answer)
+            goal.move.sample_age = max(now - stamp, 0) * 1e-9
             self._run_move(stamp, t, out)
         if axis.turn is not None:           # AzimuthAxis.on_sample acts only on a turn
             axis.on_sample(stamp * 1e-9, config, out.events)

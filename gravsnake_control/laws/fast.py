@@ -76,6 +76,13 @@ class FastSettings:
     lead : float
         The braking law acts on the state this far ahead, s: 20 ms, about the tilt reference's
         lag (1 / ``tilt_gain``).
+    latency_decay, latency_max : float
+        The samples' latency (:attr:`FastLinkMove.sample_age`: how late each reaches the law) is
+        held as its recent peak, which falls by ``latency_decay`` s a second (0.1: a 10 ms late
+        sample counts for 0.1 s) and counts up to ``latency_max`` s. The switch and the braking
+        law act on the state that much further ahead: their command reaches the tilt that much
+        later too, and a switch a jittery stream delivers 10 ms late overshoots by 0.2 deg at
+        20 deg/s. In lock-step the age is 0.
     landing_time, landing_fraction : float
         The landing's duration: at most ``landing_time`` (s), ``landing_fraction`` of the move's
         minimum time on short moves. 0.18 s and 0.18: the landing costs half its duration over
@@ -159,6 +166,8 @@ class FastSettings:
     observer_bandwidth: float = 20.0
     dead_zone: float = 0.4
     lead: float = 0.02
+    latency_decay: float = 0.1
+    latency_max: float = 0.05
     landing_time: float = 0.18
     landing_fraction: float = 0.18
     stop_room: float = 0.1
@@ -223,6 +232,8 @@ class ObserverState:
         ``d`` low-passed for the law, and the time of the law's last sample, s.
     g_acc : float
         ``|A sin th sin theta1|`` at the end of the accelerating stage, rad/s^2.
+    latency : float
+        The samples' recent peak latency, s (``latency_decay``).
     """
 
     x: float = math.nan
@@ -234,6 +245,7 @@ class ObserverState:
     d_law: float = 0.0
     t_law: float = math.nan
     g_acc: float = 0.0
+    latency: float = 0.0
 
 
 @dataclass
@@ -551,6 +563,7 @@ class FastLinkMove(PreciseLinkMove):
         self.reference = s.target
         dt = t - obs.t_law if math.isfinite(obs.t_law) else 0.0
         obs.t_law = t
+        lat = obs.latency = min(max(self.sample_age, obs.latency - fs.latency_decay * dt), fs.latency_max)
         obs.d_law += (obs.disturbance - obs.d_law) * min(1.0, dt / fs.disturbance_filter)
         d = obs.d_law
         K = obs.authority * s.A * math.sin(th)      # acceleration per unit of sin(tilt)
@@ -574,10 +587,13 @@ class FastLinkMove(PreciseLinkMove):
             # the state at the end of a reversal started now: the reference's S-curve from a0 to b0
             # (its mean tilt, 7/48 of the step in the position's integral) and the kick c * int theta1'^2
             a0, b0 = ref.angle, -co.direction * sig * lim
+            # a reversal started now reaches the tilt ``lat`` later: it starts from the state then
+            a_c = K * math.sin(a0) + d
+            th_s, v_s = th + v * lat + 0.5 * a_c * lat * lat, v + a_c * lat
             tau = self._reversal(a0, b0)
-            kick = self._kick(th) * 4.0 * (b0 - a0) ** 2 / (3.0 * tau)
-            v_e = v + K * tau * 0.5 * (a0 + b0) + d * tau + kick
-            x_e = th + v * tau + K * tau * tau * (0.5 * a0 + 7.0 / 48.0 * (b0 - a0)) \
+            kick = self._kick(th_s) * 4.0 * (b0 - a0) ** 2 / (3.0 * tau)
+            v_e = v_s + K * tau * 0.5 * (a0 + b0) + d * tau + kick
+            x_e = th_s + v_s * tau + K * tau * tau * (0.5 * a0 + 7.0 / 48.0 * (b0 - a0)) \
                 + 0.5 * d * tau * tau + 0.5 * kick * tau
             sin_e = max(abs(math.sin(x_e)), 1e-3)
             a_b = U_n * sin_e
@@ -594,8 +610,8 @@ class FastLinkMove(PreciseLinkMove):
             return self._settle(t)
         if self.stage == "creep":
             return self._creep(t, th, v, aim, dt)
-        # the state ``lead`` ahead under the present reference
-        L = fs.lead
+        # the state ``lead`` (and the samples' latency) ahead under the present reference
+        L = fs.lead + lat
         a_now = K * math.sin(ref.angle) + d + self._kick(th) * ref.rate ** 2 - co.direction * obs.friction
         x_p = th + v * L + 0.5 * a_now * L * L
         vt = co.direction * (v + a_now * L)

@@ -341,6 +341,10 @@ class LinkMove:
         Samples so far.
     locked_at : float or None
         Time the controller confirmed the arrived link's lock, s (:meth:`lock_confirmed`).
+    sample_age : float
+        How late the sample of the next :meth:`update` reaches the law, s: the controller's clock
+        minus its stamp in real time, 0 in lock-step (the plant waits for the answer). This law
+        does not use it; :class:`~gravsnake_control.laws.fast.FastLinkMove` leads its switch by it.
     """
 
     spec: MoveSpec
@@ -360,6 +364,7 @@ class LinkMove:
     last: float = 0.0
     samples: int = 0
     locked_at: float | None = None
+    sample_age: float = 0.0
 
     def __post_init__(self):
         s = self.spec

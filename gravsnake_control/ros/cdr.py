@@ -21,6 +21,7 @@ deserializer.
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 
 _HEADER = 4                                     # the encapsulation header
 _FRAME = _HEADER + 8                            # frame_id (its length), after the stamp
@@ -195,6 +196,55 @@ def _layout_of(raw: bytes, names: bytes, m: int, mv: int):
             fmt += "x" * (a - o) + f"{n}d"
             o = a + 8 * n
     return raw[_FRAME:end], end, struct.Struct(fmt).unpack_from, m, mv == m, names
+
+
+class LatestJointStates:
+    """The newest joint_states sample's bytes, read only when asked (:meth:`read`): a reader
+    that looks at a few samples of a 500 Hz stream pays for those.
+
+    Attributes
+    ----------
+    raw : bytes or None
+        The newest sample as it came (a raw subscription's message).
+    reader : JointStateReader
+        Holds the last sample read, in the description's order.
+    positions, velocities : dict
+        Every joint's angle (rad) and rate (rad/s) in the last readable sample; empty before one.
+    """
+
+    def __init__(self, desc, log: Callable[..., None]):
+        self.reader = JointStateReader(desc.joint_names, desc.azimuth.joint)
+        self.raw: bytes | None = None
+        self.positions: dict[str, float] = {}
+        self.velocities: dict[str, float] = {}
+        self._log = log
+        self._read: bytes | None = None       # the bytes positions are from
+
+    def read(self) -> int | None:
+        """Read the newest sample if it is not read yet: its stamp (ns), or None when there is none
+        new, it cannot be read or it lacks a joint of the description (logged; the last stands)."""
+        from rclpy.serialization import deserialize_message
+        from sensor_msgs.msg import JointState
+        raw, js = self.raw, self.reader
+        if raw is None or raw is self._read:
+            return None
+        self._read = raw
+        try:
+            if is_cdr_le(raw):
+                stamp = js.read_cdr(raw)
+            else:                        # another encoding: rclpy's deserializer reads it
+                msg = deserialize_message(raw, JointState)
+                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec \
+                    if js.read(list(msg.name), msg.position, msg.velocity) else None
+        except Exception as e:  # noqa: BLE001 - dropped, as DDS drops a sample it cannot read
+            self._log(f"joint_states sample unreadable ({e}); ignoring it", throttle_duration_sec=2.0)
+            return None
+        if stamp is None:
+            self._log(f"joint_states lacks {js.missing}; ignoring it", throttle_duration_sec=2.0)
+            return None
+        self.positions = dict(zip(js.joint_names, js.positions))
+        self.velocities = dict(zip(js.joint_names, js.velocities))
+        return stamp
 
 
 class StampedTemplate:

@@ -39,6 +39,7 @@ from gravsnake_control.laws import LAWS
 from gravsnake_control.robot.calibration import CalibrationError, model_for
 from gravsnake_control.robot.description import DescriptionError, load_description, typical_move
 from gravsnake_control.errors import GoalRejected, OutcomeCode
+from gravsnake_control.ros.cdr import LatestJointStates
 from gravsnake_control.ros.reach_node import ReachServer
 from gravsnake_control.ros.robot_port import RosPort
 from gravsnake_control.ros.ros_util import (
@@ -89,8 +90,8 @@ class SequencerNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)   # wall-clock waits and watchdogs
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._parameters_set)
-        self.positions: dict[str, float] = {}
-        self.velocities: dict[str, float] = {}
+        # a goal looks at a few of the 500 samples a second, an identification records them all
+        self._js = LatestJointStates(self.desc, self.get_logger().error)
         self.brakes: dict[str, bool] = {}
         # CHECK looks at the measured tilt (joint_1); not subscribing to /tilt/setpoint as well
         # halves this node's message load.
@@ -161,17 +162,23 @@ class SequencerNode(Node):
                                   **{k: self.p(k) for k in fields if self.has_parameter(k)})
 
     # ------------------------------------------------------------ observations
-    def _on_joint_states(self, msg: JointState) -> None:
-        has_vel = len(msg.velocity) == len(msg.name)
-        for k, name in enumerate(msg.name):
-            if k < len(msg.position):
-                self.positions[name] = msg.position[k]
-                self.velocities[name] = msg.velocity[k] if has_vel else 0.0
+    def _on_joint_states(self, raw: bytes) -> None:
+        self._js.raw = raw
         self.js_received = self.get_clock().now().nanoseconds * 1e-9
-        if self._recorder is not None:
-            names = self.desc.joint_names
-            self._recorder.sample(stamp_to_ns(msg.header.stamp), [self.positions.get(j, math.nan) for j in names],
-                                  [self.velocities.get(j, 0.0) for j in names])
+        if self._recorder is not None and (stamp := self._js.read()) is not None:
+            self._recorder.sample(stamp, list(self._js.reader.positions), list(self._js.reader.velocities))
+
+    @property
+    def positions(self) -> dict[str, float]:
+        """Every joint's angle in the newest readable joint_states sample, rad (empty before one)."""
+        self._js.read()
+        return self._js.positions
+
+    @property
+    def velocities(self) -> dict[str, float]:
+        """Every joint's rate in the newest readable joint_states sample, rad/s."""
+        self._js.read()
+        return self._js.velocities
 
     def watch_robot(self, why: str, on: bool) -> None:
         """Subscribe to /joint_states and /brakes/state while anything needs them (``why``:
@@ -194,7 +201,7 @@ class SequencerNode(Node):
             self._robot_subs = [
                 # a deep reader: an identification records every sample
                 self.create_subscription(JointState, JOINT_STATES, self._on_joint_states,
-                                         _deep(JOINT_STATES_READER_QOS), event_callbacks=no_events()),
+                                         _deep(JOINT_STATES_READER_QOS), event_callbacks=no_events(), raw=True),
                 self.create_subscription(Brakes, BRAKES_STATE, self._on_brakes, LATCHED_QOS,
                                          event_callbacks=no_events())]
         elif not self._robot_wanted and self._robot_subs:
