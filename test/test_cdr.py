@@ -11,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from gravsnake_control.ros.cdr import JointStateReader, decode_names, parse_joint_state
+from gravsnake_control.ros.cdr import JointStateReader, LatestJointStates, decode_names, parse_joint_state
 from gravsnake_control.robot.description import load_description
 from gravsnake_control.ros.ros_util import JOINT_STATES, JOINT_STATES_WRITER_QOS
 from gravsnake_interfaces.msg import TiltSetpoint
@@ -119,6 +119,28 @@ def test_reader_maps_names_into_the_description_order():
     assert r.missing == ["joint_2"] and r.positions == [4.0, 5.0, 6.0]     # nothing taken
     assert not r.read(["joint_1", "joint_2", "joint_3"], [1.0, 2.0], [])  # a position short
     assert r.missing == []
+
+
+def test_latest_joint_states_reads_the_newest_bytes_when_asked():
+    """The sequencer's reader: nothing is read until asked, then the newest sample only, the
+    azimuth with the joints; a sample it cannot use is logged and the last one stands."""
+    desc = load_description("prototype")
+    said = []
+    latest = LatestJointStates(desc, lambda text, **kw: said.append(text))
+    assert latest.read() is None and latest.positions == {}
+    names = desc.joint_names + [desc.azimuth.joint]
+    for k in range(3):
+        latest.raw = serialize_message(joint_state(names, [0.1 * k, 0.2, 0.3, 0.4], [1.0, 2.0, 3.0, 4.0],
+                                                   sec=k, nanosec=5))
+    assert latest.read() == 2_000_000_005
+    assert latest.positions == dict(zip(names, [0.2, 0.2, 0.3, 0.4]))
+    assert latest.velocities[desc.azimuth.joint] == 4.0
+    assert latest.read() is None                     # the same bytes: not read again
+    latest.raw = serialize_message(joint_state(desc.joint_names[:2], [9.0, 9.0], []))
+    assert latest.read() is None and "lacks ['joint_3']" in said[-1]
+    latest.raw = b"\x00\x01\x00"
+    assert latest.read() is None and "unreadable" in said[-1]
+    assert latest.positions["joint_1"] == 0.2        # the last readable sample stands
 
 
 @settings(max_examples=200, deadline=None)

@@ -209,7 +209,8 @@ class LatestJointStates:
     reader : JointStateReader
         Holds the last sample read, in the description's order.
     positions, velocities : dict
-        Every joint's angle (rad) and rate (rad/s) in the last readable sample; empty before one.
+        Every joint's angle (rad) and rate (rad/s) in the last readable sample, the azimuth's too
+        when it carries one; empty before one.
     """
 
     def __init__(self, desc, log: Callable[..., None]):
@@ -244,6 +245,8 @@ class LatestJointStates:
             return None
         self.positions = dict(zip(js.joint_names, js.positions))
         self.velocities = dict(zip(js.joint_names, js.velocities))
+        if js.azimuth is not None:
+            self.positions[js.azimuth_joint], self.velocities[js.azimuth_joint] = js.azimuth
         return stamp
 
 
