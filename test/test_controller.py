@@ -192,6 +192,35 @@ def test_a_locked_joint_that_slips_ends_the_move_in_the_safe_state(rig):
     assert rig.safe()
 
 
+@pytest.mark.parametrize("law", ["paper", "precise", "fast"])
+def test_a_moving_joint_that_stays_in_its_count_under_the_tilt_ends_the_move(rig, law):
+    """Under the move's tilt joint_2's reading has not changed while the model gives it 10
+    counts of travel: its encoder is stuck or its brake holds. A reading that keeps changing
+    never trips it."""
+    moving = Rig()
+    moving.sample()
+    moving.confirm_brakes()
+    moving.start(law=law)
+    full = 0
+    for _ in range(250):                          # 0.5 s, a count every 10 ms
+        moving.q[1] += 0.25 * DESC.encoder.resolution
+        moving.sample()
+        full += abs(moving.last.tilt[0]) >= 0.3 * 1.5 * DEG
+    assert not moving.of(core.MoveFinished)
+    assert full >= 150                            # 0.3 s of it under a tilt the check looks at
+    rig.start(law=law)
+    for k in range(500):                          # 1 s
+        rig.sample()
+        if rig.of(core.MoveFinished):
+            break
+    done = rig.of(core.MoveFinished)
+    assert done and done[0].result.code == OutcomeCode.BRAKE_FAULT
+    assert "joint_2 still at 35.000 deg" in done[0].result.message
+    assert "encoder is stuck or its brake holds" in done[0].result.message
+    assert 0.25 <= k * 0.002 <= 1.0, k
+    assert rig.safe()
+
+
 # ------------------------------------------------------------------------------- the tilt
 @pytest.mark.parametrize("tilt, expected", [
     ((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0)),

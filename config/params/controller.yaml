@@ -44,6 +44,10 @@
     escape_angle: 0.08726646259971647
     # A locked joint moving more than this during a move has a slipping brake, rad (1 deg).
     slip_tolerance: 0.017453292519943295
+    # Under a tilt of 0.3 of its limit or more the moving joint must leave its count before the
+    # model gives it this many counts of travel (and 0.25 s): else its encoder is stuck or its
+    # brake holds, and the move ends in the safe state.
+    stall_counts: 10.0
     # A turn of the azimuth has arrived within this, rad (0.2 deg), below velocity_tolerance.
     azimuth_tolerance: 0.003490658503988659
     # Repeat rate of the commands when joint_states stop, Hz. Read-only.

@@ -387,13 +387,14 @@ class Controller:
         i = self._index[move.spec.joint]
         # Python floats: the law's scalar arithmetic on numpy scalars costs a third more
         x, v = float(self.positions[i]), float(self.velocities[i])
-        slip = goal.slip(self.positions, self.config.slip_tolerance)
-        if slip:
-            self.log.error(slip)
-            self.safe_state(slip, out)
-            move.abort(goal.law_time(stamp), OutcomeCode.BRAKE_FAULT, slip)
-        elif (tilt := goal.step(stamp, t, x, v)) is not None:
+        fault = goal.slip(self.positions, self.config.slip_tolerance)
+        if not fault and (tilt := goal.step(stamp, t, x, v)) is not None:
             self.tilt = tilt
+            fault = goal.stalled(stamp, x, tilt[0], self.desc.encoder.resolution, self.config.stall_counts)
+        if fault:
+            self.log.error(fault)
+            self.safe_state(fault, out)
+            move.abort(goal.law_time(stamp), OutcomeCode.BRAKE_FAULT, fault)
         if move.phase == MovePhase.DONE:
             self._end_move(out)
         else:

@@ -21,6 +21,8 @@ from gravsnake_control.laws.move import MovePhase
 from gravsnake_control.units import DEG
 
 ADMISSION_FEEDBACK_PERIOD = 0.1               # s of wall time
+STALL_TIME = 0.25          # s with no count change before the stall check judges
+STALL_TILT = 0.3           # of the tilt limit: under it friction may hold a link (a creep)
 
 
 @dataclass
@@ -137,6 +139,8 @@ class LinkGoal:
         self._stamps: dict[str, int] = {}
         self._epoch: int | None = None   # ns: the stamp of the move's first sample, its law time 0
         self._feedback_due = 0.0
+        # the stall check: the moving joint's reading, when it last changed, since when the tilt is full (ns)
+        self._reading, self._moved_at, self._full_since, self._least = math.nan, 0, None, math.inf
 
     def slip(self, positions, tolerance: float) -> str | None:
         """Why the move must end: the locked joint that moved most beyond ``tolerance`` (rad)
@@ -152,6 +156,30 @@ class LinkGoal:
         return (f"{worst[0]}'s brake slipped {worst[1] / DEG:+.3f} deg (slip_tolerance "
                 f"{tolerance / DEG:.2f} deg) during the move of {move.spec.joint}, at "
                 f"{move.angle / DEG:.3f} deg: tilt 0, brakes engaged")
+
+    def stalled(self, stamp: int, x: float, tilt: float, resolution: float, counts: float) -> str | None:
+        """Why the move must end: the moving joint's reading ``x`` has not changed for at least
+        ``STALL_TIME`` under a tilt (setpoint ``tilt``) of at least ``STALL_TILT`` of its limit that
+        the reduced model says moves it ``counts`` counts from rest in that time, at the smallest
+        tilt since (its encoder is stuck or its brake holds; friction leaves it most of that);
+        None while it moves, and outside the phases that move it (not ESCAPE, not STOPPING). Near
+        sin th = 0 the model gives little travel, and the check waits."""
+        if x != self._reading:
+            self._reading, self._moved_at, self._least = x, stamp, math.inf
+        spec = self.move.spec
+        if abs(tilt) < STALL_TILT * spec.tilt_limit or self.move.phase not in (MovePhase.MOVING, MovePhase.APPROACH):
+            self._full_since = None
+            return None
+        if self._full_since is None:
+            self._full_since, self._least = stamp, math.inf
+        self._least = min(self._least, abs(tilt))
+        T = (stamp - max(self._full_since, self._moved_at)) * 1e-9
+        travel = 0.5 * spec.A * abs(math.sin(x + spec.offset)) * math.sin(self._least) * T * T
+        if T < STALL_TIME or travel < counts * resolution:
+            return None
+        return (f"{spec.joint} still at {x / DEG:.3f} deg after {T:.2f} s at a tilt of {self._least / DEG:.2f} deg "
+                f"or more, where the model gives {travel / resolution:.0f} counts of travel (stall_counts "
+                f"{counts:g}): its encoder is stuck or its brake holds; tilt 0, brakes engaged")
 
     def law_time(self, ns: int) -> float:
         """A stamp or clock reading (ns) as the running move's law time, s: since the move's

@@ -71,6 +71,9 @@ class ControllerConfig:
     slip_tolerance: float = setting(1.0 * DEG, "A locked joint that moves more than this during a move "
                                      "has a slipping brake: the move ends in the safe state, rad",
                                      0.1 * DEG, 0.5, "rad")
+    stall_counts: float = setting(10.0, "Under a tilt of 0.3 of its limit or more the moving joint must leave its "
+                                   "count before the model gives it this much travel (and 0.25 s): else its "
+                                   "encoder is stuck or its brake holds, and the move ends in the safe state, counts", 2.0, 1000.0, "counts")
     azimuth_tolerance: float = setting(0.2 * DEG, "A turn of the azimuth has arrived within this (and "
                                         "below velocity_tolerance), rad", 1e-4, 0.1, "rad")
     command_rate: float = setting(50.0, "Repeat rate of the commands when joint_states stop, Hz",
