@@ -129,6 +129,25 @@ def test_stale_joint_states_idle_with_a_brake_released_engage_every_brake(rig):
     assert rig.safe() and "stale" in rig.of(core.SafeState)[0].reason
 
 
+def test_a_release_the_safe_state_overrides_before_it_is_confirmed_is_not_a_success(rig):
+    """SetBrakes releases joint_2; joint_states go stale before /brakes/state confirms, and the
+    controller engages every brake. /brakes/state then confirms what is commanded, all engaged:
+    the request's answer says it was not done as asked (NOT_SAFE), naming the safe state."""
+    ticket = rig.c.request_brakes(rig.now, rig.wall, ["joint_2"], [False])
+    assert isinstance(ticket, int)
+    rig.sample()
+    rig.tick(dt_ms=60)                            # stale: every brake engaged
+    assert rig.safe()
+    rig.confirm_brakes()
+    answers = [a for a in rig.of(core.BrakesAnswered) if a.ticket == ticket]
+    assert len(answers) == 1 and not answers[0].ok and answers[0].code == OutcomeCode.NOT_SAFE
+    assert "not as asked: joint_2 commanded engaged again" in answers[0].message
+    assert "stale" in answers[0].message
+    again = rig.c.request_brakes(rig.now, rig.wall, ["joint_3"], [True])      # as asked: a success
+    rig.confirm_brakes()
+    assert [a.ok for a in rig.of(core.BrakesAnswered) if a.ticket == again] == [True]
+
+
 def test_stale_joint_states_idle_with_every_brake_engaged_change_nothing(rig):
     rig.tick(dt_ms=500)
     assert not rig.of(core.SafeState)

@@ -37,28 +37,30 @@ class BrakeTickets:
     with a deadline on the node's clock."""
 
     def __init__(self):
-        self._waiting: list[tuple[int, int, float]] = []   # (ticket, deadline ns, timeout s)
+        # (ticket, deadline ns, timeout s, the brakes it asked for: joint -> engaged)
+        self._waiting: list[tuple[int, int, float, dict]] = []
         self._count = 0
 
     def __bool__(self) -> bool:
         return bool(self._waiting)
 
-    def issue(self, now: int, timeout: float) -> int:
-        """A new ticket, answered within ``timeout`` (s) from ``now`` (ns)."""
+    def issue(self, now: int, timeout: float, asked: dict[str, bool] | None = None) -> int:
+        """A new ticket for the brakes ``asked`` (joint -> engaged; None: none in particular),
+        answered within ``timeout`` (s) from ``now`` (ns)."""
         self._count += 1
-        self._waiting.append((self._count, now + int(timeout * 1e9), timeout))
+        self._waiting.append((self._count, now + int(timeout * 1e9), timeout, dict(asked or {})))
         return self._count
 
-    def due(self, now: int, confirmed: bool) -> list[tuple[int, float]]:
-        """The requests to answer now, (ticket, timeout) each in the order they came: every one
-        when /brakes/state ``confirmed`` the commands, else those past their deadline. The
-        others wait on."""
+    def due(self, now: int, confirmed: bool) -> list[tuple[int, float, dict]]:
+        """The requests to answer now, (ticket, timeout, asked) each in the order they came:
+        every one when /brakes/state ``confirmed`` the commands, else those past their deadline.
+        The others wait on."""
         if confirmed:
             due, self._waiting = self._waiting, []
         else:
             due = [w for w in self._waiting if now > w[1]]
             self._waiting = [w for w in self._waiting if not now > w[1]]
-        return [(ticket, timeout) for ticket, _, timeout in due]
+        return [(ticket, timeout, asked) for ticket, _, timeout, asked in due]
 
 
 class ReleaseLease:
@@ -160,20 +162,29 @@ class Brakes:
         if all(wanted.values()):
             self.lease.end()
 
-    def answers(self, now: int) -> Iterator[tuple[int, bool, str]]:
-        """The tickets to answer now, (ticket, confirmed, message) each: all of them once
-        /brakes/state reports what is commanded, else those past their deadline. Lazily: the
-        message of each is made as the commands stand when it is taken (the caller's safe
-        state after an unconfirmed one changes them)."""
+    def answers(self, now: int, last_safe_state: str | None = None) -> Iterator[tuple[int, OutcomeCode, str]]:
+        """The tickets to answer now, (ticket, code, message) each: all of them once
+        /brakes/state reports what is commanded (SUCCESSFUL; NOT_SAFE for one whose brakes were
+        commanded otherwise meanwhile, by a later request or the safe state, whose
+        ``last_safe_state`` reason the message names), else those past their deadline
+        (BRAKE_FAULT). Lazily: the message of each is made as the commands stand when it is
+        taken (the caller's safe state after an unconfirmed one changes them)."""
         if not self.tickets:
             return
         confirmed = all(self.state.get(j) == e for j, e in self.cmd.items())
-        for ticket, timeout in self.tickets.due(now, confirmed):
+        for ticket, timeout, asked in self.tickets.due(now, confirmed):
             if confirmed:
-                yield ticket, True, "confirmed: " + ", ".join(
-                    f"{j} {'engaged' if e else 'released'}" for j, e in self.cmd.items())
+                now_is = ", ".join(f"{j} {'engaged' if e else 'released'}" for j, e in self.cmd.items())
+                other = [j for j, e in asked.items() if self.cmd.get(j) != e]
+                if other:
+                    yield ticket, OutcomeCode.NOT_SAFE, (
+                        f"not as asked: {', '.join(other)} commanded {'engaged' if self.cmd[other[0]] else 'released'} "
+                        f"again before /brakes/state confirmed the request (by a later request or the safe "
+                        f"state; the last safe state: {last_safe_state or 'none'}); confirmed: {now_is}")
+                else:
+                    yield ticket, OutcomeCode.SUCCESSFUL, "confirmed: " + now_is
                 continue
             wrong = [j for j, e in self.cmd.items() if self.state.get(j) != e]
-            yield ticket, False, (f"/brakes/state did not confirm within {timeout:g} s: " + ", ".join(
+            yield ticket, OutcomeCode.BRAKE_FAULT, (f"/brakes/state did not confirm within {timeout:g} s: " + ", ".join(
                 f"{j} commanded {'engaged' if self.cmd[j] else 'released'} but {self.word(j)}"
                 for j in wrong) + "; all brakes commanded engaged")

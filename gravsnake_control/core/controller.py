@@ -695,17 +695,18 @@ class Controller:
             if self.running() and wanted.get(move.spec.joint):
                 self.goal.stop_for_brake(f"set_brakes engaged {move.spec.joint}'s brake during the move")
             self.brakes.command(wanted, now, wall)
-        return self.brakes.tickets.issue(now, timeout or self.config.brake_timeout)
+        asked = dict.fromkeys(self.brakes.passive, True) if engage_all else dict(zip(names, map(bool, engaged)))
+        return self.brakes.tickets.issue(now, timeout or self.config.brake_timeout, asked)
 
     def _answer_brake_requests(self, now: int, out: Output) -> None:
         """The tickets /brakes/state confirms now, and those it did not confirm in time: these in
         the safe state (every brake commanded engaged)."""
-        for ticket, ok, message in self.brakes.answers(now):
-            if not ok:
+        for ticket, code, message in self.brakes.answers(now, self.stats.last_safe_reason):
+            if code == OutcomeCode.BRAKE_FAULT:
                 self.safe_state("brakes not confirmed", out)
+            if code != OutcomeCode.SUCCESSFUL:
                 self.log.error(f"set_brakes: {message}")
-            code = OutcomeCode.SUCCESSFUL if ok else OutcomeCode.BRAKE_FAULT
-            out.events.append(BrakesAnswered(ticket, ok, code, message))
+            out.events.append(BrakesAnswered(ticket, code == OutcomeCode.SUCCESSFUL, code, message))
 
     # --------------------------------------------------------------- RotateAzimuth
     def accept_azimuth(self) -> bool:
