@@ -139,8 +139,9 @@ class LinkGoal:
         self._stamps: dict[str, int] = {}
         self._epoch: int | None = None   # ns: the stamp of the move's first sample, its law time 0
         self._feedback_due = 0.0
-        # the stall check: the moving joint's reading, when it last changed, since when the tilt is full (ns)
-        self._reading, self._moved_at, self._full_since, self._least = math.nan, 0, None, math.inf
+        # the stall check: the moving joint's reading, when it last changed and since when the tilt
+        # is over STALL_TILT (ns), the least tilt since either
+        self._reading, self._moved_at, self._pushed_since, self._least = math.nan, 0, None, math.inf
 
     def slip(self, positions, tolerance: float) -> str | None:
         """Why the move must end: the locked joint that moved most beyond ``tolerance`` (rad)
@@ -168,14 +169,16 @@ class LinkGoal:
             self._reading, self._moved_at, self._least = x, stamp, math.inf
         spec = self.move.spec
         if abs(tilt) < STALL_TILT * spec.tilt_limit or self.move.phase not in (MovePhase.MOVING, MovePhase.APPROACH):
-            self._full_since = None
+            self._pushed_since = None
             return None
-        if self._full_since is None:
-            self._full_since, self._least = stamp, math.inf
+        if self._pushed_since is None:
+            self._pushed_since, self._least = stamp, math.inf
         self._least = min(self._least, abs(tilt))
-        T = (stamp - max(self._full_since, self._moved_at)) * 1e-9
+        T = (stamp - max(self._pushed_since, self._moved_at)) * 1e-9
+        if T < STALL_TIME:         # the 500 Hz path: no trigonometry while the link moves
+            return None
         travel = 0.5 * spec.A * abs(math.sin(x + spec.offset)) * math.sin(self._least) * T * T
-        if T < STALL_TIME or travel < counts * resolution:
+        if travel < counts * resolution:
             return None
         return (f"{spec.joint} still at {x / DEG:.3f} deg after {T:.2f} s at a tilt of {self._least / DEG:.2f} deg "
                 f"or more, where the model gives {travel / resolution:.0f} counts of travel (stall_counts "

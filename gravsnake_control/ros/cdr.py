@@ -150,6 +150,28 @@ class JointStateReader:
         self._layout = _layout_of(raw, names, len(pos), len(vel))
         return stamp if self.read(names, pos, vel) else None
 
+    def read_message(self, raw: bytes, log: Callable[..., None]) -> int | None:
+        """A joint_states message as a raw subscription hands it over: CDR_LE bytes by
+        :meth:`read_cdr`, another encoding by rclpy's deserializer. Its stamp (ns), or None when
+        it cannot be read or lacks a joint of the description (said through ``log``, throttled;
+        the last sample read stands)."""
+        try:
+            if is_cdr_le(raw):
+                return self._said(self.read_cdr(raw), log)     # one unpack while the layout stays
+            from rclpy.serialization import deserialize_message
+            from sensor_msgs.msg import JointState
+            msg = deserialize_message(raw, JointState)
+            ok = self.read(list(msg.name), msg.position, msg.velocity)
+            return self._said(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec if ok else None, log)
+        except Exception as e:  # noqa: BLE001 - dropped, as DDS drops a sample it cannot read
+            log(f"joint_states sample unreadable ({e}); ignoring it", throttle_duration_sec=2.0)
+            return None
+
+    def _said(self, stamp: int | None, log: Callable[..., None]) -> int | None:
+        if stamp is None and self.missing:
+            log(f"joint_states lacks {self.missing}; ignoring it", throttle_duration_sec=2.0)
+        return stamp
+
     def read(self, names, position, velocity) -> bool:
         """True when the sample names every joint of the description, a position for each name."""
         if names != self._names:
@@ -224,24 +246,12 @@ class LatestJointStates:
     def read(self) -> int | None:
         """Read the newest sample if it is not read yet: its stamp (ns), or None when there is none
         new, it cannot be read or it lacks a joint of the description (logged; the last stands)."""
-        from rclpy.serialization import deserialize_message
-        from sensor_msgs.msg import JointState
         raw, js = self.raw, self.reader
         if raw is None or raw is self._read:
             return None
         self._read = raw
-        try:
-            if is_cdr_le(raw):
-                stamp = js.read_cdr(raw)
-            else:                        # another encoding: rclpy's deserializer reads it
-                msg = deserialize_message(raw, JointState)
-                stamp = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec \
-                    if js.read(list(msg.name), msg.position, msg.velocity) else None
-        except Exception as e:  # noqa: BLE001 - dropped, as DDS drops a sample it cannot read
-            self._log(f"joint_states sample unreadable ({e}); ignoring it", throttle_duration_sec=2.0)
-            return None
+        stamp = js.read_message(raw, self._log)
         if stamp is None:
-            self._log(f"joint_states lacks {js.missing}; ignoring it", throttle_duration_sec=2.0)
             return None
         self.positions = dict(zip(js.joint_names, js.positions))
         self.velocities = dict(zip(js.joint_names, js.velocities))

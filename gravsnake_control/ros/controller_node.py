@@ -34,7 +34,7 @@ from sensor_msgs.msg import JointState
 from gravsnake_control.core import controller as core
 from gravsnake_control.core.admission import AdmissionWorker, answer, make_move
 from gravsnake_control.ros.azimuth_action import AzimuthAction
-from gravsnake_control.ros.cdr import JointStateReader, StampedTemplate, is_cdr_le
+from gravsnake_control.ros.cdr import JointStateReader, StampedTemplate
 from gravsnake_control.core.controller import Controller, ControllerConfig, MoveGoal
 from gravsnake_control.units import DEG
 from gravsnake_control.robot.description import DescriptionError, load_description, typical_move
@@ -42,7 +42,7 @@ from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.ros_util import (
     BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_PREPARE, CONTROLLER_SET_BRAKES,
     HARDWARE_FAULT,
-    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_QOS, TILT_SETPOINT, declare_settings, finish_goal, other_param, run_node, stamp_to_ns, watch_writers)
+    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_QOS, TILT_SETPOINT, declare_settings, finish_goal, other_param, run_node, watch_writers)
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
 from gravsnake_interfaces.srv import PrepareMove
@@ -74,6 +74,7 @@ class ControllerNode(Node):
         self._index = {n: i for i, n in enumerate(desc.joint_names)}
         self._ros_clock = self.get_clock()      # the node's one clock (ROS time), read per sample
         self._js = JointStateReader(desc.joint_names, desc.azimuth.joint)
+        self._log_error = self.get_logger().error     # joint_states it cannot read (throttled)
         self._goal_handle = self._move_done = None
         self._brake_answers: dict[int, Future] = {}
         self._work = None                       # (cf.Future, Future) of the admission running
@@ -137,19 +138,8 @@ class ControllerNode(Node):
     # ------------------------------------------------------------- messages in/out
     def _on_joint_states(self, raw: bytes) -> None:
         js = self._js
-        try:
-            if is_cdr_le(raw):
-                stamp = js.read_cdr(raw)     # one unpack while the layout stays (module cdr)
-            else:                        # another encoding: rclpy's deserializer reads it
-                msg = deserialize_message(raw, JointState)
-                stamp = stamp_to_ns(msg.header.stamp) if js.read(list(msg.name), msg.position, msg.velocity) \
-                    else None
-        except Exception as e:  # noqa: BLE001 - dropped, as DDS drops a sample it cannot read
-            self.get_logger().error(f"joint_states sample unreadable ({e}); ignoring it", throttle_duration_sec=2.0)
-            return
+        stamp = js.read_message(raw, self._log_error)
         if stamp is None:
-            if js.missing:
-                self.get_logger().error(f"joint_states lacks {js.missing}; ignoring it", throttle_duration_sec=2.0)
             return
         out = self.core.on_joint_states(self._now(), stamp, js.positions, js.velocities, azimuth=js.azimuth)
         if out.commands is not None or out.events:      # most samples of an idle arm: neither
