@@ -47,7 +47,9 @@ def bench_compute(n: int) -> dict:
     from gravsnake_sim.closed_loop import run_move
     from gravsnake_sim.reduced import ReducedDynamics
 
-    rclpy.init(args=["--ros-args", "-p", "move_timeout:=0.0"])
+    # stall_counts at its top: a replayed trace does not answer the tilt, and a dwell of 0.25 s in
+    # it would end the move in the stall check's safe stop
+    rclpy.init(args=["--ros-args", "-p", "move_timeout:=0.0", "-p", "stall_counts:=1000.0"])
     node = ControllerNode()
     try:
         desc = node.desc

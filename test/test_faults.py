@@ -265,7 +265,7 @@ def answered_by_the_new_server(s, attempts: int = 5) -> None:
 def test_3_sequencer_killed_mid_deployment(system):
     s = system(Q_EXP1)
     goal = Deploy.Goal(joints=["joint_2"], targets=[50 * D], reference=Deploy.Goal.REFERENCE_STEP)
-    gh = start_move(s, s.deploy, goal, Q_EXP1[0])
+    start_move(s, s.deploy, goal, Q_EXP1[0])
     seq = s.proc("sequencer")
     status_topic = "/sequencer/deploy_link/_action/status"
     old = s.client.publisher_gids(status_topic)
@@ -404,9 +404,10 @@ class Burners:
 
 
 def test_6a_fast_mode_is_load_independent(system, baseline):
+    # a starved controller can miss the default 2 s lock-step timeout (test_sim_node too)
+    s = system(Q_EXP1, sim_params={"lockstep_timeout": 30.0})
+    # the move starved, not the start-up: the burners starve the suite's other tests too
     with Burners():
-        # a starved controller can miss the default 2 s lock-step timeout (test_sim_node too)
-        s = system(Q_EXP1, sim_params={"lockstep_timeout": 30.0})
         status, res = s.run(s.link, EXP1, 300)
     assert status == GoalStatus.STATUS_SUCCEEDED, outcome(res)
     got = (res.report.final_angle, res.report.error, res.report.max_tilt)
@@ -453,9 +454,10 @@ def test_6b_realtime_timeouts_fire_under_load(system):
         ctl.kill()
         s.procs.remove(ctl)
         t_safe = safe_state_after(s, kill_ns)
-        status, res2 = c.result(gh, 60)
+        stalls = s.proc("sim").output()[sim_log:].count("behind the clock")
+    # the sequencer's verdict takes its own timeouts (7 s): it needs no starving
+    status, res2 = c.result(gh, 60)
     drive = (t_safe - kill_ns) * 1e-9
-    stalls = s.proc("sim").output()[sim_log:].count("behind the clock")
     print(f"real time under load: dropout: tilt 0 commanded {wall * 1e3:.0f} ms (wall, at this client) "
           f"after the last joint_states; controller killed: safe {drive:.3f} s after the kill; "
           f"sequencer: {outcome(res2)}; the sim stalled {stalls} times")

@@ -26,8 +26,11 @@ D = math.pi / 180
 ARMS = {"arm_a": 50 * D, "arm_b": 40 * D}      # each arm's target for joint_2 (both start at 35 deg)
 
 
-@pytest.fixture
-def two_arms(tmp_path):
+@pytest.fixture(scope="module")
+def two_arms(tmp_path_factory):
+    # one pair of arms for the module's tests (one worker: lockstep tests group by file); each
+    # test judges its arms against where they were when it began
+    tmp_path = tmp_path_factory.mktemp("two_arms")
     procs = []
     for ns in ARMS:
         remap = ("-r", f"__ns:=/{ns}", "-r", f"/clock:=/{ns}/clock")
@@ -61,7 +64,8 @@ def test_two_arms_in_their_namespaces_share_a_graph(two_arms):
 
     client, procs = two_arms
     for ns in ARMS:
-        client.record(JointState, f"/{ns}/joint_states", keep=2000)
+        if f"/{ns}/joint_states" not in client.records:
+            client.record(JointState, f"/{ns}/joint_states", keep=2000)
     clients = {ns: client.action_client(DeployLink, f"/{ns}/sequencer/deploy_link", timeout=30) for ns in ARMS}
     _wait_lock_step(procs)
     handles = {ns: client.send_goal(clients[ns], DeployLink.Goal(joint="joint_2", target=target))
@@ -101,7 +105,8 @@ def test_the_cli_in_a_namespace_moves_that_arm_alone(two_arms):
 
     client, procs = two_arms
     for ns in ARMS:
-        client.record(JointState, f"/{ns}/joint_states", keep=200)
+        if f"/{ns}/joint_states" not in client.records:
+            client.record(JointState, f"/{ns}/joint_states", keep=200)
     client.action_client(DeployLink, "/arm_b/sequencer/deploy_link", timeout=30)
     _wait_lock_step(procs)
     assert all(r.successful for r in client.set_parameters("arm_b/sequencer", {"k2": 1.0}))
@@ -112,6 +117,8 @@ def test_the_cli_in_a_namespace_moves_that_arm_alone(two_arms):
 
     for ns in ARMS:
         wait_until(lambda: client.last(f"/{ns}/joint_states") is not None, 10, f"{ns}'s joint_states")
+    # an arm the module's test before moved: its drive takes the tilt back to 0 after the move
+    wait_until(lambda: abs(positions("arm_a")[1]["joint_1"]) < 0.001 * D, 10, "arm_a's tilt back at 0")
     stamp_a, before_a = positions("arm_a")
     out = subprocess.run([sys.executable, "-m", "gravsnake_control.app.cli", "--namespace", "/arm_b", "deploy",
                           "joint_2", "50deg"], capture_output=True, text=True, timeout=60, check=False,
@@ -123,7 +130,6 @@ def test_the_cli_in_a_namespace_moves_that_arm_alone(two_arms):
     after_a = positions("arm_a")[1]
     moved = {j: (before_a[j] / D, after_a[j] / D) for j in before_a if abs(after_a[j] - before_a[j]) >= 0.01 * D}
     assert moved == {}, "arm_a's joints that moved (deg before, after)"
-    assert abs(after_a["joint_2"] - 35 * D) < 0.5 * D
 
 
 @pytest.mark.ros
