@@ -26,10 +26,10 @@ D = math.pi / 180
 ARMS = {"arm_a": 50 * D, "arm_b": 40 * D}      # each arm's target for joint_2 (both start at 35 deg)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="class")
 def two_arms(tmp_path_factory):
-    # one pair of arms for the module's tests (one worker: lockstep tests group by file); each
-    # test judges its arms against where they were when it began
+    # one pair of arms for TestTwoArms (one worker: lockstep tests group by file), stopped after
+    # it: two lock-step arms take both cores; each test judges its arms against where they were
     tmp_path = tmp_path_factory.mktemp("two_arms")
     procs = []
     for ns in ARMS:
@@ -58,78 +58,76 @@ def _wait_lock_step(procs) -> None:
 @pytest.mark.ros
 @pytest.mark.lockstep
 @pytest.mark.slow
-def test_two_arms_in_their_namespaces_share_a_graph(two_arms):
-    from gravsnake_interfaces.action import DeployLink
-    from sensor_msgs.msg import JointState
+class TestTwoArms:
+    def test_two_arms_in_their_namespaces_share_a_graph(self, two_arms):
+        from gravsnake_interfaces.action import DeployLink
+        from sensor_msgs.msg import JointState
 
-    client, procs = two_arms
-    for ns in ARMS:
-        if f"/{ns}/joint_states" not in client.records:
-            client.record(JointState, f"/{ns}/joint_states", keep=2000)
-    clients = {ns: client.action_client(DeployLink, f"/{ns}/sequencer/deploy_link", timeout=30) for ns in ARMS}
-    _wait_lock_step(procs)
-    handles = {ns: client.send_goal(clients[ns], DeployLink.Goal(joint="joint_2", target=target))
-               for ns, target in ARMS.items()}
-    for ns, gh in handles.items():
-        assert gh.accepted, ns
-        _, res = client.result(gh, 120)
-        assert res.success, f"{ns}: {res.outcome.message}"
-    for ns, target in ARMS.items():          # each arm where its own goal put it
-        js = client.last(f"/{ns}/joint_states")
-        angle = dict(zip(js.name, js.position))["joint_2"]
-        assert abs(angle - target) < 0.1 * D, (ns, angle / D)      # within 0.1 deg, read on its own arm
+        client, procs = two_arms
+        for ns in ARMS:
+            if f"/{ns}/joint_states" not in client.records:
+                client.record(JointState, f"/{ns}/joint_states", keep=2000)
+        clients = {ns: client.action_client(DeployLink, f"/{ns}/sequencer/deploy_link", timeout=30) for ns in ARMS}
+        _wait_lock_step(procs)
+        handles = {ns: client.send_goal(clients[ns], DeployLink.Goal(joint="joint_2", target=target))
+                   for ns, target in ARMS.items()}
+        for ns, gh in handles.items():
+            assert gh.accepted, ns
+            _, res = client.result(gh, 120)
+            assert res.success, f"{ns}: {res.outcome.message}"
+        for ns, target in ARMS.items():          # each arm where its own goal put it
+            js = client.last(f"/{ns}/joint_states")
+            angle = dict(zip(js.name, js.position))["joint_2"]
+            assert abs(angle - target) < 0.1 * D, (ns, angle / D)      # within 0.1 deg, read on its own arm
 
-    node = client.node
-    topics = dict(node.get_topic_names_and_types())
-    assert not {"/joint_states", "/tilt/setpoint", "/brakes/command", "/brakes/state"} & set(topics), \
-        sorted(t for t in topics if not t.startswith(("/arm_", "/rosout", "/parameter_events", "/diagnostics")))
-    for ns in ARMS:
-        for topic in ("tilt/setpoint", "brakes/command", "azimuth/setpoint"):
-            writers = {i.node_namespace + "/" + i.node_name
-                       for i in node.get_publishers_info_by_topic(f"/{ns}/{topic}")}
-            assert writers == {f"/{ns}/controller"}, (ns, topic, writers)
-        assert node.get_publishers_info_by_topic(f"/{ns}/clock"), f"{ns}: its sim's clock"
-    assert not node.get_publishers_info_by_topic("/clock")
+        node = client.node
+        topics = dict(node.get_topic_names_and_types())
+        assert not {"/joint_states", "/tilt/setpoint", "/brakes/command", "/brakes/state"} & set(topics), \
+            sorted(t for t in topics if not t.startswith(("/arm_", "/rosout", "/parameter_events", "/diagnostics")))
+        for ns in ARMS:
+            for topic in ("tilt/setpoint", "brakes/command", "azimuth/setpoint"):
+                writers = {i.node_namespace + "/" + i.node_name
+                           for i in node.get_publishers_info_by_topic(f"/{ns}/{topic}")}
+                assert writers == {f"/{ns}/controller"}, (ns, topic, writers)
+            assert node.get_publishers_info_by_topic(f"/{ns}/clock"), f"{ns}: its sim's clock"
+        assert not node.get_publishers_info_by_topic("/clock")
 
 
-@pytest.mark.ros
-@pytest.mark.lockstep
-@pytest.mark.slow
-def test_the_cli_in_a_namespace_moves_that_arm_alone(two_arms):
-    """``gravsnake --namespace /arm_b deploy joint_2 50deg``: arm_b's joint_2 ends at 50 deg,
-    arm_a's joints stay where they were (both read on their own joint_states, arm_a's after the
-    move). arm_b's sequencer has k2 = 1 s, as in test_cli.py: the move settles in about 4 s of
-    simulated time."""
-    from gravsnake_interfaces.action import DeployLink
-    from sensor_msgs.msg import JointState
+    def test_the_cli_in_a_namespace_moves_that_arm_alone(self, two_arms):
+        """``gravsnake --namespace /arm_b deploy joint_2 50deg``: arm_b's joint_2 ends at 50 deg,
+        arm_a's joints stay where they were (both read on their own joint_states, arm_a's after the
+        move). arm_b's sequencer has k2 = 1 s, as in test_cli.py: the move settles in about 4 s of
+        simulated time."""
+        from gravsnake_interfaces.action import DeployLink
+        from sensor_msgs.msg import JointState
 
-    client, procs = two_arms
-    for ns in ARMS:
-        if f"/{ns}/joint_states" not in client.records:
-            client.record(JointState, f"/{ns}/joint_states", keep=200)
-    client.action_client(DeployLink, "/arm_b/sequencer/deploy_link", timeout=30)
-    _wait_lock_step(procs)
-    assert all(r.successful for r in client.set_parameters("arm_b/sequencer", {"k2": 1.0}))
+        client, procs = two_arms
+        for ns in ARMS:
+            if f"/{ns}/joint_states" not in client.records:
+                client.record(JointState, f"/{ns}/joint_states", keep=200)
+        client.action_client(DeployLink, "/arm_b/sequencer/deploy_link", timeout=30)
+        _wait_lock_step(procs)
+        assert all(r.successful for r in client.set_parameters("arm_b/sequencer", {"k2": 1.0}))
 
-    def positions(ns):
-        js = client.last(f"/{ns}/joint_states")
-        return js.header.stamp, dict(zip(js.name, js.position))
+        def positions(ns):
+            js = client.last(f"/{ns}/joint_states")
+            return js.header.stamp, dict(zip(js.name, js.position))
 
-    for ns in ARMS:
-        wait_until(lambda: client.last(f"/{ns}/joint_states") is not None, 10, f"{ns}'s joint_states")
-    # an arm the module's test before moved: its drive takes the tilt back to 0 after the move
-    wait_until(lambda: abs(positions("arm_a")[1]["joint_1"]) < 0.001 * D, 10, "arm_a's tilt back at 0")
-    stamp_a, before_a = positions("arm_a")
-    out = subprocess.run([sys.executable, "-m", "gravsnake_control.app.cli", "--namespace", "/arm_b", "deploy",
-                          "joint_2", "50deg"], capture_output=True, text=True, timeout=60, check=False,
-                         env=dict(os.environ, PYTHONUNBUFFERED="1"))
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert any(line.startswith("SUCCEEDED: joint_2 at ") for line in out.stdout.splitlines()), out.stdout
-    wait_until(lambda: abs(positions("arm_b")[1]["joint_2"] - 50 * D) <= 1.0 * D, 10, "arm_b's joint_2 at 50 deg")
-    wait_until(lambda: positions("arm_a")[0] != stamp_a, 10, "arm_a's joint_states after the move")
-    after_a = positions("arm_a")[1]
-    moved = {j: (before_a[j] / D, after_a[j] / D) for j in before_a if abs(after_a[j] - before_a[j]) >= 0.01 * D}
-    assert moved == {}, "arm_a's joints that moved (deg before, after)"
+        for ns in ARMS:
+            wait_until(lambda: client.last(f"/{ns}/joint_states") is not None, 10, f"{ns}'s joint_states")
+        # an arm the module's test before moved: its drive takes the tilt back to 0 after the move
+        wait_until(lambda: abs(positions("arm_a")[1]["joint_1"]) < 0.001 * D, 10, "arm_a's tilt back at 0")
+        stamp_a, before_a = positions("arm_a")
+        out = subprocess.run([sys.executable, "-m", "gravsnake_control.app.cli", "--namespace", "/arm_b", "deploy",
+                              "joint_2", "50deg"], capture_output=True, text=True, timeout=60, check=False,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert any(line.startswith("SUCCEEDED: joint_2 at ") for line in out.stdout.splitlines()), out.stdout
+        wait_until(lambda: abs(positions("arm_b")[1]["joint_2"] - 50 * D) <= 1.0 * D, 10, "arm_b's joint_2 at 50 deg")
+        wait_until(lambda: positions("arm_a")[0] != stamp_a, 10, "arm_a's joint_states after the move")
+        after_a = positions("arm_a")[1]
+        moved = {j: (before_a[j] / D, after_a[j] / D) for j in before_a if abs(after_a[j] - before_a[j]) >= 0.01 * D}
+        assert moved == {}, "arm_a's joints that moved (deg before, after)"
 
 
 @pytest.mark.ros
