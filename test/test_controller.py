@@ -240,6 +240,34 @@ def test_a_moving_joint_that_stays_in_its_count_under_the_tilt_ends_the_move(rig
     assert rig.safe()
 
 
+@pytest.mark.parametrize("law", ["paper", "fast"])
+def test_a_move_whose_brake_does_not_confirm_the_lock_is_not_a_success(law):
+    """joint_2 arrives and the controller locks it, but its brake stays released: the move waits
+    brake_timeout with the tilt at 0 (gravity off) for /brakes/state, then ends BRAKE_FAULT in the
+    safe state. The same move with a working brake is a success, its lock confirmed at once."""
+    from gravsnake_control.laws.law import Gains
+    from gravsnake_sim.closed_loop import ClosedLoop, goal_of
+    from gravsnake_sim.plant import Faults
+    from gravsnake_sim.reduced import ReducedDynamics
+
+    results = {}
+    for fails in (False, True):
+        faults = Faults(brake_fails_engage={"joint_2"} if fails else set())
+        plant = ReducedDynamics(DESC, q0=[35 * DEG, 30 * DEG], faults=faults)
+        loop = ClosedLoop(plant, ControllerConfig())
+        assert loop.set_brakes({"joint_2": False}).ok
+        results[fails] = loop.move(goal_of("joint_2", 50 * DEG, Gains(12.0, 1.2, 0.2), law=law))
+        c = loop.controller
+        assert c.tilt == (0.0, 0.0, 0.0) and all(c.brake_cmd.values())
+    ok, failed = results[False], results[True]
+    assert ok.code == OutcomeCode.SUCCESSFUL and ok.lock_time < 0.2, (ok.code, ok.message, ok.lock_time)
+    assert failed.code == OutcomeCode.BRAKE_FAULT and not failed.success, (failed.code, failed.message)
+    assert failed.message == ("joint_2's brake not confirmed engaged 1 s after the lock command (it arrived at "
+                              f"{failed.final_angle / DEG:.3f} deg)")
+    assert failed.lock_time >= 1.0 and failed.elapsed >= ok.elapsed + 0.8
+    assert abs(failed.final_angle - ok.final_angle) < 0.1 * DEG      # the same move up to the lock
+
+
 # ------------------------------------------------------------------------------- the tilt
 @pytest.mark.parametrize("tilt, expected", [
     ((math.nan, 0.0, 0.0), (0.0, 0.0, 0.0)),

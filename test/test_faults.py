@@ -330,14 +330,15 @@ def test_4_brake_faults(system):
     row("4a brake fails to release", "joint_2's brake stays engaged (fault_brake_fails_release)",
         "0 (never left it)", max_tilt_after(s, t0), (rest.position[1] - before["joint_2"]) / D, 0, outcome(res))
 
-    # a brake that does not engage: the move ends, LOCK fails; the tilt goes to 0 (gravity off)
+    # a brake that does not engage: the tilt goes to 0 (gravity off), and the controller's move,
+    # which waits for the lock's confirmation, ends BRAKE_FAULT without it
     before, n_sp, t0, res, rest = deploy_with({"fault_brake_fails_engage": ["joint_2"]}, 50 * D,
-                                              "LOCK", ["joint_2"])
+                                              "MOVE", ["joint_2's brake not confirmed engaged"])
     assert abs(rest.position[2] - before["joint_3"]) <= RES, "joint_3 moved"
     row("4b brake fails to engage", "joint_2's brake stays released (fault_brake_fails_engage)",
         "tilt 0 at once; brake engaged when the fault clears", max_tilt_after(s, ns(rest.header.stamp)),
         (rest.position[1] - res.report.final_angle) / D, 0, outcome(res),
-        note="excursion = after the failed LOCK")
+        note="excursion = after the failed lock")
 
     # a brake that slips under load: joint_3 gives way while joint_2 moves
     before, n_sp, t0, res, rest = deploy_with({"fault_holding_scale": ["joint_3:0.0"]}, 40 * D,
@@ -461,7 +462,8 @@ def test_6b_realtime_timeouts_fire_under_load(system):
     print(f"real time under load: dropout: tilt 0 commanded {wall * 1e3:.0f} ms (wall, at this client) "
           f"after the last joint_states; controller killed: safe {drive:.3f} s after the kill; "
           f"sequencer: {outcome(res2)}; the sim stalled {stalls} times")
-    assert wall < 0.5 and drive < 1.0
+    assert wall < 0.5, f"tilt 0 commanded {wall:.3f} s (wall, at this client) after the last joint_states"
+    assert drive < 1.0, f"the safe state {drive:.3f} s (sim stamps) after the kill; the sim stalled {stalls} times"
     assert stalls == 0, "the sim stalled after the kill: its stamps skipped ahead of its physics"
     assert status == GoalStatus.STATUS_ABORTED and res2.outcome.message, outcome(res2)
     row("6b CPU starved, real time", "a move under way, then two burners and an encoder dropout; "

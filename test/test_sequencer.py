@@ -122,10 +122,12 @@ def test_brake_that_fails_to_release_aborts_in_release_and_is_safe():
     np.testing.assert_allclose(port.plant.positions, before, atol=1e-9)
 
 
-def test_brake_that_fails_to_engage_aborts_in_lock():
+def test_brake_that_fails_to_engage_aborts_the_move():
+    """The controller's move waits for the lock's confirmation and ends BRAKE_FAULT without it."""
     desc, port = port_at("prototype", [35, 30], faults=Faults(brake_fails_engage={"joint_2"}))
     _, out = run_link(desc, port, "joint_2", 50 * D)
-    assert out.phase == "LOCK" and out.code == OutcomeCode.BRAKE_FAULT, out
+    assert out.phase == "MOVE" and out.code == OutcomeCode.BRAKE_FAULT, out
+    assert "joint_2's brake not confirmed engaged" in out.message, out.message
 
 
 def test_slipping_brake_is_caught_in_verify():

@@ -224,7 +224,7 @@ def _admission_request(desc: RobotDescription, c: ControllerConfig, model: Calla
         velocity_tolerance=goal.velocity_tolerance or c.velocity_tolerance,
         settle_time=c.settle_time, rest_time=c.rest_time, timeout=goal.timeout or c.move_timeout,
         tilt_return_rate=c.tilt_return_rate, locked_return_rate=c.locked_return_rate,
-        escape_angle=c.escape_angle,
+        lock_timeout=c.brake_timeout, escape_angle=c.escape_angle,
         centrifugal=centrifugal_coefficients(desc, q, joint))
     return AdmissionRequest(args, kwargs, goal.law or c.law, desc.encoder.resolution)
 

@@ -99,6 +99,10 @@ class MoveSpec:
     locked_return_rate : float
         Rate at which the tilt returns to 0 once the lock is confirmed, rad/s: every brake then
         holds, so gravity moves nothing and only the servo limits the return.
+    lock_timeout : float
+        Longest wait from an arrival's lock command for the controller to confirm the brake
+        engaged, s: unconfirmed by then, the move ends BRAKE_FAULT (its tilt already back at 0).
+        0: no wait (a law run without a controller, which confirms nothing).
     escape_angle : float
         Starts within this of a gravity-free direction begin with ESCAPE, rad. Within 5 deg,
         sin^2 th, which law (11)'s authority goes with, is under 1 % of its largest.
@@ -127,6 +131,7 @@ class MoveSpec:
     tilt_return_rate: float = 0.05
     lock_hold: float = 0.1
     locked_return_rate: float = 0.5
+    lock_timeout: float = 0.0
     escape_angle: float = 5.0 * DEG
     escape_tilt: float = 0.0
     centrifugal: tuple = ()
@@ -502,12 +507,20 @@ class LinkMove:
         left = abs(end.tilt) - rate * since if self.locked_at is None else 0.0
         if left > 0:
             return DesiredTilt(math.copysign(left, end.tilt), -math.copysign(rate, end.tilt), 0.0)
+        s = self.spec
+        unlocked = end.code == OutcomeCode.SUCCESSFUL and self.locked_at is None and s.lock_timeout > 0
+        if unlocked and t - end.t < s.lock_timeout and self.phase != MovePhase.DONE:
+            # gravity off (tilt 0) and the link still free: the move is not done before its brake holds
+            return DesiredTilt(0.0, 0.0, 0.0)
         if self.phase != MovePhase.DONE:
             self.phase = MovePhase.DONE
-            s = self.spec
             code, msg = end.code, end.message
             err = self.angle - s.target
-            if code == OutcomeCode.SUCCESSFUL and abs(err) > s.position_tolerance:
+            if unlocked:
+                code = OutcomeCode.BRAKE_FAULT
+                msg = (f"{s.joint}'s brake not confirmed engaged {s.lock_timeout:g} s after the lock command "
+                       f"(it arrived at {math.degrees(self.angle):.3f} deg)")
+            elif code == OutcomeCode.SUCCESSFUL and abs(err) > s.position_tolerance:
                 code = OutcomeCode.GOAL_TOLERANCE_VIOLATED
                 msg = (f"{s.joint} ended at {math.degrees(self.angle):.3f} deg, "
                        f"{math.degrees(err):+.3f} deg from the target (tolerance "
