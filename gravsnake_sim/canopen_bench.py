@@ -11,7 +11,7 @@ import os
 import threading
 import time
 
-from gravsnake_sim.canopen_devices import Bench, apply, view_of
+from gravsnake_sim.canopen_devices import SYNC_LATE, Bench, apply, view_of
 
 
 class BenchRunner:
@@ -85,6 +85,7 @@ def _serve(description: str, dynamics: str, dt: float, steps: int, q0: list, see
     bench.network.send_message = lossy_send
     period = steps * dt
     nxt = next_truth = time.monotonic()
+    late_said = 0
     while True:
         while commands.poll(0):
             try:
@@ -101,6 +102,11 @@ def _serve(description: str, dynamics: str, dt: float, steps: int, q0: list, see
         out = bench.tick(view_of(plant))
         for problem in apply(plant, out):
             events.send(("problem", problem))
+        late = sum(d.late_syncs for d in bench.devices.values())
+        if late > late_said:
+            events.send(("problem", f"{late - late_said} SYNC answer(s) left out: read over "
+                                    f"{SYNC_LATE * 1e3:.0f} ms late (the machine stalled)"))
+            late_said = late
         plant.step(steps)
         now = time.monotonic()
         if now >= next_truth:

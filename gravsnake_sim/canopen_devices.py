@@ -33,6 +33,12 @@ from gravsnake_control.robot.bus import CanDevice
 
 NMT_OPERATIONAL, NMT_STOPPED, NMT_PREOP = 5, 4, 127
 STALL = 0.05        # s between two ticks that means the emulator stalled
+# s: a SYNC this old when its frame is read (the emulator's process stalled, its frames queued)
+# goes unanswered. A device samples its inputs at the SYNC; answered late, the inputs of the
+# stall's end would pass for the SYNC's, and the master, which pairs a TPDO with its newest SYNC,
+# would judge a pressure switch by a time its reading is not from. Under the master's margin for
+# a switch (hardware.master.BRAKE_MARGIN, 0.03 s)
+SYNC_LATE = 0.02
 
 
 @dataclass
@@ -91,6 +97,7 @@ class Device:
         self._consumer_seen: float | None = None   # last heartbeat of the watched producer
         self._consumer_tripped = False
         self.heartbeat_fault = False                # injected: the device stops its heartbeat
+        self.late_syncs = 0                         # SYNCs read too late to answer (SYNC_LATE)
         self.rng = random.Random(seed * 1000 + spec.node_id)
         self.boot()
 
@@ -235,6 +242,9 @@ class Device:
     def _on_sync(self, can_id, data, timestamp) -> None:
         with self.lock:
             if self.nmt_state != NMT_OPERATIONAL:
+                return
+            if time.time() - timestamp > SYNC_LATE:      # frame timestamps are wall clock
+                self.late_syncs += 1
                 return
             latched, self._rx_latched = self._rx_latched, {}
             for (index, sub), v in latched.items():

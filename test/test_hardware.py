@@ -325,6 +325,28 @@ def test_nothing_moves_before_homing_and_homing_survives_a_restart(proto, rigs):
 
 
 @realtime
+def test_a_sync_read_too_late_goes_unanswered(proto, rigs):
+    """A SYNC whose frame the emulator reads SYNC_LATE after it went out (its process stalled)
+    gets no TPDO: its inputs would be the stall's end passed off as the SYNC's. A fresh one is
+    answered with every synchronous TPDO."""
+    from gravsnake_sim.canopen_devices import SYNC_LATE
+
+    rig = rigs()
+    rig.start()
+    io = rig.device("io_module")
+    sent = []
+    with rig.bench.lock:            # the master's own SYNCs wait meanwhile
+        io._transmit = lambda m: sent.append(m.cob_id)
+        try:
+            io._on_sync(0x80, b"", time.time() - 2 * SYNC_LATE)
+            assert sent == [] and io.late_syncs == 1
+            io._on_sync(0x80, b"", time.time())
+            assert sent == [od.pdo(rig.master.bus_spec.io, "tx", 1).cob_id] and io.late_syncs == 1
+        finally:
+            del io._transmit
+
+
+@realtime
 def test_the_cyclic_exchange_and_the_reaction_to_stale_commands(proto, rigs):
     rig = rigs()
     rig.start()
