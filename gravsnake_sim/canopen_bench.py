@@ -102,15 +102,15 @@ def _serve(description: str, dynamics: str, dt: float, steps: int, q0: list, see
         out = bench.tick(view_of(plant))
         for problem in apply(plant, out):
             events.send(("problem", problem))
-        late = sum(d.late_syncs for d in bench.devices.values())
-        if late > late_said:
-            events.send(("problem", f"{late - late_said} SYNC answer(s) left out: read over "
-                                    f"{SYNC_LATE * 1e3:.0f} ms late (the machine stalled)"))
-            late_said = late
         plant.step(steps)
         now = time.monotonic()
         if now >= next_truth:
             next_truth = now + TRUTH_PERIOD
+            late = sum(d.late_syncs for d in bench.devices.values())
+            if late > late_said:
+                events.send(("problem", f"{late - late_said} SYNC answer(s) left out: read over "
+                                        f"{SYNC_LATE * 1e3:.0f} ms late (the machine stalled)"))
+                late_said = late
             states = {name: (d.nmt_state, getattr(d, "state", "")) for name, d in bench.devices.items()}
             try:
                 events.send(("truth", list(plant.positions), list(plant.velocities), plant.azimuth,

@@ -39,7 +39,11 @@ def two_arms(tmp_path_factory):
                "initial_positions": [35 * D, 30 * D]}
         for exe, params in (("sim", sim), ("controller", common), ("sequencer", common)):
             procs.append(NodeProcess(exe, params, tmp_path, name=f"{ns}-{exe}", ros_args=remap))
+    from sensor_msgs.msg import JointState
+
     client = Client()
+    for ns in ARMS:
+        client.record(JointState, f"/{ns}/joint_states", keep=2000)
     yield client, procs
     client.close()
     codes = {p.name: p.stop() for p in procs}
@@ -61,12 +65,8 @@ def _wait_lock_step(procs) -> None:
 class TestTwoArms:
     def test_two_arms_in_their_namespaces_share_a_graph(self, two_arms):
         from gravsnake_interfaces.action import DeployLink
-        from sensor_msgs.msg import JointState
 
         client, procs = two_arms
-        for ns in ARMS:
-            if f"/{ns}/joint_states" not in client.records:
-                client.record(JointState, f"/{ns}/joint_states", keep=2000)
         clients = {ns: client.action_client(DeployLink, f"/{ns}/sequencer/deploy_link", timeout=30) for ns in ARMS}
         _wait_lock_step(procs)
         handles = {ns: client.send_goal(clients[ns], DeployLink.Goal(joint="joint_2", target=target))
@@ -99,12 +99,8 @@ class TestTwoArms:
         move). arm_b's sequencer has k2 = 1 s, as in test_cli.py: the move settles in about 4 s of
         simulated time."""
         from gravsnake_interfaces.action import DeployLink
-        from sensor_msgs.msg import JointState
 
         client, procs = two_arms
-        for ns in ARMS:
-            if f"/{ns}/joint_states" not in client.records:
-                client.record(JointState, f"/{ns}/joint_states", keep=200)
         client.action_client(DeployLink, "/arm_b/sequencer/deploy_link", timeout=30)
         _wait_lock_step(procs)
         assert all(r.successful for r in client.set_parameters("arm_b/sequencer", {"k2": 1.0}))
