@@ -214,6 +214,47 @@ def test_fast_switch_is_feedback_on_the_braking_curve():
     assert strong.observer.authority > 1.05 and weak.observer.authority < 0.95
 
 
+def test_the_admitted_spec_carries_the_description_s_friction():
+    """The controller hands the law the free joint's Coulomb friction as an acceleration (its
+    torque over Hii at the move's configuration)."""
+    from gravsnake_control.robot.model import friction_acceleration, mass_matrix
+    desc = load_description("prototype")
+    q = desc.configuration("experiment_1")
+    out = _fast_exp1(desc)
+    i = desc.joint_index("joint_2")
+    f = desc.links[i].coulomb / mass_matrix(desc, np.asarray(q, float))[i, i]
+    assert f > 0 and out.move.spec.friction == pytest.approx(f, rel=1e-3)     # at the measured q
+    assert friction_acceleration(desc, q, "joint_2") == pytest.approx(f, rel=1e-12)
+
+
+@pytest.mark.parametrize("friction", [1.7, 0.0])
+def test_the_observer_starts_with_half_the_description_s_friction(friction):
+    """Accelerating cannot tell friction from gravity's authority, and friction helps the braking.
+    Started with half the description's friction, the switch comes later on a plant with 1.7x
+    the description's friction and the move is shorter than with no prior; on a frictionless
+    plant the move still lands within 0.1 deg, at most 5 % slower. At 100 Hz (as with samples
+    10 ms late: test_fast_leads_its_switch_by_the_samples_latency) the prior is dropped: the law
+    acts on an older state there."""
+    desc = load_description("prototype")
+    runs = {p: _fast_exp1(desc, friction, friction_prior=p) for p in (0.5, 0.0)}
+    for p, out in runs.items():
+        assert out.result.success and abs(out.true_final_error) <= 0.1 * DEG, (p, out.result.message)
+    prior, none = runs[0.5].move, runs[0.0].move
+    if friction > 0:
+        assert prior.switched_at > none.switched_at
+        assert prior.arrived_at < 0.97 * none.arrived_at
+    else:
+        assert prior.arrived_at < 1.05 * none.arrived_at
+    log = []
+    slow = _fast_exp1(desc, friction, js_rate=100.0, log=log).move
+    assert slow.settings.friction_prior == 0.5
+    braking = [e for e in log if e[1] != "accelerate"]
+    # accelerating, the observer's model at 100 Hz holds no friction: identical to a run without the prior
+    ref = []
+    _fast_exp1(desc, friction, js_rate=100.0, log=ref, friction_prior=0.0)
+    assert log[:len(log) - len(braking)] == ref[:len(log) - len(braking)]
+
+
 def test_fast_without_a_bound_runs_the_precise_law():
     """A move through th = 0 (the paper's certificate admits some) has no bang-bang: gravity has no
     authority there. The fast law then runs the precise law from its first sample, and the

@@ -72,7 +72,7 @@ from gravsnake_control.robot.description import RobotDescription
 from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.laws.law import Gains
 from gravsnake_control.laws.move import MovePhase
-from gravsnake_control.robot.model import centrifugal_coefficients, reduced_parameters
+from gravsnake_control.robot.model import centrifugal_coefficients, friction_acceleration, reduced_parameters
 from gravsnake_control.units import DEG
 
 REFERENCE_STEP, REFERENCE_SIGMOID = 0, 1      # MoveLink.Goal.REFERENCE_*
@@ -225,7 +225,7 @@ def _admission_request(desc: RobotDescription, c: ControllerConfig, model: Calla
         settle_time=c.settle_time, rest_time=c.rest_time, timeout=goal.timeout or c.move_timeout,
         tilt_return_rate=c.tilt_return_rate, locked_return_rate=c.locked_return_rate,
         lock_timeout=c.brake_timeout, escape_angle=c.escape_angle,
-        centrifugal=centrifugal_coefficients(desc, q, joint))
+        centrifugal=centrifugal_coefficients(desc, q, joint), friction=friction_acceleration(desc, q, joint))
     return AdmissionRequest(args, kwargs, goal.law or c.law, desc.encoder.resolution)
 
 
@@ -256,7 +256,7 @@ def reuses_admission(desc: RobotDescription, prepared: AdmissionRequest, request
 
     def fixed(r: AdmissionRequest) -> tuple:       # what does not come from the configuration
         joint, _start, target, _A, _offset, gains, tilt_limit, auto_k = r.args
-        kw = {k: v for k, v in r.kwargs.items() if k != "centrifugal"}
+        kw = {k: v for k, v in r.kwargs.items() if k not in ("centrifugal", "friction")}
         return joint, target, gains, tilt_limit, auto_k, sorted(kw.items()), r.law, r.resolution
     return fixed(prepared) == fixed(request)
 

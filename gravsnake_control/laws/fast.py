@@ -137,6 +137,15 @@ class FastSettings:
         The creep's feedback on the observer's speed, 1/s.
     adapt : bool
         Learn the authority (accelerating) and the friction (braking).
+    friction_prior : float
+        The observer's friction at the start, as a fraction of the description's Coulomb
+        friction (``spec.friction``); braking, the law learns the plant's from there. Accelerating
+        cannot tell friction from the authority, and braking gets friction's help, so without it
+        the switch comes early on a link with friction. 0.5: a prior above the plant's friction
+        makes the switch late (an overshoot and a creep back), one below it only early, and
+        plants range over 0-2x the calibrated friction. It is 0 where the sample period and the
+        samples' latency add up to more than ``slow_period``: the law acts on an older state there,
+        its landing is less sure, and an overshoot costs more than the early switch.
     authority_after : float
         The authority is learned from this long after the first sample on (at full tilt only), s.
     authority_time, friction_time : float
@@ -187,6 +196,7 @@ class FastSettings:
     creep_range: float = 4.0
     speed_gain: float = 15.0
     adapt: bool = True
+    friction_prior: float = 0.5
     authority_after: float = 0.2
     authority_time: float = 0.1
     friction_time: float = 0.1
@@ -323,7 +333,8 @@ class FastLinkMove(PreciseLinkMove):
       the end of a reversal started now (the reference's S-curve and the kick it gives, closed
       form) reaches the braking curve ``w^2 = v_L^2 + 2 brake_fraction a U (G(aim) - G(th) - landing)``:
       a switch on the measured state, not a timed pulse. Meanwhile ``a`` is learned (it also
-      holds friction, which accelerating cannot tell from it). The curve's reserve grows with the
+      holds the friction beyond ``f``'s prior, which accelerating cannot tell from it); the curve
+      counts on ``f``'s braking too. The curve's reserve grows with the
       sample period (``brake_period``).
     * *brake*: the constant tilt that brings the state ``lead`` ahead onto the landing's start,
       as feedback; braking, the residual separates friction: ``f`` and ``a`` are corrected so
@@ -349,8 +360,9 @@ class FastLinkMove(PreciseLinkMove):
     * After ``creep_timeout`` of creeping the precise law's approach takes over; a move whose bound
       is infinite (it starts or passes at ``sin th = 0``) runs the precise law throughout.
 
-    No friction or servo value is given to the law: friction and the model's error come from the
-    motion (``f``, ``a``, ``d``); the servo only has to track its reference.
+    The description's Coulomb friction (``spec.friction``) gives ``f`` its start
+    (``friction_prior``); the plant's friction and the model's error come from the motion (``f``,
+    ``a``, ``d``); no servo value is given to the law: the servo only has to track its reference.
 
     Parameters
     ----------
@@ -451,6 +463,7 @@ class FastLinkMove(PreciseLinkMove):
             # through or at sin th = 0 gravity cannot carry the link: no bang-bang, the precise law
             bound = math.inf
         if not again:
+            self.observer.friction = fs.friction_prior * s.friction
             self.bound = bound
             self.tilt_ref.angle = self.tilt        # from where the escape left the tilt (0 otherwise)
             if not math.isfinite(bound):
@@ -578,6 +591,8 @@ class FastLinkMove(PreciseLinkMove):
         if self.log is not None:
             self.log.append((t - self.t0, self.stage, th, v, obs.disturbance, co.direction * (aim - th), ref.angle))
         if self.stage == "accelerate":
+            if period + lat > fs.slow_period:
+                obs.friction = 0.0          # an old state: no prior (friction_prior)
             if fs.adapt and t - self.t0 > fs.authority_after and abs(ref.angle) > 0.7 * lim:
                 # the acceleration seen at full tilt over the model's (an integrator: the observer's
                 # model carries the authority, d is what is left)
@@ -599,8 +614,9 @@ class FastLinkMove(PreciseLinkMove):
             a_b = U_n * sin_e
             D_L, v_L = a_b * T * T / 6.0, 0.5 * a_b * T          # the landing's start
             vt = co.direction * v_e
-            if co.direction * (aim - x_e) > D_L and \
-                    vt * vt < v_L * v_L + 2.0 * U_n * (self._remaining(x_e, aim) - D_L * sin_e):
+            to_land = co.direction * (aim - x_e) - D_L
+            if to_land > 0 and vt * vt < v_L * v_L + 2.0 * U_n * (self._remaining(x_e, aim) - D_L * sin_e) \
+                    + 2.0 * obs.friction * to_land:
                 return self._steer(-b0)
             self.stage = "brake"
             self.switched_at = t - self.t0

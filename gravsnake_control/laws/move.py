@@ -111,6 +111,9 @@ class MoveSpec:
     centrifugal : tuple
         The free link's centrifugal coupling to the tilt rate, (a1, b1, a2, b2) of
         :func:`gravsnake_control.robot.model.centrifugal_coefficients`; empty: not known.
+    friction : float
+        The free joint's Coulomb friction in the description, as an acceleration, rad/s^2
+        (:func:`gravsnake_control.robot.model.friction_acceleration`); 0: not known.
     minimum_time : float
         The move's bang-bang bound (:func:`gravsnake_control.laws.bound.minimum_time`), s; NaN:
         none. Computed at admission: off the controller's thread, like the certificate.
@@ -135,6 +138,7 @@ class MoveSpec:
     escape_angle: float = 5.0 * DEG
     escape_tilt: float = 0.0
     centrifugal: tuple = ()
+    friction: float = 0.0
     minimum_time: float = math.nan
 
     @property

@@ -560,6 +560,22 @@ def planar_reduced(desc: RobotDescription, q: Sequence[float], joint) -> tuple[f
     return mass * desc.gravity * math.hypot(x, y) / h, math.atan2(y, x)
 
 
+def friction_acceleration(desc: RobotDescription, q: Sequence[float], joint) -> float:
+    """The free joint's Coulomb friction in the description as an acceleration of the reduced
+    model (10), rad/s^2: its torque over ``Hii`` at ``q`` (the other passive joints locked).
+
+    Parameters
+    ----------
+    desc : RobotDescription
+    q : array_like, shape (n-1,)
+        Passive configuration, rad (``Hii`` does not depend on the free joint's own angle).
+    joint : str or int
+        The free passive joint.
+    """
+    i = _free_index(desc, joint)
+    return desc.links[i].coulomb / float(mass_matrix(desc, np.asarray(q, dtype=float))[i, i])
+
+
 def centrifugal_coefficients(desc: RobotDescription, q: Sequence[float], joint) -> tuple[float, float, float, float]:
     """The free link's centrifugal coupling to the tilt rate, as a function of its own angle.
 
