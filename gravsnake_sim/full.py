@@ -46,7 +46,7 @@ import numpy as np
 
 from gravsnake_control.robot.description import RobotDescription
 
-from .plant import Faults, Plant, azimuth_acceleration, segment_point
+from .plant import IN_POSITION, IN_POSITION_RATE, Faults, Plant, azimuth_acceleration, fixed_reference, segment_point
 
 __all__ = ["FullDynamics", "mjcf_from_description"]
 
@@ -215,11 +215,14 @@ class FullDynamics(Plant):
         # brake, takes what the computed torque does not model (the free links' friction).
         held = self._az_holding()
         mdl.dof_frictionloss[0] = atmax if held else 0.0
+        fixed = fixed_reference(hold, coef, self._ref_hold)
         for _ in range(m):
             if hold:
                 p, v, a = self._ref_hold, 0.0, 0.0
             else:
                 p, v, a = segment_point(coef, (k - k0) * dt, lo, hi)
+            if fixed is not None and abs(qpos[1] - p) < IN_POSITION and abs(qvel[1]) < IN_POSITION_RATE:
+                qpos[1], qvel[1] = p, 0.0         # in position: the drive holds its reference
             step1(mdl, d)
             th, thd = qpos[1], qvel[1]
             acc = a - 2.0 * lam * (thd - v) - lam2 * (th - p)

@@ -28,6 +28,12 @@ actual tilt and tilt rate to 0 (zero end velocity and acceleration), slow enough
 drive's speed limit and a 1 rad/s^2 acceleration (a few N m on the prototype, far below the
 64 N m limit), and then holds 0 until a fresh command arrives.  The plant starts in that
 state (no command yet): it holds 0, or returns to 0 if ``q0`` had a tilt.
+On a constant reference the drive is in position once its error is under ``IN_POSITION``
+(1e-5 rad, a 150th of a count) and its rate under ``IN_POSITION_RATE``: from then on it holds
+the reference exactly, as a drive's position loop holds its count at standstill. Without it the
+error would decay for seconds, so a move's start (the tilt left by the move before, gravity
+on the released link) would depend on how long the arm stood between moves, which in
+lock-step is the sequencer's wall time.
 
 Azimuth
 -------
@@ -83,6 +89,16 @@ __all__ = ["Faults", "Plant", "PlantInputError", "azimuth_acceleration", "segmen
 _NOISE_TABLE = 1 << 14
 _RAMP_ACCEL = 1.0  # rad/s^2, return-to-zero ramp
 _NEVER = 1 << 62
+IN_POSITION = 1e-5          # rad: the tilt drive at standstill holds its reference exactly within this
+IN_POSITION_RATE = 3e-4     # rad/s: ... and under this rate (its bandwidth times IN_POSITION)
+
+
+def fixed_reference(hold: bool, coef, held: float) -> float | None:
+    """The tilt reference's value if it stays constant (the held position, or a setpoint with
+    no rate or acceleration), else None: where the drive may be in position."""
+    if hold:
+        return held
+    return None if any(coef[1:]) else coef[0]
 
 
 @dataclass

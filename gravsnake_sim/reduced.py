@@ -34,7 +34,7 @@ import numpy as np
 from gravsnake_control.robot import model as _model
 from gravsnake_control.robot.description import RobotDescription
 
-from .plant import Faults, Plant, segment_point
+from .plant import IN_POSITION, IN_POSITION_RATE, Faults, Plant, fixed_reference, segment_point
 
 __all__ = ["ReducedDynamics"]
 
@@ -146,6 +146,7 @@ class ReducedDynamics(Plant):
         hold = self._ref_kend is not None and self._k >= self._ref_kend
         coef = self._ref_c
         ph = self._ref_hold
+        fixed = fixed_reference(hold, coef, ph)
         lo, hi = self._tilt_lower, self._tilt_upper
         k, k0 = self._k, self._ref_k0
         th1, v1 = q[0], v[0]
@@ -212,7 +213,9 @@ class ReducedDynamics(Plant):
                         x, vm = q[i], 0.0
                         xlo, xhi = self.desc.links[i].lower, self.desc.links[i].upper
                         break
-            # tilt servo error dynamics (24) with the speed limit
+            # tilt servo error dynamics (24) with the speed limit; in position, the reference held
+            if fixed is not None and abs(th1 - p) < IN_POSITION and abs(v1) < IN_POSITION_RATE:
+                th1, v1 = p, 0.0
             acc = ar - 2.0 * lam * (v1 - vr) - lam2 * (th1 - p)
             vn = v1 + dt * acc
             if vn > vmax:

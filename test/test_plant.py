@@ -267,6 +267,43 @@ def test_bit_for_bit_reproducible(cls):
 
 
 @pytest.mark.parametrize("cls", PLANTS)
+def test_a_move_does_not_depend_on_how_long_the_arm_stood_before_it(cls):
+    """A tilt pulse moving joint_2, its brake engaged, setpoints of 0 for 0.5 s or 1.5 s (the time
+    a sequencer takes between two moves: in lock-step its wall time), then joint_2 released and
+    the same pulse again. The drive is in position before 0.5 s (its error under IN_POSITION,
+    then its reference held exactly), so both second moves start from the same tilt: the reduced
+    plant's are the same to the bit, the full plant's within 1e-12 rad (MuJoCo's brake, a soft
+    constraint, creeps some 1e-13 rad/s). Without the hold they differed by 1.6e-10 rad."""
+    from gravsnake_sim.plant import IN_POSITION
+
+    pulse = [1.2 * DEG * math.sin(math.pi * min(i / 80, 1.0)) for i in range(100)]    # 100 Hz
+
+    def run(p, tilts, released):
+        out = []
+        for x in tilts:
+            p.command_tilt(x, 0.0)
+            p.command_brakes({"joint_2": not released})
+            p.step(10)
+            out.append(p.positions)
+        return np.array(out)
+
+    runs = []
+    for wait in (50, 150):
+        p = cls(DESC, q0=DESC.configuration("experiment_1"))
+        run(p, [0.0] * 50 + pulse[:80], True)
+        run(p, [0.0] * wait, False)
+        assert abs(p.positions[0]) < 1e-15 and abs(p.velocities[0]) < 1e-12, (wait, p.positions[0])
+        run(p, [0.0] * 20, True)
+        runs.append(run(p, pulse, True))
+    assert np.ptp(runs[0][:, 1]) > 5 * DEG                  # the second move moved joint_2
+    if cls is ReducedDynamics:
+        assert np.array_equal(runs[0], runs[1])
+    else:
+        assert np.abs(runs[0] - runs[1]).max() < 1e-12
+    assert IN_POSITION < 0.01 * DESC.encoder.resolution
+
+
+@pytest.mark.parametrize("cls", PLANTS)
 def test_step_splitting_does_not_matter(cls):
     p = cls(DESC, q0=DESC.configuration("experiment_1"))
     q = cls(DESC, q0=DESC.configuration("experiment_1"))
