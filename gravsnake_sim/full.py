@@ -221,8 +221,6 @@ class FullDynamics(Plant):
                 p, v, a = self._ref_hold, 0.0, 0.0
             else:
                 p, v, a = segment_point(coef, (k - k0) * dt, lo, hi)
-            if fixed is not None and abs(qpos[1] - p) < IN_POSITION and abs(qvel[1]) < IN_POSITION_RATE:
-                qpos[1], qvel[1] = p, 0.0         # in position: the drive holds its reference
             step1(mdl, d)
             th, thd = qpos[1], qvel[1]
             acc = a - 2.0 * lam * (thd - v) - lam2 * (th - p)
@@ -262,6 +260,10 @@ class FullDynamics(Plant):
             ctrl[0] = tq0
             ctrl[1] = tq
             step2(mdl, d)
+            if fixed is not None and abs(qpos[1] - p) < IN_POSITION and abs(qvel[1]) < IN_POSITION_RATE:
+                # in position: the drive holds its reference exactly (a tilt a hair under it
+                # would read a count low, one over it the count above, step by step)
+                qpos[1], qvel[1] = p, 0.0
             k += 1
             hist[k % hl] = joints
             a = qpos[0]

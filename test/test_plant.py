@@ -271,9 +271,9 @@ def test_a_move_does_not_depend_on_how_long_the_arm_stood_before_it(cls):
     """A tilt pulse moving joint_2, its brake engaged, setpoints of 0 for 0.5 s or 1.5 s (the time
     a sequencer takes between two moves: in lock-step its wall time), then joint_2 released and
     the same pulse again. The drive is in position before 0.5 s (its error under IN_POSITION,
-    then its reference held exactly), so both second moves start from the same tilt: the reduced
-    plant's are the same to the bit, the full plant's within 1e-12 rad (MuJoCo's brake, a soft
-    constraint, creeps some 1e-13 rad/s). Without the hold they differed by 1.6e-10 rad."""
+    then its reference held exactly, its encoder on the count of 0), so both second moves start
+    from the same tilt: the reduced plant's are the same to the bit, the full plant's within
+    1e-12 rad (MuJoCo's brake, a soft constraint, creeps some 1e-13 rad/s). Without the hold they differed by 1.6e-10 rad."""
     from gravsnake_sim.plant import IN_POSITION
 
     pulse = [1.2 * DEG * math.sin(math.pi * min(i / 80, 1.0)) for i in range(100)]    # 100 Hz
@@ -292,7 +292,12 @@ def test_a_move_does_not_depend_on_how_long_the_arm_stood_before_it(cls):
         p = cls(DESC, q0=DESC.configuration("experiment_1"))
         run(p, [0.0] * 50 + pulse[:80], True)
         run(p, [0.0] * wait, False)
-        assert abs(p.positions[0]) < 1e-15 and abs(p.velocities[0]) < 1e-12, (wait, p.positions[0])
+        assert p.positions[0] == 0.0 and p.velocities[0] == 0.0, (wait, p.positions[0])
+        for _ in range(20):           # and its encoder reads the count of 0, at rest, every sample
+            p.command_tilt(0.0, 0.0)
+            p.step(10)
+            pos, vel = p.measure()
+            assert pos[0] == 0.0 and vel[0] == 0.0, (wait, pos[0], vel[0])
         run(p, [0.0] * 20, True)
         runs.append(run(p, pulse, True))
     assert np.ptp(runs[0][:, 1]) > 5 * DEG                  # the second move moved joint_2
