@@ -48,6 +48,15 @@ def test_bad_angle_is_a_usage_error(capsys):
     assert e.value.code == cli.EXIT_USAGE
 
 
+@pytest.mark.parametrize("argv, law", [([], ""), (["--step"], "paper"), (["--sigmoid"], "paper"),
+                                       (["--duration", "12"], "paper"), (["--law", "fast", "--sigmoid"], "fast"),
+                                       (["--law", "precise"], "precise")])
+def test_a_step_or_sigmoid_goal_runs_the_paper_s_law(argv, law):
+    """--step and --sigmoid are the paper's laws (11) and (22): their goals name law 'paper' (the
+    fast law, the sequencer's default, runs bang-bang whatever the reference), unless --law says."""
+    assert cli._law(cli._parser().parse_args(["deploy", "joint_2", "30deg", *argv])) == law
+
+
 # ------------------------------------------------------------------------------ analyze
 def _json(capsys, argv, code=0):
     assert cli.main(argv) == code

@@ -199,6 +199,14 @@ def _reference(args) -> int:
     return DeployLink.Goal.REFERENCE_AUTO
 
 
+def _law(args) -> str:
+    """The goal's law: --law, else the paper's for --step, --sigmoid or --duration (laws (11) and
+    (22) follow that reference; the fast law runs bang-bang whatever it is), else the sequencer's."""
+    if args.law:
+        return args.law
+    return "paper" if args.step or args.sigmoid or args.duration else ""
+
+
 def cmd_deploy(args) -> int:
     from gravsnake_control.ros.ros_util import SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK
     from gravsnake_interfaces.action import Deploy, DeployLink
@@ -220,7 +228,7 @@ def cmd_deploy(args) -> int:
             print(f"error: {e}", file=sys.stderr)
             return EXIT_USAGE
     common = dict(reference=_reference(args), duration=float(args.duration or 0.0),
-                  tolerance=float(args.tolerance or 0.0), auto_k=bool(args.auto_k))
+                  tolerance=float(args.tolerance or 0.0), auto_k=bool(args.auto_k), law=_law(args))
     session = RosSession("gravsnake_cli", namespace=args.namespace)
     progress = Progress()
     try:
@@ -630,8 +638,10 @@ def _parser() -> argparse.ArgumentParser:
 
     def goal_options(p):
         ref = p.add_mutually_exclusive_group()
-        ref.add_argument("--step", action="store_true", help="step reference, law (11)")
-        ref.add_argument("--sigmoid", action="store_true", help="sigmoidal reference, law (22)")
+        ref.add_argument("--step", action="store_true", help="step reference, law (11) (implies --law paper)")
+        ref.add_argument("--sigmoid", action="store_true", help="sigmoidal reference, law (22) (implies --law paper)")
+        p.add_argument("--law", choices=("paper", "precise", "fast"), help="default: the sequencer's, "
+                       "or paper with --step, --sigmoid or --duration")
         p.add_argument("--duration", type=_positive, help="tf1 of the sigmoid, s (implies --sigmoid)")
         p.add_argument("--tolerance", type=_angle_arg, help="position tolerance (default: the sequencer's)")
         p.add_argument("--auto-k", action="store_true", help="smallest k that keeps the tilt under the limit")
