@@ -53,7 +53,8 @@ def test_bad_angle_is_a_usage_error(capsys):
                                        (["--law", "precise"], "precise")])
 def test_a_step_or_sigmoid_goal_runs_the_paper_s_law(argv, law):
     """--step and --sigmoid are the paper's laws (11) and (22): their goals name law 'paper' (the
-    fast law, the sequencer's default, runs bang-bang whatever the reference), unless --law says."""
+    fast law, the sequencer's default, follows no reference), unless --law says (the sequencer
+    refuses --law fast with --sigmoid: test_sequencer.py)."""
     assert cli._law(cli._parser().parse_args(["deploy", "joint_2", "30deg", *argv])) == law
 
 

@@ -233,6 +233,24 @@ def test_fast_law_through_the_state_machine():
     assert_safe(port)
 
 
+@pytest.mark.parametrize("ask", [dict(reference=sq.SIGMOID), dict(reference=sq.SIGMOID, duration=30.0)])
+def test_the_fast_law_refuses_a_reference_it_would_not_follow(ask):
+    """The fast law is a bang-bang to the target: a sigmoid reference asked of it is refused by
+    name before anything moves; the paper's law takes the same goal."""
+    desc, port = port_at("prototype", [35, 30])
+    q = port.plant.measure()[0][1:]
+    with pytest.raises(GoalRejected) as e:
+        sq.plan_link(desc, q, "joint_2", 50 * D, PARAMS, law="fast", **ask)
+    assert e.value.code == OutcomeCode.INVALID_GOAL
+    assert "law 'fast'" in str(e.value) and "sigmoid reference" in str(e.value)
+    assert "'paper' or 'precise'" in str(e.value)
+    plan = sq.plan_link(desc, q, "joint_2", 50 * D, PARAMS, law="paper", **ask)
+    assert plan.law == "paper" and plan.reference == sq.SIGMOID
+    assert PARAMS.law == "fast"         # the sequencer's default law refuses it too
+    with pytest.raises(GoalRejected, match="law 'fast'"):
+        sq.plan_link(desc, q, "joint_2", 50 * D, PARAMS, **ask)
+
+
 def test_a_joint_states_gap_mid_move_is_taken_up_again_and_the_link_arrives():
     """100 ms without joint_states mid-move: the controller's safe state locks the link where it
     is, and the sequencer moves it on from there once joint_states are back."""

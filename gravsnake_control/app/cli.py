@@ -201,7 +201,8 @@ def _reference(args) -> int:
 
 def _law(args) -> str:
     """The goal's law: --law, else the paper's for --step, --sigmoid or --duration (laws (11) and
-    (22) follow that reference; the fast law runs bang-bang whatever it is), else the sequencer's."""
+    (22) follow that reference; the fast law follows none and the sequencer refuses it a
+    sigmoid), else the sequencer's."""
     if args.law:
         return args.law
     return "paper" if args.step or args.sigmoid or args.duration else ""
