@@ -27,6 +27,7 @@ from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from gravsnake_control.ros.ros_util import TILT_QOS, TILT_SETPOINT, quick_announcements
 
@@ -46,11 +47,19 @@ def wait_until(predicate: Callable[[], bool], timeout: float, what: str, poll: f
         time.sleep(poll)
 
 
-def reader_qos(topic: str):
+# A test's reader keeps 2 s of a 500 Hz stream in its DDS cache: a test process that the CPU
+# burners starve for a second (test_faults 6a, 6b) takes what it missed when it runs again,
+# instead of finding a gap in the record where the nodes sent every message.
+RECORD_DEPTH = 1000
+
+
+def reader_qos(topic: str, durability=DurabilityPolicy.VOLATILE) -> QoSProfile:
     """The QoS a test reads ``topic`` with: best effort for a tilt setpoint topic, in any
     namespace (the controller publishes it so; a reliable reader would not match), else
-    reliable, keep last 10."""
-    return TILT_QOS if topic == TILT_SETPOINT or topic.endswith("/" + TILT_SETPOINT) else 10
+    reliable; keep last ``RECORD_DEPTH``."""
+    tilt = topic == TILT_SETPOINT or topic.endswith("/" + TILT_SETPOINT)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECORD_DEPTH, durability=durability,
+                      reliability=TILT_QOS.reliability if tilt else ReliabilityPolicy.RELIABLE)
 
 
 _running: set = set()
@@ -310,7 +319,6 @@ class System:
                  controller_params=None, sequencer_params=None, fast=True, record_commands=False,
                  wait=True, nice=None):
         from gravsnake_control.robot.description import load_description
-        from gravsnake_control.ros.ros_util import LATCHED_QOS
         from gravsnake_interfaces.action import Deploy, DeployLink
         from gravsnake_interfaces.msg import Brakes, TiltSetpoint
         from sensor_msgs.msg import JointState
@@ -334,7 +342,7 @@ class System:
         self.client.record(TiltSetpoint, "/tilt/setpoint", keep=200000)
         if record_commands:     # another 100-500 messages a second for this process to keep
             self.client.record(Brakes, "/brakes/command", keep=200000)
-        self.client.record(Brakes, "/brakes/state", qos=LATCHED_QOS)
+        self.client.record(Brakes, "/brakes/state", qos=reader_qos("/brakes/state", DurabilityPolicy.TRANSIENT_LOCAL))
         self.link = self.client.action_client(DeployLink, "/sequencer/deploy_link", timeout=30)
         self.deploy = self.client.action_client(Deploy, "/sequencer/deploy", timeout=30)
         if wait:
