@@ -73,6 +73,7 @@ class ControllerNode(Node):
         # (the actions) are coroutines that await futures.
         self._index = {n: i for i, n in enumerate(desc.joint_names)}
         self._ros_clock = self.get_clock()      # the node's one clock (ROS time), read per sample
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)   # as its TimeSource has it
         self._js = JointStateReader(desc.joint_names, desc.azimuth.joint)
         self._log_error = self.get_logger().error     # joint_states it cannot read (throttled)
         self._goal_handle = self._move_done = None
@@ -121,10 +122,9 @@ class ControllerNode(Node):
                                f"{config.k2:g} tf1={config.tf1:g} tilt_limit={config.tilt_limit / DEG:.2f} deg")
 
     def _now(self) -> int:
-        # ROS time is the system clock unless use_sim_time is on; read directly, it costs a
-        # tenth of rclpy's Clock.now (8 us, once a sample)
-        clock = self._ros_clock
-        return clock.now().nanoseconds if clock.ros_time_is_active else time.time_ns()
+        # ROS time is the system clock unless use_sim_time is on: read directly, on the node's
+        # own flag (rclpy's Clock.now costs 8 us, its ros_time_is_active another 8 us a sample)
+        return self._ros_clock.now().nanoseconds if self._sim_time else time.time_ns()
 
     # ---------------------------------------------------------------- parameters
     def _validate_parameters(self, params) -> SetParametersResult:
@@ -132,6 +132,9 @@ class ControllerNode(Node):
         return SetParametersResult(successful=not why, reason=why)
 
     def _parameters_set(self, params) -> None:
+        for p in params:
+            if p.name == "use_sim_time":
+                self._sim_time = bool(p.value)
         known = {p.name for p in core.PARAMETERS if not p.read_only}
         self.core.configure(**{p.name: p.value for p in params if p.name in known})
 
