@@ -1,7 +1,7 @@
 """The cost of control: CPU of the controller and the sequencer against a bare subscriber
 (a printed report; exit 1 if a target is missed; not a test).
 
-    .venv/bin/python bench/bench_cpu.py [--seconds 20] [--moves 10] [--law fast]
+    .venv/bin/python bench/bench_cpu.py [--seconds 20] [--moves 10] [--law fast] [--no-pin]
 
 The three nodes as processes, the sim in real time at 500 Hz joint_states (no ``use_sim_time``),
 and beside them a bare rclpy subscriber of the same /joint_states (its own process, the same
@@ -13,6 +13,11 @@ QoS, an ``EventsExecutor``, a callback that only counts). CPU is user + system t
 (b) during moves (``--moves`` DeployLink goals of joint_2 between 40 and 50 deg, the
     sequencer's default law or ``--law``, the window from each MOVE feedback to the link's LOCK):
     controller <= 1.5x the bare subscriber.
+
+The controller and the bare subscriber share the machine's last core, the sim, the sequencer
+and the bench the others (``--no-pin``: where the scheduler puts them): both then wake on the
+same samples with the same co-runner and caches, and the ratio no longer depends on which of
+them landed beside the sim in a given run.
 
 The bench's own client records nothing during the windows: each reader of /tilt/setpoint
 in another process adds some 60 us to every publish of the controller.
@@ -74,6 +79,20 @@ def cpu_seconds(pid: int) -> float:
     return total
 
 
+def pin(pid: int, cpus: set[int]) -> None:
+    """Every thread of ``pid`` and of its living descendants onto ``cpus``."""
+    todo = [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            for tid in os.listdir(f"/proc/{p}/task"):
+                os.sched_setaffinity(int(tid), cpus)
+                with open(f"/proc/{p}/task/{tid}/children") as f:
+                    todo += [int(c) for c in f.read().split()]
+        except OSError:
+            continue
+
+
 class Meter:
     """CPU fractions of named processes over windows of wall time."""
 
@@ -100,6 +119,8 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--moves", type=int, default=10)
     ap.add_argument("--law", default="", help="the moves' law ('': the sequencer's default)")
+    ap.add_argument("--no-pin", dest="pin", action="store_false",
+                    help="leave the processes where the scheduler puts them")
     ap.add_argument("--bare", action="store_true", help="be the bare subscriber (started by the bench)")
     a = ap.parse_args()
     if a.bare:
@@ -133,6 +154,17 @@ def main() -> int:
         pids = {"controller": s.proc("controller").proc.pid, "sequencer": s.proc("sequencer").proc.pid,
                 "sim": s.proc("sim").proc.pid, "bare subscriber": bare.pid}
         print("bare subscriber up", flush=True)
+        if a.pin and (os.cpu_count() or 1) > 1:
+            # the controller and its baseline share one core, the rest of the system the others:
+            # both pay the same cache and scheduling conditions, whichever core each would land on
+            last = os.cpu_count() - 1
+            for name in ("controller", "bare subscriber"):
+                pin(pids[name], {last})
+            rest = set(range(last))
+            for name in ("sim", "sequencer"):
+                pin(pids[name], rest)
+            pin(os.getpid(), rest)
+            print(f"pinned: controller and bare subscriber on cpu {last}, the rest on {sorted(rest)}")
         time.sleep(2.0)     # let start-up work (imports, discovery) end before measuring
         idle = Meter(pids)
         idle.start()
