@@ -233,22 +233,26 @@ def test_fast_law_through_the_state_machine():
     assert_safe(port)
 
 
-@pytest.mark.parametrize("ask", [dict(reference=sq.SIGMOID), dict(reference=sq.SIGMOID, duration=30.0)])
-def test_the_fast_law_refuses_a_reference_it_would_not_follow(ask):
-    """The fast law is a bang-bang to the target: a sigmoid reference asked of it is refused by
-    name before anything moves; the paper's law takes the same goal."""
-    desc, port = port_at("prototype", [35, 30])
-    q = port.plant.measure()[0][1:]
+def test_the_fast_law_refuses_a_reference_it_would_not_follow():
+    """The fast law is a bang-bang to the target: a goal asking it for the sigmoid reference is
+    refused by name (the goal's law, or the parameter's); the paper's law takes the goal, and a
+    plan's own reference (AUTO chose the sigmoid for the certificate) re-plans with law fast."""
     with pytest.raises(GoalRejected) as e:
-        sq.plan_link(desc, q, "joint_2", 50 * D, PARAMS, law="fast", **ask)
+        sq.check_reference(sq.SIGMOID, "fast", PARAMS)
     assert e.value.code == OutcomeCode.INVALID_GOAL
     assert "law 'fast'" in str(e.value) and "sigmoid reference" in str(e.value)
     assert "'paper' or 'precise'" in str(e.value)
-    plan = sq.plan_link(desc, q, "joint_2", 50 * D, PARAMS, law="paper", **ask)
-    assert plan.law == "paper" and plan.reference == sq.SIGMOID
-    assert PARAMS.law == "fast"         # the sequencer's default law refuses it too
+    assert PARAMS.law == "fast"
     with pytest.raises(GoalRejected, match="law 'fast'"):
-        sq.plan_link(desc, q, "joint_2", 50 * D, PARAMS, **ask)
+        sq.check_reference(sq.SIGMOID, "", PARAMS)
+    for reference, law in ((sq.SIGMOID, "paper"), (sq.SIGMOID, "precise"), (sq.AUTO, "fast"), (sq.STEP, "")):
+        sq.check_reference(reference, law, PARAMS)
+    desc, port = port_at("prototype", [10, 0])
+    q = port.plant.measure()[0][1:]
+    plan = sq.plan_link(desc, q, "joint_2", 70 * D, PARAMS)
+    assert plan.reference == sq.SIGMOID and plan.law == "fast"
+    again = sq.plan_link(desc, q, "joint_2", 70 * D, PARAMS, reference=plan.reference)
+    assert again.reference == sq.SIGMOID and again.tf1 == plan.tf1
 
 
 def test_a_joint_states_gap_mid_move_is_taken_up_again_and_the_link_arrives():

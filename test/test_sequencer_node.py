@@ -115,6 +115,8 @@ def test_bad_goals_are_refused_with_a_reason_and_nothing_moves(system):
         (DeployLink.Goal(joint="joint_2", target=math.inf), Outcome.INVALID_GOAL, "finite"),
         (DeployLink.Goal(joint="joint_2", target=3.2), Outcome.INVALID_GOAL, "limits"),
         (DeployLink.Goal(joint="joint_2", target=50 * D, reference=7), Outcome.INVALID_GOAL, "reference"),
+        (DeployLink.Goal(joint="joint_2", target=50 * D, reference=DeployLink.Goal.REFERENCE_SIGMOID, law="fast"),
+         Outcome.INVALID_GOAL, "law 'fast'"),
     ]
     for goal, code, words in cases:
         status, res = s.run(s.link, goal, timeout=20)
@@ -122,6 +124,10 @@ def test_bad_goals_are_refused_with_a_reason_and_nothing_moves(system):
         assert res.outcome.code == code and words in res.outcome.message, res.outcome.message
     status, res = s.run(s.deploy, Deploy.Goal(configuration="nowhere"), timeout=20)
     assert res.outcome.code == Outcome.INVALID_GOAL and "nowhere" in res.outcome.message
+    # the sequencer's default law (fast) asked for the sigmoid
+    status, res = s.run(s.deploy, Deploy.Goal(configuration="working", reference=Deploy.Goal.REFERENCE_SIGMOID),
+                        timeout=20)
+    assert res.outcome.code == Outcome.INVALID_GOAL and "law 'fast'" in res.outcome.message
     # Gravity-free target: th_f = 0.
     from gravsnake_control.robot.model import reduced_parameters
     q = [before[j] for j in s.desc.passive_joint_names]

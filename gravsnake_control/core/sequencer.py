@@ -218,21 +218,27 @@ class RobotPort(Protocol):
 
 
 # ------------------------------------------------------------------------------ planning
+def check_reference(reference: int, law: str, params: SequencerParams) -> None:
+    """A goal's requested reference against its law (``law``, else the parameter's): law ``fast``
+    follows no reference, so a DeployLink or Deploy goal that asks it for the sigmoid is refused
+    (GoalRejected, INVALID_GOAL) before anything moves, not run as a bang-bang in silence. A
+    plan's own reference, chosen by :func:`plan_link` for the certificate, is no request: a
+    re-plan with it (the reach planner's) is not checked."""
+    if (law or params.law) == "fast" and reference == SIGMOID:
+        raise GoalRejected(OutcomeCode.INVALID_GOAL, "law 'fast' runs bang-bang to the target and follows "
+                           "no reference: the goal's sigmoid reference needs law 'paper' or 'precise'")
+
+
 def plan_link(desc: RobotDescription, q: Sequence[float], joint: str, target: float, params: SequencerParams,
               reference: int = AUTO, duration: float = 0.0, tolerance: float = 0.0,
               auto_k: bool = False, law: str = "", model: Callable = reduced_parameters) -> Plan:
     """Validate one link's goal (see below) and choose its reference; the plan keeps ``law``.
-    Law ``fast`` follows no reference: a goal that asks it for the sigmoid is refused
-    (INVALID_GOAL), not run as a bang-bang in silence.
 
     ``model(desc, q, joint) -> (A, alpha, offset)`` is the reduced model the goal is admitted
     with (:func:`gravsnake_control.robot.calibration.model_for`: a calibration's, or the description's)."""
     law = law or params.law
     if law and law not in LAWS:
         raise GoalRejected(OutcomeCode.INVALID_GOAL, f"law '{law}' must be one of {sorted(LAWS)}")
-    if law == "fast" and reference == SIGMOID:
-        raise GoalRejected(OutcomeCode.INVALID_GOAL, "law 'fast' runs bang-bang to the target and follows "
-                           "no reference: the goal's sigmoid reference needs law 'paper' or 'precise'")
     if law == "precise" and not tolerance:
         tolerance = PRECISE_TOLERANCE
     plan = _plan_link(desc, q, joint, target, params, reference, duration, tolerance, auto_k, model)

@@ -414,6 +414,7 @@ class SequencerNode(Node):
         try:
             params = self.params()
             q = await self._configuration(self._waiting(goal_handle, DeployLink.Feedback, g.joint, g.target))
+            sq.check_reference(g.reference, g.law, params)
             plan = sq.plan_link(self.desc, q, g.joint, g.target, params, reference=g.reference,
                                 duration=g.duration, tolerance=g.tolerance, auto_k=g.auto_k, law=g.law,
                                 model=self.model)
@@ -456,6 +457,7 @@ class SequencerNode(Node):
             else:
                 joints, targets = list(g.joints), list(g.targets)
             tolerance = g.tolerance or self.desc.configuration_tolerances.get(g.configuration, 0.0)
+            sq.check_reference(g.reference, g.law, params)
             plans = sq.plan_deploy(self.desc, q, joints, targets, params, order=list(g.order), fold=fold,
                                    reference=g.reference, duration=g.duration, tolerance=tolerance,
                                    auto_k=g.auto_k, law=g.law, model=self.model)
