@@ -448,3 +448,24 @@ def test_fast_brakes_a_link_falling_back():
     first = next(k for k, e in enumerate(log) if e[1] == "settle")
     assert max(abs(e[5]) for e in log[first:]) < 1.0 * DEG
     assert r["fast_ratio"] < 4.0, r
+
+
+def test_a_link_thrown_back_from_past_the_aim_is_landed_at_it(monkeypatch):
+    """Move 19 of the bench campaign's seed 1 (link 3, friction 0.05x the description's, so the
+    friction prior switches late): the landing stops it 0.3 deg (3.4 counts) past the aim under
+    the full braking tilt, which throws it back. That motion is landed at the aim, the other
+    way: the move takes under 1.7x its bound. Braking the fall instead (as within
+    REVERSE_LANDING counts) throws it back and forth and creeps it in: over 3x."""
+    import dataclasses
+    from gravsnake_control.laws import fast
+    from gravsnake_sim.campaign.spec import expand, load_spec
+    from gravsnake_sim.campaign.task import run_task
+    spec = dataclasses.replace(load_spec("bench").only(laws=("fast",), rates=(500.0,)), seeds=(1,))
+    task = next(t for t in expand(spec) if t["index"] == 19)
+    landed = run_task(task)
+    monkeypatch.setattr(fast, "REVERSE_LANDING", math.inf)
+    braked = run_task(task)
+    for row in (landed, braked):
+        assert row["status"] == "done" and row["success"], row
+        assert abs(row["final_error"]) <= 0.1 * DEG
+    assert landed["ratio"] < 1.7 and braked["ratio"] > 3.0, (landed["ratio"], braked["ratio"])

@@ -28,6 +28,10 @@ _PRECISE_NAMES = frozenset(f.name for f in fields(PreciseSettings))
 # rad: a locked link's tilt, steered back to 0, ends here (an eighth of a tilt count): the last
 # step of the setpoint moves the base by under 0.02 deg
 LOCKED_END = 2e-4
+# counts: a link stopped this far past the aim under a braking tilt is thrown back towards it,
+# and that motion is landed at the aim (FastLinkMove._settle); nearer, a landing the other way
+# overshoots again, and braking the fall lets the link settle in or beside the target's count
+REVERSE_LANDING = 2.0
 
 
 @dataclass(frozen=True)
@@ -356,7 +360,9 @@ class FastLinkMove(PreciseLinkMove):
       the move arrives, outside it *creep*: towards the aim at ``creep_speed`` (observer speed
       feedback, friction compensated, a push that ramps up while the link sticks) until the lock
       (at long sample periods under ``creep_lock_speed``);
-      more than ``creep_range`` counts off, a new bang-bang from there (twice at most).
+      more than ``creep_range`` counts off, a new bang-bang from there (twice at most). A link
+      stopped more than ``REVERSE_LANDING`` counts past the aim under a braking tilt, which
+      throws it back, is landed at the aim the other way.
     * After ``creep_timeout`` of creeping the precise law's approach takes over; a move whose bound
       is infinite (it starts or passes at ``sin th = 0``) runs the precise law throughout.
 
@@ -750,6 +756,12 @@ class FastLinkMove(PreciseLinkMove):
         if co.direction * obs.v > fs.lock_speed:
             self.stage = "land"            # still moving on (the observer was behind): brake again
         elif co.direction * obs.v < -fs.lock_speed:
+            if co.direction * (self._aim() - obs.x) < -REVERSE_LANDING * res:
+                # stopped well past the aim under a braking tilt, it falls back towards the aim:
+                # land that motion there (the landing's rule, the other way)
+                co.direction = -co.direction
+                self.stage = "land"
+                return self._steer(self.tilt_ref.angle)
             # falling back (stopped under a braking tilt): brake that motion, or a link with little
             # friction drifts away for seconds before it is still enough to creep
             return self._steer(self._braking_tilt(obs.v, fs.bang_margin * s.tilt_limit), rate=fs.landing_rate)
