@@ -3,8 +3,9 @@
     .venv/bin/python bench/bench_controller.py [--duration 60] [--memory-minutes 10] [--quick]
 
 (a) compute per joint_states message on the controller's callback path (parse, the move's
-    LinkMove.update, building the two command messages), in process, publishers stubbed out:
-    target median <= 50 us. The same with the real publishers is reported too.
+    update, building the two command messages), in process, publishers stubbed out, for the
+    paper's LinkMove and the fast law's FastLinkMove (the sequencer's default): target median
+    <= 50 us each. LinkMove with the real publishers is reported too.
 (b) round trip joint_states -> /tilt/setpoint at 1 kHz between two processes, the controller
     running moves (sigmoid goals against a reduced plant the driver integrates), against a
     bare rclpy echo node (EventsExecutor, the same QoS, the same two messages published per
@@ -42,6 +43,7 @@ def bench_compute(n: int) -> dict:
     from sensor_msgs.msg import JointState
 
     from gravsnake_control.laws import move as mv
+    from gravsnake_control.laws.fast import FastLinkMove
     from gravsnake_control.ros.controller_node import ControllerNode
     from gravsnake_control.laws.law import Gains
     from gravsnake_sim.closed_loop import run_move
@@ -70,26 +72,28 @@ def bench_compute(n: int) -> dict:
             msgs.append(serialize_message(m))       # the subscription is raw: the node gets bytes
             samples.append((float(angles[k]), float(vels[k])))
 
-        def fresh_move():
+        def fresh_move(law):
             from gravsnake_control.robot.model import reduced_parameters
             rp = reduced_parameters(desc, [35 * DEG, 30 * DEG], "joint_2")
-            # tf1 long: the move stays in MOVING whatever the replayed samples do
+            # tf1 long: the paper's move stays in MOVING whatever the replayed samples do (the fast
+            # law's goes through its stages, and a new one starts when it ends)
             spec = mv.admit("joint_2", 35 * DEG, 50 * DEG, rp.A, rp.offset, Gains(12.0, 1.2, 0.2, 60.0),
                             1.5 * DEG, False, position_tolerance=0.5 * DEG,
                             velocity_tolerance=0.5 * DEG, settle_time=0.3)
-            node.core.move = mv.LinkMove(spec)
+            node.core.move = mv.LinkMove(spec) if law == "paper" else FastLinkMove(spec)
             node.core.brake_cmd["joint_2"] = False
 
         out = {}
-        for label, stub in (("stubbed", True), ("publishing", False)):
+        for label, stub, law in (("stubbed", True, "paper"), ("publishing", False, "paper"),
+                                 ("fast", True, "fast")):
             real = node._tilt_pub.publish, node._brake_pub.publish
             if stub:
                 node._tilt_pub.publish = node._brake_pub.publish = lambda msg: None
-            fresh_move()
+            fresh_move(law)
             cb = node._on_joint_states
             for m in msgs[:200]:            # warm up
                 cb(m)
-            fresh_move()
+            fresh_move(law)
             times = []
             pc = time.perf_counter_ns
             for m in msgs:
@@ -97,22 +101,25 @@ def bench_compute(n: int) -> dict:
                 cb(m)
                 times.append(pc() - t0)
                 if node.core.move is None or node.core.move.phase == "DONE":
-                    fresh_move()
+                    fresh_move(law)
             node._tilt_pub.publish, node._brake_pub.publish = real
             times.sort()
             out[label] = {"median_us": times[len(times) // 2] / 1e3,
                           "p99_us": times[int(len(times) * 0.99)] / 1e3, "n": len(times)}
         # the law alone
-        fresh_move()
-        move = node.core.move
-        t = []
-        pc = time.perf_counter_ns
-        for i, (x, v) in enumerate(samples):
-            t0 = pc()
-            move.update(i * 0.002, x, v)
-            t.append(pc() - t0)
-        t.sort()
-        out["update_only"] = {"median_us": t[len(t) // 2] / 1e3, "p99_us": t[int(len(t) * 0.99)] / 1e3}
+        for label, law in (("update_only", "paper"), ("fast_update_only", "fast")):
+            fresh_move(law)
+            move = node.core.move
+            t = []
+            pc = time.perf_counter_ns
+            for i, (x, v) in enumerate(samples):
+                if move.phase == "DONE":
+                    break
+                t0 = pc()
+                move.update(i * 0.002, x, v)
+                t.append(pc() - t0)
+            t.sort()
+            out[label] = {"median_us": t[len(t) // 2] / 1e3, "p99_us": t[int(len(t) * 0.99)] / 1e3}
         return out
     finally:
         node.core.move = None
@@ -472,12 +479,15 @@ def main(argv=None) -> int:
                          capture_output=True, text=True, env=env, check=True)
     comp = json.loads(run.stdout.strip().splitlines()[-1])
     s, p, u = comp["stubbed"], comp["publishing"], comp["update_only"]
-    hit = s["median_us"] <= 50.0
-    ok &= hit
-    print(f"(a) compute per joint_states message (parse + LinkMove.update + messages): "
-          f"median {s['median_us']:.1f} us, p99 {s['p99_us']:.1f} us  [target median <= 50 us: "
-          f"{'ok' if hit else 'MISSED'}]")
-    print(f"    LinkMove.update alone: median {u['median_us']:.1f} us; with the two real publishes: "
+    f, fu = comp["fast"], comp["fast_update_only"]
+    for name, r in (("LinkMove", s), ("FastLinkMove (the default law)", f)):
+        hit = r["median_us"] <= 50.0
+        ok &= hit
+        print(f"(a) compute per joint_states message (parse + {name}.update + messages): "
+              f"median {r['median_us']:.1f} us, p99 {r['p99_us']:.1f} us  [target median <= 50 us: "
+              f"{'ok' if hit else 'MISSED'}]")
+    print(f"    the update alone: LinkMove median {u['median_us']:.1f} us, FastLinkMove median "
+          f"{fu['median_us']:.1f} us; LinkMove with the two real publishes: "
           f"median {p['median_us']:.1f} us, p99 {p['p99_us']:.1f} us")
 
     rt = bench_round_trip(a.duration, a.memory_minutes)
