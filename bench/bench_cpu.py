@@ -16,8 +16,8 @@ QoS, an ``EventsExecutor``, a callback that only counts). CPU is user + system t
 
 The controller and the bare subscriber share the machine's last core, the sim, the sequencer
 and the bench the others (``--no-pin``: where the scheduler puts them): both then wake on the
-same samples with the same co-runner and caches, and the ratio no longer depends on which of
-them landed beside the sim in a given run.
+same samples with the same co-runner and caches, and the ratio does not depend on which of
+them lands beside the sim in a given run.
 
 The bench's own client records nothing during the windows: each reader of /tilt/setpoint
 in another process adds some 60 us to every publish of the controller.
