@@ -15,9 +15,7 @@ import pytest
 
 from gravsnake_control.ros import recorder
 
-# the demo runs its nodes in lock-step and its checks time nothing by the wall clock: beside the
-# real-time group (conftest.py), not in its line
-pytestmark = [pytest.mark.ros, pytest.mark.lockstep, pytest.mark.slow]
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
 D = math.pi / 180
 PNG = b"\x89PNG\r\n\x1a\n"
 TOPICS = {"/joint_states": "sensor_msgs/msg/JointState", "/tilt/setpoint": "gravsnake_interfaces/msg/TiltSetpoint",
