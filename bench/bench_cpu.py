@@ -63,34 +63,43 @@ def bare_subscriber():
     return node
 
 
-def cpu_seconds(pid: int) -> float:
-    """User + system CPU of ``pid`` and its living descendants, s."""
-    total, todo = 0.0, [pid]
+def process_tree(pid: int):
+    """``pid`` and its living descendants (the children of every thread), each with its threads:
+    (pid, [tid, ...]) pairs."""
+    todo = [pid]
     while todo:
         p = todo.pop()
         try:
+            tids = [int(t) for t in os.listdir(f"/proc/{p}/task")]
+            for tid in tids:
+                with open(f"/proc/{p}/task/{tid}/children") as f:
+                    todo += [int(c) for c in f.read().split()]
+        except OSError:
+            continue            # ended meanwhile
+        yield p, tids
+
+
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU of ``pid`` and its living descendants, s."""
+    total = 0.0
+    for p, _tids in process_tree(pid):
+        try:
             with open(f"/proc/{p}/stat") as f:
                 fields = f.read().rsplit(")", 1)[1].split()
-            total += (int(fields[11]) + int(fields[12])) / TICK
-            with open(f"/proc/{p}/task/{p}/children") as f:
-                todo += [int(c) for c in f.read().split()]
         except OSError:
             continue
+        total += (int(fields[11]) + int(fields[12])) / TICK
     return total
 
 
 def pin(pid: int, cpus: set[int]) -> None:
     """Every thread of ``pid`` and of its living descendants onto ``cpus``."""
-    todo = [pid]
-    while todo:
-        p = todo.pop()
-        try:
-            for tid in os.listdir(f"/proc/{p}/task"):
-                os.sched_setaffinity(int(tid), cpus)
-                with open(f"/proc/{p}/task/{tid}/children") as f:
-                    todo += [int(c) for c in f.read().split()]
-        except OSError:
-            continue
+    for _p, tids in process_tree(pid):
+        for tid in tids:
+            try:
+                os.sched_setaffinity(tid, cpus)
+            except OSError:
+                continue
 
 
 class Meter:
