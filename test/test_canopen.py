@@ -231,11 +231,17 @@ def test_hardware_node_killed_mid_move_the_devices_engage_the_brakes(bench):
     # no controller: a move's own brake engagement must not pass for the devices' reaction
     b.procs["controller"].kill()
     wait_until(lambda: _released(b), 1, "joint_2 still released after the controller's end")
-    killed = time.monotonic()
+    # on the truth's own time line (its stamps are the system clock): a test process that the
+    # machine's load holds up reads the topic late, not the devices' reaction
+    killed = time.time_ns()
     b.procs["hardware"].kill()
-    wait_until(lambda: not _released(b), 2, "every brake engaged by the devices")
-    elapsed = time.monotonic() - killed
-    assert elapsed <= 0.1 + 0.03 + 0.05, elapsed      # consumer time + engage delay + the truth topic's reach
+
+    def engaged_at():
+        return next((ns for m in b.client.messages("/sim/truth/brakes")
+                     if (ns := m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec) > killed
+                     and all(m.engaged)), None)
+    elapsed = (wait_until(engaged_at, 2, "every brake engaged by the devices") - killed) * 1e-9
+    assert elapsed <= 0.1 + 0.03 + 0.05, elapsed      # consumer time + engage delay + the truth's publication
     print(f"brakes engaged {elapsed * 1e3:.0f} ms after SIGKILL")
 
 
