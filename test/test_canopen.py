@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from gravsnake_control.ros.ros_util import stamp_to_ns
 from rostools import Client, NodeProcess, wait_until
 
 D = math.pi / 180
@@ -238,8 +239,7 @@ def test_hardware_node_killed_mid_move_the_devices_engage_the_brakes(bench):
 
     def engaged_at():
         return next((ns for m in b.client.messages("/sim/truth/brakes")
-                     if (ns := m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec) > killed
-                     and all(m.engaged)), None)
+                     if (ns := stamp_to_ns(m.header.stamp)) > killed and all(m.engaged)), None)
     elapsed = (wait_until(engaged_at, 2, "every brake engaged by the devices") - killed) * 1e-9
     assert elapsed <= 0.1 + 0.03 + 0.05, elapsed      # consumer time + engage delay + the truth's publication
     print(f"brakes engaged {elapsed * 1e3:.0f} ms after SIGKILL")
