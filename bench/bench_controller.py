@@ -138,7 +138,7 @@ def echo_main() -> int:
     from sensor_msgs.msg import JointState
 
     from gravsnake_control.ros.ros_util import (BRAKES_COMMAND, CONTROL_QOS, JOINT_STATES, JOINT_STATES_READER_QOS,
-                                            TILT_QOS, TILT_SETPOINT)
+                                            TILT_SETPOINT, TILT_WRITER_QOS)
     from gravsnake_interfaces.msg import Brakes, TiltSetpoint
 
     rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
@@ -146,7 +146,7 @@ def echo_main() -> int:
     signal.signal(signal.SIGINT, lambda *a: stop.append(1))
     signal.signal(signal.SIGTERM, lambda *a: stop.append(1))
     node = Node("echo")
-    tilt_pub = node.create_publisher(TiltSetpoint, TILT_SETPOINT, TILT_QOS)
+    tilt_pub = node.create_publisher(TiltSetpoint, TILT_SETPOINT, TILT_WRITER_QOS)
     brake_pub = node.create_publisher(Brakes, BRAKES_COMMAND, CONTROL_QOS)
     names = ["joint_2", "joint_3"]
 

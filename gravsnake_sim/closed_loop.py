@@ -355,6 +355,13 @@ class PlantPort:
     async def sleep(self, seconds: float) -> None:
         self.loop.run_for(seconds)
 
+    async def settle(self, done, seconds: float, step: float = 0.1) -> bool:
+        for _ in range(int(round(seconds / step))):
+            if done():
+                return True
+            self.loop.run_for(step)
+        return done()
+
     async def set_brakes(self, joints, timeout: float):
         a = self.loop.set_brakes(joints, timeout)
         return a.ok, a.code, a.message

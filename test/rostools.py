@@ -18,16 +18,20 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from pathlib import Path
 from typing import Callable
 
 import rclpy
+from action_msgs.msg import GoalStatus
 from rclpy.action import ActionClient
+from rclpy.action.client import ClientGoalHandle
 from rclpy.context import Context
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from unique_identifier_msgs.msg import UUID
 
 from gravsnake_control.ros.ros_util import TILT_QOS, TILT_SETPOINT, quick_announcements
 
@@ -51,12 +55,14 @@ def wait_until(predicate: Callable[[], bool], timeout: float, what: str, poll: f
 # burners starve for a second (test_faults 6a, 6b) takes what it missed when it runs again,
 # instead of finding a gap in the record where the nodes sent every message.
 RECORD_DEPTH = 1000
+# s: a goal's answer comes in milliseconds; one that has not after this was lost (Client.send_goal)
+GOAL_ANSWER_WAIT = 3.0
 
 
 def reader_qos(topic: str, durability=DurabilityPolicy.VOLATILE) -> QoSProfile:
     """The QoS a test reads ``topic`` with: best effort for a tilt setpoint topic, in any
-    namespace (the controller publishes it so; a reliable reader would not match), else
-    reliable; keep last ``RECORD_DEPTH``."""
+    namespace (as the drive reads it: no acknowledgements to the controller's 500 Hz writer),
+    else reliable; keep last ``RECORD_DEPTH``."""
     tilt = topic == TILT_SETPOINT or topic.endswith("/" + TILT_SETPOINT)
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECORD_DEPTH, durability=durability,
                       reliability=TILT_QOS.reliability if tilt else ReliabilityPolicy.RELIABLE)
@@ -181,6 +187,7 @@ class Client:
         self._paused = threading.Event()
         self._resume = threading.Event()
         self._clients: dict = {}        # (type, service name) -> client, made once
+        self._action_types: dict = {}   # ActionClient -> its action type
         self._stopping = False
         self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
@@ -263,16 +270,41 @@ class Client:
 
     def action_client(self, action_type, name: str, timeout: float = 10.0) -> ActionClient:
         ac = self._create(lambda: ActionClient(self.node, action_type, name))
+        self._action_types[ac] = action_type
         wait_until(ac.server_is_ready, timeout, f"action server {name}")
         return ac
 
     def send_goal(self, ac: ActionClient, goal, timeout: float = 10.0, feedback: list | None = None):
-        """Send a goal; return its goal handle (``accepted`` tells if it was accepted)."""
+        """Send a goal; return its goal handle (``accepted`` tells if it was accepted).
+
+        ``server_is_ready`` says the server's request reader has matched ours, not that its
+        response writer has matched our reader: a goal sent in that window runs and its answer
+        is lost. So, as the sequencer does with the controller (``RosPort.send_goal``), a goal
+        unanswered after ``GOAL_ANSWER_WAIT`` has its result asked for by its id: STATUS_UNKNOWN,
+        the server never got it and it is sent again; otherwise it is followed by a handle made
+        from its id (its feedback and result work as for an answered goal).
+        """
         cb = (lambda fb: feedback.append(fb.feedback)) if feedback is not None else None
-        # Sent with the spin thread paused: a response processed before rclpy has registered
-        # the request is dropped ("Ignoring unexpected goal response").
-        return self.wait_for_future(self._create(lambda: ac.send_goal_async(goal, feedback_callback=cb)),
-                                    timeout, "goal response")
+        deadline = time.monotonic() + timeout
+        while True:
+            goal_id = UUID(uuid=list(uuid.uuid4().bytes))
+            # Sent with the spin thread paused: a response processed before rclpy has registered
+            # the request is dropped ("Ignoring unexpected goal response").
+            future = self._create(lambda: ac.send_goal_async(goal, feedback_callback=cb, goal_uuid=goal_id))
+            try:
+                return self.wait_for_future(future, min(GOAL_ANSWER_WAIT, max(deadline - time.monotonic(), 0.0)),
+                                            "goal response")
+            except AssertionError:
+                if time.monotonic() >= deadline:
+                    raise AssertionError(f"timed out after {timeout:g} s waiting for goal response") from None
+            lost = ClientGoalHandle(ac, goal_id, self._action_types[ac].Impl.SendGoalService.Response(accepted=True))
+            try:
+                probe = self.wait_for_future(self._create(lost.get_result_async), 1.0, "result by goal id")
+            except AssertionError:
+                probe = None
+            if probe is None or probe.status != GoalStatus.STATUS_UNKNOWN:
+                print(f"{self.node.get_name()}: the answer to a goal was lost; following the goal by its id")
+                return lost
 
     def result(self, goal_handle, timeout: float):
         """Wait for a goal's result; return (status, result)."""

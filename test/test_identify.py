@@ -211,6 +211,24 @@ def test_a_recording_does_not_depend_on_when_the_moves_ran_or_were_heard():
             assert np.array_equal(getattr(e, name), getattr(first, name)), name
 
 
+def test_a_move_whose_setpoints_were_lost_is_left_out_and_the_result_says_so():
+    class LossyPort(PlantPort):
+        """The second move's setpoints do not reach the recording (lost on the way)."""
+        def record(self, recorder):
+            if recorder is not None:
+                real = recorder.setpoint
+                recorder.setpoint = lambda *a: None if recorder.move == 1 else real(*a)
+            super().record(recorder)
+
+    port = LossyPort(ReducedDynamics(DESC, q0=Q1))
+    out = sq.run_sync(identify_joint(port, DESC, "joint_2", None, IdentifyPlan(window=10 * DEG), PARAMS))
+    assert out.success, out.message
+    moves = set(np.unique(out.experiments[0].move).tolist())
+    assert out.experiments[0].dropped == 1 and moves == set(range(max(moves) + 1)) - {1}
+    assert "1 move(s) left out: their tilt setpoints did not all arrive" in out.message
+    assert any(e[0] == "WARN" and "1 move(s) left out" in e[1] for e in port.events)
+
+
 def test_identification_at_a_configuration_deploys_there_first(tmp_path):
     plant = ReducedDynamics(DESC, q0=Q1)
     port = PlantPort(plant)

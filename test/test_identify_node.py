@@ -8,6 +8,7 @@ import contextlib
 import numpy as np
 import pytest
 from action_msgs.msg import GoalStatus
+from rclpy.qos import ReliabilityPolicy
 
 from gravsnake_control.robot.calibration import load_calibration
 from gravsnake_control.robot.model import reduced_parameters
@@ -39,10 +40,26 @@ def system(tmp_path):
 
 
 def identify(s: System, path, feedback=None):
-    """The goal of these tests: joint_2 across +-5 deg (four moves) into ``path``."""
-    status, res = s.run(s.identify, Identify.Goal(joint="joint_2", window=5 * DEG, output=str(path)),
-                        timeout=600, feedback=feedback)
+    """The goal of these tests: joint_2 across +-5 deg (four moves) into ``path``.
+
+    While it records, every setpoint reaches the sequencer whatever its process's share of the
+    CPU: the controller writes /tilt/setpoint reliable and the recording reads it so. (Read best
+    effort, a sequencer starved for seconds lost a third of them and left a move out.)"""
+    gh = s.client.send_goal(s.identify, Identify.Goal(joint="joint_2", window=5 * DEG, output=str(path)),
+                            feedback=feedback)
+    assert gh.accepted
+    node = s.client.node
+
+    def sequencer_reader():
+        return [i.qos_profile.reliability for i in node.get_subscriptions_info_by_topic("/tilt/setpoint")
+                if i.node_name == "sequencer"]
+
+    assert wait_until(sequencer_reader, 60, "the sequencer's /tilt/setpoint reader") == [ReliabilityPolicy.RELIABLE]
+    assert [i.qos_profile.reliability for i in node.get_publishers_info_by_topic("/tilt/setpoint")] == \
+        [ReliabilityPolicy.RELIABLE]
+    status, res = s.client.result(gh, 600)
     assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
+    assert "left out" not in res.outcome.message, res.outcome.message
     return res
 
 

@@ -574,7 +574,7 @@ def fit_experiment(exp: Experiment, desc: RobotDescription, *, fit_viscous: bool
             f"identification of {exp.joint}: {len(segs)} stretches of motion of at least {min_counts} counts "
             f"(need 4 and more count edges than twice the {npar} parameters): too little motion; use a "
             "larger window or more sweeps"
-            + (f" ({exp.dropped} move(s) left out: their tilt setpoints did not all arrive)" if exp.dropped else ""))
+            + _left_out(exp))
     X, Y = np.vstack(X), np.concatenate(Y)
     b_fixed = desc.links[i].viscous / hii
     if not fit_viscous:
@@ -629,16 +629,18 @@ class IdentifyOutcome:
         return self.code == OutcomeCode.SUCCESSFUL
 
 
-async def _recorded(port: sq.RobotPort, rec: Recorder, m: int, limit: float = 1.0, step: float = 0.1) -> None:
-    """Wait until the recording holds the end of move ``m`` (:meth:`Recorder.complete`), looking
-    every ``step`` s of the port's time, at most ``limit`` s: the MoveLink result may come
-    before the move's last samples and setpoints, which travel on topics of their own."""
-    for _ in range(int(round(limit / step))):
-        if rec.complete():
-            return
-        await port.sleep(step)
-    port.warn(f"identification: the recording of move {m + 1} lacks its end (the samples after its last "
-              f"tilt) {limit:g} s after the move; fitting what it holds")
+def _left_out(exp: Experiment) -> str:
+    """What a result says of the moves its fit lacks (nothing if none)."""
+    return f" ({exp.dropped} move(s) left out: their tilt setpoints did not all arrive)" if exp.dropped else ""
+
+
+async def _recorded(port: sq.RobotPort, rec: Recorder, m: int, limit: float = 1.0) -> None:
+    """Wait until the recording holds the end of move ``m`` (:meth:`Recorder.complete`), at most
+    ``limit`` s (:meth:`~gravsnake_control.core.sequencer.RobotPort.settle`): the MoveLink result
+    may come before the move's last samples and setpoints, which travel on topics of their own."""
+    if not await port.settle(rec.complete, limit):
+        port.warn(f"identification: the recording of move {m + 1} lacks its end (the samples after its last "
+                  f"tilt) {limit:g} s after the move; fitting what it holds")
 
 
 def _passive(snap: sq.Snapshot, desc: RobotDescription) -> np.ndarray:
@@ -768,6 +770,8 @@ async def identify_joint(port: sq.RobotPort, desc: RobotDescription, joint: str,
                 port.record(None)
             say(IdentifyPhase.FIT, ci, nm)
             exp = rec.experiment(q0)
+            if exp.dropped:
+                port.warn(f"identification of {joint} at {', '.join(f'{x / DEG:.1f}' for x in q0)} deg:{_left_out(exp)}")
             try:
                 f = fit_experiment(exp, desc)
             except CalibrationError as e:
@@ -783,7 +787,8 @@ async def identify_joint(port: sq.RobotPort, desc: RobotDescription, joint: str,
             out.output = str(output)
         out.message = "; ".join(
             f"{joint} at {', '.join(f'{x / DEG:.1f}' for x in e.configuration)} deg: A = {e.A:.3f} s^-2, "
-            f"alpha = {e.alpha / DEG:.3f} deg, Coulomb = {e.coulomb * 1e3:.2f} mN m" for e in out.entries)
+            f"alpha = {e.alpha / DEG:.3f} deg, Coulomb = {e.coulomb * 1e3:.2f} mN m{_left_out(x)}"
+            for e, x in zip(out.entries, out.experiments))
         say(IdentifyPhase.DONE, nc, 0)
         return out
     except Exception as e:  # noqa: BLE001 - any surprise still ends in the safe state

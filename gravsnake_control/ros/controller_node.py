@@ -42,7 +42,7 @@ from gravsnake_control.errors import GoalRejected, OutcomeCode
 from gravsnake_control.ros.ros_util import (
     BRAKES_COMMAND, BRAKES_STATE, CONTROL_QOS, CONTROLLER_MOVE, CONTROLLER_PREPARE, CONTROLLER_SET_BRAKES,
     HARDWARE_FAULT,
-    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_QOS, TILT_SETPOINT, declare_settings, finish_goal, other_param, run_node, watch_writers)
+    JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, TILT_SETPOINT, TILT_WRITER_QOS, declare_settings, finish_goal, other_param, run_node, watch_writers)
 from gravsnake_interfaces.action import MoveLink, SetBrakes
 from gravsnake_interfaces.msg import Brakes, Outcome, TiltSetpoint
 from gravsnake_interfaces.srv import PrepareMove
@@ -94,7 +94,7 @@ class ControllerNode(Node):
         self._tilt_raw = StampedTemplate(serialize_message, deserialize_message, TiltSetpoint(),
                                          ("position", "velocity", "acceleration"))
         self._brake_raw: dict[tuple, StampedTemplate] = {}     # per engaged pattern
-        self._tilt_pub = self.create_publisher(TiltSetpoint, TILT_SETPOINT, TILT_QOS)
+        self._tilt_pub = self.create_publisher(TiltSetpoint, TILT_SETPOINT, TILT_WRITER_QOS)
         self._brake_pub = self.create_publisher(Brakes, BRAKES_COMMAND, CONTROL_QOS)
         # raw: the 500 Hz path reads the CDR bytes itself (module cdr), a tenth of rclpy's cost
         self.create_subscription(JointState, JOINT_STATES, self._on_joint_states, JOINT_STATES_READER_QOS,

@@ -60,6 +60,19 @@ class RosPort:
     async def sleep(self, seconds: float) -> None:
         await self.node.sleep(seconds)
 
+    async def settle(self, done, seconds: float, step: float = 0.1) -> bool:
+        """Looking every ``step`` s of this node's clock, for ``seconds`` of it and of the wall
+        clock: in lock-step simulated time runs on while this process, starved of the CPU, is
+        still taking the messages of the moments before (and a reliable sample DDS sends again
+        comes with the writer's next heartbeat)."""
+        wall, waited = time.monotonic() + seconds, 0.0
+        while not done():
+            if waited >= seconds and time.monotonic() >= wall:
+                return False
+            await self.node.sleep(step)
+            waited += step
+        return True
+
     async def send_goal(self, client: ActionClient, action, goal, wait: float, feedback=None):
         """Send ``goal``: its handle, or None if the controller did not get it within ``wait``.
 

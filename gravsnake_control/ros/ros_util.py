@@ -56,14 +56,19 @@ CONTROL_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=100,
     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
-# The tilt setpoint: best effort. A setpoint is replaced 2 ms later by the next, so a lost one is
-# never worth resending, and the servo's command timeout covers a silence. A best-effort writer
-# costs less per sample than a reliable one (no acknowledgement traffic per reader), which is most
-# of what the controller spends at 500 Hz. Readers keep 50, as the joint_states reader; a reliable
-# subscription does not match it.
+# The tilt setpoint. The drive (sim, hardware node) reads it best effort: a setpoint is replaced
+# 2 ms later by the next, so a lost one is never worth resending, and the servo's command timeout
+# covers a silence; readers keep 50, as the joint_states reader. The controller writes it reliable
+# (TILT_WRITER_QOS, keep last 1000): to best-effort readers that costs what a best-effort writer
+# does (no acknowledgements), and a reader that needs every setpoint (an identification's
+# recording, its process starved for seconds) reads reliable and loses none.
 TILT_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST, depth=50,
     reliability=ReliabilityPolicy.BEST_EFFORT, durability=DurabilityPolicy.VOLATILE,
+)
+TILT_WRITER_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE,
 )
 # The controller's joint_states reader: 50 samples (50 ms at 1 kHz). DDS keeps receiving while
 # the Python thread is held up, so a stall of a few tens of milliseconds (a busy 2-core

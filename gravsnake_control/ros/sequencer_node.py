@@ -45,7 +45,7 @@ from gravsnake_control.ros.robot_port import RosPort
 from gravsnake_control.ros.ros_util import (
     BRAKES_STATE, CONTROLLER_MOVE, CONTROLLER_PREPARE, CONTROLLER_ROTATE_AZIMUTH, CONTROLLER_SET_BRAKES,
     JOINT_STATES, JOINT_STATES_READER_QOS, LATCHED_QOS, SEQUENCER_DEPLOY, SEQUENCER_DEPLOY_LINK,
-    SEQUENCER_IDENTIFY, SEQUENCER_REACH, TILT_QOS, TILT_SETPOINT, declare_settings, float_param, other_param,
+    SEQUENCER_IDENTIFY, SEQUENCER_REACH, TILT_SETPOINT, TILT_WRITER_QOS, declare_settings, float_param, other_param,
     run_node, stamp_to_ns,
 )
 from gravsnake_control.units import DEG
@@ -55,9 +55,9 @@ from gravsnake_interfaces.srv import PrepareMove
 
 
 def _deep(qos: QoSProfile, depth: int = 1000) -> QoSProfile:
-    """``qos`` with a history of ``depth``: an identification records every joint_states sample and
-    every tilt setpoint, and this node is not in the simulator's lock-step, so its readers hold
-    two seconds or more of them (at 500 Hz) through a stall of this process."""
+    """``qos`` with a history of ``depth``: an identification records every joint_states sample,
+    and this node is not in the simulator's lock-step, so its reader holds two seconds or more of
+    them (at 500 Hz) through a stall of this process."""
     return QoSProfile(history=qos.history, depth=depth, reliability=qos.reliability, durability=qos.durability)
 
 
@@ -222,7 +222,9 @@ class SequencerNode(Node):
     async def watch_setpoints(self, on: bool) -> None:
         """Subscribe to /tilt/setpoint (only for an identification: 500 messages a second) and
         wait for the first one (matched with the controller), or unsubscribe; GoalRejected
-        (NOT_READY) if none comes within controller_timeout."""
+        (NOT_READY) if none comes within controller_timeout. The reader is reliable and keeps
+        1000, as the controller writes: a best-effort one loses setpoints while this process is
+        starved, and the fit changes."""
         if not on:
             if self._setpoint_sub is not None:
                 self.destroy_subscription(self._setpoint_sub)
@@ -230,7 +232,7 @@ class SequencerNode(Node):
             return
         self._setpoint_seen = None
         self._setpoint_sub = self.create_subscription(TiltSetpoint, TILT_SETPOINT, self._on_setpoint,
-                                                      _deep(TILT_QOS), event_callbacks=no_events())
+                                                      TILT_WRITER_QOS, event_callbacks=no_events())
         deadline = time.monotonic() + self.p("controller_timeout")
         while self._setpoint_seen is None:
             if time.monotonic() > deadline:
