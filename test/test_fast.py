@@ -450,22 +450,41 @@ def test_fast_brakes_a_link_falling_back():
     assert r["fast_ratio"] < 4.0, r
 
 
-def test_a_link_thrown_back_from_past_the_aim_is_landed_at_it(monkeypatch):
-    """Move 19 of the bench campaign's seed 1 (link 3, friction 0.05x the description's, so the
-    friction prior switches late): the landing stops it 0.3 deg (3.4 counts) past the aim under
-    the full braking tilt, which throws it back. That motion is landed at the aim, the other
-    way: the move takes under 1.7x its bound. Braking the fall instead (as within
-    REVERSE_LANDING counts) throws it back and forth and creeps it in: over 3x."""
+def _with_and_without(monkeypatch, seed: int, rate: float, index: int, rule: str):
+    """A move of the bench campaign (its task, the perturbed plant) with the law as it is and with
+    the module constant ``rule`` at infinity (the rule off): both rows, each checked done within
+    0.1 deg."""
     import dataclasses
     from gravsnake_control.laws import fast
     from gravsnake_sim.campaign.spec import expand, load_spec
     from gravsnake_sim.campaign.task import run_task
-    spec = dataclasses.replace(load_spec("bench").only(laws=("fast",), rates=(500.0,)), seeds=(1,))
-    task = next(t for t in expand(spec) if t["index"] == 19)
-    landed = run_task(task)
-    monkeypatch.setattr(fast, "REVERSE_LANDING", math.inf)
-    braked = run_task(task)
-    for row in (landed, braked):
+    spec = dataclasses.replace(load_spec("bench").only(laws=("fast",), rates=(rate,)), seeds=(seed,))
+    task = next(t for t in expand(spec) if t["index"] == index)
+    with_rule = run_task(task)
+    monkeypatch.setattr(fast, rule, math.inf)
+    without = run_task(task)
+    for row in (with_rule, without):
         assert row["status"] == "done" and row["success"], row
         assert abs(row["final_error"]) <= 0.1 * DEG
-    assert landed["ratio"] < 1.7 and braked["ratio"] > 3.0, (landed["ratio"], braked["ratio"])
+    return with_rule, without
+
+
+def test_a_link_thrown_back_from_past_the_aim_is_landed_at_it(monkeypatch):
+    """Move 19 of the bench campaign's seed 1 (link 3, friction 0.05x the description's, so the
+    friction prior switches late): the landing stops it 0.3 deg (3.4 counts) past the aim under
+    the full braking tilt, which throws it back. That motion is landed at the aim, the other
+    way: the move takes under 1.6x its bound. Braking the fall instead (as within
+    REVERSE_LANDING counts) throws it back and forth before it creeps in: over 1.7x (over 3x
+    without EARLY_CREEP)."""
+    landed, braked = _with_and_without(monkeypatch, 1, 500.0, 19, "REVERSE_LANDING")
+    assert landed["ratio"] < 1.6 and braked["ratio"] > 1.7, (landed["ratio"], braked["ratio"])
+
+
+def test_a_link_at_rest_short_of_the_aim_creeps_at_once(monkeypatch):
+    """Move 26 of the bench campaign's seed 2024 at 250 Hz (link 2, 7.5 deg): the landing stops it a
+    count short of the target's, under a braking tilt. It creeps once its count has stood
+    EARLY_CREEP (10 ms): under 1.5x its bound, the campaign's 250 Hz target. Settling first
+    (settle_time, 50 ms, with the tilt back at 0) lets the tilt throw it back and the creep starts
+    farther off: over 1.5x."""
+    early, settled = _with_and_without(monkeypatch, 2024, 250.0, 26, "EARLY_CREEP")
+    assert early["ratio"] < 1.5 < settled["ratio"], (early["ratio"], settled["ratio"])

@@ -32,6 +32,11 @@ LOCKED_END = 2e-4
 # and that motion is landed at the aim (FastLinkMove._settle); nearer, a landing the other way
 # overshoots again, and braking the fall lets the link settle in or beside the target's count
 REVERSE_LANDING = 2.0
+# s: a link at rest short of the aim and outside the target's count creeps once its count has
+# stood this long, instead of after settle_time: the creep's push then replaces the braking tilt
+# the landing left, not a tilt already back at 0 (FastLinkMove._settle; at long sample periods,
+# slow_period, the count is too coarse a sign of rest and settle_time holds)
+EARLY_CREEP = 0.01
 
 
 @dataclass(frozen=True)
@@ -765,6 +770,10 @@ class FastLinkMove(PreciseLinkMove):
             # falling back (stopped under a braking tilt): brake that motion, or a link with little
             # friction drifts away for seconds before it is still enough to creep
             return self._steer(self._braking_tilt(obs.v, fs.bang_margin * s.tilt_limit), rate=fs.landing_rate)
+        elif abs(obs.v) <= fs.lock_speed and co.direction * (self._aim() - obs.x) > 0 \
+                and abs(s.target - self.estimate) > 0.5 * res + 1e-12 and self._period() <= fs.slow_period \
+                and abs(self._aim() - obs.x) <= fs.creep_range * res and self._still(t, EARLY_CREEP):
+            self._begin_creep(t)      # short of the aim, at rest outside the count (EARLY_CREEP)
         elif self._still(t, fs.settle_time) and abs(obs.v) <= fs.lock_speed:
             if abs(s.target - self.estimate) <= 0.5 * res + 1e-12:
                 self._end_main(t, "crept" if self.creeps else "landed")
@@ -774,10 +783,14 @@ class FastLinkMove(PreciseLinkMove):
                 self.restarts += 1             # far off: a new bang-bang from here
                 self._start(self.angle, again=True)
             else:
-                self.stage = "creep"
-                co.creep_since, co.creep_dir, co.push = t, 0.0, 0.0
-                self.creeps += 1
+                self._begin_creep(t)
         return self._steer(0.0, rate=fs.landing_rate)
+
+    def _begin_creep(self, t: float) -> None:
+        co = self.course
+        self.stage = "creep"
+        co.creep_since, co.creep_dir, co.push = t, 0.0, 0.0
+        self.creeps += 1
 
     def _creep(self, t: float, th: float, v: float, aim: float, dt: float) -> DesiredTilt:
         """Towards the aim at ``creep_speed``, slowing into it: feedback on the observer's speed,
