@@ -14,6 +14,7 @@ import copy
 import math
 import threading
 import time
+from typing import Callable
 
 import can
 import canopen
@@ -232,16 +233,21 @@ class Commander:
         self._thread.join(1.0)
 
 
-def kill(master: Master) -> None:
+def kill(master: Master, when: Callable[[], bool] | None = None) -> bool:
     """What SIGKILL leaves of the master: no frame from it again, and no reaction to any (its
-    heartbeat and SYNC stop at once; ``close`` would deactivate first)."""
+    heartbeat and SYNC stop at once; ``close`` would deactivate first). With ``when``, only if
+    ``when()`` holds under the master's lock (no cycle and no command runs meanwhile): whether it
+    killed."""
     with master.lock:
+        if when is not None and not when():
+            return False
         master.active = False            # every command and fault reaction now sends nothing
     master._heartbeat_task.stop()
     master._stop.set()
     master._sync_thread.join(1.0)
     master.network.disconnect()
     master.network, master._heartbeat_task = None, None
+    return True
 
 
 def moving(rig: Rig, tilt: float = TILT) -> None:
@@ -418,8 +424,13 @@ def test_the_devices_reach_the_safe_state_without_the_master(proto, rigs, master
     assert io.get(od.ERROR_MODE_OUTPUTS, 1) == (0b11 if master_cls is Master else 0)
     cmd = Commander(rig.master, TILT)
     moving(rig)
-    kill(rig.master)
-    held = rig.master._tilt[0]      # the drive's last setpoint: no other reaches it from here on
+    # Killed with the tilt at TILT, the drive's setpoint and the master's: a commander starved
+    # past cmd_timeout has the master ramp towards 0, and the quick stop holds the tilt where it
+    # is when it comes, which a bench plant starved of the CPU has not yet brought back to TILT.
+    at_tilt = lambda: (drive.values[(od.TARGET_POSITION, 0)] == drive.counts(TILT) and not drive._target_new
+                       and drive._pending is None and rig.master._tilt[0] == TILT and abs(rig.tilt() - TILT) < 0.001)
+    wait_for(lambda: kill(rig.master, when=at_tilt), 2.0, "the tilt at its setpoint")
+    held = TILT                     # the drive's last setpoint: no other reaches it from here on
     cmd.stop()
     consumer = proto.canopen.consumer_time
     engage = proto.links[1].brake.engage_delay
