@@ -430,7 +430,6 @@ def test_the_devices_reach_the_safe_state_without_the_master(proto, rigs, master
     at_tilt = lambda: (drive.values[(od.TARGET_POSITION, 0)] == drive.counts(TILT) and not drive._target_new
                        and drive._pending is None and rig.master._tilt[0] == TILT and abs(rig.tilt() - TILT) < 0.001)
     wait_for(lambda: kill(rig.master, when=at_tilt), 2.0, "the tilt at its setpoint")
-    held = TILT                     # the drive's last setpoint: no other reaches it from here on
     cmd.stop()
     consumer = proto.canopen.consumer_time
     engage = proto.links[1].brake.engage_delay
@@ -447,7 +446,7 @@ def test_the_devices_reach_the_safe_state_without_the_master(proto, rigs, master
         assert not rig.truth()[1]["joint_2"], "the brake engaged though its error mode was 0"
     # quick stop: the drive holds at the last setpoint the master sent, not back at 0 (a master
     # whose commander starved past cmd_timeout had begun its ramp to 0: that is not TILT then)
-    assert abs(rig.tilt() - held) < 0.003 and abs(rig.tilt()) > abs(TILT) / 2, (rig.tilt(), held)
+    assert abs(rig.tilt() - TILT) < 0.003 and abs(rig.tilt()) > abs(TILT) / 2, (rig.tilt(), TILT)
 
 
 @realtime

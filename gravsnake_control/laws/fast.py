@@ -758,10 +758,12 @@ class FastLinkMove(PreciseLinkMove):
         """Stopped: tilt to 0; at rest in the target's count the move arrives, elsewhere it creeps."""
         s, fs, res = self.spec, self.settings, self.encoder.resolution
         obs, co = self.observer, self.course
+        off = self._aim() - obs.x                   # to the aim, law coordinate
+        in_count = abs(s.target - self.estimate) <= 0.5 * res + 1e-12
         if co.direction * obs.v > fs.lock_speed:
             self.stage = "land"            # still moving on (the observer was behind): brake again
         elif co.direction * obs.v < -fs.lock_speed:
-            if co.direction * (self._aim() - obs.x) < -REVERSE_LANDING * res:
+            if co.direction * off < -REVERSE_LANDING * res:
                 # stopped well past the aim under a braking tilt, it falls back towards the aim:
                 # land that motion there (the landing's rule, the other way)
                 co.direction = -co.direction
@@ -770,16 +772,16 @@ class FastLinkMove(PreciseLinkMove):
             # falling back (stopped under a braking tilt): brake that motion, or a link with little
             # friction drifts away for seconds before it is still enough to creep
             return self._steer(self._braking_tilt(obs.v, fs.bang_margin * s.tilt_limit), rate=fs.landing_rate)
-        elif abs(obs.v) <= fs.lock_speed and co.direction * (self._aim() - obs.x) > 0 \
-                and abs(s.target - self.estimate) > 0.5 * res + 1e-12 and self._period() <= fs.slow_period \
-                and abs(self._aim() - obs.x) <= fs.creep_range * res and self._still(t, EARLY_CREEP):
+        elif abs(obs.v) <= fs.lock_speed and co.direction * off > 0 and not in_count \
+                and self._period() <= fs.slow_period and abs(off) <= fs.creep_range * res \
+                and self._still(t, EARLY_CREEP):
             self._begin_creep(t)      # short of the aim, at rest outside the count (EARLY_CREEP)
         elif self._still(t, fs.settle_time) and abs(obs.v) <= fs.lock_speed:
-            if abs(s.target - self.estimate) <= 0.5 * res + 1e-12:
+            if in_count:
                 self._end_main(t, "crept" if self.creeps else "landed")
                 self.encoder.final = self.estimate
                 return self._arrive(t, "at rest")
-            if abs(self._aim() - obs.x) > fs.creep_range * res and self.restarts < 2:
+            if abs(off) > fs.creep_range * res and self.restarts < 2:
                 self.restarts += 1             # far off: a new bang-bang from here
                 self._start(self.angle, again=True)
             else:
