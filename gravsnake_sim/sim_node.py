@@ -548,9 +548,10 @@ class SimNode(Node):
         return stamp_to_ns(msg.header.stamp)
 
     def _publish_brakes(self, force: bool = False) -> None:
+        # on change, as the hardware node: the topic is latched, and each of its readers (the
+        # controller, the sequencer) pays a callback for every message
         state = self.plant.brake_state()
-        periodic = self._step % (self._steps_per_msg * 10) == 0
-        if force or periodic or state != self._last_brakes:
+        if force or state != self._last_brakes:
             msg = Brakes()
             ns_to_stamp(self._now_ns(), msg.header.stamp)
             msg.name = list(state)

@@ -292,6 +292,10 @@ class TestRealtime:
         client.node.create_subscription(Brakes, "/brakes/state", late.append, LATCHED_QOS)
         wait_until(lambda: late, 5, "the latched /brakes/state")
         assert list(late[0].name) == PROTO.passive_joint_names and all(late[0].engaged)
+        # sent on change only, as the hardware node sends it: 100 joint_states, no brake changed
+        n, t = len(rec.messages("/brakes/state")), latest_js(rec)
+        wait_sim_time(rec, t + 200_000_000, 10)
+        assert len(rec.messages("/brakes/state")) == n
 
     def test_clock_rate(self, rt):
         sim, client, rec = rt
@@ -336,8 +340,9 @@ class TestRealtime:
                 (["joint_2", "joint_3"], [False], r"rejected brake command: 2 names but 1 engaged flags")):
             publish_until_logged(pub, rec, sim, lambda: Brakes(name=names, engaged=engaged), pattern)
         wait_sim_time(rec, fresh + 200_000_000, 10)
+        # /brakes/state is sent on change: none since, and the latched state all engaged
         states = [m for m in rec.messages("/brakes/state") if ns(m.header.stamp) >= fresh]
-        assert states and all(all(m.engaged) for m in states), "a brake released on a bad command"
+        assert all(all(m.engaged) for m in states + [rec.last("/brakes/state")]), "a brake released on a bad command"
 
     def test_bad_fault_parameters_refused(self, rt):
         sim, client, rec = rt
@@ -483,7 +488,8 @@ class TestLongArmReduced:
             for m in during:
                 assert np.all(np.abs(np.asarray(m.position[1:LONG.n]) - LONG_Q0) <= RES), "a passive joint moved"
             states = [m for m in rec.messages("/brakes/state") if ns(m.header.stamp) >= t1]
-            assert any(list(m.engaged) == [True, False, False, True, True] for m in states)
+            assert all(list(m.engaged) == [True, False, False, True, True]
+                       for m in states + [rec.last("/brakes/state")]), "the two brakes did not stay released"
         finally:
             cmd.close()
         # the commands stop: the drive returns the tilt to 0, the brakes engage (fail-safe)
@@ -683,7 +689,7 @@ class TestFaultsWithController:
             res = release(client, "joint_2", expect_success=False)
             assert res.outcome.code == Outcome.BRAKE_FAULT, res.outcome.message
             states = [m for m in rec.messages("/brakes/state") if ns(m.header.stamp) >= t0]
-            assert states and all(all(m.engaged) for m in states), "joint_2's brake released"
+            assert all(all(m.engaged) for m in states + [rec.last("/brakes/state")]), "joint_2's brake released"
             assert any("brake joint_2: failed to release" in d.status[0].message
                        for d in rec.messages("/diagnostics"))
         finally:

@@ -199,7 +199,8 @@ def test_a_rogue_writer_is_reported_ignored_and_aborts_the_goal(tmp_path):
                 return sum(ns(m.header.stamp) > start for m in client.messages("/joint_states")[-300:]) >= 100
             wait_until(rogue_release, 20, "100 joint_states while the rogue commands a release", poll=0.002)
             after = [m for m in client.messages("/brakes/state") if ns(m.header.stamp) >= start]
-            assert after and all(all(m.engaged) for m in after), "a brake released on the rogue's command"
+            assert all(all(m.engaged) for m in after + [client.last("/brakes/state")]), \
+                "a brake released on the rogue's command"
             tilts = [m.position[0] for m in client.messages("/joint_states") if ns(m.header.stamp) > start]
             assert max(abs(x) for x in tilts) < 0.1 * DEG, "the tilt followed the rogue"
             turned = [dict(zip(m.name, m.position))["azimuth"] for m in client.messages("/joint_states")
