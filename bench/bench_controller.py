@@ -414,8 +414,10 @@ def bench_round_trip(duration: float, memory_minutes: float) -> dict:
         # the controller, moving
         # joint_state_timeout relaxed: the driver itself hiccups on a shared machine, and a stale
         # abort would end the move under measurement (the safety path is tested elsewhere)
-        ctl = NodeProcess("controller", {"move_timeout": 0.0, "joint_state_timeout": 0.5},
-                          name="bench-controller")
+        # every sample answered, to time each answer (in real time a tilt the drive's extrapolation
+        # meets is not sent again)
+        ctl = NodeProcess("controller", {"move_timeout": 0.0, "joint_state_timeout": 0.5,
+                                         "answer_every_sample": True}, name="bench-controller")
         try:
             n0 = driver.answered
             wait_until(lambda: driver.answered > n0 + 100, 30.0, "the controller answering")

@@ -17,6 +17,7 @@ servo:
   motor_speed_rpm: 3000.0
   bandwidth: 30.0
   cmd_timeout: 0.1
+  setpoint_horizon: 0.025    # s a setpoint's rate and acceleration are followed, then held
 azimuth:
   # Turns the whole arm about the vertical axis through the base, every brake on; the larger
   # drive of the tilt (about 60 kg m^2 about the vertical when deployed).

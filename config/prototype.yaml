@@ -30,6 +30,7 @@ servo:
   # (1.6 mrad) asks only lambda^2 * 1.6e-3 * H11 ~ 2.6 N m of the 64 N m available.
   bandwidth: 30.0
   cmd_timeout: 0.1          # s without a setpoint -> the drive returns the tilt to 0
+  setpoint_horizon: 0.025    # s a setpoint's rate and acceleration are followed, then held
 azimuth:
   # The azimuth mechanism (paper Sec. V): the same drive as the tilt's, outside the wing box;
   # it turns the whole deployed arm about the vertical axis through the base, every brake on.

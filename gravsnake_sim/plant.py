@@ -19,10 +19,10 @@ Faults (:class:`Faults`) are sampled at the start of every ``step()`` call and a
 Tilt setpoints
 --------------
 ``command_tilt(p, v, a)`` sets the desired tilt ``theta1d(t) = p + v tau + a tau^2 / 2``
-(``tau`` = time since the command) with its derivatives as feed-forward, for at most one
-command period ``h`` (the interval between the last two commands, capped at ``cmd_timeout``;
-``h = 0`` for the first command of a stream).  After ``h`` the drive holds the position
-reached, velocity and acceleration 0.  The reference is clamped to the tilt limits.
+(``tau`` = time since the command) with its derivatives as feed-forward, until the next
+command, for at most ``h = servo.setpoint_horizon`` (capped at ``cmd_timeout``): the
+controller sends a setpoint only when this extrapolation of the last one would miss it.
+After ``h`` the drive holds the position reached, velocity and acceleration 0.  The reference is clamped to the tilt limits.
 If no command arrives for ``desc.servo.cmd_timeout`` the drive plans a quintic from the
 actual tilt and tilt rate to 0 (zero end velocity and acceleration), slow enough for half the
 drive's speed limit and a 1 rad/s^2 acceleration (a few N m on the prototype, far below the
@@ -295,6 +295,7 @@ class Plant:
         self.faults = faults if faults is not None else Faults()
         self._k = 0
         self._timeout_steps = max(1, steps_for(desc.servo.cmd_timeout, dt))
+        self._horizon_steps = min(steps_for(desc.servo.setpoint_horizon, dt), self._timeout_steps)
         self._tilt_lower = desc.links[0].lower
         self._tilt_upper = desc.links[0].upper
         self._vmax = desc.servo.max_speed
@@ -308,7 +309,6 @@ class Plant:
 
         # tilt drive: reference segment p(tau) = sum c_i tau^i from step _ref_k0 until _ref_kend
         self._tilt_last: int | None = None
-        self._tilt_period = 0  # steps between the last two commands
         self._tilt_timed_out = True
         self._ref_k0 = 0
         self._ref_c = [0.0] * 6
@@ -409,13 +409,9 @@ class Plant:
         p, v, a = _setpoint("tilt", self.desc.tilt_joint, self._tilt_lower, self._tilt_upper,
                             position, velocity, acceleration)
         k = self._k
-        if self._tilt_last is not None and k > self._tilt_last:
-            self._tilt_period = k - self._tilt_last
-        if self._tilt_last is None or self._tilt_timed_out:
-            self._tilt_period = 0
         self._tilt_last = k
         self._tilt_timed_out = False
-        h = min(self._tilt_period, self._timeout_steps)
+        h = self._horizon_steps
         ht = h * self.dt
         self._ref_k0 = k
         self._ref_c = [p, v, 0.5 * a, 0.0, 0.0, 0.0]

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from gravsnake_control.core import controller as core
+from gravsnake_control.core import controller as core, schedule
 from gravsnake_control.core.admission import AdmissionWorker, answer, make_move
 from gravsnake_control.laws import LAWS
 from gravsnake_control.core.controller import Controller, ControllerConfig, MoveGoal
@@ -514,18 +514,29 @@ def test_in_real_time_a_change_goes_out_with_the_next_sample():
     assert rig.sample().commands is None
 
 
-def test_in_real_time_a_goal_gets_the_tilt_every_sample_until_a_second_after_it_ends():
+def test_in_real_time_a_tilt_goes_out_when_the_drive_s_extrapolation_of_the_last_would_miss_it():
     rig = realtime_rig()
-    assert rig.c.accept_goal()                     # its admission: the move is not there yet
-    assert all(rig.sample().commands.send[0] for _ in range(50))
-    rig.c.goal_ended()
     rig.start()
-    outs = [rig.sample() for _ in range(300)]
-    assert all(o.commands is not None and o.commands.send[0] for o in outs)
-    tilts = [o.commands.tilt for o in outs]
-    assert any(a == b for a, b in zip(tilts, tilts[1:]))   # held tilts (the limit) go out too
-    brakes = [o.commands.send[1] for o in outs]
-    assert 30 <= brakes.count(True) <= 32                  # 600 ms: repeats at 50 Hz, not every sample
+    tol_p, tol_v = schedule.TILT_TOLERANCE
+    gap = 0.8 * DESC.servo.setpoint_horizon            # 20 ms
+    sent, outs = None, []
+    for _ in range(300):
+        out = rig.sample()
+        outs.append(out)
+        law = rig.c.limit_tilt(rig.c.tilt)
+        if out.commands is not None and out.commands.send[0]:
+            assert out.commands.tilt == law
+            sent = (rig.now, *law)
+            continue
+        # not sent: the drive's extrapolation of the last one sent is the law's tilt
+        t0, p, v, a = sent
+        h = (rig.now - t0) * 1e-9
+        assert h < gap
+        assert abs(p + v * h + 0.5 * a * h * h - law[0]) <= tol_p and abs(v + a * h - law[1]) <= tol_v
+    tilt_sent = sum(o.commands is not None and o.commands.send[0] for o in outs)
+    assert 30 < tilt_sent < 250, tilt_sent             # neither every sample nor only the repeats
+    brakes = [o.commands is not None and o.commands.send[1] for o in outs]
+    assert 30 <= brakes.count(True) <= 32                # 600 ms: repeats at 50 Hz, not every sample
     rig.c.cancel(rig.now)
     for _ in range(5000):
         if not rig.c.running():
@@ -533,11 +544,10 @@ def test_in_real_time_a_goal_gets_the_tilt_every_sample_until_a_second_after_it_
         rig.sample()
     assert not rig.c.running()
     rig.c.goal_ended()
-    # an identification takes samples until it has the result: each still gets the tilt
-    assert all(rig.sample().commands.send[0] for _ in range(490))
     for _ in range(20):
         rig.sample()
-    assert sum(rig.sample().commands is not None for _ in range(100)) == 10
+    assert rig.c.tilt == (0.0, 0.0, 0.0)
+    assert sum(rig.sample().commands is not None for _ in range(100)) == 10     # tilt 0: the repeats alone
 
 
 # ------------------------------------------------------------------ generated bad input
@@ -648,11 +658,13 @@ def test_a_settings_descriptor_range_is_what_its_check_accepts(name):
 def test_the_params_file_holds_exactly_the_config_defaults():
     """config/params/controller.yaml cannot drift from ControllerConfig: every parameter of the
     config with its default, to the last digit and of its type, and no other key but the node's
-    own robot_description and warm_up."""
+    own robot_description, warm_up and answer_every_sample (false: use_sim_time sets it)."""
     params = yaml.safe_load(PARAMS_FILE.read_text())["/**"]["ros__parameters"]
     defaults = ControllerConfig()
     expected = {p.name: getattr(defaults, p.name) for p in core.PARAMETERS}
-    assert set(params) - set(expected) == {"robot_description", "warm_up"}, "keys the config does not have"
+    assert set(params) - set(expected) == {"robot_description", "warm_up", "answer_every_sample"}, \
+        "keys the config does not have"
+    assert params["answer_every_sample"] is False
     assert set(expected) - set(params) == set(), "parameters missing from the file"
     got = {n: params[n] for n in expected}
     assert got == expected
@@ -661,7 +673,7 @@ def test_the_params_file_holds_exactly_the_config_defaults():
 
 def test_every_parameter_comes_from_the_one_table():
     """PARAMETERS and SETTINGS are ControllerConfig's fields (all but answer_every_sample, which
-    the node sets from use_sim_time); a number has a range holding its default and a
+    the node sets from use_sim_time and its own parameter); a number has a range holding its default and a
     description that names its unit."""
     defaults, c = ControllerConfig(), Controller(DESC)
     names = [f for f in ControllerConfig.__dataclass_fields__ if f != "answer_every_sample"]

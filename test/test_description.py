@@ -102,6 +102,16 @@ def test_negative_mass(proto_data):
         _parse(data)
 
 
+def test_setpoint_horizon_within_the_command_timeout(proto_data):
+    data = copy.deepcopy(proto_data)
+    data["servo"]["setpoint_horizon"] = 0.2
+    with pytest.raises(DescriptionError, match=r"servo\.setpoint_horizon \(0\.2 s\) must be at most servo\.cmd_timeout"):
+        _parse(data)
+    del data["servo"]["setpoint_horizon"]
+    with pytest.raises(DescriptionError, match=r"servo: missing 'setpoint_horizon'"):
+        _parse(data)
+
+
 def test_non_numeric_field(proto_data):
     data = copy.deepcopy(proto_data)
     data["links"][0]["dh"]["a"] = "long"

@@ -25,7 +25,7 @@ import yaml
 from gravsnake_control.errors import BusError, DescriptionError
 from gravsnake_control.hardware import eds
 from gravsnake_control.hardware import objects as od
-from gravsnake_control.hardware.master import TILT_RETURN_SPEED, Master
+from gravsnake_control.hardware.master import TILT_RETURN_SPEED, Master, followed
 from gravsnake_control.robot.description import config_dir, load_description, parse_description
 from gravsnake_sim.canopen_bench import BenchRunner
 from gravsnake_sim.canopen_devices import Bench
@@ -112,6 +112,17 @@ def test_a_changed_identity_names_the_eds_file(tmp_path):
 
 
 # ------------------------------------------------------------------ bus load
+def test_a_setpoint_is_followed_over_its_horizon_then_held_within_the_limits():
+    desc = load_description("prototype")
+    h, top = desc.servo.setpoint_horizon, desc.links[0].upper
+    sp = (0.01, 0.1, 2.0)
+    p, v = followed(sp, 0.01, desc)
+    assert p == pytest.approx(0.01 + 0.1 * 0.01 + 0.5 * 2.0 * 0.01 ** 2) and v == pytest.approx(0.1 + 2.0 * 0.01)
+    assert followed(sp, 1.0, desc) == (pytest.approx(0.01 + 0.1 * h + 0.5 * 2.0 * h * h), 0.0)   # held
+    assert followed(sp, -0.001, desc) == (0.01, 0.1)           # a clock step back: as it came
+    assert followed((top - 1e-4, 1.0, 0.0), 0.01, desc) == (top, 0.0)
+
+
 def test_bus_load_is_the_hand_count():
     """SYNC and every synchronous PDO at sync_rate, plus every producer's heartbeat, as
     ``objects.pdos`` lists them: a drive's RPDO1 and TPDO1 of 8 bytes, the I/O module's of 1

@@ -40,7 +40,7 @@ def random_description(rng, n, *, d_offsets=True):
     data = {
         "name": f"random_{n}", "gravity": G0, "links": links,
         "servo": {"gear_ratio": 100, "motor_torque": 0.64, "motor_speed_rpm": 3000,
-                  "bandwidth": 30, "cmd_timeout": 0.1},
+                  "bandwidth": 30, "cmd_timeout": 0.1, "setpoint_horizon": 0.025},
         "encoder": {"pulses_per_rev": 1000, "decoding": 4},
         "azimuth": {"limits": {"lower_deg": -90, "upper_deg": 90}, "max_speed": 0.5, "max_accel": 1.0,
                     "bandwidth": 10, "cmd_timeout": 0.1, "gear_ratio": 100, "motor_torque": 0.64,

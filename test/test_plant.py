@@ -170,16 +170,18 @@ def test_servo_returns_to_zero_on_timeout(cls):
 
 
 @pytest.mark.parametrize("cls", PLANTS)
-def test_setpoint_extrapolated_over_one_period_then_held(cls):
+def test_setpoint_extrapolated_over_the_horizon_then_held(cls):
     p = cls(DESC)
+    h = DESC.servo.setpoint_horizon                   # 25 ms
     p.command_tilt(0.0, 0.01)
-    p.step(10)
-    p.command_tilt(0.1 * DEG, 0.01)  # period 10 steps -> extrapolate 10 ms
-    p.step(5)
+    p.step(2)
+    p.command_tilt(0.1 * DEG, 0.01, 0.2)             # followed until the next one, up to h
+    p.step(20)
     ref = p.tilt_reference()
-    assert ref[0] == pytest.approx(0.1 * DEG + 0.005 * 0.01) and ref[1] == 0.01
+    assert ref[0] == pytest.approx(0.1 * DEG + 0.02 * 0.01 + 0.5 * 0.2 * 0.02 ** 2)
+    assert ref[1] == pytest.approx(0.01 + 0.2 * 0.02) and ref[2] == 0.2
     p.step(10)
-    assert p.tilt_reference() == (pytest.approx(0.1 * DEG + 0.01 * 0.01), 0.0, 0.0)
+    assert p.tilt_reference() == (pytest.approx(0.1 * DEG + h * 0.01 + 0.5 * 0.2 * h * h), 0.0, 0.0)
 
 
 @pytest.mark.parametrize("cls", PLANTS)

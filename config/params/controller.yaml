@@ -52,6 +52,9 @@
     azimuth_tolerance: 0.003490658503988659
     # Repeat rate of the commands when joint_states stop, Hz. Read-only.
     command_rate: 50.0
+    # Every joint_states sample answered with all three commands (always under use_sim_time);
+    # else what changed, and all three at command_rate. Read-only.
+    answer_every_sample: false
     # Law of a move whose goal names none: paper (Roy and Asada's (11)/(22)), precise
     # (docs/precision.md) or fast (docs/fast.md).
     law: paper

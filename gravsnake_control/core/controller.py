@@ -301,7 +301,7 @@ class Controller:
         self.goal = LinkGoal(self._index, self.brakes, self.log)
         self.axis = AzimuthAxis(desc, self.log)
         self.writers = WritersWatch(self.log)
-        self.schedule = CommandSchedule(self.config.command_rate)
+        self.schedule = CommandSchedule(self.config.command_rate, desc.servo.setpoint_horizon)
 
     # the parts' state under the names the node, the closed-loop runner and the tests read
     positions = property(lambda self: self.js.positions, doc="The newest sample's positions, rad.")
@@ -374,8 +374,7 @@ class Controller:
         if axis.turn is not None:           # AzimuthAxis.on_sample acts only on a turn
             axis.on_sample(stamp * 1e-9, config, out.events)
         parts = self._parts(stamp)
-        send = self.schedule.answer(parts, now, config.answer_every_sample, goal.busy or goal.running(),
-                                    axis.turn is not None)
+        send = self.schedule.answer(parts, stamp, now, config.answer_every_sample, axis.turn is not None)
         if send is not None:
             out.commands = Commands(stamp, *parts, send)
         return out

@@ -41,6 +41,7 @@ use the description's ``Hii`` (which the motion cannot tell: only accelerations 
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 from enum import Enum
@@ -266,7 +267,10 @@ class Recorder:
         self.move = -1
         self._s: list[tuple] = []                # (stamp ns, angle, velocity, tilt, move)
         self._sp: dict[int, tuple] = {}          # stamp ns -> (p, v, a), the last one received
+        self._sp_ns: list[int] = []              # its stamps, in order
         self._sp_newest = -1                     # ns
+        self._horizon_ns = int(desc.servo.setpoint_horizon * 1e9)
+        self._lost_ns = int(desc.servo.cmd_timeout * 1e9)
 
     def sample(self, t: int | float, positions: Sequence[float], velocities: Sequence[float]) -> None:
         """A joint_states sample at stamp ``t`` (int ns, or float s: :func:`_ns`)."""
@@ -278,17 +282,13 @@ class Recorder:
         """A tilt setpoint (rad, rad/s, rad/s^2) at stamp ``t`` (int ns, or float s)."""
         if self.move >= 0:
             ns = _ns(t)
+            if ns not in self._sp:
+                bisect.insort(self._sp_ns, ns)
             self._sp[ns] = (float(p), float(v), float(a))
             self._sp_newest = max(self._sp_newest, ns)
 
     def __len__(self) -> int:
         return len(self._s)
-
-    def _period(self, stamps) -> int:
-        """The sample period, ns: the median step between stamps (0 with fewer than two)."""
-        d = np.diff(np.asarray(stamps, dtype=np.int64))
-        d = d[d > 0]
-        return int(np.median(d)) if len(d) else 0
 
     def complete(self) -> bool:
         """Does the recording of the move running hold ``POST`` samples past its last non-zero
@@ -299,45 +299,54 @@ class Recorder:
             if move != m:
                 break
             if ns <= upto:
-                if any(self._sp.get(ns, ())):
+                j = bisect.bisect_right(self._sp_ns, ns) - 1
+                if j >= 0 and any(self._follow(self._sp[self._sp_ns[j]], ns - self._sp_ns[j])):
                     return after >= self.POST
                 after += 1
         return False
 
+    def _follow(self, sp: tuple, age: int) -> tuple:
+        """The setpoint ``sp`` (p, v, a) as the drive follows it ``age`` ns after its stamp:
+        along its rate and acceleration for ``servo.setpoint_horizon``, then held."""
+        p, v, a = sp
+        if age > self._horizon_ns:
+            tau = self._horizon_ns * 1e-9
+            return p + v * tau + 0.5 * a * tau * tau, 0.0, 0.0
+        tau = age * 1e-9
+        return p + v * tau + 0.5 * a * tau * tau, v + a * tau, a
+
     def experiment(self, q: Sequence[float]) -> Experiment:
         """The moves so far, each cut from ``PRE`` samples before its first non-zero setpoint to
         ``POST`` samples after its last, each sample with the setpoint that answers it: the one stamped
-        with its time, else the newest earlier one extrapolated (the drive does that for a
-        period). A move without a non-zero setpoint (refused, skipped) carries nothing and is
-        left out; so is one with a sample whose setpoint is missing (older than 3 periods: lost
-        on the way to this recorder), since what the drive did then is unknown (``dropped``
-        counts those)."""
+        with its time, else the newest earlier one as the drive follows it (the controller
+        sends only what that extrapolation misses). A move without a non-zero setpoint
+        (refused, skipped) carries nothing and is left out; so is one with a sample whose
+        setpoint is older than ``servo.cmd_timeout`` (lost on the way to this recorder: the
+        drive would have taken its silence for a loss of command), since what the drive did
+        then is unknown (``dropped`` counts those)."""
         rows = sorted(self._s, key=lambda r: r[0])
         ns = np.array([r[0] for r in rows], dtype=np.int64)
         s = np.array([r[1:4] for r in rows], float).reshape(-1, 3)
         move = np.array([r[4] for r in rows], dtype=int)
-        period = self._period(ns)
         setpoint = np.zeros((len(ns), 3))
         age = np.full(len(ns), np.iinfo(np.int64).max)
         if self._sp:
-            sp_ns = np.array(sorted(self._sp), dtype=np.int64)
-            sp = np.array([self._sp[k] for k in sp_ns.tolist()], float)
+            sp_ns = np.array(self._sp_ns, dtype=np.int64)
             j = np.searchsorted(sp_ns, ns, side="right") - 1
             ok = j >= 0
             age[ok] = ns[ok] - sp_ns[j[ok]]
-            tau = age[ok] * 1e-9
-            p, v, a = sp[j[ok], 0], sp[j[ok], 1], sp[j[ok], 2]
-            setpoint[ok] = np.stack([p + v * tau + 0.5 * a * tau * tau, v + a * tau, a], axis=1)
+            if ok.any():
+                setpoint[ok] = [self._follow(self._sp[k], d) for k, d in zip(sp_ns[j[ok]].tolist(), age[ok].tolist())]
         tilted = np.any(setpoint != 0.0, axis=1)
         keep, t_ns, base, dropped = [], [], 0, 0
         for m in np.unique(move):
             idx = np.nonzero(move == m)[0]
             nz = np.nonzero(tilted[idx])[0]
             if len(nz) == 0:             # no tilt heard: its setpoints lost, or it never tilted
-                dropped += int(np.any(age[idx] > 3 * period))
+                dropped += int(np.any(age[idx] > self._lost_ns))
                 continue
             sel = idx[max(nz[0] - self.PRE, 0): nz[-1] + self.POST + 1]
-            if np.any(age[sel] > 3 * period):
+            if np.any(age[sel] > self._lost_ns):
                 dropped += 1
                 continue
             keep.append(sel)

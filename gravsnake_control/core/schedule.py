@@ -2,16 +2,18 @@
 timer's repeat.
 
 Pure Python (no rclpy). A lock-stepped simulator waits for the answer of every sample, so
-under it every sample gets all three commands (tilt, brakes, azimuth). In real time three
-publishes a sample are most of the node's CPU: :class:`CommandSchedule` sends what a sample
-needs, and all three at the command rate.
+under it every sample gets all three commands (tilt, brakes, azimuth). In real time the
+publishes are most of the node's CPU: :class:`CommandSchedule` sends what a sample needs, and
+all three at the command rate. The drive follows a tilt setpoint along its rate and
+acceleration for ``servo.setpoint_horizon`` (docs/interfaces.md), so a tilt that this
+extrapolation of the last one sent meets within :data:`TILT_TOLERANCE` does not go out again.
 """
 
 from __future__ import annotations
 
 ALL = (True, True, True)   # what a sample sends with every command
-GOAL_ANSWER_LINGER = 1.0   # s (node clock) after a goal that every sample still gets the tilt: an
-                           # identification records each sample with its setpoint until it has the result
+# rad, rad/s: a 1600th of an encoder count, and the rate that moves it that far in 10 ms
+TILT_TOLERANCE = (1e-6, 1e-4)
 
 
 class CommandSchedule:
@@ -23,34 +25,42 @@ class CommandSchedule:
         Hz: all three commands go out together at least this often, and the timer repeats them
         after a period without a sample (the drive and the fail-safe brakes treat silence as
         loss of command).
+    setpoint_horizon : float
+        s the drive follows a tilt setpoint's feed-forward: the tilt goes out again within 0.8
+        of it.
     """
 
-    def __init__(self, command_rate: float):
+    def __init__(self, command_rate: float, setpoint_horizon: float):
         self._period_ns = int(0.95e9 / command_rate)   # tick jitter
+        self._tilt_gap_ns = min(self._period_ns, int(0.8e9 * setpoint_horizon))
         self._last_ns: int | None = None    # the last sample or repeat
         self._sent: list | None = None      # the tilt, brakes and azimuth last sent
+        self._tilt_ns = 0                   # the stamp of the tilt last sent
         self._all_sent_ns: int | None = None  # when all three last went out
-        self._goal_seen_ns: int | None = None  # the last sample with a MoveLink goal accepted
         self.say_now = False                # a fault's commands go out with the next tick
 
-    def answer(self, parts: tuple, now: int, every_sample: bool, goal: bool, turning: bool):
-        """What a sample at ``now`` sends of its commands ``parts`` (tilt, brakes, azimuth): a
-        (tilt, brakes, azimuth) tuple of flags, or None. ``every_sample``: all three. Else the
-        tilt while a MoveLink ``goal`` is accepted and for ``GOAL_ANSWER_LINGER`` after, the
-        azimuth while ``turning``, any command that changed, and all three once a period has
-        passed since they last went out together."""
+    def answer(self, parts: tuple, stamp: int, now: int, every_sample: bool, turning: bool):
+        """What the sample stamped ``stamp``, taken at ``now``, sends of its commands ``parts``
+        (tilt, brakes, azimuth): a (tilt, brakes, azimuth) tuple of flags, or None.
+        ``every_sample``: all three. Else the tilt when the last one sent, extrapolated to
+        ``stamp`` as the drive does, misses it by more than :data:`TILT_TOLERANCE` or is 0.8 of
+        the setpoint horizon old, the azimuth while ``turning``, the brakes when they changed, and
+        all three once a period has passed since they last went out together."""
         self._last_ns = now
         last = self._sent
-        if goal:
-            self._goal_seen_ns = now
         if every_sample or last is None or now - self._all_sent_ns >= self._period_ns:
-            self._sent, self._all_sent_ns = list(parts), now
+            self._sent, self._all_sent_ns, self._tilt_ns = list(parts), now, stamp
             return ALL
         tilt, brakes, azimuth = parts
-        lingers = self._goal_seen_ns is not None and now - self._goal_seen_ns <= GOAL_ANSWER_LINGER * 1e9
-        send = (lingers or tilt != last[0], brakes != last[1], turning or azimuth != last[2])
+        p, v, a = last[0]
+        h = (stamp - self._tilt_ns) * 1e-9
+        send = (stamp - self._tilt_ns >= self._tilt_gap_ns or abs(v + a * h - tilt[1]) > TILT_TOLERANCE[1]
+                or abs(p + (v + 0.5 * a * h) * h - tilt[0]) > TILT_TOLERANCE[0],
+                brakes != last[1], turning or azimuth != last[2])
         if not (send[0] or send[1] or send[2]):
             return None
+        if send[0]:
+            self._tilt_ns = stamp
         for i in range(3):
             if send[i]:
                 last[i] = parts[i]
@@ -64,3 +74,4 @@ class CommandSchedule:
     def whole(self, c, now: int) -> None:
         """The commands ``c`` go out whole, at ``now``."""
         self._sent, self._all_sent_ns, self._last_ns = [c.tilt, c.brakes, c.azimuth], now, now
+        self._tilt_ns = c.stamp

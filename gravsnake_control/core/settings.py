@@ -85,8 +85,8 @@ class ControllerConfig:
     calibration: str = setting("", "Calibration file (gravsnake identify): its A and alpha admit the "
                                 "goals; '' = the description's")
     # Answer every joint_states sample with all three commands (a lock-stepped simulator waits
-    # for each answer: the node sets it under use_sim_time). False: see Controller.on_joint_states.
-    # Not a parameter of its own.
+    # for each answer: the node sets it under use_sim_time, or from its read-only parameter of
+    # this name). False: see Controller.on_joint_states.
     answer_every_sample: bool = True
 
 

@@ -84,6 +84,19 @@ def sample_of(desc: RobotDescription, inputs: dict[str, tuple], stamp_ns: int) -
     return Sample(stamp_ns, pos, vel, brakes)
 
 
+def followed(setpoint: tuple, age: float, desc: RobotDescription) -> tuple[float, float]:
+    """The tilt drive's target (rad, rad/s) ``age`` s after the controller's ``setpoint`` (p, v, a)
+    came: along its rate and acceleration for ``servo.setpoint_horizon``, then held, within the
+    tilt's limits (the controller sends a setpoint only when this would miss it)."""
+    p, v, a = setpoint
+    horizon, tilt = desc.servo.setpoint_horizon, desc.links[0]
+    tau = min(max(age, 0.0), horizon)
+    p += (v + 0.5 * a * tau) * tau
+    if tau >= horizon or not tilt.lower < p < tilt.upper:
+        return min(max(p, tilt.lower), tilt.upper), 0.0
+    return p, v + a * tau
+
+
 class Master:
     """The hardware node's bus: devices of ``desc.canopen`` on ``interface``/``channel``."""
 
@@ -125,7 +138,8 @@ class Master:
         self._nmt: dict[str, int] = {}
         now = self.clock()
         self._tilt = (0.0, 0.0)                # target of the tilt drive (rad, rad/s)
-        self._tilt_at = now                    # when the controller last set it
+        self._setpoint = (0.0, 0.0, 0.0)       # the controller's (rad, rad/s, rad/s^2) ...
+        self._tilt_at = now                    # ... and when it came
         self._azimuth = None                   # (rad, rad/s) or None: hold
         self._azimuth_at = now
         self._engaged = {j: True for j in self.desc.passive_joint_names}
@@ -338,6 +352,8 @@ class Master:
                 step = TILT_RETURN_SPEED * self._period
                 p = 0.0 if abs(p) <= step else p - math.copysign(step, p)
                 self._tilt = (p, 0.0 if p == 0.0 else -math.copysign(TILT_RETURN_SPEED, p))
+            else:
+                self._tilt = followed(self._setpoint, now - self._tilt_at, self.desc)
             if safe or now - self._brakes_at > timeout:
                 self._engage_all(now)
             if now - self._azimuth_at > self.desc.azimuth.cmd_timeout or self.fault is not None:
@@ -404,12 +420,14 @@ class Master:
         return sample_of(self.desc, self._inputs, self._cycle_stamp)
 
     # ---------------------------------------------------------------- commands
-    def set_tilt(self, position: float, velocity: float) -> None:
-        """The controller's tilt setpoint (rad, rad/s), sent at once if this cycle's is not."""
+    def set_tilt(self, position: float, velocity: float, acceleration: float = 0.0) -> None:
+        """The controller's tilt setpoint (rad, rad/s, rad/s^2), sent at once if this cycle's is
+        not; each cycle until the next one sends it as :func:`followed`."""
         with self.lock:
             if not (self.active and self._accepting) or self.fault is not None or not self.homed:
                 return
-            self._tilt, self._tilt_at = (float(position), float(velocity)), self.clock()
+            self._setpoint, self._tilt_at = (float(position), float(velocity), float(acceleration)), self.clock()
+            self._tilt = self._setpoint[:2]
             if "tilt" not in self._sent:
                 self._send("tilt")
 

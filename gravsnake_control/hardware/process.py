@@ -226,8 +226,8 @@ class MasterProcess:
                 self._commands.close()      # its end of the pipe: the process exits
         end_process(self._proc, ask)
 
-    def set_tilt(self, position: float, velocity: float) -> None:
-        self._tell("set_tilt", position, velocity)
+    def set_tilt(self, position: float, velocity: float, acceleration: float = 0.0) -> None:
+        self._tell("set_tilt", position, velocity, acceleration)
 
     def set_azimuth(self, position: float, velocity: float, hold: bool) -> None:
         self._tell("set_azimuth", position, velocity, hold)

@@ -99,6 +99,9 @@ class Servo:
         lambda of the computed-torque law (23), rad/s.
     cmd_timeout : float
         The drive returns the tilt to 0 when no setpoint arrives for this long, s.
+    setpoint_horizon : float
+        The drive follows a setpoint along its rate and acceleration until the next one, for
+        at most this long, s; then it holds the position reached.
     """
 
     gear_ratio: float
@@ -106,6 +109,7 @@ class Servo:
     motor_speed: float
     bandwidth: float
     cmd_timeout: float
+    setpoint_horizon: float
 
     @property
     def max_torque(self) -> float:
@@ -404,7 +408,11 @@ def parse_description(data: Mapping, source: str = "<dict>") -> RobotDescription
         motor_speed=_number(sd, "motor_speed_rpm", f"{source}: servo", positive=True) * 2 * math.pi / 60,
         bandwidth=_number(sd, "bandwidth", f"{source}: servo", positive=True),
         cmd_timeout=_number(sd, "cmd_timeout", f"{source}: servo", positive=True),
+        setpoint_horizon=_number(sd, "setpoint_horizon", f"{source}: servo", positive=True),
     )
+    if servo.setpoint_horizon > servo.cmd_timeout:
+        raise DescriptionError(f"{source}: servo.setpoint_horizon ({servo.setpoint_horizon:g} s) must be at most "
+                               f"servo.cmd_timeout ({servo.cmd_timeout:g} s): past it the drive returns to 0")
     azimuth = _parse_azimuth(data.get("azimuth"), source, names)
     ed = data.get("encoder", {})
     encoder = Encoder(

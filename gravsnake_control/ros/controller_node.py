@@ -60,10 +60,15 @@ class ControllerNode(Node):
             desc = load_description(self.get_parameter("robot_description").value)
         except DescriptionError as e:
             raise RuntimeError(str(e)) from None
+        other_param(self, "answer_every_sample", False, ParameterType.PARAMETER_BOOL,
+                    "Answer every joint_states sample with all three commands (always under use_sim_time: "
+                    "a lock-stepped simulator waits for each answer); else what changed, and all at "
+                    "command_rate", read_only=True)
         # every parameter from the core's one table (ControllerConfig): default, text, range
         declare_settings(self, core.PARAMETERS, ControllerConfig(), Controller(desc).parameter_range)
+        every = self.get_parameter("use_sim_time").value or self.get_parameter("answer_every_sample").value
         config = ControllerConfig(**{p.name: self.get_parameter(p.name).value for p in core.PARAMETERS},
-                                  answer_every_sample=self.get_parameter("use_sim_time").value)
+                                  answer_every_sample=every)
         self.core = Controller(desc, config, log=self.get_logger())
         self.desc = desc
         self.add_on_set_parameters_callback(self._validate_parameters)

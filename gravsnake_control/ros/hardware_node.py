@@ -248,12 +248,13 @@ class HardwareNode(LifecycleNode):
 
     def _on_tilt(self, msg: TiltSetpoint) -> None:
         lower, upper = self.desc.links[0].lower, self.desc.links[0].upper
-        if not (math.isfinite(msg.position) and math.isfinite(msg.velocity) and lower <= msg.position <= upper):
+        if not (math.isfinite(msg.position) and math.isfinite(msg.velocity) and math.isfinite(msg.acceleration)
+                and lower <= msg.position <= upper):
             self.get_logger().error(f"ignoring a tilt setpoint {msg.position!r} rad outside [{lower:g}, {upper:g}] "
                                     "or not finite", throttle_duration_sec=2.0)
             return
         if self._fresh(msg, "tilt setpoint"):
-            self.master.set_tilt(msg.position, msg.velocity)
+            self.master.set_tilt(msg.position, msg.velocity, msg.acceleration)
 
     def _on_azimuth(self, msg: AzimuthSetpoint) -> None:
         az = self.desc.azimuth
