@@ -550,6 +550,29 @@ def test_in_real_time_a_tilt_goes_out_when_the_drive_s_extrapolation_of_the_last
     assert sum(rig.sample().commands is not None for _ in range(100)) == 10     # tilt 0: the repeats alone
 
 
+def test_a_move_whose_tilt_goes_out_only_on_change_is_the_move_of_every_tilt():
+    """The schedule's rule and the drive's extrapolation (the plant's) agree: the fast law's
+    experiment 1 with the tilt sent only where the drive would miss it ends as with every tilt."""
+    from dataclasses import replace
+    from gravsnake_control.laws.law import Gains
+    from gravsnake_sim import closed_loop as cl
+    from gravsnake_sim.reduced import ReducedDynamics
+
+    runs = {}
+    for every in (True, False):
+        loop = cl.move_loop(ReducedDynamics(DESC, q0=[35 * DEG, 30 * DEG]), Gains(12.0, 1.2, 0.2), law="fast")
+        loop.controller.config = replace(loop.controller.config, answer_every_sample=every)
+        sent, apply = [], loop._apply
+        loop._apply = lambda cmd: (sent.append(cmd.send[0]), apply(cmd))
+        assert loop.set_brakes({"joint_2": False}, timeout=2.0).ok
+        res = loop.move(cl.goal_of("joint_2", 50 * DEG, Gains(12.0, 1.2, 0.2), False))
+        runs[every] = res, sum(sent)
+    (every, n_every), (change, n_change) = runs[True], runs[False]
+    assert every.code == change.code == OutcomeCode.SUCCESSFUL
+    assert abs(change.move_time - every.move_time) <= 0.01 and abs(change.final_angle - every.final_angle) <= 1e-9
+    assert n_change < 0.4 * n_every, (n_change, n_every)      # every sample's tilt: n_every
+
+
 # ------------------------------------------------------------------ generated bad input
 from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E402
 
