@@ -210,6 +210,11 @@ def test_real_time_one_clock_and_a_joint_states_gap_taken_up_again(system):
     assert status == GoalStatus.STATUS_SUCCEEDED and res.success, res.outcome.message
     assert res.report.retries == 1 and abs(res.report.error) <= TOL, res.report
     assert max(f.retries for f in fb) == 1
+    # in real time a tilt goes out only where the drive's extrapolation of the last one misses it
+    ns = lambda m: m.header.stamp.sec * 10**9 + m.header.stamp.nanosec  # noqa: E731
+    tilted = [ns(m) for m in s.client.messages("/tilt/setpoint") if m.position != 0.0]
+    samples = [m for m in s.client.messages("/joint_states") if tilted[0] <= ns(m) <= tilted[-1]]
+    assert len(tilted) < 0.8 * len(samples), (len(tilted), len(samples))
     fb = []
     gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=40 * D), feedback=fb)
     ended = gh.get_result_async()
