@@ -301,7 +301,7 @@ class Controller:
         self.goal = LinkGoal(self._index, self.brakes, self.log)
         self.axis = AzimuthAxis(desc, self.log)
         self.writers = WritersWatch(self.log)
-        self.schedule = CommandSchedule(self.config.command_rate, desc.servo.setpoint_horizon)
+        self.schedule = CommandSchedule(self.config.command_rate, desc.servo)
 
     # the parts' state under the names the node, the closed-loop runner and the tests read
     positions = property(lambda self: self.js.positions, doc="The newest sample's positions, rad.")

@@ -269,7 +269,6 @@ class Recorder:
         self._sp: dict[int, tuple] = {}          # stamp ns -> (p, v, a), the last one received
         self._sp_ns: list[int] = []              # its stamps, in order
         self._sp_newest = -1                     # ns
-        self._horizon_ns = int(desc.servo.setpoint_horizon * 1e9)
         self._lost_ns = int(desc.servo.cmd_timeout * 1e9)
 
     def sample(self, t: int | float, positions: Sequence[float], velocities: Sequence[float]) -> None:
@@ -300,20 +299,10 @@ class Recorder:
                 break
             if ns <= upto:
                 j = bisect.bisect_right(self._sp_ns, ns) - 1
-                if j >= 0 and any(self._follow(self._sp[self._sp_ns[j]], ns - self._sp_ns[j])):
+                if j >= 0 and any(self.desc.servo.follow(self._sp[self._sp_ns[j]], (ns - self._sp_ns[j]) * 1e-9)):
                     return after >= self.POST
                 after += 1
         return False
-
-    def _follow(self, sp: tuple, age: int) -> tuple:
-        """The setpoint ``sp`` (p, v, a) as the drive follows it ``age`` ns after its stamp:
-        along its rate and acceleration for ``servo.setpoint_horizon``, then held."""
-        p, v, a = sp
-        if age > self._horizon_ns:
-            tau = self._horizon_ns * 1e-9
-            return p + v * tau + 0.5 * a * tau * tau, 0.0, 0.0
-        tau = age * 1e-9
-        return p + v * tau + 0.5 * a * tau * tau, v + a * tau, a
 
     def experiment(self, q: Sequence[float]) -> Experiment:
         """The moves so far, each cut from ``PRE`` samples before its first non-zero setpoint to
@@ -336,7 +325,8 @@ class Recorder:
             ok = j >= 0
             age[ok] = ns[ok] - sp_ns[j[ok]]
             if ok.any():
-                setpoint[ok] = [self._follow(self._sp[k], d) for k, d in zip(sp_ns[j[ok]].tolist(), age[ok].tolist())]
+                follow = self.desc.servo.follow
+                setpoint[ok] = [follow(self._sp[k], d * 1e-9) for k, d in zip(sp_ns[j[ok]].tolist(), age[ok].tolist())]
         tilted = np.any(setpoint != 0.0, axis=1)
         keep, t_ns, base, dropped = [], [], 0, 0
         for m in np.unique(move):

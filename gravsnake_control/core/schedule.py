@@ -6,10 +6,13 @@ under it every sample gets all three commands (tilt, brakes, azimuth). In real t
 publishes are most of the node's CPU: :class:`CommandSchedule` sends what a sample needs, and
 all three at the command rate. The drive follows a tilt setpoint along its rate and
 acceleration for ``servo.setpoint_horizon`` (docs/interfaces.md), so a tilt that this
-extrapolation of the last one sent meets within :data:`TILT_TOLERANCE` does not go out again.
+extrapolation of the last one sent (:meth:`Servo.follow`) meets within :data:`TILT_TOLERANCE`
+does not go out again.
 """
 
 from __future__ import annotations
+
+from gravsnake_control.robot.description import Servo
 
 ALL = (True, True, True)   # what a sample sends with every command
 # rad, rad/s: a 1600th of an encoder count, and the rate that moves it that far in 10 ms
@@ -25,14 +28,15 @@ class CommandSchedule:
         Hz: all three commands go out together at least this often, and the timer repeats them
         after a period without a sample (the drive and the fail-safe brakes treat silence as
         loss of command).
-    setpoint_horizon : float
-        s the drive follows a tilt setpoint's feed-forward: the tilt goes out again within 0.8
-        of it.
+    servo : Servo
+        The tilt drive: it follows a setpoint (:meth:`~gravsnake_control.robot.description.Servo.follow`)
+        for its ``setpoint_horizon``, and the tilt goes out again within 0.8 of that.
     """
 
-    def __init__(self, command_rate: float, setpoint_horizon: float):
+    def __init__(self, command_rate: float, servo: Servo):
+        self._servo = servo
         self._period_ns = int(0.95e9 / command_rate)   # tick jitter
-        self._tilt_gap_ns = min(self._period_ns, int(0.8e9 * setpoint_horizon))
+        self._tilt_gap_ns = min(self._period_ns, int(0.8e9 * servo.setpoint_horizon))
         self._last_ns: int | None = None    # the last sample or repeat
         self._sent: list | None = None      # the tilt, brakes and azimuth last sent
         self._tilt_ns = 0                   # the stamp of the tilt last sent
@@ -52,11 +56,13 @@ class CommandSchedule:
             self._sent, self._all_sent_ns, self._tilt_ns = list(parts), now, stamp
             return ALL
         tilt, brakes, azimuth = parts
-        p, v, a = last[0]
-        h = (stamp - self._tilt_ns) * 1e-9
-        send = (stamp - self._tilt_ns >= self._tilt_gap_ns or abs(v + a * h - tilt[1]) > TILT_TOLERANCE[1]
-                or abs(p + (v + 0.5 * a * h) * h - tilt[0]) > TILT_TOLERANCE[0],
-                brakes != last[1], turning or azimuth != last[2])
+        age = stamp - self._tilt_ns
+        if age >= self._tilt_gap_ns:
+            tilt_due = True
+        else:
+            p, v, _ = self._servo.follow(last[0], age * 1e-9)
+            tilt_due = abs(p - tilt[0]) > TILT_TOLERANCE[0] or abs(v - tilt[1]) > TILT_TOLERANCE[1]
+        send = (tilt_due, brakes != last[1], turning or azimuth != last[2])
         if not (send[0] or send[1] or send[2]):
             return None
         if send[0]:

@@ -85,16 +85,14 @@ def sample_of(desc: RobotDescription, inputs: dict[str, tuple], stamp_ns: int) -
 
 
 def followed(setpoint: tuple, age: float, desc: RobotDescription) -> tuple[float, float]:
-    """The tilt drive's target (rad, rad/s) ``age`` s after the controller's ``setpoint`` (p, v, a)
-    came: along its rate and acceleration for ``servo.setpoint_horizon``, then held, within the
-    tilt's limits (the controller sends a setpoint only when this would miss it)."""
-    p, v, a = setpoint
-    horizon, tilt = desc.servo.setpoint_horizon, desc.links[0]
-    tau = min(max(age, 0.0), horizon)
-    p += (v + 0.5 * a * tau) * tau
-    if tau >= horizon or not tilt.lower < p < tilt.upper:
+    """The tilt drive's target (rad, rad/s) ``age`` s after the controller's ``setpoint`` came
+    (:meth:`~gravsnake_control.robot.description.Servo.follow`), within the tilt's limits: the
+    controller sends a setpoint only when this would miss it."""
+    p, v, _ = desc.servo.follow(setpoint, age)
+    tilt = desc.links[0]
+    if not tilt.lower < p < tilt.upper:
         return min(max(p, tilt.lower), tilt.upper), 0.0
-    return p, v + a * tau
+    return p, v
 
 
 class Master:

@@ -121,6 +121,23 @@ class Servo:
         """Largest speed at the output, rad/s."""
         return self.motor_speed / self.gear_ratio
 
+    def follow(self, setpoint: tuple[float, float, float], age: float) -> tuple[float, float, float]:
+        """Where the drive takes a ``setpoint`` (p rad, v rad/s, a rad/s^2) ``age`` s after it
+        came: along its rate and acceleration for ``setpoint_horizon``, then held.
+
+        Returns
+        -------
+        tuple of float
+            The position, rate and acceleration of the reference then (the rate and acceleration
+            0 once held).
+        """
+        p, v, a = setpoint
+        tau = min(max(age, 0.0), self.setpoint_horizon)
+        p += (v + 0.5 * a * tau) * tau
+        if tau >= self.setpoint_horizon:
+            return p, 0.0, 0.0
+        return p, v + a * tau, a
+
 
 @dataclass(frozen=True)
 class Azimuth:
