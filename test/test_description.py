@@ -102,6 +102,16 @@ def test_negative_mass(proto_data):
         _parse(data)
 
 
+def test_the_servo_follows_a_setpoint_over_its_horizon_then_holds():
+    servo = load_description("prototype").servo
+    h = servo.setpoint_horizon
+    sp = (0.01, 0.1, 2.0)
+    p, v, a = servo.follow(sp, 0.01)
+    assert (p, v, a) == (pytest.approx(0.01 + 0.1 * 0.01 + 0.5 * 2.0 * 0.01 ** 2), pytest.approx(0.12), 2.0)
+    assert servo.follow(sp, 0.0) == sp and servo.follow(sp, -1.0) == sp
+    assert servo.follow(sp, h + 1.0) == (pytest.approx(0.01 + 0.1 * h + h * h), 0.0, 0.0)
+
+
 def test_setpoint_horizon_within_the_command_timeout(proto_data):
     data = copy.deepcopy(proto_data)
     data["servo"]["setpoint_horizon"] = 0.2
