@@ -165,6 +165,8 @@ class SequencerNode(Node):
     def _on_joint_states(self, raw: bytes) -> None:
         self._js.raw = raw
         self.js_received = self.get_clock().now().nanoseconds * 1e-9
+        if not self._said_configuration and self.brakes:    # the latched state came first
+            self._say_configuration()
         if self._recorder is not None and (stamp := self._js.read()) is not None:
             self._recorder.sample(stamp, list(self._js.reader.positions), list(self._js.reader.velocities))
 
@@ -243,16 +245,21 @@ class SequencerNode(Node):
     def _on_brakes(self, msg: Brakes) -> None:
         self.brakes.update(zip(msg.name, (bool(e) for e in msg.engaged)))
         if not self._said_configuration and self.js_received is not None:
-            # say once where the arm is: after a restart this is the real configuration
-            self._said_configuration = True
-            # not from inside this subscription's own callback: at the executor's next turn
-            self.executor.create_task(self.watch_robot, "start-up", False)
-            where = ", ".join(f"{j} {self.positions.get(j, math.nan) / DEG:.3f} deg"
-                              for j in self.desc.passive_joint_names)
-            released = [j for j, e in self.brakes.items() if not e]
-            self.get_logger().info(
-                f"arm configuration: {where}; tilt {self.positions.get('joint_1', math.nan) / DEG:.3f} deg; "
-                + (f"brakes released: {', '.join(released)}" if released else "all brakes engaged"))
+            self._say_configuration()
+
+    def _say_configuration(self) -> None:
+        """Once, with joint_states and /brakes/state both heard (in either order: the brake state
+        is sent on change), say where the arm is (after a restart this is the real configuration),
+        and let the start-up's subscriptions go."""
+        self._said_configuration = True
+        # not from inside a subscription's own callback: at the executor's next turn
+        self.executor.create_task(self.watch_robot, "start-up", False)
+        where = ", ".join(f"{j} {self.positions.get(j, math.nan) / DEG:.3f} deg"
+                          for j in self.desc.passive_joint_names)
+        released = [j for j, e in self.brakes.items() if not e]
+        self.get_logger().info(
+            f"arm configuration: {where}; tilt {self.positions.get('joint_1', math.nan) / DEG:.3f} deg; "
+            + (f"brakes released: {', '.join(released)}" if released else "all brakes engaged"))
 
     # --------------------------------------------------------------- awaitables
     async def sleep(self, seconds: float) -> None:
