@@ -48,8 +48,11 @@ class InProcess:
         self.context = Context()
         rclpy.init(context=self.context)
         sim_time = Parameter("use_sim_time", value=True)
+        # joint_states at 100 Hz, not 500 Hz (as test_sequencer_node.py): the plumbing is the
+        # same, and the move's simulated seconds take five times fewer lock-step round trips
         self.sim = SimNode(context=self.context, parameter_overrides=[
             sim_time, Parameter("mode", value="fast"), Parameter("dynamics", value=dynamics),
+            Parameter("joint_state_rate", value=100.0),
             Parameter("initial_positions", value=[35 * DEG, 30 * DEG])])
         self.controller = ControllerNode(context=self.context, parameter_overrides=[sim_time])
         self.client = Node("smoke_client", context=self.context)
