@@ -73,6 +73,12 @@ def row(scenario, injected, safe_after, max_tilt, excursion, unanswered, result,
 # joint_states at 100 Hz (the sim's default is 500 Hz): five times fewer lock-step round trips,
 # and still ten samples within the 100 ms that scenario 1 allows
 RATE = {"joint_state_rate": 100.0}
+# The sequencer's controller_timeout for the scenarios that kill the controller mid-move (2, 6b):
+# 2 s of wall time instead of 5. Its verdict on a dead controller takes controller_timeout
+# twice, after the move's silence and when its safe stop asks for the brakes (about 16 s of the
+# test's 20 at 5 s); the same answer comes sooner. 2 s still leaves a loaded machine's goal
+# answers (milliseconds) their time.
+KILLED_CONTROLLER = {"controller_timeout": 2.0}
 
 
 @pytest.fixture
@@ -215,7 +221,7 @@ def test_1_joint_states_stop_mid_move(system):
 
 # ------------------------------------------------------------------ 2. controller killed
 def test_2_controller_killed_mid_move(system):
-    s = system(Q_EXP1)
+    s = system(Q_EXP1, sequencer_params=KILLED_CONTROLLER)
     # the paper's law: a move of seconds, so that the kill comes while it runs, at any speed
     # of the lock-step (the fast law's 1.6 s of sim time can pass in 0.15 s of wall time)
     gh = start_move(s, s.link, EXP1_LONG, Q_EXP1[0])
@@ -428,7 +434,7 @@ def test_6b_realtime_timeouts_fire_under_load(system):
     the host's load: it runs above the burners (nice -10, as the CANopen bench's devices). A
     starved sim pauses its physics and skips its stamps ahead, so the time to the safe state in
     its stamps would measure the sim's starvation, not the drive's timeout."""
-    s = system(Q_EXP1, fast=False, nice={"sim": SIM_NICE})
+    s = system(Q_EXP1, fast=False, nice={"sim": SIM_NICE}, sequencer_params=KILLED_CONTROLLER)
     c = s.client
     # the controller's joint_state_timeout: encoders drop out mid-move, cores burning
     gh = start_move(s, s.link, EXP1, Q_EXP1[0])
@@ -456,7 +462,7 @@ def test_6b_realtime_timeouts_fire_under_load(system):
         s.procs.remove(ctl)
         t_safe = safe_state_after(s, kill_ns)
         stalls = s.proc("sim").output()[sim_log:].count("behind the clock")
-    # the sequencer's verdict takes its own timeouts (7 s): it needs no starving
+    # the sequencer's verdict takes its own timeouts (KILLED_CONTROLLER): it needs no starving
     status, res2 = c.result(gh, 60)
     drive = (t_safe - kill_ns) * 1e-9
     print(f"real time under load: dropout: tilt 0 commanded {wall * 1e3:.0f} ms (wall, at this client) "
