@@ -550,6 +550,18 @@ def test_in_real_time_a_tilt_goes_out_when_the_drive_s_extrapolation_of_the_last
     assert sum(rig.sample().commands is not None for _ in range(100)) == 10     # tilt 0: the repeats alone
 
 
+def test_a_repeat_during_a_gap_carries_the_tilt_as_the_drive_has_followed_it():
+    rig = realtime_rig()
+    rig.start()
+    while rig.c.tilt[1] == 0.0:                # into the move: the tilt ramping
+        rig.sample()
+    last, t_sample = rig.c.limit_tilt(rig.c.tilt), rig.now
+    c = rig.tick(dt_ms=20).commands             # no sample for 20 ms: the timer's repeat
+    assert c is not None and c.stamp == rig.now
+    expected = rig.c.limit_tilt(DESC.servo.follow(last, (rig.now - t_sample) * 1e-9))
+    assert c.tilt == expected and c.tilt[0] != last[0]
+
+
 def test_a_move_whose_tilt_goes_out_only_on_change_is_the_move_of_every_tilt():
     """The schedule's rule and the drive's extrapolation (the plant's) agree: the fast law's
     experiment 1 with the tilt sent only where the drive would miss it ends as with every tilt."""

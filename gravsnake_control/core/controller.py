@@ -426,8 +426,10 @@ class Controller:
         self.axis.emit(out.events)
         if self.schedule.repeat_due(now):
             # Stamped with the clock (simulated time under use_sim_time), so a simulator that
-            # still runs takes the command as fresh.
-            out.commands = self.commands(max(self.js.stamp, now))
+            # still runs takes the command as fresh; its tilt is the last sample's as the drive
+            # has followed it since (a repeat restarts the drive's segment: not back at the sample)
+            stamp = max(self.js.stamp, now)
+            out.commands = self.commands(stamp, self.desc.servo.follow(self.tilt, (stamp - self.js.stamp) * 1e-9))
             self.schedule.whole(out.commands, now)
         self.schedule.say_now = False
         return out
@@ -752,11 +754,13 @@ class Controller:
         self.safe_state("shutdown", None)
         return self.commands(max(self.js.stamp, now))
 
-    def commands(self, stamp: int) -> Commands:
-        """The commands as they stand, stamped ``stamp`` (ns)."""
-        return Commands(stamp, *self._parts(stamp))
+    def commands(self, stamp: int, tilt: tuple[float, float, float] | None = None) -> Commands:
+        """The commands as they stand (the tilt ``tilt`` if given), stamped ``stamp`` (ns)."""
+        return Commands(stamp, *self._parts(stamp, tilt))
 
-    def _parts(self, stamp: int) -> tuple:
-        """The tilt (within its limit), the brakes and the azimuth setpoint at ``stamp`` (ns)."""
+    def _parts(self, stamp: int, tilt: tuple[float, float, float] | None = None) -> tuple:
+        """The tilt (``tilt``, default the setpoint; within its limit), the brakes and the azimuth
+        setpoint at ``stamp`` (ns)."""
         cmd = self.brakes.cmd
-        return self.limit_tilt(self.tilt), [cmd[j] for j in self.passive], self.axis.setpoint(stamp * 1e-9)
+        return (self.limit_tilt(self.tilt if tilt is None else tilt), [cmd[j] for j in self.passive],
+                self.axis.setpoint(stamp * 1e-9))
