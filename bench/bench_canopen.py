@@ -5,9 +5,10 @@ not a test).
     .venv/bin/python bench/bench_canopen.py
 
 Two runs, one after the other, each a DeployLink of joint_2 out of the fold to 35 deg in real
-time. The window is the move, from the goal's first MOVE feedback to its LOCK: the controller
-answers every joint_states while it runs a move; while it holds it repeats its commands at the
-command rate only (core/schedule.py), which would pass for unanswered cycles.
+time. The window is the move, from the goal's first MOVE feedback to its LOCK. The controller
+runs with ``answer_every_sample``: in real time it otherwise sends a tilt only where the drive's
+extrapolation of the last one misses it (core/schedule.py), which would pass for unanswered
+cycles.
 
 (a) the bus: ``sim interface:=canopen`` (the plant behind the emulated devices), ``controller``,
     ``sequencer``, then ``hardware`` (autostart), started as test/test_canopen.py starts them, the
@@ -182,7 +183,8 @@ def run_bus(tmp: Path, channel: str) -> Stats:
                                            "initial_configuration": "home", "seed": 3}, tmp,
                                    nice=BUS_NICE, env={"RMW_FASTRTPS_PUBLICATION_MODE": "ASYNCHRONOUS"})
         for exe in ("controller", "sequencer"):
-            procs[exe] = NodeProcess(exe, {"robot_description": "prototype"}, tmp)
+            procs[exe] = NodeProcess(exe, {"robot_description": "prototype",
+                                           **({"answer_every_sample": True} if exe == "controller" else {})}, tmp)
         # the hardware node last, once the others are up: their start-up is the one burst of CPU
         # that could hold the emulated devices' heartbeats past the consumer time
         for exe in ("controller", "sequencer"):
@@ -225,7 +227,7 @@ def run_ros(tmp: Path) -> Stats:
 
     s = None
     try:
-        s = System(tmp, fast=False)     # realtime, folded: the sim's default configuration
+        s = System(tmp, fast=False, controller_params={"answer_every_sample": True})   # realtime, folded
         print("ROS level: nodes up", flush=True)
         t0, t1 = _move(s.client, s.link, time.monotonic)    # the records' times are monotonic
         with s.client._lock:

@@ -37,8 +37,8 @@ lock-step is the sequencer's wall time.
 
 Azimuth
 -------
-``command_azimuth(p, v, a)`` streams the azimuth drive's setpoint as ``command_tilt`` does the
-tilt's (extrapolated for one command period, then held; clamped to the azimuth's limits), or
+``command_azimuth(p, v, a)`` streams the azimuth drive's setpoint (extrapolated for one command
+period, the interval between the last two, then held; clamped to the azimuth's limits), or
 ``hold_azimuth()`` a setpoint "hold where you are" (a drive at rest does not move). The
 drive follows it with the error dynamics of its own bandwidth, its speed limit and its
 acceleration limit ``max_accel``, and stops dead at the limits. If no setpoint arrives for
