@@ -58,6 +58,7 @@ class PlantCommands:
     """What the devices ask of the plant after a tick (None: nothing new)."""
 
     tilt: tuple | None = None            # (position, velocity, acceleration), rad
+    tilt_period: float | None = None     # s it is followed: the drive's interpolation period
     tilt_hold: float | None = None       # hold at this angle (drive not enabled or stopped)
     azimuth: tuple | None = None
     azimuth_hold: bool = False
@@ -441,7 +442,8 @@ class Drive(Device):
             self._last_velocity = v
             self._hold = None
             if self.is_tilt:
-                out.tilt = (p, v, a)
+                # in CSP the drive interpolates over one period, then holds the target
+                out.tilt, out.tilt_period = (p, v, a), period
             else:
                 out.azimuth = (p, v, a)
         elif not enabled or self._hold is not None:
@@ -612,7 +614,8 @@ def apply(plant, out: PlantCommands) -> list[str]:
     problems: list[str] = []
     tilt, az = plant.desc.links[0], plant.desc.azimuth
     if out.tilt is not None:
-        plant.command_tilt(*_clamped("tilt_drive", out.tilt, tilt.lower, tilt.upper, problems))
+        plant.command_tilt(*_clamped("tilt_drive", out.tilt, tilt.lower, tilt.upper, problems),
+                           horizon=out.tilt_period)
     elif out.tilt_hold is not None:
         plant.command_tilt(min(max(out.tilt_hold, tilt.lower), tilt.upper))
     if out.azimuth is not None:

@@ -404,14 +404,15 @@ class Plant:
     def velocities(self) -> np.ndarray:
         raise NotImplementedError
 
-    def command_tilt(self, position, velocity=0.0, acceleration=0.0) -> None:
-        """Set the desired tilt (rad) with its rate and acceleration as feed-forward."""
+    def command_tilt(self, position, velocity=0.0, acceleration=0.0, horizon: float | None = None) -> None:
+        """Set the desired tilt (rad) with its rate and acceleration as feed-forward, followed for
+        ``horizon`` s (default ``servo.setpoint_horizon``; a CSP drive's is its interpolation period)."""
         p, v, a = _setpoint("tilt", self.desc.tilt_joint, self._tilt_lower, self._tilt_upper,
                             position, velocity, acceleration)
         k = self._k
         self._tilt_last = k
         self._tilt_timed_out = False
-        h = self._horizon_steps
+        h = self._horizon_steps if horizon is None else min(steps_for(horizon, self.dt), self._timeout_steps)
         ht = h * self.dt
         self._ref_k0 = k
         self._ref_c = [p, v, 0.5 * a, 0.0, 0.0, 0.0]

@@ -425,9 +425,8 @@ class Controller:
         self.check_arming(now, out)
         self.axis.emit(out.events)
         if self.schedule.repeat_due(now):
-            # Stamped with the clock (simulated time under use_sim_time), so a simulator that
-            # still runs takes the command as fresh; its tilt is the last sample's as the drive
-            # has followed it since (a repeat restarts the drive's segment: not back at the sample)
+            # Stamped with the clock (simulated time under use_sim_time: a running simulator takes
+            # it as fresh); the tilt as the drive has followed it since the last sample
             stamp = max(self.js.stamp, now)
             out.commands = self.commands(stamp, self.desc.servo.follow(self.tilt, (stamp - self.js.stamp) * 1e-9))
             self.schedule.whole(out.commands, now)
@@ -759,8 +758,6 @@ class Controller:
         return Commands(stamp, *self._parts(stamp, tilt))
 
     def _parts(self, stamp: int, tilt: tuple[float, float, float] | None = None) -> tuple:
-        """The tilt (``tilt``, default the setpoint; within its limit), the brakes and the azimuth
-        setpoint at ``stamp`` (ns)."""
-        cmd = self.brakes.cmd
-        return (self.limit_tilt(self.tilt if tilt is None else tilt), [cmd[j] for j in self.passive],
-                self.axis.setpoint(stamp * 1e-9))
+        """The tilt (default the setpoint) within its limit, the brakes, the azimuth at ``stamp`` (ns)."""
+        tilt, cmd = self.limit_tilt(self.tilt if tilt is None else tilt), self.brakes.cmd
+        return tilt, [cmd[j] for j in self.passive], self.axis.setpoint(stamp * 1e-9)
