@@ -159,8 +159,12 @@ def test_second_goal_while_one_runs_is_rejected_busy(system):
 def test_cancel_mid_move_stops_safely(system):
     s = system([35 * D, 30 * D], sim_params=FAST)
     fb = []
-    gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D), feedback=fb)
-    wait_until(lambda: any(f.phase == "MOVE" and f.angle > 40 * D for f in fb), 60, "the move under way")
+    # a 40 s sigmoid: the lock-stepped sim runs as fast as the controller answers, and a fast-law
+    # move (1.4 s) can end before a starved client's cancel arrives
+    gh = s.client.send_goal(s.link, DeployLink.Goal(joint="joint_2", target=50 * D, law="paper",
+                                                    reference=DeployLink.Goal.REFERENCE_SIGMOID,
+                                                    duration=40.0), feedback=fb)
+    wait_until(lambda: any(f.phase == "MOVE" and f.angle > 38 * D for f in fb), 60, "the move under way")
     s.client.cancel(gh)
     status, res = s.client.result(gh, 60)
     assert status == GoalStatus.STATUS_CANCELED and not res.success
