@@ -175,6 +175,7 @@ class SimNode(Node):
 
         # per command topic, the newest stamp (ns) it has answered
         self._answered_at = {"tilt": -1, "brakes": -1, "azimuth": -1}
+        self.locked = False
         # Fast mode, for taking the lock: the newest tilt and brake commands stamped with a
         # joint_states stamp (a multiple of the message period; unlocked, /clock runs 1 ns off
         # them, so only a controller that has heard joint_states can send one), and the
@@ -443,11 +444,11 @@ class SimNode(Node):
             self._epoch_ns = self.get_clock().now().nanoseconds - self._step * self._dt_ns
         wall0, sim0 = time.monotonic(), self._now_ns()
         peers, peers_checked = False, -1.0
-        locked = False           # fast mode: in lock-step with a controller
+        self.locked = False      # fast mode: in lock-step with a controller (tests read it)
         last_sent = None         # stamp of the newest joint_states published
         while not self._stop.is_set():
-            if self.fast and not locked and peers and last_sent is not None and self._controller_answers():
-                locked = True
+            if self.fast and not self.locked and peers and last_sent is not None and self._controller_answers():
+                self.locked = True
                 log.info(f"fast mode: in lock-step with the controller from sim time {last_sent * 1e-9:.3f} s")
             self.plant.step(self._steps_per_msg)
             before, self._step = self._step, self._step + self._steps_per_msg
@@ -461,12 +462,12 @@ class SimNode(Node):
             self._publish_diagnostics()
             if time.monotonic() - peers_checked > 0.2:   # a graph query: not every step
                 peers, peers_checked = self._peers(), time.monotonic()
-                if locked and not peers:
-                    locked, self._unlocked_at = False, last_sent
+                if self.locked and not peers:
+                    self.locked, self._unlocked_at = False, last_sent
                     log.warn("fast mode: the controller left; running at real time")
-            if locked and sent is not None:
+            if self.locked and sent is not None:
                 if not self._wait_for_answer(executor, sent):
-                    locked, self._unlocked_at = False, sent
+                    self.locked, self._unlocked_at = False, sent
                     log.warn(f"fast mode: no answer to joint_states {sent * 1e-9:.3f} s within "
                              f"{self._lockstep_timeout:g} s wall; running at real time until the "
                              "controller answers again")

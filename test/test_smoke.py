@@ -207,7 +207,9 @@ def test_a_lost_goal_answer_is_followed_by_the_goal_id(system):
     try:
         client = seq.brake_client
         s.spin_until(client.server_is_ready, 10, "the controller's set_brakes")
-        s.spin_until(lambda: s.sim._answered_at["tilt"] > 0, 10, "the controller answering joint_states")
+        # in lock-step: before it the sim runs ahead of the controller, whose joint_states can be
+        # stale for a release (STALE_JOINT_STATES)
+        s.spin_until(lambda: s.sim.locked, 10, "the sim in lock-step with the controller")
         real, lose = client.send_goal_async, []
 
         def send(goal, feedback_callback=None, goal_uuid=None):
