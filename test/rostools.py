@@ -130,7 +130,6 @@ class NodeProcess:
         self._log = open(self.log_path, "wb")
         # nice < 0: before exec, so every thread of the node inherits it (a device's or a
         # driver's timing, as a bench gives its bus processes priority: docs/hardware.md)
-        self._sent: set = set()        # signals sent (send)
         self.proc = subprocess.Popen(args, stdout=self._log, stderr=subprocess.STDOUT,
                                      env=dict(os.environ, PYTHONUNBUFFERED="1", **(env or {})),
                                      preexec_fn=lambda: _child_setup(nice))
@@ -144,17 +143,10 @@ class NodeProcess:
     def alive(self) -> bool:
         return self.proc.poll() is None
 
-    def send(self, sig=signal.SIGINT) -> None:
-        """Send ``sig`` to the node if it runs and has not had it yet (once: a second SIGINT
-        would interrupt its shutdown)."""
-        if self.proc.poll() is None and sig not in self._sent:
-            self._sent.add(sig)
-            self.proc.send_signal(sig)
-
     def stop(self, sig=signal.SIGINT, timeout: float = 10.0) -> int:
         """Stop the node; return its exit code."""
         if self.proc.poll() is None:
-            self.send(sig)
+            self.proc.send_signal(sig)
             try:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
@@ -170,16 +162,6 @@ class NodeProcess:
             self.proc.kill()
             self.proc.wait(5)
         self._log.close()
-
-
-def stop_all(procs, sig=signal.SIGINT, timeout: float = 10.0) -> list[int]:
-    """Stop several nodes: ``sig`` to every one first, then each waited for as
-    :meth:`NodeProcess.stop` does (its exit code, its timeout), so that their shutdowns run at
-    the same time instead of one after the other. Returns the exit codes in ``procs``' order."""
-    procs = list(procs)
-    for p in procs:
-        p.send(sig)
-    return [p.stop(sig, timeout) for p in procs]
 
 
 class Client:
@@ -442,7 +424,7 @@ class System:
 
     def close(self):
         self.client.close()
-        codes = dict(zip((p.name for p in self.procs), stop_all(self.procs, signal.SIGINT)))
+        codes = {p.name: p.stop(signal.SIGINT) for p in self.procs}
         for p in self.procs:
             assert "Traceback" not in p.output(), p.output()[-3000:]
         assert all(c == 0 for c in codes.values()), codes

@@ -100,7 +100,6 @@ class Rig:
     def stop(self) -> None:
         try:
             if self.ctl is not None:
-                self.sim.send(signal.SIGINT)      # both shut down at once (rostools.stop_all)
                 code = self.ctl.stop(signal.SIGINT)
                 out = self.ctl.output()
                 assert code == 0, out[-3000:]

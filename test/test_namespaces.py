@@ -20,7 +20,7 @@ import sys
 
 import pytest
 
-from rostools import Client, NodeProcess, stop_all, wait_until
+from rostools import Client, NodeProcess, wait_until
 
 D = math.pi / 180
 ARMS = {"arm_a": 50 * D, "arm_b": 40 * D}      # each arm's target for joint_2 (both start at 35 deg)
@@ -46,7 +46,7 @@ def two_arms(tmp_path_factory):
         client.record(JointState, f"/{ns}/joint_states", keep=2000)
     yield client, procs
     client.close()
-    codes = dict(zip((p.name for p in procs), stop_all(procs)))
+    codes = {p.name: p.stop() for p in procs}
     for p in procs:
         assert "Traceback" not in p.output(), p.output()[-3000:]
     assert all(c == 0 for c in codes.values()), codes
