@@ -268,7 +268,6 @@ class Recorder:
         self._s: list[tuple] = []                # (stamp ns, angle, velocity, tilt, move)
         self._sp: dict[int, tuple] = {}          # stamp ns -> (p, v, a), the last one received
         self._sp_ns: list[int] = []              # its stamps, in order
-        self._sp_newest = -1                     # ns
         self._lost_ns = int(desc.servo.cmd_timeout * 1e9)
 
     def sample(self, t: int | float, positions: Sequence[float], velocities: Sequence[float]) -> None:
@@ -284,7 +283,6 @@ class Recorder:
             if ns not in self._sp:
                 bisect.insort(self._sp_ns, ns)
             self._sp[ns] = (float(p), float(v), float(a))
-            self._sp_newest = max(self._sp_newest, ns)
 
     def __len__(self) -> int:
         return len(self._s)
@@ -293,7 +291,7 @@ class Recorder:
         """Does the recording of the move running hold ``POST`` samples past its last non-zero
         setpoint? Only what both topics have delivered counts (the samples up to the newest
         setpoint's stamp); False while the move has no non-zero setpoint yet."""
-        m, upto, after = self.move, self._sp_newest, 0
+        m, upto, after = self.move, (self._sp_ns[-1] if self._sp_ns else -1), 0
         for ns, *_, move in reversed(self._s):
             if move != m:
                 break
